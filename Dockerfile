@@ -1,0 +1,22 @@
+# dexdash evaluation service, CPU image.
+FROM python:3.11-slim-bookworm
+
+# Headless OpenGL for MuJoCo (EGL, with OSMesa as fallback) and ffmpeg for videos.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends \
+        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgles2 libosmesa6 ffmpeg \
+    && rm -rf /var/lib/apt/lists/*
+
+# The CPU build of torch, installed before the project so pip keeps it.
+RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY dexdash ./dexdash
+RUN pip install --no-cache-dir .
+
+ENV MUJOCO_GL=egl
+# 8000: HTTP API and dashboard; 8080: viser live 3D view.
+EXPOSE 8000 8080
+# `dexdash serve` is not implemented yet: until it is, this exits with an error.
+CMD ["dexdash", "serve", "--host", "0.0.0.0"]

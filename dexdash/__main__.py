@@ -1,0 +1,5 @@
+"""`python -m dexdash`: the dexdash command line."""
+
+from dexdash.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,43 @@
+"""Domain errors. Each says what was wrong and what is allowed."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class DexdashError(Exception):
+    """Base of every error dexdash raises on purpose."""
+
+
+class UnknownNameError(DexdashError, ValueError):
+    """A name (task, camera, convention, ...) that is not one of the valid choices."""
+
+    def __init__(self, kind: str, name: object, valid: Iterable[str]) -> None:
+        self.kind = kind
+        self.name = name
+        self.valid = tuple(valid)
+        super().__init__(f"unknown {kind} {name!r}; valid: {', '.join(self.valid)}")
+
+
+class ActionError(DexdashError, ValueError):
+    """An action that has the wrong shape or holds NaN or infinity."""
+
+
+class DatasetError(DexdashError, ValueError):
+    """An HDF5 dataset that is missing, unreadable or not in the robomimic layout."""
+
+
+class CheckpointError(DexdashError, ValueError):
+    """A checkpoint that cannot be loaded safely or does not fit the environment."""
+
+    def __init__(self, path: object, message: str) -> None:
+        self.path = path
+        super().__init__(f"{path}: {message}")
+
+
+class SpecError(DexdashError, ValueError):
+    """An evaluation spec with invalid or conflicting options."""
+
+
+class SimulationError(DexdashError, RuntimeError):
+    """The physics became unstable (NaN state, diverging accelerations) during a rollout."""

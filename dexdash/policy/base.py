@@ -1,0 +1,104 @@
+"""What every policy offers the rollout code, and what a loaded agent says about itself.
+
+Episodes and batches: `start_episode(n)` starts `n` episodes that run in lockstep, one batch
+row each. Row `i` of every later `act_batch` call is episode `i`'s observation stream, and its
+history (observation frames, queued actions) is kept apart from the other rows. `__call__` is
+the `n == 1` case. A row whose episode has ended early keeps being fed (its last observation
+will do) and its actions are ignored until the caller starts the next batch with
+`start_episode`. `seeds`, when given (one per row), makes each row's sampling noise come from
+its own generator, so a row acts the same whether it runs alone or in a batch.
+
+Policies that need the simulator (the scripted expert) are `EnvBoundPolicy`: call
+`bind_policy(policy, env)` before the first episode; for every other policy it returns the
+policy itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from dexdash.sim.constants import ACTION_DIM
+
+Observation = Mapping[str, np.ndarray]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Maps observations to 46-dim actions, one stream per batch row."""
+
+    def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
+        """Forget all history and start `n` episodes (batch rows)."""
+        ...
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        """The action (46,) for one observation (requires `n == 1`)."""
+        ...
+
+    def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
+        """The actions (B, 46) for one observation per row (`B == n`)."""
+        ...
+
+
+@runtime_checkable
+class EnvBoundPolicy(Protocol):
+    """A policy that must be attached to the env (or envs, one per row) it acts in."""
+
+    def bind(self, env: Any) -> Policy:
+        """The policy acting in `env`, or in `envs[i]` for row `i` when given a sequence."""
+        ...
+
+
+def bind_policy(policy: Policy, env: Any) -> Policy:
+    """`policy.bind(env)` for an `EnvBoundPolicy`, else `policy` unchanged."""
+    if isinstance(policy, EnvBoundPolicy):
+        return policy.bind(env)
+    return policy
+
+
+def check_batch(kind: str, n: int, obs_list: Sequence[Observation]) -> None:
+    """Raise ValueError unless `obs_list` holds one observation per started episode."""
+    if isinstance(obs_list, Mapping):
+        raise ValueError(f"{kind}.act_batch takes a list of observation dicts, not one dict")
+    if len(obs_list) != n:
+        raise ValueError(
+            f"{kind}.act_batch got {len(obs_list)} observations; "
+            f"start_episode(n={n}) started {n} episode(s)"
+        )
+
+
+def check_seeds(n: int, seeds: Sequence[int] | None) -> list[int] | None:
+    """Validate `start_episode` arguments; the seeds as a list, or None."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"start_episode(n={n!r}): n must be an int >= 1")
+    if seeds is None:
+        return None
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != n:
+        raise ValueError(f"start_episode(n={n}) got {len(seeds)} seeds; give one per episode")
+    return seeds
+
+
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What a loaded agent is: where it came from, its algorithm and what it expects.
+
+    `path` is the local file (None for `expert`); `source` is the agent string as given
+    (a path, URL, `hf://...`, `replay:...` or `expert`). `env_metadata` is robomimic's
+    `{"env_name", "type", "env_kwargs"}` (None when the agent does not know its env).
+    `horizon` is `experiment.rollout.horizon` from the config, or None.
+    """
+
+    source: str
+    path: Path | None
+    algo_name: str
+    env_metadata: dict[str, Any] | None
+    obs_keys: tuple[str, ...]
+    horizon: int | None
+    config: dict[str, Any] = field(default_factory=dict)
+    shape_metadata: dict[str, Any] = field(default_factory=dict)
+    action_dim: int = ACTION_DIM

@@ -1,0 +1,299 @@
+"""robomimic's low-dim Diffusion Policy (UNet): networks, noise schedulers and the rollout policy.
+
+Inference follows robomimic: the last `To` observations (the first one repeated at episode
+start) condition the denoising of a `Tp`-step action chunk; actions `[To-1 : To-1+Ta]` of it,
+exactly `Ta` of them, are queued and executed before the next inference.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from dexdash.errors import CheckpointError
+from dexdash.policy import config as cfg
+from dexdash.policy.base import Observation, check_batch, check_seeds
+from dexdash.policy.checkpoint import Checkpoint
+from dexdash.policy.device import resolve_device
+from dexdash.policy.lowdim import LowDimSpec, load_weights, lowdim_spec
+from dexdash.policy.unet import ConditionalUnet1D
+
+__all__ = [
+    "ConditionalUnet1D",
+    "DiffusionPolicy",
+    "DiffusionSettings",
+    "LowDimObsEncoder",
+    "build_nets",
+    "diffusion_settings",
+    "make_noise_scheduler",
+]
+
+SCHEDULERS = ("ddpm", "ddim")
+
+
+@dataclass(frozen=True)
+class DiffusionSettings:
+    """Horizons, network sizes and the enabled scheduler of a diffusion_policy config."""
+
+    observation_horizon: int
+    action_horizon: int
+    prediction_horizon: int
+    scheduler: str
+    num_train_timesteps: int
+    num_inference_timesteps: int
+    beta_schedule: str
+    clip_sample: bool
+    prediction_type: str
+    set_alpha_to_one: bool
+    steps_offset: int
+    diffusion_step_embed_dim: int
+    down_dims: tuple[int, ...]
+    kernel_size: int
+    n_groups: int
+    ema_enabled: bool
+    ema_power: float
+
+
+def _positive_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be an int >= 1; got {value!r}")
+    return int(value)
+
+
+def diffusion_settings(
+    config: Mapping[str, Any], *, dp_eval_steps: int | None = None
+) -> DiffusionSettings:
+    """Read and check a diffusion_policy config; `dp_eval_steps` overrides the inference steps.
+
+    Raises ValueError naming the offending setting.
+    """
+    ddpm_on = cfg.get(config, "algo.ddpm.enabled", None)
+    ddim_on = cfg.get(config, "algo.ddim.enabled", None)
+    if ddpm_on or (ddpm_on is None and not ddim_on):
+        kind = "ddpm"
+    elif ddim_on:
+        kind = "ddim"
+    else:
+        raise ValueError("neither algo.ddpm.enabled nor algo.ddim.enabled is true; enable one")
+    algo = cfg.merge(cfg.default_config(cfg.DIFFUSION_POLICY), config)["algo"]
+    sched = algo[kind]
+    horizon = algo["horizon"]
+    to = _positive_int("algo.horizon.observation_horizon", horizon["observation_horizon"])
+    ta = _positive_int("algo.horizon.action_horizon", horizon["action_horizon"])
+    tp = _positive_int("algo.horizon.prediction_horizon", horizon["prediction_horizon"])
+    if to - 1 + ta > tp:
+        raise ValueError(
+            f"observation_horizon - 1 + action_horizon = {to - 1 + ta} exceeds "
+            f"prediction_horizon = {tp}; the executed actions must lie inside the chunk"
+        )
+    unet = algo["unet"]
+    down_dims = tuple(int(d) for d in unet["down_dims"])
+    if not down_dims:
+        raise ValueError("algo.unet.down_dims is empty; give at least one level")
+    factor = 2 ** (len(down_dims) - 1)
+    if tp % factor:
+        raise ValueError(
+            f"prediction_horizon {tp} is not divisible by {factor} "
+            f"(2 ** (len(down_dims) - 1) for down_dims {list(down_dims)})"
+        )
+    train_steps = _positive_int(f"algo.{kind}.num_train_timesteps", sched["num_train_timesteps"])
+    steps = sched["num_inference_timesteps"] if dp_eval_steps is None else dp_eval_steps
+    name = "dp_eval_steps" if dp_eval_steps is not None else f"algo.{kind}.num_inference_timesteps"
+    steps = _positive_int(name, steps)
+    if steps > train_steps:
+        raise ValueError(
+            f"{steps} inference steps exceed the {train_steps} training timesteps of {kind}; "
+            f"allowed: 1..{train_steps}"
+        )
+    return DiffusionSettings(
+        observation_horizon=to,
+        action_horizon=ta,
+        prediction_horizon=tp,
+        scheduler=kind,
+        num_train_timesteps=train_steps,
+        num_inference_timesteps=steps,
+        beta_schedule=str(sched.get("beta_schedule", "squaredcos_cap_v2")),
+        clip_sample=bool(sched.get("clip_sample", True)),
+        prediction_type=str(sched.get("prediction_type", "epsilon")),
+        set_alpha_to_one=bool(sched.get("set_alpha_to_one", True)),
+        steps_offset=int(sched.get("steps_offset", 0)),
+        diffusion_step_embed_dim=int(unet["diffusion_step_embed_dim"]),
+        down_dims=down_dims,
+        kernel_size=int(unet["kernel_size"]),
+        n_groups=int(unet["n_groups"]),
+        ema_enabled=bool(algo["ema"].get("enabled", False)),
+        ema_power=float(algo["ema"].get("power", 0.75)),
+    )
+
+
+def make_noise_scheduler(settings: DiffusionSettings) -> DDPMScheduler | DDIMScheduler:
+    """The diffusers scheduler of `settings`, its inference timesteps already set."""
+    common = {
+        "num_train_timesteps": settings.num_train_timesteps,
+        "beta_schedule": settings.beta_schedule,
+        "clip_sample": settings.clip_sample,
+        "prediction_type": settings.prediction_type,
+    }
+    if settings.scheduler == "ddpm":
+        scheduler = DDPMScheduler(**common)
+    else:
+        scheduler = DDIMScheduler(
+            **common,
+            set_alpha_to_one=settings.set_alpha_to_one,
+            steps_offset=settings.steps_offset,
+        )
+    scheduler.set_timesteps(settings.num_inference_timesteps)
+    return scheduler
+
+
+class LowDimObsEncoder(nn.Module):
+    """robomimic's low-dim obs encoder: the normalised features as they are (no parameters)."""
+
+    def __init__(self, obs_dim: int) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs
+
+
+def build_nets(settings: DiffusionSettings, *, obs_dim: int, action_dim: int) -> nn.ModuleDict:
+    """`nets` with robomimic's names: `policy.obs_encoder`, `policy.noise_pred_net`."""
+    unet = ConditionalUnet1D(
+        input_dim=action_dim,
+        global_cond_dim=obs_dim * settings.observation_horizon,
+        diffusion_step_embed_dim=settings.diffusion_step_embed_dim,
+        down_dims=settings.down_dims,
+        kernel_size=settings.kernel_size,
+        n_groups=settings.n_groups,
+    )
+    policy = nn.ModuleDict({"obs_encoder": LowDimObsEncoder(obs_dim), "noise_pred_net": unet})
+    return nn.ModuleDict({"policy": policy}).float()
+
+
+def _generators(seeds: Sequence[int]) -> list[torch.Generator]:
+    return [torch.Generator(device="cpu").manual_seed(int(s)) for s in seeds]
+
+
+class DiffusionPolicy:
+    """A trained diffusion policy acting on batches of low-dim observation streams.
+
+    Built with `DiffusionPolicy.from_checkpoint`. The EMA weights (`model["ema"]`) are used
+    when the checkpoint has them. Without `seeds` in `start_episode` the noise comes from
+    torch's global generator (`torch.manual_seed` makes a run repeatable); with seeds each row
+    draws from its own generator, so batched rows equal single runs up to float rounding.
+    """
+
+    def __init__(
+        self,
+        nets: nn.ModuleDict,
+        settings: DiffusionSettings,
+        spec: LowDimSpec,
+        *,
+        device: str | torch.device | None = None,
+    ) -> None:
+        self.device = resolve_device(device)
+        self.nets = nets.to(self.device).eval()
+        self.settings = settings
+        self.spec = spec
+        self.scheduler = make_noise_scheduler(settings)
+        self.inference_count = 0
+        self.start_episode(1)
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        ckpt: Checkpoint,
+        *,
+        device: str | torch.device | None = None,
+        dp_eval_steps: int | None = None,
+    ) -> DiffusionPolicy:
+        """Build the nets the config describes and load the (EMA) weights."""
+        try:
+            settings = diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps)
+        except ValueError as exc:
+            raise CheckpointError(ckpt.path, str(exc)) from None
+        spec = lowdim_spec(ckpt)
+        nets = build_nets(settings, obs_dim=spec.obs_dim, action_dim=ckpt.action_dim)
+        model = ckpt.model
+        if "nets" not in model:
+            raise CheckpointError(
+                ckpt.path, f"model has keys {', '.join(model) or '(none)'}; expected 'nets'"
+            )
+        ema = model.get("ema")
+        if ema is not None:
+            load_weights(ckpt, nets, ema, "model['ema']")
+        else:
+            load_weights(ckpt, nets, model["nets"], "model['nets']")
+        return cls(nets, settings, spec, device=device)
+
+    @property
+    def noise_pred_net(self) -> ConditionalUnet1D:
+        return self.nets["policy"]["noise_pred_net"]
+
+    @property
+    def num_inference_steps(self) -> int:
+        return len(self.scheduler.timesteps)
+
+    def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
+        """Start `n` episodes: empty observation histories and action queues."""
+        seeds = check_seeds(n, seeds)
+        self._n = n
+        self._generators = None if seeds is None else _generators(seeds)
+        self._obs_history = [deque(maxlen=self.settings.observation_horizon) for _ in range(n)]
+        self._action_queue: list[deque[np.ndarray]] = [deque() for _ in range(n)]
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return self.act_batch([obs])[0]
+
+    def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
+        check_batch("DiffusionPolicy", self._n, obs_list)
+        to = self.settings.observation_horizon
+        for history, obs in zip(self._obs_history, obs_list, strict=True):
+            features = self.spec.features(obs)
+            history.extend([features] * (to if not history else 1))
+        rows = [i for i, queue in enumerate(self._action_queue) if not queue]
+        if rows:
+            history = np.stack([np.stack(self._obs_history[i]) for i in rows])
+            generators = None
+            if self._generators is not None:
+                generators = [self._generators[i] for i in rows]
+            chunk = self.sample_chunk(history, generators=generators)
+            start = to - 1
+            executed = chunk[:, start : start + self.settings.action_horizon]
+            for row, actions in zip(rows, executed, strict=True):
+                self._action_queue[row].extend(self.spec.action_normalizer.unnormalize(actions))
+        return np.stack([queue.popleft() for queue in self._action_queue])
+
+    @torch.no_grad()
+    def sample_chunk(
+        self, obs_history: np.ndarray, *, generators: Sequence[torch.Generator] | None = None
+    ) -> np.ndarray:
+        """Denoise action chunks (B, Tp, A), normalised, for histories (B, To, obs_dim)."""
+        self.inference_count += 1
+        obs = torch.as_tensor(obs_history, dtype=torch.float32, device=self.device)
+        policy = self.nets["policy"]
+        obs_cond = policy["obs_encoder"](obs).flatten(start_dim=1)
+        batch = obs.shape[0]
+        shape = (self.settings.prediction_horizon, self.noise_pred_net.final_conv[-1].out_channels)
+        if generators is None:
+            sample = torch.randn((batch, *shape), device=self.device)
+        else:
+            sample = torch.cat([torch.randn((1, *shape), generator=g) for g in generators])
+            sample = sample.to(self.device)
+        step_generator = list(generators) if generators is not None else None
+        if step_generator is not None and len(step_generator) == 1:
+            step_generator = step_generator[0]
+        for t in self.scheduler.timesteps:
+            noise_pred = policy["noise_pred_net"](sample=sample, timestep=t, global_cond=obs_cond)
+            sample = self.scheduler.step(
+                model_output=noise_pred, timestep=t, sample=sample, generator=step_generator
+            ).prev_sample
+        return sample.float().cpu().numpy()

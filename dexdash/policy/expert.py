@@ -1,0 +1,91 @@
+"""The scripted expert as an agent: it reads the simulator state, so it is bound to an env.
+
+`load_agent("expert")` returns an `ExpertAgent`; `bind_policy(agent, env)` (or
+`agent.bind(env)`) gives an `ExpertPolicy` acting in that env, or `agent.bind([env0, env1])`
+one acting in a batch of envs, row `i` in `envs[i]`. Start each episode after `env.reset()`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from dexdash.errors import ActionError, DexdashError
+from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_seeds
+from dexdash.sim.constants import ACTION_DIM
+
+EXPERT = "expert"
+
+
+def _unbound() -> DexdashError:
+    return DexdashError(
+        "the expert reads the simulator state; bind it to the env it acts in first: "
+        "policy = dexdash.policy.bind_policy(policy, env)"
+    )
+
+
+class ExpertPolicy:
+    """One `dexdash.sim.expert` demonstrator per batch row."""
+
+    def __init__(self, experts: Sequence[Any]) -> None:
+        if not experts:
+            raise ValueError("ExpertPolicy needs at least one expert")
+        self.experts = list(experts)
+
+    def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
+        """Start every row's expert (call after resetting the envs); `n` = number of envs."""
+        check_seeds(n, seeds)
+        if n != len(self.experts):
+            raise ValueError(
+                f"start_episode(n={n}) on an expert bound to {len(self.experts)} env(s); "
+                f"n must equal the number of bound envs"
+            )
+        for expert in self.experts:
+            expert.start_episode()
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return self.act_batch([obs])[0]
+
+    def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
+        check_batch("ExpertPolicy", len(self.experts), obs_list)
+        actions = np.stack(
+            [
+                np.asarray(e(obs), dtype=np.float64)
+                for e, obs in zip(self.experts, obs_list, strict=True)
+            ]
+        )
+        if actions.shape[1:] != (ACTION_DIM,):
+            raise ActionError(f"the expert returned actions of shape {actions.shape[1:]}")
+        return actions
+
+
+class ExpertAgent:
+    """The unbound expert: `bind(env)` makes the policy; acting before that raises."""
+
+    def bind(self, env: Any) -> ExpertPolicy:
+        from dexdash.sim.expert import make_expert
+
+        envs = list(env) if isinstance(env, list | tuple) else [env]
+        return ExpertPolicy([make_expert(e) for e in envs])
+
+    def info(self) -> CheckpointInfo:
+        return CheckpointInfo(
+            source=EXPERT,
+            path=None,
+            algo_name=EXPERT,
+            env_metadata=None,
+            obs_keys=(),
+            horizon=None,
+            shape_metadata={"ac_dim": ACTION_DIM},
+        )
+
+    def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
+        raise _unbound()
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        raise _unbound()
+
+    def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
+        raise _unbound()

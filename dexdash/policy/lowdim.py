@@ -1,0 +1,115 @@
+"""The low-dim interface of a checkpoint: which obs keys, their sizes, their normalisation."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from torch import nn
+
+from dexdash.errors import CheckpointError
+from dexdash.policy import config as cfg
+from dexdash.policy.checkpoint import OBS_MODALITIES, Checkpoint
+from dexdash.policy.normalize import Normalizer, flat_obs, obs_normalizer
+
+ACTION_STATS_KEY = "actions"
+
+
+@dataclass(frozen=True, eq=False)
+class LowDimSpec:
+    """Observation keys (in feature order), their flat sizes and the obs/action normalisers."""
+
+    obs_keys: tuple[str, ...]
+    obs_dims: dict[str, int]
+    obs_normalizer: Normalizer
+    action_normalizer: Normalizer
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(self.obs_dims.values())
+
+    def features(self, obs: Mapping[str, Any]) -> np.ndarray:
+        """The normalised, concatenated low-dim features (obs_dim,) of one observation."""
+        return self.obs_normalizer.normalize(flat_obs(obs, self.obs_keys, self.obs_dims))
+
+
+def _check_modalities(ckpt: Checkpoint) -> None:
+    for group in ("obs", "goal"):
+        modalities = cfg.get(ckpt.config, f"observation.modalities.{group}", None) or {}
+        for modality, keys in modalities.items():
+            if keys and (group == "goal" or modality != "low_dim"):
+                raise CheckpointError(
+                    ckpt.path,
+                    f"reads {group} {modality} observations ({', '.join(keys)}); dexdash "
+                    f"policies take low_dim obs only (of {', '.join(OBS_MODALITIES)})",
+                )
+
+
+def action_normalizer(ckpt: Checkpoint) -> Normalizer:
+    """The action normaliser from `action_normalization_stats` (identity when absent)."""
+    stats = ckpt.action_normalization_stats
+    if not stats:
+        return Normalizer.identity(ckpt.action_dim)
+    key = ACTION_STATS_KEY if ACTION_STATS_KEY in stats else next(iter(stats))
+    if len(stats) > 1 and key != ACTION_STATS_KEY:
+        raise CheckpointError(
+            ckpt.path,
+            f"action_normalization_stats has keys {', '.join(stats)}; expected one "
+            f"({ACTION_STATS_KEY!r})",
+        )
+    try:
+        normalizer = Normalizer.from_stats(stats[key])
+    except ValueError as exc:
+        raise CheckpointError(ckpt.path, f"action_normalization_stats[{key!r}]: {exc}") from None
+    if normalizer.dim != ckpt.action_dim:
+        raise CheckpointError(
+            ckpt.path,
+            f"action_normalization_stats[{key!r}] has {normalizer.dim} dims; "
+            f"actions have {ckpt.action_dim}",
+        )
+    return normalizer
+
+
+def lowdim_spec(ckpt: Checkpoint) -> LowDimSpec:
+    """The `LowDimSpec` of a checkpoint; CheckpointError for image or goal inputs, bad stats."""
+    _check_modalities(ckpt)
+    keys = ckpt.low_dim_keys
+    if not keys:
+        raise CheckpointError(ckpt.path, "the config names no low_dim observation keys")
+    dims = {k: ckpt.obs_dim(k) for k in keys}
+    try:
+        obs_norm = obs_normalizer(keys, dims, ckpt.obs_normalization_stats)
+    except ValueError as exc:
+        raise CheckpointError(ckpt.path, f"obs_normalization_stats: {exc}") from None
+    return LowDimSpec(keys, dims, obs_norm, action_normalizer(ckpt))
+
+
+def load_weights(ckpt: Checkpoint, module: nn.Module, state_dict: Any, what: str) -> None:
+    """`module.load_state_dict(state_dict)`, strict; CheckpointError listing mismatched keys."""
+    if not isinstance(state_dict, Mapping):
+        raise CheckpointError(ckpt.path, f"{what} is a {type(state_dict).__name__}; expected dict")
+    expected = set(module.state_dict())
+    got = set(state_dict)
+    missing, unexpected = sorted(expected - got), sorted(got - expected)
+    if missing or unexpected:
+
+        def listing(names: list[str]) -> str:
+            return ", ".join(names[:8]) + (f", ... ({len(names)} in all)" if len(names) > 8 else "")
+
+        parts = [f"missing {listing(missing)}"] if missing else []
+        parts += [f"unexpected {listing(unexpected)}"] if unexpected else []
+        raise CheckpointError(
+            ckpt.path,
+            f"{what} does not match the network the config describes: {'; '.join(parts)}",
+        )
+    try:
+        module.load_state_dict(dict(state_dict), strict=True)
+    except RuntimeError as exc:
+        detail = str(exc).strip().splitlines()
+        raise CheckpointError(
+            ckpt.path,
+            f"{what} does not fit the network the config describes: "
+            f"{'; '.join(line.strip() for line in detail[1:4]) or detail[0]}",
+        ) from None

@@ -1,0 +1,112 @@
+"""Scripted demonstrations written as a robomimic HDF5 dataset (`dexdash collect`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from dexdash.io.hdf5 import DatasetWriter, EpisodeData
+from dexdash.seeding import derive_seed
+from dexdash.sim import make_env
+from dexdash.sim.env import BimanualEnv
+from dexdash.sim.expert import make_expert
+
+# Steps recorded after the first success, so a learned policy also sees the hold.
+HOLD_STEPS_AFTER_SUCCESS = 10
+
+
+@dataclass(frozen=True)
+class CollectResult:
+    path: Path
+    n_episodes: int
+    n_success: int
+    demo_names: tuple[str, ...]
+
+
+def record_expert_episode(
+    env: BimanualEnv, *, seed: int, horizon: int, record_obs: bool = True
+) -> tuple[EpisodeData, bool]:
+    """One expert episode from `reset()` with `seed`, as robomimic demo arrays."""
+    env.seed(seed)
+    obs = env.reset()
+    expert = make_expert(env)
+    expert.start_episode()
+    states, actions, rewards = [], [], []
+    obs_seq: list[dict[str, np.ndarray]] = []
+    next_obs_seq: list[dict[str, np.ndarray]] = []
+    success_step: int | None = None
+    for t in range(horizon):
+        action = expert(obs)
+        states.append(env.get_state()["states"])
+        next_obs, reward, _, _ = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        if record_obs:
+            obs_seq.append(obs)
+            next_obs_seq.append(next_obs)
+        obs = next_obs
+        if success_step is None and reward > 0:
+            success_step = t
+        if success_step is not None and t >= success_step + HOLD_STEPS_AFTER_SUCCESS:
+            break
+    n = len(actions)
+    dones = np.zeros(n, dtype=np.int64)
+    dones[-1] = 1
+
+    def stack(seq: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        return {k: np.stack([o[k] for o in seq]) for k in seq[0]} if seq else {}
+
+    episode = EpisodeData(
+        actions=np.asarray(actions),
+        states=np.asarray(states),
+        rewards=np.asarray(rewards),
+        dones=dones,
+        obs=stack(obs_seq),
+        next_obs=stack(next_obs_seq),
+        model_file=env.model_xml,
+        attrs={"seed": seed, "success": success_step is not None},
+    )
+    return episode, success_step is not None
+
+
+def collect_demos(
+    *,
+    task: str,
+    n: int,
+    seed: int,
+    out: Path,
+    overwrite: bool = False,
+    camera_names: Sequence[str] = (),
+    record_obs: bool = True,
+    horizon: int | None = None,
+    keep_failed: bool = False,
+    progress: bool = True,
+) -> CollectResult:
+    """Run the scripted expert for `n` episodes and write the successful ones to `out`.
+
+    Episode i is seeded with `derive_seed(seed, i)` and written as `demo_i`; failed episodes
+    are written too when `keep_failed`. Masks `train` / `valid` split the demos 90 / 10.
+    """
+    env = make_env(task, camera_names=camera_names)
+    horizon = env.task.default_horizon if horizon is None else horizon
+    written: list[str] = []
+    n_success = 0
+    with DatasetWriter(out, env_args=env.serialize(), overwrite=overwrite) as writer:
+        bar = tqdm(range(n), desc=f"collect {task}", unit="demo", disable=not progress)
+        for i in bar:
+            episode, success = record_expert_episode(
+                env, seed=derive_seed(seed, i), horizon=horizon, record_obs=record_obs
+            )
+            n_success += success
+            if success or keep_failed:
+                written.append(writer.write_episode(i, episode))
+            bar.set_postfix(success=f"{n_success}/{i + 1}")
+        n_valid = len(written) // 10
+        writer.write_mask("train", written[: len(written) - n_valid])
+        writer.write_mask("valid", written[len(written) - n_valid :])
+    env.close()
+    return CollectResult(Path(out), n, n_success, tuple(written))

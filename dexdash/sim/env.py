@@ -1,0 +1,364 @@
+"""`BimanualEnv`: the MuJoCo bimanual LEAP environment, with robomimic's env contract."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from dexdash.errors import ActionError, SimulationError, UnknownNameError
+from dexdash.sim import hand, robot, scene
+from dexdash.sim.constants import (
+    ACTION_DIM,
+    ACTION_SLICES,
+    CAMERAS,
+    CONTROL_DT_S,
+    DEXDASH_ENV_TYPE,
+    HAND_DOF,
+    LEFT_HAND_SLICE,
+    LEFT_POS_SLICE,
+    LEFT_QUAT_SLICE,
+    OBS_EEF_HAND,
+    OBS_EEF_POS,
+    OBS_EEF_QUAT,
+    OBS_POINTCLOUD,
+    PANDA_HOME_QPOS,
+    PHYSICS_DT_S,
+    RIGHT_HAND_SLICE,
+    RIGHT_POS_SLICE,
+    RIGHT_QUAT_SLICE,
+    SIDES,
+    SUBSTEPS,
+    image_obs_key,
+)
+from dexdash.sim.ik import DifferentialIK
+
+# Where a commanded palm position may be, per axis, in the world frame (metres). The table
+# top is at scene.TABLE_TOP_Z_M; the arm bases stand on its back edge at x = 0.
+WORKSPACE_LO_M = np.array([0.05, -0.8, scene.TABLE_TOP_Z_M + 0.0])
+WORKSPACE_HI_M = np.array([1.0, 0.8, scene.TABLE_TOP_Z_M + 0.85])
+
+_POS_SLICES = {"right": RIGHT_POS_SLICE, "left": LEFT_POS_SLICE}
+_QUAT_SLICES = {"right": RIGHT_QUAT_SLICE, "left": LEFT_QUAT_SLICE}
+_HAND_SLICES = {"right": RIGHT_HAND_SLICE, "left": LEFT_HAND_SLICE}
+# Everything the next step depends on: time, qpos, qvel, act, the solver's warm start, the
+# mocap poses (task fixtures) and the held controls. Enough for bit-identical replay.
+_STATE_SPEC = (
+    mujoco.mjtState.mjSTATE_FULLPHYSICS
+    | mujoco.mjtState.mjSTATE_WARMSTART
+    | mujoco.mjtState.mjSTATE_MOCAP_POS
+    | mujoco.mjtState.mjSTATE_MOCAP_QUAT
+    | mujoco.mjtState.mjSTATE_CTRL
+)
+
+
+class BimanualEnv:
+    """Two Panda arms with LEAP hands at a table, commanded by DexCap's 46-dim action.
+
+    The action is absolute: right and left palm positions (world frame, metres), their wxyz
+    quaternions, then 16 right and 16 left hand joint targets in `hand_convention`. It is
+    held for one 50 ms control step (25 physics steps of 2 ms).
+    """
+
+    rollout_exceptions: tuple[type[Exception], ...] = (SimulationError,)
+    action_dimension: int = ACTION_DIM
+
+    def __init__(
+        self,
+        task: str = "lift_box",
+        *,
+        hand_convention: str = "dexcap",
+        camera_names: Sequence[str] = (),
+        camera_height: int = 128,
+        camera_width: int = 128,
+        pointcloud: bool = False,
+        pointcloud_camera: str = "agentview",
+        pointcloud_points: int = 1024,
+        real: bool = False,
+        seed: int | None = None,
+    ) -> None:
+        self.task = scene.make_task(task)
+        self.hand_convention = hand.check_convention(hand_convention)
+        for cam in (*camera_names, pointcloud_camera):
+            if cam not in CAMERAS:
+                raise UnknownNameError("camera", cam, CAMERAS)
+        if camera_height <= 0 or camera_width <= 0:
+            raise ValueError(f"camera size must be positive, got {camera_height}x{camera_width}")
+        if pointcloud_points <= 0:
+            raise ValueError(f"pointcloud_points must be positive, got {pointcloud_points}")
+        self.camera_names = tuple(camera_names)
+        self.camera_height = int(camera_height)
+        self.camera_width = int(camera_width)
+        self.pointcloud = bool(pointcloud)
+        self.pointcloud_camera = pointcloud_camera
+        self.pointcloud_points = int(pointcloud_points)
+        self.real = bool(real)
+        self._env_kwargs: dict[str, Any] = {
+            "hand_convention": self.hand_convention,
+            "camera_names": list(self.camera_names),
+            "camera_height": self.camera_height,
+            "camera_width": self.camera_width,
+            "pointcloud": self.pointcloud,
+            "pointcloud_camera": self.pointcloud_camera,
+            "pointcloud_points": self.pointcloud_points,
+            "real": self.real,
+        }
+        self._spec, model = scene.build_model(self.task)
+        self._xml: str | None = None
+        self._load_model(model)
+        self._renderers: dict[tuple[int, int], Any] = {}
+        self._rng = np.random.default_rng(seed)
+        self.reset()
+        # The first reset() a user calls gets the seed's first scene, as after seed(s).
+        self._rng = np.random.default_rng(seed)
+
+    # -- construction ---------------------------------------------------------------------
+
+    def _load_model(self, model: mujoco.MjModel) -> None:
+        assert model.opt.timestep == PHYSICS_DT_S
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.task.bind(model)
+        self._ik = {
+            side: DifferentialIK(
+                model,
+                site=f"{side}_palm",
+                joints=robot.arm_joint_names(side),
+                home_qpos=PANDA_HOME_QPOS,
+            )
+            for side in SIDES
+        }
+        self._arm_qpos_adr = {side: self._ik[side].qpos_adr for side in SIDES}
+        self._arm_act = {
+            side: np.array([model.actuator(n).id for n in robot.arm_joint_names(side)])
+            for side in SIDES
+        }
+        self._hand_qpos_adr = {
+            side: np.array([int(model.joint(n).qposadr[0]) for n in robot.hand_joint_names(side)])
+            for side in SIDES
+        }
+        self._hand_act = {
+            side: np.array([model.actuator(n).id for n in robot.hand_joint_names(side)])
+            for side in SIDES
+        }
+        self._hand_lo = {s: model.actuator_ctrlrange[self._hand_act[s], 0].copy() for s in SIDES}
+        self._hand_hi = {s: model.actuator_ctrlrange[self._hand_act[s], 1].copy() for s in SIDES}
+        self._palm_site = {side: model.site(f"{side}_palm").id for side in SIDES}
+        self._state_size = mujoco.mj_stateSize(model, _STATE_SPEC)
+
+    # -- robomimic env contract -----------------------------------------------------------
+
+    @property
+    def name(self) -> str:
+        return self.task.name
+
+    def seed(self, seed: int | None) -> None:
+        """Reseed the initial-state sampler."""
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self) -> dict[str, np.ndarray]:
+        """Arms at home, hands open, task objects sampled from the seeded generator."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        for side in SIDES:
+            d.qpos[self._arm_qpos_adr[side]] = PANDA_HOME_QPOS
+            d.ctrl[self._arm_act[side]] = PANDA_HOME_QPOS
+            d.ctrl[self._hand_act[side]] = 0.0
+        self.task.sample(self._rng, m, d)
+        mujoco.mj_forward(m, d)
+        self._success = False
+        self._n_steps = 0
+        return self.get_observation()
+
+    def reset_to(self, state: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Restore a state from `get_state()` (robomimic's playback contract)."""
+        xml = state.get("model")
+        if xml is not None and xml != self.model_xml:
+            self._load_model(mujoco.MjModel.from_xml_string(xml))
+            self._xml = xml
+        states = np.asarray(state["states"], dtype=np.float64).ravel()
+        if states.size != self._state_size:
+            raise ValueError(
+                f"state has {states.size} values; this model's state has {self._state_size}"
+            )
+        mujoco.mj_setState(self.model, self.data, states, _STATE_SPEC)
+        mujoco.mj_forward(self.model, self.data)
+        self._success = False
+        return self.get_observation()
+
+    def get_state(self) -> dict[str, Any]:
+        """The full integration state (time, qpos, qvel, warm start, ctrl, mocap, ...)."""
+        states = np.empty(self._state_size)
+        mujoco.mj_getState(self.model, self.data, states, _STATE_SPEC)
+        return {"states": states, "model": self.model_xml}
+
+    @property
+    def model_xml(self) -> str:
+        if self._xml is None:
+            self._xml = self._spec.to_xml()
+        return self._xml
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
+        """Hold `action` for one control step; returns (obs, reward, done, info)."""
+        act = check_action(action)
+        m, d = self.model, self.data
+        clipped_workspace = 0
+        clipped_hand = 0
+        for side in SIDES:
+            pos = act[_POS_SLICES[side]]
+            pos_c = np.clip(pos, WORKSPACE_LO_M, WORKSPACE_HI_M)
+            clipped_workspace += int(np.count_nonzero(pos_c != pos))
+            quat = act[_QUAT_SLICES[side]] / np.linalg.norm(act[_QUAT_SLICES[side]])
+            d.ctrl[self._arm_act[side]] = self._ik[side].solve(d, pos_c, quat)
+            q_hand = hand.to_sim(act[_HAND_SLICES[side]], self.hand_convention)
+            q_hand_c = np.clip(q_hand, self._hand_lo[side], self._hand_hi[side])
+            clipped_hand += int(np.count_nonzero(q_hand_c != q_hand))
+            d.ctrl[self._hand_act[side]] = q_hand_c
+        mujoco.mj_step(m, d, nstep=SUBSTEPS)
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.isfinite(d.qpos).all():
+            raise SimulationError(
+                f"physics diverged at control step {self._n_steps} (t = {d.time:.3f} s)"
+            )
+        # Fresh kinematics for the observation and the next IK step (no collision pass).
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        self._n_steps += 1
+        success = (not self.real) and self.task.is_success(d)
+        self._success = self._success or success
+        info = {
+            "clipped_workspace": clipped_workspace,
+            "clipped_hand": clipped_hand,
+            "success": success,
+        }
+        return self.get_observation(), float(success), bool(success), info
+
+    def is_success(self) -> dict[str, bool]:
+        """robomimic's success dict; a real-robot stand-in never judges success itself."""
+        if self.real:
+            return {"task": False}
+        return {"task": bool(self.task.is_success(self.data))}
+
+    def get_observation(self) -> dict[str, np.ndarray]:
+        d = self.data
+        eef_pos = np.empty(6)
+        eef_quat = np.empty(8)
+        eef_hand = np.empty(2 * HAND_DOF)
+        for k, side in enumerate(SIDES):
+            pos, quat = self._ik[side].site_pose(d)
+            eef_pos[3 * k : 3 * k + 3] = pos
+            eef_quat[4 * k : 4 * k + 4] = quat
+            eef_hand[HAND_DOF * k : HAND_DOF * (k + 1)] = hand.from_sim(
+                d.qpos[self._hand_qpos_adr[side]], self.hand_convention
+            )
+        obs = {OBS_EEF_POS: eef_pos, OBS_EEF_QUAT: eef_quat, OBS_EEF_HAND: eef_hand}
+        obs.update(self.task.object_obs(d))
+        for cam in self.camera_names:
+            obs[image_obs_key(cam)] = self.render(
+                height=self.camera_height, width=self.camera_width, camera_name=cam
+            )
+        if self.pointcloud:
+            obs[OBS_POINTCLOUD] = self.render_pointcloud()
+        return obs
+
+    def render(
+        self,
+        mode: str = "rgb_array",
+        height: int = 256,
+        width: int = 256,
+        camera_name: str = "agentview",
+    ) -> np.ndarray:
+        """An RGB frame (uint8, height x width x 3) from one of the env's cameras."""
+        if mode != "rgb_array":
+            raise ValueError(f"render mode {mode!r} is not supported; valid: rgb_array")
+        if camera_name not in CAMERAS:
+            raise UnknownNameError("camera", camera_name, CAMERAS)
+        renderer = self._renderer(height, width)
+        renderer.update_scene(self.data, camera=camera_name)
+        return renderer.render()
+
+    def render_pointcloud(self) -> np.ndarray:
+        """Points (N x 3, world frame, float32) of the table workspace from a depth render."""
+        from dexdash.sim.render import depth_to_pointcloud
+
+        renderer = self._renderer(self.camera_height, self.camera_width)
+        renderer.enable_depth_rendering()
+        try:
+            renderer.update_scene(self.data, camera=self.pointcloud_camera)
+            depth = renderer.render()
+        finally:
+            renderer.disable_depth_rendering()
+        return depth_to_pointcloud(
+            self.model,
+            self.data,
+            depth,
+            camera=self.pointcloud_camera,
+            n_points=self.pointcloud_points,
+        )
+
+    def _renderer(self, height: int, width: int):
+        key = (int(height), int(width))
+        if key not in self._renderers:
+            self._renderers[key] = mujoco.Renderer(self.model, height=key[0], width=key[1])
+        return self._renderers[key]
+
+    def serialize(self) -> dict[str, Any]:
+        """robomimic's env_args: enough for `make_env_from_args` to build the same env."""
+        return {
+            "env_name": self.task.name,
+            "type": DEXDASH_ENV_TYPE,
+            "env_kwargs": dict(self._env_kwargs),
+        }
+
+    def close(self) -> None:
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
+
+    # -- helpers for experts and tools ----------------------------------------------------
+
+    def hold_action(self) -> np.ndarray:
+        """The action that holds the present palm poses and hand joint angles."""
+        obs_pos = np.empty(ACTION_DIM)
+        for side in SIDES:
+            pos, quat = self._ik[side].site_pose(self.data)
+            obs_pos[_POS_SLICES[side]] = pos
+            obs_pos[_QUAT_SLICES[side]] = quat
+            obs_pos[_HAND_SLICES[side]] = hand.from_sim(
+                self.data.qpos[self._hand_qpos_adr[side]], self.hand_convention
+            )
+        return obs_pos
+
+    @property
+    def control_dt_s(self) -> float:
+        return CONTROL_DT_S
+
+    def __repr__(self) -> str:
+        return f"BimanualEnv(task={self.task.name!r}, real={self.real})"
+
+
+def check_action(action: Any) -> np.ndarray:
+    """The action as a float64 (46,) array, or an ActionError that says what is wrong."""
+    try:
+        act = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ActionError(
+            f"action must be a numeric array of shape ({ACTION_DIM},): {exc}"
+        ) from None
+    if act.shape != (ACTION_DIM,):
+        raise ActionError(
+            f"action must have shape ({ACTION_DIM},) (the DexCap bimanual layout), got {act.shape}"
+        )
+    if not np.isfinite(act).all():
+        bad = [
+            f"{name} [{sl.start}:{sl.stop}]"
+            for name, sl in ACTION_SLICES.items()
+            if not np.isfinite(act[sl]).all()
+        ]
+        raise ActionError(f"action holds NaN or infinity in {', '.join(bad)}")
+    for name in ("right_quat", "left_quat"):
+        if np.linalg.norm(act[ACTION_SLICES[name]]) < 1e-8:
+            sl = ACTION_SLICES[name]
+            raise ActionError(f"action {name} [{sl.start}:{sl.stop}] is a zero quaternion")
+    return act

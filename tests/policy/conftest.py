@@ -1,0 +1,33 @@
+"""Fixtures of the policy tests; the helpers live in policy_fixtures.py."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+# With --import-mode=importlib pytest leaves sys.path alone; the test modules of this
+# directory import their shared helpers from policy_fixtures.py.
+sys.path.insert(0, str(Path(__file__).parent))
+
+from policy_fixtures import (
+    write_bc_checkpoint,
+    write_dataset,
+    write_dp_checkpoint,
+)
+
+
+@pytest.fixture
+def dataset(tmp_path: Path) -> Path:
+    return write_dataset(tmp_path / "demos.hdf5")
+
+
+@pytest.fixture
+def dp_path(tmp_path: Path) -> Path:
+    return write_dp_checkpoint(tmp_path / "dp.pth")
+
+
+@pytest.fixture
+def bc_path(tmp_path: Path) -> Path:
+    return write_bc_checkpoint(tmp_path / "bc.pth")

@@ -1,0 +1,225 @@
+"""The `dexdash` command line: help, argument errors and error mapping."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dexdash.cli import build_parser, main
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(*args: str, script: tuple[str, ...] = ("-m", "dexdash")) -> subprocess.CompletedProcess:
+    python_path = [str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(python_path)}
+    return subprocess.run(
+        [sys.executable, *script, *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO_ROOT,
+        env=env,
+    )
+
+
+def test_top_level_help_lists_subcommands():
+    result = run_cli("--help")
+    assert result.returncode == 0, result.stderr
+    for command in ("collect", "train", "serve"):
+        assert command in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("command", "flags"),
+    [
+        (
+            "collect",
+            ["--task", "--n", "--seed", "--out", "--overwrite", "--camera_names", "--no_obs"],
+        ),
+        (
+            "train",
+            [
+                "--dataset",
+                "--algo",
+                "--out",
+                "--epochs",
+                "--seed",
+                "--device",
+                "--batch_size",
+                "--checkpoint_every",
+            ],
+        ),
+        ("serve", ["--host", "--port"]),
+    ],
+)
+def test_subcommand_help(command, flags):
+    result = run_cli(command, "--help")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"usage: dexdash {command}")
+    for flag in flags:
+        assert flag in result.stdout
+
+
+def test_no_subcommand_is_an_error():
+    result = run_cli()
+    assert result.returncode == 2
+    assert "required" in result.stderr
+
+
+def test_unknown_subcommand_lists_valid_ones():
+    result = run_cli("nope")
+    assert result.returncode == 2
+    assert "invalid choice: 'nope'" in result.stderr
+    assert "collect" in result.stderr and "train" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["collect", "--n", "2", "--seed", "0", "--out", "x.hdf5"], "required: --task"),
+        (
+            ["collect", "--task", "lift_box", "--n", "0", "--seed", "0", "--out", "x.hdf5"],
+            "--n: must be >= 1; got 0",
+        ),
+        (
+            ["collect", "--task", "lift_box", "--n", "two", "--seed", "0", "--out", "x.hdf5"],
+            "expected an integer; got 'two'",
+        ),
+        (
+            ["collect", "--task", "lift_box", "--n", "2", "--seed", "-1", "--out", "x.hdf5"],
+            "--seed: must be >= 0",
+        ),
+        (
+            [
+                "train",
+                "--dataset",
+                "d.hdf5",
+                "--algo",
+                "bc_rnn",
+                "--out",
+                "o",
+                "--epochs",
+                "1",
+                "--seed",
+                "0",
+            ],
+            "invalid choice: 'bc_rnn'",
+        ),
+        (
+            ["train", "--dataset", "d.hdf5", "--algo", "bc", "--out", "o", "--seed", "0"],
+            "required: --epochs",
+        ),
+        (
+            [
+                "train",
+                "--dataset",
+                "d.hdf5",
+                "--algo",
+                "bc",
+                "--out",
+                "o",
+                "--epochs",
+                "1",
+                "--seed",
+                "0",
+                "--batch_size",
+                "0",
+            ],
+            "--batch_size: must be >= 1",
+        ),
+    ],
+)
+def test_argument_errors(args, message):
+    result = run_cli(*args)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_argument_errors_exit_in_process(capsys):
+    with pytest.raises(SystemExit) as exc_info:
+        main(["train", "--algo", "bc"])
+    assert exc_info.value.code == 2
+    assert "required" in capsys.readouterr().err
+
+
+def test_collect_arguments_parse():
+    args = build_parser().parse_args(
+        ["collect", "--task", "lift_box", "--n", "5", "--seed", "3", "--out", "demos.hdf5"]
+    )
+    assert (args.task, args.n, args.seed, args.out) == ("lift_box", 5, 3, Path("demos.hdf5"))
+    assert args.camera_names == []  # low-dim observations only by default
+    assert args.horizon is None and not args.keep_failed
+    assert not args.overwrite and not args.no_obs
+
+    args = build_parser().parse_args(
+        [
+            "collect",
+            "--task",
+            "pick_place",
+            "--n",
+            "1",
+            "--seed",
+            "0",
+            "--out",
+            "d.hdf5",
+            "--overwrite",
+            "--no_obs",
+            "--camera_names",
+            "top",
+            "right_wrist",
+        ]
+    )
+    assert args.overwrite and args.no_obs
+    assert args.camera_names == ["top", "right_wrist"]
+
+
+def test_train_arguments_parse():
+    base = ["train", "--dataset", "d.hdf5", "--algo", "diffusion_policy", "--out", "runs/a"]
+    args = build_parser().parse_args([*base, "--epochs", "2", "--seed", "1"])
+    assert args.dataset == Path("d.hdf5") and args.out == Path("runs/a")
+    assert (args.algo, args.epochs, args.seed) == ("diffusion_policy", 2, 1)
+    assert args.device is None and args.batch_size is None and args.checkpoint_every is None
+
+    args = build_parser().parse_args(
+        [
+            *base,
+            "--epochs",
+            "2",
+            "--seed",
+            "1",
+            "--device",
+            "cuda:0",
+            "--batch_size",
+            "8",
+            "--checkpoint_every",
+            "5",
+        ]
+    )
+    assert (args.device, args.batch_size, args.checkpoint_every) == ("cuda:0", 8, 5)
+
+
+def test_dexdash_error_becomes_exit_code_2_without_traceback():
+    result = run_cli("serve", "--host", "0.0.0.0")
+    assert result.returncode == 2
+    assert result.stderr.startswith("dexdash: error: serve is not implemented yet")
+    assert "Traceback" not in result.stderr
+    assert result.stdout == ""
+
+
+def test_dexdash_error_in_process(capsys):
+    assert main(["serve"]) == 2
+    assert capsys.readouterr().err == (
+        "dexdash: error: serve is not implemented yet; see README.md for what is available now\n"
+    )
+
+
+def test_server_script_runs_serve():
+    result = run_cli("--port", "8123", script=(str(REPO_ROOT / "server.py"),))
+    assert result.returncode == 2
+    assert "dexdash: error: serve is not implemented yet" in result.stderr
