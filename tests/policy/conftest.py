@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 # With --import-mode=importlib pytest leaves sys.path alone; the test modules of this
 # directory import their shared helpers from policy_fixtures.py.
@@ -16,6 +17,15 @@ from policy_fixtures import (
     write_dataset,
     write_dp_checkpoint,
 )
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """The nets here are tiny: one intra-op thread is faster and leaves the other cores free."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture

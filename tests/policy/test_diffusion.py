@@ -199,3 +199,17 @@ def test_build_nets_has_no_obs_encoder_parameters():
     settings = diffusion_settings({"algo": {"unet": {"down_dims": [8, 16]}}})
     nets = build_nets(settings, obs_dim=OBS_DIM, action_dim=46)
     assert not list(nets["policy"]["obs_encoder"].parameters())
+
+
+def test_zero_std_is_guarded_and_stats_are_applied(dp_path):
+    policy, _ = policy_from_checkpoint(dp_path, device="cpu")
+    ckpt = load_checkpoint(dp_path)
+    norm = policy.spec.obs_normalizer
+    quat_start = OBS_DIM - 4  # object_quat is last; its first std is 0 in the fixture
+    assert norm.scale[quat_start] == 1.0
+    mean = ckpt.obs_normalization_stats["robot0_eef_pos"]["mean"][0]
+    std = ckpt.obs_normalization_stats["robot0_eef_pos"]["std"][0]
+    obs = make_obs()
+    np.testing.assert_allclose(
+        policy.spec.features(obs)[:6], (obs["robot0_eef_pos"] - mean) / std, rtol=1e-5
+    )
