@@ -20,6 +20,7 @@ _EXPORTS = {
     "validate_for_env": "dexdash.policy.checkpoint",
     "SUPPORTED_ALGOS": "dexdash.policy.checkpoint",
     "load_agent": "dexdash.policy.loader",
+    "demo_checkpoint_path": "dexdash.policy.loader",
     "policy_from_checkpoint": "dexdash.policy.loader",
     "env_from_checkpoint": "dexdash.policy.loader",
     "DiffusionPolicy": "dexdash.policy.diffusion",
@@ -43,6 +44,7 @@ __all__ = [
     "ReplayPolicy",
     "TrainResult",
     "bind_policy",
+    "demo_checkpoint_path",
     "env_from_checkpoint",
     "load_agent",
     "load_checkpoint",
@@ -63,7 +65,12 @@ if TYPE_CHECKING:
     )
     from dexdash.policy.diffusion import DiffusionPolicy
     from dexdash.policy.expert import ExpertAgent, ExpertPolicy
-    from dexdash.policy.loader import env_from_checkpoint, load_agent, policy_from_checkpoint
+    from dexdash.policy.loader import (
+        demo_checkpoint_path,
+        env_from_checkpoint,
+        load_agent,
+        policy_from_checkpoint,
+    )
     from dexdash.policy.replay import ReplayPolicy
     from dexdash.policy.train import TrainResult
 

@@ -3,6 +3,7 @@
 Agent strings:
 
 - a `.pth` path: a robomimic `diffusion_policy` or `bc` checkpoint, opened safely;
+- `demo`: the diffusion policy bundled with dexdash (trained on `lift_box`; README);
 - `expert`: the scripted demonstrator, an `EnvBoundPolicy` (`bind_policy(policy, env)`);
 - `replay:<dataset.hdf5>`: replays demo `i`'s actions in episode `i`;
 - `http://...` / `https://...`: downloaded once into the cache, then opened like a path;
@@ -12,6 +13,7 @@ Agent strings:
 from __future__ import annotations
 
 import copy
+import importlib.resources
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -27,8 +29,12 @@ from dexdash.policy.download import HF_PREFIX, URL_PREFIXES, download, hf_downlo
 from dexdash.policy.expert import EXPERT, ExpertAgent
 from dexdash.policy.replay import REPLAY_PREFIX, ReplayPolicy
 
+DEMO = "demo"
+DEMO_CHECKPOINT = "demo_lift_box.pth"
+
 AGENT_FORMS = (
     "a .pth checkpoint path",
+    "'demo'",
     "'expert'",
     "'replay:<dataset.hdf5>'",
     "an http(s):// URL",
@@ -59,6 +65,14 @@ def build_policy(
     from dexdash.policy.bc import BCPolicy
 
     return BCPolicy.from_checkpoint(ckpt, device=device)
+
+
+def demo_checkpoint_path() -> Path:
+    """The bundled demo checkpoint inside the installed package."""
+    path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_CHECKPOINT))
+    if not path.is_file():
+        raise CheckpointError(path, "the bundled demo checkpoint is missing from this install")
+    return path
 
 
 def policy_from_checkpoint(
@@ -98,7 +112,9 @@ def load_agent(
             raise CheckpointError(source, "expected replay:<dataset.hdf5>")
         replay = ReplayPolicy(dataset)
         return replay, replay.info()
-    if source.startswith(URL_PREFIXES):
+    if source == DEMO:
+        path = demo_checkpoint_path()
+    elif source.startswith(URL_PREFIXES):
         path = download(source, cache_dir=cache_dir, progress=progress)
     elif source.startswith(HF_PREFIX):
         path = hf_download(source, cache_dir=cache_dir)

@@ -1,0 +1,325 @@
+"""One evaluation episode: `run_episode(env, policy, *, horizon, seed) -> EpisodeResult`.
+
+The semantics are robomimic's `run_trained_agent.py` rollout (FORMATS.md): seed and reset
+the env, then act until the horizon, until the env says done, or until it reports success.
+A rollout exception (a type in `env.rollout_exceptions`) ends the episode and is counted;
+any other exception propagates. Real-robot episodes (`env.real`) go through an `Operator`:
+it confirms the episode, may stop it early, and labels its success.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from dexdash.io.hdf5 import EpisodeData
+from dexdash.rollout.operator import Operator, OperatorAbort, SigintStop
+from dexdash.sim.constants import ACTION_DIM
+
+LABEL_AUTO = "auto"
+LABEL_OPERATOR = "operator"
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The steps an episode completed, in robomimic's rollout layout.
+
+    `states[t]` is the simulator state before `actions[t]`, so `env.reset_to(initial_state)`
+    followed by the actions reproduces `states` exactly. A step that raised a rollout
+    exception is not part of the trajectory. `obs` / `next_obs` (with `record_obs`) hold the
+    observation before and after each action, stacked per key.
+    """
+
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    states: np.ndarray
+    initial_state: dict[str, Any]
+    obs: dict[str, np.ndarray] | None = None
+    next_obs: dict[str, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+    def to_episode_data(self, attrs: dict[str, Any] | None = None) -> EpisodeData:
+        """The trajectory as an HDF5 demo, with the env's MJCF as `model_file`."""
+        return EpisodeData(
+            actions=self.actions,
+            states=self.states,
+            rewards=self.rewards,
+            dones=self.dones,
+            obs=dict(self.obs or {}),
+            next_obs=dict(self.next_obs or {}),
+            model_file=self.initial_state.get("model"),
+            attrs=dict(attrs or {}),
+        )
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """What one episode measured.
+
+    `horizon` counts the steps taken; `time_s` is the wall time from reset to the end of the
+    last step (operator prompts excluded). `success` is the env's judgement after the last
+    step (`label_source="auto"`) or the operator's label (`"operator"`). Policy latency is
+    the time of each `policy(obs)` call; `policy_latencies_s` keeps every sample so that
+    percentiles over several episodes are exact. `control_rate_hz` is steps per second of
+    the loop (0.0 when no step was taken, as are the latency figures).
+    """
+
+    index: int
+    seed: int
+    return_: float
+    horizon: int
+    success: bool
+    exception: bool
+    time_s: float
+    label_source: str
+    policy_latency_mean_s: float
+    policy_latency_p95_s: float
+    control_rate_hz: float
+    stopped_early: bool
+    error: str | None
+    policy_latencies_s: tuple[float, ...] = field(default=(), repr=False)
+
+    def robomimic(self) -> dict[str, float]:
+        """robomimic's per-episode rollout stats."""
+        return {
+            "Return": float(self.return_),
+            "Horizon": float(self.horizon),
+            "Success_Rate": float(self.success),
+            "Exception_Rate": float(self.exception),
+            "time": float(self.time_s),
+        }
+
+    def row(self) -> dict[str, Any]:
+        """The episode's row of the per-episode table (JSON-serialisable)."""
+        return {
+            "index": int(self.index),
+            "seed": int(self.seed),
+            "success": bool(self.success),
+            "label_source": self.label_source,
+            "steps": int(self.horizon),
+            "seconds": float(self.time_s),
+            "exception": bool(self.exception),
+            "error": self.error,
+            "return": float(self.return_),
+            "stopped_early": bool(self.stopped_early),
+        }
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    stats: EpisodeStats
+    trajectory: Trajectory
+
+
+@runtime_checkable
+class FrameSink(Protocol):
+    """Receives the env at frame times; renders (or reads) what it needs from it."""
+
+    def on_frame(self, env: Any, step: int) -> None:
+        """`step` = steps taken so far: 0 (after reset), then every `video_skip` steps."""
+        ...
+
+
+@dataclass(frozen=True)
+class _Rollout:
+    trajectory: Trajectory
+    success: bool
+    stopped_early: bool
+    error: str | None
+    latencies_s: tuple[float, ...]
+    time_s: float
+    loop_s: float
+
+
+def _check_args(
+    horizon: int, seed: int, index: int, video_skip: int, rate_hz: float | None
+) -> None:
+    for name, value, low in (
+        ("horizon", horizon, 1),
+        ("seed", seed, 0),
+        ("index", index, 0),
+        ("video_skip", video_skip, 1),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+            raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
+    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be steps per second > 0, or None; got {rate_hz!r}")
+
+
+def run_episode(
+    env: Any,
+    policy: Any,
+    *,
+    horizon: int,
+    seed: int,
+    index: int = 0,
+    operator: Operator | None = None,
+    sinks: Sequence[FrameSink] = (),
+    video_skip: int = 5,
+    record_obs: bool = False,
+    rate_hz: float | None = None,
+) -> EpisodeResult:
+    """Run episode `index` with `seed` for at most `horizon` steps.
+
+    `policy` must already be bound to `env` (`dexdash.policy.bind_policy`); its episode is
+    started here with `seeds=[seed]`. Sinks get `on_frame(env, step)` at step 0 and after
+    every `video_skip` steps. `rate_hz` paces the loop to that many steps per second of
+    wall time (a real robot's control rate); the achieved rate is measured either way.
+
+    Real-robot episodes (`env.real`) need `operator`: it confirms the episode first (a
+    refusal raises `OperatorAbort`), `should_stop()` is polled before every step, and its
+    label is the success. Ctrl-C during the episode stops it before the next step and the
+    label is still asked; a second Ctrl-C ends the run (KeyboardInterrupt). `operator` is
+    not used in simulated episodes, whose success the env judges.
+    """
+    _check_args(horizon, seed, index, video_skip, rate_hz)
+    real = bool(getattr(env, "real", False))
+    if not real:
+        run = _rollout(env, policy, horizon, seed, sinks, video_skip, record_obs, rate_hz, None)
+        success, label_source = run.success, LABEL_AUTO
+    else:
+        if operator is None:
+            raise ValueError(
+                f"{env!r} is a real-robot env: its episodes need an operator to confirm "
+                "each start, stop early and label success (pass operator=StdinOperator(), "
+                "a ScriptedOperator, or run it through the server)"
+            )
+        if not operator.confirm_ready(index):
+            raise OperatorAbort(f"the operator declined to start episode {index}")
+        with SigintStop() as ctrl_c:
+
+            def should_stop() -> bool:
+                return ctrl_c.pressed or bool(operator.should_stop())
+
+            run = _rollout(
+                env, policy, horizon, seed, sinks, video_skip, record_obs, rate_hz, should_stop
+            )
+        success, label_source = bool(operator.label_success(index)), LABEL_OPERATOR
+
+    latencies = np.asarray(run.latencies_s, dtype=np.float64)
+    n_steps = len(run.trajectory)
+    stats = EpisodeStats(
+        index=int(index),
+        seed=int(seed),
+        return_=float(run.trajectory.rewards.sum()),
+        horizon=n_steps,
+        success=bool(success),
+        exception=run.error is not None,
+        time_s=run.time_s,
+        label_source=label_source,
+        policy_latency_mean_s=float(latencies.mean()) if latencies.size else 0.0,
+        policy_latency_p95_s=float(np.percentile(latencies, 95)) if latencies.size else 0.0,
+        control_rate_hz=n_steps / run.loop_s if n_steps and run.loop_s > 0 else 0.0,
+        stopped_early=run.stopped_early,
+        error=run.error,
+        policy_latencies_s=run.latencies_s,
+    )
+    return EpisodeResult(stats=stats, trajectory=run.trajectory)
+
+
+def _rollout(
+    env: Any,
+    policy: Any,
+    horizon: int,
+    seed: int,
+    sinks: Sequence[FrameSink],
+    video_skip: int,
+    record_obs: bool,
+    rate_hz: float | None,
+    should_stop: Callable[[], bool] | None,
+) -> _Rollout:
+    rollout_exceptions = tuple(getattr(env, "rollout_exceptions", ()))
+    period_s = None if rate_hz is None else 1.0 / rate_hz
+    t_start = time.perf_counter()
+    env.seed(seed)
+    obs = env.reset()
+    initial_state = env.get_state()
+    policy.start_episode(seeds=[seed])
+    for sink in sinks:
+        sink.on_frame(env, 0)
+
+    actions: list[np.ndarray] = []
+    rewards: list[float] = []
+    states: list[np.ndarray] = []
+    obs_seq: list[dict[str, np.ndarray]] = []
+    next_obs_seq: list[dict[str, np.ndarray]] = []
+    latencies: list[float] = []
+    success = False
+    stopped_early = False
+    error: str | None = None
+    t_loop = t_last = deadline = time.perf_counter()
+    try:
+        for step in range(horizon):
+            if should_stop is not None and should_stop():
+                stopped_early = True
+                break
+            state = np.asarray(env.get_state()["states"], dtype=np.float64)
+            t0 = time.perf_counter()
+            action = policy(obs)
+            latencies.append(time.perf_counter() - t0)
+            next_obs, reward, done, _ = env.step(action)
+            states.append(state)
+            actions.append(np.array(action, dtype=np.float64))
+            rewards.append(float(reward))
+            if record_obs:
+                obs_seq.append(obs)
+                next_obs_seq.append(next_obs)
+            n_done = step + 1
+            if sinks and n_done % video_skip == 0:
+                for sink in sinks:
+                    sink.on_frame(env, n_done)
+            if period_s is not None:
+                deadline += period_s
+                delay_s = deadline - time.perf_counter()
+                if delay_s > 0:
+                    time.sleep(delay_s)
+                else:
+                    deadline = time.perf_counter()
+            t_last = time.perf_counter()
+            success = bool(env.is_success()["task"])
+            if done or success:
+                break
+            obs = next_obs
+    except rollout_exceptions:
+        error = traceback.format_exc()
+    t_end = time.perf_counter()
+
+    n = len(actions)
+    state_dim = np.asarray(initial_state["states"]).size
+    dones = np.zeros(n, dtype=np.int64)
+    if n:
+        dones[-1] = 1
+    trajectory = Trajectory(
+        actions=np.stack(actions) if n else np.zeros((0, ACTION_DIM)),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        dones=dones,
+        states=np.stack(states) if n else np.zeros((0, state_dim)),
+        initial_state=initial_state,
+        obs=_stack(obs_seq, obs) if record_obs else None,
+        next_obs=_stack(next_obs_seq, obs) if record_obs else None,
+    )
+    return _Rollout(
+        trajectory=trajectory,
+        success=success,
+        stopped_early=stopped_early,
+        error=error,
+        latencies_s=tuple(latencies),
+        time_s=t_end - t_start,
+        loop_s=t_last - t_loop,
+    )
+
+
+def _stack(seq: list[dict[str, np.ndarray]], like: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-key stacks of `seq`; empty (0, ...) arrays shaped like `like` when no step ran."""
+    if seq:
+        return {k: np.stack([np.asarray(o[k]) for o in seq]) for k in seq[0]}
+    return {k: np.zeros((0, *np.shape(v)), dtype=np.asarray(v).dtype) for k, v in like.items()}
