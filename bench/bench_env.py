@@ -58,14 +58,13 @@ import platform
 import pstats
 import shlex
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 
+import machine
 import mujoco
 import numpy as np
 
@@ -145,48 +144,6 @@ class Recorded:
 # -- machine ------------------------------------------------------------------------------
 
 
-def _version(package: str) -> str:
-    try:
-        return metadata.version(package)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _ram_gib() -> str:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemTotal:"):
-                    return f"{int(line.split()[1]) / 2**20:.1f} GiB"
-    except OSError:
-        pass
-    return "unknown"
-
-
-def _commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
-        )
-    except OSError:
-        return "unknown (no git)"
-    if out.returncode != 0:
-        return "none (no commit yet)"
-    dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True)
-    return out.stdout.strip() + (" + uncommitted changes" if dirty.stdout.strip() else "")
-
-
 def _sim_digest() -> str:
     """A short sha256 of dexdash/sim/*.py, naming the env code measured between commits."""
     sim_dir = Path(dexdash.sim.__file__).parent
@@ -199,14 +156,15 @@ def _sim_digest() -> str:
 def machine_lines() -> list[str]:
     cores = os.cpu_count()
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else cores
-    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    load = machine.load_average()
     return [
-        f"CPU        {_cpu_model()}, {cores} cores ({usable} usable), RAM {_ram_gib()}",
+        f"CPU        {machine.cpu_model()}, {cores} cores ({usable} usable), "
+        f"RAM {machine.ram_gib()}",
         f"OS         {platform.platform()}",
         f"Python     {platform.python_version()}  mujoco {mujoco.__version__}  "
-        f"numpy {np.__version__}  torch {_version('torch')}",
+        f"numpy {np.__version__}  torch {machine.version('torch')}",
         f"MUJOCO_GL  {os.environ.get('MUJOCO_GL', '')}",
-        f"commit     {_commit()}; sha256(dexdash/sim/*.py) {_sim_digest()}",
+        f"commit     {machine.commit()}; sha256(dexdash/sim/*.py) {_sim_digest()}",
         f"load avg   {load} (1, 5, 15 min) at start",
     ]
 

@@ -58,16 +58,15 @@ import platform
 import pstats
 import shlex
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import machine
 import numpy as np
 import torch
 
@@ -105,52 +104,6 @@ TARGET_MS_PER_ACTION = 5.0
 # -- machine ------------------------------------------------------------------------------
 
 
-def _version(package: str) -> str:
-    try:
-        return metadata.version(package)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _ram_gib() -> str:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemTotal:"):
-                    return f"{int(line.split()[1]) / 2**20:.1f} GiB"
-    except OSError:
-        pass
-    return "unknown"
-
-
-def _commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
-        )
-    except OSError:
-        return "unknown (no git)"
-    if out.returncode != 0:
-        return "none (no commit yet)"
-    dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True)
-    return out.stdout.strip() + (" + uncommitted changes" if dirty.stdout.strip() else "")
-
-
-def _load() -> str:
-    return ", ".join(f"{x:.2f}" for x in os.getloadavg())
-
-
 def machine_lines(device: torch.device) -> list[str]:
     cores = os.cpu_count()
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else cores
@@ -159,15 +112,16 @@ def machine_lines(device: torch.device) -> list[str]:
     else:
         gpu = "none: no GPU was lent to this work (torch.cuda.is_available() is False)"
     return [
-        f"CPU        {_cpu_model()}, {cores} cores ({usable} usable), RAM {_ram_gib()}",
+        f"CPU        {machine.cpu_model()}, {cores} cores ({usable} usable), "
+        f"RAM {machine.ram_gib()}",
         f"GPU        {gpu}",
         f"OS         {platform.platform()}",
         f"Python     {platform.python_version()}  torch {torch.__version__}  "
-        f"diffusers {_version('diffusers')}  numpy {np.__version__}",
+        f"diffusers {machine.version('diffusers')}  numpy {np.__version__}",
         f"threads    torch intra-op {torch.get_num_threads()}, inter-op "
         f"{torch.get_num_interop_threads()}; device {device}",
-        f"commit     {_commit()}",
-        f"load avg   {_load()} (1, 5, 15 min) at start",
+        f"commit     {machine.commit()}",
+        f"load avg   {machine.load_average()} (1, 5, 15 min) at start",
     ]
 
 
@@ -585,7 +539,9 @@ def main(argv: list[str] | None = None) -> int:
         args.profile or (not met and not args.no_profile and not args.quick)
     ):
         profile_cell(target_policy, repeats)
-    print(f"\nload avg at end {_load()}; total {time.perf_counter() - started:.0f} s")
+    print(
+        f"\nload avg at end {machine.load_average()}; total {time.perf_counter() - started:.0f} s"
+    )
     return 0
 
 
