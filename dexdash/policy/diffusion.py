@@ -67,6 +67,9 @@ def _positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
+PREDICTION_TYPES = ("epsilon", "sample")
+
+
 def diffusion_settings(
     config: Mapping[str, Any], *, dp_eval_steps: int | None = None
 ) -> DiffusionSettings:
@@ -112,6 +115,12 @@ def diffusion_settings(
             f"{steps} inference steps exceed the {train_steps} training timesteps of {kind}; "
             f"allowed: 1..{train_steps}"
         )
+    prediction_type = str(sched.get("prediction_type", "epsilon"))
+    if prediction_type not in PREDICTION_TYPES:
+        raise ValueError(
+            f"algo.{kind}.prediction_type {prediction_type!r} is not supported; "
+            f"allowed: {', '.join(PREDICTION_TYPES)}"
+        )
     return DiffusionSettings(
         observation_horizon=to,
         action_horizon=ta,
@@ -121,7 +130,7 @@ def diffusion_settings(
         num_inference_timesteps=steps,
         beta_schedule=str(sched.get("beta_schedule", "squaredcos_cap_v2")),
         clip_sample=bool(sched.get("clip_sample", True)),
-        prediction_type=str(sched.get("prediction_type", "epsilon")),
+        prediction_type=prediction_type,
         set_alpha_to_one=bool(sched.get("set_alpha_to_one", True)),
         steps_offset=int(sched.get("steps_offset", 0)),
         diffusion_step_embed_dim=int(unet["diffusion_step_embed_dim"]),

@@ -307,7 +307,9 @@ def _trainer(algo: str, config: dict[str, Any], obs_dim: int, device: torch.devi
             0, settings.num_train_timesteps, (actions.shape[0],), device=device
         ).long()
         noisy = scheduler.add_noise(actions, noise, timesteps)
-        loss = F.mse_loss(policy["noise_pred_net"](noisy, timesteps, global_cond=obs_cond), noise)
+        # The network predicts the noise ("epsilon") or the clean action chunk ("sample").
+        target = actions if settings.prediction_type == "sample" else noise
+        loss = F.mse_loss(policy["noise_pred_net"](noisy, timesteps, global_cond=obs_cond), target)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
