@@ -20,6 +20,8 @@ from dexdash.sim.constants import (
     LEFT_HAND_SLICE,
     LEFT_POS_SLICE,
     LEFT_QUAT_SLICE,
+    OBS_EEF_POS,
+    OBS_EEF_QUAT,
     OBS_OBJECT_POS,
     OBS_OBJECT_QUAT,
     RIGHT_HAND_SLICE,
@@ -141,45 +143,92 @@ class PhaseExpert:
         return obs[OBS_OBJECT_POS].copy(), yaw_of(obs[OBS_OBJECT_QUAT])
 
 
-class LiftBoxExpert(PhaseExpert):
-    """Palms press the box's two long sides, fingers down, then lift it together."""
+class LiftBoxExpert:
+    """Palms press the box's two long sides, fingers down, then lift it together.
 
-    approach_gap_m = 0.10
-    palm_height_m = scene.TABLE_TOP_Z_M + 0.19
-    squeeze_m = 0.025
+    Reactive: each action follows from the observation alone (box pose, palm poses), moving
+    the palms towards the stage's targets at a capped speed. Demonstrations are then a
+    function of what a learned policy sees, which makes them learnable by imitation.
+    """
+
+    approach_gap_m = 0.06  # palm face to box side before squeezing
+    palm_height_m = scene.TABLE_TOP_Z_M + 0.19  # fingertips end just above the table
+    squeeze_m = 0.025  # how far inside the box side the palms are commanded
+    contact_m = 0.035  # a palm this close to its box side presses on it
     lift_m = 0.18
+    approach_step_m = 0.025  # per control step: 0.5 m/s
+    max_turn_rad = 0.1
 
-    def plan(self) -> list[Phase]:
-        task = self.env.task
+    def __init__(self, env: BimanualEnv) -> None:
+        self.env = env
+        task = env.task
         assert isinstance(task, scene.LiftBox)
-        half_width = task.half_size_m[1]
+        self.half_width_m = task.half_size_m[1]
+        self.rest_z_m = task.rest_z_m
+        self.hand = hand.from_sim(
+            curled_hand(0.2, 0.2, 0.1, (0.0, 0.0, 0.0, 0.0)), env.hand_convention
+        )
 
-        def palms(offset_m: float, lift_m: float = 0.0) -> Callable[[], tuple[Pose, Pose]]:
-            def targets() -> tuple[Pose, Pose]:
-                centre, yaw = self._box
-                y_box = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-                z = np.array([0.0, 0.0, 1.0])
-                # Palm frame: x along the fingers (down), z out of the palm face.
-                right_R = np.column_stack([-z, np.cross(y_box, -z), y_box])
-                left_R = np.column_stack([-z, np.cross(-y_box, -z), -y_box])
-                # Fingertips end just above the table.
-                up = z * (self.palm_height_m - centre[2] + lift_m)
-                right = centre + up - (half_width + offset_m) * y_box
-                left = centre + up + (half_width + offset_m) * y_box
-                return Pose(right, mat_to_quat(right_R)), Pose(left, mat_to_quat(left_R))
+    def start_episode(self) -> None:
+        """Nothing to reset: the expert keeps no state between steps."""
 
-            return targets
+    def act_batch(self, obs_list: list[dict[str, np.ndarray]]) -> np.ndarray:
+        return np.stack([self(obs) for obs in obs_list])
 
-        self._box = self._object()
-        relaxed = curled_hand(0.2, 0.2, 0.1, (0.0, 0.0, 0.0, 0.0))
-        return [
-            Phase(30, palms(self.approach_gap_m + 0.05), relaxed, relaxed),
-            Phase(15, palms(self.approach_gap_m), relaxed, relaxed),
-            Phase(20, palms(-self.squeeze_m), relaxed, relaxed),
-            Phase(10, palms(-self.squeeze_m), relaxed, relaxed),
-            Phase(40, palms(-self.squeeze_m, self.lift_m), relaxed, relaxed),
-            Phase(1000, palms(-self.squeeze_m, self.lift_m), relaxed, relaxed),
-        ]
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        centre = obs[OBS_OBJECT_POS]
+        yaw = yaw_of(obs[OBS_OBJECT_QUAT])
+        x_box = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        y_box = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+        z = np.array([0.0, 0.0, 1.0])
+        # Palm frame: x along the fingers (down), z out of the palm face, towards the box.
+        quats = (
+            mat_to_quat(np.column_stack([-z, np.cross(y_box, -z), y_box])),
+            mat_to_quat(np.column_stack([-z, np.cross(-y_box, -z), -y_box])),
+        )
+        palms = obs[OBS_EEF_POS].reshape(2, 3)
+        palm_quats = obs[OBS_EEF_QUAT].reshape(2, 4)
+        signs = (-1.0, 1.0)  # right palm on the box's -y side, left on its +y side
+        lateral = [sign * float((p - centre) @ y_box) for sign, p in zip(signs, palms, strict=True)]
+        at_height = all(abs(p[2] - self.palm_height_m) < 0.02 for p in palms)
+        aligned = all(abs(float((p - centre) @ x_box)) < 0.03 for p in palms) and all(
+            _angle(q, t) < 0.15 for q, t in zip(palm_quats, quats, strict=True)
+        )
+        gripping = all(d < self.half_width_m + self.contact_m for d in lateral)
+        lifted = centre[2] > self.rest_z_m + 0.015
+        lifting = lifted or (gripping and at_height and aligned)
+        squeezing = lifting or (at_height and aligned)
+        offset = -self.squeeze_m if squeezing else self.approach_gap_m
+        action = np.empty(ACTION_DIM)
+        for k, (pos_sl, quat_sl, sign) in enumerate(
+            (
+                (RIGHT_POS_SLICE, RIGHT_QUAT_SLICE, -1.0),
+                (LEFT_POS_SLICE, LEFT_QUAT_SLICE, 1.0),
+            )
+        ):
+            target = centre + sign * (self.half_width_m + offset) * y_box
+            target[2] = self.palm_height_m
+            if lifting:
+                # Rise while the palms keep pressing inwards.
+                target[2] = self.palm_height_m + self.lift_m
+            elif not squeezing:
+                # Line up beside the box at a capped speed.
+                step = target - palms[k]
+                norm = float(np.linalg.norm(step))
+                if norm > self.approach_step_m:
+                    target = palms[k] + step * (self.approach_step_m / norm)
+            action[pos_sl] = target
+            angle = _angle(palm_quats[k], quats[k])
+            frac = 1.0 if angle <= self.max_turn_rad else self.max_turn_rad / angle
+            action[quat_sl] = slerp(palm_quats[k], quats[k], frac)
+        action[RIGHT_HAND_SLICE] = self.hand
+        action[LEFT_HAND_SLICE] = self.hand
+        return action
+
+
+def _angle(q1: np.ndarray, q2: np.ndarray) -> float:
+    """The rotation angle (radians) between two unit quaternions."""
+    return float(2 * np.arccos(min(1.0, abs(float(np.dot(q1, q2))))))
 
 
 class PickPlaceExpert(PhaseExpert):
@@ -230,13 +279,13 @@ class PickPlaceExpert(PhaseExpert):
         ]
 
 
-EXPERTS: dict[str, type[PhaseExpert]] = {
+EXPERTS: dict[str, type] = {
     scene.LiftBox.name: LiftBoxExpert,
     scene.PickPlace.name: PickPlaceExpert,
 }
 
 
-def make_expert(env: BimanualEnv) -> PhaseExpert:
+def make_expert(env: BimanualEnv) -> LiftBoxExpert | PhaseExpert:
     """The scripted expert of `env`'s task; call `start_episode()` after each `reset()`."""
     try:
         return EXPERTS[env.task.name](env)
