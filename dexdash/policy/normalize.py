@@ -66,12 +66,20 @@ class Normalizer:
         return np.asarray(x, np.float64) * self.scale + self.offset
 
 
-def mean_std_stats(x: np.ndarray) -> dict[str, list]:
-    """robomimic v0.3 obs stats of samples `x` (N, D): `{"mean", "std"}` as (1, D) lists."""
+# The smallest std a trained policy normalises an observation dimension by. A dimension that
+# barely moves in the demonstrations (a hand held at one pose, a box's roll at rest) would
+# otherwise turn simulation noise of a fraction of a millimetre into several standard
+# deviations at run time, and the policy would act on inputs it has never seen.
+MIN_OBS_STD = 0.01
+
+
+def mean_std_stats(x: np.ndarray, *, min_std: float = MIN_OBS_STD) -> dict[str, list]:
+    """robomimic v0.3 obs stats of samples `x` (N, D): `{"mean", "std"}` as (1, D) lists,
+    the std floored at `min_std`."""
     x = np.asarray(x, np.float64).reshape(x.shape[0], -1)
     return {
         "mean": x.mean(axis=0, keepdims=True).tolist(),
-        "std": x.std(axis=0, keepdims=True).tolist(),
+        "std": np.maximum(x.std(axis=0, keepdims=True), min_std).tolist(),
     }
 
 

@@ -156,7 +156,7 @@ class LiftBoxExpert:
     squeeze_m = 0.025  # how far inside the box side the palms are commanded
     contact_m = 0.035  # a palm this close to its box side presses on it
     lift_m = 0.18
-    approach_step_m = 0.025  # per control step: 0.5 m/s
+    approach_step_m = 0.02  # per control step: 0.4 m/s
     max_turn_rad = 0.1
 
     def __init__(self, env: BimanualEnv) -> None:
