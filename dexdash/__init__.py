@@ -1,0 +1,49 @@
+"""dexdash: evaluation of learned bimanual dexterous policies (robomimic's rollout, scaled out).
+
+`dexdash.evaluate(agent=..., n_rollouts=..., ...) -> EvalResult` runs an evaluation as
+`dexdash eval` does; `dexdash.run_episode` is one episode, for custom loops;
+`policy_from_checkpoint` / `env_from_checkpoint` are robomimic's FileUtils helpers. Names are
+imported on first use, so `import dexdash` stays light (no torch, no MuJoCo).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_EXPORTS = {
+    "evaluate": "dexdash.rollout.evaluate",
+    "EvalResult": "dexdash.rollout.evaluate",
+    "EvalSpec": "dexdash.spec",
+    "run_episode": "dexdash.rollout.runner",
+    "policy_from_checkpoint": "dexdash.policy.loader",
+    "env_from_checkpoint": "dexdash.policy.loader",
+}
+
+__all__ = [
+    "EvalResult",
+    "EvalSpec",
+    "env_from_checkpoint",
+    "evaluate",
+    "policy_from_checkpoint",
+    "run_episode",
+]
+
+if TYPE_CHECKING:
+    from dexdash.policy.loader import env_from_checkpoint, policy_from_checkpoint
+    from dexdash.rollout.evaluate import EvalResult, evaluate
+    from dexdash.rollout.runner import run_episode
+    from dexdash.spec import EvalSpec
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dexdash' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -1,23 +1,28 @@
 """The `dexdash` command line: parses arguments and calls the library.
 
-Subcommands: `collect` (scripted demos to HDF5), `train` (a policy from a
-dataset) and `serve` (the evaluation server, not available yet).
+Subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py` flags),
+`collect` (scripted demos to HDF5), `train` (a policy from a dataset) and `serve` (the
+evaluation server, not available yet).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import secrets
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dexdash.errors import DexdashError
 from dexdash.sim.constants import CAMERAS
 
-TRAIN_ALGOS = ("diffusion_policy", "bc")
+if TYPE_CHECKING:
+    from dexdash.rollout.operator import Operator
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 8000
+TRAIN_ALGOS = ("diffusion_policy", "bc")
 
 
 def _int_at_least(minimum: int) -> Callable[[str], int]:
@@ -32,6 +37,26 @@ def _int_at_least(minimum: int) -> Callable[[str], int]:
 
     parse.__name__ = f"int>={minimum}"
     return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number; got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0; got {value}")
+    return value
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({exc.msg}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object; got {type(value).__name__}")
+    return value
 
 
 _count = _int_at_least(1)
@@ -57,23 +82,248 @@ def _run_collect(args: argparse.Namespace) -> int:
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    import torch
+
     from dexdash.policy.train import train
 
-    optional = {k: getattr(args, k) for k in ("device", "batch_size", "checkpoint_every")}
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    optional = {k: getattr(args, k) for k in ("device", "batch_size", "checkpoint_every", "lr")}
     result = train(
         dataset=args.dataset,
         algo=args.algo,
         out=args.out,
         epochs=args.epochs,
         seed=args.seed,
+        config_overrides=args.config,
         **{k: v for k, v in optional.items() if v is not None},
     )
     print(f"final loss: {result.final_loss:.6g}")
     return 0
 
 
-def _run_serve(args: argparse.Namespace) -> int:
-    raise DexdashError("serve is not implemented yet; see README.md for what is available now")
+_EVAL_SPEC_FLAGS = (
+    "agent",
+    "n_rollouts",
+    "horizon",
+    "env",
+    "env_kwargs",
+    "render",
+    "video_path",
+    "video_skip",
+    "camera_names",
+    "camera_height",
+    "camera_width",
+    "dataset_path",
+    "dataset_obs",
+    "seed",
+    "json_path",
+    "error_path",
+    "hz",
+    "dp_eval_steps",
+    "workers",
+    "fps",
+    "per_episode_video",
+    "trust_checkpoint",
+)
+
+
+def _operator_answers(source: str) -> list[str]:
+    """The lines of `--operator_answers FILE` (`-`: stdin), one answer each."""
+    if source == "-":
+        return sys.stdin.read().splitlines()
+    try:
+        return Path(source).read_text().splitlines()
+    except OSError as exc:
+        raise DexdashError(f"--operator_answers {source}: cannot read: {exc.strerror}") from None
+
+
+def _operator_factory(args: argparse.Namespace) -> Callable[[], Operator]:
+    """What answers a real-robot run's prompts: scripted answers, else the terminal.
+
+    Called only once the env is known to be a real robot; `StdinOperator` then refuses at
+    once when stdin is not a terminal.
+    """
+    from dexdash.rollout.operator import ScriptedOperator, StdinOperator
+
+    if args.operator_answers is None:
+        return StdinOperator
+    source = args.operator_answers
+
+    def scripted() -> Operator:
+        from dexdash.errors import SpecError
+
+        try:
+            return ScriptedOperator(_operator_answers(source))
+        except ValueError as exc:
+            raise SpecError(f"--operator_answers {source}: {exc}") from None
+
+    return scripted
+
+
+def _print_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: object = None,
+    line: str | None = None,
+) -> None:
+    print(f"dexdash: warning: {message}", file=sys.stderr)
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    from dexdash.errors import SpecError
+    from dexdash.rollout.evaluate import evaluate_spec
+    from dexdash.spec import EvalSpec
+
+    try:
+        spec = EvalSpec(**{name: getattr(args, name) for name in _EVAL_SPEC_FLAGS})
+    except SpecError as exc:
+        args.parser.error(str(exc))
+    if spec.seed is None:
+        # robomimic leaves such a run unseeded; here it gets a fresh seed, said out loud.
+        spec = spec.replace(seed=secrets.randbits(31))
+        print(f"dexdash: seed {spec.seed} (pass --seed {spec.seed} to repeat)", file=sys.stderr)
+    with warnings.catch_warnings():
+        warnings.showwarning = _print_warning
+        try:
+            result = evaluate_spec(
+                spec, make_operator=_operator_factory(args), progress=not args.no_progress
+            )
+        except SpecError as exc:
+            args.parser.error(str(exc))
+    if result.rate is not None:
+        print(json.dumps(result.stats, indent=4))
+        return 0
+    averaged = {k: v for k, v in result.stats.items() if k != "episodes"}
+    print(json.dumps(averaged, indent=4))
+    return 0
+
+
+def _add_eval_parser(commands: argparse._SubParsersAction) -> None:
+    from dexdash.spec import (
+        DEFAULT_CAMERA_NAMES,
+        DEFAULT_CAMERA_SIZE,
+        DEFAULT_FPS,
+        DEFAULT_N_ROLLOUTS,
+        DEFAULT_VIDEO_SKIP,
+    )
+
+    ev = commands.add_parser(
+        "eval",
+        help="evaluate a policy (the flags of robomimic's run_trained_agent.py)",
+        description="Roll out a trained agent and write robomimic's outputs (video, HDF5 "
+        "rollouts, JSON stats). Takes run_trained_agent.py's flags, DexCap's additions "
+        "and dexdash's own; the averaged stats print as JSON at the end.",
+    )
+    ev.add_argument(
+        "--agent",
+        required=True,
+        help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), 'expert' or "
+        "'replay:<dataset.hdf5>'",
+    )
+    ev.add_argument(
+        "--n_rollouts",
+        type=int,
+        default=DEFAULT_N_ROLLOUTS,
+        help=f"number of rollouts (default: {DEFAULT_N_ROLLOUTS})",
+    )
+    ev.add_argument(
+        "--horizon",
+        type=int,
+        help="maximum steps per rollout (default: the checkpoint's experiment.rollout.horizon, "
+        "else the task's)",
+    )
+    ev.add_argument("--env", help="env name overriding the checkpoint's (lift_box, pick_place)")
+    ev.add_argument(
+        "--env_kwargs",
+        metavar="JSON",
+        help="JSON object updating the checkpoint env's kwargs, e.g. '{\"real\": true}' for "
+        "the real-robot stand-in",
+    )
+    ev.add_argument(
+        "--render",
+        action="store_true",
+        help="show the rollouts in a live viewer (not available yet; use --video_path)",
+    )
+    ev.add_argument("--video_path", help="write an MP4 of all rollouts, in rollout order")
+    ev.add_argument(
+        "--video_skip",
+        type=int,
+        default=DEFAULT_VIDEO_SKIP,
+        help=f"render every N steps (default: {DEFAULT_VIDEO_SKIP})",
+    )
+    ev.add_argument(
+        "--camera_names",
+        nargs="+",
+        default=list(DEFAULT_CAMERA_NAMES),
+        metavar="CAM",
+        help=f"cameras of the video, side by side ({', '.join(CAMERAS)}; default: "
+        f"{' '.join(DEFAULT_CAMERA_NAMES)})",
+    )
+    for side in ("height", "width"):
+        ev.add_argument(
+            f"--camera_{side}",
+            type=int,
+            default=DEFAULT_CAMERA_SIZE,
+            help=f"video {side} of each camera in pixels (default: {DEFAULT_CAMERA_SIZE})",
+        )
+    ev.add_argument("--dataset_path", help="write the rollouts as a robomimic HDF5 file")
+    ev.add_argument(
+        "--dataset_obs", action="store_true", help="also write obs/next_obs to --dataset_path"
+    )
+    ev.add_argument(
+        "--seed",
+        type=int,
+        help="base seed; rollout i uses a seed derived from it and i (default: a fresh seed, "
+        "printed so the run can be repeated)",
+    )
+    ev.add_argument("--json_path", help="write the averaged stats (and per-rollout table) as JSON")
+    ev.add_argument("--error_path", help="if the run fails, write the traceback there")
+    ev.add_argument(
+        "--hz",
+        type=float,
+        help="do not roll out: measure the action-computation rate, warn when below HZ",
+    )
+    ev.add_argument(
+        "--dp_eval_steps",
+        type=int,
+        help="diffusion policy only: number of denoising steps at inference (DDPM or DDIM)",
+    )
+    ev.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="rollouts in parallel, in spawned processes (default: 1; real robot: always 1)",
+    )
+    ev.add_argument(
+        "--fps",
+        type=float,
+        default=DEFAULT_FPS,
+        help=f"frame rate of the videos (default: {DEFAULT_FPS:g})",
+    )
+    ev.add_argument(
+        "--per_episode_video",
+        metavar="DIR",
+        help="also write one MP4 per rollout, DIR/episode_0000.mp4, ...",
+    )
+    ev.add_argument(
+        "--trust_checkpoint",
+        "--trust-checkpoint",
+        action="store_true",
+        help="allow a checkpoint that needs unsafe unpickling (it can run code: only for "
+        "files you trust)",
+    )
+    ev.add_argument(
+        "--operator_answers",
+        metavar="FILE",
+        help="real robot: read the operator's answers from FILE ('-': stdin, e.g. a pipe), "
+        "one per line (empty or y: ready; y/n: success; 'stop after N': stop the episode "
+        "after N steps) instead of prompting on a terminal (simulated runs ask nothing)",
+    )
+    ev.add_argument("--no_progress", action="store_true", help="hide the progress bar")
+    ev.set_defaults(run=_run_eval, parser=ev)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -83,6 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluation service for learned bimanual dexterous manipulation policies.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_eval_parser(commands)
 
     collect = commands.add_parser(
         "collect",
@@ -130,18 +381,30 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--checkpoint_every", type=_count, metavar="K", help="save a checkpoint every K epochs"
     )
+    train.add_argument("--lr", type=_positive_float, help="learning rate (default: the config's)")
+    train.add_argument(
+        "--threads",
+        type=_count,
+        help="CPU threads for torch (default: torch's; 1 is much faster on a shared machine)",
+    )
+    train.add_argument(
+        "--config",
+        type=_json_object,
+        metavar="JSON",
+        help="overrides merged into the algorithm's robomimic-style default config, e.g. "
+        '\'{"algo": {"unet": {"down_dims": [32, 64, 128]}}}\'',
+    )
     train.set_defaults(run=_run_train)
 
     serve = commands.add_parser(
         "serve",
-        help="run the evaluation server (not available yet)",
-        description="Run the evaluation server and dashboard (not available yet).",
+        help="run the evaluation server (JSON API, worker pool)",
+        description="Run the evaluation server: a JSON API over a queue of rollout jobs "
+        "and a pool of worker processes.",
     )
-    serve.add_argument("--host", default=DEFAULT_HOST, help=f"(default: {DEFAULT_HOST})")
-    serve.add_argument(
-        "--port", type=_count, default=DEFAULT_PORT, help=f"(default: {DEFAULT_PORT})"
-    )
-    serve.set_defaults(run=_run_serve)
+    from dexdash.api.serve import add_serve_arguments
+
+    add_serve_arguments(serve)
     return parser
 
 

@@ -205,21 +205,21 @@ def test_train_arguments_parse():
 
 
 def test_dexdash_error_becomes_exit_code_2_without_traceback():
-    result = run_cli("serve", "--host", "0.0.0.0")
+    result = run_cli("serve", "--backend", "ray")
     assert result.returncode == 2
-    assert result.stderr.startswith("dexdash: error: serve is not implemented yet")
+    assert result.stderr.startswith("dexdash: error: --backend ray is not available yet")
     assert "Traceback" not in result.stderr
     assert result.stdout == ""
 
 
 def test_dexdash_error_in_process(capsys):
-    assert main(["serve"]) == 2
+    assert main(["collect", "--task", "nope", "--n", "1", "--seed", "0", "--out", "x.hdf5"]) == 2
     assert capsys.readouterr().err == (
-        "dexdash: error: serve is not implemented yet; see README.md for what is available now\n"
+        "dexdash: error: unknown task 'nope'; valid: lift_box, pick_place\n"
     )
 
 
 def test_server_script_runs_serve():
-    result = run_cli("--port", "8123", script=(str(REPO_ROOT / "server.py"),))
+    result = run_cli("--backend", "ray", script=(str(REPO_ROOT / "server.py"),))
     assert result.returncode == 2
-    assert "dexdash: error: serve is not implemented yet" in result.stderr
+    assert "dexdash: error: --backend ray is not available yet" in result.stderr

@@ -1,0 +1,95 @@
+"""`create_app(settings) -> FastAPI`: the job server, assembled; nothing runs at import.
+
+The lifespan takes the runs directory (one server per directory), opens the store in it,
+re-queues the episodes a previous server left running (they were cut short: completed ones
+are never re-run), starts the worker pool and the event hub, and stops them in reverse
+order.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import fcntl
+from collections.abc import AsyncIterator, Iterator
+from contextlib import AsyncExitStack, asynccontextmanager, contextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import Depends, FastAPI
+
+from dexdash.api.deps import require_token
+from dexdash.api.errors import install_error_handlers
+from dexdash.api.events import EventHub
+from dexdash.api.routes import api_router
+from dexdash.api.settings import Settings
+from dexdash.errors import DexdashError
+from dexdash.jobs.pool import LocalPool, WorkerPool
+from dexdash.jobs.store import Store
+
+__all__ = ["RAY_NOT_YET", "create_app"]
+
+LOCK_FILENAME = ".dexdash-server.lock"
+RAY_NOT_YET = "--backend ray is not available yet; use --backend local (the default)"
+
+
+def _make_pool(settings: Settings) -> WorkerPool:
+    if settings.backend != "local":
+        raise DexdashError(RAY_NOT_YET)
+    return LocalPool(
+        settings.store_path,
+        settings.runs_dir,
+        settings.workers,
+        grace_s=settings.shutdown_grace_s,
+    )
+
+
+@contextmanager
+def _runs_dir_lock(runs_dir: Path) -> Iterator[None]:
+    """Hold `runs_dir` for this server: a second one would re-queue our running episodes.
+    The kernel drops the lock when the process dies, SIGKILL included."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    with open(runs_dir / LOCK_FILENAME, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise DexdashError(
+                f"another dexdash server is using {runs_dir}; stop it, or give this one "
+                "another --runs_dir"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
+    settings: Settings = app.state.settings
+    async with AsyncExitStack() as stack:
+        stack.enter_context(_runs_dir_lock(settings.runs_dir))
+        store = stack.enter_context(Store(settings.store_path))
+        store.requeue_running()
+        pool = _make_pool(settings)
+        await asyncio.to_thread(pool.start)
+        stack.push_async_callback(asyncio.to_thread, pool.close)
+        events = EventHub(settings.store_path, poll_s=settings.events_poll_s)
+        await events.start()
+        stack.push_async_callback(events.stop)
+        yield {"store": store, "pool": pool, "events": events}
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The FastAPI app of the job server (`Settings()` from the environment by default)."""
+    settings = Settings() if settings is None else settings
+    if settings.backend != "local":
+        raise DexdashError(RAY_NOT_YET)
+    app = FastAPI(
+        title="dexdash",
+        summary="Evaluation server for learned bimanual dexterous manipulation policies",
+        lifespan=_lifespan,
+        dependencies=[Depends(require_token)],
+    )
+    app.state.settings = settings
+    install_error_handlers(app)
+    app.include_router(api_router)
+    return app

@@ -1,0 +1,76 @@
+"""Typed dependencies of the routes: the store, settings, pool and event hub of the running
+app (opened by its lifespan), and the token check."""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from dexdash.api.events import EventHub
+from dexdash.api.settings import Settings
+from dexdash.jobs.pool import WorkerPool
+from dexdash.jobs.store import Store
+
+__all__ = [
+    "EventsDep",
+    "PoolDep",
+    "SettingsDep",
+    "StoreDep",
+    "get_events",
+    "get_pool",
+    "get_settings",
+    "get_store",
+    "require_token",
+]
+
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_store(request: Request) -> Store:
+    return request.state.store
+
+
+def get_pool(request: Request) -> WorkerPool:
+    return request.state.pool
+
+
+def get_events(request: Request) -> EventHub:
+    return request.state.events
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[Store, Depends(get_store)]
+PoolDep = Annotated[WorkerPool, Depends(get_pool)]
+EventsDep = Annotated[EventHub, Depends(get_events)]
+
+_bearer = HTTPBearer(
+    auto_error=False,
+    description="With DEXDASH_TOKEN set, every mutating request needs this token.",
+)
+
+
+def require_token(
+    request: Request,
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """With a token configured, refuse a mutating request (not GET, HEAD or OPTIONS) that
+    does not carry `Authorization: Bearer <token>` (401)."""
+    if settings.token is None or request.method in SAFE_METHODS:
+        return
+    expected = settings.token.get_secret_value().encode()
+    given = b"" if credentials is None else credentials.credentials.encode()
+    if credentials is None or not secrets.compare_digest(given, expected):
+        raise HTTPException(
+            status_code=status.HTTP_401_UNAUTHORIZED,
+            detail="this server needs 'Authorization: Bearer <token>' (the DEXDASH_TOKEN it "
+            "was started with) on every request that changes something",
+            headers={"WWW-Authenticate": "Bearer"},
+        )

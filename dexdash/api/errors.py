@@ -1,0 +1,69 @@
+"""Domain errors as HTTP responses: one handler maps every `DexdashError` kind to a code.
+
+The body is `{"detail": <the error's message>, "error": <its class name>}`; the message says
+what was wrong and what is allowed. Request-shape errors (malformed JSON, a wrong type) stay
+FastAPI's 422 with the field's location.
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
+from dexdash.jobs.store import (
+    PromptClosed,
+    StateError,
+    StoreError,
+    UnknownEpisodeError,
+    UnknownJobError,
+    UnknownPromptError,
+)
+
+__all__ = ["ArtifactNameError", "UnknownArtifactError", "http_status", "install_error_handlers"]
+
+
+class ArtifactNameError(DexdashError, ValueError):
+    """An artifact name that would leave its job's folder."""
+
+
+class UnknownArtifactError(DexdashError, LookupError):
+    """A job has no file of that name."""
+
+
+# Most specific first: the first class the error is an instance of decides.
+_STATUS: tuple[tuple[type[DexdashError], int], ...] = (
+    (UnknownJobError, 404),
+    (UnknownEpisodeError, 404),
+    (UnknownPromptError, 404),
+    (UnknownArtifactError, 404),
+    (ArtifactNameError, 400),
+    (PromptClosed, 409),
+    (StateError, 409),
+    (StoreError, 503),
+    (UnknownNameError, 422),
+    (SpecError, 422),
+    (CheckpointError, 422),
+    (DatasetError, 422),
+    (DexdashError, 400),
+)
+
+
+def http_status(exc: DexdashError) -> int:
+    """The HTTP status code of a domain error."""
+    for kind, status in _STATUS:
+        if isinstance(exc, kind):
+            return status
+    return 500  # pragma: no cover - DexdashError is the last entry
+
+
+async def _dexdash_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, DexdashError)
+    return JSONResponse(
+        status_code=http_status(exc),
+        content={"detail": str(exc), "error": type(exc).__name__},
+    )
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(DexdashError, _dexdash_error)

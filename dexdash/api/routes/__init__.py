@@ -1,0 +1,12 @@
+"""The API's routers, one per resource, assembled under `/api`."""
+
+from fastapi import APIRouter
+
+from dexdash.api.routes import events, jobs, system
+
+__all__ = ["api_router"]
+
+api_router = APIRouter(prefix="/api")
+api_router.include_router(system.router)
+api_router.include_router(jobs.router)
+api_router.include_router(events.router)

@@ -1,0 +1,191 @@
+"""`/api/jobs`: submit, list, inspect and cancel jobs; their episodes and artifact files."""
+
+from __future__ import annotations
+
+import mimetypes
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, status
+from fastapi.responses import FileResponse
+
+from dexdash.api.deps import SettingsDep, StoreDep
+from dexdash.api.errors import ArtifactNameError, UnknownArtifactError
+from dexdash.api.schemas import (
+    ArtifactPublic,
+    ArtifactsPublic,
+    EpisodePublic,
+    EpisodesPublic,
+    ErrorPublic,
+    JobCreate,
+    JobPublic,
+    JobsPublic,
+    LabelChangePublic,
+    ProgressPublic,
+)
+from dexdash.api.submit import submit_job
+from dexdash.jobs.store import EpisodeRow, JobRow, Store
+from dexdash.jobs.worker import job_stats
+from dexdash.rollout.stats import wilson_interval
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorPublic, "description": "no such job"},
+}
+_MEDIA_TYPES = {".hdf5": "application/x-hdf5", ".json": "application/json", ".txt": "text/plain"}
+
+
+def _job_public(store: Store, job: JobRow, *, with_stats: bool = False) -> JobPublic:
+    progress = store.job_progress(job.id)
+    rate = ci95 = None
+    if progress.completed:
+        rate = progress.successes / progress.completed
+        ci95 = wilson_interval(progress.successes, progress.completed)
+    stats = None
+    if with_stats:
+        stats = job_stats(store, job.id)
+        if stats is not None:
+            stats.pop("episodes", None)
+    return JobPublic(
+        id=job.id,
+        status=job.status,
+        priority=job.priority,
+        real=job.real,
+        workers=job.workers,
+        n_episodes=job.n_episodes,
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+        error=job.error,
+        spec=job.spec,
+        progress=ProgressPublic(**progress.as_dict(), finished=progress.finished),
+        success_rate=rate,
+        success_rate_ci95=ci95,
+        stats=stats,
+    )
+
+
+def _episode_public(episode: EpisodeRow) -> EpisodePublic:
+    stats = None
+    if episode.stats is not None:
+        stats = {k: v for k, v in episode.stats.items() if k != "policy_latencies_s"}
+    return EpisodePublic(
+        job_id=episode.job_id,
+        index=episode.index,
+        seed=episode.seed,
+        status=episode.status,
+        success=episode.success,
+        label=episode.label,
+        label_source=episode.label_source,
+        verdict=episode.verdict,
+        label_history=[
+            LabelChangePublic(label=c.label, source=c.source, by=c.by, at=c.at)
+            for c in episode.label_history
+        ],
+        worker=episode.worker,
+        attempts=episode.attempts,
+        error=episode.error,
+        started_at=episode.started_at,
+        finished_at=episode.finished_at,
+        stats=stats,
+        artifacts=episode.artifacts,
+    )
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    responses={422: {"model": ErrorPublic, "description": "a field is invalid"}},
+)
+def create_job(body: JobCreate, store: StoreDep, settings: SettingsDep) -> JobPublic:
+    """Queue a job. The agent is loaded (safely) and every field checked first: a bad one
+    is a 422 naming it, and nothing is stored."""
+    job = submit_job(store, body, max_episodes=settings.max_episodes_per_job)
+    return _job_public(store, job)
+
+
+@router.get("")
+def list_jobs(
+    store: StoreDep,
+    status: Annotated[str | None, Query(description="only jobs with this status")] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> JobsPublic:
+    """Jobs, newest first; `count` is the number of jobs matching `status` in all."""
+    jobs = store.list_jobs(status, limit=limit, offset=offset)
+    return JobsPublic(data=[_job_public(store, j) for j in jobs], count=store.count_jobs(status))
+
+
+@router.get("/{job_id}", responses=_ERRORS)
+def get_job(job_id: str, store: StoreDep) -> JobPublic:
+    """The job, its progress and its stats so far (with the Wilson interval)."""
+    return _job_public(store, store.get_job(job_id), with_stats=True)
+
+
+@router.delete(
+    "/{job_id}",
+    responses={**_ERRORS, 409: {"model": ErrorPublic, "description": "the job already ended"}},
+)
+def cancel_job(job_id: str, store: StoreDep) -> JobPublic:
+    """Cancel the job: queued episodes are dropped, running ones stop within one control
+    step; finished episodes are kept. Cancelling a cancelled job is a no-op."""
+    return _job_public(store, store.cancel_job(job_id), with_stats=True)
+
+
+@router.get("/{job_id}/episodes", responses=_ERRORS)
+def list_episodes(
+    job_id: str,
+    store: StoreDep,
+    status: Annotated[str | None, Query(description="only episodes with this status")] = None,
+) -> EpisodesPublic:
+    """The job's episodes in index order."""
+    episodes = store.episodes(job_id, status=status)
+    return EpisodesPublic(data=[_episode_public(e) for e in episodes], count=len(episodes))
+
+
+def _job_dir(settings: SettingsDep, store: Store, job_id: str) -> Path:
+    job = store.get_job(job_id)  # 404 for an unknown job
+    return (settings.runs_dir / job.id).resolve()
+
+
+@router.get("/{job_id}/artifacts", responses=_ERRORS)
+def list_artifacts(job_id: str, store: StoreDep, settings: SettingsDep) -> ArtifactsPublic:
+    """The job's files (names relative to its folder)."""
+    job_dir = _job_dir(settings, store, job_id)
+    files = []
+    if job_dir.is_dir():
+        for path in sorted(job_dir.rglob("*")):
+            rel = path.relative_to(job_dir)
+            if path.is_file() and not any(part.startswith(".") for part in rel.parts):
+                files.append(ArtifactPublic(name=rel.as_posix(), size_bytes=path.stat().st_size))
+    return ArtifactsPublic(job_id=job_id, data=files)
+
+
+@router.get(
+    "/{job_id}/artifacts/{name:path}",
+    response_class=FileResponse,
+    responses={
+        200: {"description": "the file"},
+        400: {"model": ErrorPublic, "description": "the name leaves the job's folder"},
+        404: {"model": ErrorPublic, "description": "no such job or file"},
+    },
+)
+def get_artifact(job_id: str, name: str, store: StoreDep, settings: SettingsDep) -> FileResponse:
+    """One of the job's files: `stats.json`, `episodes/episode_0000.hdf5`,
+    `videos/episode_0000.mp4`, `errors/episode_0000.txt`. The name must stay inside the
+    job's folder."""
+    job_dir = _job_dir(settings, store, job_id)
+    if "\x00" in name or "\\" in name:
+        raise ArtifactNameError(f"artifact name {name!r} holds a NUL or a backslash")
+    path = (job_dir / name).resolve()
+    if not path.is_relative_to(job_dir) or path == job_dir:
+        raise ArtifactNameError(
+            f"artifact name {name!r} leaves the job's folder; names are relative to it"
+        )
+    if not path.is_file():
+        raise UnknownArtifactError(
+            f"job {job_id} has no artifact {name!r}; see GET /api/jobs/{job_id}/artifacts"
+        )
+    media_type = _MEDIA_TYPES.get(path.suffix) or mimetypes.guess_type(path.name)[0]
+    return FileResponse(path, media_type=media_type or "application/octet-stream")

@@ -1,0 +1,70 @@
+"""`/api/health` and `/api/tasks`: what the server is and what it can run."""
+
+from __future__ import annotations
+
+from importlib.metadata import PackageNotFoundError, version
+
+from fastapi import APIRouter
+
+from dexdash.api.deps import EventsDep, PoolDep, SettingsDep, StoreDep
+from dexdash.api.schemas import (
+    ActionSlicePublic,
+    HealthPublic,
+    TaskPublic,
+    TasksPublic,
+    WorkerPublic,
+)
+from dexdash.jobs.store import JOB_STATUSES
+
+router = APIRouter(tags=["system"])
+
+
+def _version() -> str:
+    try:
+        return version("dexdash")
+    except PackageNotFoundError:  # a source checkout that was not installed
+        return "unknown"
+
+
+@router.get("/health")
+def health(
+    store: StoreDep, pool: PoolDep, events: EventsDep, settings: SettingsDep
+) -> HealthPublic:
+    """The server is up: its workers (pid, the episode each runs), job counts and how many
+    clients follow the event stream."""
+    workers = [WorkerPublic(**vars(w)) for w in pool.workers()]
+    jobs = {status: store.count_jobs(status) for status in JOB_STATUSES}
+    return HealthPublic(
+        status="ok",
+        version=_version(),
+        backend=settings.backend,
+        workers=workers,
+        jobs=jobs,
+        event_clients=events.n_subscribers,
+    )
+
+
+@router.get("/tasks")
+def tasks() -> TasksPublic:
+    """The tasks, cameras and the 46-dim action layout jobs can use."""
+    from dexdash.sim.constants import (
+        ACTION_DIM,
+        ACTION_SLICES,
+        CAMERAS,
+        CONTROL_HZ,
+        HAND_CONVENTIONS,
+    )
+    from dexdash.sim.scene import TASK_TYPES
+
+    return TasksPublic(
+        tasks=[
+            TaskPublic(name=n, default_horizon=t.default_horizon) for n, t in TASK_TYPES.items()
+        ],
+        cameras=list(CAMERAS),
+        action_dim=ACTION_DIM,
+        action_layout=[
+            ActionSlicePublic(name=n, start=s.start, stop=s.stop) for n, s in ACTION_SLICES.items()
+        ],
+        hand_conventions=list(HAND_CONVENTIONS),
+        control_hz=CONTROL_HZ,
+    )

@@ -1,0 +1,240 @@
+"""What the HTTP API takes and returns: one pydantic model per direction (Create / Public).
+
+`JobCreate` holds the `dexdash eval` flags a server job takes (their rules live in
+`dexdash.spec.EvalSpec`, applied when the job is submitted), plus `workers` (most episodes of
+the job at once) and `priority`. The eval flags that name output files are not taken: the
+server writes every job's files under `runs/<job_id>/` (see `JobCreate.video`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from dexdash.spec import (
+    DEFAULT_CAMERA_NAMES,
+    DEFAULT_CAMERA_SIZE,
+    DEFAULT_FPS,
+    DEFAULT_N_ROLLOUTS,
+    DEFAULT_VIDEO_SKIP,
+)
+
+__all__ = [
+    "ActionSlicePublic",
+    "ArtifactPublic",
+    "ArtifactsPublic",
+    "EpisodePublic",
+    "EpisodesPublic",
+    "ErrorPublic",
+    "HealthPublic",
+    "JobCreate",
+    "JobPublic",
+    "JobsPublic",
+    "LabelChangePublic",
+    "ProgressPublic",
+    "TaskPublic",
+    "TasksPublic",
+    "WorkerPublic",
+]
+
+# `dexdash eval` flags a server job does not take, and why.
+_NOT_TAKEN = {
+    "video_path": "the server writes one video per episode under runs/<job_id>/videos/ "
+    "(pass video: true; fetch them from /api/jobs/{id}/artifacts)",
+    "per_episode_video": "the server writes one video per episode under runs/<job_id>/videos/ "
+    "(pass video: true)",
+    "dataset_path": "the server writes each episode's HDF5 under runs/<job_id>/episodes/ "
+    "(fetch them from /api/jobs/{id}/artifacts)",
+    "json_path": "the server writes the job's stats to runs/<job_id>/stats.json and returns "
+    "them from GET /api/jobs/{id}",
+    "error_path": "a failed episode's traceback is in GET /api/jobs/{id}/episodes and in its "
+    "errors/ artifact",
+    "render": "the live viewer is not available yet",
+    "hz": "measuring the action rate (--hz) is done by `dexdash eval`, not the server",
+    "trust_checkpoint": "never taken over HTTP: the server loads checkpoints only with the "
+    "safe loader",
+}
+
+
+class JobCreate(BaseModel):
+    """A job: the `dexdash eval` flags (same names and meaning), plus `workers` and
+    `priority`. Checked when submitted: a bad value is a 422 naming the field."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    agent: str = Field(
+        description="a .pth checkpoint path on the server, 'demo', 'expert', "
+        "'replay:<dataset.hdf5>', an http(s) URL or hf://<owner>/<repo>/<file>"
+    )
+    env: str | None = Field(
+        None, description="task (lift_box, pick_place); default: the checkpoint's"
+    )
+    n_rollouts: int = Field(DEFAULT_N_ROLLOUTS, description="number of episodes")
+    horizon: int | None = Field(
+        None, description="steps per episode; default: the checkpoint's, else the task's"
+    )
+    seed: int | None = Field(
+        None, description="base seed (episode i: derived from it and i); default: drawn"
+    )
+    env_kwargs: dict[str, Any] = Field(
+        default_factory=dict, description="kwargs updating the checkpoint env's"
+    )
+    camera_names: list[str] = Field(
+        default_factory=lambda: list(DEFAULT_CAMERA_NAMES), description="cameras of the video"
+    )
+    camera_height: int = Field(DEFAULT_CAMERA_SIZE, description="video height per camera (px)")
+    camera_width: int = Field(DEFAULT_CAMERA_SIZE, description="video width per camera (px)")
+    video: bool = Field(False, description="write an MP4 per episode (videos/episode_NNNN.mp4)")
+    video_skip: int = Field(DEFAULT_VIDEO_SKIP, description="render every N steps")
+    fps: float = Field(DEFAULT_FPS, description="video frame rate")
+    dataset_obs: bool = Field(False, description="also write obs/next_obs to the episode HDF5")
+    dp_eval_steps: int | None = Field(
+        None, description="diffusion policy only: denoising steps at inference"
+    )
+    workers: int | None = Field(
+        None, description="most episodes of this job at once (default: as many as free)"
+    )
+    priority: int = Field(
+        0, ge=-1_000_000, le=1_000_000, description="higher runs first; equal: round-robin"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _flags_not_taken(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for name, why in _NOT_TAKEN.items():
+                if name in data:
+                    raise ValueError(f"{name} is not taken by the server: {why}")
+        return data
+
+
+class ProgressPublic(BaseModel):
+    n_episodes: int
+    queued: int
+    running: int
+    completed: int
+    failed: int
+    cancelled: int
+    successes: int
+    finished: int
+
+
+class JobPublic(BaseModel):
+    """A job now. `success_rate` is over completed episodes, with its Wilson 95% interval;
+    `stats` (GET /api/jobs/{id} only) is the aggregate `dexdash eval --json_path` writes,
+    without the per-episode rows (those are GET /api/jobs/{id}/episodes)."""
+
+    id: str
+    status: str
+    priority: int
+    real: bool
+    workers: int | None
+    n_episodes: int
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    error: str | None
+    spec: dict[str, Any]
+    progress: ProgressPublic
+    success_rate: float | None
+    success_rate_ci95: tuple[float, float] | None
+    stats: dict[str, Any] | None = None
+
+
+class JobsPublic(BaseModel):
+    data: list[JobPublic]
+    count: int
+
+
+class LabelChangePublic(BaseModel):
+    label: bool
+    source: str
+    by: str
+    at: float
+
+
+class EpisodePublic(BaseModel):
+    """One episode. `stats` is its row of the per-episode table plus robomimic's numbers
+    and latency figures (the raw latency samples are left out); `artifacts` maps names to
+    paths under the job's artifacts."""
+
+    job_id: str
+    index: int
+    seed: int
+    status: str
+    success: bool | None
+    label: bool | None
+    label_source: str | None
+    verdict: bool | None
+    label_history: list[LabelChangePublic]
+    worker: str | None
+    attempts: int
+    error: str | None
+    started_at: float | None
+    finished_at: float | None
+    stats: dict[str, Any] | None
+    artifacts: dict[str, str]
+
+
+class EpisodesPublic(BaseModel):
+    data: list[EpisodePublic]
+    count: int
+
+
+class ArtifactPublic(BaseModel):
+    name: str
+    size_bytes: int
+
+
+class ArtifactsPublic(BaseModel):
+    job_id: str
+    data: list[ArtifactPublic]
+
+
+class TaskPublic(BaseModel):
+    name: str
+    default_horizon: int
+
+
+class ActionSlicePublic(BaseModel):
+    """Action dims [start, stop) of one part of the 46-dim action."""
+
+    name: str
+    start: int
+    stop: int
+
+
+class TasksPublic(BaseModel):
+    tasks: list[TaskPublic]
+    cameras: list[str]
+    action_dim: int
+    action_layout: list[ActionSlicePublic]
+    hand_conventions: list[str]
+    control_hz: float
+
+
+class WorkerPublic(BaseModel):
+    slot: int
+    name: str
+    pid: int | None
+    alive: bool
+    job_id: str | None
+    episode_index: int | None
+    restarts: int
+
+
+class HealthPublic(BaseModel):
+    status: str
+    version: str
+    backend: str
+    workers: list[WorkerPublic]
+    jobs: dict[str, int]
+    event_clients: int
+
+
+class ErrorPublic(BaseModel):
+    """A refused request: what was wrong and what is allowed; `error` names its kind."""
+
+    detail: str
+    error: str

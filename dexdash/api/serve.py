@@ -1,0 +1,103 @@
+"""`dexdash serve`: run the job server with uvicorn (`python server.py` does the same).
+
+`add_serve_arguments(parser)` adds the flags, `run_serve(args)` runs them; `serve(...)` is
+the same from Python. Flags left out fall back to the `DEXDASH_*` environment variables,
+then to the defaults (loopback, port 8000, one worker per core but one, ./runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from dexdash.errors import DexdashError
+
+__all__ = ["add_serve_arguments", "main", "run_serve", "serve"]
+
+BACKENDS = ("local", "ray")  # the choices of `Settings.backend`
+# How long open connections (event streams) get to close at shutdown.
+GRACEFUL_SHUTDOWN_S = 3
+
+
+def serve(
+    host: str | None = None,
+    port: int | None = None,
+    workers: int | None = None,
+    runs_dir: str | os.PathLike[str] | None = None,
+    backend: str | None = None,
+) -> None:
+    """Serve until SIGINT / SIGTERM, then stop taking work and shut down cleanly."""
+    import uvicorn
+
+    from dexdash.api.app import create_app
+    from dexdash.api.settings import Settings
+
+    given = {
+        "host": host,
+        "port": port,
+        "workers": workers,
+        "runs_dir": runs_dir,
+        "backend": backend,
+    }
+    settings = Settings(**{k: v for k, v in given.items() if v is not None})
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+        log_level="info",
+    )
+    uvicorn.Server(config).run()
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer; got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1; got {value}")
+    return value
+
+
+def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of `dexdash serve`."""
+    parser.add_argument("--host", help="address to listen on (default: 127.0.0.1)")
+    parser.add_argument("--port", type=_positive, help="port (default: 8000)")
+    parser.add_argument(
+        "--workers", type=_positive, help="worker processes (default: cores - 1, at least 1)"
+    )
+    parser.add_argument(
+        "--runs_dir", help="where the job store and every job's files live (default: ./runs)"
+    )
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        help="where episodes run: local processes (default) or a Ray cluster (not yet)",
+    )
+    parser.set_defaults(run=run_serve)
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    serve(
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        runs_dir=args.runs_dir,
+        backend=args.backend,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The flags alone, without the `dexdash` CLI: exit code 2 for a DexdashError."""
+    parser = argparse.ArgumentParser(prog="server.py", description="Run the dexdash server.")
+    add_serve_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except DexdashError as exc:
+        print(f"dexdash: error: {exc}", file=sys.stderr)
+        return 2

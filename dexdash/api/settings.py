@@ -1,0 +1,59 @@
+"""The server's settings: from arguments, else `DEXDASH_*` environment variables, else defaults.
+
+`Settings()` reads `DEXDASH_HOST`, `DEXDASH_PORT`, `DEXDASH_WORKERS`, `DEXDASH_RUNS_DIR`,
+`DEXDASH_TOKEN`, ... (the field names, upper-cased, prefixed). Keyword arguments override
+them (`dexdash serve --port 9000` does `Settings(port=9000)`).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["STORE_FILENAME", "Settings", "default_workers"]
+
+STORE_FILENAME = "dexdash.sqlite"
+
+
+def default_workers() -> int:
+    """One worker per core this process may use, less one for the server itself."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores - 1)
+
+
+class Settings(BaseSettings):
+    """How the server runs. `token`: with one set, every mutating request needs
+    `Authorization: Bearer <token>`."""
+
+    model_config = SettingsConfigDict(env_prefix="DEXDASH_", extra="ignore", frozen=True)
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    workers: int = Field(default_factory=default_workers, ge=1)
+    runs_dir: Path = Path("runs")
+    backend: Literal["local", "ray"] = "local"
+    token: SecretStr | None = None
+    max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)
+    max_episodes_per_job: int = Field(10_000, ge=1)
+    # How long running episodes get to finish at shutdown before they are re-queued.
+    shutdown_grace_s: float = Field(10.0, ge=0)
+    # Server-sent events: how often the store is checked for changes, and the heartbeat.
+    events_poll_s: float = Field(0.1, gt=0)
+    events_heartbeat_s: float = Field(15.0, gt=0)
+
+    @field_validator("token", mode="before")
+    @classmethod
+    def _empty_token_is_none(cls, value: object) -> object:
+        return None if value == "" else value
+
+    @property
+    def store_path(self) -> Path:
+        """The job store, inside the runs directory."""
+        return self.runs_dir / STORE_FILENAME

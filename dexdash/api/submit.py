@@ -1,0 +1,168 @@
+"""Turn a `JobCreate` into a stored job: validate it as `dexdash eval` would, resolve it.
+
+The rules are `dexdash.spec.EvalSpec`'s (a bad flag is a `SpecError` naming it); then the
+agent is loaded with the safe loader (a missing or unsafe checkpoint is refused here, not
+in a worker), `dp_eval_steps` is checked against it, and what the workers need is fixed
+once: the env's `env_args` (the checkpoint's env, `env` and `env_kwargs` applied), the
+horizon and the base seed (drawn when none is given). Nothing is written before all of it
+passed; the store then gets the job and its episodes in one transaction.
+"""
+
+from __future__ import annotations
+
+import inspect
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dexdash.api.schemas import JobCreate
+from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
+from dexdash.jobs.store import JobRow, Store
+from dexdash.jobs.worker import JobSetup, load_agent
+from dexdash.seeding import derive_seed
+from dexdash.spec import EvalSpec
+
+__all__ = ["PreparedJob", "prepare_job", "submit_job"]
+
+REAL_NOT_YET = (
+    "--env_kwargs: real-robot jobs ('real': true) need the server's operator endpoints, "
+    "which are not available yet; run them with `dexdash eval` at the robot"
+)
+
+
+@dataclass(frozen=True)
+class PreparedJob:
+    """A validated job, ready for `Store.create_job`."""
+
+    spec: dict[str, Any]
+    seeds: tuple[int, ...]
+    priority: int
+    workers: int | None
+
+
+def _eval_spec(body: JobCreate) -> EvalSpec:
+    return EvalSpec(
+        agent=body.agent,
+        n_rollouts=body.n_rollouts,
+        horizon=body.horizon,
+        env=body.env,
+        env_kwargs=body.env_kwargs,
+        video_skip=body.video_skip,
+        camera_names=tuple(body.camera_names),
+        camera_height=body.camera_height,
+        camera_width=body.camera_width,
+        dataset_obs=body.dataset_obs,
+        seed=body.seed,
+        dp_eval_steps=body.dp_eval_steps,
+        workers=1 if body.workers is None else body.workers,
+        fps=body.fps,
+        # The server writes one video per episode; this makes EvalSpec check the frame size.
+        per_episode_video=Path("videos") if body.video else None,
+    )
+
+
+def _load(spec: EvalSpec) -> tuple[Any, Any]:
+    try:
+        return load_agent(spec.agent)
+    except (CheckpointError, DatasetError, UnknownNameError) as exc:
+        raise SpecError(f"--agent {spec.agent!r}: {exc}") from exc
+
+
+def _check_dp_eval_steps(spec: EvalSpec, info: Any) -> None:
+    spec.check_agent(info)
+    if spec.dp_eval_steps is not None:
+        try:
+            load_agent(spec.agent, dp_eval_steps=spec.dp_eval_steps)
+        except (CheckpointError, ValueError) as exc:
+            raise SpecError(f"--dp_eval_steps {spec.dp_eval_steps}: {exc}") from exc
+
+
+def _env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
+    from dexdash.sim.constants import DEXDASH_ENV_TYPE
+    from dexdash.sim.env import BimanualEnv
+    from dexdash.sim.scene import TASKS
+
+    meta = info.env_metadata
+    if meta is None:
+        if spec.env is None:
+            raise SpecError(
+                f"--env: agent {info.source!r} does not say which env it acts in; give env "
+                f"(valid: {', '.join(TASKS)})"
+            )
+        meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
+    env_args = {
+        "env_name": meta["env_name"] if spec.env is None else spec.env,
+        "type": meta.get("type", DEXDASH_ENV_TYPE),
+        "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
+    }
+    if env_args["env_name"] not in TASKS:
+        raise SpecError(
+            f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
+            f"valid: {', '.join(TASKS)}"
+        )
+    try:
+        inspect.signature(BimanualEnv).bind(env_args["env_name"], **env_args["env_kwargs"])
+    except TypeError as exc:
+        allowed = [p for p in inspect.signature(BimanualEnv).parameters if p != "task"]
+        raise SpecError(f"--env_kwargs: {exc}; the env takes: {', '.join(allowed)}") from None
+    return env_args
+
+
+def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
+    """Validate and resolve `body` (raises `SpecError` naming the flag at fault)."""
+    spec = _eval_spec(body)
+    if spec.n_rollouts > max_episodes:
+        raise SpecError(
+            f"--n_rollouts must be <= {max_episodes} on this server; got {spec.n_rollouts}"
+        )
+    if spec.real_requested:
+        raise SpecError(REAL_NOT_YET)
+    policy, info = _load(spec)
+    _check_dp_eval_steps(spec, info)
+    demos = getattr(policy, "demo_names", None)
+    if demos is not None and spec.n_rollouts > len(demos):
+        raise SpecError(
+            f"--n_rollouts {spec.n_rollouts}: agent {spec.agent!r} replays one demo per "
+            f"episode and its dataset holds {len(demos)}"
+        )
+    env_args = _env_args(spec, info)
+    if env_args["env_kwargs"].get("real"):
+        raise SpecError(REAL_NOT_YET)
+    from dexdash.sim.scene import TASK_TYPES
+
+    horizon = spec.horizon or info.horizon or TASK_TYPES[env_args["env_name"]].default_horizon
+    seed = spec.seed if spec.seed is not None else secrets.randbits(31)
+    setup = JobSetup(
+        agent=spec.agent,
+        env_args=env_args,
+        horizon=int(horizon),
+        seed=seed,
+        dp_eval_steps=spec.dp_eval_steps,
+        video=body.video,
+        camera_names=spec.camera_names,
+        camera_height=spec.camera_height,
+        camera_width=spec.camera_width,
+        video_skip=spec.video_skip,
+        fps=spec.fps,
+        dataset_obs=spec.dataset_obs,
+    )
+    stored = {**body.model_dump(mode="json"), **setup.to_spec(), "algo_name": info.algo_name}
+    return PreparedJob(
+        spec=stored,
+        seeds=tuple(derive_seed(seed, i) for i in range(spec.n_rollouts)),
+        priority=body.priority,
+        workers=body.workers,
+    )
+
+
+def submit_job(store: Store, body: JobCreate, *, max_episodes: int) -> JobRow:
+    """Validate `body` and store it as a queued job."""
+    job = prepare_job(body, max_episodes=max_episodes)
+    return store.create_job(
+        job.spec,
+        n_episodes=len(job.seeds),
+        seeds=job.seeds,
+        priority=job.priority,
+        workers=job.workers,
+    )

@@ -1,0 +1,398 @@
+"""Episodes of one evaluation in spawned worker processes (`dexdash eval --workers N`).
+
+Each worker is a `spawn`ed process (never forked: MuJoCo's GL contexts and torch do not
+survive a fork) that builds its env and loads its policy once, then takes episode indices
+from a shared queue until it is empty; results come back as they finish, in any order.
+Episode `i` always runs with `derive_seed(base_seed, i)`, so the worker that runs it and
+the order do not change its result. `run_indexed_episode` is the one code path that runs an
+episode, in a worker or in the calling process.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dexdash.errors import DexdashError
+from dexdash.io.video import VideoSink, VideoWriter, episode_video_path
+from dexdash.rollout.runner import EpisodeResult, run_episode
+from dexdash.seeding import derive_seed
+
+__all__ = [
+    "EpisodeJob",
+    "EpisodeOutcome",
+    "EpisodePool",
+    "VideoSettings",
+    "WorkerError",
+    "WorkerSetup",
+    "run_indexed_episode",
+    "torch_threads",
+]
+
+# torch intra-op threads of every process that runs episodes. The same count everywhere
+# makes an episode's float results identical whichever process runs it (a different count
+# changes the reduction order), and one per process never oversubscribes the cores: the
+# parallelism is the workers'. At batch 1 a second thread gains little even on idle cores
+# and costs a lot on busy ones (BENCHMARKS.md, "Policy inference").
+EPISODE_TORCH_THREADS = 1
+
+# How often the parent checks that its workers are alive while it waits for a result.
+_POLL_S = 0.5
+# How long workers that finished every episode get to exit before they are terminated
+# (their results are all in; waiting for interpreter shutdown would only add wall time).
+_JOIN_S = 0.2
+_KILL_AFTER_S = 5.0
+# How long the calling process waits for a queued index before it leaves them to workers.
+_TAKE_S = 1.0
+
+
+class WorkerError(DexdashError, RuntimeError):
+    """A worker process failed: its traceback is part of the message."""
+
+
+@dataclass(frozen=True)
+class VideoSettings:
+    """What a frame is (cameras side by side, each `height` x `width`) and where it goes."""
+
+    camera_names: tuple[str, ...]
+    height: int
+    width: int
+    fps: float
+    per_episode_dir: str | None  # episode videos are written where the episode runs
+    keep_frames: bool  # frames travel back for the combined --video_path file
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """How to run every episode of a run: everything but the episode index."""
+
+    base_seed: int
+    horizon: int
+    video_skip: int
+    record_obs: bool
+    video: VideoSettings | None = None
+    rate_hz: float | None = None
+
+
+@dataclass(frozen=True)
+class WorkerSetup:
+    """What a worker needs to build its own env and policy."""
+
+    agent: str
+    env_args: dict[str, Any]
+    dp_eval_steps: int | None
+    trust_checkpoint: bool
+    torch_threads: int
+    job: EpisodeJob
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeOutcome:
+    """One finished episode: its result, the frames (if kept) and where time went."""
+
+    result: EpisodeResult
+    frames: tuple[np.ndarray, ...] = ()
+    episode_video: str | None = None
+    sim_s: float = 0.0  # inside env.step
+    policy_s: float = 0.0  # inside policy(obs)
+    worker_pid: int = field(default_factory=os.getpid)
+
+
+class StepClock:
+    """Times every `env.step` of one env (installed on the instance, so `env` is unchanged)."""
+
+    def __init__(self, env: Any) -> None:
+        self.total_s = 0.0
+        step = env.step
+        perf_counter = time.perf_counter
+
+        def timed_step(action: Any) -> Any:
+            t0 = perf_counter()
+            try:
+                return step(action)
+            finally:
+                self.total_s += perf_counter() - t0
+
+        env.step = timed_step
+
+    def lap(self) -> float:
+        """Seconds inside env.step since the previous lap."""
+        total, self.total_s = self.total_s, 0.0
+        return total
+
+
+def run_indexed_episode(
+    env: Any,
+    policy: Any,
+    index: int,
+    job: EpisodeJob,
+    *,
+    clock: StepClock,
+    operator: Any = None,
+    writers: tuple[VideoWriter, ...] = (),
+) -> EpisodeOutcome:
+    """Run episode `index` of `job` (seed `derive_seed(job.base_seed, index)`).
+
+    Frames go to `writers` (the caller's open files), to this episode's own file when
+    `job.video.per_episode_dir` is set, and are kept in the outcome when
+    `job.video.keep_frames`.
+    """
+    _position_replay(policy, index)
+    video = job.video
+    sink = None
+    episode_writer = None
+    episode_video = None
+    if video is not None:
+        all_writers = list(writers)
+        if video.per_episode_dir is not None:
+            episode_video = str(episode_video_path(video.per_episode_dir, index))
+            episode_writer = VideoWriter(episode_video, fps=video.fps)
+            all_writers.append(episode_writer)
+        sink = VideoSink(
+            all_writers,
+            camera_names=video.camera_names,
+            height=video.height,
+            width=video.width,
+            keep_frames=video.keep_frames,
+        )
+    clock.lap()
+    try:
+        result = run_episode(
+            env,
+            policy,
+            horizon=job.horizon,
+            seed=derive_seed(job.base_seed, index),
+            index=index,
+            operator=operator,
+            sinks=() if sink is None else (sink,),
+            video_skip=job.video_skip,
+            record_obs=job.record_obs,
+            rate_hz=job.rate_hz,
+        )
+    finally:
+        if episode_writer is not None:
+            episode_writer.close()
+    return EpisodeOutcome(
+        result=result,
+        frames=tuple(sink.frames) if sink is not None else (),
+        episode_video=episode_video,
+        sim_s=clock.lap(),
+        policy_s=float(sum(result.stats.policy_latencies_s)),
+    )
+
+
+def _position_replay(policy: Any, index: int) -> None:
+    """A replay agent replays demo `index` in episode `index`, whoever runs it."""
+    from dexdash.policy.replay import ReplayPolicy
+
+    if isinstance(policy, ReplayPolicy):
+        policy.next_episode = index
+
+
+def load_agent_policy(
+    agent: str, *, dp_eval_steps: int | None, trust_checkpoint: bool, progress: bool
+) -> tuple[Any, Any]:
+    """`dexdash.policy.load_agent`, except that the scripted expert is built directly.
+
+    The loader module imports torch (seconds per process) and the expert needs none: a
+    worker pool of the expert then starts in a fraction of the time.
+    """
+    from dexdash.policy.expert import EXPERT, ExpertAgent
+
+    if agent == EXPERT and dp_eval_steps is None:
+        expert = ExpertAgent()
+        return expert, expert.info()
+    from dexdash.policy.loader import load_agent
+
+    return load_agent(
+        agent, dp_eval_steps=dp_eval_steps, trust_checkpoint=trust_checkpoint, progress=progress
+    )
+
+
+def load_env_and_policy(setup: WorkerSetup) -> tuple[Any, Any]:
+    """Build the env from `setup.env_args` and the agent's policy bound to it."""
+    from dexdash.policy.base import bind_policy
+    from dexdash.sim import make_env_from_args
+
+    env = make_env_from_args(setup.env_args)
+    policy, _ = load_agent_policy(
+        setup.agent,
+        dp_eval_steps=setup.dp_eval_steps,
+        trust_checkpoint=setup.trust_checkpoint,
+        progress=False,
+    )
+    if "torch" in sys.modules:
+        import torch
+
+        torch.set_num_threads(setup.torch_threads)
+    return env, bind_policy(policy, env)
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with `n` torch intra-op threads (if torch is loaded), then restore."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _worker_main(setup: WorkerSetup, jobs: Any, results: Any) -> None:
+    """A worker process: load once, then run episode indices from `jobs` until None."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
+    # Mesa's CPU renderer (llvmpipe) renders with one thread per core by default; the
+    # workers already use the cores, so each renders on one (before its first GL context).
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    pid = os.getpid()
+    try:
+        env, policy = load_env_and_policy(setup)
+        clock = StepClock(env)
+    except BaseException:
+        results.put(("failed", None, pid, traceback.format_exc()))
+        return
+    results.put(("ready", None, pid, None))
+    while True:
+        index = jobs.get()
+        if index is None:
+            break
+        try:
+            outcome = run_indexed_episode(env, policy, index, setup.job, clock=clock)
+        except BaseException:
+            results.put(("failed", index, pid, traceback.format_exc()))
+            return
+        results.put(("done", index, pid, outcome))
+    env.close()
+
+
+class EpisodePool:
+    """`n_workers` spawned processes running the episodes of one `WorkerSetup`."""
+
+    def __init__(self, setup: WorkerSetup, n_workers: int) -> None:
+        if n_workers < 1:
+            raise ValueError(f"n_workers must be >= 1; got {n_workers}")
+        self._ctx = mp.get_context("spawn")
+        self._jobs = self._ctx.Queue()
+        self._results = self._ctx.Queue()
+        self._processes = [
+            self._ctx.Process(
+                target=_worker_main,
+                args=(setup, self._jobs, self._results),
+                name=f"dexdash-eval-worker-{k}",
+                daemon=True,
+            )
+            for k in range(n_workers)
+        ]
+        self._finished = False
+        for process in self._processes:
+            process.start()
+
+    def __enter__(self) -> EpisodePool:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def run(
+        self,
+        indices: list[int],
+        *,
+        local: Callable[[int], EpisodeOutcome] | None = None,
+    ) -> Iterator[EpisodeOutcome]:
+        """Yield the outcome of every index as it finishes (any order).
+
+        `local(index)` runs an episode in the calling process: while no worker has loaded
+        its env and policy yet, the caller takes episodes from the same queue, so the
+        workers' start-up leaves no core idle; it leaves the last `n_workers` episodes to
+        the workers, which then run in parallel. A worker that raises or dies ends the run
+        with a `WorkerError` holding its traceback.
+        """
+        for index in indices:
+            self._jobs.put(index)
+        for _ in self._processes:
+            self._jobs.put(None)
+        pending = set(indices)
+        helping = local is not None
+        n_local = 0
+        while pending:
+            helping = helping and len(indices) - n_local > len(self._processes)
+            message = self._next_message(block=not helping)
+            if message is None:  # nothing from the workers yet: run one episode here
+                index = self._take_job()
+                if index is None:
+                    helping = False
+                    continue
+                n_local += 1
+                pending.discard(index)
+                yield local(index)
+                continue
+            kind, index, pid, payload = message
+            if kind == "ready":
+                helping = False
+            elif kind == "failed":
+                where = (
+                    "while loading its env and policy" if index is None else (f"in episode {index}")
+                )
+                raise WorkerError(f"worker (pid {pid}) failed {where}:\n{payload}")
+            else:
+                pending.discard(index)
+                yield payload
+        self._finished = True
+
+    def _take_job(self) -> int | None:
+        """The next queued index for the calling process, or None when none is left."""
+        try:
+            index = self._jobs.get(timeout=_TAKE_S)
+        except queue.Empty:
+            return None
+        if index is None:
+            self._jobs.put(None)  # a worker's stop sentinel: give it back
+        return index
+
+    def _next_message(self, *, block: bool) -> tuple | None:
+        """The next worker message; None at once when not blocking and there is none."""
+        while True:
+            try:
+                return self._results.get(timeout=_POLL_S) if block else self._results.get_nowait()
+            except queue.Empty:
+                dead = [p for p in self._processes if p.exitcode not in (None, 0)]
+                if dead or all(p.exitcode is not None for p in self._processes):
+                    codes = ", ".join(f"{p.name} exit code {p.exitcode}" for p in self._processes)
+                    raise WorkerError(
+                        f"worker process(es) ended before the run did ({codes})"
+                    ) from None
+                if not block:
+                    return None
+
+    def close(self) -> None:
+        """Stop the workers (at once unless they finished every episode); free the queues."""
+        if self._finished:
+            for process in self._processes:
+                process.join(timeout=_JOIN_S)
+        for process in self._processes:
+            if process.is_alive():
+                process.terminate()
+        for process in self._processes:
+            process.join(timeout=_KILL_AFTER_S)
+            if process.is_alive():
+                process.kill()
+                process.join()
+        for q in (self._jobs, self._results):
+            q.close()
+            q.cancel_join_thread()

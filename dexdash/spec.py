@@ -1,0 +1,277 @@
+"""`EvalSpec`: the flags of robomimic's `run_trained_agent.py` (and dexdash's) as one object.
+
+Every field is typed and checked when the spec is built; a bad value raises `SpecError`
+naming the option (by its command-line flag), what was wrong and what is allowed. Checks
+that need the loaded agent (`--dp_eval_steps` only for diffusion policy) are
+`spec.check_agent(info)`; checks of the output paths are `spec.check_outputs()`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from dexdash.errors import SpecError
+from dexdash.sim.constants import CAMERAS
+
+__all__ = ["DEFAULT_CAMERA_SIZE", "DEFAULT_N_ROLLOUTS", "EvalSpec"]
+
+DEFAULT_N_ROLLOUTS = 27
+DEFAULT_VIDEO_SKIP = 5
+DEFAULT_FPS = 20.0
+DEFAULT_CAMERA_SIZE = 512
+DEFAULT_CAMERA_NAMES = ("agentview",)
+DIFFUSION_POLICY = "diffusion_policy"
+
+RENDER_UNAVAILABLE = "--render: the live viewer is not available yet; use --video_path"
+
+
+def _flag(name: str) -> str:
+    return f"--{name}"
+
+
+def _int(name: str, value: Any, *, minimum: int, optional: bool = False) -> int | None:
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        allowed = f"an integer >= {minimum}" + (" or None" if optional else "")
+        raise SpecError(f"{_flag(name)} must be {allowed}; got {value!r}")
+    if value < minimum:
+        raise SpecError(f"{_flag(name)} must be >= {minimum}; got {value}")
+    return int(value)
+
+
+def _positive_float(name: str, value: Any, *, optional: bool = False) -> float | None:
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SpecError(f"{_flag(name)} must be a number > 0; got {value!r}")
+    if not math.isfinite(value) or value <= 0:
+        raise SpecError(f"{_flag(name)} must be a finite number > 0; got {value!r}")
+    return float(value)
+
+
+def _path(name: str, value: Any) -> Path | None:
+    if value is None:
+        return None
+    if not isinstance(value, str | os.PathLike) or not os.fspath(value):
+        raise SpecError(f"{_flag(name)} must be a non-empty path; got {value!r}")
+    return Path(value)
+
+
+def _bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise SpecError(f"{_flag(name)} is a switch (True or False); got {value!r}")
+    return value
+
+
+def _env_kwargs(value: Any) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if isinstance(value, str | bytes):
+        try:
+            value = json.loads(value)
+        except ValueError as exc:
+            raise SpecError(
+                f"--env_kwargs must be a JSON object, e.g. '{{\"real\": true}}'; "
+                f"got {value!r} ({exc})"
+            ) from None
+    if not isinstance(value, Mapping):
+        raise SpecError(
+            f"--env_kwargs must be a JSON object (a dict of env kwargs), e.g. "
+            f"'{{\"real\": true}}'; got a {type(value).__name__}: {value!r}"
+        )
+    bad = [k for k in value if not isinstance(k, str)]
+    if bad:
+        raise SpecError(f"--env_kwargs keys must be str; got {bad!r}")
+    return dict(value)
+
+
+def _cameras(value: Any) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = (value,)
+    if not isinstance(value, Iterable):
+        raise SpecError(f"--camera_names must be camera names; got {value!r}")
+    names = tuple(value)
+    if not names:
+        raise SpecError(f"--camera_names needs at least one camera; valid: {', '.join(CAMERAS)}")
+    unknown = [n for n in names if n not in CAMERAS]
+    if unknown:
+        raise SpecError(
+            f"--camera_names: unknown camera(s) {', '.join(map(repr, unknown))}; "
+            f"valid: {', '.join(CAMERAS)}"
+        )
+    return names
+
+
+def _env_name(value: Any) -> str | None:
+    if value is None:
+        return None
+    from dexdash.sim.scene import TASKS
+
+    if value not in TASKS:
+        raise SpecError(f"--env: unknown env {value!r}; valid: {', '.join(TASKS)}")
+    return value
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """One evaluation run: the `run_trained_agent.py` flags plus dexdash's own.
+
+    robomimic's flags: `agent` (required), `n_rollouts` (27), `horizon` (None: the
+    checkpoint's `experiment.rollout.horizon`, else the task's), `env` (None: the
+    checkpoint's env), `render`, `video_path`, `video_skip` (5), `camera_names`
+    (agentview), `dataset_path`, `dataset_obs`, `seed` (None: a fresh seed is drawn and
+    reported). DexCap's: `json_path`, `error_path`, `hz`, `dp_eval_steps`. dexdash's:
+    `workers` (1), `fps` (20), `per_episode_video`, `env_kwargs` (a dict, or its JSON
+    text), `trust_checkpoint`, `camera_height` / `camera_width` (512).
+    """
+
+    agent: str
+    n_rollouts: int = DEFAULT_N_ROLLOUTS
+    horizon: int | None = None
+    env: str | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    render: bool = False
+    video_path: Path | None = None
+    video_skip: int = DEFAULT_VIDEO_SKIP
+    camera_names: tuple[str, ...] = DEFAULT_CAMERA_NAMES
+    camera_height: int = DEFAULT_CAMERA_SIZE
+    camera_width: int = DEFAULT_CAMERA_SIZE
+    dataset_path: Path | None = None
+    dataset_obs: bool = False
+    seed: int | None = None
+    json_path: Path | None = None
+    error_path: Path | None = None
+    hz: float | None = None
+    dp_eval_steps: int | None = None
+    workers: int = 1
+    fps: float = DEFAULT_FPS
+    per_episode_video: Path | None = None
+    trust_checkpoint: bool = False
+
+    def __post_init__(self) -> None:
+        agent = self.agent
+        if isinstance(agent, os.PathLike):
+            agent = os.fspath(agent)
+        if not isinstance(agent, str) or not agent:
+            raise SpecError(
+                f"--agent must be a checkpoint path, URL, hf://..., replay:<file> or "
+                f"'expert'; got {self.agent!r}"
+            )
+        values: dict[str, Any] = {
+            "agent": agent,
+            "n_rollouts": _int("n_rollouts", self.n_rollouts, minimum=1),
+            "horizon": _int("horizon", self.horizon, minimum=1, optional=True),
+            "env": _env_name(self.env),
+            "env_kwargs": _env_kwargs(self.env_kwargs),
+            "render": _bool("render", self.render),
+            "video_path": _path("video_path", self.video_path),
+            "video_skip": _int("video_skip", self.video_skip, minimum=1),
+            "camera_names": _cameras(self.camera_names),
+            "camera_height": _int("camera_height", self.camera_height, minimum=2),
+            "camera_width": _int("camera_width", self.camera_width, minimum=2),
+            "dataset_path": _path("dataset_path", self.dataset_path),
+            "dataset_obs": _bool("dataset_obs", self.dataset_obs),
+            "seed": _int("seed", self.seed, minimum=0, optional=True),
+            "json_path": _path("json_path", self.json_path),
+            "error_path": _path("error_path", self.error_path),
+            "hz": _positive_float("hz", self.hz, optional=True),
+            "dp_eval_steps": _int("dp_eval_steps", self.dp_eval_steps, minimum=1, optional=True),
+            "workers": _int("workers", self.workers, minimum=1),
+            "fps": _positive_float("fps", self.fps),
+            "per_episode_video": _path("per_episode_video", self.per_episode_video),
+            "trust_checkpoint": _bool("trust_checkpoint", self.trust_checkpoint),
+        }
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+        if self.render and self.video_path is not None:
+            raise SpecError(
+                "--render and --video_path are mutually exclusive (as in run_trained_agent.py): "
+                "--render shows the rollouts live, --video_path writes them to a file; "
+                "pick one"
+            )
+        if self.render:
+            raise SpecError(RENDER_UNAVAILABLE)
+        if self.writes_video:
+            odd = [
+                f"--{n} {getattr(self, n)}"
+                for n in ("camera_height", "camera_width")
+                if getattr(self, n) % 2
+            ]
+            if odd:
+                raise SpecError(
+                    f"video frames need even sizes (H.264, yuv420p); got {', '.join(odd)}"
+                )
+        if self.hz is not None:
+            unused = [
+                _flag(n)
+                for n in ("video_path", "per_episode_video", "dataset_path")
+                if getattr(self, n)
+            ]
+            if unused:
+                raise SpecError(
+                    f"--hz measures the action rate without stepping the env, so nothing would "
+                    f"be written to {', '.join(unused)}; drop them (--json_path still gets the "
+                    "measured rate)"
+                )
+
+    @property
+    def writes_video(self) -> bool:
+        """Whether a video file (`--video_path` or `--per_episode_video`) is written."""
+        return self.video_path is not None or self.per_episode_video is not None
+
+    @property
+    def real_requested(self) -> bool:
+        """Whether `--env_kwargs` asks for the real-robot env (`"real": true`)."""
+        return bool(self.env_kwargs.get("real", False))
+
+    def replace(self, **changes: Any) -> EvalSpec:
+        """A copy with `changes` applied (validated again)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return EvalSpec(**values)
+
+    def check_agent(self, info: Any) -> None:
+        """Raise SpecError for flags the loaded agent (its `CheckpointInfo`) cannot take."""
+        if self.dp_eval_steps is not None and info.algo_name != DIFFUSION_POLICY:
+            raise SpecError(
+                f"--dp_eval_steps only applies to {DIFFUSION_POLICY} agents; "
+                f"{info.source!r} is {info.algo_name}"
+            )
+
+    def check_outputs(self) -> None:
+        """Raise SpecError for output paths that cannot be written (before any rollout)."""
+        for name in ("video_path", "dataset_path", "json_path", "error_path"):
+            path = getattr(self, name)
+            if path is None:
+                continue
+            if path.is_dir():
+                raise SpecError(f"{_flag(name)} {path} is a directory; expected a file path")
+            if not path.parent.is_dir():
+                raise SpecError(
+                    f"{_flag(name)} {path}: parent directory {path.parent} does not exist"
+                )
+        replayed = self.agent.removeprefix("replay:") if self.agent.startswith("replay:") else None
+        if (
+            replayed is not None
+            and self.dataset_path is not None
+            and Path(replayed).resolve() == self.dataset_path.resolve()
+        ):
+            raise SpecError(
+                f"--dataset_path {self.dataset_path} is the dataset the agent replays; "
+                "the rollout file replaces it, so write the rollouts elsewhere"
+            )
+        video_dir = self.per_episode_video
+        if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
+            raise SpecError(
+                f"--per_episode_video {video_dir} is a file; expected a directory "
+                "(it is created if missing)"
+            )

@@ -1,0 +1,172 @@
+"""Helpers of the API tests: a real uvicorn server in a thread, an SSE reader, replay data."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import uvicorn
+
+from dexdash.api import Settings, create_app
+from dexdash.io.hdf5 import DatasetWriter
+from dexdash.policy import bind_policy
+from dexdash.policy.expert import ExpertAgent
+from dexdash.rollout.runner import run_episode
+from dexdash.seeding import derive_seed
+from dexdash.sim import make_env
+
+TOKEN = "s3cret-token"
+REPLAY_SEED = 11  # the base seed of the jobs that replay `expert_then_hold`
+
+
+@dataclass
+class RunningServer:
+    url: str
+    settings: Settings
+    server: uvicorn.Server
+    thread: threading.Thread
+
+    def client(self, token: str | None = TOKEN) -> httpx.Client:
+        headers = {} if token is None else {"Authorization": f"Bearer {token}"}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=30.0)
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=60)
+        assert not self.thread.is_alive(), "the server did not shut down"
+
+
+def start_server(settings: Settings) -> RunningServer:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    config = uvicorn.Config(create_app(settings), log_level="warning", timeout_graceful_shutdown=1)
+    server = uvicorn.Server(config)
+
+    def run() -> None:
+        with contextlib.suppress(SystemExit):  # uvicorn exits when its startup fails
+            server.run(sockets=[sock])
+
+    thread = threading.Thread(target=run, name="uvicorn", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            sock.close()
+            raise RuntimeError("the server did not start (see the log above)")
+        time.sleep(0.02)
+    return RunningServer(f"http://127.0.0.1:{port}", settings, server, thread)
+
+
+def wait_for(predicate: Callable[[], Any], timeout_s: float = 30.0, what: str = "") -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what or predicate}")
+
+
+def wait_for_job(client: httpx.Client, job_id: str, timeout_s: float = 30.0) -> dict:
+    def finished() -> dict | None:
+        job = client.get(f"/api/jobs/{job_id}").json()
+        return job if job["status"] in ("completed", "failed", "cancelled") else None
+
+    return wait_for(finished, timeout_s, f"job {job_id} to finish")
+
+
+@dataclass
+class EventReader:
+    """Reads `GET /api/events` in a thread; `events` holds (type, data) in order."""
+
+    url: str
+    events: list[tuple[str, dict]] = field(default_factory=list)
+    heartbeats: int = 0
+    content_type: str = ""
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _connected: threading.Event = field(default_factory=threading.Event)
+
+    def __post_init__(self) -> None:
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+        assert self._connected.wait(10), "the event stream did not open"
+
+    def _read(self) -> None:
+        with httpx.stream("GET", f"{self.url}/api/events", timeout=10.0) as response:
+            self.content_type = response.headers["content-type"]
+            kind, data = None, []
+            for line in response.iter_lines():
+                if line.startswith(": connected"):
+                    self._connected.set()
+                elif line.startswith(": heartbeat"):
+                    self.heartbeats += 1
+                elif line.startswith("event: "):
+                    kind = line[len("event: ") :]
+                elif line.startswith("data: "):
+                    data.append(line[len("data: ") :])
+                elif line == "" and kind is not None:
+                    self.events.append((kind, json.loads("\n".join(data))))
+                    kind, data = None, []
+                if self._stop.is_set():
+                    return
+
+    def of(self, kind: str, **match: Any) -> list[dict]:
+        return [
+            d
+            for k, d in list(self.events)
+            if k == kind and all(d.get(key) == v for key, v in match.items())
+        ]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+
+class _Hold:
+    """Holds the robot where it is: a policy that never succeeds."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+
+    def start_episode(self, n: int = 1, *, seeds: Any = None) -> None:
+        pass
+
+    def __call__(self, obs: Any) -> Any:
+        return self.env.hold_action()
+
+
+def write_replay(path: Path, *, expert_first: bool) -> Path:
+    """Replay datasets (demo i is replayed in episode i): one-step demos that hold still
+    (the replay keeps holding: the episode runs its whole horizon), and with `expert_first`
+    demo_0 is the expert's successful episode 0 of a job seeded with REPLAY_SEED (it ends
+    in a few dozen steps)."""
+    env = make_env("lift_box")
+    with DatasetWriter(path, env_args=env.serialize()) as writer:
+        for i in range(4):
+            if i == 0 and expert_first:
+                expert = bind_policy(ExpertAgent(), env)
+                seed = derive_seed(REPLAY_SEED, 0)
+                result = run_episode(env, expert, horizon=200, seed=seed)
+                assert result.stats.success
+            else:
+                result = run_episode(env, _Hold(env), horizon=1, seed=i)
+            writer.write_episode(i, result.trajectory.to_episode_data())
+    env.close()
+    return path
+
+
+@contextlib.contextmanager
+def no_new_jobs(client: httpx.Client) -> Iterator[None]:
+    """Asserts the store holds as many jobs after the block as before."""
+    before = client.get("/api/jobs", params={"limit": 1}).json()["count"]
+    yield
+    assert client.get("/api/jobs", params={"limit": 1}).json()["count"] == before

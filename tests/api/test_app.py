@@ -1,0 +1,39 @@
+"""Assembling the server: settings from the environment, one server per runs directory, the
+backends that exist, `python server.py`."""
+
+from __future__ import annotations
+
+import pytest
+from api_fixtures import start_server
+
+from dexdash.api import Settings, create_app
+from dexdash.api.serve import main
+from dexdash.errors import DexdashError
+
+
+def test_settings_come_from_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("DEXDASH_TOKEN", "abc")
+    monkeypatch.setenv("DEXDASH_RUNS_DIR", str(tmp_path))
+    monkeypatch.setenv("DEXDASH_PORT", "9001")
+    settings = Settings(port=9002)
+    assert settings.token.get_secret_value() == "abc"
+    assert settings.runs_dir == tmp_path and settings.port == 9002
+    assert settings.store_path.parent == tmp_path
+    assert settings.workers >= 1 and settings.host == "127.0.0.1"
+    monkeypatch.setenv("DEXDASH_TOKEN", "")
+    assert Settings().token is None
+
+
+def test_the_ray_backend_is_not_available_yet(tmp_path, capsys):
+    with pytest.raises(DexdashError, match="--backend ray is not available yet"):
+        create_app(Settings(runs_dir=tmp_path, backend="ray"))
+    assert main(["--backend", "ray", "--runs_dir", str(tmp_path)]) == 2
+    assert "--backend ray is not available yet" in capsys.readouterr().err
+
+
+def test_a_second_server_on_the_same_runs_dir_is_refused(server, capfd):
+    with pytest.raises(RuntimeError, match="did not start"):
+        start_server(Settings(runs_dir=server.settings.runs_dir, workers=1))
+    assert "another dexdash server is using" in capfd.readouterr().err
+    with server.client() as client:
+        assert client.get("/api/health").json()["status"] == "ok"

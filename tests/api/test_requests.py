@@ -1,0 +1,178 @@
+"""What the server refuses (bad specs, unknown ids, no token, paths out of a job's folder)
+and what it tells about itself (health, tasks, the OpenAPI schema)."""
+
+from __future__ import annotations
+
+import http.client
+import itertools
+import os
+from urllib.parse import urlsplit
+
+import pytest
+from api_fixtures import EventReader, no_new_jobs, wait_for, wait_for_job
+
+from dexdash.sim.constants import ACTION_DIM, CAMERAS
+
+GOOD = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 10, "seed": 0}
+
+
+@pytest.mark.parametrize(
+    ("change", "names"),
+    [
+        ({"env": "stack_cups"}, ["--env", "stack_cups", "lift_box"]),
+        ({"camera_names": ["agentview", "nope"]}, ["--camera_names", "'nope'", "agentview"]),
+        ({"agent": "/no/such/policy.pth"}, ["--agent", "no such file"]),
+        ({"agent": ""}, ["--agent"]),
+        ({"n_rollouts": 0}, ["--n_rollouts", ">= 1"]),
+        ({"n_rollouts": -3}, ["--n_rollouts"]),
+        ({"horizon": 0}, ["--horizon", ">= 1"]),
+        ({"workers": 0}, ["--workers", ">= 1"]),
+        ({"dp_eval_steps": 5}, ["--dp_eval_steps", "diffusion_policy"]),
+        ({"env": None}, ["--env", "does not say which env"]),
+        ({"env_kwargs": {"bogus": 1}}, ["--env_kwargs", "bogus", "hand_convention"]),
+        ({"env_kwargs": {"real": True}}, ["--env_kwargs", "real-robot"]),
+        ({"video": True, "camera_height": 63}, ["camera_height", "even"]),
+        ({"n_rollouts": 10**9}, ["--n_rollouts", "<= 10000"]),
+        ({"trust_checkpoint": True}, ["trust_checkpoint", "safe loader"]),
+        ({"video_path": "/tmp/x.mp4"}, ["video_path", "video: true"]),
+        ({"n_rollout": 3}, ["n_rollout", "extra"]),
+        ({"n_rollouts": "3"}, ["n_rollouts", "integer"]),
+        ({"priority": 10**7}, ["priority"]),
+    ],
+)
+def test_a_bad_spec_is_a_422_naming_the_field_and_stores_nothing(client, change, names):
+    with no_new_jobs(client):
+        response = client.post("/api/jobs", json={**GOOD, **change})
+    assert response.status_code == 422, response.text
+    for name in names:
+        assert name in response.text
+
+
+def test_malformed_or_missing_bodies_are_422(client):
+    with no_new_jobs(client):
+        bad_json = client.post(
+            "/api/jobs", content=b'{"agent": ', headers={"Content-Type": "application/json"}
+        )
+        no_agent = client.post("/api/jobs", json={"n_rollouts": 2})
+        not_an_object = client.post("/api/jobs", json=["expert"])
+    assert bad_json.status_code == 422 and "json" in bad_json.text.lower()
+    assert no_agent.status_code == 422 and "agent" in no_agent.text
+    assert not_an_object.status_code == 422
+
+
+def test_a_replay_agent_needs_a_demo_per_episode(client, hold_dataset):
+    with no_new_jobs(client):
+        response = client.post(
+            "/api/jobs", json={**GOOD, "agent": f"replay:{hold_dataset}", "n_rollouts": 5}
+        )
+    assert response.status_code == 422
+    assert "--n_rollouts 5" in response.text and "holds 4" in response.text
+
+
+def test_unknown_ids_and_filters(client):
+    for response in (
+        client.get("/api/jobs/nosuchjob"),
+        client.delete("/api/jobs/nosuchjob"),
+        client.get("/api/jobs/nosuchjob/episodes"),
+        client.get("/api/jobs/nosuchjob/artifacts/stats.json"),
+    ):
+        assert response.status_code == 404
+        assert response.json() == {"detail": "unknown job 'nosuchjob'", "error": "UnknownJobError"}
+    bad_status = client.get("/api/jobs", params={"status": "done"})
+    assert bad_status.status_code == 422
+    assert "unknown job status 'done'" in bad_status.text and "completed" in bad_status.text
+    assert client.get("/api/jobs", params={"limit": 0}).status_code == 422
+
+
+def test_cancelling_a_finished_job_is_a_409(client):
+    job_id = client.post("/api/jobs", json=GOOD).json()["id"]
+    assert wait_for_job(client, job_id)["status"] == "completed"
+    response = client.delete(f"/api/jobs/{job_id}")
+    assert response.status_code == 409
+    assert "already completed" in response.json()["detail"]
+
+
+def test_mutating_requests_need_the_token(server, client):
+    with server.client(token=None) as anonymous, server.client(token="wrong") as wrong:
+        with no_new_jobs(client):
+            for c in (anonymous, wrong):
+                response = c.post("/api/jobs", json=GOOD)
+                assert response.status_code == 401
+                assert response.headers["www-authenticate"] == "Bearer"
+                assert "Authorization: Bearer" in response.json()["detail"]
+        assert anonymous.get("/api/jobs").status_code == 200
+        assert anonymous.get("/api/health").status_code == 200
+        job_id = client.post("/api/jobs", json=GOOD).json()["id"]
+        assert anonymous.delete(f"/api/jobs/{job_id}").status_code == 401
+    assert client.get(f"/api/jobs/{job_id}").status_code == 200
+
+
+def _raw_get(url: str, path: str) -> tuple[int, bytes]:
+    """GET `path` exactly as written (httpx would normalise '..' away)."""
+    parts = urlsplit(url)
+    conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=10)
+    try:
+        conn.request("GET", path)
+        response = conn.getresponse()
+        return response.status, response.read()
+    finally:
+        conn.close()
+
+
+def test_artifact_names_cannot_leave_the_jobs_folder(server, client):
+    job_id = client.post("/api/jobs", json=GOOD).json()["id"]
+    wait_for_job(client, job_id)
+    base = f"/api/jobs/{job_id}/artifacts/"
+    assert _raw_get(server.url, base + "stats.json")[0] == 200
+    job_dir = server.settings.runs_dir / job_id
+    os.symlink("/etc/passwd", job_dir / "passwd_link")
+    for name in (
+        "../../etc/passwd",
+        "..%2f..%2f..%2fetc%2fpasswd",
+        "%2e%2e/%2e%2e/%2e%2e/etc/passwd",
+        "episodes/../../../../etc/passwd",
+        "%2fetc%2fpasswd",
+        "passwd_link",
+        "..",
+        "%00",
+    ):
+        status, body = _raw_get(server.url, base + name)
+        assert status == 400, (name, status, body)
+        assert b"root:" not in body
+        assert b"leaves the job's folder" in body or b"NUL" in body
+    missing = client.get(base + "no_such_file.txt")
+    assert missing.status_code == 404 and missing.json()["error"] == "UnknownArtifactError"
+
+
+def test_health_and_tasks(client):
+    health = client.get("/api/health").json()
+    assert health["status"] == "ok" and health["backend"] == "local"
+    assert len(health["workers"]) == 2
+    assert all(w["alive"] and w["pid"] for w in health["workers"])
+    tasks = client.get("/api/tasks").json()
+    assert {t["name"] for t in tasks["tasks"]} == {"lift_box", "pick_place"}
+    assert tasks["cameras"] == list(CAMERAS)
+    assert tasks["action_dim"] == ACTION_DIM
+    layout = tasks["action_layout"]
+    assert layout[0] == {"name": "right_pos", "start": 0, "stop": 3}
+    assert [s["stop"] for s in layout][-1] == ACTION_DIM
+    assert all(a["stop"] == b["start"] for a, b in itertools.pairwise(layout))
+
+
+def test_openapi_documents_the_api(client):
+    schema = client.get("/openapi.json").json()
+    assert {"/api/jobs", "/api/jobs/{job_id}", "/api/events", "/api/tasks"} <= set(schema["paths"])
+    assert "JobCreate" in schema["components"]["schemas"]
+
+
+def test_the_event_stream_beats_and_notices_a_client_leaving(server, client):
+    def clients() -> int:
+        return client.get("/api/health").json()["event_clients"]
+
+    base = clients()
+    reader = EventReader(server.url)
+    assert reader.content_type.startswith("text/event-stream")
+    assert clients() == base + 1
+    wait_for(lambda: reader.heartbeats >= 1, 5, "a heartbeat")
+    reader.close()
+    wait_for(lambda: clients() == base, 5, "the server to notice the client left")

@@ -1,0 +1,157 @@
+"""`dexdash.jobs.pool.LocalPool`: real spawned workers, a real store, real MuJoCo, no HTTP."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import pytest
+
+from dexdash.io.hdf5 import DatasetWriter
+from dexdash.jobs.pool import LocalPool
+from dexdash.jobs.store import Store
+from dexdash.jobs.worker import JobSetup
+from dexdash.rollout.runner import run_episode
+from dexdash.seeding import derive_seed
+from dexdash.sim import make_env
+
+ENV_ARGS = {"env_name": "lift_box", "type": 10, "env_kwargs": {}}
+# Steps of an episode that holds still (about 2 ms each): long enough to act on mid-episode.
+LONG_HORIZON = 20_000
+
+
+class _Hold:
+    """Holds the robot where it is (a policy that never succeeds)."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+
+    def start_episode(self, n: int = 1, *, seeds=None) -> None:
+        pass
+
+    def __call__(self, obs):
+        return self.env.hold_action()
+
+
+@pytest.fixture(scope="module")
+def hold_dataset(tmp_path_factory) -> Path:
+    """A replay dataset of 4 one-step demos that hold still: replayed, an episode runs its
+    whole horizon (the replay holds the last action)."""
+    path = tmp_path_factory.mktemp("replay") / "hold.hdf5"
+    env = make_env("lift_box")
+    with DatasetWriter(path, env_args=env.serialize()) as writer:
+        for i in range(4):
+            result = run_episode(env, _Hold(env), horizon=1, seed=i)
+            writer.write_episode(i, result.trajectory.to_episode_data())
+    env.close()
+    return path
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float = 30.0, what: str = "") -> object:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what or predicate}")
+
+
+def add_job(store: Store, agent: str, n: int, *, horizon: int, seed: int = 3) -> str:
+    setup = JobSetup(agent=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed)
+    seeds = [derive_seed(seed, i) for i in range(n)]
+    return store.create_job(setup.to_spec(), n_episodes=n, seeds=seeds).id
+
+
+def running_episode(store: Store, job_id: str):
+    running = store.episodes(job_id, status="running")
+    return running[0] if running else None
+
+
+def test_pool_runs_a_job_and_writes_its_artifacts(tmp_path):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, "expert", 3, horizon=60)
+    with LocalPool(store.path, tmp_path, 2) as pool:
+        assert len(pool.worker_pids()) == 2
+        wait_for(lambda: store.get_job(job_id).finished, what="the job to finish")
+    job = store.get_job(job_id)
+    assert job.status == "completed", job.error
+    episodes = store.episodes(job_id)
+    assert [e.seed for e in episodes] == [derive_seed(3, i) for i in range(3)]
+    assert {e.worker for e in episodes} <= {w.name for w in pool.workers()}
+    for episode in episodes:
+        assert episode.status == "completed" and episode.attempts == 1
+        assert episode.stats["seed"] == episode.seed
+        assert episode.artifacts["hdf5"] == f"episodes/episode_{episode.index:04d}.hdf5"
+        with h5py.File(tmp_path / job_id / episode.artifacts["hdf5"]) as f:
+            demo = f[f"data/demo_{episode.index}"]
+            assert demo.attrs["seed"] == episode.seed
+            assert demo["actions"].shape == (episode.stats["steps"], 46)
+            assert json.loads(f["data"].attrs["env_args"])["env_name"] == "lift_box"
+    stats = json.loads((tmp_path / job_id / "stats.json").read_text())
+    assert stats["Num_Episode"] == 3
+    assert stats["Success_Rate"] == sum(e.success for e in episodes) / 3
+    assert len(stats["Success_Rate_CI95"]) == 2
+    store.close()
+
+
+def test_a_killed_worker_is_replaced_and_its_episode_retried_until_max_attempts(
+    tmp_path, hold_dataset
+):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, f"replay:{hold_dataset}", 1, horizon=LONG_HORIZON)
+    with LocalPool(store.path, tmp_path, 1, max_attempts=2) as pool:
+        for attempt in (1, 2):
+            episode = wait_for(
+                lambda a=attempt: (e := running_episode(store, job_id)) and e.attempts == a and e,
+                what=f"attempt {attempt} to run",
+            )
+            (worker,) = pool.workers()
+            assert worker.name == episode.worker and worker.alive
+            os.kill(worker.pid, signal.SIGKILL)
+            wait_for(lambda: store.get_episode(job_id, 0).status != "running", what="requeue")
+        wait_for(lambda: store.get_job(job_id).finished, what="the job to fail")
+        wait_for(lambda: pool.workers()[0].alive and pool.workers()[0].restarts == 2)
+    episode = store.get_episode(job_id, 0)
+    assert episode.status == "failed" and episode.attempts == 2
+    assert "worker died: exit code -9 (SIGKILL)" in episode.error
+    job = store.get_job(job_id)
+    assert job.status == "failed" and "worker died" in job.error
+    store.close()
+
+
+def test_close_abandons_the_running_episode_back_to_the_queue(tmp_path, hold_dataset):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, f"replay:{hold_dataset}", 2, horizon=LONG_HORIZON)
+    pool = LocalPool(store.path, tmp_path, 1, grace_s=0.0)
+    pool.start()
+    wait_for(lambda: running_episode(store, job_id), what="an episode to run")
+    t0 = time.monotonic()
+    pool.close()
+    assert time.monotonic() - t0 < 3.0
+    assert not pool.worker_pids()
+    statuses = [(e.status, e.attempts) for e in store.episodes(job_id)]
+    assert statuses == [("queued", 1), ("queued", 0)]
+    assert "interrupted" in store.get_episode(job_id, 0).error
+    assert store.get_job(job_id).status == "running"
+    store.close()
+
+
+def test_an_agent_that_cannot_load_fails_the_job_with_the_reason(tmp_path):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, f"replay:{tmp_path / 'missing.hdf5'}", 3, horizon=10)
+    with LocalPool(store.path, tmp_path, 1):
+        wait_for(lambda: store.get_job(job_id).finished, what="the job to fail")
+    job = store.get_job(job_id)
+    assert job.status == "failed"
+    assert "could not be loaded" in job.error and "missing.hdf5" in job.error
+    statuses = [e.status for e in store.episodes(job_id)]
+    assert statuses == ["failed", "cancelled", "cancelled"]
+    assert "Traceback" in store.get_episode(job_id, 0).error
+    assert (tmp_path / job_id / "errors" / "episode_0000.txt").is_file()
+    store.close()
