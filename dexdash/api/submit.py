@@ -79,28 +79,10 @@ def _check_dp_eval_steps(spec: EvalSpec, info: Any) -> None:
 
 
 def _env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
-    from dexdash.sim.constants import DEXDASH_ENV_TYPE
+    from dexdash.rollout.evaluate import resolve_env_args
     from dexdash.sim.env import BimanualEnv
-    from dexdash.sim.scene import TASKS
 
-    meta = info.env_metadata
-    if meta is None:
-        if spec.env is None:
-            raise SpecError(
-                f"--env: agent {info.source!r} does not say which env it acts in; give env "
-                f"(valid: {', '.join(TASKS)})"
-            )
-        meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
-    env_args = {
-        "env_name": meta["env_name"] if spec.env is None else spec.env,
-        "type": meta.get("type", DEXDASH_ENV_TYPE),
-        "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
-    }
-    if env_args["env_name"] not in TASKS:
-        raise SpecError(
-            f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
-            f"valid: {', '.join(TASKS)}"
-        )
+    env_args = resolve_env_args(spec, info)
     try:
         inspect.signature(BimanualEnv).bind(env_args["env_name"], **env_args["env_kwargs"])
     except TypeError as exc:

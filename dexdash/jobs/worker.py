@@ -261,13 +261,7 @@ def _write_episode_file(path: Path, env_args: dict[str, Any], outcome: Any) -> N
 
     path.parent.mkdir(parents=True, exist_ok=True)
     stats = outcome.result.stats
-    attrs = {
-        "seed": stats.seed,
-        "success": bool(stats.success),
-        "label_source": stats.label_source,
-        "exception": bool(stats.exception),
-        "stopped_early": bool(stats.stopped_early),
-    }
+    attrs = stats.hdf5_attrs()
     tmp = path.with_name(f".{path.name}.tmp")
     with DatasetWriter(tmp, env_args=env_args, overwrite=True) as writer:
         writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))

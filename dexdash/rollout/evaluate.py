@@ -174,6 +174,33 @@ def evaluate(
     return evaluate_spec(spec, operator=operator, progress=progress)
 
 
+def resolve_env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
+    """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task
+    and `--env_kwargs` updating its kwargs (a SpecError when no task is known)."""
+    from dexdash.sim.constants import DEXDASH_ENV_TYPE
+    from dexdash.sim.scene import TASKS
+
+    meta = info.env_metadata
+    if meta is None:
+        if spec.env is None:
+            raise SpecError(
+                f"--env: agent {info.source!r} does not say which env it acts in; give --env "
+                f"(valid: {', '.join(TASKS)})"
+            )
+        meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
+    env_args = {
+        "env_name": meta["env_name"] if spec.env is None else spec.env,
+        "type": meta.get("type", DEXDASH_ENV_TYPE),
+        "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
+    }
+    if env_args["env_name"] not in TASKS:
+        raise SpecError(
+            f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
+            f"valid: {', '.join(TASKS)}"
+        )
+    return env_args
+
+
 def evaluate_spec(
     spec: EvalSpec,
     *,
@@ -246,24 +273,7 @@ class _Evaluation:
         return policy, info
 
     def _env_args(self, info: Any) -> dict[str, Any]:
-        from dexdash.sim.constants import DEXDASH_ENV_TYPE
-        from dexdash.sim.scene import TASKS
-
-        spec = self.spec
-        meta = info.env_metadata
-        if meta is None:
-            if spec.env is None:
-                raise SpecError(
-                    f"agent {info.source!r} does not say which env it acts in; pass --env "
-                    f"(valid: {', '.join(TASKS)})"
-                )
-            meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
-        env_args = {
-            "env_name": meta["env_name"] if spec.env is None else spec.env,
-            "type": meta.get("type", DEXDASH_ENV_TYPE),
-            "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
-        }
-        return env_args
+        return resolve_env_args(self.spec, info)
 
     def _make_env(self, env_args: dict[str, Any]) -> Any:
         from dexdash.sim import make_env_from_args
@@ -551,13 +561,7 @@ class _Outputs:
         if self._video is not None and not self._streamed_video:
             self._video.extend(outcome.frames)
         if self._dataset is not None:
-            attrs = {
-                "seed": stats.seed,
-                "success": bool(stats.success),
-                "label_source": stats.label_source,
-                "exception": bool(stats.exception),
-                "stopped_early": bool(stats.stopped_early),
-            }
+            attrs = stats.hdf5_attrs()
             self._dataset.write_episode(
                 stats.index, outcome.result.trajectory.to_episode_data(attrs)
             )

@@ -98,6 +98,16 @@ class EpisodeStats:
             "time": float(self.time_s),
         }
 
+    def hdf5_attrs(self) -> dict[str, Any]:
+        """The per-demo attributes an episode's HDF5 group carries."""
+        return {
+            "seed": int(self.seed),
+            "success": bool(self.success),
+            "label_source": self.label_source,
+            "exception": bool(self.exception),
+            "stopped_early": bool(self.stopped_early),
+        }
+
     def row(self) -> dict[str, Any]:
         """The episode's row of the per-episode table (JSON-serialisable)."""
         return {

@@ -348,7 +348,7 @@ def test_errors_are_written_to_error_path(tmp_path):
         dexdash.evaluate(broken, n_rollouts=1, error_path=error, progress=False)
     text = error.read_text()
     assert text.startswith("Traceback") and "CheckpointError" in text
-    with pytest.raises(SpecError, match="does not say which env it acts in; pass --env"):
+    with pytest.raises(SpecError, match="does not say which env it acts in; give --env"):
         dexdash.evaluate("expert", n_rollouts=1, progress=False)
 
 
