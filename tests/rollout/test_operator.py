@@ -111,6 +111,16 @@ def test_declining_ready_aborts_before_anything_moves(real_env):
     assert isinstance(OperatorAbort("x"), DexdashError)
 
 
+@pytest.fixture
+def interactive_sigint():
+    """SIGINT as an interactive terminal delivers it: a shell that starts a process in the
+    background (CI runners often do) leaves it ignored, and Ctrl-C would never arrive."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.usefixtures("interactive_sigint")
 def test_ctrl_c_stops_the_episode_and_asks_for_its_label(real_env, capsys):
     before = signal.getsignal(signal.SIGINT)
     operator = ScriptedOperator(["", "y"])
@@ -127,6 +137,7 @@ def test_ctrl_c_stops_the_episode_and_asks_for_its_label(real_env, capsys):
     assert r2.stats.horizon == 2 and not r2.stats.stopped_early
 
 
+@pytest.mark.usefixtures("interactive_sigint")
 def test_second_ctrl_c_ends_the_run(real_env):
     before = signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
@@ -140,6 +151,7 @@ def test_second_ctrl_c_ends_the_run(real_env):
     assert signal.getsignal(signal.SIGINT) is before
 
 
+@pytest.mark.usefixtures("interactive_sigint")
 def test_ctrl_c_outside_an_episode_still_interrupts(real_env):
     run_episode(real_env, HoldPolicy(), horizon=1, seed=0, operator=ScriptedOperator(["", "y"]))
     with pytest.raises(KeyboardInterrupt):
