@@ -16,7 +16,7 @@ COPY dexdash ./dexdash
 RUN pip install --no-cache-dir .
 
 ENV MUJOCO_GL=egl
-# 8000: HTTP API and dashboard; 8080: viser live 3D view.
+# 8000: the HTTP API (and the dashboard, once it lands); 8080: the viser live 3D view (to come).
 EXPOSE 8000 8080
-# `dexdash serve` is not implemented yet: until it is, this exits with an error.
+# The job store and every job's files live under /app/runs: mount a volume there to keep them.
 CMD ["dexdash", "serve", "--host", "0.0.0.0"]
