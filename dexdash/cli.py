@@ -295,7 +295,8 @@ def _add_eval_parser(commands: argparse._SubParsersAction) -> None:
         "--workers",
         type=int,
         default=1,
-        help="rollouts in parallel, in spawned processes (default: 1; real robot: always 1)",
+        help="rollouts run N at a time, in this process and N-1 spawned ones (default: 1; "
+        "real robot: always 1)",
     )
     ev.add_argument(
         "--fps",

@@ -2,8 +2,9 @@
 
 Load the agent, rebuild its env from the checkpoint's `env_metadata` (`env` overrides the
 name, `env_kwargs` the kwargs), check the policy's observation keys against the env, then
-run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`) in this process
-or in `workers` spawned processes, and write what was asked for:
+run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`), `workers` at a
+time (this process and `workers - 1` spawned ones, `dexdash.rollout.pool`), and write what
+was asked for:
 
 - `video_path`: one MP4 of every episode in index order; `per_episode_video`: one per
   episode (`episode_{i:04d}.mp4`);
@@ -485,7 +486,8 @@ class _Evaluation:
             # worker's; episode videos are written here.
             return run_indexed_episode(env, policy, index, job, clock=clock)
 
-        with EpisodePool(setup, n_workers) as pool:
+        # This process runs episodes too: n_workers - 1 are spawned (see rollout/pool.py).
+        with EpisodePool(setup, n_workers - 1) as pool:
             yield from pool.run(list(range(spec.n_rollouts)), local=local)
 
 

@@ -1,8 +1,12 @@
-"""Episodes of one evaluation in spawned worker processes (`dexdash eval --workers N`).
+"""Episodes of one evaluation in parallel processes (`dexdash eval --workers N`).
 
-Each worker is a `spawn`ed process (never forked: MuJoCo's GL contexts and torch do not
-survive a fork) that builds its env and loads its policy once, then takes episode indices
-from a shared queue until it is empty; results come back as they finish, in any order.
+`--workers N` runs N episodes at a time: in the calling process, which has its env and
+policy loaded already, and in N-1 workers. Each worker is a `spawn`ed process (never
+forked: MuJoCo's GL contexts and torch do not survive a fork) that builds its env and loads
+its policy once; every process takes episode indices from one shared queue until it is
+empty, and results come back as they finish, in any order. (A worker's start-up is
+seconds of CPU, importing torch and diffusers for a diffusion policy: the calling process
+doing its share instead of waiting saves one of them and leaves no core idle.)
 Episode `i` always runs with `derive_seed(base_seed, i)`, so the worker that runs it and
 the order do not change its result. `run_indexed_episode` is the one code path that runs an
 episode, in a worker or in the calling process.
@@ -317,10 +321,11 @@ class EpisodePool:
     ) -> Iterator[EpisodeOutcome]:
         """Yield the outcome of every index as it finishes (any order).
 
-        `local(index)` runs an episode in the calling process: while no worker has loaded
-        its env and policy yet, the caller takes episodes from the same queue, so the
-        workers' start-up leaves no core idle; it leaves the last `n_workers` episodes to
-        the workers, which then run in parallel. A worker that raises or dies ends the run
+        `local(index)` runs an episode in the calling process: the caller takes episodes
+        from the same queue as the workers (collecting their results between its own
+        episodes), from the start, while the workers are still loading. It leaves at least
+        one episode per worker, so that a run the caller could finish alone before the
+        workers are up still ends in parallel. A worker that raises or dies ends the run
         with a `WorkerError` holding its traceback.
         """
         for index in indices:
@@ -333,7 +338,7 @@ class EpisodePool:
         while pending:
             helping = helping and len(indices) - n_local > len(self._processes)
             message = self._next_message(block=not helping)
-            if message is None:  # nothing from the workers yet: run one episode here
+            if message is None:  # no worker result waiting: run one episode here
                 index = self._take_job()
                 if index is None:
                     helping = False
@@ -343,14 +348,12 @@ class EpisodePool:
                 yield local(index)
                 continue
             kind, index, pid, payload = message
-            if kind == "ready":
-                helping = False
-            elif kind == "failed":
+            if kind == "failed":
                 where = (
                     "while loading its env and policy" if index is None else (f"in episode {index}")
                 )
                 raise WorkerError(f"worker (pid {pid}) failed {where}:\n{payload}")
-            else:
+            elif kind == "done":
                 pending.discard(index)
                 yield payload
         self._finished = True

@@ -182,7 +182,7 @@ def test_two_workers_give_the_same_episodes_as_one(tmp_path):
     one, two = runs[1], runs[2]
     assert two.timing.workers == 2 and one.timing.workers == 1
     assert one.timing.local_episodes == 3
-    assert two.timing.local_episodes <= 1  # the last two episodes are left to the workers
+    assert two.timing.local_episodes <= 2  # at least one episode is left to the worker
     key = [(e.index, e.seed, e.success, e.return_, e.horizon) for e in one.episodes]
     assert key == [(e.index, e.seed, e.success, e.return_, e.horizon) for e in two.episodes]
     with h5py.File(tmp_path / "w1.hdf5", "r") as f1, h5py.File(tmp_path / "w2.hdf5", "r") as f2:
