@@ -22,8 +22,8 @@ the two worker counts alternating from pair to pair. Figures are medians (min-ma
   outside: resets, `get_state` per step, success checks, trajectory building, the
   progress bar and, with video, rendering and encoding.
 - Speed-up (target >= 1.7x on 2 cores): wall time with `workers=1` over wall time with
-  `workers=2` (spawned processes: their start-up, each loading the env and policy once,
-  is inside the `workers=2` wall time). The same with video on.
+  `workers=2` (this process and one spawned worker; the worker's start-up, loading its env
+  and policy once, is inside the `workers=2` wall time). The same with video on.
 - Cores busy with `workers=1`: CPU seconds of this process and its children (the workers,
   the ffmpeg encoder) over the wall time. With video, one worker already keeps more than
   one core busy (Mesa's llvmpipe renders with a thread per core; ffmpeg encodes in its own
