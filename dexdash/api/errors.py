@@ -1,11 +1,15 @@
 """Domain errors as HTTP responses: one handler maps every `DexdashError` kind to a code.
 
 The body is `{"detail": <the error's message>, "error": <its class name>}`; the message says
-what was wrong and what is allowed. Request-shape errors (malformed JSON, a wrong type) stay
-FastAPI's 422 with the field's location.
+what was wrong and what is allowed. A prompt answered (or withdrawn) before this answer adds
+`"prompt"`: the row as recorded, with the answer that counts. Request-shape errors
+(malformed JSON, a wrong type) stay FastAPI's 422 with the field's location.
 """
 
 from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
@@ -59,10 +63,10 @@ def http_status(exc: DexdashError) -> int:
 
 async def _dexdash_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, DexdashError)
-    return JSONResponse(
-        status_code=http_status(exc),
-        content={"detail": str(exc), "error": type(exc).__name__},
-    )
+    content: dict[str, Any] = {"detail": str(exc), "error": type(exc).__name__}
+    if isinstance(exc, PromptClosed):  # the second answer is told what was recorded
+        content["prompt"] = asdict(exc.prompt)
+    return JSONResponse(status_code=http_status(exc), content=content)
 
 
 def install_error_handlers(app: FastAPI) -> None:

@@ -8,8 +8,12 @@ publish what changed:
 
 - `job`: `{"id", "status", "error", "progress": {...counts}}` when a job appears or its
   status or counts change;
-- `episode`: `{"job_id", "index", "status", "attempts", "worker", "success", "verdict"}`
-  when an episode leaves its initial `queued` state or changes again.
+- `episode`: `{"job_id", "index", "status", "attempts", "worker", "success", "verdict",
+  "label_source"}` when an episode leaves its initial `queued` state or changes again (a
+  label correction included);
+- `prompt`: `{"id", "job_id", "episode_index", "kind", "status", "answer", "answered_by"}`
+  (status `pending`, `answered` or `withdrawn`) when the operator is asked something and
+  when it is answered or withdrawn.
 
 Workers in other processes write the store, so the store (not in-process calls) is the
 source of every event. Each client has a bounded queue; a client that falls that far
@@ -17,12 +21,15 @@ behind is disconnected (it reconnects and re-reads the state). The stream sends 
 as a heartbeat every `heartbeat_s`, so proxies keep it open and a gone client is noticed.
 
 The watcher reads the store's tables directly, read-only (the store has no change feed
-yet; when it grows one, `_StoreWatcher` is what it replaces).
+yet; when it grows one, `_StoreWatcher` is what it replaces). It stops following a job once
+the job and its episodes have ended, so the one later change, a label corrected over the
+API, is published by that route (`publish_threadsafe`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import sqlite3
 import sys
@@ -38,7 +45,7 @@ from dexdash.jobs.store import EPISODE_STATUSES, JOB_ACTIVE, JOB_FINAL, SCHEMA_V
 __all__ = ["Event", "EventHub", "sse_stream"]
 
 QUEUE_SIZE = 10_000
-_INITIAL_EPISODE = ("queued", 0, None, None, None)
+_INITIAL_EPISODE = ("queued", 0, None, None, None, None, "[]")
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,8 @@ class _StoreWatcher:
         self._max_seq = 0
         self._jobs: dict[str, tuple[Any, ...]] = {}  # followed jobs: id -> (status, error, counts)
         self._episodes: dict[tuple[str, int], tuple[Any, ...]] = {}
+        self._max_prompt = 0
+        self._pending_prompts: set[int] = set()
         self.poll()  # the present state is the baseline: no events for it
 
     def close(self) -> None:
@@ -99,13 +108,49 @@ class _StoreWatcher:
             for start in range(0, len(ids), 500):
                 chunk = ids[start : start + 500]
                 episode_rows += self._conn.execute(
-                    "SELECT job_id, episode_index, status, attempts, worker, success, label "
+                    "SELECT job_id, episode_index, status, attempts, worker, success, label, "
+                    "label_source, label_history "
                     f"FROM episodes WHERE job_id IN ({', '.join('?' for _ in chunk)})",
                     chunk,
                 ).fetchall()
+            pending = list(self._pending_prompts)
+            prompt_rows = self._conn.execute(
+                "SELECT id, job_id, episode_index, kind, answer, answered_at, answered_by, "
+                "withdrawn_at FROM prompts WHERE id > ?"
+                + (f" OR id IN ({', '.join('?' for _ in pending)})" if pending else ""),
+                (self._max_prompt, *pending),
+            ).fetchall()
         finally:
             self._conn.execute("ROLLBACK")
-        return self._diff(job_rows, episode_rows, emit=not baseline)
+        events = self._diff(job_rows, episode_rows, emit=not baseline)
+        return events + self._diff_prompts(prompt_rows, emit=not baseline)
+
+    def _diff_prompts(self, rows: list, *, emit: bool) -> list[Event]:
+        events = []
+        for prompt_id, job_id, index, kind, answer, answered_at, by, withdrawn_at in rows:
+            self._max_prompt = max(self._max_prompt, prompt_id)
+            status = "answered" if answered_at is not None else "pending"
+            if withdrawn_at is not None:
+                status = "withdrawn"
+            was_pending = prompt_id in self._pending_prompts
+            if status == "pending":
+                self._pending_prompts.add(prompt_id)
+                if was_pending:
+                    continue
+            else:
+                self._pending_prompts.discard(prompt_id)
+            if emit:
+                data = {
+                    "id": prompt_id,
+                    "job_id": job_id,
+                    "episode_index": index,
+                    "kind": kind,
+                    "status": status,
+                    "answer": None if answer is None else json.loads(answer),
+                    "answered_by": by,
+                }
+                events.append(Event("prompt", data))
+        return events
 
     def _diff(self, job_rows: list, episode_rows: list, *, emit: bool) -> list[Event]:
         events: list[Event] = []
@@ -116,13 +161,14 @@ class _StoreWatcher:
             self._max_seq = max(self._max_seq, seq)
             counts = dict.fromkeys(EPISODE_STATUSES, 0)
             successes = 0
-            for _, index, ep_status, attempts, worker, success, label in by_job.get(job_id, []):
+            for row in by_job.get(job_id, []):
+                _, index, ep_status, attempts, worker, success, label, source, history = row
                 counts[ep_status] += 1
                 verdict = None
                 if ep_status == "completed":
                     verdict = label if label is not None else success
                 successes += verdict == 1
-                state = (ep_status, attempts, worker, success, label)
+                state = (ep_status, attempts, worker, success, label, source, history)
                 key = (job_id, index)
                 if state != self._episodes.get(key, _INITIAL_EPISODE):
                     self._episodes[key] = state
@@ -138,6 +184,7 @@ class _StoreWatcher:
                                     "worker": worker,
                                     "success": None if success is None else bool(success),
                                     "verdict": None if verdict is None else bool(verdict),
+                                    "label_source": source,
                                 },
                             )
                         )
@@ -204,6 +251,13 @@ class EventHub:
     @property
     def n_subscribers(self) -> int:
         return len(self._subscribers)
+
+    def publish_threadsafe(self, events: list[Event]) -> None:
+        """`publish` from any thread (a sync route): for changes the store watcher does not
+        follow, such as a label corrected on a finished job."""
+        if self._loop is not None and events:
+            with contextlib.suppress(RuntimeError):  # the loop has closed
+                self._loop.call_soon_threadsafe(self.publish, events)
 
     def publish(self, events: list[Event]) -> None:
         """Queue `events` for every subscriber. Event-loop thread only."""

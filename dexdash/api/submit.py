@@ -4,8 +4,10 @@ The rules are `dexdash.spec.EvalSpec`'s (a bad flag is a `SpecError` naming it);
 agent is loaded with the safe loader (a missing or unsafe checkpoint is refused here, not
 in a worker), `dp_eval_steps` is checked against it, and what the workers need is fixed
 once: the env's `env_args` (the checkpoint's env, `env` and `env_kwargs` applied), the
-horizon and the base seed (drawn when none is given). Nothing is written before all of it
-passed; the store then gets the job and its episodes in one transaction.
+horizon and the base seed (drawn when none is given), and for a real-robot job whose
+`env` is not the checkpoint's, the mismatch the operator confirms before the first
+episode. Nothing is written before all of it passed; the store then gets the job and its
+episodes in one transaction.
 """
 
 from __future__ import annotations
@@ -25,11 +27,6 @@ from dexdash.spec import EvalSpec
 
 __all__ = ["PreparedJob", "prepare_job", "submit_job"]
 
-REAL_NOT_YET = (
-    "--env_kwargs: real-robot jobs ('real': true) need the server's operator endpoints, "
-    "which are not available yet; run them with `dexdash eval` at the robot"
-)
-
 
 @dataclass(frozen=True)
 class PreparedJob:
@@ -39,6 +36,7 @@ class PreparedJob:
     seeds: tuple[int, ...]
     priority: int
     workers: int | None
+    real: bool = False
 
 
 def _eval_spec(body: JobCreate) -> EvalSpec:
@@ -98,8 +96,6 @@ def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
         raise SpecError(
             f"--n_rollouts must be <= {max_episodes} on this server; got {spec.n_rollouts}"
         )
-    if spec.real_requested:
-        raise SpecError(REAL_NOT_YET)
     policy, info = _load(spec)
     _check_dp_eval_steps(spec, info)
     demos = getattr(policy, "demo_names", None)
@@ -109,8 +105,16 @@ def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
             f"episode and its dataset holds {len(demos)}"
         )
     env_args = _env_args(spec, info)
-    if env_args["env_kwargs"].get("real"):
-        raise SpecError(REAL_NOT_YET)
+    env_mismatch = None
+    trained = None if info.env_metadata is None else info.env_metadata["env_name"]
+    real = bool(env_args["env_kwargs"].get("real"))
+    if real and spec.env is not None and trained not in (None, spec.env):
+        env_mismatch = (spec.env, trained)
+    if real and body.workers not in (None, 1):
+        raise SpecError(
+            f"--workers {body.workers}: a real-robot job holds the one robot and runs one "
+            "episode at a time; leave workers out (or 1)"
+        )
     from dexdash.sim.scene import TASK_TYPES
 
     horizon = spec.horizon or info.horizon or TASK_TYPES[env_args["env_name"]].default_horizon
@@ -128,6 +132,7 @@ def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
         video_skip=spec.video_skip,
         fps=spec.fps,
         dataset_obs=spec.dataset_obs,
+        env_mismatch=env_mismatch,
     )
     stored = {**body.model_dump(mode="json"), **setup.to_spec(), "algo_name": info.algo_name}
     return PreparedJob(
@@ -135,6 +140,7 @@ def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
         seeds=tuple(derive_seed(seed, i) for i in range(spec.n_rollouts)),
         priority=body.priority,
         workers=body.workers,
+        real=real,
     )
 
 
@@ -147,4 +153,5 @@ def submit_job(store: Store, body: JobCreate, *, max_episodes: int) -> JobRow:
         seeds=job.seeds,
         priority=job.priority,
         workers=job.workers,
+        real=job.real,
     )

@@ -24,7 +24,7 @@ import numpy as np
 
 from dexdash.errors import DatasetError
 
-__all__ = ["DatasetReader", "DatasetWriter", "EpisodeData", "read_env_args"]
+__all__ = ["DatasetReader", "DatasetWriter", "EpisodeData", "read_env_args", "update_demo_attrs"]
 
 _DEMO_RE = re.compile(r"demo_(\d+)")
 _RESERVED_ATTRS = ("num_samples", "model_file")
@@ -432,3 +432,19 @@ def read_env_args(path: str | os.PathLike) -> dict:
     """The parsed `data.attrs["env_args"]` of the dataset at `path`."""
     with DatasetReader(path) as reader:
         return reader.env_args
+
+
+def update_demo_attrs(path: str | os.PathLike, demo: str | int, attrs: dict[str, Any]) -> None:
+    """Set per-demo attributes of an existing file in place (e.g. a corrected success label);
+    the rest of the file is untouched."""
+    name = demo if isinstance(demo, str) else f"demo_{int(demo)}"
+    values = {key: _attr_value(key, value) for key, value in attrs.items()}
+    try:
+        with h5py.File(path, "r+") as f:
+            data = f.get("data")
+            if data is None or name not in data:
+                have = _sorted_demos(data.keys()) if data is not None else []
+                raise DatasetError(f"{path}: no {name}; it holds {_listing(have)}")
+            data[name].attrs.update(values)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot open the dataset for update: {exc}") from exc

@@ -42,7 +42,9 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
+from dexdash.jobs.operator import StoreOperator
 from dexdash.jobs.store import EpisodeRow, StateError, Store, stats_to_json
+from dexdash.rollout.operator import OperatorAbort
 from dexdash.seeding import derive_seed
 
 __all__ = [
@@ -97,6 +99,9 @@ class JobSetup:
     video_skip: int = 5
     fps: float = 20.0
     dataset_obs: bool = False
+    # (the env asked for, the env the checkpoint was trained for) when a real-robot job's
+    # differ: the operator confirms once before the first episode.
+    env_mismatch: tuple[str, str] | None = None
 
     @classmethod
     def from_spec(cls, spec: Mapping[str, Any]) -> JobSetup:
@@ -110,6 +115,9 @@ class JobSetup:
             )
         values = {f.name: spec[f.name] for f in fields(cls) if f.name in spec}
         values["camera_names"] = tuple(values.get("camera_names", cls.camera_names))
+        if values.get("env_mismatch") is not None:
+            expected, got = values["env_mismatch"]
+            values["env_mismatch"] = (str(expected), str(got))
         values["env_args"] = dict(values["env_args"])
         return cls(**values)
 
@@ -117,6 +125,8 @@ class JobSetup:
         """The JSON-serialisable form stored in the job's spec."""
         spec = asdict(self)
         spec["camera_names"] = list(self.camera_names)
+        if self.env_mismatch is not None:
+            spec["env_mismatch"] = list(self.env_mismatch)
         return spec
 
 
@@ -162,12 +172,18 @@ class _LoadedJob:
     policy: Any
     clock: Any  # rollout.pool.StepClock
     episode_job: Any  # rollout.pool.EpisodeJob
+    operator: Any = None  # a StoreOperator for real-robot jobs
 
     def close(self) -> None:
         self.env.close()
 
 
-def _load_job(setup: JobSetup, job_dir: Path, stop_check: Callable[[], None]) -> _LoadedJob:
+def _load_job(
+    setup: JobSetup,
+    job_dir: Path,
+    stop_check: Callable[[], None],
+    make_operator: Callable[[], Any],
+) -> _LoadedJob:
     from dexdash.policy.base import bind_policy
     from dexdash.rollout.pool import EpisodeJob, StepClock, VideoSettings
     from dexdash.sim import make_env_from_args
@@ -186,6 +202,17 @@ def _load_job(setup: JobSetup, job_dir: Path, stop_check: Callable[[], None]) ->
         policy = bind_policy(policy, env)
         _install_stop_check(env, stop_check)
         clock = StepClock(env)
+        operator = None
+        if env.real:
+            operator = make_operator()
+            if setup.env_mismatch is not None and not operator.confirm_env_mismatch(
+                *setup.env_mismatch
+            ):
+                expected, got = setup.env_mismatch
+                raise OperatorAbort(
+                    f"the operator stopped the job: the checkpoint was trained for env "
+                    f"{got!r}, not {expected!r}"
+                )
     except BaseException:
         env.close()
         raise
@@ -208,7 +235,7 @@ def _load_job(setup: JobSetup, job_dir: Path, stop_check: Callable[[], None]) ->
         record_obs=setup.dataset_obs,
         video=video,
     )
-    return _LoadedJob(setup, env, policy, clock, episode_job)
+    return _LoadedJob(setup, env, policy, clock, episode_job, operator)
 
 
 def _install_stop_check(env: Any, check: Callable[[], None]) -> None:
@@ -256,12 +283,16 @@ def write_job_stats(store: Store, runs_dir: Path, job_id: str) -> None:
             _write_text(job_dir / STATS_NAME, json.dumps(stats, indent=4) + "\n")
 
 
-def _write_episode_file(path: Path, env_args: dict[str, Any], outcome: Any) -> None:
+def _write_episode_file(
+    path: Path, env_args: dict[str, Any], outcome: Any, labelled_by: str | None
+) -> None:
     from dexdash.io.hdf5 import DatasetWriter
 
     path.parent.mkdir(parents=True, exist_ok=True)
     stats = outcome.result.stats
     attrs = stats.hdf5_attrs()
+    if labelled_by is not None:
+        attrs["labelled_by"] = labelled_by
     tmp = path.with_name(f".{path.name}.tmp")
     with DatasetWriter(tmp, env_args=env_args, overwrite=True) as writer:
         writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))
@@ -371,7 +402,12 @@ class Worker:
         for other in [j for j in self._loaded if self.store.get_job(j).finished]:
             self._drop(other)
         setup = JobSetup.from_spec(self.store.get_job(job_id).spec)
-        loaded = _load_job(setup, self.runs_dir / job_id, self._check_stop)
+        loaded = _load_job(
+            setup,
+            self.runs_dir / job_id,
+            self._check_stop,
+            lambda: StoreOperator(self.store, job_id, check=self._check_stop),
+        )
         self._loaded[job_id] = loaded
         while len(self._loaded) > self._max_cached_jobs:
             self._drop(next(iter(self._loaded)))
@@ -386,11 +422,23 @@ class Worker:
     def _run(self, episode: EpisodeRow) -> None:
         from dexdash.rollout.pool import run_indexed_episode
 
+        self._running_job = episode.job_id  # a cancel also ends waiting for the operator
         try:
             loaded = self._job(episode.job_id)
+        except OperatorAbort as exc:
+            self._setup_failed(episode, str(exc), reason=str(exc))
+            return
+        except EpisodeCancelled as exc:
+            self._fail(episode, str(exc), error_file=False)
+            return
+        except EpisodeInterrupted:
+            self.store.requeue_running(worker=self.name)
+            raise
         except Exception:
             self._setup_failed(episode, traceback.format_exc())
             return
+        finally:
+            self._running_job = None
         expected_seed = derive_seed(loaded.setup.seed, episode.index)
         if episode.seed != expected_seed:
             self._fail(
@@ -403,7 +451,12 @@ class Worker:
         self._running_job = episode.job_id
         try:
             outcome = run_indexed_episode(
-                loaded.env, loaded.policy, episode.index, loaded.episode_job, clock=loaded.clock
+                loaded.env,
+                loaded.policy,
+                episode.index,
+                loaded.episode_job,
+                clock=loaded.clock,
+                operator=loaded.operator,
             )
         except EpisodeCancelled as exc:
             self._fail(episode, str(exc), error_file=False)
@@ -423,6 +476,7 @@ class Worker:
             self._fail(episode, traceback.format_exc())
             return
         stats = outcome.result.stats
+        labelled_by = self._labelled_by(loaded, stats)
         try:
             self.store.complete_episode(
                 episode.job_id,
@@ -432,18 +486,26 @@ class Worker:
                 success=bool(stats.success),
                 label_source=stats.label_source,
                 artifacts=artifacts,
+                labelled_by=labelled_by,
             )
         except StateError as exc:  # re-queued meanwhile (a restart): the new claim counts
             print(f"dexdash worker {self.name}: result dropped: {exc}", file=sys.stderr)
             return
         write_job_stats(self.store, self.runs_dir, episode.job_id)
 
+    @staticmethod
+    def _labelled_by(loaded: _LoadedJob, stats: Any) -> str | None:
+        if loaded.operator is None or stats.label_source != "operator":
+            return None
+        return loaded.operator.labelled_by
+
     def _write_artifacts(
         self, episode: EpisodeRow, loaded: _LoadedJob, outcome: Any
     ) -> dict[str, str]:
         job_dir = self.runs_dir / episode.job_id
         names = episode_artifact_names(episode.index)
-        _write_episode_file(job_dir / names["hdf5"], loaded.env.serialize(), outcome)
+        labelled_by = self._labelled_by(loaded, outcome.result.stats)
+        _write_episode_file(job_dir / names["hdf5"], loaded.env.serialize(), outcome, labelled_by)
         artifacts = {"hdf5": names["hdf5"]}
         if outcome.episode_video is not None:
             artifacts["video"] = Path(outcome.episode_video).relative_to(job_dir).as_posix()
@@ -467,9 +529,10 @@ class Worker:
         except StateError as exc:
             print(f"dexdash worker {self.name}: failure not recorded: {exc}", file=sys.stderr)
 
-    def _setup_failed(self, episode: EpisodeRow, error: str) -> None:
+    def _setup_failed(self, episode: EpisodeRow, error: str, reason: str | None = None) -> None:
         self._fail(episode, error)
-        reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
+        if reason is None:
+            reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
         with contextlib.suppress(StateError):  # already final (the episode was its last)
             self.store.set_job_status(episode.job_id, "failed", error=reason)
 

@@ -30,7 +30,7 @@ GOOD = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 10, "s
         ({"dp_eval_steps": 5}, ["--dp_eval_steps", "diffusion_policy"]),
         ({"env": None}, ["--env", "does not say which env"]),
         ({"env_kwargs": {"bogus": 1}}, ["--env_kwargs", "bogus", "hand_convention"]),
-        ({"env_kwargs": {"real": True}}, ["--env_kwargs", "real-robot"]),
+        ({"env_kwargs": {"real": True}, "workers": 2}, ["--workers 2", "real-robot job"]),
         ({"video": True, "camera_height": 63}, ["camera_height", "even"]),
         ({"n_rollouts": 10**9}, ["--n_rollouts", "<= 10000"]),
         ({"trust_checkpoint": True}, ["trust_checkpoint", "safe loader"]),

@@ -2,11 +2,12 @@
 
 from fastapi import APIRouter
 
-from dexdash.api.routes import events, jobs, system
+from dexdash.api.routes import events, jobs, operator, system
 
 __all__ = ["api_router"]
 
 api_router = APIRouter(prefix="/api")
 api_router.include_router(system.router)
 api_router.include_router(jobs.router)
+api_router.include_router(operator.router)
 api_router.include_router(events.router)

@@ -1,0 +1,239 @@
+"""`/api/jobs/{id}/prompt` and `/api/jobs/{id}/operator`: a real-robot job driven over HTTP.
+
+The worker running the job asks through `dexdash.jobs.operator.StoreOperator`; these routes
+show its questions and take the answers. The first answer to a prompt wins: a second one
+gets 409 with the recorded answer (`prompt` in the error body). A `label` with `episode`
+and no pending question corrects a finished episode's label (sim or real); the store keeps
+every label with who gave it and when, and the episode's HDF5 file is updated to match.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, Request
+
+from dexdash.api.deps import EventsDep, SettingsDep, StoreDep
+from dexdash.api.events import Event
+from dexdash.api.routes.jobs import _episode_public
+from dexdash.api.schemas import (
+    ErrorPublic,
+    OperatorAction,
+    OperatorResultPublic,
+    PromptPublic,
+    PromptStatePublic,
+)
+from dexdash.errors import DatasetError
+from dexdash.jobs.store import (
+    BLOCKING_PROMPT_KINDS,
+    EpisodeRow,
+    JobRow,
+    PromptAlreadyAnswered,
+    PromptRow,
+    StateError,
+    Store,
+)
+
+__all__ = ["prompt_public", "router"]
+
+router = APIRouter(prefix="/jobs", tags=["operator"])
+
+_ANSWERS = {
+    "ready": lambda body: {"ready": True},
+    "stop": lambda body: {"stop": True},
+    "label": lambda body: {"success": body.success},
+    "confirm": lambda body: {"proceed": body.proceed},
+}
+_CHOICES: dict[str, list[dict[str, Any]]] = {
+    "ready": [{"action": "ready"}],
+    "stop": [{"action": "stop"}],
+    "label": [{"action": "label", "success": True}, {"action": "label", "success": False}],
+    "confirm": [{"action": "confirm", "proceed": True}, {"action": "confirm", "proceed": False}],
+}
+
+
+def _message(prompt: PromptRow, job: JobRow) -> str:
+    k = prompt.episode_index
+    if prompt.kind == "ready":
+        return f"Ready for episode {k}?"
+    if prompt.kind == "stop":
+        return f"Episode {k} is running: stop it?"
+    if prompt.kind == "label":
+        return f"Episode {k} has ended: success?"
+    expected, got = job.spec.get("env_mismatch") or ("?", "?")
+    return f"The checkpoint was trained for env {got!r}, not {expected!r}: continue?"
+
+
+def prompt_public(prompt: PromptRow, job: JobRow) -> PromptPublic:
+    return PromptPublic(
+        id=prompt.id,
+        job_id=prompt.job_id,
+        episode_index=prompt.episode_index,
+        kind=prompt.kind,
+        message=_message(prompt, job),
+        choices=_CHOICES[prompt.kind],
+        created_at=prompt.created_at,
+        pending=prompt.pending,
+        answer=prompt.answer,
+        answered_at=prompt.answered_at,
+        answered_by=prompt.answered_by,
+        withdrawn_at=prompt.withdrawn_at,
+    )
+
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorPublic, "description": "no such job"}
+}
+
+
+@router.get("/{job_id}/prompt", responses=_ERRORS)
+def get_prompt(job_id: str, store: StoreDep) -> PromptStatePublic:
+    """What the job's operator is asked now (a pending prompt survives page reloads)."""
+    job = store.get_job(job_id)
+    pending = [p for p in store.prompts(job.id) if p.pending]
+    blocking = [p for p in pending if p.kind in BLOCKING_PROMPT_KINDS]
+    stops = [p for p in pending if p.kind == "stop"]
+    return PromptStatePublic(
+        job_id=job.id,
+        status=job.status,
+        prompt=prompt_public(blocking[-1], job) if blocking else None,
+        stop=prompt_public(stops[-1], job) if stops else None,
+    )
+
+
+@router.get("/{job_id}/prompts", responses=_ERRORS)
+def list_prompts(job_id: str, store: StoreDep) -> list[PromptPublic]:
+    """Every question the job asked, oldest first, with who answered what and when."""
+    job = store.get_job(job_id)
+    return [prompt_public(p, job) for p in store.prompts(job.id)]
+
+
+def _target(store: Store, job: JobRow, body: OperatorAction) -> PromptRow | None:
+    """The prompt `body` answers; None for a label correction. Raises 409 (with the recorded
+    answer when there is one) if there is nothing of that kind to answer."""
+    if body.prompt_id is not None:
+        prompt = store.get_prompt(body.prompt_id)
+        if prompt.job_id != job.id or prompt.kind != body.action:
+            raise StateError(
+                f"prompt {prompt.id} is a {prompt.kind!r} prompt of job {prompt.job_id}; "
+                f"it does not take action {body.action!r} for job {job.id}"
+            )
+        return prompt
+    same = [
+        p
+        for p in store.prompts(job.id)
+        if p.kind == body.action and (body.episode is None or p.episode_index == body.episode)
+    ]
+    pending = [p for p in same if p.pending]
+    if pending:
+        return pending[-1]
+    if body.action == "label" and body.episode is not None:
+        return None  # a correction of a finished episode's label
+    answered = [p for p in same if p.answered_at is not None]
+    if answered:
+        raise PromptAlreadyAnswered(answered[-1])
+    waiting = [p.kind for p in store.prompts(job.id) if p.pending]
+    hint = (
+        "; to correct a finished episode's label, give its index as episode"
+        if body.action == "label"
+        else ""
+    )
+    raise StateError(
+        f"job {job.id} ({job.status}) asks no {body.action!r} question now"
+        + (f" (it waits on: {', '.join(waiting)})" if waiting else "")
+        + hint
+    )
+
+
+def _relabel_file(settings: SettingsDep, job_id: str, episode: EpisodeRow) -> None:
+    """Keep the episode's HDF5 attributes in step with its corrected label."""
+    from dexdash.io.hdf5 import update_demo_attrs
+
+    name = episode.artifacts.get("hdf5")
+    if name is None:
+        return
+    history = [
+        {"label": c.label, "source": c.source, "by": c.by, "at": c.at}
+        for c in episode.label_history
+    ]
+    attrs = {
+        "success": bool(episode.verdict),
+        "label_source": str(episode.label_source),
+        "labelled_by": episode.label_history[-1].by,
+        "label_history": json.dumps(history),
+    }
+    with contextlib.suppress(DatasetError):  # a file removed by hand: the store still counts
+        update_demo_attrs(Path(settings.runs_dir) / job_id / name, episode.index, attrs)
+
+
+def _label_events(store: Store, episode: EpisodeRow) -> list[Event]:
+    job = store.get_job(episode.job_id)
+    progress = store.job_progress(job.id)
+    return [
+        Event(
+            "episode",
+            {
+                "job_id": episode.job_id,
+                "index": episode.index,
+                "status": episode.status,
+                "attempts": episode.attempts,
+                "worker": episode.worker,
+                "success": episode.success,
+                "verdict": episode.verdict,
+                "label_source": episode.label_source,
+            },
+        ),
+        Event(
+            "job",
+            {
+                "id": job.id,
+                "status": job.status,
+                "error": job.error,
+                "progress": {**progress.as_dict(), "finished": progress.finished},
+            },
+        ),
+    ]
+
+
+@router.post(
+    "/{job_id}/operator",
+    responses={
+        **_ERRORS,
+        409: {
+            "model": ErrorPublic,
+            "description": "answered already (the body's `prompt` holds the answer that "
+            "counts), or nothing of that kind is asked now",
+        },
+    },
+)
+def operate(
+    job_id: str,
+    body: OperatorAction,
+    request: Request,
+    store: StoreDep,
+    settings: SettingsDep,
+    events: EventsDep,
+) -> OperatorResultPublic:
+    """Answer the job's operator prompt: ready, stop, label (success) or confirm (proceed)."""
+    job = store.get_job(job_id)
+    client = request.client
+    by = body.by or (f"http:{client.host}" if client is not None else "http")
+    prompt = _target(store, job, body)
+    if prompt is None:
+        assert body.episode is not None and body.success is not None
+        episode = store.set_label(job.id, body.episode, body.success, by=by)
+        _relabel_file(settings, job.id, episode)
+        events.publish_threadsafe(_label_events(store, episode))
+        return OperatorResultPublic(
+            action=body.action, prompt=None, episode=_episode_public(episode)
+        )
+    answered = store.answer_prompt(prompt.id, _ANSWERS[body.action](body), by=by)
+    episode = None
+    if answered.episode_index is not None and body.action == "label":
+        episode = _episode_public(store.get_episode(job.id, answered.episode_index))
+    return OperatorResultPublic(
+        action=body.action, prompt=prompt_public(answered, job), episode=episode
+    )
