@@ -14,6 +14,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
+from dexdash.api.checkpoints import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
 from dexdash.jobs.store import (
     PromptClosed,
@@ -24,7 +25,13 @@ from dexdash.jobs.store import (
     UnknownPromptError,
 )
 
-__all__ = ["ArtifactNameError", "UnknownArtifactError", "http_status", "install_error_handlers"]
+__all__ = [
+    "ArtifactNameError",
+    "PayloadTooLarge",
+    "UnknownArtifactError",
+    "http_status",
+    "install_error_handlers",
+]
 
 
 class ArtifactNameError(DexdashError, ValueError):
@@ -35,6 +42,10 @@ class UnknownArtifactError(DexdashError, LookupError):
     """A job has no file of that name."""
 
 
+class PayloadTooLarge(DexdashError):
+    """A request body larger than the server takes."""
+
+
 # Most specific first: the first class the error is an instance of decides.
 _STATUS: tuple[tuple[type[DexdashError], int], ...] = (
     (UnknownJobError, 404),
@@ -42,6 +53,8 @@ _STATUS: tuple[tuple[type[DexdashError], int], ...] = (
     (UnknownPromptError, 404),
     (UnknownArtifactError, 404),
     (ArtifactNameError, 400),
+    (PayloadTooLarge, 413),
+    (UploadTooLarge, 413),
     (PromptClosed, 409),
     (StateError, 409),
     (StoreError, 503),

@@ -24,6 +24,8 @@ __all__ = [
     "ActionSlicePublic",
     "ArtifactPublic",
     "ArtifactsPublic",
+    "CheckpointPublic",
+    "CheckpointsPublic",
     "EpisodePublic",
     "EpisodesPublic",
     "ErrorPublic",
@@ -313,3 +315,24 @@ class OperatorResultPublic(BaseModel):
     action: str
     prompt: PromptPublic | None
     episode: EpisodePublic | None
+
+
+class CheckpointPublic(BaseModel):
+    """An agent a job can run: `agent` is the value for a job's `agent` field. Uploads carry
+    their size, hash and what the checkpoint is; built-in agents a description."""
+
+    id: str
+    name: str
+    agent: str
+    builtin: bool
+    description: str | None
+    size_bytes: int | None = None
+    sha256: str | None = None
+    algo_name: str | None = None
+    env_name: str | None = None
+    horizon: int | None = None
+    uploaded_at: float | None = None
+
+
+class CheckpointsPublic(BaseModel):
+    data: list[CheckpointPublic]

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dexdash.api.checkpoints import resolve_upload
 from dexdash.api.schemas import JobCreate
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
 from dexdash.jobs.store import JobRow, Store
@@ -39,9 +40,9 @@ class PreparedJob:
     real: bool = False
 
 
-def _eval_spec(body: JobCreate) -> EvalSpec:
+def _eval_spec(body: JobCreate, agent: str) -> EvalSpec:
     return EvalSpec(
-        agent=body.agent,
+        agent=agent,
         n_rollouts=body.n_rollouts,
         horizon=body.horizon,
         env=body.env,
@@ -89,9 +90,15 @@ def _env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
     return env_args
 
 
-def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
-    """Validate and resolve `body` (raises `SpecError` naming the flag at fault)."""
-    spec = _eval_spec(body)
+def prepare_job(
+    body: JobCreate, *, max_episodes: int, checkpoints_dir: Path | None = None
+) -> PreparedJob:
+    """Validate and resolve `body` (raises `SpecError` naming the flag at fault). An agent
+    `upload:<id>` is the checkpoint uploaded to `checkpoints_dir` under that id."""
+    agent = body.agent
+    if checkpoints_dir is not None:
+        agent = resolve_upload(checkpoints_dir, agent)
+    spec = _eval_spec(body, agent)
     if spec.n_rollouts > max_episodes:
         raise SpecError(
             f"--n_rollouts must be <= {max_episodes} on this server; got {spec.n_rollouts}"
@@ -134,7 +141,12 @@ def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
         dataset_obs=spec.dataset_obs,
         env_mismatch=env_mismatch,
     )
-    stored = {**body.model_dump(mode="json"), **setup.to_spec(), "algo_name": info.algo_name}
+    stored = {
+        **body.model_dump(mode="json"),
+        **setup.to_spec(),
+        "algo_name": info.algo_name,
+        "agent_name": body.agent,  # what was asked (`agent` is what the workers load)
+    }
     return PreparedJob(
         spec=stored,
         seeds=tuple(derive_seed(seed, i) for i in range(spec.n_rollouts)),
@@ -144,9 +156,11 @@ def prepare_job(body: JobCreate, *, max_episodes: int) -> PreparedJob:
     )
 
 
-def submit_job(store: Store, body: JobCreate, *, max_episodes: int) -> JobRow:
+def submit_job(
+    store: Store, body: JobCreate, *, max_episodes: int, checkpoints_dir: Path | None = None
+) -> JobRow:
     """Validate `body` and store it as a queued job."""
-    job = prepare_job(body, max_episodes=max_episodes)
+    job = prepare_job(body, max_episodes=max_episodes, checkpoints_dir=checkpoints_dir)
     return store.create_job(
         job.spec,
         n_episodes=len(job.seeds),

@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter
 
-from dexdash.api.routes import events, jobs, operator, system
+from dexdash.api.routes import checkpoints, events, jobs, operator, system
 
 __all__ = ["api_router"]
 
@@ -10,4 +10,5 @@ api_router = APIRouter(prefix="/api")
 api_router.include_router(system.router)
 api_router.include_router(jobs.router)
 api_router.include_router(operator.router)
+api_router.include_router(checkpoints.router)
 api_router.include_router(events.router)

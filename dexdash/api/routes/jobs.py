@@ -101,7 +101,12 @@ def _episode_public(episode: EpisodeRow) -> EpisodePublic:
 def create_job(body: JobCreate, store: StoreDep, settings: SettingsDep) -> JobPublic:
     """Queue a job. The agent is loaded (safely) and every field checked first: a bad one
     is a 422 naming it, and nothing is stored."""
-    job = submit_job(store, body, max_episodes=settings.max_episodes_per_job)
+    job = submit_job(
+        store,
+        body,
+        max_episodes=settings.max_episodes_per_job,
+        checkpoints_dir=settings.checkpoints_dir,
+    )
     return _job_public(store, job)
 
 
