@@ -1,8 +1,9 @@
 """The `dexdash` command line: parses arguments and calls the library.
 
-Subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py` flags),
-`collect` (scripted demos to HDF5), `train` (a policy from a dataset) and `serve` (the
-evaluation server, not available yet).
+Subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py` flags; with
+`--server` as a job of a server), `collect` (scripted demos to HDF5), `train` (a policy from
+a dataset), `serve` (the evaluation server) and `label` (answer a server job's success
+prompt, or correct a label).
 """
 
 from __future__ import annotations
@@ -172,7 +173,20 @@ def _print_warning(
     print(f"dexdash: warning: {message}", file=sys.stderr)
 
 
+def _run_remote_eval(args: argparse.Namespace) -> int:
+    from dexdash.remote import eval_on_server
+
+    def log(message: str) -> None:
+        print(message, file=sys.stderr)
+
+    result = eval_on_server(args, progress=not args.no_progress, log=log)
+    print(json.dumps(result.stats, indent=4))
+    return 0
+
+
 def _run_eval(args: argparse.Namespace) -> int:
+    if args.server is not None:
+        return _run_remote_eval(args)
     from dexdash.errors import SpecError
     from dexdash.rollout.evaluate import evaluate_spec
     from dexdash.spec import EvalSpec
@@ -323,8 +337,43 @@ def _add_eval_parser(commands: argparse._SubParsersAction) -> None:
         "one per line (empty or y: ready; y/n: success; 'stop after N': stop the episode "
         "after N steps) instead of prompting on a terminal (simulated runs ask nothing)",
     )
+    ev.add_argument(
+        "--server",
+        metavar="URL",
+        help="run the rollouts as a job of a `dexdash serve` server (a local checkpoint file "
+        "is uploaded) and write the outputs here from its results; the token comes from "
+        "$DEXDASH_TOKEN",
+    )
     ev.add_argument("--no_progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(run=_run_eval, parser=ev)
+
+
+def _run_label(args: argparse.Namespace) -> int:
+    from dexdash.remote import label_on_server
+
+    reply = label_on_server(args.server, args.job, args.answer, episode=args.episode, by=args.by)
+    episode = reply.get("episode") or {}
+    index = episode.get("index", (reply.get("prompt") or {}).get("episode_index"))
+    print(f"job {args.job} episode {index}: labelled {args.answer.lower()}")
+    return 0
+
+
+def _add_label_parser(commands: argparse._SubParsersAction) -> None:
+    label = commands.add_parser(
+        "label",
+        help="answer a server job's success prompt (yes/no), or correct a past label",
+        description="Answer the pending 'success? (y/n)' prompt of a real-robot job on a "
+        "dexdash server, or with --episode correct the label of a finished episode (the "
+        "server keeps every label with who gave it and when).",
+    )
+    label.add_argument("--server", required=True, metavar="URL", help="the server's URL")
+    label.add_argument("job", help="the job id")
+    label.add_argument("answer", help="yes or no (y/n)")
+    label.add_argument(
+        "--episode", type=_int_at_least(0), help="correct this finished episode's label"
+    )
+    label.add_argument("--by", help="who answers (default: cli:$USER)")
+    label.set_defaults(run=_run_label)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -335,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_eval_parser(commands)
+    _add_label_parser(commands)
 
     collect = commands.add_parser(
         "collect",

@@ -1,0 +1,362 @@
+"""A client of a `dexdash serve` server: `dexdash eval --server URL` and `dexdash label`.
+
+`ServerClient` wraps the JSON API (a refused request raises `RemoteError` carrying the
+server's message). `eval_on_server` is `dexdash eval` run by a server: a local checkpoint
+file is uploaded first, the job is submitted and followed over `GET /api/events` with the
+same progress bar, and the outputs asked for (`--json_path`, `--dataset_path`,
+`--video_path`, `--per_episode_video`, `--error_path`) are written from the job's
+artifacts, in the formats `dexdash eval` writes them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dexdash.errors import DexdashError
+
+__all__ = ["RemoteError", "ServerClient", "eval_on_server", "label_on_server"]
+
+TOKEN_ENV = "DEXDASH_TOKEN"
+FINAL_STATUSES = ("completed", "failed", "cancelled")
+# The SSE stream sends a heartbeat every 15 s by default: silence for longer means trouble.
+_READ_TIMEOUT_S = 60.0
+_RECONNECTS = 5
+
+
+class RemoteError(DexdashError):
+    """The server refused a request, or could not be reached."""
+
+    def __init__(self, message: str, status_code: int | None = None, body: Any = None) -> None:
+        self.status_code = status_code
+        self.body = body
+        super().__init__(message)
+
+
+class ServerClient:
+    """The JSON API of the server at `url`; `token` (default: `$DEXDASH_TOKEN`) goes with
+    every request."""
+
+    def __init__(self, url: str, token: str | None = None, timeout_s: float = 60.0) -> None:
+        import httpx
+
+        self.url = url.rstrip("/")
+        if not self.url.startswith(("http://", "https://")):
+            raise RemoteError(f"--server {url!r}: give the server's URL, e.g. http://HOST:8000")
+        token = os.environ.get(TOKEN_ENV) if token is None else token
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout_s)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> ServerClient:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def request(self, method: str, path: str, **kwargs: Any) -> Any:
+        """One API call; the decoded JSON reply. A 4xx/5xx raises `RemoteError` with the
+        server's `detail`."""
+        import httpx
+
+        try:
+            response = self._http.request(method, path, **kwargs)
+        except httpx.HTTPError as exc:
+            raise RemoteError(f"cannot reach the server at {self.url}: {exc}") from None
+        if response.status_code >= 400:
+            try:
+                body = response.json()
+            except ValueError:
+                body = response.text
+            detail = body.get("detail", body) if isinstance(body, dict) else body
+            if isinstance(detail, list):  # FastAPI's request validation errors
+                detail = "; ".join(
+                    f"{'.'.join(str(p) for p in d.get('loc', []))}: {d.get('msg')}" for d in detail
+                )
+            raise RemoteError(
+                f"the server refused {method} {path} ({response.status_code}): {detail}",
+                response.status_code,
+                body,
+            )
+        return response.json()
+
+    def upload_checkpoint(self, path: Path) -> dict[str, Any]:
+        with open(path, "rb") as f:
+            return self.request(
+                "POST",
+                "/api/checkpoints",
+                params={"name": path.name},
+                content=f,
+                headers={"Content-Type": "application/octet-stream"},
+            )
+
+    def download(self, job_id: str, name: str, dest: Path) -> Path:
+        """Save the job's artifact `name` to `dest` (whole, or not at all)."""
+        import httpx
+
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(f".{dest.name}.part")
+        try:
+            with self._http.stream("GET", f"/api/jobs/{job_id}/artifacts/{name}") as response:
+                if response.status_code >= 400:
+                    response.read()
+                    raise RemoteError(
+                        f"cannot download {name} of job {job_id} ({response.status_code}): "
+                        f"{response.text}",
+                        response.status_code,
+                    )
+                with open(tmp, "wb") as f:
+                    for chunk in response.iter_bytes():
+                        f.write(chunk)
+        except httpx.HTTPError as exc:
+            raise RemoteError(f"cannot download {name} of job {job_id}: {exc}") from None
+        os.replace(tmp, dest)
+        return dest
+
+    def events(self) -> Iterator[tuple[str, dict[str, Any] | None]]:
+        """`GET /api/events` as (type, data); ("connected", None) once the stream is open."""
+        import httpx
+
+        timeout = httpx.Timeout(self._http.timeout.connect, read=_READ_TIMEOUT_S)
+        with self._http.stream("GET", "/api/events", timeout=timeout) as response:
+            if response.status_code >= 400:
+                raise RemoteError(f"GET /api/events: {response.status_code}")
+            kind, data = None, []
+            for line in response.iter_lines():
+                if line.startswith(": connected"):
+                    yield "connected", None
+                elif line.startswith("event: "):
+                    kind = line[len("event: ") :]
+                elif line.startswith("data: "):
+                    data.append(line[len("data: ") :])
+                elif line == "" and kind is not None:
+                    yield kind, json.loads("\n".join(data))
+                    kind, data = None, []
+
+    def follow(self, job_id: str, on_job: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+        """Call `on_job(job)` whenever the job changes, until it ends; the final job. The
+        event stream is re-opened (and the job re-read) if it drops."""
+        import httpx
+
+        failures = 0
+        while True:
+            try:
+                for kind, data in self.events():
+                    if kind == "connected":  # caught up: nothing before this is missed
+                        job = self.request("GET", f"/api/jobs/{job_id}")
+                        on_job(job)
+                        if job["status"] in FINAL_STATUSES:
+                            return job
+                    elif kind == "job" and data is not None and data["id"] == job_id:
+                        on_job(data)
+                        if data["status"] in FINAL_STATUSES:
+                            return self.request("GET", f"/api/jobs/{job_id}")
+                    failures = 0
+            except (httpx.HTTPError, RemoteError) as exc:
+                failures += 1
+                if failures > _RECONNECTS:
+                    raise RemoteError(f"lost the server's event stream: {exc}") from None
+                time.sleep(min(2.0**failures, 10.0))
+
+
+# --- dexdash eval --server ------------------------------------------------------------------
+
+# `dexdash eval` flags a server job cannot take, and what to do instead.
+_NOT_WITH_SERVER = {
+    "render": "--render is for a local run; the server's jobs are watched from its dashboard",
+    "hz": "--hz measures this machine's action rate; run it without --server",
+    "trust_checkpoint": "--trust_checkpoint is never sent to a server: it loads checkpoints "
+    "only with the safe loader",
+    "operator_answers": "--operator_answers is for a local run; answer a server's real-robot "
+    "prompts in its dashboard or with `dexdash label`",
+}
+
+
+@dataclass(frozen=True)
+class RemoteResult:
+    """A job run by the server: the job as it ended and the averaged stats (per-episode
+    rows under "episodes"), as `dexdash eval` prints and writes them."""
+
+    job: dict[str, Any]
+    stats: dict[str, Any] | None
+
+
+def _job_body(args: Any, agent: str) -> dict[str, Any]:
+    body: dict[str, Any] = {
+        "agent": agent,
+        "n_rollouts": args.n_rollouts,
+        "horizon": args.horizon,
+        "env": args.env,
+        "video": bool(args.video_path or args.per_episode_video),
+        "video_skip": args.video_skip,
+        "camera_names": list(args.camera_names),
+        "camera_height": args.camera_height,
+        "camera_width": args.camera_width,
+        "dataset_obs": bool(args.dataset_obs),
+        "seed": args.seed,
+        "dp_eval_steps": args.dp_eval_steps,
+        "fps": args.fps,
+    }
+    if args.env_kwargs is not None:
+        body["env_kwargs"] = json.loads(args.env_kwargs)
+    if args.workers != 1:  # 1 is the local default; a server job uses its whole pool
+        body["workers"] = args.workers
+    return {k: v for k, v in body.items() if v is not None}
+
+
+def _agent_for_server(client: ServerClient, agent: str, log: Callable[[str], None]) -> str:
+    """A checkpoint file on this machine is uploaded; names, URLs and `upload:` ids pass."""
+    path = Path(agent).expanduser()
+    if agent not in ("demo", "expert") and path.is_file():
+        record = client.upload_checkpoint(path)
+        log(f"dexdash: uploaded {path} as {record['agent']}")
+        return record["agent"]
+    if agent.startswith("replay:"):
+        raise RemoteError(
+            "--agent replay:... names a dataset on the server's disk; with --server give a "
+            "checkpoint (a local file is uploaded), 'demo' or 'expert'"
+        )
+    return agent
+
+
+def _write_outputs(client: ServerClient, job: dict[str, Any], args: Any) -> None:
+    """The files of `dexdash eval`, from the job's artifacts (finished episodes only)."""
+    job_id = job["id"]
+    episodes = client.request("GET", f"/api/jobs/{job_id}/episodes")["data"]
+    done = [e for e in episodes if e["status"] == "completed"]
+    if args.json_path and done:
+        client.download(job_id, "stats.json", Path(args.json_path))
+    if args.per_episode_video:
+        for e in done:
+            if "video" in e["artifacts"]:
+                dest = Path(args.per_episode_video) / Path(e["artifacts"]["video"]).name
+                client.download(job_id, e["artifacts"]["video"], dest)
+    if not (args.dataset_path or args.video_path) or not done:
+        return
+    with tempfile.TemporaryDirectory(prefix="dexdash-remote-") as tmp:
+        if args.dataset_path:
+            files = [
+                client.download(job_id, e["artifacts"]["hdf5"], Path(tmp) / f"{e['index']}.hdf5")
+                for e in done
+            ]
+            _combine_datasets(files, [e["index"] for e in done], Path(args.dataset_path))
+        if args.video_path:
+            videos = [
+                client.download(job_id, e["artifacts"]["video"], Path(tmp) / f"{e['index']}.mp4")
+                for e in done
+                if "video" in e["artifacts"]
+            ]
+            _concat_videos(videos, Path(args.video_path), fps=args.fps)
+
+
+def _combine_datasets(files: list[Path], indices: list[int], dest: Path) -> None:
+    """One robomimic file (`demo_i` for episode i, in index order) from per-episode files."""
+    from dexdash.io.hdf5 import DatasetReader, DatasetWriter, read_env_args
+
+    with DatasetWriter(dest, env_args=read_env_args(files[0]), overwrite=True) as writer:
+        for path, index in sorted(zip(files, indices, strict=True), key=lambda p: p[1]):
+            with DatasetReader(path) as reader:
+                writer.write_episode(index, reader.episode(index))
+
+
+def _concat_videos(videos: list[Path], dest: Path, *, fps: float) -> None:
+    import imageio.v2 as imageio
+
+    from dexdash.io.video import VideoWriter
+
+    with VideoWriter(dest, fps=fps) as writer:
+        for path in videos:
+            with imageio.get_reader(str(path), format="FFMPEG") as reader:
+                for frame in reader:
+                    writer.append(frame)
+
+
+def eval_on_server(
+    args: Any, *, progress: bool = True, log: Callable[[str], None] = print
+) -> RemoteResult:
+    """Run `dexdash eval`'s `args` as a job of the server at `args.server`."""
+    for flag, why in _NOT_WITH_SERVER.items():
+        if getattr(args, flag, None):
+            raise RemoteError(why)
+    from tqdm import tqdm
+
+    with ServerClient(args.server, token=getattr(args, "token", None)) as client:
+        agent = _agent_for_server(client, args.agent, log)
+        job = client.request("POST", "/api/jobs", json=_job_body(args, agent))
+        job_id = job["id"]
+        log(f"dexdash: job {job_id} on {client.url} (seed {job['spec']['seed']})")
+        bar = tqdm(
+            total=job["n_episodes"],
+            desc=f"eval {Path(args.agent).name}",
+            unit="episode",
+            disable=not progress,
+            dynamic_ncols=True,
+        )
+        asked: set[str] = set()
+
+        def on_job(data: dict[str, Any]) -> None:
+            bar.update(data["progress"]["finished"] - bar.n)
+            if data["status"] == "awaiting_operator" and job_id not in asked:
+                asked.add(job_id)
+                log(
+                    f"dexdash: job {job_id} waits for its operator: answer in the dashboard "
+                    f"({client.url}) or with `dexdash label --server {client.url} {job_id} "
+                    "yes|no`"
+                )
+
+        try:
+            job = client.follow(job_id, on_job)
+        except KeyboardInterrupt:
+            bar.close()
+            log(
+                f"dexdash: stopped following; job {job_id} goes on on the server (cancel it "
+                f"with DELETE {client.url}/api/jobs/{job_id})"
+            )
+            raise
+        bar.close()
+        try:
+            _write_outputs(client, job, args)
+        except Exception:
+            if args.error_path:
+                Path(args.error_path).write_text(traceback.format_exc())
+            raise
+        stats = None
+        if job["progress"]["completed"]:
+            stats = client.request("GET", f"/api/jobs/{job_id}")["stats"]
+    if job["status"] != "completed":
+        message = f"job {job_id} {job['status']}: {job['error'] or '(no reason given)'}"
+        if args.error_path:
+            Path(args.error_path).write_text(message + "\n")
+        raise RemoteError(message)
+    return RemoteResult(job=job, stats=stats)
+
+
+def label_on_server(
+    url: str,
+    job_id: str,
+    answer: str,
+    *,
+    episode: int | None = None,
+    by: str | None = None,
+    token: str | None = None,
+) -> dict[str, Any]:
+    """Answer the job's pending success prompt (`yes`/`no`), or with `episode` correct a
+    finished episode's label. Returns the server's reply."""
+    answers = {"yes": True, "y": True, "no": False, "n": False}
+    if answer.lower() not in answers:
+        raise RemoteError(f"the answer must be yes or no (y/n); got {answer!r}")
+    body: dict[str, Any] = {"action": "label", "success": answers[answer.lower()]}
+    if episode is not None:
+        body["episode"] = episode
+    body["by"] = by or f"cli:{os.environ.get('USER', 'unknown')}"
+    with ServerClient(url, token=token) as client:
+        return client.request("POST", f"/api/jobs/{job_id}/operator", json=body)
