@@ -26,6 +26,7 @@ __all__ = [
     "ArtifactsPublic",
     "CheckpointPublic",
     "CheckpointsPublic",
+    "DemoOfferPublic",
     "EpisodePublic",
     "EpisodesPublic",
     "ErrorPublic",
@@ -336,3 +337,10 @@ class CheckpointPublic(BaseModel):
 
 class CheckpointsPublic(BaseModel):
     data: list[CheckpointPublic]
+
+
+class DemoOfferPublic(BaseModel):
+    """The bundled demo policy as a ready job body; `offer`: the store is empty."""
+
+    offer: bool
+    job: dict[str, Any]

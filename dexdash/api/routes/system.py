@@ -1,4 +1,4 @@
-"""`/api/health` and `/api/tasks`: what the server is and what it can run."""
+"""`/api/health`, `/api/tasks` and `/api/demo`: what the server is and what it can run."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from fastapi import APIRouter
 from dexdash.api.deps import EventsDep, PoolDep, SettingsDep, StoreDep
 from dexdash.api.schemas import (
     ActionSlicePublic,
+    DemoOfferPublic,
     HealthPublic,
     TaskPublic,
     TasksPublic,
@@ -68,3 +69,22 @@ def tasks() -> TasksPublic:
         hand_conventions=list(HAND_CONVENTIONS),
         control_hz=CONTROL_HZ,
     )
+
+
+# The job a new user starts with one press: the bundled demo policy, with videos to watch.
+DEMO_JOB = {
+    "agent": "demo",
+    "n_rollouts": 10,
+    "seed": 0,
+    "video": True,
+    "camera_names": ["agentview"],
+    "camera_height": 256,
+    "camera_width": 256,
+}
+
+
+@router.get("/demo")
+def demo_offer(store: StoreDep) -> DemoOfferPublic:
+    """The demo job to offer: `offer` is true while the store holds no job at all (a first
+    start); `POST /api/jobs` with `job` runs it."""
+    return DemoOfferPublic(offer=store.count_jobs() == 0, job=DEMO_JOB)

@@ -1,0 +1,151 @@
+"""`dexdash serve` as a real process: killed with SIGKILL mid-job and started again, the job
+finishes with every episode exactly once; SIGTERM stops it cleanly."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from api_fixtures import wait_for, wait_for_job
+
+from dexdash.jobs.store import Store
+
+# Episodes that hold still for their whole horizon (a few seconds), so that some are
+# running, far from their end, when the server is killed.
+HORIZON = 1500
+N_EPISODES = 4  # the demos of the hold dataset
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _serve(runs_dir: Path) -> Iterator[tuple[subprocess.Popen, httpx.Client]]:
+    port = _free_port()
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    env.pop("DEXDASH_TOKEN", None)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "dexdash", "serve", "--port", str(port), "--workers", "2",
+         "--runs_dir", str(runs_dir)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
+
+    def healthy() -> bool:
+        if process.poll() is not None:
+            raise AssertionError(f"the server exited: {process.stderr.read()}")
+        with contextlib.suppress(httpx.HTTPError):
+            return client.get("/api/health").status_code == 200
+        return False
+
+    try:
+        wait_for(healthy, 60, "the server to start")
+        yield process, client
+    finally:
+        client.close()
+        if process.poll() is None:
+            process.kill()
+        process.wait(30)
+
+
+def _children(pid: int) -> set[int]:
+    """The live child processes of `pid` (the worker pool's processes, for a server)."""
+    pids = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            pids |= {int(p) for p in (task / "children").read_text().split()}
+    return pids
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            if state != "Z":
+                alive.add(pid)
+    return alive
+
+
+def _body(dataset: Path) -> dict:
+    return {"agent": f"replay:{dataset}", "n_rollouts": N_EPISODES, "horizon": HORIZON}
+
+
+def test_a_server_killed_mid_job_finishes_it_after_a_restart(tmp_path, hold_dataset):
+    runs_dir = tmp_path / "runs"
+    with _serve(runs_dir) as (process, client):
+        job_id = client.post("/api/jobs", json=_body(hold_dataset)).json()["id"]
+
+        def some_done_some_running() -> bool:
+            progress = client.get(f"/api/jobs/{job_id}").json()["progress"]
+            return progress["completed"] >= 1 and progress["running"] >= 1
+
+        wait_for(some_done_some_running, 120, "an episode completed and another running")
+        process.send_signal(signal.SIGKILL)
+        process.wait(30)
+
+    with Store(runs_dir / "dexdash.sqlite") as store:
+        before = {e.index: e for e in store.episodes(job_id)}
+    done_before = {i for i, e in before.items() if e.status == "completed"}
+    cut_short = {i for i, e in before.items() if e.status == "running"}
+    assert done_before and cut_short
+
+    with _serve(runs_dir) as (process, client):
+        job = wait_for_job(client, job_id, 240)
+        assert job["status"] == "completed", job["error"]
+        episodes = client.get(f"/api/jobs/{job_id}/episodes").json()["data"]
+    assert [e["index"] for e in episodes] == list(range(N_EPISODES))
+    assert all(e["status"] == "completed" for e in episodes)
+    for e in episodes:
+        if e["index"] in done_before:  # never run again
+            assert e["attempts"] == before[e["index"]].attempts
+            assert e["finished_at"] == before[e["index"]].finished_at
+        if e["index"] in cut_short:  # run again from the start
+            assert e["attempts"] == before[e["index"]].attempts + 1
+    assert job["stats"]["Num_Episode"] == N_EPISODES
+    files = {p.name for p in (runs_dir / job_id / "episodes").iterdir()}
+    assert files == {f"episode_{i:04d}.hdf5" for i in range(N_EPISODES)}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_stops_taking_work_and_shuts_down_cleanly(tmp_path, hold_dataset, sig):
+    runs_dir = tmp_path / "runs"
+    with _serve(runs_dir) as (process, client):
+        job_id = client.post("/api/jobs", json=_body(hold_dataset)).json()["id"]
+        wait_for(
+            lambda: client.get(f"/api/jobs/{job_id}").json()["progress"]["running"] >= 1,
+            120,
+            "a running episode",
+        )
+        workers = _children(process.pid)
+        assert len(workers) >= 2
+        process.send_signal(sig)
+        # uvicorn shuts down, then re-raises the signal (the exit status a shell expects).
+        assert process.wait(60) in (0, -sig), process.stderr.read()
+        log = process.stderr.read()
+        assert "Application shutdown complete" in log and "Traceback" not in log
+    with Store(runs_dir / "dexdash.sqlite") as store:
+        episodes = store.episodes(job_id)
+    # Running episodes got the grace period, then went back to the queue; none is lost.
+    assert not [e for e in episodes if e.status == "running"]
+    assert {e.status for e in episodes} <= {"completed", "queued"}
+    assert [e for e in episodes if e.status == "queued"]
+    deadline = time.monotonic() + 10
+    while _alive(workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(workers), "worker processes outlived the server"
