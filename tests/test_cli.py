@@ -205,9 +205,9 @@ def test_train_arguments_parse():
 
 
 def test_dexdash_error_becomes_exit_code_2_without_traceback():
-    result = run_cli("serve", "--backend", "ray")
+    result = run_cli("serve", "--ray_address", "auto")
     assert result.returncode == 2
-    assert result.stderr.startswith("dexdash: error: --backend ray is not available yet")
+    assert result.stderr.startswith("dexdash: error: --ray_address 'auto' needs --backend ray")
     assert "Traceback" not in result.stderr
     assert result.stdout == ""
 
@@ -220,6 +220,6 @@ def test_dexdash_error_in_process(capsys):
 
 
 def test_server_script_runs_serve():
-    result = run_cli("--backend", "ray", script=(str(REPO_ROOT / "server.py"),))
+    result = run_cli("--ray_address", "auto", script=(str(REPO_ROOT / "server.py"),))
     assert result.returncode == 2
-    assert "dexdash: error: --backend ray is not available yet" in result.stderr
+    assert "dexdash: error: --ray_address 'auto' needs --backend ray" in result.stderr

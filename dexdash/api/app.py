@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import Depends, FastAPI
+from fastapi.staticfiles import StaticFiles
 
 from dexdash.api.deps import require_token
 from dexdash.api.errors import install_error_handlers
@@ -24,17 +25,24 @@ from dexdash.api.routes import api_router
 from dexdash.api.settings import Settings
 from dexdash.errors import DexdashError
 from dexdash.jobs.pool import LocalPool, WorkerPool
+from dexdash.jobs.ray_pool import RayPool, import_ray
 from dexdash.jobs.store import Store
 
-__all__ = ["RAY_NOT_YET", "create_app"]
+__all__ = ["create_app"]
 
 LOCK_FILENAME = ".dexdash-server.lock"
-RAY_NOT_YET = "--backend ray is not available yet; use --backend local (the default)"
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
 
 def _make_pool(settings: Settings) -> WorkerPool:
-    if settings.backend != "local":
-        raise DexdashError(RAY_NOT_YET)
+    if settings.backend == "ray":
+        return RayPool(
+            settings.store_path,
+            settings.runs_dir,
+            settings.workers,
+            address=settings.ray_address,
+            grace_s=settings.shutdown_grace_s,
+        )
     return LocalPool(
         settings.store_path,
         settings.runs_dir,
@@ -81,8 +89,13 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The FastAPI app of the job server (`Settings()` from the environment by default)."""
     settings = Settings() if settings is None else settings
-    if settings.backend != "local":
-        raise DexdashError(RAY_NOT_YET)
+    if settings.backend == "ray":
+        import_ray()  # refused now rather than in the lifespan, when Ray is missing
+    elif settings.ray_address is not None:
+        raise DexdashError(
+            f"--ray_address {settings.ray_address!r} needs --backend ray; this server's "
+            f"backend is {settings.backend}"
+        )
     app = FastAPI(
         title="dexdash",
         summary="Evaluation server for learned bimanual dexterous manipulation policies",
@@ -92,4 +105,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     install_error_handlers(app)
     app.include_router(api_router)
+    # The dashboard: static files shipped in the package, served after the API routes.
+    app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
     return app

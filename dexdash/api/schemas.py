@@ -26,6 +26,9 @@ __all__ = [
     "ArtifactsPublic",
     "CheckpointPublic",
     "CheckpointsPublic",
+    "ComparePairPublic",
+    "ComparePublic",
+    "ComparedJobPublic",
     "DemoOfferPublic",
     "EpisodePublic",
     "EpisodesPublic",
@@ -344,3 +347,34 @@ class DemoOfferPublic(BaseModel):
 
     offer: bool
     job: dict[str, Any]
+
+
+class ComparedJobPublic(BaseModel):
+    """One job of a comparison: `n` completed episodes, `successes` of them."""
+
+    id: str
+    status: str
+    agent: str
+    env_name: str | None
+    dp_eval_steps: int | None
+    n: int
+    successes: int
+    success_rate: float | None
+    ci95: tuple[float, float] | None
+
+
+class ComparePairPublic(BaseModel):
+    """Two jobs' success rates tested against each other; `significant`: p below the
+    Bonferroni-corrected threshold (and both jobs have completed episodes)."""
+
+    a: str
+    b: str
+    p_value: float
+    significant: bool
+
+
+class ComparePublic(BaseModel):
+    jobs: list[ComparedJobPublic]
+    pairs: list[ComparePairPublic]
+    alpha: float
+    alpha_bonferroni: float

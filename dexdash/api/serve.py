@@ -8,6 +8,7 @@ then to the defaults (loopback, port 8000, one worker per core but one, ./runs).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 
@@ -26,6 +27,7 @@ def serve(
     workers: int | None = None,
     runs_dir: str | os.PathLike[str] | None = None,
     backend: str | None = None,
+    ray_address: str | None = None,
 ) -> None:
     """Serve until SIGINT / SIGTERM, then stop taking work and shut down cleanly."""
     import uvicorn
@@ -39,6 +41,7 @@ def serve(
         "workers": workers,
         "runs_dir": runs_dir,
         "backend": backend,
+        "ray_address": ray_address,
     }
     settings = Settings(**{k: v for k, v in given.items() if v is not None})
     app = create_app(settings)
@@ -49,7 +52,9 @@ def serve(
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
         log_level="info",
     )
-    uvicorn.Server(config).run()
+    # uvicorn re-raises Ctrl-C once it has shut down cleanly: no traceback for that.
+    with contextlib.suppress(KeyboardInterrupt):
+        uvicorn.Server(config).run()
 
 
 def _positive(text: str) -> int:
@@ -75,7 +80,12 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--backend",
         choices=BACKENDS,
-        help="where episodes run: local processes (default) or a Ray cluster (not yet)",
+        help="where episodes run: local processes (default) or Ray actors",
+    )
+    parser.add_argument(
+        "--ray_address",
+        help="with --backend ray: the Ray cluster to join (host:port, or auto: the one "
+        "`ray start` started; its nodes must share --runs_dir); default: a local Ray instance",
     )
     parser.set_defaults(run=run_serve)
 
@@ -87,6 +97,7 @@ def run_serve(args: argparse.Namespace) -> int:
         workers=args.workers,
         runs_dir=args.runs_dir,
         backend=args.backend,
+        ray_address=args.ray_address,
     )
     return 0
 

@@ -39,6 +39,8 @@ class Settings(BaseSettings):
     workers: int = Field(default_factory=default_workers, ge=1)
     runs_dir: Path = Path("runs")
     backend: Literal["local", "ray"] = "local"
+    # The Ray cluster of `backend="ray"` (host:port, or "auto"); None: a local Ray instance.
+    ray_address: str | None = None
     token: SecretStr | None = None
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)
     max_episodes_per_job: int = Field(10_000, ge=1)
@@ -48,12 +50,17 @@ class Settings(BaseSettings):
     events_poll_s: float = Field(0.1, gt=0)
     events_heartbeat_s: float = Field(15.0, gt=0)
 
-    @field_validator("token", mode="before")
+    @field_validator("token", "ray_address", mode="before")
     @classmethod
-    def _empty_token_is_none(cls, value: object) -> object:
+    def _empty_is_none(cls, value: object) -> object:
         return None if value == "" else value
 
     @property
     def store_path(self) -> Path:
         """The job store, inside the runs directory."""
         return self.runs_dir / STORE_FILENAME
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        """Uploaded checkpoints, inside the runs directory."""
+        return self.runs_dir / "checkpoints"

@@ -17,8 +17,9 @@ that die:
   still does not exit is terminated and its episode re-queued.
 
 Worker names are unique to this pool (`host:pid:w<slot>.<generation>`), so a result of an
-old process is never taken for a new claim. The same interface (`start`, `close`, `workers`)
-is what a Ray backend would offer.
+old process is never taken for a new claim. `dexdash.jobs.ray_pool.RayPool` offers the same
+interface (`start`, `close`, `workers`) on Ray actors: both are a `_SupervisedPool`, whose
+slots do this bookkeeping.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Generic, Protocol, TypeVar
 
 from dexdash.jobs.store import StateError, Store, UnknownEpisodeError, UnknownJobError
 from dexdash.jobs.worker import IDLE_POLL_S, worker_main
@@ -64,7 +65,7 @@ class WorkerInfo:
 
 
 class WorkerPool(Protocol):
-    """What the server needs of a pool (local processes now; Ray actors later)."""
+    """What the server needs of a pool (local processes, or Ray actors)."""
 
     def start(self) -> None: ...
 
@@ -83,35 +84,108 @@ def _describe_exit(code: int | None) -> str:
 
 
 class _Slot:
-    """One worker process and what it is doing (touched by the supervisor thread only,
-    read by `workers()`)."""
+    """One worker slot and what its worker is doing, whatever runs it (touched by the
+    supervisor thread only, read by `workers()`). Subclasses say how to find the worker's
+    `pid` and whether it is `alive`."""
 
     def __init__(self, index: int) -> None:
         self.index = index
         self.generation = -1
         self.name = ""
-        self.process: Any = None
-        self.conn: Any = None
         self.started_at = 0.0
         self.claimed: tuple[str, int] | None = None
         self.ever_claimed = False
         self.quick_deaths = 0
         self.restart_at: float | None = None
+        self.restarts = 0
+
+    @property
+    def pid(self) -> int | None:
+        raise NotImplementedError
+
+    @property
+    def alive(self) -> bool:
+        raise NotImplementedError
+
+    def begin(self, prefix: str) -> None:
+        """A new worker takes the slot, under a name no earlier one had."""
+        self.generation += 1
+        self.name = f"{prefix}:w{self.index}.{self.generation}"
+        self.started_at = time.monotonic()
+        self.claimed = None
+        self.ever_claimed = False
+        self.restart_at = None
+
+    def note(self, kind: str, job_id: str, index: int) -> None:
+        """A claim report of the worker: "claimed", or "released" once recorded."""
+        if kind == "claimed":
+            self.claimed = (job_id, index)
+            self.ever_claimed = True
+        elif self.claimed == (job_id, index):
+            self.claimed = None
+
+    def info(self) -> WorkerInfo:
+        return WorkerInfo(
+            slot=self.index,
+            name=self.name,
+            pid=self.pid,
+            alive=self.alive,
+            job_id=None if self.claimed is None else self.claimed[0],
+            episode_index=None if self.claimed is None else self.claimed[1],
+            restarts=self.restarts,
+        )
+
+    def died(
+        self, store: Store, *, cause: str, pid: int | None, max_attempts: int, now: float
+    ) -> None:
+        """The slot's worker ended (`cause`) while the pool runs: retry (or fail) the episode
+        it was running, put back any claim it made but had not reported, and schedule its
+        replacement (later, the more often it dies at start-up)."""
+        if self.claimed is not None:
+            job_id, index = self.claimed
+            # Unless it did record the episode before it died:
+            with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
+                store.fail_episode(
+                    job_id,
+                    index,
+                    error=f"worker died: {cause} (worker {self.name}, pid {pid}) "
+                    f"while running episode {index}",
+                    retry=True,
+                    max_attempts=max_attempts,
+                    worker=self.name,
+                )
+            self.claimed = None
+        store.requeue_running(worker=self.name)
+        quick = not self.ever_claimed and now - self.started_at < _QUICK_DEATH_S
+        self.quick_deaths = self.quick_deaths + 1 if quick else 0
+        delay = 0.0 if not quick else min(_MAX_BACKOFF_S, 0.5 * 2**self.quick_deaths)
+        print(
+            f"dexdash pool: worker {self.name} (pid {pid}) died: {cause}; restarting it"
+            + (f" in {delay:.1f} s" if delay else ""),
+            file=sys.stderr,
+        )
+        self.restart_at = now + delay
 
 
-class LocalPool:
-    """`n_workers` spawned processes running episodes from the store at `store_path`,
-    writing artifacts under `runs_dir/<job_id>/`."""
+_S = TypeVar("_S", bound=_Slot)
+_P = TypeVar("_P", bound="_SupervisedPool[Any]")
+
+
+class _SupervisedPool(Generic[_S]):
+    """What every pool shares: its arguments, its slots, and the supervisor thread that
+    replaces a dead worker. A subclass starts a worker in a slot (`_spawn`), waits for news
+    of its workers (`_wait`) and tells whether a slot's worker has ended (`_poll`)."""
 
     def __init__(
         self,
         store_path: str | os.PathLike[str],
         runs_dir: str | os.PathLike[str],
         n_workers: int,
+        slot_type: type[_S],
         *,
-        max_attempts: int = DEFAULT_MAX_ATTEMPTS,
-        grace_s: float = 10.0,
-        idle_poll_s: float = IDLE_POLL_S,
+        max_attempts: int,
+        grace_s: float,
+        idle_poll_s: float,
     ) -> None:
         if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
             raise ValueError(f"n_workers must be an int >= 1; got {n_workers!r}")
@@ -125,53 +199,157 @@ class LocalPool:
         self.max_attempts = max_attempts
         self.grace_s = float(grace_s)
         self.idle_poll_s = float(idle_poll_s)
-        self._ctx = mp.get_context("spawn")
-        # Flags in shared memory, not Events: a worker killed inside Event.wait() would leave
-        # the Event's lock held and hang the next set().
-        self._stop_claiming = self._ctx.RawValue("b", 0)
-        self._abandon = self._ctx.RawValue("b", 0)
         self._prefix = f"{socket.gethostname()}:{os.getpid()}"
-        self._slots = [_Slot(i) for i in range(n_workers)]
-        self._restarts = [0] * n_workers
+        self._slots = [slot_type(i) for i in range(n_workers)]
         self._lock = threading.Lock()
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._store: Store | None = None
 
     def __repr__(self) -> str:
-        return f"LocalPool({str(self.store_path)!r}, n_workers={self.n_workers})"
+        return f"{type(self).__name__}({str(self.store_path)!r}, n_workers={self.n_workers})"
 
-    def __enter__(self) -> LocalPool:
+    def __enter__(self: _P) -> _P:
         self.start()
         return self
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    # -- lifecycle
-
     def start(self) -> None:
-        """Spawn the workers and the supervisor thread."""
-        if self._thread is not None:
-            raise RuntimeError(f"{self!r} was already started")
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
-        self._store = Store(self.store_path)
-        with self._lock:
-            for slot in self._slots:
-                self._spawn(slot)
-        self._thread = threading.Thread(
-            target=self._supervise, name="dexdash-pool-supervisor", daemon=True
-        )
-        self._thread.start()
+        raise NotImplementedError
 
     def close(self, *, grace_s: float | None = None) -> None:
         """Stop claiming, let running episodes finish for `grace_s` (default: the pool's),
         then abandon them (re-queued), and end every worker. Idempotent."""
         if self._thread is None or self._closing.is_set():
             return
-        grace_s = self.grace_s if grace_s is None else float(grace_s)
         self._closing.set()
         self._thread.join()
+        self._stop_workers(self.grace_s if grace_s is None else float(grace_s))
+
+    def workers(self) -> list[WorkerInfo]:
+        """Every worker slot: name, pid, whether it is alive, the episode it runs."""
+        with self._lock:
+            return [s.info() for s in self._slots]
+
+    # -- for the subclasses
+
+    def _check_not_started(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError(f"{self!r} was already started")
+
+    def _start_supervisor(self) -> None:
+        self._thread = threading.Thread(
+            target=self._supervise, name="dexdash-pool-supervisor", daemon=True
+        )
+        self._thread.start()
+
+    def _stop_workers(self, grace_s: float) -> None:
+        """`close()`, once the supervisor thread has stopped."""
+        raise NotImplementedError
+
+    def _spawn(self, slot: _S) -> None:
+        raise NotImplementedError
+
+    def _wait(self, timeout_s: float) -> None:
+        raise NotImplementedError
+
+    def _poll(self, slot: _S) -> tuple[str, int | None] | None:
+        """Read the slot's news; once its worker has ended: why, and its pid."""
+        raise NotImplementedError
+
+    # -- the supervisor thread (`_lock` guards slot changes)
+
+    def _supervise(self) -> None:
+        while not self._closing.is_set():
+            try:
+                self._supervise_once()
+            except Exception:  # never lose a supervisor error, never stop supervising
+                print("dexdash pool: supervisor error:", file=sys.stderr)
+                traceback.print_exc()
+                time.sleep(1.0)
+
+    def _supervise_once(self) -> None:
+        self._wait(_SUPERVISE_S)
+        if self._closing.is_set():
+            return
+        assert self._store is not None
+        now = time.monotonic()
+        with self._lock:
+            for slot in self._slots:
+                if slot.restart_at is not None:
+                    if now >= slot.restart_at:
+                        slot.restarts += 1
+                        self._spawn(slot)
+                    continue
+                ended = self._poll(slot)
+                if ended is not None:
+                    cause, pid = ended
+                    slot.died(
+                        self._store, cause=cause, pid=pid, max_attempts=self.max_attempts, now=now
+                    )
+
+
+class _ProcessSlot(_Slot):
+    """A slot whose worker is a spawned process reporting its claims over a pipe."""
+
+    def __init__(self, index: int) -> None:
+        super().__init__(index)
+        self.process: Any = None
+        self.conn: Any = None
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.process is None else self.process.pid
+
+    @property
+    def alive(self) -> bool:
+        return self.process is not None and self.process.is_alive()
+
+
+class LocalPool(_SupervisedPool[_ProcessSlot]):
+    """`n_workers` spawned processes running episodes from the store at `store_path`,
+    writing artifacts under `runs_dir/<job_id>/`."""
+
+    def __init__(
+        self,
+        store_path: str | os.PathLike[str],
+        runs_dir: str | os.PathLike[str],
+        n_workers: int,
+        *,
+        max_attempts: int = DEFAULT_MAX_ATTEMPTS,
+        grace_s: float = 10.0,
+        idle_poll_s: float = IDLE_POLL_S,
+    ) -> None:
+        super().__init__(
+            store_path,
+            runs_dir,
+            n_workers,
+            _ProcessSlot,
+            max_attempts=max_attempts,
+            grace_s=grace_s,
+            idle_poll_s=idle_poll_s,
+        )
+        self._ctx = mp.get_context("spawn")
+        # Flags in shared memory, not Events: a worker killed inside Event.wait() would leave
+        # the Event's lock held and hang the next set().
+        self._stop_claiming = self._ctx.RawValue("b", 0)
+        self._abandon = self._ctx.RawValue("b", 0)
+
+    # -- lifecycle
+
+    def start(self) -> None:
+        """Spawn the workers and the supervisor thread."""
+        self._check_not_started()
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self._store = Store(self.store_path)
+        with self._lock:
+            for slot in self._slots:
+                self._spawn(slot)
+        self._start_supervisor()
+
+    def _stop_workers(self, grace_s: float) -> None:
         self._stop_claiming.value = 1
         processes = [s.process for s in self._slots if s.process is not None]
         if not _join_all(processes, grace_s):
@@ -198,31 +376,14 @@ class LocalPool:
 
     # -- what it is doing
 
-    def workers(self) -> list[WorkerInfo]:
-        """Every worker slot: name, pid, whether it is alive, the episode it runs."""
-        with self._lock:
-            return [
-                WorkerInfo(
-                    slot=s.index,
-                    name=s.name,
-                    pid=None if s.process is None else s.process.pid,
-                    alive=s.process is not None and s.process.is_alive(),
-                    job_id=None if s.claimed is None else s.claimed[0],
-                    episode_index=None if s.claimed is None else s.claimed[1],
-                    restarts=self._restarts[s.index],
-                )
-                for s in self._slots
-            ]
-
     def worker_pids(self) -> list[int]:
         """The pids of the live workers."""
         return [w.pid for w in self.workers() if w.alive and w.pid is not None]
 
     # -- supervision (the supervisor thread; `_lock` guards slot changes)
 
-    def _spawn(self, slot: _Slot) -> None:
-        slot.generation += 1
-        slot.name = f"{self._prefix}:w{slot.index}.{slot.generation}"
+    def _spawn(self, slot: _ProcessSlot) -> None:
+        slot.begin(self._prefix)
         receive, send = self._ctx.Pipe(duplex=False)
         slot.process = self._ctx.Process(
             target=worker_main,
@@ -242,91 +403,35 @@ class LocalPool:
         slot.process.start()
         send.close()  # the child holds its own end; EOF here once it exits
         slot.conn = receive
-        slot.started_at = time.monotonic()
-        slot.claimed = None
-        slot.ever_claimed = False
-        slot.restart_at = None
 
-    def _supervise(self) -> None:
-        while not self._closing.is_set():
-            try:
-                self._supervise_once()
-            except Exception:  # never lose a supervisor error, never stop supervising
-                print("dexdash pool: supervisor error:", file=sys.stderr)
-                traceback.print_exc()
-                time.sleep(1.0)
-
-    def _supervise_once(self) -> None:
+    def _wait(self, timeout_s: float) -> None:
         waitables = []
         for slot in self._slots:
             if slot.process is not None and slot.restart_at is None:
                 waitables += [slot.conn, slot.process.sentinel]
         if waitables:
-            multiprocessing.connection.wait(waitables, timeout=_SUPERVISE_S)
+            multiprocessing.connection.wait(waitables, timeout=timeout_s)
         else:
-            time.sleep(_SUPERVISE_S)
-        if self._closing.is_set():
-            return
-        now = time.monotonic()
-        with self._lock:
-            for slot in self._slots:
-                if slot.restart_at is not None:
-                    if now >= slot.restart_at:
-                        self._restarts[slot.index] += 1
-                        self._spawn(slot)
-                    continue
-                self._drain(slot)
-                code = slot.process.exitcode
-                if code is None:
-                    continue
-                self._requeue(slot, code)
-                slot.conn.close()
-                quick = not slot.ever_claimed and now - slot.started_at < _QUICK_DEATH_S
-                slot.quick_deaths = slot.quick_deaths + 1 if quick else 0
-                delay = 0.0 if not quick else min(_MAX_BACKOFF_S, 0.5 * 2**slot.quick_deaths)
-                print(
-                    f"dexdash pool: worker {slot.name} (pid {slot.process.pid}) died: "
-                    f"{_describe_exit(code)}; restarting it"
-                    + (f" in {delay:.1f} s" if delay else ""),
-                    file=sys.stderr,
-                )
-                slot.restart_at = now + delay
+            time.sleep(timeout_s)
 
-    def _drain(self, slot: _Slot) -> None:
+    def _poll(self, slot: _ProcessSlot) -> tuple[str, int | None] | None:
+        self._drain(slot)
+        code = slot.process.exitcode
+        if code is None:
+            return None
+        slot.conn.close()
+        return _describe_exit(code), slot.process.pid
+
+    def _drain(self, slot: _ProcessSlot) -> None:
         """Read the worker's claim reports."""
         conn = slot.conn
         if conn is None or conn.closed:
             return
         try:
             while conn.poll():
-                kind, job_id, index = conn.recv()
-                if kind == "claimed":
-                    slot.claimed = (job_id, index)
-                    slot.ever_claimed = True
-                elif slot.claimed == (job_id, index):
-                    slot.claimed = None
+                slot.note(*conn.recv())
         except (EOFError, OSError):
             pass
-
-    def _requeue(self, slot: _Slot, code: int | None) -> None:
-        """After the slot's worker ended with `code`: retry (or fail) the episode it was
-        running, and put back any claim it made but had not reported."""
-        assert self._store is not None
-        if slot.claimed is not None:
-            job_id, index = slot.claimed
-            # Unless it did record the episode before it died:
-            with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
-                self._store.fail_episode(
-                    job_id,
-                    index,
-                    error=f"worker died: {_describe_exit(code)} (worker {slot.name}, "
-                    f"pid {slot.process.pid}) while running episode {index}",
-                    retry=True,
-                    max_attempts=self.max_attempts,
-                    worker=slot.name,
-                )
-            slot.claimed = None
-        self._store.requeue_running(worker=slot.name)
 
 
 def _join_all(processes: list[Any], timeout_s: float | None) -> bool:

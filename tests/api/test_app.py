@@ -24,11 +24,12 @@ def test_settings_come_from_the_environment(monkeypatch, tmp_path):
     assert Settings().token is None
 
 
-def test_the_ray_backend_is_not_available_yet(tmp_path, capsys):
-    with pytest.raises(DexdashError, match="--backend ray is not available yet"):
-        create_app(Settings(runs_dir=tmp_path, backend="ray"))
-    assert main(["--backend", "ray", "--runs_dir", str(tmp_path)]) == 2
-    assert "--backend ray is not available yet" in capsys.readouterr().err
+def test_a_ray_address_needs_the_ray_backend(tmp_path, capsys):
+    with pytest.raises(DexdashError, match="--ray_address 'auto' needs --backend ray"):
+        create_app(Settings(runs_dir=tmp_path, ray_address="auto"))
+    assert main(["--ray_address", "auto", "--runs_dir", str(tmp_path)]) == 2
+    assert "--ray_address 'auto' needs --backend ray" in capsys.readouterr().err
+    assert Settings(ray_address="").ray_address is None
 
 
 def test_a_second_server_on_the_same_runs_dir_is_refused(server, capfd):
