@@ -189,7 +189,7 @@ function renderJobs() {
       el("td", { class: "mono" }, id, job.real ? el("span", { class: "tag", text: "robot" }) : null),
       el("td", { class: "agent", title: job.spec.agent_name || job.spec.agent }, agentName(job),
         el("span", { class: "muted small", text: ` ${job.spec.env_args?.env_name || ""}` })),
-      el("td", {}, el("span", { class: `badge ${job.status}`, text: job.status.replace("_", " ") })),
+      el("td", {}, el("span", { class: `badge ${job.status}`, text: job.status === "awaiting_operator" ? "operator" : job.status, title: job.status.replace("_", " ") })),
       el("td", {}, progressCell(job)),
       el("td", { class: "num" }, jobSuccess(job)),
       el("td", {}, FINAL.has(job.status) ? null : el("button", {
@@ -694,6 +694,7 @@ function connectEvents() {
     if (data.id === state.selected) {
       refreshJob(data.id);
       loadPrompt();
+      refreshSelected();
     }
   });
   source.addEventListener("episode", (e) => {

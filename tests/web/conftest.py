@@ -1,0 +1,81 @@
+"""Fixtures of the dashboard tests: a real server with a token and real headless Chromium
+(`/usr/bin/chromium`, driven by Playwright). Screenshots of the main views are saved under
+`test-artifacts/` (or `$DEXDASH_TEST_ARTIFACTS`)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from api_fixtures import TOKEN, RunningServer, start_server
+
+from dexdash.api import Settings
+
+CHROMIUM = os.environ.get("DEXDASH_CHROMIUM", "/usr/bin/chromium")
+
+
+@pytest.fixture(scope="session")
+def web_server(tmp_path_factory) -> Iterator[RunningServer]:
+    settings = Settings(
+        runs_dir=tmp_path_factory.mktemp("web-runs"),
+        workers=2,
+        token=TOKEN,
+        shutdown_grace_s=0.0,
+        events_poll_s=0.05,
+        events_heartbeat_s=0.5,
+    )
+    running = start_server(settings)
+    yield running
+    running.stop()
+
+
+@pytest.fixture(scope="session")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"no browser at {CHROMIUM}: apt-get install -y chromium (see .ci/run)")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox"])
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def new_page(browser, web_server):
+    """`new_page(token=TOKEN)`: a page of the dashboard in a fresh browser context (its own
+    storage), with the token already given unless `token=None`. Page errors fail the test."""
+    contexts = []
+    errors: list[str] = []
+
+    def make(token: str | None = TOKEN, width: int = 1400, height: int = 950):
+        context = browser.new_context(viewport={"width": width, "height": height})
+        if token is not None:
+            context.add_init_script(f"localStorage.setItem('dexdash-token', {token!r})")
+        contexts.append(context)
+        page = context.new_page()
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(web_server.url + "/")
+        page.wait_for_selector("#server-status.live")
+        return page
+
+    yield make
+    for context in contexts:
+        context.close()
+    assert not errors, f"errors in the page: {errors}"
+
+
+@pytest.fixture
+def api(web_server):
+    with web_server.client() as client:
+        yield client
+        for status in ("queued", "running", "awaiting_operator"):
+            for job in client.get("/api/jobs", params={"status": status}).json()["data"]:
+                client.delete(f"/api/jobs/{job['id']}")
