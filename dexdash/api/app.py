@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import fcntl
+import sys
 from collections.abc import AsyncIterator, Iterator
 from contextlib import AsyncExitStack, asynccontextmanager, contextmanager
 from pathlib import Path
@@ -83,6 +84,10 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         events = EventHub(settings.store_path, poll_s=settings.events_poll_s)
         await events.start()
         stack.push_async_callback(events.stop)
+        url = f"http://{settings.host}:{settings.port}/"
+        print(f"dexdash: dashboard at {url} (API docs at {url}docs)", file=sys.stderr)
+        if store.count_jobs() == 0:
+            print("dexdash: no jobs yet: press 'Run the demo' in the dashboard", file=sys.stderr)
         yield {"store": store, "pool": pool, "events": events}
 
 

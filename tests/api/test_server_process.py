@@ -102,7 +102,9 @@ def test_a_server_killed_mid_job_finishes_it_after_a_restart(tmp_path, hold_data
     with Store(runs_dir / "dexdash.sqlite") as store:
         before = {e.index: e for e in store.episodes(job_id)}
     done_before = {i for i, e in before.items() if e.status == "completed"}
-    cut_short = {i for i, e in before.items() if e.status == "running"}
+    # Started but not finished: still `running`, or already put back in the queue by its
+    # orphaned worker, which stops at its next control step once its server is gone.
+    cut_short = {i for i, e in before.items() if e.status != "completed" and e.attempts >= 1}
     assert done_before and cut_short
 
     with _serve(runs_dir) as (process, client):
