@@ -10,11 +10,10 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
 from dexdash.errors import CheckpointError
@@ -23,7 +22,11 @@ from dexdash.policy.base import Observation, check_batch, check_seeds
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
 from dexdash.policy.lowdim import LowDimSpec, load_weights, lowdim_spec
+from dexdash.policy.sampler import DDIMSampler, DDPMSampler
 from dexdash.policy.unet import ConditionalUnet1D
+
+if TYPE_CHECKING:
+    from diffusers import DDIMScheduler, DDPMScheduler
 
 __all__ = [
     "ConditionalUnet1D",
@@ -33,6 +36,7 @@ __all__ = [
     "build_nets",
     "diffusion_settings",
     "make_noise_scheduler",
+    "make_sampler",
 ]
 
 SCHEDULERS = ("ddpm", "ddim")
@@ -142,14 +146,21 @@ def diffusion_settings(
     )
 
 
-def make_noise_scheduler(settings: DiffusionSettings) -> DDPMScheduler | DDIMScheduler:
-    """The diffusers scheduler of `settings`, its inference timesteps already set."""
-    common = {
+def _scheduler_kwargs(settings: DiffusionSettings) -> dict[str, Any]:
+    return {
         "num_train_timesteps": settings.num_train_timesteps,
         "beta_schedule": settings.beta_schedule,
         "clip_sample": settings.clip_sample,
         "prediction_type": settings.prediction_type,
     }
+
+
+def make_noise_scheduler(settings: DiffusionSettings) -> DDPMScheduler | DDIMScheduler:
+    """The diffusers scheduler of `settings` (training adds noise with it), its inference
+    timesteps already set."""
+    from diffusers import DDIMScheduler, DDPMScheduler
+
+    common = _scheduler_kwargs(settings)
     if settings.scheduler == "ddpm":
         scheduler = DDPMScheduler(**common)
     else:
@@ -160,6 +171,22 @@ def make_noise_scheduler(settings: DiffusionSettings) -> DDPMScheduler | DDIMSch
         )
     scheduler.set_timesteps(settings.num_inference_timesteps)
     return scheduler
+
+
+def make_sampler(settings: DiffusionSettings) -> DDPMSampler | DDIMSampler:
+    """The inference-time sampler of `settings` (`dexdash.policy.sampler`: diffusers'
+    steps without its import), its inference timesteps already set."""
+    common = _scheduler_kwargs(settings)
+    if settings.scheduler == "ddpm":
+        sampler: DDPMSampler | DDIMSampler = DDPMSampler(**common)
+    else:
+        sampler = DDIMSampler(
+            **common,
+            set_alpha_to_one=settings.set_alpha_to_one,
+            steps_offset=settings.steps_offset,
+        )
+    sampler.set_timesteps(settings.num_inference_timesteps)
+    return sampler
 
 
 class LowDimObsEncoder(nn.Module):
@@ -212,7 +239,7 @@ class DiffusionPolicy:
         self.nets = nets.to(self.device).eval()
         self.settings = settings
         self.spec = spec
-        self.scheduler = make_noise_scheduler(settings)
+        self.scheduler = make_sampler(settings)
         self.inference_count = 0
         self.start_episode(1)
 
@@ -304,5 +331,5 @@ class DiffusionPolicy:
             noise_pred = policy["noise_pred_net"](sample=sample, timestep=t, global_cond=obs_cond)
             sample = self.scheduler.step(
                 model_output=noise_pred, timestep=t, sample=sample, generator=step_generator
-            ).prev_sample
+            )
         return sample.float().cpu().numpy()

@@ -34,7 +34,7 @@ def test_schedulers_give_finite_actions(tmp_path, scheduler):
     assert isinstance(policy, DiffusionPolicy) and isinstance(policy, Policy)
     assert info.algo_name == "diffusion_policy"
     assert policy.settings.scheduler == scheduler
-    assert type(policy.scheduler).__name__ == f"{scheduler.upper()}Scheduler"
+    assert type(policy.scheduler).__name__ == f"{scheduler.upper()}Sampler"
     policy.start_episode()
     action = policy(make_obs())
     assert action.shape == (46,) and np.all(np.isfinite(action))

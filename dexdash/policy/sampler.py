@@ -1,0 +1,195 @@
+"""DDPM and DDIM sampling steps for inference: diffusers' arithmetic, without importing it.
+
+Importing `diffusers` costs about 2.5 s of CPU on top of torch (it pulls in `torch._dynamo`
+and its whole utility layer), in every process that loads a diffusion policy: each
+`dexdash eval` run and each spawned worker. Inference needs only the noise schedule and
+one update rule per scheduler, so this module reproduces `DDPMScheduler.step` (variance
+type `fixed_small`) and `DDIMScheduler.step` (eta 0) operation for operation, for the
+settings robomimic's diffusion policy uses (`leading` timestep spacing, clipping of the
+predicted sample, `epsilon` or `sample` prediction). The tests compare every step with
+diffusers' schedulers, bit for bit. Training still uses diffusers (`add_noise`, EMA).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["BETA_SCHEDULES", "PREDICTION_TYPES", "DDIMSampler", "DDPMSampler", "betas"]
+
+BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+PREDICTION_TYPES = ("epsilon", "sample")
+_BETA_START = 0.0001  # diffusers' defaults, which robomimic's configs leave as they are
+_BETA_END = 0.02
+_MAX_BETA = 0.999
+
+
+def betas(schedule: str, num_train_timesteps: int) -> torch.Tensor:
+    """The noise schedule's betas (float32), as diffusers computes them."""
+    if schedule == "linear":
+        return torch.linspace(_BETA_START, _BETA_END, num_train_timesteps, dtype=torch.float32)
+    if schedule == "scaled_linear":
+        return (
+            torch.linspace(
+                _BETA_START**0.5, _BETA_END**0.5, num_train_timesteps, dtype=torch.float32
+            )
+            ** 2
+        )
+    if schedule == "squaredcos_cap_v2":  # the Glide cosine schedule
+
+        def alpha_bar(t: float) -> float:
+            return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+
+        values = []
+        for i in range(num_train_timesteps):
+            t1, t2 = i / num_train_timesteps, (i + 1) / num_train_timesteps
+            values.append(min(1 - alpha_bar(t2) / alpha_bar(t1), _MAX_BETA))
+        return torch.tensor(values, dtype=torch.float32)
+    raise ValueError(f"beta_schedule {schedule!r} is not one of {', '.join(BETA_SCHEDULES)}")
+
+
+def _noise(
+    shape: Sequence[int],
+    generator: torch.Generator | list[torch.Generator] | None,
+    like: torch.Tensor,
+) -> torch.Tensor:
+    """Gaussian noise drawn as diffusers' `randn_tensor` draws it (one generator per row)."""
+    if isinstance(generator, list) and len(generator) == 1:
+        generator = generator[0]
+    if isinstance(generator, list):
+        rows = [torch.randn((1, *shape[1:]), generator=g, dtype=like.dtype) for g in generator]
+        return torch.cat(rows, dim=0).to(like.device)
+    return torch.randn(tuple(shape), generator=generator, dtype=like.dtype).to(like.device)
+
+
+class _Sampler:
+    """What both samplers share: the schedule, `timesteps` after `set_timesteps(n)`."""
+
+    def __init__(
+        self,
+        *,
+        num_train_timesteps: int,
+        beta_schedule: str,
+        clip_sample: bool,
+        prediction_type: str,
+        steps_offset: int = 0,
+        clip_sample_range: float = 1.0,
+    ) -> None:
+        if prediction_type not in PREDICTION_TYPES:
+            raise ValueError(
+                f"prediction_type {prediction_type!r} is not one of {', '.join(PREDICTION_TYPES)}"
+            )
+        self.num_train_timesteps = int(num_train_timesteps)
+        self.clip_sample = bool(clip_sample)
+        self.clip_sample_range = float(clip_sample_range)
+        self.prediction_type = prediction_type
+        self.steps_offset = int(steps_offset)
+        self.betas = betas(beta_schedule, self.num_train_timesteps)
+        self.alphas = 1.0 - self.betas
+        self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)
+        self.one = torch.tensor(1.0)
+        self.num_inference_steps: int | None = None
+        self.timesteps = torch.from_numpy(np.arange(0, self.num_train_timesteps)[::-1].copy())
+
+    def set_timesteps(self, num_inference_steps: int) -> None:
+        """`leading` spacing: every (T // n)-th training step, from the last."""
+        n = int(num_inference_steps)
+        if not 1 <= n <= self.num_train_timesteps:
+            raise ValueError(
+                f"num_inference_steps must be 1..{self.num_train_timesteps} (the training "
+                f"timesteps); got {num_inference_steps}"
+            )
+        self.num_inference_steps = n
+        step_ratio = self.num_train_timesteps // n
+        timesteps = (np.arange(0, n) * step_ratio).round()[::-1].copy().astype(np.int64)
+        timesteps += self.steps_offset
+        self.timesteps = torch.from_numpy(timesteps)
+
+    def _previous(self, timestep: int) -> int:
+        assert self.num_inference_steps is not None, "call set_timesteps first"
+        return timestep - self.num_train_timesteps // self.num_inference_steps
+
+    def _clip(self, x0: torch.Tensor) -> torch.Tensor:
+        if self.clip_sample:
+            return x0.clamp(-self.clip_sample_range, self.clip_sample_range)
+        return x0
+
+
+class DDPMSampler(_Sampler):
+    """`diffusers.DDPMScheduler` at inference (variance type `fixed_small`)."""
+
+    def _prev_alpha(self, prev_t: int) -> torch.Tensor:
+        return self.alphas_cumprod[prev_t] if prev_t >= 0 else self.one
+
+    def step(
+        self,
+        model_output: torch.Tensor,
+        timestep: int | torch.Tensor,
+        sample: torch.Tensor,
+        generator: torch.Generator | list[torch.Generator] | None = None,
+    ) -> torch.Tensor:
+        """The sample one denoising step earlier (`prev_sample` of diffusers' output)."""
+        t = int(timestep)
+        prev_t = self._previous(t)
+        alpha_prod_t = self.alphas_cumprod[t]
+        alpha_prod_t_prev = self._prev_alpha(prev_t)
+        beta_prod_t = 1 - alpha_prod_t
+        beta_prod_t_prev = 1 - alpha_prod_t_prev
+        current_alpha_t = alpha_prod_t / alpha_prod_t_prev
+        current_beta_t = 1 - current_alpha_t
+        if self.prediction_type == "epsilon":
+            x0 = (sample - beta_prod_t ** (0.5) * model_output) / alpha_prod_t ** (0.5)
+        else:
+            x0 = model_output
+        x0 = self._clip(x0)
+        x0_coeff = (alpha_prod_t_prev ** (0.5) * current_beta_t) / beta_prod_t
+        sample_coeff = current_alpha_t ** (0.5) * beta_prod_t_prev / beta_prod_t
+        prev_sample = x0_coeff * x0 + sample_coeff * sample
+        if t > 0:
+            noise = _noise(model_output.shape, generator, model_output)
+            prev_sample = prev_sample + (self._variance(t) ** 0.5) * noise
+        return prev_sample
+
+    def _variance(self, t: int) -> torch.Tensor:
+        alpha_prod_t = self.alphas_cumprod[t]
+        alpha_prod_t_prev = self._prev_alpha(self._previous(t))
+        current_beta_t = 1 - alpha_prod_t / alpha_prod_t_prev
+        variance = (1 - alpha_prod_t_prev) / (1 - alpha_prod_t) * current_beta_t
+        return torch.clamp(variance, min=1e-20)
+
+
+class DDIMSampler(_Sampler):
+    """`diffusers.DDIMScheduler` at inference (eta 0: deterministic)."""
+
+    def __init__(self, *, set_alpha_to_one: bool = True, **kwargs: object) -> None:
+        super().__init__(**kwargs)  # type: ignore[arg-type]
+        self.final_alpha_cumprod = torch.tensor(1.0) if set_alpha_to_one else self.alphas_cumprod[0]
+
+    def step(
+        self,
+        model_output: torch.Tensor,
+        timestep: int | torch.Tensor,
+        sample: torch.Tensor,
+        generator: torch.Generator | list[torch.Generator] | None = None,
+    ) -> torch.Tensor:
+        """The sample one denoising step earlier; `generator` is unused (eta 0 adds no
+        noise) and taken for the same call as the DDPM sampler."""
+        t = int(timestep)
+        prev_t = self._previous(t)
+        alpha_prod_t = self.alphas_cumprod[t]
+        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else self.final_alpha_cumprod
+        beta_prod_t = 1 - alpha_prod_t
+        if self.prediction_type == "epsilon":
+            x0 = (sample - beta_prod_t ** (0.5) * model_output) / alpha_prod_t ** (0.5)
+            epsilon = model_output
+        else:
+            x0 = model_output
+            epsilon = (sample - alpha_prod_t ** (0.5) * x0) / beta_prod_t ** (0.5)
+        x0 = self._clip(x0)
+        # diffusers computes the eta-scaled deviation even at eta 0; it is 0.0 here.
+        std_dev_t = 0.0
+        direction = (1 - alpha_prod_t_prev - std_dev_t**2) ** (0.5) * epsilon
+        return alpha_prod_t_prev ** (0.5) * x0 + direction
