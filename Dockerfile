@@ -16,7 +16,7 @@ COPY dexdash ./dexdash
 RUN pip install --no-cache-dir .
 
 ENV MUJOCO_GL=egl
-# 8000: the HTTP API (and the dashboard, once it lands); 8080: the viser live 3D view (to come).
+# 8000: the HTTP API and the dashboard; 8080: the viser live 3D viewer.
 EXPOSE 8000 8080
 # The job store and every job's files live under /app/runs: mount a volume there to keep them.
 CMD ["dexdash", "serve", "--host", "0.0.0.0"]

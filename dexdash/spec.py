@@ -29,7 +29,7 @@ DEFAULT_CAMERA_SIZE = 512
 DEFAULT_CAMERA_NAMES = ("agentview",)
 DIFFUSION_POLICY = "diffusion_policy"
 
-RENDER_UNAVAILABLE = "--render: the live viewer is not available yet; use --video_path"
+DEFAULT_VISER_PORT = 8080  # where `--render`'s viewer starts looking for a free port
 
 
 def _flag(name: str) -> str:
@@ -110,6 +110,18 @@ def _cameras(value: Any) -> tuple[str, ...]:
     return names
 
 
+def _robot(value: Any) -> str | None:
+    if value is None:
+        return None
+    from dexdash.robot.address import parse_address
+
+    try:
+        host, port = parse_address(value)
+    except ValueError as exc:
+        raise SpecError(f"--robot: {exc} (the address `dexdash robot-agent` listens on)") from None
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
 def _env_name(value: Any) -> str | None:
     if value is None:
         return None
@@ -130,7 +142,9 @@ class EvalSpec:
     (agentview), `dataset_path`, `dataset_obs`, `seed` (None: a fresh seed is drawn and
     reported). DexCap's: `json_path`, `error_path`, `hz`, `dp_eval_steps`. dexdash's:
     `workers` (1), `fps` (20), `per_episode_video`, `env_kwargs` (a dict, or its JSON
-    text), `trust_checkpoint`, `camera_height` / `camera_width` (512).
+    text), `trust_checkpoint`, `camera_height` / `camera_width` (512), `robot` (None: the
+    simulator; "HOST:PORT": the real robot served by `dexdash robot-agent` there),
+    `viser_port` (8080: where `render`'s live viewer starts looking for a free port).
     """
 
     agent: str
@@ -155,6 +169,8 @@ class EvalSpec:
     fps: float = DEFAULT_FPS
     per_episode_video: Path | None = None
     trust_checkpoint: bool = False
+    robot: str | None = None
+    viser_port: int = DEFAULT_VISER_PORT
 
     def __post_init__(self) -> None:
         agent = self.agent
@@ -188,6 +204,8 @@ class EvalSpec:
             "fps": _positive_float("fps", self.fps),
             "per_episode_video": _path("per_episode_video", self.per_episode_video),
             "trust_checkpoint": _bool("trust_checkpoint", self.trust_checkpoint),
+            "robot": _robot(self.robot),
+            "viser_port": _int("viser_port", self.viser_port, minimum=0),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -198,8 +216,10 @@ class EvalSpec:
                 "--render shows the rollouts live, --video_path writes them to a file; "
                 "pick one"
             )
-        if self.render:
-            raise SpecError(RENDER_UNAVAILABLE)
+        if self.robot is not None and not self.env_kwargs.get("real", True):
+            raise SpecError(
+                f'--robot {self.robot} drives a real robot; drop "real": false from --env_kwargs'
+            )
         if self.writes_video:
             odd = [
                 f"--{n} {getattr(self, n)}"
@@ -230,8 +250,8 @@ class EvalSpec:
 
     @property
     def real_requested(self) -> bool:
-        """Whether `--env_kwargs` asks for the real-robot env (`"real": true`)."""
-        return bool(self.env_kwargs.get("real", False))
+        """Whether the run is on a real robot (`--robot`) or its stand-in (`"real": true`)."""
+        return self.robot is not None or bool(self.env_kwargs.get("real", False))
 
     def replace(self, **changes: Any) -> EvalSpec:
         """A copy with `changes` applied (validated again)."""

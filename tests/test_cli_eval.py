@@ -90,7 +90,6 @@ def test_help_lists_every_flag(capsys):
             ("--agent", "expert", "--render", "--video_path", "v.mp4"),
             "--render and --video_path are mutually exclusive",
         ),
-        (("--agent", "expert", "--render"), "the live viewer is not available yet"),
         (
             ("--agent", "expert", "--env", "lift_box", "--dp_eval_steps", "3"),
             "--dp_eval_steps only applies to diffusion_policy agents",

@@ -9,7 +9,7 @@ import pytest
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
-from dexdash.spec import RENDER_UNAVAILABLE, EvalSpec
+from dexdash.spec import EvalSpec
 
 
 def test_defaults_are_run_trained_agents():
@@ -67,7 +67,7 @@ def test_values_are_normalised():
         ({"dataset_obs": "yes"}, "--dataset_obs is a switch"),
         ({"video_path": ""}, "--video_path must be a non-empty path"),
         ({"render": True, "video_path": "v.mp4"}, "--render and --video_path are mutually"),
-        ({"render": True}, RENDER_UNAVAILABLE),
+        ({"render": True, "viser_port": -1}, "--viser_port must be >= 0"),
         (
             {"video_path": "v.mp4", "camera_width": 101},
             "video frames need even sizes (H.264, yuv420p); got --camera_width 101",

@@ -35,7 +35,7 @@ LOCK_FILENAME = ".dexdash-server.lock"
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
 
-def _make_pool(settings: Settings) -> WorkerPool:
+def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> WorkerPool:
     if settings.backend == "ray":
         return RayPool(
             settings.store_path,
@@ -43,12 +43,14 @@ def _make_pool(settings: Settings) -> WorkerPool:
             settings.workers,
             address=settings.ray_address,
             grace_s=settings.shutdown_grace_s,
+            viewer_address=viewer_address,
         )
     return LocalPool(
         settings.store_path,
         settings.runs_dir,
         settings.workers,
         grace_s=settings.shutdown_grace_s,
+        viewer_address=viewer_address,
     )
 
 
@@ -78,7 +80,16 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         stack.enter_context(_runs_dir_lock(settings.runs_dir))
         store = stack.enter_context(Store(settings.store_path))
         store.requeue_running()
-        pool = _make_pool(settings)
+        viewer = None
+        if settings.viewer:
+            from dexdash.viz import Viewer
+
+            viewer = Viewer(
+                host=settings.host, port=settings.viser_port, runs_dir=settings.runs_dir
+            )
+            await asyncio.to_thread(viewer.start)
+            stack.callback(viewer.stop)  # after the pool: workers publish until they stop
+        pool = _make_pool(settings, None if viewer is None else viewer.channel_address)
         await asyncio.to_thread(pool.start)
         stack.push_async_callback(asyncio.to_thread, pool.close)
         events = EventHub(settings.store_path, poll_s=settings.events_poll_s)
@@ -88,7 +99,9 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         print(f"dexdash: dashboard at {url} (API docs at {url}docs)", file=sys.stderr)
         if store.count_jobs() == 0:
             print("dexdash: no jobs yet: press 'Run the demo' in the dashboard", file=sys.stderr)
-        yield {"store": store, "pool": pool, "events": events}
+        if viewer is not None:
+            print(f"dexdash: live 3D viewer at {viewer.url}", file=sys.stderr)
+        yield {"store": store, "pool": pool, "events": events, "viewer": viewer}
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -29,6 +29,7 @@ __all__ = [
     "ArtifactNameError",
     "PayloadTooLarge",
     "UnknownArtifactError",
+    "ViewerDisabled",
     "http_status",
     "install_error_handlers",
 ]
@@ -46,8 +47,12 @@ class PayloadTooLarge(DexdashError):
     """A request body larger than the server takes."""
 
 
+class ViewerDisabled(DexdashError):
+    """The server runs without the live viewer."""
+
+
 # Most specific first: the first class the error is an instance of decides.
-_STATUS: tuple[tuple[type[DexdashError], int], ...] = (
+_STATUS: tuple[tuple[type[Exception], int], ...] = (
     (UnknownJobError, 404),
     (UnknownEpisodeError, 404),
     (UnknownPromptError, 404),
@@ -56,6 +61,8 @@ _STATUS: tuple[tuple[type[DexdashError], int], ...] = (
     (PayloadTooLarge, 413),
     (UploadTooLarge, 413),
     (PromptClosed, 409),
+    (ViewerDisabled, 409),
+    (LookupError, 404),  # an episode the viewer was asked to show and has not got
     (StateError, 409),
     (StoreError, 503),
     (UnknownNameError, 422),

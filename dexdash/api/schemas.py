@@ -45,6 +45,9 @@ __all__ = [
     "PromptStatePublic",
     "TaskPublic",
     "TasksPublic",
+    "ViewerPublic",
+    "ViewerShow",
+    "ViewerTargetPublic",
     "WorkerPublic",
 ]
 
@@ -60,7 +63,8 @@ _NOT_TAKEN = {
     "them from GET /api/jobs/{id}",
     "error_path": "a failed episode's traceback is in GET /api/jobs/{id}/episodes and in its "
     "errors/ artifact",
-    "render": "the live viewer is not available yet",
+    "render": "every job's running episode is shown by the server's live viewer "
+    "(GET /api/viewer; POST /api/viewer/show to pick one)",
     "hz": "measuring the action rate (--hz) is done by `dexdash eval`, not the server",
     "trust_checkpoint": "never taken over HTTP: the server loads checkpoints only with the "
     "safe loader",
@@ -378,3 +382,30 @@ class ComparePublic(BaseModel):
     pairs: list[ComparePairPublic]
     alpha: float
     alpha_bonferroni: float
+
+
+class ViewerShow(BaseModel):
+    """Which episode the viewer should show."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    job_id: str = Field(min_length=1, max_length=100)
+    episode_index: int = Field(ge=0)
+
+
+class ViewerTargetPublic(BaseModel):
+    """An episode the viewer shows: `live` (its newest frames) or `replay` (its states)."""
+
+    kind: str
+    job_id: str
+    episode_index: int
+
+
+class ViewerPublic(BaseModel):
+    enabled: bool
+    url: str | None = None
+    port: int | None = None
+    clients: int = 0
+    running: list[dict[str, Any]] = Field(default_factory=list)
+    showing: ViewerTargetPublic | None = None
+    frames_received: int = 0

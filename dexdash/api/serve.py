@@ -28,6 +28,8 @@ def serve(
     runs_dir: str | os.PathLike[str] | None = None,
     backend: str | None = None,
     ray_address: str | None = None,
+    viser_port: int | None = None,
+    viewer: bool | None = None,
 ) -> None:
     """Serve until SIGINT / SIGTERM, then stop taking work and shut down cleanly."""
     import uvicorn
@@ -42,6 +44,8 @@ def serve(
         "runs_dir": runs_dir,
         "backend": backend,
         "ray_address": ray_address,
+        "viser_port": viser_port,
+        "viewer": viewer,
     }
     settings = Settings(**{k: v for k, v in given.items() if v is not None})
     app = create_app(settings)
@@ -87,6 +91,18 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --backend ray: the Ray cluster to join (host:port, or auto: the one "
         "`ray start` started; its nodes must share --runs_dir); default: a local Ray instance",
     )
+    parser.add_argument(
+        "--viser_port",
+        type=int,
+        help="port of the live 3D viewer (default: 8080, or the next free one; 0: any)",
+    )
+    parser.add_argument(
+        "--no_viewer",
+        dest="viewer",
+        action="store_const",
+        const=False,
+        help="run without the live 3D viewer",
+    )
     parser.set_defaults(run=run_serve)
 
 
@@ -98,6 +114,8 @@ def run_serve(args: argparse.Namespace) -> int:
         runs_dir=args.runs_dir,
         backend=args.backend,
         ray_address=args.ray_address,
+        viser_port=args.viser_port,
+        viewer=args.viewer,
     )
     return 0
 

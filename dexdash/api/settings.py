@@ -41,6 +41,10 @@ class Settings(BaseSettings):
     backend: Literal["local", "ray"] = "local"
     # The Ray cluster of `backend="ray"` (host:port, or "auto"); None: a local Ray instance.
     ray_address: str | None = None
+    # The live 3D viewer (viser): on unless `viewer=False`; `viser_port` is where it starts
+    # looking for a free port (0: any).
+    viewer: bool = True
+    viser_port: int = Field(8080, ge=0, le=65535)
     token: SecretStr | None = None
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)
     max_episodes_per_job: int = Field(10_000, ge=1)

@@ -186,6 +186,7 @@ class _SupervisedPool(Generic[_S]):
         max_attempts: int,
         grace_s: float,
         idle_poll_s: float,
+        viewer_address: tuple[str, int] | None = None,
     ) -> None:
         if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
             raise ValueError(f"n_workers must be an int >= 1; got {n_workers!r}")
@@ -199,6 +200,8 @@ class _SupervisedPool(Generic[_S]):
         self.max_attempts = max_attempts
         self.grace_s = float(grace_s)
         self.idle_poll_s = float(idle_poll_s)
+        # Where workers publish the poses of their episodes (the live viewer); None: nowhere.
+        self.viewer_address = None if viewer_address is None else tuple(viewer_address)
         self._prefix = f"{socket.gethostname()}:{os.getpid()}"
         self._slots = [slot_type(i) for i in range(n_workers)]
         self._lock = threading.Lock()
@@ -321,6 +324,7 @@ class LocalPool(_SupervisedPool[_ProcessSlot]):
         max_attempts: int = DEFAULT_MAX_ATTEMPTS,
         grace_s: float = 10.0,
         idle_poll_s: float = IDLE_POLL_S,
+        viewer_address: tuple[str, int] | None = None,
     ) -> None:
         super().__init__(
             store_path,
@@ -330,6 +334,7 @@ class LocalPool(_SupervisedPool[_ProcessSlot]):
             max_attempts=max_attempts,
             grace_s=grace_s,
             idle_poll_s=idle_poll_s,
+            viewer_address=viewer_address,
         )
         self._ctx = mp.get_context("spawn")
         # Flags in shared memory, not Events: a worker killed inside Event.wait() would leave
@@ -396,6 +401,7 @@ class LocalPool(_SupervisedPool[_ProcessSlot]):
                 self._abandon,
                 os.getpid(),
                 self.idle_poll_s,
+                self.viewer_address,
             ),
             name=f"dexdash-worker-{slot.index}",
             daemon=True,

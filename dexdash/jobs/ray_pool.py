@@ -83,8 +83,16 @@ class _RayWorker:
     streams to the pool. The actor runs two calls at once, so `stop()` reaches it while
     `run()` streams."""
 
-    def __init__(self, store_path: str, runs_dir: str, name: str, idle_poll_s: float) -> None:
+    def __init__(
+        self,
+        store_path: str,
+        runs_dir: str,
+        name: str,
+        idle_poll_s: float,
+        viewer_address: tuple[str, int] | None = None,
+    ) -> None:
         self._store_path = store_path
+        self._viewer_address = viewer_address
         self._runs_dir = runs_dir
         self._name = name
         self._idle_poll_s = idle_poll_s
@@ -116,6 +124,7 @@ class _RayWorker:
                     idle=self._stop_claiming.wait,  # a stop wakes an idle worker at once
                     report=lambda *report: reports.put(report),
                     idle_poll_s=self._idle_poll_s,
+                    viewer_address=self._viewer_address,
                 ).run()
             except BaseException as exc:
                 failure.append(exc)
@@ -184,6 +193,7 @@ class RayPool(_SupervisedPool[_ActorSlot]):
         max_attempts: int = DEFAULT_MAX_ATTEMPTS,
         grace_s: float = 10.0,
         idle_poll_s: float = IDLE_POLL_S,
+        viewer_address: tuple[str, int] | None = None,
     ) -> None:
         # Absolute: an actor's working directory is not the server's.
         super().__init__(
@@ -194,6 +204,7 @@ class RayPool(_SupervisedPool[_ActorSlot]):
             max_attempts=max_attempts,
             grace_s=grace_s,
             idle_poll_s=idle_poll_s,
+            viewer_address=viewer_address,
         )
         self.address = address
         self._ray: Any = None
@@ -313,7 +324,11 @@ class RayPool(_SupervisedPool[_ActorSlot]):
         slot.begin(self._prefix)
         slot.actor_pid = None
         slot.actor = self._actor_class.remote(
-            os.fspath(self.store_path), os.fspath(self.runs_dir), slot.name, self.idle_poll_s
+            os.fspath(self.store_path),
+            os.fspath(self.runs_dir),
+            slot.name,
+            self.idle_poll_s,
+            self.viewer_address,
         )
         slot.stream = slot.actor.run.remote()
 

@@ -22,6 +22,12 @@ What can go wrong, and where it ends up:
 - the worker must stop (`must_abandon`: the pool shuts down, or its parent died): the same
   check raises `EpisodeInterrupted` and the episode goes back to the queue.
 
+Real-robot jobs (`env.real`) ask their operator through `dexdash.jobs.operator.StoreOperator`
+(prompts in the store, answered over HTTP); the label and who gave it go into the episode's
+row and HDF5 attributes. With a viewer address, the worker publishes the poses of every
+episode it runs to the live viewer (`dexdash.viz.EpisodeFeed`: non-blocking, capped at
+30 Hz).
+
 `worker_main` is the spawned process around a `Worker` (see `dexdash.jobs.pool`).
 """
 
@@ -333,6 +339,7 @@ class Worker:
         report: Callable[[str, str, int], None] | None = None,
         idle_poll_s: float = IDLE_POLL_S,
         max_cached_jobs: int = MAX_CACHED_JOBS,
+        viewer_address: tuple[str, int] | None = None,
     ) -> None:
         self.store = store
         self.runs_dir = Path(runs_dir)
@@ -345,6 +352,11 @@ class Worker:
         self._max_cached_jobs = max(1, int(max_cached_jobs))
         self._loaded: OrderedDict[str, _LoadedJob] = OrderedDict()
         self._running_job: str | None = None
+        self._feed = None
+        if viewer_address is not None:
+            from dexdash.viz.feed import EpisodeFeed
+
+            self._feed = EpisodeFeed(tuple(viewer_address), worker=name)
 
     # -- the loop
 
@@ -363,11 +375,13 @@ class Worker:
             self.close()
 
     def close(self) -> None:
-        """Close every loaded env."""
+        """Close every loaded env (and the viewer feed)."""
         while self._loaded:
             _, loaded = self._loaded.popitem()
             with contextlib.suppress(Exception):
                 loaded.close()
+        if self._feed is not None:
+            self._feed.close()
 
     def run_claimed(self, episode: EpisodeRow) -> None:
         """Run an episode this worker has claimed and record how it ended. Raises
@@ -408,6 +422,8 @@ class Worker:
             self._check_stop,
             lambda: StoreOperator(self.store, job_id, check=self._check_stop),
         )
+        if self._feed is not None and hasattr(loaded.env, "model"):  # a twin to show
+            self._feed.watch(loaded.env)
         self._loaded[job_id] = loaded
         while len(self._loaded) > self._max_cached_jobs:
             self._drop(next(iter(self._loaded)))
@@ -449,15 +465,21 @@ class Worker:
             )
             return
         self._running_job = episode.job_id
-        try:
-            outcome = run_indexed_episode(
-                loaded.env,
-                loaded.policy,
-                episode.index,
-                loaded.episode_job,
-                clock=loaded.clock,
-                operator=loaded.operator,
+        shown = contextlib.nullcontext()
+        if self._feed is not None and hasattr(loaded.env, "model"):
+            shown = self._feed.episode(
+                loaded.env, job_id=episode.job_id, episode_index=episode.index
             )
+        try:
+            with shown:
+                outcome = run_indexed_episode(
+                    loaded.env,
+                    loaded.policy,
+                    episode.index,
+                    loaded.episode_job,
+                    clock=loaded.clock,
+                    operator=loaded.operator,
+                )
         except EpisodeCancelled as exc:
             self._fail(episode, str(exc), error_file=False)
             return
@@ -549,6 +571,7 @@ def worker_main(
     abandon: Any,
     parent_pid: int,
     idle_poll_s: float = IDLE_POLL_S,
+    viewer_address: tuple[str, int] | None = None,
 ) -> None:
     """A spawned worker process: a `Worker` on its own store connection.
 
@@ -581,5 +604,6 @@ def worker_main(
             must_abandon=must_abandon,
             report=report,
             idle_poll_s=idle_poll_s,
+            viewer_address=viewer_address,
         ).run()
     conn.close()

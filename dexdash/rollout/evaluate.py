@@ -19,9 +19,11 @@ With `hz`, no episode is run: the policy's action rate is measured and compared 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
+import sys
 import time
 import traceback
 import warnings
@@ -40,6 +42,7 @@ from dexdash.rollout.pool import (
     EpisodeJob,
     EpisodeOutcome,
     EpisodePool,
+    LiveView,
     StepClock,
     VideoSettings,
     WorkerSetup,
@@ -135,6 +138,7 @@ def evaluate(
     per_episode_video: str | os.PathLike | None = None,
     operator: Operator | None = None,
     trust_checkpoint: bool = False,
+    robot: str | None = None,
     progress: bool = True,
 ) -> EvalResult:
     """Evaluate `agent` with the options of `dexdash eval` (see `dexdash.spec.EvalSpec`).
@@ -142,7 +146,8 @@ def evaluate(
     `seed` defaults to 0 here, so a notebook call is reproducible; robomimic's (and the
     CLI's) default is None, for which a fresh base seed is drawn and reported in
     `EvalResult.seed`. `operator` answers the prompts of real-robot episodes
-    (`env_kwargs={"real": True}`); `progress` shows a tqdm bar.
+    (`env_kwargs={"real": True}`, or `robot="HOST:PORT"` for a robot agent); `progress`
+    shows a tqdm bar.
     """
     try:
         spec = EvalSpec(
@@ -167,6 +172,7 @@ def evaluate(
             fps=fps,
             per_episode_video=per_episode_video,
             trust_checkpoint=trust_checkpoint,
+            robot=robot,
         )
     except SpecError:
         if isinstance(error_path, str | os.PathLike) and os.fspath(error_path):
@@ -176,8 +182,9 @@ def evaluate(
 
 
 def resolve_env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
-    """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task
-    and `--env_kwargs` updating its kwargs (a SpecError when no task is known)."""
+    """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task,
+    `--env_kwargs` updating its kwargs and `--robot` adding the robot agent's address (a
+    SpecError when no task is known)."""
     from dexdash.sim.constants import DEXDASH_ENV_TYPE
     from dexdash.sim.scene import TASKS
 
@@ -194,6 +201,8 @@ def resolve_env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
         "type": meta.get("type", DEXDASH_ENV_TYPE),
         "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
     }
+    if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)
+        env_args["env_kwargs"].update(robot=spec.robot, real=True)
     if env_args["env_name"] not in TASKS:
         raise SpecError(
             f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
@@ -232,6 +241,10 @@ def _write_traceback(path: Path) -> None:
         warnings.warn(f"could not write the traceback to {path}: {exc}", stacklevel=3)
 
 
+# What a `render` run's episodes are called in the viewer (episode i of "eval").
+RENDER_RUN_NAME = "eval"
+
+
 def _fresh_seed() -> int:
     return secrets.randbits(31)
 
@@ -252,6 +265,7 @@ class _Evaluation:
         self.make_operator = make_operator
         self.progress = progress
         self.t_start = time.perf_counter()
+        self.live: LiveView | None = None  # set by a `render` run
 
     # -- setup ----------------------------------------------------------------------------
 
@@ -313,6 +327,34 @@ class _Evaluation:
     # -- the run --------------------------------------------------------------------------
 
     def run(self) -> EvalResult:
+        """The run; with `render`, a live viewer shows its episodes while they run and,
+        with a dataset file, replays them afterwards."""
+        if not self.spec.render:
+            return self._run()
+        from dexdash.viz import Viewer
+
+        self.spec.check_outputs()
+        viewer = Viewer(port=self.spec.viser_port).start()
+        print(f"dexdash: live viewer at {viewer.url}", file=sys.stderr)
+        self.live = LiveView(viewer.channel_address, run_name=RENDER_RUN_NAME)
+        try:
+            result = self._run()
+            if result.dataset_path is not None:
+                for stats in result.episodes:
+                    viewer.add_recording(
+                        RENDER_RUN_NAME,
+                        stats.index,
+                        result.dataset_path,
+                        demo=f"demo_{stats.index}",
+                    )
+            if sys.stdin is not None and sys.stdin.isatty():
+                with contextlib.suppress(KeyboardInterrupt, EOFError):
+                    input(f"dexdash: the viewer at {viewer.url} stays open; press Enter to quit ")
+            return result
+        finally:
+            viewer.stop()
+
+    def _run(self) -> EvalResult:
         from dexdash.policy.base import bind_policy
 
         spec = self.spec
@@ -384,9 +426,11 @@ class _Evaluation:
             video_skip=spec.video_skip,
             record_obs=spec.dataset_obs and spec.dataset_path is not None,
             video=self._video_settings(in_process=n_workers == 1),
+            live=self.live,
         )
         writer = _Outputs(spec, base["env_args"], n_workers=n_workers)
         episodes: list[EpisodeStats] = []
+        robot_timings: dict[int, Any] = {}  # a real robot's figures (RealBimanualEnv)
         sim_s = policy_s = 0.0
         local_episodes = 0
         ended_by_operator = False
@@ -400,6 +444,8 @@ class _Evaluation:
                 for outcome in outcomes:
                     stats = outcome.result.stats
                     episodes.append(stats)
+                    if hasattr(env, "episode_timing"):  # one worker: env ran this episode
+                        robot_timings[stats.index] = env.episode_timing()
                     sim_s += outcome.sim_s
                     policy_s += outcome.policy_s
                     local_episodes += outcome.worker_pid == os.getpid()
@@ -419,6 +465,10 @@ class _Evaluation:
             bar.close()
             writer.close()
         stats = aggregate(episodes)
+        if robot_timings:
+            from dexdash.robot.stats import with_robot_stats
+
+            stats = with_robot_stats(stats, robot_timings)
         if spec.json_path is not None:
             _write_json(spec.json_path, stats)
         timing = EvalTiming(

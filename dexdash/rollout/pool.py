@@ -22,7 +22,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +37,7 @@ __all__ = [
     "EpisodeJob",
     "EpisodeOutcome",
     "EpisodePool",
+    "LiveView",
     "VideoSettings",
     "WorkerError",
     "WorkerSetup",
@@ -78,6 +79,15 @@ class VideoSettings:
 
 
 @dataclass(frozen=True)
+class LiveView:
+    """Where episodes publish their poses for the live viewer (`--render`), and the name
+    they go by there (the viewer lists episode `i` of run `run_name`)."""
+
+    address: tuple[str, int]
+    run_name: str
+
+
+@dataclass(frozen=True)
 class EpisodeJob:
     """How to run every episode of a run: everything but the episode index."""
 
@@ -87,6 +97,23 @@ class EpisodeJob:
     record_obs: bool
     video: VideoSettings | None = None
     rate_hz: float | None = None
+    live: LiveView | None = None
+
+
+_FEEDS: dict[tuple[str, int], Any] = {}  # this process's viewer feeds, one per address
+
+
+def _shown(env: Any, index: int, live: LiveView | None) -> Any:
+    """A context in which `env`'s poses go to the live viewer as episode `index`."""
+    if live is None or not hasattr(env, "model"):
+        return nullcontext()
+    from dexdash.viz.feed import EpisodeFeed
+
+    feed = _FEEDS.get(live.address)
+    if feed is None:
+        feed = _FEEDS[live.address] = EpisodeFeed(live.address, worker=f"pid {os.getpid()}")
+    feed.watch(env)
+    return feed.episode(env, job_id=live.run_name, episode_index=index)
 
 
 @dataclass(frozen=True)
@@ -172,18 +199,19 @@ def run_indexed_episode(
         )
     clock.lap()
     try:
-        result = run_episode(
-            env,
-            policy,
-            horizon=job.horizon,
-            seed=derive_seed(job.base_seed, index),
-            index=index,
-            operator=operator,
-            sinks=() if sink is None else (sink,),
-            video_skip=job.video_skip,
-            record_obs=job.record_obs,
-            rate_hz=job.rate_hz,
-        )
+        with _shown(env, index, job.live):
+            result = run_episode(
+                env,
+                policy,
+                horizon=job.horizon,
+                seed=derive_seed(job.base_seed, index),
+                index=index,
+                operator=operator,
+                sinks=() if sink is None else (sink,),
+                video_skip=job.video_skip,
+                record_obs=job.record_obs,
+                rate_hz=job.rate_hz,
+            )
     finally:
         if episode_writer is not None:
             episode_writer.close()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 # MuJoCo chooses its OpenGL backend when it is first imported. Without a display, GLFW cannot
 # open a context, so headless machines get EGL unless the user chose a backend.
@@ -15,17 +15,29 @@ from dexdash.sim.constants import DEXDASH_ENV_TYPE
 from dexdash.sim.env import BimanualEnv
 from dexdash.sim.scene import TASKS
 
+if TYPE_CHECKING:
+    from dexdash.robot.env import RealBimanualEnv
+
 __all__ = ["TASKS", "BimanualEnv", "make_env", "make_env_from_args"]
 
 
-def make_env(task: str, **env_kwargs: Any) -> BimanualEnv:
-    """Build the environment of `task` (one of `TASKS`); kwargs as `BimanualEnv`."""
+def make_env(task: str, **env_kwargs: Any) -> BimanualEnv | RealBimanualEnv:
+    """Build the environment of `task` (one of `TASKS`); kwargs as `BimanualEnv`.
+
+    With `robot="HOST:PORT"` in the kwargs it is the real robot served by that agent
+    (`dexdash.robot.RealBimanualEnv`, same contract and observation keys).
+    """
     if task not in TASKS:
         raise UnknownNameError("task", task, TASKS)
+    if env_kwargs.get("robot") is not None:
+        from dexdash.robot.env import RealBimanualEnv
+
+        return RealBimanualEnv(task=task, **env_kwargs)
+    env_kwargs.pop("robot", None)
     return BimanualEnv(task, **env_kwargs)
 
 
-def make_env_from_args(env_args: dict[str, Any], **overrides: Any) -> BimanualEnv:
+def make_env_from_args(env_args: dict[str, Any], **overrides: Any) -> BimanualEnv | RealBimanualEnv:
     """Rebuild an env from `env.serialize()` (robomimic's `env_args` / `env_metadata`)."""
     missing = [k for k in ("env_name", "env_kwargs") if k not in env_args]
     if missing:

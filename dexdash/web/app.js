@@ -297,6 +297,7 @@ async function loadEpisodes() {
   if (id !== state.selected) return;
   state.episodes = data.data;
   renderEpisodes();
+  followRunning();
 }
 
 function labelCell(episode) {
@@ -332,10 +333,10 @@ function renderEpisodes() {
       actions.append(el("button", { type: "button", class: "small", text: "▶ video", onclick: () => playVideo(e) }));
     }
     if (state.viewer && e.status === "running") {
-      actions.append(el("button", { type: "button", class: "small", text: "watch", onclick: () => viewerShow(e, "live") }));
+      actions.append(el("button", { type: "button", class: "small", text: "watch", onclick: () => viewerShow(e) }));
     }
     if (state.viewer && e.artifacts.hdf5) {
-      actions.append(el("button", { type: "button", class: "small", text: "replay", onclick: () => viewerShow(e, "replay") }));
+      actions.append(el("button", { type: "button", class: "small", text: "replay", onclick: () => viewerShow(e) }));
     }
     if (e.status === "completed") {
       const next = !e.verdict;
@@ -485,15 +486,22 @@ document.addEventListener("keydown", (e) => {
 
 async function loadViewer() {
   try {
-    state.viewer = await api("GET", "/api/viewer");
+    const viewer = await api("GET", "/api/viewer");
+    state.viewer = viewer.enabled ? viewer : null;
   } catch {
     state.viewer = null;
   }
 }
 
+function viewerUrl() {
+  // The viewer listens on its own port of the host this page came from.
+  if (!state.viewer) return null;
+  return `${location.protocol}//${location.hostname}:${state.viewer.port}/`;
+}
+
 function showViewer() {
   const box = $("#viewer-box");
-  const url = state.viewer?.url;
+  const url = viewerUrl();
   box.hidden = !url || !state.selected;
   if (!url) return;
   const frame = $("#viewer-frame");
@@ -501,12 +509,29 @@ function showViewer() {
   $("#viewer-link").href = url;
 }
 
-async function viewerShow(episode, mode) {
+async function viewerShow(episode, { quiet = false } = {}) {
   try {
-    await api("POST", "/api/viewer/show", { json: { job_id: state.selected, episode_index: episode.index, mode } });
+    const target = await api("POST", "/api/viewer/show", { json: { job_id: state.selected, episode_index: episode.index } });
+    $("#viewer-showing").textContent = `${target.kind} · episode ${target.episode_index}`;
+    return true;
   } catch (err) {
-    alert(err.message);
+    if (!quiet) alert(err.message);
+    return false;
   }
+}
+
+let followTimer = null;
+
+async function followRunning() {
+  // The embedded viewer follows the selected job's running episode. A claimed episode may
+  // not have sent its first frame yet (a real robot waits for "ready"): try again shortly.
+  clearTimeout(followTimer);
+  const running = state.episodes.find((e) => e.status === "running");
+  if (!state.viewer || !running) return;
+  const key = `${state.selected}/${running.index}`;
+  if (state.followed === key) return;
+  if (await viewerShow(running, { quiet: true })) state.followed = key;
+  else followTimer = setTimeout(followRunning, 1000);
 }
 
 // --- compare ---------------------------------------------------------------------------

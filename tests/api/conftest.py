@@ -29,6 +29,7 @@ def server(tmp_path_factory) -> Iterator[RunningServer]:
         shutdown_grace_s=0.0,
         events_poll_s=0.05,
         events_heartbeat_s=0.5,
+        viser_port=0,
     )
     running = start_server(settings)
     yield running

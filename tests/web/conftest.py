@@ -1,10 +1,9 @@
-"""Fixtures of the dashboard tests: a real server with a token and real headless Chromium
-(`/usr/bin/chromium`, driven by Playwright). Screenshots of the main views are saved under
-`test-artifacts/` (or `$DEXDASH_TEST_ARTIFACTS`)."""
+"""Fixtures of the dashboard tests: a real server with a token, and pages of real headless
+Chromium (the session's `browser`, tests/conftest.py). Screenshots of the main views are
+saved under `test-artifacts/` (or `$DEXDASH_TEST_ARTIFACTS`)."""
 
 from __future__ import annotations
 
-import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,8 +17,6 @@ from api_fixtures import TOKEN, RunningServer, start_server
 
 from dexdash.api import Settings
 
-CHROMIUM = os.environ.get("DEXDASH_CHROMIUM", "/usr/bin/chromium")
-
 
 @pytest.fixture(scope="session")
 def web_server(tmp_path_factory) -> Iterator[RunningServer]:
@@ -30,22 +27,11 @@ def web_server(tmp_path_factory) -> Iterator[RunningServer]:
         shutdown_grace_s=0.0,
         events_poll_s=0.05,
         events_heartbeat_s=0.5,
+        viser_port=0,
     )
     running = start_server(settings)
     yield running
     running.stop()
-
-
-@pytest.fixture(scope="session")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    if not Path(CHROMIUM).is_file():
-        pytest.fail(f"no browser at {CHROMIUM}: apt-get install -y chromium (see .ci/run)")
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=["--no-sandbox"])
-        yield browser
-        browser.close()
 
 
 @pytest.fixture

@@ -138,7 +138,12 @@ def test_two_browsers_answer_the_same_prompt_and_a_reload_keeps_it(new_page, api
     # Both show the same prompt; the first press wins, the second is told what counted.
     first.evaluate("window.__held = [...document.querySelectorAll('#operator-buttons button')]")
     second.click("#operator-buttons button:has-text('Start')")
-    first.evaluate("window.__held[0].click()")
+    wait_for(
+        lambda: api.get(f"/api/jobs/{job_id}/prompts").json()[0]["answered_at"] is not None,
+        10,
+        "the second browser's answer to land",
+    )
+    first.evaluate("window.__held[0].click()")  # the button it still showed
     note = first.locator("#operator-note")
     wait_for(lambda: "Already answered by" in (note.text_content() or ""), 10, "the 409 note")
     # The answer from the other browser shows here without a reload.
@@ -207,3 +212,40 @@ def test_the_page_asks_for_the_token_once_and_sends_it(new_page, api):
     page.click("#submit-job")
     wait_for(lambda: api.get("/api/jobs", params={"limit": 1}).json()["data"][0]["n_episodes"] == 1)
     assert not page.locator("#token-dialog").is_visible()
+
+
+def test_the_embedded_viewer_follows_the_selected_job_and_replays(new_page, api):
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": LONG_HORIZON,
+            "env_kwargs": {"real": True}}  # fmt: skip
+    job_id = api.post("/api/jobs", json=body).json()["id"]
+    api.post(f"/api/jobs/{job_id}/operator", json={"action": "ready"})  # may be early: retried
+    page = new_page()
+    _job_row(page, job_id).click()
+    page.locator("#operator-panel").wait_for()
+    if page.locator("#operator-buttons button:has-text('Start')").count():
+        page.click("#operator-buttons button:has-text('Start')")
+    page.locator("#operator-buttons button:has-text('Stop episode')").wait_for(timeout=60_000)
+    viewer = api.get("/api/viewer").json()
+    frame = page.locator("#viewer-frame")
+    assert frame.get_attribute("src") == f"http://127.0.0.1:{viewer['port']}/"
+    # Selecting the job made the viewer follow its running episode.
+    wait_for(
+        lambda: (api.get("/api/viewer").json()["showing"] or {}).get("job_id") == job_id,
+        30,
+        "the viewer to show the selected job",
+    )
+    page.locator("#viewer-showing >> text=live · episode 0").wait_for()
+    page.wait_for_timeout(3000)  # let the scene load in the frame for the screenshot
+    screenshot(page, "viewer_live")
+    page.click("#operator-buttons button:has-text('Stop episode')")
+    page.locator("#operator-panel >> text=success?").wait_for(timeout=30_000)
+    page.click("#operator-buttons button:has-text('No')")  # keys go to the viewer if it has focus
+    wait_for_job(api, job_id)
+    row = page.locator("#episodes-table tr[data-index='0']")
+    row.locator("text=failure").wait_for()
+    row.locator("button:has-text('replay')").click()
+    page.locator("#viewer-showing >> text=replay · episode 0").wait_for(timeout=30_000)
+    assert api.get("/api/viewer").json()["showing"] == {
+        "kind": "replay", "job_id": job_id, "episode_index": 0,
+    }  # fmt: skip
+    api.post("/api/viewer/follow")

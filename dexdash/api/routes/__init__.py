@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter
 
-from dexdash.api.routes import checkpoints, compare, events, jobs, operator, system
+from dexdash.api.routes import checkpoints, compare, events, jobs, operator, system, viewer
 
 __all__ = ["api_router"]
 
@@ -12,4 +12,5 @@ api_router.include_router(jobs.router)
 api_router.include_router(operator.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
+api_router.include_router(viewer.router)
 api_router.include_router(events.router)

@@ -1,0 +1,104 @@
+"""The MuJoCo `BimanualEnv` as stand-in hardware behind a robot agent.
+
+It runs the simulator in the agent process, so the whole network path (protocol, timing,
+safety, e-stop, lost connections) is exercised for real without a robot. `latency_s` delays
+every observation after it is captured (a slow camera or bus: the observation the client
+gets is that much older); `obs_noise` adds Gaussian noise of that standard deviation to the
+positions and hand joints it reports (quaternions stay exact), drawn from the episode's seed.
+Simulated time advances only with commands: while the agent holds, the scene stands still.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from dexdash.robot.drivers.base import DriverObservation, ObsConfig
+from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
+
+_NOISY_KEYS = (OBS_EEF_POS, OBS_EEF_HAND, OBS_OBJECT_POS)
+
+
+class SimDriver:
+    """A `BimanualEnv` of `task`, commanded in the radians hand convention."""
+
+    name = "sim"
+
+    def __init__(
+        self, task: str = "lift_box", *, latency_s: float = 0.0, obs_noise: float = 0.0
+    ) -> None:
+        for label, value in (("latency_s", latency_s), ("obs_noise", obs_noise)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{label} must be a number >= 0; got {value!r}")
+        self.task = task
+        self.latency_s = float(latency_s)
+        self.obs_noise = float(obs_noise)
+        self._obs_config: ObsConfig | None = None
+        self._env = self._build(ObsConfig())
+        self._rng = np.random.default_rng()
+        self._obs = self._env.get_observation()
+
+    def _build(self, obs: ObsConfig):
+        from dexdash.sim import BimanualEnv
+
+        env = BimanualEnv(
+            self.task,
+            hand_convention="radians",
+            camera_names=obs.camera_names,
+            camera_height=obs.camera_height,
+            camera_width=obs.camera_width,
+            pointcloud=obs.pointcloud,
+            pointcloud_camera=obs.pointcloud_camera,
+            pointcloud_points=obs.pointcloud_points,
+            real=True,
+        )
+        self._obs_config = obs
+        return env
+
+    @property
+    def model_xml(self) -> str:
+        return self._env.model_xml
+
+    def configure(self, obs: ObsConfig) -> tuple[str, ...]:
+        if obs != self._obs_config:
+            self._env.close()
+            self._env = self._build(obs)
+            self._obs = self._env.get_observation()
+        return tuple(self._obs)
+
+    def reset(self, seed: int | None) -> None:
+        if seed is not None:
+            self._env.seed(seed)
+        self._rng = np.random.default_rng(seed)
+        self._obs = self._env.reset()
+
+    def apply(self, command: np.ndarray) -> None:
+        self._obs = self._env.step(command)[0]
+
+    def hold(self) -> np.ndarray:
+        return self._env.hold_action()
+
+    def observe(self) -> DriverObservation:
+        captured = time.monotonic()
+        values = {k: np.array(v, copy=True) for k, v in self._obs.items()}
+        if self.obs_noise > 0:
+            for key in _NOISY_KEYS:
+                if key in values:
+                    values[key] = values[key] + self._rng.normal(
+                        0.0, self.obs_noise, values[key].shape
+                    )
+        state = np.asarray(self._env.get_state()["states"], dtype=np.float64)
+        if self.latency_s > 0:
+            time.sleep(self.latency_s)
+        return DriverObservation(values=values, state=state, captured_s=captured)
+
+    def render(self, camera: str, height: int, width: int) -> np.ndarray:
+        return self._env.render(height=height, width=width, camera_name=camera)
+
+    def reset_to(self, state: np.ndarray) -> None:
+        self._obs = self._env.reset_to({"states": state})
+
+    def close(self) -> None:
+        self._env.close()

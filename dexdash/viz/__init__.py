@@ -1,0 +1,69 @@
+"""The live 3D viewer: workers publish body poses, a viser server shows them and replays.
+
+Worker side (light: no viser import): `EpisodeFeed(viewer.channel_address, worker=name)`,
+`feed.watch(env)`, and `with feed.episode(env, job_id=..., episode_index=...):` around
+each episode. Server side: `Viewer(port=..., runs_dir=...).start()`, `viewer.url`,
+`viewer.show(...)`, `viewer.follow_live()`, `viewer.status()`, `viewer.stop()`.
+
+The server-side names load viser and mjviser (about a second) on first use, so that a
+worker importing `dexdash.viz` for its feed does not pay for them.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+from dexdash.viz.channel import (
+    DEFAULT_MAX_HZ,
+    EpisodeKey,
+    FrameError,
+    FrameMeta,
+    PoseFrame,
+    PosePublisher,
+    PoseReceiver,
+)
+from dexdash.viz.feed import EpisodeFeed
+
+if TYPE_CHECKING:
+    from dexdash.viz.streamer import (
+        DEFAULT_VISER_PORT,
+        EpisodeNotFoundError,
+        LiveEpisodeInfo,
+        Viewer,
+        ViewerStatus,
+    )
+    from dexdash.viz.view import Target
+
+_SERVER_SIDE = {
+    "DEFAULT_VISER_PORT": "dexdash.viz.streamer",
+    "EpisodeNotFoundError": "dexdash.viz.streamer",
+    "LiveEpisodeInfo": "dexdash.viz.streamer",
+    "Viewer": "dexdash.viz.streamer",
+    "ViewerStatus": "dexdash.viz.streamer",
+    "Target": "dexdash.viz.view",
+}
+
+__all__ = [
+    "DEFAULT_MAX_HZ",
+    "DEFAULT_VISER_PORT",
+    "EpisodeFeed",
+    "EpisodeKey",
+    "EpisodeNotFoundError",
+    "FrameError",
+    "FrameMeta",
+    "LiveEpisodeInfo",
+    "PoseFrame",
+    "PosePublisher",
+    "PoseReceiver",
+    "Target",
+    "Viewer",
+    "ViewerStatus",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _SERVER_SIDE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dexdash.viz' has no attribute {name!r}")
+    return getattr(import_module(module), name)

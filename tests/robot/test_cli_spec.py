@@ -1,0 +1,78 @@
+"""`dexdash robot-agent`'s command line, and `--robot` in the spec, env args and env factory."""
+
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+from robot_fixtures import run_dexdash
+
+from dexdash.errors import SpecError
+from dexdash.policy.base import CheckpointInfo
+from dexdash.rollout.evaluate import resolve_env_args
+from dexdash.sim import BimanualEnv, make_env
+from dexdash.spec import EvalSpec
+
+
+def run_agent_cli(*args: str) -> subprocess.CompletedProcess:
+    return run_dexdash("robot-agent", *args, timeout_s=60)
+
+
+def test_help_lists_the_agent_flags():
+    result = run_agent_cli("--help")
+    assert result.returncode == 0 and result.stdout.startswith("usage: dexdash robot-agent")
+    for flag in (
+        "--driver", "--host", "--port", "--hz", "--task", "--latency_s", "--obs_noise",
+        "--deadline_s", "--heartbeat_timeout_s", "--limits", "--driver_config",
+    ):  # fmt: skip
+        assert flag in result.stdout
+    assert "{sim,deoxys_leap}" in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--driver", "deoxys_leap"), "dexdash: error: the deoxys_leap driver needs Deoxys"),
+        (("--driver", "sim", "--driver_config", "x.json"), "--driver_config is for --driver"),
+        (("--driver", "deoxys_leap", "--latency_s", "0.3"), "are for --driver sim"),
+        (("--driver", "sim", "--latency_s", "-1"), "latency_s must be a number >= 0"),
+        (("--driver", "sim", "--task", "nope"), "unknown task 'nope'; valid: lift_box"),
+        (("--driver", "sim", "--limits", "/nonexistent.json"), "No such file"),
+        (("--driver", "gripper"), "invalid choice: 'gripper'"),
+    ],
+)
+def test_agent_usage_errors_say_what_is_wrong(args, message):
+    result = run_agent_cli(*args)
+    assert result.returncode == 2
+    assert message in result.stderr
+
+
+def test_the_robot_flag_is_validated_and_means_real():
+    spec = EvalSpec(agent="expert", robot=" 10.0.0.2:8765")
+    assert spec.robot == "10.0.0.2:8765" and spec.real_requested
+    assert EvalSpec(agent="expert").robot is None
+    with pytest.raises(SpecError, match="--robot: a robot address is HOST:PORT"):
+        EvalSpec(agent="expert", robot="10.0.0.2")
+    with pytest.raises(SpecError, match='drives a real robot; drop "real": false'):
+        EvalSpec(agent="expert", robot="10.0.0.2:8765", env_kwargs={"real": False})
+
+
+def test_the_robot_joins_the_env_args():
+    info = CheckpointInfo(
+        source="ckpt",
+        path=None,
+        algo_name="bc",
+        env_metadata={"env_name": "lift_box", "env_kwargs": {"real": False, "camera_names": []}},
+        obs_keys=(),
+        horizon=None,
+    )
+    spec = EvalSpec(agent="ckpt", robot="127.0.0.1:8765")
+    kwargs = resolve_env_args(spec, info)["env_kwargs"]
+    assert kwargs == {"real": True, "camera_names": [], "robot": "127.0.0.1:8765"}
+    assert "robot" not in resolve_env_args(EvalSpec(agent="ckpt"), info)["env_kwargs"]
+
+
+def test_make_env_without_a_robot_is_the_simulator():
+    env = make_env("lift_box", robot=None)
+    assert isinstance(env, BimanualEnv)
+    env.close()

@@ -1,0 +1,110 @@
+"""The agent's rate and deadline rules, and the episode timing figures, with explicit times."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from dexdash.robot.stats import EpisodeTiming, TimingRecorder, with_robot_stats
+from dexdash.robot.timing import ActionDeadline, RateLimiter
+
+
+class Clock:
+    """Time that moves only when told to (or when slept)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+        self.slept: list[float] = []
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.now += seconds
+
+
+def test_the_rate_limiter_sleeps_to_the_next_tick():
+    clock = Clock()
+    rate = RateLimiter(0.05, clock=clock, sleep=clock.sleep)
+    rate.restart()
+    clock.now += 0.01  # the step's work took 10 ms
+    assert rate.wait() == pytest.approx(0.04)
+    clock.now += 0.02
+    assert rate.wait() == pytest.approx(0.03)
+    assert clock.now == pytest.approx(100.1)
+
+
+def test_a_late_step_restarts_the_grid_without_a_burst():
+    clock = Clock()
+    rate = RateLimiter(0.05, clock=clock, sleep=clock.sleep)
+    rate.restart()
+    clock.now += 0.2  # a slow policy: four periods
+    assert rate.wait() == 0.0
+    clock.now += 0.01
+    assert rate.wait() == pytest.approx(0.04)  # a full period from the late step
+
+
+def test_an_action_past_its_deadline_is_late():
+    deadline = ActionDeadline(0.05)
+    obs = deadline.stamp(10.0)
+    on_time = deadline.judge(obs, 10.049)
+    assert (on_time.late, on_time.stale, on_time.dropped) == (False, False, False)
+    assert on_time.age_s == pytest.approx(0.049)
+    late = deadline.judge(obs, 10.3)
+    assert late.late and late.dropped and late.age_s == pytest.approx(0.3)
+
+
+def test_an_action_for_an_older_observation_is_stale():
+    deadline = ActionDeadline(0.05)
+    first = deadline.stamp(10.0)
+    deadline.stamp(10.05)
+    verdict = deadline.judge(first, 10.06)
+    assert verdict.stale and verdict.dropped
+    unknown = deadline.judge(999, 10.06)
+    assert math.isinf(unknown.age_s) and unknown.late
+
+
+def test_the_recorder_counts_drops_latency_and_clamps():
+    recorder = TimingRecorder()
+    clamps = {"workspace": 0, "speed": 0, "hand": 0}
+    recorder.record({"dropped": False, "age_s": 0.01, "clamped": clamps}, 0.05)
+    recorder.record({"dropped": True, "age_s": 0.31, "clamped": {**clamps, "workspace": 2}}, 0.4)
+    recorder.record({"dropped": True, "age_s": float("inf"), "clamped": {**clamps, "hand": 1}}, 0.4)
+    recorder.mark_connection_lost()
+    timing = recorder.result()
+    assert (timing.steps, timing.late_dropped) == (3, 2)
+    assert timing.obs_to_action_s == (0.01, 0.31)
+    assert timing.obs_to_action_mean_s == pytest.approx(0.16)
+    assert (timing.clamped_workspace, timing.clamped_hand, timing.connection_lost) == (2, 1, True)
+    recorder.start()
+    assert recorder.result() == EpisodeTiming()
+
+
+def test_robot_stats_join_the_aggregate():
+    stats = {"Success_Rate": 0.5, "episodes": [{"index": 0}, {"index": 1}, {"index": 2}]}
+    timings = {
+        0: EpisodeTiming(steps=4, late_dropped=4, obs_to_action_s=(0.3,) * 4, clamped_speed=1),
+        2: EpisodeTiming(steps=2, obs_to_action_s=(0.01, 0.03), estopped=True),
+    }
+    out = with_robot_stats(stats, timings)
+    assert out["Success_Rate"] == 0.5
+    assert out["Robot_Late_Actions_Dropped"] == 4
+    assert out["Robot_Late_Action_Rate"] == pytest.approx(4 / 6)
+    assert out["Robot_Obs_To_Action_Latency_Mean_s"] == pytest.approx(1.24 / 6)
+    assert out["Robot_Clamps"] == {"workspace": 0, "speed": 1, "hand": 0}
+    assert out["Robot_EStopped_Episodes"] == 1
+    rows = out["episodes"]
+    assert rows[0]["robot"]["late_actions_dropped"] == 4
+    assert "robot" not in rows[1]
+    assert rows[2]["robot"]["estopped"] is True
+    assert "robot" not in stats["episodes"][0]  # the input is left as it was
+
+
+def test_episode_timing_round_trips_through_json():
+    timing = EpisodeTiming(
+        steps=2, late_dropped=1, obs_to_action_s=(0.1, 0.2), round_trip_s=(0.05,)
+    )
+    assert EpisodeTiming.from_json(json.loads(json.dumps(timing.to_json()))) == timing
