@@ -5,8 +5,8 @@ Run from the repository root:
 It prints the machine, the exact command and three tables.
 
 1. API latency: a real server (uvicorn in a thread of this process, `--server_workers`
-   spawned workers) whose store holds `--jobs` jobs (created through the store, then
-   cancelled so that they stay stored without running), and `--clients` threads, each
+   spawned workers) whose store holds `--jobs` jobs (written to the store, and cancelled,
+   before the server starts: they stay stored without running), and `--clients` threads, each
    with its own HTTP connection, all at once: `GET /api/jobs` (the first page of 50, with
    each job's progress) `--gets` times each, then `POST /api/jobs` (a one-episode,
    one-step `expert` job: the spec is validated and the agent loaded, as every submit
@@ -92,12 +92,18 @@ def _timed(client: httpx.Client, n: int, method: str, path: str, **kwargs) -> li
     return out
 
 
-def api_latency(args: argparse.Namespace, url: str, store_path: Path) -> None:
+def store_jobs(store_path: Path, n: int) -> None:
+    """`n` cancelled jobs in the store (before a server opens it: no worker claims them)."""
+    store_path.parent.mkdir(parents=True, exist_ok=True)
     with Store(store_path) as store:
-        for _ in range(args.jobs):
+        for _ in range(n):
             job = store.create_job({"agent": "expert"}, n_episodes=4, seeds=[0, 1, 2, 3])
             store.cancel_job(job.id)
-        stored = store.count_jobs()
+
+
+def api_latency(args: argparse.Namespace, url: str) -> None:
+    with httpx.Client(base_url=url) as client:
+        stored = client.get("/api/jobs", params={"limit": 1}).json()["count"]
     print(f"\n1. API latency: {stored} jobs stored, {args.clients} concurrent clients")
     print(f"load avg {machine_load()}")
     gets = _concurrently(args.clients, url, lambda c: _timed(c, args.gets, "GET", "/api/jobs"))
@@ -196,6 +202,9 @@ def worker_memory(args: argparse.Namespace, url: str) -> None:
         print(f"| {agent} | {', '.join(f'{v:.0f}' for v in values)} |")
 
 
+PARTS = {1: api_latency, 2: throughput, 3: worker_memory}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--jobs", type=int, default=1000, help="jobs stored (default 1000)")
@@ -211,19 +220,20 @@ def main(argv: list[str] | None = None) -> int:
     print(f"command    {command_line()}")
     parts = {int(p) for p in args.parts.split(",")}
     with tempfile.TemporaryDirectory(prefix="dexdash-bench-server-") as tmp:
-        settings = Settings(
-            runs_dir=Path(tmp) / "runs", workers=args.server_workers, shutdown_grace_s=0.0
-        )
-        server = start_server(settings)
-        try:
-            if 2 in parts:
-                throughput(args, server.url)
-            if 3 in parts:
-                worker_memory(args, server.url)
-            if 1 in parts:  # last: its 1,000 jobs would be listed by nothing else
-                api_latency(args, server.url, settings.store_path)
-        finally:
-            server.stop()
+        for part in sorted(parts):
+            settings = Settings(
+                runs_dir=Path(tmp) / f"runs-{part}",
+                workers=args.server_workers,
+                shutdown_grace_s=0.0,
+                viser_port=0,
+            )
+            if part == 1:
+                store_jobs(settings.store_path, args.jobs)
+            server = start_server(settings)
+            try:
+                PARTS[part](args, server.url)
+            finally:
+                server.stop()
     return 0
 
 

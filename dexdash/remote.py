@@ -210,6 +210,8 @@ def _job_body(args: Any, agent: str) -> dict[str, Any]:
         body["env_kwargs"] = json.loads(args.env_kwargs)
     if args.workers != 1:  # 1 is the local default; a server job uses its whole pool
         body["workers"] = args.workers
+    if getattr(args, "robot", None) is not None:
+        body["robot"] = args.robot
     return {k: v for k, v in body.items() if v is not None}
 
 

@@ -24,6 +24,7 @@ from dexdash.jobs.store import (
     UnknownJobError,
     UnknownPromptError,
 )
+from dexdash.robot.errors import RobotConnectionError, RobotError
 
 __all__ = [
     "ArtifactNameError",
@@ -62,6 +63,8 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (UploadTooLarge, 413),
     (PromptClosed, 409),
     (ViewerDisabled, 409),
+    (RobotConnectionError, 502),  # the robot agent of a job does not answer
+    (RobotError, 409),  # it refused (busy, e-stopped)
     (LookupError, 404),  # an episode the viewer was asked to show and has not got
     (StateError, 409),
     (StoreError, 503),

@@ -109,6 +109,11 @@ class JobCreate(BaseModel):
     workers: int | None = Field(
         None, description="most episodes of this job at once (default: as many as free)"
     )
+    robot: str | None = Field(
+        None,
+        description="HOST:PORT of a `dexdash robot-agent`: the job runs on that robot "
+        "(a real-robot job: the operator confirms, stops and labels each episode)",
+    )
     priority: int = Field(
         0, ge=-1_000_000, le=1_000_000, description="higher runs first; equal: round-robin"
     )

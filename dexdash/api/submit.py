@@ -28,6 +28,8 @@ from dexdash.spec import EvalSpec
 
 __all__ = ["PreparedJob", "prepare_job", "submit_job"]
 
+ROBOT_CHECK_S = 3.0  # how long a submit waits for the robot agent to answer
+
 
 @dataclass(frozen=True)
 class PreparedJob:
@@ -58,6 +60,7 @@ def _eval_spec(body: JobCreate, agent: str) -> EvalSpec:
         fps=body.fps,
         # The server writes one video per episode; this makes EvalSpec check the frame size.
         per_episode_video=Path("videos") if body.video else None,
+        robot=body.robot,
     )
 
 
@@ -79,15 +82,29 @@ def _check_dp_eval_steps(spec: EvalSpec, info: Any) -> None:
 
 def _env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
     from dexdash.rollout.evaluate import resolve_env_args
-    from dexdash.sim.env import BimanualEnv
 
     env_args = resolve_env_args(spec, info)
+    kwargs = dict(env_args["env_kwargs"])
+    if "robot" in kwargs:  # the env is the robot agent's (dexdash.robot.RealBimanualEnv)
+        from dexdash.robot.env import RealBimanualEnv as env_class
+    else:
+        from dexdash.sim.env import BimanualEnv as env_class
     try:
-        inspect.signature(BimanualEnv).bind(env_args["env_name"], **env_args["env_kwargs"])
+        inspect.signature(env_class).bind(task=env_args["env_name"], **kwargs)
     except TypeError as exc:
-        allowed = [p for p in inspect.signature(BimanualEnv).parameters if p != "task"]
+        allowed = [p for p in inspect.signature(env_class).parameters if p != "task"]
         raise SpecError(f"--env_kwargs: {exc}; the env takes: {', '.join(allowed)}") from None
     return env_args
+
+
+def _check_robot(address: str) -> None:
+    """A robot job is refused at once when its agent cannot be reached."""
+    from dexdash.robot import RobotError, status
+
+    try:
+        status(address, timeout_s=ROBOT_CHECK_S)
+    except RobotError as exc:
+        raise SpecError(f"--robot {address}: {exc}") from None
 
 
 def prepare_job(
@@ -112,6 +129,8 @@ def prepare_job(
             f"episode and its dataset holds {len(demos)}"
         )
     env_args = _env_args(spec, info)
+    if spec.robot is not None:
+        _check_robot(spec.robot)
     env_mismatch = None
     trained = None if info.env_metadata is None else info.env_metadata["env_name"]
     real = bool(env_args["env_kwargs"].get("real"))

@@ -50,6 +50,7 @@ from typing import Any
 from dexdash.errors import DexdashError
 from dexdash.jobs.operator import StoreOperator
 from dexdash.jobs.store import EpisodeRow, StateError, Store, stats_to_json
+from dexdash.robot.errors import RobotConnectionError
 from dexdash.rollout.operator import OperatorAbort
 from dexdash.seeding import derive_seed
 
@@ -68,6 +69,7 @@ __all__ = [
 ]
 
 MAX_CACHED_JOBS = 2
+ROBOT_STATS_KEY = "robot"  # an episode's robot-agent timing figures in its stored stats
 IDLE_POLL_S = 0.1
 STATS_NAME = "stats.json"
 _STATS_LOCK = ".stats.lock"
@@ -268,13 +270,20 @@ def _write_text(path: Path, text: str) -> None:
 
 def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
     """`dexdash.rollout.stats.aggregate` over the job's completed episodes (their verdicts),
-    the format of `dexdash eval --json_path`; None while none has completed."""
+    the format of `dexdash eval --json_path`, with a robot agent's timing figures when the
+    episodes ran on one; None while none has completed."""
     from dexdash.rollout.stats import aggregate
 
     completed = store.episodes(job_id, status="completed")
     if not completed:
         return None
-    return aggregate([e.to_episode_stats() for e in completed])
+    stats = aggregate([e.to_episode_stats() for e in completed])
+    timings = {e.index: e.stats[ROBOT_STATS_KEY] for e in completed if ROBOT_STATS_KEY in e.stats}
+    if timings:
+        from dexdash.robot.stats import EpisodeTiming, with_robot_stats
+
+        stats = with_robot_stats(stats, {i: EpisodeTiming.from_json(t) for i, t in timings.items()})
+    return stats
 
 
 def write_job_stats(store: Store, runs_dir: Path, job_id: str) -> None:
@@ -290,15 +299,13 @@ def write_job_stats(store: Store, runs_dir: Path, job_id: str) -> None:
 
 
 def _write_episode_file(
-    path: Path, env_args: dict[str, Any], outcome: Any, labelled_by: str | None
+    path: Path, env_args: dict[str, Any], outcome: Any, extra_attrs: dict[str, Any]
 ) -> None:
     from dexdash.io.hdf5 import DatasetWriter
 
     path.parent.mkdir(parents=True, exist_ok=True)
     stats = outcome.result.stats
-    attrs = stats.hdf5_attrs()
-    if labelled_by is not None:
-        attrs["labelled_by"] = labelled_by
+    attrs = {**stats.hdf5_attrs(), **extra_attrs}
     tmp = path.with_name(f".{path.name}.tmp")
     with DatasetWriter(tmp, env_args=env_args, overwrite=True) as writer:
         writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))
@@ -486,6 +493,10 @@ class Worker:
         except EpisodeInterrupted:
             self.store.requeue_running(worker=self.name)
             raise
+        except RobotConnectionError as exc:  # the agent is gone for good: so is the job
+            self._drop(episode.job_id)
+            self._setup_failed(episode, traceback.format_exc(), reason=str(exc))
+            return
         except Exception:
             self._drop(episode.job_id)  # the env or policy may be in a bad state
             self._fail(episode, traceback.format_exc())
@@ -499,12 +510,15 @@ class Worker:
             return
         stats = outcome.result.stats
         labelled_by = self._labelled_by(loaded, stats)
+        stored = stats_to_json(stats)
+        if hasattr(loaded.env, "episode_timing"):  # a robot agent's latency, drops, clamps
+            stored[ROBOT_STATS_KEY] = loaded.env.episode_timing().to_json()
         try:
             self.store.complete_episode(
                 episode.job_id,
                 episode.index,
                 worker=self.name,
-                stats=stats_to_json(stats),
+                stats=stored,
                 success=bool(stats.success),
                 label_source=stats.label_source,
                 artifacts=artifacts,
@@ -526,8 +540,14 @@ class Worker:
     ) -> dict[str, str]:
         job_dir = self.runs_dir / episode.job_id
         names = episode_artifact_names(episode.index)
+        extra: dict[str, Any] = {}
         labelled_by = self._labelled_by(loaded, outcome.result.stats)
-        _write_episode_file(job_dir / names["hdf5"], loaded.env.serialize(), outcome, labelled_by)
+        if labelled_by is not None:
+            extra["labelled_by"] = labelled_by
+        if hasattr(loaded.env, "episode_timing"):
+            timing = loaded.env.episode_timing().row()
+            extra.update({f"robot_{k}": v for k, v in timing.items() if v is not None})
+        _write_episode_file(job_dir / names["hdf5"], loaded.env.serialize(), outcome, extra)
         artifacts = {"hdf5": names["hdf5"]}
         if outcome.episode_video is not None:
             artifacts["video"] = Path(outcome.episode_video).relative_to(job_dir).as_posix()

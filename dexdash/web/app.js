@@ -452,6 +452,22 @@ function renderOperator(job) {
     message.textContent = job && FINAL.has(job.status) ? `Job ${job.status}.` : "Waiting for the worker…";
   }
   $("#operator-note").textContent = state.promptNote;
+  const robot = job?.spec?.env_args?.env_kwargs?.robot;
+  $("#estop-row").hidden = !robot || FINAL.has(job.status);
+}
+
+function robotOf(id) {
+  return state.jobs.get(id)?.spec?.env_args?.env_kwargs?.robot;
+}
+
+async function robotCall(path, text) {
+  const id = state.selected;
+  try {
+    const status = await api("POST", `/api/jobs/${id}/${path}`, path === "estop" ? { json: { reason: "e-stop from the dashboard" } } : {});
+    $("#estop-state").textContent = status.estopped ? `e-stop latched (${status.estop_reason}): the robot holds` : text;
+  } catch (err) {
+    $("#estop-state").textContent = err.message;
+  }
 }
 
 async function answer(prompt, choice) {
@@ -741,6 +757,8 @@ async function start() {
     $("#upload-row").hidden = e.target.value !== "__upload__";
   });
   $("#detail-cancel").addEventListener("click", () => state.selected && cancelJob(state.selected));
+  $("#estop-button").addEventListener("click", () => robotOf(state.selected) && robotCall("estop", ""));
+  $("#estop-release").addEventListener("click", () => robotOf(state.selected) && robotCall("estop/release", "e-stop released"));
   $("#compare-button").addEventListener("click", showCompare);
   $("#compare-close").addEventListener("click", () => {
     $("#compare-view").hidden = true;

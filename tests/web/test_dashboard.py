@@ -4,6 +4,9 @@ prompt, a reload with a pending prompt, label corrections, compare, and the toke
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import h5py
 from api_fixtures import wait_for, wait_for_job
 from web_fixtures import screenshot
@@ -249,3 +252,33 @@ def test_the_embedded_viewer_follows_the_selected_job_and_replays(new_page, api)
         "kind": "replay", "job_id": job_id, "episode_index": 0,
     }  # fmt: skip
     api.post("/api/viewer/follow")
+
+
+def test_the_estop_button_holds_a_robot_agent(new_page, api, tmp_path):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "robot"))
+    from robot_fixtures import AgentProcess, write_demos
+
+    demos = write_demos(tmp_path / "demos.hdf5", n_demos=1, n_steps=400)
+    agent = AgentProcess()
+    try:
+        body = {"agent": f"replay:{demos}", "robot": agent.address, "n_rollouts": 1, "seed": 0}
+        job_id = api.post("/api/jobs", json=body).json()["id"]
+        page = new_page()
+        _job_row(page, job_id).click()
+        page.locator("#operator-panel >> text=Ready for episode 0?").wait_for(timeout=60_000)
+        assert page.locator("#estop-button").is_visible()
+        page.click("#operator-buttons button:has-text('Start')")
+        page.locator("#operator-buttons button:has-text('Stop episode')").wait_for(timeout=60_000)
+        page.click("#estop-button")
+        page.locator("#estop-state >> text=e-stop latched").wait_for(timeout=20_000)
+        assert api.get(f"/api/jobs/{job_id}/robot").json()["estopped"] is True
+        page.locator("#operator-panel >> text=Episode 0 has ended: success?").wait_for(
+            timeout=30_000
+        )
+        screenshot(page, "estop")
+        page.click("#operator-buttons button:has-text('No')")
+        episode = wait_for_job(api, job_id)
+        row = api.get(f"/api/jobs/{job_id}/episodes").json()["data"][0]
+        assert episode["status"] == "completed" and row["stats"]["robot"]["estopped"]
+    finally:
+        agent.kill()

@@ -2,7 +2,16 @@
 
 from fastapi import APIRouter
 
-from dexdash.api.routes import checkpoints, compare, events, jobs, operator, system, viewer
+from dexdash.api.routes import (
+    checkpoints,
+    compare,
+    events,
+    jobs,
+    operator,
+    robot,
+    system,
+    viewer,
+)
 
 __all__ = ["api_router"]
 
@@ -10,6 +19,7 @@ api_router = APIRouter(prefix="/api")
 api_router.include_router(system.router)
 api_router.include_router(jobs.router)
 api_router.include_router(operator.router)
+api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
 api_router.include_router(viewer.router)

@@ -25,7 +25,7 @@ from dexdash.api.schemas import (
 )
 from dexdash.api.submit import submit_job
 from dexdash.jobs.store import EpisodeRow, JobRow, Store
-from dexdash.jobs.worker import job_stats
+from dexdash.jobs.worker import ROBOT_STATS_KEY, job_stats
 from dexdash.rollout.stats import wilson_interval
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -70,6 +70,10 @@ def _episode_public(episode: EpisodeRow) -> EpisodePublic:
     stats = None
     if episode.stats is not None:
         stats = {k: v for k, v in episode.stats.items() if k != "policy_latencies_s"}
+        if ROBOT_STATS_KEY in stats:  # its per-step samples are for the stats, not the row
+            from dexdash.robot.stats import EpisodeTiming
+
+            stats[ROBOT_STATS_KEY] = EpisodeTiming.from_json(stats[ROBOT_STATS_KEY]).row()
     return EpisodePublic(
         job_id=episode.job_id,
         index=episode.index,
