@@ -91,11 +91,13 @@ def test_a_server_killed_mid_job_finishes_it_after_a_restart(tmp_path, hold_data
     with _serve(runs_dir) as (process, client):
         job_id = client.post("/api/jobs", json=_body(hold_dataset)).json()["id"]
 
+        # Episodes 0 and 1 run side by side and end together; once both have, 2 and 3 have
+        # just started: the kill lands far from their end.
         def some_done_some_running() -> bool:
             progress = client.get(f"/api/jobs/{job_id}").json()["progress"]
-            return progress["completed"] >= 1 and progress["running"] >= 1
+            return progress["completed"] >= 2 and progress["running"] >= 1
 
-        wait_for(some_done_some_running, 120, "an episode completed and another running")
+        wait_for(some_done_some_running, 120, "two episodes completed and another running")
         process.send_signal(signal.SIGKILL)
         process.wait(30)
 
