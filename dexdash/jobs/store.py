@@ -936,15 +936,41 @@ class Store:
             return self._get_episode(conn, job_id, index)
 
     def job_progress(self, job_id: str) -> JobProgress:
+        progress = self.jobs_progress([job_id]).get(job_id)
+        if progress is None:
+            raise UnknownJobError(job_id)
+        return progress
+
+    def jobs_progress(self, job_ids: Sequence[str]) -> dict[str, JobProgress]:
+        """The progress of many jobs in one read (a page of the job list); unknown ids are
+        left out."""
+        ids = list(dict.fromkeys(str(i) for i in job_ids))
+        sizes: dict[str, int] = {}
+        counts: dict[str, dict[str, int]] = {}
+        successes: dict[str, int] = {}
         with self._read() as conn:
-            job = self._get_job(conn, job_id)
-            counts = self._counts(conn, job.id)
-            successes = conn.execute(
-                "SELECT COUNT(*) FROM episodes WHERE job_id = ? AND status = 'completed' "
-                "AND COALESCE(label, success) = 1",
-                (job.id,),
-            ).fetchone()[0]
-        return JobProgress(n_episodes=job.n_episodes, successes=successes, **counts)
+            for start in range(0, len(ids), 500):  # SQLite's bound-parameter limit
+                chunk = ids[start : start + 500]
+                marks = ", ".join("?" for _ in chunk)
+                for job_id, n in conn.execute(
+                    f"SELECT id, n_episodes FROM jobs WHERE id IN ({marks})", chunk
+                ):
+                    sizes[job_id] = n
+                    counts[job_id] = dict.fromkeys(EPISODE_STATUSES, 0)
+                    successes[job_id] = 0
+                rows = conn.execute(
+                    "SELECT job_id, status, COUNT(*), SUM(status = 'completed' AND "
+                    f"COALESCE(label, success) = 1) FROM episodes WHERE job_id IN ({marks}) "
+                    "GROUP BY job_id, status",
+                    chunk,
+                )
+                for job_id, status, n, won in rows:
+                    counts[job_id][status] = n
+                    successes[job_id] += won or 0
+        return {
+            job_id: JobProgress(n_episodes=n, successes=successes[job_id], **counts[job_id])
+            for job_id, n in sizes.items()
+        }
 
     def claim_next_episode(self, worker: str, *, job_id: str | None = None) -> EpisodeRow | None:
         """Atomically take the next episode to run for `worker` (None when nothing is

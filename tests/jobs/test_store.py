@@ -785,3 +785,24 @@ def test_bad_input_names_the_field_and_changes_nothing(store: Store) -> None:
         with pytest.raises(error):
             call()
     assert dump(store.path) == before
+
+
+def test_the_progress_of_a_page_of_jobs_is_read_at_once(store: Store) -> None:
+    small, large = make_job(store, 2), make_job(store, 4)
+    finish(store, store.claim_next_episode("w1", job_id=large), success=True)
+    finish(store, store.claim_next_episode("w1", job_id=large), success=False)
+    store.claim_next_episode("w1", job_id=large)
+    finish(store, store.claim_next_episode("w2", job_id=small), success=True)
+    store.set_label(small, 0, False, by="dana")  # a corrected label counts
+    many = store.jobs_progress([small, large, "nosuchjob", small])
+    assert set(many) == {small, large}  # unknown ids are left out, duplicates read once
+    for job_id in (small, large):
+        assert many[job_id] == store.job_progress(job_id)
+    assert many[large].as_dict() == {
+        "n_episodes": 4, "queued": 1, "running": 1, "completed": 2, "failed": 0,
+        "cancelled": 0, "successes": 1,
+    }  # fmt: skip
+    assert (many[small].completed, many[small].successes) == (1, 0)
+    assert store.jobs_progress([]) == {}
+    with pytest.raises(UnknownJobError):
+        store.job_progress("nosuchjob")

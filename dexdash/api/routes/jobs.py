@@ -24,7 +24,7 @@ from dexdash.api.schemas import (
     ProgressPublic,
 )
 from dexdash.api.submit import submit_job
-from dexdash.jobs.store import EpisodeRow, JobRow, Store
+from dexdash.jobs.store import EpisodeRow, JobProgress, JobRow, Store
 from dexdash.jobs.worker import ROBOT_STATS_KEY, job_stats
 from dexdash.rollout.stats import wilson_interval
 
@@ -36,8 +36,10 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 _MEDIA_TYPES = {".hdf5": "application/x-hdf5", ".json": "application/json", ".txt": "text/plain"}
 
 
-def _job_public(store: Store, job: JobRow, *, with_stats: bool = False) -> JobPublic:
-    progress = store.job_progress(job.id)
+def _job_public(
+    store: Store, job: JobRow, *, with_stats: bool = False, progress: JobProgress | None = None
+) -> JobPublic:
+    progress = store.job_progress(job.id) if progress is None else progress
     rate = ci95 = None
     if progress.completed:
         rate = progress.successes / progress.completed
@@ -123,7 +125,11 @@ def list_jobs(
 ) -> JobsPublic:
     """Jobs, newest first; `count` is the number of jobs matching `status` in all."""
     jobs = store.list_jobs(status, limit=limit, offset=offset)
-    return JobsPublic(data=[_job_public(store, j) for j in jobs], count=store.count_jobs(status))
+    progress = store.jobs_progress([j.id for j in jobs])  # one read for the whole page
+    return JobsPublic(
+        data=[_job_public(store, j, progress=progress[j.id]) for j in jobs],
+        count=store.count_jobs(status),
+    )
 
 
 @router.get("/{job_id}", responses=_ERRORS)
