@@ -104,6 +104,9 @@ class RealBimanualEnv:
         self._seq = 0
         self._conn: AgentConnection | None = None
         self._lost: str | None = None
+        self._twin_model: tuple[str, Any, Any] | None = None
+        self._twin_state: np.ndarray | None = None
+        self._model_xml: str | None = None
         self._connect()
 
     # -- the connection
@@ -276,6 +279,47 @@ class RealBimanualEnv:
     @property
     def control_dt_s(self) -> float:
         return 1.0 / self._hz
+
+    # -- the twin: the agent's own model, posed from the state it sends (the live viewer)
+
+    @property
+    def model_xml(self) -> str:
+        """The MJCF the agent's driver sent (the sim driver's scene); an AttributeError when
+        it sent none (hardware), so that `hasattr(env, "model")` says there is no twin."""
+        if self._model_xml is None:
+            raise AttributeError(f"robot agent {self.robot} ({self.driver}) sends no model")
+        return self._model_xml
+
+    @property
+    def model(self) -> Any:
+        return self._twin()[0]
+
+    @property
+    def data(self) -> Any:
+        """The twin's `MjData`, posed (kinematics only) from the latest observation's state."""
+        import mujoco
+
+        from dexdash.sim.env import STATE_SPEC
+
+        model, data = self._twin()
+        if self._twin_state is not self._state and self._state.size == mujoco.mj_stateSize(
+            model, STATE_SPEC
+        ):
+            mujoco.mj_setState(model, data, self._state, STATE_SPEC)
+            mujoco.mj_kinematics(model, data)
+            self._twin_state = self._state
+        return data
+
+    def _twin(self) -> tuple[Any, Any]:
+        import mujoco
+
+        xml = self.model_xml
+        if self._twin_model is None or self._twin_model[0] != xml:
+            model = mujoco.MjModel.from_xml_string(xml)
+            self._twin_model = (xml, model, mujoco.MjData(model))
+            self._twin_state = None
+        _, model, data = self._twin_model
+        return model, data
 
     def __repr__(self) -> str:
         return f"RealBimanualEnv(robot={self.robot!r}, task={self.task.name!r}, real=True)"

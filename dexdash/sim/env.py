@@ -45,7 +45,7 @@ _QUAT_SLICES = {"right": RIGHT_QUAT_SLICE, "left": LEFT_QUAT_SLICE}
 _HAND_SLICES = {"right": RIGHT_HAND_SLICE, "left": LEFT_HAND_SLICE}
 # Everything the next step depends on: time, qpos, qvel, act, the solver's warm start, the
 # mocap poses (task fixtures) and the held controls. Enough for bit-identical replay.
-_STATE_SPEC = (
+STATE_SPEC = (
     mujoco.mjtState.mjSTATE_FULLPHYSICS
     | mujoco.mjtState.mjSTATE_WARMSTART
     | mujoco.mjtState.mjSTATE_MOCAP_POS
@@ -146,7 +146,7 @@ class BimanualEnv:
         self._hand_lo = {s: model.actuator_ctrlrange[self._hand_act[s], 0].copy() for s in SIDES}
         self._hand_hi = {s: model.actuator_ctrlrange[self._hand_act[s], 1].copy() for s in SIDES}
         self._palm_site = {side: model.site(f"{side}_palm").id for side in SIDES}
-        self._state_size = mujoco.mj_stateSize(model, _STATE_SPEC)
+        self._state_size = mujoco.mj_stateSize(model, STATE_SPEC)
 
     # -- robomimic env contract -----------------------------------------------------------
 
@@ -183,7 +183,7 @@ class BimanualEnv:
             raise ValueError(
                 f"state has {states.size} values; this model's state has {self._state_size}"
             )
-        mujoco.mj_setState(self.model, self.data, states, _STATE_SPEC)
+        mujoco.mj_setState(self.model, self.data, states, STATE_SPEC)
         mujoco.mj_forward(self.model, self.data)
         self._success = False
         return self.get_observation()
@@ -191,7 +191,7 @@ class BimanualEnv:
     def get_state(self) -> dict[str, Any]:
         """The full integration state (time, qpos, qvel, warm start, ctrl, mocap, ...)."""
         states = np.empty(self._state_size)
-        mujoco.mj_getState(self.model, self.data, states, _STATE_SPEC)
+        mujoco.mj_getState(self.model, self.data, states, STATE_SPEC)
         return {"states": states, "model": self.model_xml}
 
     @property

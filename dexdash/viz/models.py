@@ -92,11 +92,27 @@ def _build(
     from dexdash.sim import make_env_from_args
 
     # No cameras or point clouds: the viewer only needs kinematics.
-    env = make_env_from_args(env_args, camera_names=[], pointcloud=False)
+    env = make_env_from_args(_simulated(env_args), camera_names=[], pointcloud=False)
     if model_xml is not None and first_state is not None:
         env.reset_to({"states": first_state, "model": model_xml})  # loads that MJCF if it differs
     actual_id = model_id(env.model_xml)
     return ViewModel(model_id=wanted_id or actual_id, env=env, task=str(env.name))
+
+
+def _simulated(env_args: dict[str, Any]) -> dict[str, Any]:
+    """The simulator's env_args of an episode: a robot agent's episodes (env_kwargs with
+    `robot`) are drawn on the sim scene of their task (the sim driver's own model), never by
+    connecting to the robot."""
+    import inspect
+
+    from dexdash.sim.env import BimanualEnv
+
+    kwargs = env_args.get("env_kwargs") or {}
+    if "robot" not in kwargs:
+        return env_args
+    allowed = inspect.signature(BimanualEnv).parameters
+    kept = {k: v for k, v in kwargs.items() if k in allowed}
+    return {**env_args, "env_kwargs": kept}
 
 
 def quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
