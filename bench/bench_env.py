@@ -355,18 +355,6 @@ def _each(xs: Sequence[float], fmt: str) -> str:
     return " ".join(f"{x:{fmt}}" for x in xs)
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))]
-    lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
-    return "\n".join(lines)
-
-
-def _section(title: str) -> None:
-    print(f"\n== {title}", flush=True)
-
-
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description="Benchmark the dexdash MuJoCo environment (see the module docstring)."
@@ -418,10 +406,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"step-rate repeat, {args.frames} frame(s) per render repeat, {args.seeds} expert seeds"
     )
 
-    _section("1. env.step rate, no rendering (expert-driven episodes; only env.step timed)")
+    machine.section("1. env.step rate, no rendering (expert-driven episodes; only env.step timed)")
     rates = [bench_step_rate(t, repeats=args.repeats, episodes=args.episodes) for t in args.tasks]
     print(
-        _table(
+        machine.table(
             ["task", "steps/repeat", "steps/s median (min-max)", "ms/step", "repeats (steps/s)"],
             [
                 [
@@ -436,12 +424,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     )
 
-    _section(
+    machine.section(
         f"2. env.step / {SUBSTEPS} bare mj_step from the same states (target <= {RATIO_TARGET}x)"
     )
     overheads = [bench_overhead(t, repeats=args.repeats) for t in args.tasks]
     print(
-        _table(
+        machine.table(
             [
                 "task",
                 "states",
@@ -466,12 +454,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     )
 
-    _section(f"3. CPU render, camera {RENDER_CAMERA} (warm-up excluded)")
+    machine.section(f"3. CPU render, camera {RENDER_CAMERA} (warm-up excluded)")
     renders = [
         c for t in args.tasks for c in bench_render(t, repeats=args.repeats, frames=args.frames)
     ]
     print(
-        _table(
+        machine.table(
             ["task", "size", "ms/frame median (min-max)", "repeats (ms/frame)"],
             [
                 [
@@ -485,13 +473,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     )
 
-    _section(
+    machine.section(
         f"4. scripted expert success, seeds derive_seed({BASE_SEED}, i), i < {args.seeds} "
         f"(target >= {SUCCESS_TARGET:.0%})"
     )
     experts = [bench_expert(t, n_seeds=args.seeds) for t in args.tasks]
     print(
-        _table(
+        machine.table(
             ["task", "success", "rate", "steps to success median (min-max)", "failed seeds"],
             [
                 [
@@ -511,10 +499,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.profile:
         for task in args.tasks:
-            _section(f"profile of env.step, {task} (one replayed expert episode)")
+            machine.section(f"profile of env.step, {task} (one replayed expert episode)")
             print(profile_step(task))
 
-    _section("summary against the targets")
+    machine.section("summary against the targets")
     for o in overheads:
         ratio = statistics.median(o.ratios)
         verdict = "met" if ratio <= RATIO_TARGET else "MISSED"

@@ -81,18 +81,6 @@ def _median_spread(xs: Sequence[float], fmt: str) -> str:
     return f"{statistics.median(xs):{fmt}} ({min(xs):{fmt}}-{max(xs):{fmt}})"
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))]
-    lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
-    return "\n".join(lines)
-
-
-def _section(title: str) -> None:
-    print(f"\n== {title}", flush=True)
-
-
 def machine_lines() -> list[str]:
     import viser
 
@@ -463,35 +451,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"publish repeat, {args.seconds:g} s per delivery window"
     )
 
-    _section("1. PosePublisher.publish, microseconds per call (lift_box, 57 bodies)")
+    machine.section("1. PosePublisher.publish, microseconds per call (lift_box, 57 bodies)")
     rows = bench_publish(repeats=args.repeats, calls=args.calls)
-    print(_table(["case", "us/call median (min-max)", "sent", "dropped"], rows))
+    print(machine.table(["case", "us/call median (min-max)", "sent", "dropped"], rows))
 
-    _section("2. env.step with and without an EpisodeFeed (30 Hz cap), lift_box expert episode")
+    machine.section(
+        "2. env.step with and without an EpisodeFeed (30 Hz cap), lift_box expert episode"
+    )
     row = bench_feed_step(repeats=args.repeats, episodes=args.episodes)
     print(
-        _table(
+        machine.table(
             ["steps", "ms/step plain", "ms/step with feed", "feed us/step", "frames sent"],
             [row],
         )
     )
 
-    _section("3a. datagram per frame")
-    print(_table(["task", "bodies", "bytes/frame", "of which meta"], datagram_rows()))
+    machine.section("3a. datagram per frame")
+    print(machine.table(["task", "bodies", "bytes/frame", "of which meta"], datagram_rows()))
 
-    _section(f"3b/4. delivered to websocket clients, {args.seconds:g} s windows")
+    machine.section(f"3b/4. delivered to websocket clients, {args.seconds:g} s windows")
     rows = bench_delivery(repeats=args.repeats, seconds=args.seconds)
     print(
-        _table(
+        machine.table(
             ["case", "frames/s per client", "ws bytes/frame", "scene KiB per client"],
             rows,
         )
     )
 
-    _section("5. a job through the server: viewer on with a client connected vs viewer off")
+    machine.section("5. a job through the server: viewer on with a client connected vs viewer off")
     rows = bench_throughput(repeats=args.repeats, episodes=args.throughput_episodes)
     print(
-        _table(
+        machine.table(
             ["episodes", "viewer on (s)", "viewer off (s)", "on / off", "frames at the client"],
             rows,
         )

@@ -44,6 +44,20 @@ class RunningServer:
         assert not self.thread.is_alive(), "the server did not shut down"
 
 
+def shared_settings(runs_dir: Path) -> Settings:
+    """The settings of the suite's shared servers: the token, two workers, fast events, the
+    viewer on a free port, no grace at shutdown."""
+    return Settings(
+        runs_dir=runs_dir,
+        workers=2,
+        token=TOKEN,
+        shutdown_grace_s=0.0,
+        events_poll_s=0.05,
+        events_heartbeat_s=0.5,
+        viser_port=0,
+    )
+
+
 def start_server(settings: Settings) -> RunningServer:
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.bind(("127.0.0.1", 0))

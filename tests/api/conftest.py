@@ -15,23 +15,12 @@ import pytest
 # directory import their shared helpers from api_fixtures.py.
 sys.path.insert(0, str(Path(__file__).parent))
 
-from api_fixtures import TOKEN, EventReader, RunningServer, start_server, write_replay
-
-from dexdash.api import Settings
+from api_fixtures import EventReader, RunningServer, shared_settings, start_server, write_replay
 
 
 @pytest.fixture(scope="session")
 def server(tmp_path_factory) -> Iterator[RunningServer]:
-    settings = Settings(
-        runs_dir=tmp_path_factory.mktemp("runs"),
-        workers=2,
-        token=TOKEN,
-        shutdown_grace_s=0.0,
-        events_poll_s=0.05,
-        events_heartbeat_s=0.5,
-        viser_port=0,
-    )
-    running = start_server(settings)
+    running = start_server(shared_settings(tmp_path_factory.mktemp("runs")))
     yield running
     running.stop()
 

@@ -13,23 +13,12 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from api_fixtures import TOKEN, RunningServer, start_server
-
-from dexdash.api import Settings
+from api_fixtures import TOKEN, RunningServer, shared_settings, start_server
 
 
 @pytest.fixture(scope="session")
 def web_server(tmp_path_factory) -> Iterator[RunningServer]:
-    settings = Settings(
-        runs_dir=tmp_path_factory.mktemp("web-runs"),
-        workers=2,
-        token=TOKEN,
-        shutdown_grace_s=0.0,
-        events_poll_s=0.05,
-        events_heartbeat_s=0.5,
-        viser_port=0,
-    )
-    running = start_server(settings)
+    running = start_server(shared_settings(tmp_path_factory.mktemp("web-runs")))
     yield running
     running.stop()
 
