@@ -55,6 +55,8 @@ def serve(
         port=settings.port,
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
         log_level="info",
+        # Every dashboard refresh is a request: a line each would bury what matters.
+        access_log=False,
     )
     # uvicorn re-raises Ctrl-C once it has shut down cleanly: no traceback for that.
     with contextlib.suppress(KeyboardInterrupt):

@@ -734,7 +734,7 @@ function connectEvents() {
     renderJobs();
     if (data.id === state.selected) {
       refreshJob(data.id);
-      loadPrompt();
+      if (job.real) loadPrompt(); // only real-robot jobs ask their operator anything
       refreshSelected();
     }
   });
