@@ -1,0 +1,425 @@
+"""What the job store holds, as Python sees it: statuses, errors, rows and input checks.
+
+`dexdash.jobs.store.Store` reads and writes them; the names are re-exported there, so
+`from dexdash.jobs.store import JobRow, StateError` keeps working. Every check here runs
+before a transaction starts, so bad input never half-changes the store.
+"""
+
+from __future__ import annotations
+
+import json
+import operator
+import secrets
+import sqlite3
+import string
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import PurePosixPath, PureWindowsPath
+from typing import TYPE_CHECKING, Any
+
+from dexdash.errors import DexdashError, UnknownNameError
+
+if TYPE_CHECKING:
+    from dexdash.rollout.runner import EpisodeStats
+
+JOB_STATUSES = ("queued", "running", "awaiting_operator", "completed", "failed", "cancelled")
+JOB_ACTIVE = ("queued", "running", "awaiting_operator")
+JOB_FINAL = ("completed", "failed", "cancelled")
+EPISODE_STATUSES = ("queued", "running", "completed", "failed", "cancelled")
+LABEL_SOURCES = ("auto", "operator")  # dexdash.rollout.runner.LABEL_AUTO / LABEL_OPERATOR
+PROMPT_KINDS = ("ready", "stop", "label", "confirm")
+# Prompts the episode waits on (the job is `awaiting_operator` while one is pending); a
+# `stop` prompt is an offer the operator may take at any time.
+BLOCKING_PROMPT_KINDS = ("ready", "label", "confirm")
+
+_JOB_TRANSITIONS = {
+    "queued": ("running", "awaiting_operator", "completed", "failed", "cancelled"),
+    "running": ("awaiting_operator", "completed", "failed", "cancelled"),
+    "awaiting_operator": ("running", "completed", "failed", "cancelled"),
+    "completed": (),
+    "failed": (),
+    "cancelled": (),
+}
+_ID_FIRST = string.ascii_lowercase
+_ID_REST = string.ascii_lowercase + string.digits
+_ID_LENGTH = 10
+_MAX_SEED = 2**63 - 1
+
+
+# --- errors ------------------------------------------------------------------------------
+
+
+class StoreError(DexdashError):
+    """A store that cannot be opened or used (not a dexdash store, closed, ...)."""
+
+
+class SchemaVersionError(StoreError, RuntimeError):
+    """The file was written with a schema this dexdash does not read."""
+
+
+class _NotFound(StoreError, KeyError):
+    def __str__(self) -> str:  # KeyError's str() would quote the message
+        return str(self.args[0])
+
+
+class UnknownJobError(_NotFound):
+    def __init__(self, job_id: object) -> None:
+        self.job_id = job_id
+        super().__init__(f"unknown job {job_id!r}")
+
+
+class UnknownEpisodeError(_NotFound):
+    def __init__(self, job_id: str, index: object, n_episodes: int) -> None:
+        self.job_id = job_id
+        self.index = index
+        super().__init__(
+            f"job {job_id!r} has no episode {index!r}; its episodes are 0..{n_episodes - 1}"
+        )
+
+
+class UnknownPromptError(_NotFound):
+    def __init__(self, prompt_id: object) -> None:
+        self.prompt_id = prompt_id
+        super().__init__(f"unknown prompt {prompt_id!r}")
+
+
+class StateError(StoreError, ValueError):
+    """A change the row's current state does not allow (a final job, a stale claim, ...)."""
+
+
+class PromptClosed(StoreError):
+    """The prompt no longer takes answers; `prompt` is the row as recorded."""
+
+    def __init__(self, prompt: PromptRow, message: str) -> None:
+        self.prompt = prompt
+        super().__init__(message)
+
+
+class PromptAlreadyAnswered(PromptClosed):
+    """Someone answered first: `prompt.answer` is the answer that counts."""
+
+    def __init__(self, prompt: PromptRow) -> None:
+        super().__init__(
+            prompt,
+            f"prompt {prompt.id} ({prompt.kind}) was already answered by {prompt.answered_by} "
+            f"with {prompt.answer!r}; the first answer wins",
+        )
+
+
+class PromptWithdrawn(PromptClosed):
+    """The episode that asked ended (or the job did) before anyone answered."""
+
+    def __init__(self, prompt: PromptRow) -> None:
+        super().__init__(
+            prompt,
+            f"prompt {prompt.id} ({prompt.kind}) was withdrawn: the episode or job that asked "
+            "ended before it was answered",
+        )
+
+
+# --- rows --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JobRow:
+    """One evaluation job. `workers`: most episodes of it run at once (None: no limit)."""
+
+    id: str
+    spec: dict[str, Any]
+    status: str
+    priority: int
+    real: bool
+    n_episodes: int
+    workers: int | None
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    error: str | None
+
+    @property
+    def finished(self) -> bool:
+        return self.status in JOB_FINAL
+
+
+@dataclass(frozen=True)
+class LabelChange:
+    """One entry of an episode's label history: who said what, when (epoch seconds)."""
+
+    label: bool
+    source: str
+    by: str
+    at: float
+
+
+@dataclass(frozen=True)
+class EpisodeRow:
+    """One episode of a job.
+
+    `success` is what the episode reported when it completed (the env's judgement, or for a
+    real robot the operator's label then); it never changes. `label` is the latest label a
+    person (or a later judge) gave, None if none; `label_source` is where the current verdict
+    comes from. `label_history` holds every verdict in order, the first being the episode's
+    own. `artifacts` maps names to paths relative to the job's folder.
+    """
+
+    job_id: str
+    index: int
+    seed: int
+    status: str
+    stats: dict[str, Any] | None
+    success: bool | None
+    label: bool | None
+    label_source: str | None
+    label_history: tuple[LabelChange, ...]
+    worker: str | None
+    artifacts: dict[str, str]
+    error: str | None
+    attempts: int
+    started_at: float | None
+    finished_at: float | None
+
+    @property
+    def verdict(self) -> bool | None:
+        """The success that counts: the latest label, else the episode's own success."""
+        return self.label if self.label is not None else self.success
+
+    def to_episode_stats(self) -> EpisodeStats:
+        """The stored stats (written by `stats_to_json`) as `EpisodeStats`, with the verdict
+        as `success`, ready for `dexdash.rollout.stats.aggregate`."""
+        from dexdash.rollout.runner import EpisodeStats
+
+        if self.stats is None or self.verdict is None:
+            raise ValueError(
+                f"episode {self.index} of job {self.job_id!r} is {self.status} with no stats "
+                "or verdict; only completed episodes with a success convert to EpisodeStats"
+            )
+        s = self.stats
+        missing = [k for k in _STATS_KEYS if k not in s]
+        if missing:
+            raise ValueError(
+                f"episode {self.index} of job {self.job_id!r}: stats lack {', '.join(missing)} "
+                "(write them with dexdash.jobs.store.stats_to_json)"
+            )
+        return EpisodeStats(
+            index=int(s["index"]),
+            seed=int(s["seed"]),
+            return_=float(s["return"]),
+            horizon=int(s["steps"]),
+            success=bool(self.verdict),
+            exception=bool(s["exception"]),
+            time_s=float(s["seconds"]),
+            label_source=str(self.label_source),
+            policy_latency_mean_s=float(s["policy_latency_mean_s"]),
+            policy_latency_p95_s=float(s["policy_latency_p95_s"]),
+            control_rate_hz=float(s["control_rate_hz"]),
+            stopped_early=bool(s["stopped_early"]),
+            error=s["error"],
+            policy_latencies_s=tuple(float(x) for x in s["policy_latencies_s"]),
+        )
+
+
+@dataclass(frozen=True)
+class PromptRow:
+    """A question to the operator. `answer` is JSON (None until answered)."""
+
+    id: int
+    job_id: str
+    episode_index: int | None
+    kind: str
+    created_at: float
+    answer: Any
+    answered_at: float | None
+    answered_by: str | None
+    withdrawn_at: float | None
+
+    @property
+    def pending(self) -> bool:
+        return self.answered_at is None and self.withdrawn_at is None
+
+
+@dataclass(frozen=True)
+class JobProgress:
+    """Episode counts of a job by status; `successes` counts completed ones whose verdict is
+    a success."""
+
+    n_episodes: int
+    queued: int
+    running: int
+    completed: int
+    failed: int
+    cancelled: int
+    successes: int
+
+    @property
+    def finished(self) -> int:
+        return self.completed + self.failed + self.cancelled
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+_STATS_KEYS = (
+    "index",
+    "seed",
+    "return",
+    "steps",
+    "exception",
+    "seconds",
+    "stopped_early",
+    "error",
+    "policy_latency_mean_s",
+    "policy_latency_p95_s",
+    "control_rate_hz",
+    "policy_latencies_s",
+)
+
+
+def stats_to_json(stats: EpisodeStats) -> dict[str, Any]:
+    """An episode's stats as stored: its table row, robomimic's numbers under `robomimic`, and
+    the latency and rate figures (every latency sample, so aggregates stay exact)."""
+    return {
+        **stats.row(),
+        "robomimic": stats.robomimic(),
+        "policy_latency_mean_s": float(stats.policy_latency_mean_s),
+        "policy_latency_p95_s": float(stats.policy_latency_p95_s),
+        "control_rate_hz": float(stats.control_rate_hz),
+        "policy_latencies_s": [float(x) for x in stats.policy_latencies_s],
+    }
+
+
+# --- input checks (all run before a transaction starts) ----------------------------------
+
+
+def _choice(kind: str, value: object, valid: Sequence[str]) -> str:
+    if not isinstance(value, str) or value not in valid:
+        raise UnknownNameError(kind, value, valid)
+    return value
+
+
+def _int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        number = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise ValueError(f"{name} must be an int; got {value!r}") from None
+    if (low is not None and number < low) or (high is not None and number > high):
+        bounds = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name} must be an int {bounds}; got {number}")
+    return number
+
+
+def _text(name: str, value: object) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(f"{name} must be a non-empty string; got {value!r}")
+    return value
+
+
+def _flag(name: str, value: object, *, optional: bool = False) -> bool | None:
+    if value is None and optional:
+        return None
+    if not isinstance(value, bool):
+        allowed = "True, False or None" if optional else "True or False"
+        raise ValueError(f"{name} must be {allowed}; got {value!r}")
+    return value
+
+
+def _dumps(name: str, value: object) -> str:
+    try:
+        return json.dumps(value, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be JSON-serialisable (no NaN or infinity): {exc}") from None
+
+
+def _json_object(name: str, value: object) -> str:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{name} must be a JSON object (a dict); got {type(value).__name__}")
+    return _dumps(name, dict(value))
+
+
+def _artifacts(value: Mapping[str, str] | None) -> str:
+    if value is None:
+        return "{}"
+    if not isinstance(value, Mapping):
+        raise ValueError(f"artifacts must be a dict of name -> relative path; got {value!r}")
+    for name, rel in value.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"artifact names must be non-empty strings; got {name!r}")
+        if not isinstance(rel, str) or not rel:
+            raise ValueError(f"artifact {name!r}: path must be a non-empty string; got {rel!r}")
+        posix, windows = PurePosixPath(rel), PureWindowsPath(rel)
+        if posix.is_absolute() or windows.is_absolute() or windows.drive or ".." in windows.parts:
+            raise ValueError(
+                f"artifact {name!r}: path must be relative to the job's folder, without '..'; "
+                f"got {rel!r}"
+            )
+    return _dumps("artifacts", dict(value))
+
+
+def _new_job_id() -> str:
+    # Lowercase letters and digits, starting with a letter: safe in URLs, on the command line
+    # (never starts with '-') and on case-insensitive file systems (runs/<job_id>/).
+    rest = "".join(secrets.choice(_ID_REST) for _ in range(_ID_LENGTH - 1))
+    return secrets.choice(_ID_FIRST) + rest
+
+
+def _last_line(text: str | None) -> str:
+    lines = [line.strip() for line in (text or "").splitlines() if line.strip()]
+    return lines[-1] if lines else "(no error text)"
+
+
+# --- row decoding ------------------------------------------------------------------------
+
+
+def _bool(value: int | None) -> bool | None:
+    return None if value is None else bool(value)
+
+
+def _job(row: sqlite3.Row) -> JobRow:
+    return JobRow(
+        id=row["id"],
+        spec=json.loads(row["spec"]),
+        status=row["status"],
+        priority=row["priority"],
+        real=bool(row["real"]),
+        n_episodes=row["n_episodes"],
+        workers=row["workers"],
+        created_at=row["created_at"],
+        started_at=row["started_at"],
+        finished_at=row["finished_at"],
+        error=row["error"],
+    )
+
+
+def _episode(row: sqlite3.Row) -> EpisodeRow:
+    return EpisodeRow(
+        job_id=row["job_id"],
+        index=row["episode_index"],
+        seed=row["seed"],
+        status=row["status"],
+        stats=None if row["stats"] is None else json.loads(row["stats"]),
+        success=_bool(row["success"]),
+        label=_bool(row["label"]),
+        label_source=row["label_source"],
+        label_history=tuple(LabelChange(**c) for c in json.loads(row["label_history"])),
+        worker=row["worker"],
+        artifacts=json.loads(row["artifacts"]),
+        error=row["error"],
+        attempts=row["attempts"],
+        started_at=row["started_at"],
+        finished_at=row["finished_at"],
+    )
+
+
+def _prompt(row: sqlite3.Row) -> PromptRow:
+    return PromptRow(
+        id=row["id"],
+        job_id=row["job_id"],
+        episode_index=row["episode_index"],
+        kind=row["kind"],
+        created_at=row["created_at"],
+        answer=None if row["answer"] is None else json.loads(row["answer"]),
+        answered_at=row["answered_at"],
+        answered_by=row["answered_by"],
+        withdrawn_at=row["withdrawn_at"],
+    )
