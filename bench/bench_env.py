@@ -31,7 +31,10 @@ It prints the machine, the exact command and four tables:
    512x512 (update_scene + render + pixel read-back) on the CPU (MUJOCO_GL=egl, Mesa). The
    env keeps one renderer per size; its creation and first frame are the excluded
    warm-up. Each repeat renders `--frames` frames per size (sizes interleaved); a repeat's
-   figure is its mean ms per frame.
+   figure is its mean ms per frame. Side by side in the same repeats, the same scene is
+   rendered by a `mujoco.Renderer` of a copy of the model with MuJoCo's default facets
+   for round geoms (`visual.quality` numslices 28, numstacks 16; the env's model has
+   16 x 10): the ratio is what those facets cost.
 
 4. Expert success (target: at least 90%). `--seeds` episodes per task with seeds
    `derive_seed(0, i)`, horizon `env.task.default_horizon`; success means the env returned
@@ -51,6 +54,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse
+import copy
 import cProfile
 import hashlib
 import io
@@ -82,6 +86,7 @@ RENDER_SIZES_PX = (256, 512)
 RENDER_CAMERA = "agentview"
 # Expert steps played before the render benchmark, so the frames show the arms at work.
 RENDER_SCENE_STEPS = 60
+MUJOCO_DEFAULT_FACETS = (28, 16)  # visual.quality numslices, numstacks
 
 
 # -- results ------------------------------------------------------------------------------
@@ -109,6 +114,7 @@ class RenderCost:
     task: str
     size_px: int
     ms_per_frame: tuple[float, ...]  # one per repeat
+    default_facets_ms: tuple[float, ...]  # the same, with MuJoCo's default 28 x 16 facets
 
 
 @dataclass(frozen=True)
@@ -298,17 +304,42 @@ def bench_render(task: str, *, repeats: int, frames: int) -> list[RenderCost]:
     expert.start_episode()
     for _ in range(RENDER_SCENE_STEPS):
         obs, *_ = env.step(expert(obs))
-    for size in RENDER_SIZES_PX:  # warm-up: renderer creation and the first frame
+    default_model = copy.copy(env.model)
+    default_model.vis.quality.numslices = MUJOCO_DEFAULT_FACETS[0]
+    default_model.vis.quality.numstacks = MUJOCO_DEFAULT_FACETS[1]
+    default_renderers = {s: mujoco.Renderer(default_model, s, s) for s in RENDER_SIZES_PX}
+
+    def render_env(size: int) -> None:
         env.render(height=size, width=size, camera_name=RENDER_CAMERA)
+
+    def render_default(size: int) -> None:
+        renderer = default_renderers[size]
+        renderer.update_scene(env.data, camera=RENDER_CAMERA)
+        renderer.render()
+
+    for size in RENDER_SIZES_PX:  # warm-up: renderer creation and the first frame
+        render_env(size)
+        render_default(size)
     per_size: dict[int, list[float]] = {size: [] for size in RENDER_SIZES_PX}
-    for _ in range(repeats):
+    per_size_default: dict[int, list[float]] = {size: [] for size in RENDER_SIZES_PX}
+    for k in range(repeats):
         for size in RENDER_SIZES_PX:
-            t0 = time.perf_counter()
-            for _ in range(frames):
-                env.render(height=size, width=size, camera_name=RENDER_CAMERA)
-            per_size[size].append(1e3 * (time.perf_counter() - t0) / frames)
+            timed = [
+                (per_size[size], lambda s=size: render_env(s)),
+                (per_size_default[size], lambda s=size: render_default(s)),
+            ]
+            for figures, render in timed if k % 2 == 0 else timed[::-1]:
+                t0 = time.perf_counter()
+                for _ in range(frames):
+                    render()
+                figures.append(1e3 * (time.perf_counter() - t0) / frames)
+    for renderer in default_renderers.values():
+        renderer.close()
     env.close()
-    return [RenderCost(task, size, tuple(ms)) for size, ms in per_size.items()]
+    return [
+        RenderCost(task, size, tuple(ms), tuple(per_size_default[size]))
+        for size, ms in per_size.items()
+    ]
 
 
 # -- 4. expert success --------------------------------------------------------------------
@@ -460,13 +491,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]
     print(
         machine.table(
-            ["task", "size", "ms/frame median (min-max)", "repeats (ms/frame)"],
+            [
+                "task",
+                "size",
+                "ms/frame median (min-max)",
+                "repeats (ms/frame)",
+                "28x16 facets (ms/frame)",
+                "28x16 / env",
+            ],
             [
                 [
                     c.task,
                     f"{c.size_px}x{c.size_px}",
                     _median_spread(c.ms_per_frame, ".1f"),
                     _each(c.ms_per_frame, ".1f"),
+                    _median_spread(c.default_facets_ms, ".1f"),
+                    f"{sum(c.default_facets_ms) / sum(c.ms_per_frame):.2f}",
                 ]
                 for c in renders
             ],

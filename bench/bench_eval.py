@@ -1,7 +1,7 @@
 """Benchmark of `dexdash eval` (`dexdash.evaluate`): overhead and parallel speed-up.
 
 Run from the repository root:
-`MUJOCO_GL=egl python bench/bench_eval.py [--episodes K] [--repeats N] [--quick]`.
+`MUJOCO_GL=egl python bench/bench_eval.py [--episodes K] [--repeats N] [--mode M] [--quick]`.
 It prints the machine, the exact command and one table per agent: the scripted `expert`
 and, when it is installed, the bundled `demo` diffusion policy (`load_agent("demo")`).
 
@@ -30,6 +30,15 @@ the two worker counts alternating from pair to pair. Figures are medians (min-ma
   process). The speed-up bound is what two free cores would allow: the `workers=1` wall
   time over half the CPU seconds of the `workers=2` run.
 
+`--mode cli` (and `both`, the default) measures the same pairs through the command line
+as a user runs it: `python -m dexdash eval --agent A --n_rollouts K --seed 0 --workers W
+[--video_path F]` as a subprocess, its wall time taken from outside, so the interpreter's
+start-up and imports (torch for the demo) are in both runs of a pair. Its table adds that
+start-up: the wall time of a one-step run (`--n_rollouts 1 --horizon 1`), the part of a run
+that two workers cannot share, so it bounds their speed-up at small K. The overhead ratio
+is measured in this process only (`--mode api`): the inside time is not visible from
+outside a subprocess.
+
 The machine may be shared: the load average before each pair is printed, and so is the
 time inside physics and policy with 2 workers over that with 1 (the same episodes, so 1.0
 when each worker had a core of its own, up to 2.0 when they shared one): two workers can
@@ -44,13 +53,17 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse
+import json
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_env import command_line, machine_lines
@@ -63,22 +76,15 @@ SPEEDUP_TARGET = 1.7
 
 
 @dataclass(frozen=True)
-class Pair:
-    """One `workers=1` run and one `workers=2` run of the same episodes."""
+class WallPair:
+    """One `workers=1` run and one `workers=2` run of the same episodes: wall and CPU."""
 
     wall1_s: float
-    inside1_s: float
-    sim1_s: float
     wall2_s: float
-    inside2_s: float
     cpu1_s: float
     cpu2_s: float
     load_1min: float
     success_rate: float
-
-    @property
-    def overhead(self) -> float:
-        return self.wall1_s / self.inside1_s
 
     @property
     def speedup(self) -> float:
@@ -93,6 +99,19 @@ class Pair:
     def bound(self) -> float:
         """The speed-up two free cores would allow: w=1 wall over w=2 CPU seconds / 2."""
         return self.wall1_s / (self.cpu2_s / 2)
+
+
+@dataclass(frozen=True)
+class Pair(WallPair):
+    """A pair run in this process: also the time inside physics and policy."""
+
+    inside1_s: float
+    sim1_s: float
+    inside2_s: float
+
+    @property
+    def overhead(self) -> float:
+        return self.wall1_s / self.inside1_s
 
     @property
     def contention(self) -> float:
@@ -155,52 +174,184 @@ def measure(agent: str, *, task: str | None, episodes: int, video: bool, index: 
     )
 
 
-def bench_agent(
-    agent: str, *, task: str | None, episodes: int, repeats: int, videos: Sequence[bool]
-) -> list[str]:
-    lines = [f"agent {agent!r}, {episodes} episodes per run, {repeats} pairs after 1 warm-up"]
-    lines.append(
-        "| video | overhead ratio (w=1) | speed-up w=2 / w=1 | wall w=1 (s) | wall w=2 (s) "
-        "| inside w=1 (s) | physics share of inside | inside w=2 / w=1 | cores busy w=1 "
-        "| speed-up bound, 2 free cores | load avg (1 min) |"
+def _children_cpu_s() -> float:
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return children.ru_utime + children.ru_stime
+
+
+def _run_cli(agent: str, task: str | None, *args: str) -> tuple[float, float, dict]:
+    """Wall and CPU seconds of one `python -m dexdash eval` (its workers and ffmpeg
+    included: each process waits for its children) and its --json_path stats."""
+    with tempfile.TemporaryDirectory(prefix="bench_eval_cli_") as tmp:
+        stats_path = Path(tmp) / "stats.json"
+        command = [sys.executable, "-m", "dexdash", "eval", "--agent", agent, "--seed", "0"]
+        command += ["--json_path", str(stats_path), *(("--env", task) if task else ()), *args]
+        command = [a.replace("{tmp}", tmp) for a in command]
+        cpu0, t0 = _children_cpu_s(), time.perf_counter()
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        wall = time.perf_counter() - t0
+        return wall, _children_cpu_s() - cpu0, json.loads(stats_path.read_text())
+
+
+def measure_cli(agent: str, *, task: str | None, episodes: int, video: bool, index: int):
+    load = os.getloadavg()[0]
+    video_args = ("--video_path", "{tmp}/video.mp4") if video else ()
+    runs = {}
+    for w in (1, 2) if index % 2 == 0 else (2, 1):
+        runs[w] = _run_cli(
+            agent, task, "--n_rollouts", str(episodes), "--workers", str(w), *video_args
+        )
+    (wall1, cpu1, stats1), (wall2, cpu2, stats2) = runs[1], runs[2]
+    assert [e["seed"] for e in stats1["episodes"]] == [e["seed"] for e in stats2["episodes"]]
+    assert [e["steps"] for e in stats1["episodes"]] == [e["steps"] for e in stats2["episodes"]]
+    return WallPair(wall1, wall2, cpu1, cpu2, load, stats1["Success_Rate"])
+
+
+def _measured_pairs(measure_one: Any, agent: str, *, video: bool, repeats: int, **kw: Any):
+    """One discarded warm-up pair, then `repeats` pairs (worker counts in alternating order)."""
+    measure_one(agent, video=video, index=0, **kw)
+    return [measure_one(agent, video=video, index=k, **kw) for k in range(repeats)]
+
+
+def _speedup_verdict(label: str, video: bool, pairs: Sequence[WallPair]) -> str:
+    med = statistics.median(p.speedup for p in pairs)
+    met = "met" if med >= SPEEDUP_TARGET else "MISSED"
+    return (
+        f"{label}speed-up video {'on' if video else 'off'} {med:.2f}x "
+        f"(target >= {SPEEDUP_TARGET}x): {met}; success rate {pairs[0].success_rate:.0%}"
     )
-    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+
+
+def _bench(
+    title: str,
+    columns: Sequence[str],
+    measure_one: Any,
+    row: Any,
+    verdicts_of: Any,
+    *,
+    agent: str,
+    task: str | None,
+    episodes: int,
+    repeats: int,
+    videos: Sequence[bool],
+) -> list[str]:
+    """Measure pairs for each video setting; one table row (`row(video, pairs)`, cells)
+    per setting, then the verdicts (`verdicts_of(video, pairs)`)."""
+    lines = [title, "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     print("\n".join(lines), flush=True)
     verdicts = []
     for video in videos:
-        measure(agent, task=task, episodes=episodes, video=video, index=0)  # warm-up
-        pairs = [
-            measure(agent, task=task, episodes=episodes, video=video, index=k)
-            for k in range(repeats)
-        ]
-        overhead = [p.overhead for p in pairs]
-        speedup = [p.speedup for p in pairs]
-        lines.append(
-            f"| {'on' if video else 'off'} | {_median(overhead, '.3f')} "
-            f"| {_median(speedup, '.2f')} | {_median([p.wall1_s for p in pairs], '.2f')} "
-            f"| {_median([p.wall2_s for p in pairs], '.2f')} "
-            f"| {_median([p.inside1_s for p in pairs], '.2f')} "
-            f"| {statistics.median(p.sim1_s / p.inside1_s for p in pairs):.0%} "
-            f"| {_median([p.contention for p in pairs], '.2f')} "
-            f"| {_median([p.cores1 for p in pairs], '.2f')} "
-            f"| {_median([p.bound for p in pairs], '.2f')} "
-            f"| {_median([p.load_1min for p in pairs], '.2f')} |"
+        pairs = _measured_pairs(
+            measure_one, agent, task=task, episodes=episodes, video=video, repeats=repeats
         )
+        lines.append("| " + " | ".join(row(video, pairs)) + " |")
         print(lines[-1], flush=True)
-        med_speedup = statistics.median(speedup)
+        verdicts += verdicts_of(video, pairs)
+    return [*lines, *(f"  {agent}: {v}" for v in verdicts)]
+
+
+# The columns both tables end with (`_common_cells` "cores1", "bound", "load").
+_LAST_COLUMNS = ("cores busy w=1", "speed-up bound, 2 free cores", "load avg (1 min)")
+
+
+def _common_cells(pairs: Sequence[WallPair]) -> dict[str, str]:
+    return {
+        "speed-up": _median([p.speedup for p in pairs], ".2f"),
+        "wall1": _median([p.wall1_s for p in pairs], ".2f"),
+        "wall2": _median([p.wall2_s for p in pairs], ".2f"),
+        "cores1": _median([p.cores1 for p in pairs], ".2f"),
+        "bound": _median([p.bound for p in pairs], ".2f"),
+        "load": _median([p.load_1min for p in pairs], ".2f"),
+    }
+
+
+def bench_cli(agent: str, *, task: str | None, episodes: int, **kw: Any) -> list[str]:
+    startup = [_run_cli(agent, task, "--n_rollouts", "1", "--horizon", "1")[0] for _ in range(3)]
+    title = (
+        f"agent {agent!r} through `python -m dexdash eval`, {episodes} episodes per run, "
+        f"{kw['repeats']} pairs after 1 warm-up; start-up (a one-step run, 3 runs): "
+        f"{_median(startup, '.2f')} s"
+    )
+    columns = (
+        "video",
+        "speed-up w=2 / w=1",
+        "wall w=1 (s)",
+        "wall w=2 (s)",
+        *_LAST_COLUMNS,
+    )
+
+    def row(video: bool, pairs: Sequence[WallPair]) -> list[str]:
+        c = _common_cells(pairs)
+        keys = ("speed-up", "wall1", "wall2", "cores1", "bound", "load")
+        return ["on" if video else "off", *(c[k] for k in keys)]
+
+    def verdicts_of(video: bool, pairs: Sequence[WallPair]) -> list[str]:
+        return [_speedup_verdict("CLI ", video, pairs)]
+
+    return _bench(
+        title,
+        columns,
+        measure_cli,
+        row,
+        verdicts_of,
+        agent=agent,
+        task=task,
+        episodes=episodes,
+        **kw,
+    )
+
+
+def bench_agent(agent: str, *, task: str | None, episodes: int, **kw: Any) -> list[str]:
+    title = f"agent {agent!r}, {episodes} episodes per run, {kw['repeats']} pairs after 1 warm-up"
+    columns = (
+        "video",
+        "overhead ratio (w=1)",
+        "speed-up w=2 / w=1",
+        "wall w=1 (s)",
+        "wall w=2 (s)",
+        "inside w=1 (s)",
+        "physics share of inside",
+        "inside w=2 / w=1",
+        *_LAST_COLUMNS,
+    )
+
+    def row(video: bool, pairs: Sequence[Pair]) -> list[str]:
+        c = _common_cells(pairs)
+        return [
+            "on" if video else "off",
+            _median([p.overhead for p in pairs], ".3f"),
+            c["speed-up"],
+            c["wall1"],
+            c["wall2"],
+            _median([p.inside1_s for p in pairs], ".2f"),
+            f"{statistics.median(p.sim1_s / p.inside1_s for p in pairs):.0%}",
+            _median([p.contention for p in pairs], ".2f"),
+            c["cores1"],
+            c["bound"],
+            c["load"],
+        ]
+
+    def verdicts_of(video: bool, pairs: Sequence[Pair]) -> list[str]:
+        verdicts = []
         if not video:
-            med_overhead = statistics.median(overhead)
+            med_overhead = statistics.median(p.overhead for p in pairs)
             met = "met" if med_overhead <= OVERHEAD_TARGET else "MISSED"
             verdicts.append(
                 f"overhead ratio {med_overhead:.3f} (target <= {OVERHEAD_TARGET}): {met}"
             )
-        met = "met" if med_speedup >= SPEEDUP_TARGET else "MISSED"
-        verdicts.append(
-            f"speed-up video {'on' if video else 'off'} {med_speedup:.2f}x "
-            f"(target >= {SPEEDUP_TARGET}x): {met}"
-        )
-        verdicts[-1] += f"; success rate {pairs[0].success_rate:.0%}"
-    return [*lines, *(f"  {agent}: {v}" for v in verdicts)]
+        return [*verdicts, _speedup_verdict("", video, pairs)]
+
+    return _bench(
+        title,
+        columns,
+        measure,
+        row,
+        verdicts_of,
+        agent=agent,
+        task=task,
+        episodes=episodes,
+        **kw,
+    )
 
 
 def _demo_available() -> bool:
@@ -228,6 +379,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--video", choices=("off", "on", "both"), default="both", help="settings to measure"
     )
+    parser.add_argument(
+        "--mode",
+        choices=("api", "cli", "both"),
+        default="both",
+        help="api: dexdash.evaluate in this process; cli: python -m dexdash eval subprocesses",
+    )
     parser.add_argument("--quick", action="store_true", help="6 episodes, 1 pair: a smoke run")
     args = parser.parse_args(argv)
     if args.quick:
@@ -243,9 +400,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print()
         videos = {"off": (False,), "on": (True,), "both": (False, True)}[args.video]
         episodes = args.demo_episodes if agent == "demo" else args.episodes
-        summary += bench_agent(
-            agent, task=task, episodes=episodes, repeats=args.repeats, videos=videos
-        )
+        kwargs = {"task": task, "episodes": episodes, "repeats": args.repeats, "videos": videos}
+        if args.mode in ("api", "both"):
+            summary += bench_agent(agent, **kwargs)
+        if args.mode in ("cli", "both"):
+            print()
+            summary += bench_cli(agent, **kwargs)
     print("\nsummary")
     print("\n".join(line for line in summary if line.startswith("  ")))
     return 0

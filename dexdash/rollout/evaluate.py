@@ -266,6 +266,7 @@ class _Evaluation:
         self.progress = progress
         self.t_start = time.perf_counter()
         self.live: LiveView | None = None  # set by a `render` run
+        self.pool: EpisodePool | None = None  # the workers of a `workers > 1` run
 
     # -- setup ----------------------------------------------------------------------------
 
@@ -355,11 +356,30 @@ class _Evaluation:
             viewer.stop()
 
     def _run(self) -> EvalResult:
-        from dexdash.policy.base import bind_policy
-
         spec = self.spec
         spec.check_outputs()
         seed = spec.seed if spec.seed is not None else _fresh_seed()
+        self.pool = self._prestart_pool()
+        try:
+            return self._load_and_run(seed)
+        finally:
+            if self.pool is not None:
+                self.pool.close()
+
+    def _prestart_pool(self) -> EpisodePool | None:
+        """The workers of a `workers > 1` run, started before this process loads its agent
+        so that their start-up (an interpreter, torch) runs beside that loading; None when
+        the run will not use them (one worker, `hz`, a real robot)."""
+        spec = self.spec
+        n_workers = min(spec.workers, spec.n_rollouts)
+        if n_workers < 2 or spec.hz is not None or spec.real_requested:
+            return None
+        return EpisodePool(n_workers - 1, agent=spec.agent, dp_eval_steps=spec.dp_eval_steps)
+
+    def _load_and_run(self, seed: int) -> EvalResult:
+        from dexdash.policy.base import bind_policy
+
+        spec = self.spec
         policy, info = self._load()
         env_args = self._env_args(info)
         env = self._make_env(env_args)
@@ -420,6 +440,9 @@ class _Evaluation:
                 stacklevel=4,
             )
             n_workers = 1
+        if n_workers == 1 and self.pool is not None:  # the checkpoint's env is a real robot
+            self.pool.close()
+            self.pool = None
         job = EpisodeJob(
             base_seed=base["seed"],
             horizon=base["horizon"],
@@ -536,8 +559,12 @@ class _Evaluation:
             # worker's; episode videos are written here.
             return run_indexed_episode(env, policy, index, job, clock=clock)
 
-        # This process runs episodes too: n_workers - 1 are spawned (see rollout/pool.py).
-        with EpisodePool(setup, n_workers - 1) as pool:
+        # This process runs episodes too: the pool has n_workers - 1 (see rollout/pool.py),
+        # started by _run. It is closed here, so that the run's wall time includes that.
+        pool = self.pool
+        assert pool is not None and pool.n_workers == n_workers - 1
+        with pool:
+            pool.start(setup)
             yield from pool.run(list(range(spec.n_rollouts)), local=local)
 
 

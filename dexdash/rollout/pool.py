@@ -4,9 +4,14 @@
 policy loaded already, and in N-1 workers. Each worker is a `spawn`ed process (never
 forked: MuJoCo's GL contexts and torch do not survive a fork) that builds its env and loads
 its policy once; every process takes episode indices from one shared queue until it is
-empty, and results come back as they finish, in any order. (A worker's start-up is
-seconds of CPU, importing torch and diffusers for a diffusion policy: the calling process
-doing its share instead of waiting saves one of them and leaves no core idle.)
+empty, and results come back as they finish, in any order.
+
+A worker's start-up is seconds of CPU (the interpreter and, for a checkpoint, torch), so
+the pool is cheap to wait for only where nothing waits for it: the workers start before
+the calling process loads its own agent and import what that agent needs meanwhile
+(`EpisodePool(..., agent=...)`), and get their env and job once the caller knows them
+(`start`). The calling process doing its share of the episodes, from the first one, leaves
+no core idle while they load.
 Episode `i` always runs with `derive_seed(base_seed, i)`, so the worker that runs it and
 the order do not change its result. `run_indexed_episode` is the one code path that runs an
 episode, in a worker or in the calling process.
@@ -232,6 +237,13 @@ def _position_replay(policy: Any, index: int) -> None:
         policy.next_episode = index
 
 
+def _needs_loader(agent: str, dp_eval_steps: int | None) -> bool:
+    """Whether loading `agent` goes through `dexdash.policy.loader` (which imports torch)."""
+    from dexdash.policy.expert import EXPERT
+
+    return not (agent == EXPERT and dp_eval_steps is None)
+
+
 def load_agent_policy(
     agent: str, *, dp_eval_steps: int | None, trust_checkpoint: bool, progress: bool
 ) -> tuple[Any, Any]:
@@ -240,9 +252,9 @@ def load_agent_policy(
     The loader module imports torch (seconds per process) and the expert needs none: a
     worker pool of the expert then starts in a fraction of the time.
     """
-    from dexdash.policy.expert import EXPERT, ExpertAgent
+    if not _needs_loader(agent, dp_eval_steps):
+        from dexdash.policy.expert import ExpertAgent
 
-    if agent == EXPERT and dp_eval_steps is None:
         expert = ExpertAgent()
         return expert, expert.info()
     from dexdash.policy.loader import load_agent
@@ -286,14 +298,22 @@ def torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _worker_main(setup: WorkerSetup, jobs: Any, results: Any) -> None:
-    """A worker process: load once, then run episode indices from `jobs` until None."""
+def _worker_main(
+    agent: str, dp_eval_steps: int | None, setups: Any, jobs: Any, results: Any
+) -> None:
+    """A worker process: import what `agent` needs, wait for its `WorkerSetup` (None: the
+    pool closed first), load once, then run episode indices from `jobs` until None."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     # Mesa's CPU renderer (llvmpipe) renders with one thread per core by default; the
     # workers already use the cores, so each renders on one (before its first GL context).
     os.environ.setdefault("LP_NUM_THREADS", "1")
     pid = os.getpid()
     try:
+        if _needs_loader(agent, dp_eval_steps):
+            import dexdash.policy.loader  # noqa: F401  (torch: most of a start-up)
+        setup = setups.get()
+        if setup is None:
+            return
         env, policy = load_env_and_policy(setup)
         clock = StepClock(env)
     except BaseException:
@@ -314,32 +334,68 @@ def _worker_main(setup: WorkerSetup, jobs: Any, results: Any) -> None:
 
 
 class EpisodePool:
-    """`n_workers` spawned processes running the episodes of one `WorkerSetup`."""
+    """`n_workers` spawned processes running the episodes of one `WorkerSetup`.
 
-    def __init__(self, setup: WorkerSetup, n_workers: int) -> None:
+    They start at once and import what `agent` (with `dp_eval_steps`) needs; `start(setup)`
+    (or `setup=` here) tells them the env to build, the agent's options and the job. A pool
+    closed before that stops its workers where they are.
+    """
+
+    def __init__(
+        self,
+        n_workers: int,
+        *,
+        agent: str,
+        dp_eval_steps: int | None = None,
+        setup: WorkerSetup | None = None,
+    ) -> None:
         if n_workers < 1:
             raise ValueError(f"n_workers must be >= 1; got {n_workers}")
         self._ctx = mp.get_context("spawn")
+        self._setups = self._ctx.Queue()
         self._jobs = self._ctx.Queue()
         self._results = self._ctx.Queue()
+        self._agent = (agent, dp_eval_steps)
         self._processes = [
             self._ctx.Process(
                 target=_worker_main,
-                args=(setup, self._jobs, self._results),
+                args=(agent, dp_eval_steps, self._setups, self._jobs, self._results),
                 name=f"dexdash-eval-worker-{k}",
                 daemon=True,
             )
             for k in range(n_workers)
         ]
+        self._started = False
         self._finished = False
+        self._closed = False
         for process in self._processes:
             process.start()
+        if setup is not None:
+            self.start(setup)
 
     def __enter__(self) -> EpisodePool:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+    @property
+    def n_workers(self) -> int:
+        return len(self._processes)
+
+    def start(self, setup: WorkerSetup) -> None:
+        """Give every worker `setup`: they build its env and policy, then take episodes."""
+        if self._started:
+            raise RuntimeError("the pool's workers have their setup already")
+        if (setup.agent, setup.dp_eval_steps) != self._agent:
+            raise ValueError(
+                f"the pool's workers were started for agent {self._agent[0]!r} "
+                f"(dp_eval_steps {self._agent[1]}), not {setup.agent!r} "
+                f"(dp_eval_steps {setup.dp_eval_steps})"
+            )
+        for _ in self._processes:
+            self._setups.put(setup)
+        self._started = True
 
     def run(
         self,
@@ -356,6 +412,8 @@ class EpisodePool:
         workers are up still ends in parallel. A worker that raises or dies ends the run
         with a `WorkerError` holding its traceback.
         """
+        if not self._started:
+            raise RuntimeError("EpisodePool.run before start(setup): the workers wait for it")
         for index in indices:
             self._jobs.put(index)
         for _ in self._processes:
@@ -413,6 +471,9 @@ class EpisodePool:
 
     def close(self) -> None:
         """Stop the workers (at once unless they finished every episode); free the queues."""
+        if self._closed:
+            return
+        self._closed = True
         if self._finished:
             for process in self._processes:
                 process.join(timeout=_JOIN_S)
@@ -424,6 +485,6 @@ class EpisodePool:
             if process.is_alive():
                 process.kill()
                 process.join()
-        for q in (self._jobs, self._results):
+        for q in (self._setups, self._jobs, self._results):
             q.close()
             q.cancel_join_thread()

@@ -63,7 +63,10 @@ PANDA_GAINS = (
 )
 PANDA_ARMATURE = 0.1
 PANDA_DAMPING = 1.0
-PANDA_LINK_RADIUS_M = (0.06, 0.06, 0.06, 0.06, 0.06, 0.045, 0.045, 0.045)
+# The dark links (0 and 7) are 4 mm thinner than the white links they join, so that where
+# two capsule ends meet, one surface is inside the other: equal radii make the two caps
+# coincide and the renderer shows a speckle of both colours (z-fighting).
+PANDA_LINK_RADIUS_M = (0.056, 0.06, 0.06, 0.06, 0.06, 0.045, 0.045, 0.041)
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,11 @@ def add_workcell(spec: mujoco.MjSpec) -> None:
     # Offscreen rendering often runs on a CPU rasteriser (Mesa llvmpipe), where shadow maps,
     # multisampling and floor reflections cost 5-30x a plain frame: none of them here.
     spec.visual.quality.offsamples = 0
+    # Capsules, cylinders and spheres are drawn with 16 x 10 facets, not MuJoCo's 28 x 16:
+    # no visible difference at camera resolutions, and a 512x512 llvmpipe frame of these
+    # 50 round geoms costs about 12 ms of CPU instead of 20.
+    spec.visual.quality.numslices = 16
+    spec.visual.quality.numstacks = 10
     spec.add_texture(
         name="grid",
         type=mujoco.mjtTexture.mjTEXTURE_2D,

@@ -141,9 +141,14 @@ class Viewer:
             self._receiver = None
             raise
         # A compact panel that folds away: the scene is often shown small, in the dashboard.
-        self._server.gui.configure_theme(
-            control_layout="collapsible", control_width="small", show_share_button=False
-        )
+        gui = self._server.gui
+        if hasattr(gui, "main_panel"):  # newer viser docks its panels, each one folds away
+            gui.configure_theme(control_width="small", show_share_button=False)
+            gui.main_panel.dock_right()
+        else:
+            gui.configure_theme(
+                control_layout="collapsible", control_width="small", show_share_button=False
+            )
         self._server.on_client_connect(self._on_connect)
         self._server.on_client_disconnect(self._on_disconnect)
         self._stop.clear()

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
+import shutil
 import subprocess
 import sys
 import warnings
@@ -15,6 +17,7 @@ import numpy as np
 import pytest
 
 import dexdash
+import dexdash.rollout.evaluate as evaluate_module
 from dexdash.errors import CheckpointError, DexdashError, SpecError
 from dexdash.io.hdf5 import read_env_args
 from dexdash.policy import bind_policy, env_from_checkpoint, policy_from_checkpoint
@@ -258,7 +261,7 @@ def test_a_failing_worker_ends_the_run_with_its_traceback(demos):
         torch_threads=1,
         job=EpisodeJob(base_seed=0, horizon=3, video_skip=5, record_obs=False),
     )
-    with EpisodePool(setup, 1) as pool:
+    with EpisodePool(1, agent=setup.agent, setup=setup) as pool:
         outcomes = pool.run([0, 1])
         first = next(outcomes)
         assert first.result.stats.index == 0 and first.worker_pid != os.getpid()
@@ -266,6 +269,81 @@ def test_a_failing_worker_ends_the_run_with_its_traceback(demos):
         with pytest.raises(WorkerError, match="failed in episode 1") as excinfo:
             next(outcomes)
     assert "Traceback" in str(excinfo.value) and "DatasetError" in str(excinfo.value)
+
+
+def _eval_workers() -> list[mp.process.BaseProcess]:
+    return [p for p in mp.active_children() if p.name.startswith("dexdash-eval-worker")]
+
+
+def test_workers_start_while_the_caller_loads_its_agent(monkeypatch):
+    alive_at_load = []
+    load = evaluate_module.load_agent_policy
+
+    def watched_load(*args, **kwargs):
+        alive_at_load.append([p.is_alive() for p in _eval_workers()])
+        return load(*args, **kwargs)
+
+    monkeypatch.setattr(evaluate_module, "load_agent_policy", watched_load)
+    result = dexdash.evaluate(
+        "expert", env="lift_box", n_rollouts=3, horizon=4, workers=2, progress=False
+    )
+    assert alive_at_load == [[True]]  # one worker, already running when the agent loaded
+    assert result.timing.workers == 2 and result.timing.local_episodes <= 2
+    assert _eval_workers() == []
+
+
+def test_workers_started_for_a_run_that_fails_to_load_are_stopped(tmp_path):
+    broken = tmp_path / "broken.pth"
+    broken.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a torch checkpoint file"):
+        dexdash.evaluate(broken, n_rollouts=4, workers=3, progress=False)
+    assert _eval_workers() == []
+
+
+def test_a_checkpoint_for_a_real_robot_runs_in_this_process(demos, tmp_path):
+    # A replay agent's env is its dataset's: here a real-robot stand-in, known only once
+    # the dataset is read, after the workers were started.
+    real_demos = tmp_path / "real_demos.hdf5"
+    shutil.copy(demos, real_demos)
+    with h5py.File(real_demos, "r+") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        env_args["env_kwargs"]["real"] = True
+        f["data"].attrs["env_args"] = json.dumps(env_args)
+    with pytest.warns(UserWarning) as caught:  # the operator ends the run after one
+        result = dexdash.evaluate(
+            f"replay:{real_demos}",
+            n_rollouts=2,
+            horizon=3,
+            workers=2,
+            operator=ScriptedOperator(["", "y", "n"]),
+            progress=False,
+        )
+    assert any("a real robot runs one episode at a time" in str(w.message) for w in caught)
+    assert result.timing.workers == 1 and result.timing.local_episodes == 1
+    assert [e.label_source for e in result.episodes] == ["operator"]
+    assert _eval_workers() == []
+
+
+def test_a_pool_runs_only_the_setup_it_was_started_for(demos):
+    setup = WorkerSetup(
+        agent="expert",
+        env_args=read_env_args(demos),
+        dp_eval_steps=None,
+        trust_checkpoint=False,
+        torch_threads=1,
+        job=EpisodeJob(base_seed=0, horizon=3, video_skip=5, record_obs=False),
+    )
+    with EpisodePool(1, agent="expert") as pool:
+        with pytest.raises(RuntimeError, match="before start"):
+            next(pool.run([0]))
+        with pytest.raises(ValueError, match="started for agent 'expert'"):
+            pool.start(WorkerSetup(**{**setup.__dict__, "agent": f"replay:{demos}"}))
+        pool.start(setup)
+        with pytest.raises(RuntimeError, match="have their setup already"):
+            pool.start(setup)
+        (outcome,) = pool.run([0])
+        assert outcome.worker_pid != os.getpid() and outcome.result.stats.horizon == 3
+    assert _eval_workers() == []
 
 
 def test_dp_eval_steps_is_refused_for_the_expert(tmp_path):
