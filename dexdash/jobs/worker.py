@@ -204,7 +204,7 @@ def _load_job(
     env = make_env_from_args(setup.env_args)
     try:
         if info.obs_keys:  # the expert and replay read none (and need no torch import)
-            from dexdash.policy.checkpoint import validate_for_env
+            from dexdash.policy.base import validate_for_env
 
             validate_for_env(info, env.get_observation())
         policy = bind_policy(policy, env)

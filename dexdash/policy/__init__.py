@@ -17,7 +17,7 @@ _EXPORTS = {
     "Checkpoint": "dexdash.policy.checkpoint",
     "load_checkpoint": "dexdash.policy.checkpoint",
     "save_checkpoint": "dexdash.policy.checkpoint",
-    "validate_for_env": "dexdash.policy.checkpoint",
+    "validate_for_env": "dexdash.policy.base",
     "SUPPORTED_ALGOS": "dexdash.policy.checkpoint",
     "load_agent": "dexdash.policy.loader",
     "demo_checkpoint_path": "dexdash.policy.loader",
@@ -54,14 +54,19 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from dexdash.policy.base import CheckpointInfo, EnvBoundPolicy, Policy, bind_policy
+    from dexdash.policy.base import (
+        CheckpointInfo,
+        EnvBoundPolicy,
+        Policy,
+        bind_policy,
+        validate_for_env,
+    )
     from dexdash.policy.bc import BCPolicy
     from dexdash.policy.checkpoint import (
         SUPPORTED_ALGOS,
         Checkpoint,
         load_checkpoint,
         save_checkpoint,
-        validate_for_env,
     )
     from dexdash.policy.diffusion import DiffusionPolicy
     from dexdash.policy.expert import ExpertAgent, ExpertPolicy

@@ -15,14 +15,19 @@ policy itself.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from dexdash.errors import CheckpointError
 from dexdash.sim.constants import ACTION_DIM
+
+if TYPE_CHECKING:
+    from dexdash.policy.checkpoint import Checkpoint
 
 Observation = Mapping[str, np.ndarray]
 
@@ -102,3 +107,45 @@ class CheckpointInfo:
     config: dict[str, Any] = field(default_factory=dict)
     shape_metadata: dict[str, Any] = field(default_factory=dict)
     action_dim: int = ACTION_DIM
+
+
+def validate_for_env(
+    checkpoint: Checkpoint | CheckpointInfo,
+    available_obs_keys: Iterable[str] | Mapping[str, Any],
+) -> None:
+    """Raise CheckpointError unless the env provides every obs key the policy reads.
+
+    `available_obs_keys` is the env's keys, or a mapping key -> shape (or key -> an example
+    observation array); with a mapping the flat sizes are checked against the checkpoint's
+    `shape_metadata` too.
+    """
+    where = checkpoint.path if checkpoint.path is not None else getattr(checkpoint, "source", "")
+    available = dict(available_obs_keys) if isinstance(available_obs_keys, Mapping) else None
+    names = list(available) if available is not None else list(available_obs_keys)
+    missing = [k for k in checkpoint.obs_keys if k not in names]
+    if missing:
+        raise CheckpointError(
+            where,
+            f"needs obs key(s) the env does not provide: {', '.join(missing)}; "
+            f"the env provides: {', '.join(sorted(names)) or '(none)'}",
+        )
+    if available is None:
+        return
+    shapes = checkpoint.shape_metadata.get("all_shapes") or {}
+    wrong = []
+    for key in checkpoint.obs_keys:
+        if key in shapes and available[key] is not None:
+            want = math.prod(int(d) for d in shapes[key])
+            have = _flat_size(available[key])
+            if want != have:
+                wrong.append(f"{key} has {have} values in the env, {want} in the checkpoint")
+    if wrong:
+        raise CheckpointError(where, f"obs shape mismatch: {'; '.join(wrong)}")
+
+
+def _flat_size(value: Any) -> int:
+    """The number of values of a shape (a sequence of dims, or a flat size) or an array."""
+    if isinstance(value, int | np.integer):
+        return int(value)
+    shape = getattr(value, "shape", None)  # numpy arrays and torch tensors
+    return math.prod(int(d) for d in (value if shape is None else shape))

@@ -13,7 +13,7 @@ import os
 import pickle
 import re
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -281,45 +281,3 @@ def save_checkpoint(
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
-
-
-def _flat_size(value: Any) -> int:
-    if isinstance(value, np.ndarray | torch.Tensor):
-        return int(np.prod(value.shape))
-    if isinstance(value, int | np.integer):
-        return int(value)
-    return math.prod(int(d) for d in value)
-
-
-def validate_for_env(
-    checkpoint: Checkpoint | CheckpointInfo,
-    available_obs_keys: Iterable[str] | Mapping[str, Any],
-) -> None:
-    """Raise CheckpointError unless the env provides every obs key the policy reads.
-
-    `available_obs_keys` is the env's keys, or a mapping key -> shape (or key -> an example
-    observation array); with a mapping the flat sizes are checked against the checkpoint's
-    `shape_metadata` too.
-    """
-    where = checkpoint.path if checkpoint.path is not None else getattr(checkpoint, "source", "")
-    available = dict(available_obs_keys) if isinstance(available_obs_keys, Mapping) else None
-    names = list(available) if available is not None else list(available_obs_keys)
-    missing = [k for k in checkpoint.obs_keys if k not in names]
-    if missing:
-        raise CheckpointError(
-            where,
-            f"needs obs key(s) the env does not provide: {', '.join(missing)}; "
-            f"the env provides: {', '.join(sorted(names)) or '(none)'}",
-        )
-    if available is None:
-        return
-    shapes = checkpoint.shape_metadata.get("all_shapes") or {}
-    wrong = []
-    for key in checkpoint.obs_keys:
-        if key in shapes and available[key] is not None:
-            want = math.prod(int(d) for d in shapes[key])
-            have = _flat_size(available[key])
-            if want != have:
-                wrong.append(f"{key} has {have} values in the env, {want} in the checkpoint")
-    if wrong:
-        raise CheckpointError(where, f"obs shape mismatch: {'; '.join(wrong)}")

@@ -305,7 +305,7 @@ class _Evaluation:
             ) from exc
 
     def _check_env(self, env: Any, info: Any) -> None:
-        from dexdash.policy.checkpoint import validate_for_env
+        from dexdash.policy.base import validate_for_env
 
         if env.real and self.operator is None and self.make_operator is not None:
             self.operator = self.make_operator()

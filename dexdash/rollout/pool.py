@@ -59,9 +59,7 @@ EPISODE_TORCH_THREADS = 1
 
 # How often the parent checks that its workers are alive while it waits for a result.
 _POLL_S = 0.5
-# How long workers that finished every episode get to exit before they are terminated
-# (their results are all in; waiting for interpreter shutdown would only add wall time).
-_JOIN_S = 0.2
+# How long a terminated worker gets before it is killed.
 _KILL_AFTER_S = 5.0
 # How long the calling process waits for a queued index before it leaves them to workers.
 _TAKE_S = 1.0
@@ -366,7 +364,6 @@ class EpisodePool:
             for k in range(n_workers)
         ]
         self._started = False
-        self._finished = False
         self._closed = False
         for process in self._processes:
             process.start()
@@ -442,7 +439,6 @@ class EpisodePool:
             elif kind == "done":
                 pending.discard(index)
                 yield payload
-        self._finished = True
 
     def _take_job(self) -> int | None:
         """The next queued index for the calling process, or None when none is left."""
@@ -470,13 +466,15 @@ class EpisodePool:
                     return None
 
     def close(self) -> None:
-        """Stop the workers (at once unless they finished every episode); free the queues."""
+        """Stop the workers at once and free the queues.
+
+        After a whole run the workers hold nothing of it (every result is in, episode videos
+        are closed before their result is sent), so they are not left to shut their
+        interpreters down: that would only add to the run's wall time.
+        """
         if self._closed:
             return
         self._closed = True
-        if self._finished:
-            for process in self._processes:
-                process.join(timeout=_JOIN_S)
         for process in self._processes:
             if process.is_alive():
                 process.terminate()

@@ -14,13 +14,12 @@ import torch
 from policy_fixtures import ENV_ARGS, OBS_DIMS, dp_checkpoint_dict, write_dp_checkpoint
 
 from dexdash.errors import CheckpointError
-from dexdash.policy import load_agent, policy_from_checkpoint
+from dexdash.policy import load_agent, policy_from_checkpoint, validate_for_env
 from dexdash.policy.checkpoint import (
     REQUIRED_KEYS,
     SUPPORTED_ALGOS,
     load_checkpoint,
     save_checkpoint,
-    validate_for_env,
 )
 
 
