@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import secrets
 import sys
 import warnings
@@ -197,6 +198,11 @@ def _run_eval(args: argparse.Namespace) -> int:
         spec = EvalSpec(**{name: getattr(args, name) for name in _EVAL_SPEC_FLAGS})
     except SpecError as exc:
         args.parser.error(str(exc))
+    if spec.workers > 1:
+        # Mesa's CPU renderer (llvmpipe) renders with a thread per core unless told; with
+        # workers the cores are taken, so this process renders on one thread, as its
+        # workers do (rollout/pool.py). Set here, not in evaluate(): it lasts the process.
+        os.environ.setdefault("LP_NUM_THREADS", "1")
     if spec.seed is None:
         # robomimic leaves such a run unseeded; here it gets a fresh seed, said out loud.
         spec = spec.replace(seed=secrets.randbits(31))

@@ -430,22 +430,26 @@ def test_errors_are_written_to_error_path(tmp_path):
         dexdash.evaluate("expert", n_rollouts=1, progress=False)
 
 
+def _fresh_python(*statements: str) -> None:
+    """Run `statements` in a new interpreter (its asserts fail the test)."""
+    subprocess.run([sys.executable, "-c", "; ".join(statements)], check=True, timeout=120)
+
+
 def test_an_expert_run_never_imports_torch():
     # torch's import is over a second of CPU per process: the main one and each worker.
-    code = (
-        "import sys, dexdash; "
+    _fresh_python(
+        "import sys, dexdash",
         "r = dexdash.evaluate('expert', env='lift_box', n_rollouts=2, horizon=3, workers=2, "
-        "progress=False); "
-        "assert r.timing.workers == 2 and 'torch' not in sys.modules, sorted(sys.modules)"
+        "progress=False)",
+        "assert r.timing.workers == 2 and 'torch' not in sys.modules, sorted(sys.modules)",
     )
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_import_dexdash_is_light():
-    code = (
-        "import sys, dexdash; heavy = [m for m in ('torch', 'mujoco') if m in sys.modules]; "
-        "assert not heavy, heavy; "
+    _fresh_python(
+        "import sys, dexdash",
+        "heavy = [m for m in ('torch', 'mujoco') if m in sys.modules]",
+        "assert not heavy, heavy",
         "assert {'evaluate', 'run_episode', 'EvalResult', 'policy_from_checkpoint', "
-        "'env_from_checkpoint'} <= set(dir(dexdash))"
+        "'env_from_checkpoint'} <= set(dir(dexdash))",
     )
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
