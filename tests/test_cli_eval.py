@@ -143,6 +143,24 @@ def test_without_seed_a_fresh_one_is_reported(capsys):
     assert json.loads(out)["Num_Episode"] == 1
 
 
+def test_with_workers_this_process_renders_on_one_thread(capsys, monkeypatch):
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    code, _, err = run_main(capsys, *SIM, "--n_rollouts", "2", "--horizon", "2", "--seed", "0")
+    assert code == 0, err
+    assert "LP_NUM_THREADS" not in os.environ  # one worker: Mesa's own default
+    code, _, err = run_main(
+        capsys, *SIM, "--n_rollouts", "2", "--horizon", "2", "--seed", "0", "--workers", "2"
+    )
+    assert code == 0, err
+    assert os.environ["LP_NUM_THREADS"] == "1"
+    monkeypatch.setenv("LP_NUM_THREADS", "3")  # a user's setting stands
+    code, _, err = run_main(
+        capsys, *SIM, "--n_rollouts", "2", "--horizon", "2", "--seed", "0", "--workers", "2"
+    )
+    assert code == 0, err
+    assert os.environ["LP_NUM_THREADS"] == "3"
+
+
 def test_hz_prints_the_rate_and_warns_when_slow(capsys, tmp_path):
     code, out, err = run_main(capsys, *SIM, "--horizon", "10", "--hz", "1e6", "--seed", "0")
     assert code == 0, err

@@ -6,12 +6,12 @@ forked: MuJoCo's GL contexts and torch do not survive a fork) that builds its en
 its policy once; every process takes episode indices from one shared queue until it is
 empty, and results come back as they finish, in any order.
 
-A worker's start-up is seconds of CPU (the interpreter and, for a checkpoint, torch), so
-the pool is cheap to wait for only where nothing waits for it: the workers start before
-the calling process loads its own agent and import what that agent needs meanwhile
-(`EpisodePool(..., agent=...)`), and get their env and job once the caller knows them
-(`start`). The calling process doing its share of the episodes, from the first one, leaves
-no core idle while they load.
+A worker's start-up is seconds of CPU (an interpreter and, for a checkpoint, torch). The
+workers start before the calling process loads its own agent, import what that agent needs
+meanwhile (`EpisodePool(n, agent=...)`) and get their env and job once the caller knows
+them (`start`), so a fresh `dexdash eval --workers 2` spends its start-up once, not twice
+in a row. The calling process runs its share of the episodes from the first one, so no core
+idles while a worker loads.
 Episode `i` always runs with `derive_seed(base_seed, i)`, so the worker that runs it and
 the order do not change its result. `run_indexed_episode` is the one code path that runs an
 episode, in a worker or in the calling process.

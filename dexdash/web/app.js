@@ -13,6 +13,7 @@ const state = {
   episodes: [],
   prompt: null, // GET /api/jobs/{id}/prompt of the selected job
   promptNote: "",
+  promptRequests: 0, // GET .../prompt requests sent: only the newest one's answer is shown
   compare: new Set(),
   tasks: null,
   viewer: null,
@@ -413,8 +414,11 @@ async function loadPrompt() {
   const id = state.selected;
   if (!id) return;
   const job = state.jobs.get(id);
+  // An answer and an SSE event can both reload the prompt; their responses may arrive out
+  // of order, and an older one shown last would hide the newer prompt (no Stop button).
+  const request = ++state.promptRequests;
   const data = await api("GET", `/api/jobs/${id}/prompt`);
-  if (id !== state.selected) return;
+  if (id !== state.selected || request !== state.promptRequests) return;
   state.prompt = data;
   renderOperator(job);
 }
