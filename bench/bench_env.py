@@ -73,11 +73,12 @@ import mujoco
 import numpy as np
 
 import dexdash.sim
+from dexdash.env import make_env
 from dexdash.seeding import derive_seed
-from dexdash.sim import TASKS, make_env
+from dexdash.sim import TASKS
+from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.constants import SUBSTEPS
-from dexdash.sim.env import BimanualEnv
-from dexdash.sim.expert import make_expert
+from dexdash.sim.scripted_expert import make_expert
 
 BASE_SEED = 0
 RATIO_TARGET = 1.3  # env.step / bare physics, at most

@@ -68,9 +68,10 @@ from api_fixtures import start_server
 from viser_client import ViserTestClient
 
 from dexdash.api import Settings
+from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
-from dexdash.sim import TASKS, make_env
-from dexdash.sim.expert import make_expert
+from dexdash.sim import TASKS
+from dexdash.sim.scripted_expert import make_expert
 from dexdash.viz import EpisodeFeed, FrameMeta, PosePublisher, PoseReceiver, Viewer
 from dexdash.viz.channel import frame_bytes, model_id
 

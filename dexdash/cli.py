@@ -177,7 +177,7 @@ def _print_warning(
 
 
 def _run_remote_eval(args: argparse.Namespace) -> int:
-    from dexdash.remote import eval_on_server
+    from dexdash.server_client import eval_on_server
 
     def log(message: str) -> None:
         print(message, file=sys.stderr)
@@ -201,7 +201,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     if spec.workers > 1:
         # Mesa's CPU renderer (llvmpipe) renders with a thread per core unless told; with
         # workers the cores are taken, so this process renders on one thread, as its
-        # workers do (rollout/pool.py). Set here, not in evaluate(): it lasts the process.
+        # workers do (rollout/parallel.py). Set here, not in evaluate(): it lasts the process.
         os.environ.setdefault("LP_NUM_THREADS", "1")
     if spec.seed is None:
         # robomimic leaves such a run unseeded; here it gets a fresh seed, said out loud.
@@ -370,7 +370,7 @@ def _add_eval_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def _run_label(args: argparse.Namespace) -> int:
-    from dexdash.remote import label_on_server
+    from dexdash.server_client import label_on_server
 
     reply = label_on_server(args.server, args.job, args.answer, episode=args.episode, by=args.by)
     episode = reply.get("episode") or {}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import fcntl
+import importlib.resources
 import sys
 from collections.abc import AsyncIterator, Iterator
 from contextlib import AsyncExitStack, asynccontextmanager, contextmanager
@@ -25,14 +26,18 @@ from dexdash.api.events import EventHub
 from dexdash.api.routes import api_router
 from dexdash.api.settings import Settings
 from dexdash.errors import DexdashError
-from dexdash.jobs.pool import LocalPool, WorkerPool
+from dexdash.jobs.local_pool import LocalPool, WorkerPool
 from dexdash.jobs.ray_pool import RayPool, import_ray
 from dexdash.jobs.store import Store
 
 __all__ = ["create_app"]
 
 LOCK_FILENAME = ".dexdash-server.lock"
-WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+
+def web_dir() -> Path:
+    """Where the installed dashboard page is (the repository's `web/`, as `dexdash.web`)."""
+    return Path(str(importlib.resources.files("dexdash.web")))
 
 
 def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> WorkerPool:
@@ -124,5 +129,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.include_router(api_router)
     # The dashboard: static files shipped in the package, served after the API routes.
-    app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    app.mount("/", StaticFiles(directory=web_dir(), html=True), name="web")
     return app

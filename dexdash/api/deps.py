@@ -11,7 +11,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from dexdash.api.events import EventHub
 from dexdash.api.settings import Settings
-from dexdash.jobs.pool import WorkerPool
+from dexdash.jobs.local_pool import WorkerPool
 from dexdash.jobs.store import Store
 
 __all__ = [

@@ -14,7 +14,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
-from dexdash.api.checkpoints import UploadTooLarge
+from dexdash.api.uploads import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
 from dexdash.jobs.store import (
     PromptClosed,

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dexdash.api.checkpoints import resolve_upload
 from dexdash.api.schemas import JobCreate
+from dexdash.api.uploads import resolve_upload
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
 from dexdash.jobs.store import JobRow, Store
 from dexdash.jobs.worker import JobSetup, load_agent
@@ -86,9 +86,9 @@ def _env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
     env_args = resolve_env_args(spec, info)
     kwargs = dict(env_args["env_kwargs"])
     if "robot" in kwargs:  # the env is the robot agent's (dexdash.robot.RealBimanualEnv)
-        from dexdash.robot.env import RealBimanualEnv as env_class
+        from dexdash.robot.real_env import RealBimanualEnv as env_class
     else:
-        from dexdash.sim.env import BimanualEnv as env_class
+        from dexdash.sim.bimanual_env import BimanualEnv as env_class
     try:
         inspect.signature(env_class).bind(task=env_args["env_name"], **kwargs)
     except TypeError as exc:

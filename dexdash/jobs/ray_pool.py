@@ -1,6 +1,6 @@
 """`RayPool`: the server's worker pool on Ray actors (`dexdash serve --backend ray`).
 
-The interface and the rules of `dexdash.jobs.pool.LocalPool`, with its slot bookkeeping:
+The interface and the rules of `dexdash.jobs.local_pool.LocalPool`, with its slot bookkeeping:
 each of the N actors runs a `dexdash.jobs.worker.Worker` loop on its own `Store(store_path)`
 connection, and its `run()` streams the worker's claim reports back (a Ray streaming
 generator). The supervisor thread, in the server process, reads those streams: it learns of
@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
-from dexdash.jobs.pool import _ABANDON_S, DEFAULT_MAX_ATTEMPTS, _Slot, _SupervisedPool
+from dexdash.jobs.local_pool import _ABANDON_S, DEFAULT_MAX_ATTEMPTS, _Slot, _SupervisedPool
 from dexdash.jobs.store import Store, StoreError
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 

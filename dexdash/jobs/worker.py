@@ -4,7 +4,7 @@
 scheduler: priority, then fair round-robin between jobs), load the job's env and policy
 (kept for the job's next episodes: the last `MAX_CACHED_JOBS` jobs stay loaded, so two
 interleaved jobs are not reloaded every episode), run the episode with
-`dexdash.rollout.pool.run_indexed_episode` (seed `derive_seed(job seed, index)`, the seed the
+`dexdash.rollout.parallel.run_indexed_episode` (seed `derive_seed(job seed, index)`, the seed the
 episode row holds), write its artifacts under `runs/<job_id>/`, then `complete_episode`.
 
 What can go wrong, and where it ends up:
@@ -22,13 +22,13 @@ What can go wrong, and where it ends up:
 - the worker must stop (`must_abandon`: the pool shuts down, or its parent died): the same
   check raises `EpisodeInterrupted` and the episode goes back to the queue.
 
-Real-robot jobs (`env.real`) ask their operator through `dexdash.jobs.operator.StoreOperator`
+Real-robot jobs (`env.real`) ask their operator through `dexdash.jobs.store_operator.StoreOperator`
 (prompts in the store, answered over HTTP); the label and who gave it go into the episode's
 row and HDF5 attributes. With a viewer address, the worker publishes the poses of every
 episode it runs to the live viewer (`dexdash.viz.EpisodeFeed`: non-blocking, capped at
 30 Hz).
 
-`worker_main` is the spawned process around a `Worker` (see `dexdash.jobs.pool`).
+`worker_main` is the spawned process around a `Worker` (see `dexdash.jobs.local_pool`).
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
-from dexdash.jobs.operator import StoreOperator
 from dexdash.jobs.store import EpisodeRow, StateError, Store, stats_to_json
+from dexdash.jobs.store_operator import StoreOperator
 from dexdash.robot.errors import RobotConnectionError
 from dexdash.rollout.operator import OperatorAbort
 from dexdash.seeding import derive_seed
@@ -154,7 +154,7 @@ def episode_artifact_names(index: int) -> dict[str, str]:
 def load_agent(agent: str, *, dp_eval_steps: int | None = None) -> tuple[Any, Any]:
     """The agent's policy and info, loaded safely (never `trust_checkpoint`).
 
-    `dexdash.rollout.pool.load_agent_policy`, with replay agents built directly as well: like
+    `dexdash.rollout.parallel.load_agent_policy`, with replay agents built directly as well: like
     the expert they need no torch, whose import costs seconds in every fresh worker.
     """
     from dexdash.policy.replay import REPLAY_PREFIX
@@ -164,7 +164,7 @@ def load_agent(agent: str, *, dp_eval_steps: int | None = None) -> tuple[Any, An
 
         replay = ReplayPolicy(agent[len(REPLAY_PREFIX) :])
         return replay, replay.info()
-    from dexdash.rollout.pool import load_agent_policy
+    from dexdash.rollout.parallel import load_agent_policy
 
     return load_agent_policy(
         agent, dp_eval_steps=dp_eval_steps, trust_checkpoint=False, progress=False
@@ -192,9 +192,9 @@ def _load_job(
     stop_check: Callable[[], None],
     make_operator: Callable[[], Any],
 ) -> _LoadedJob:
+    from dexdash.env import make_env_from_args
     from dexdash.policy.base import bind_policy
-    from dexdash.rollout.pool import EpisodeJob, StepClock, VideoSettings
-    from dexdash.sim import make_env_from_args
+    from dexdash.rollout.parallel import EpisodeJob, StepClock, VideoSettings
 
     policy, info = load_agent(setup.agent, dp_eval_steps=setup.dp_eval_steps)
     if "torch" in sys.modules:  # oversubscribed cores make torch many times slower
@@ -280,7 +280,7 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
     stats = aggregate([e.to_episode_stats() for e in completed])
     timings = {e.index: e.stats[ROBOT_STATS_KEY] for e in completed if ROBOT_STATS_KEY in e.stats}
     if timings:
-        from dexdash.robot.stats import EpisodeTiming, with_robot_stats
+        from dexdash.robot.episode_timing import EpisodeTiming, with_robot_stats
 
         stats = with_robot_stats(stats, {i: EpisodeTiming.from_json(t) for i, t in timings.items()})
     return stats
@@ -443,7 +443,7 @@ class Worker:
                 loaded.close()
 
     def _run(self, episode: EpisodeRow) -> None:
-        from dexdash.rollout.pool import run_indexed_episode
+        from dexdash.rollout.parallel import run_indexed_episode
 
         self._running_job = episode.job_id  # a cancel also ends waiting for the operator
         try:

@@ -156,6 +156,6 @@ def env_from_checkpoint(
     if env_name is not None:
         env_args["env_name"] = env_name
     env_args["env_kwargs"] = {**(env_args.get("env_kwargs") or {}), **env_kwargs}
-    from dexdash.sim import make_env_from_args
+    from dexdash.env import make_env_from_args
 
     return make_env_from_args(env_args), raw

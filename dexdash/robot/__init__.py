@@ -5,7 +5,7 @@
   `safety`, rate and deadline in `timing`, drivers in `drivers`, hardware conversions in
   `hardware`.
 - `RealBimanualEnv("HOST:PORT", task=...)` is the env contract over that connection;
-  `dexdash.sim.make_env_from_args` builds it when env_kwargs hold `robot`.
+  `dexdash.env.make_env_from_args` builds it when env_kwargs hold `robot`.
 - `estop(address)`, `release(address)`, `status(address)`: one-shot monitor calls.
 - `with_robot_stats(stats, timings)`: episode timing figures into the stats dict.
 
@@ -36,9 +36,9 @@ _HOMES = {
     "estop": "dexdash.robot.client",
     "release": "dexdash.robot.client",
     "status": "dexdash.robot.client",
-    "EpisodeTiming": "dexdash.robot.stats",
-    "with_robot_stats": "dexdash.robot.stats",
-    "RealBimanualEnv": "dexdash.robot.env",
+    "EpisodeTiming": "dexdash.robot.episode_timing",
+    "with_robot_stats": "dexdash.robot.episode_timing",
+    "RealBimanualEnv": "dexdash.robot.real_env",
     "RobotConnectionError": "dexdash.robot.errors",
     "RobotEStopped": "dexdash.robot.errors",
     "RobotError": "dexdash.robot.errors",

@@ -280,7 +280,7 @@ class RobotControl:
         return self._obs_reply(session, self._on_driver(self.driver.observe))
 
     def _on_step(self, session: Session, message: dict[str, Any]) -> dict[str, Any]:
-        from dexdash.sim.env import check_action
+        from dexdash.sim.bimanual_env import check_action
 
         arrival = time.monotonic()
         seq = require(message, "seq", int)

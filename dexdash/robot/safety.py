@@ -72,7 +72,7 @@ class ArmLimits:
 
 def _default_arm(side: str) -> ArmLimits:
     from dexdash.sim import robot
-    from dexdash.sim.env import WORKSPACE_HI_M, WORKSPACE_LO_M
+    from dexdash.sim.bimanual_env import WORKSPACE_HI_M, WORKSPACE_LO_M
 
     ranges = {hb.joint: hb.joint_range for hb in robot.hand_bodies(side)}
     lo, hi = np.array([ranges[k] for k in range(HAND_DOF)]).T
@@ -169,7 +169,7 @@ def limit_rotation(
 ) -> tuple[np.ndarray, bool]:
     """`q_to`, or the rotation `max_angle_rad` from `q_from` towards it when it is further;
     also whether it was limited. Unit wxyz quaternions."""
-    from dexdash.sim.expert import slerp
+    from dexdash.sim.scripted_expert import slerp
 
     dot = abs(float(np.dot(q_from, q_to)))
     angle = 2.0 * math.acos(min(1.0, dot))

@@ -3,7 +3,7 @@
 Load the agent, rebuild its env from the checkpoint's `env_metadata` (`env` overrides the
 name, `env_kwargs` the kwargs), check the policy's observation keys against the env, then
 run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`), `workers` at a
-time (this process and `workers - 1` spawned ones, `dexdash.rollout.pool`), and write what
+time (this process and `workers - 1` spawned ones, `dexdash.rollout.parallel`), and write what
 was asked for:
 
 - `video_path`: one MP4 of every episode in index order; `per_episode_video`: one per
@@ -37,7 +37,7 @@ from dexdash.io.hdf5 import DatasetWriter
 from dexdash.io.video import VideoWriter
 from dexdash.policy.base import CheckpointInfo
 from dexdash.rollout.operator import Operator, OperatorAbort
-from dexdash.rollout.pool import (
+from dexdash.rollout.parallel import (
     EPISODE_TORCH_THREADS,
     EpisodeJob,
     EpisodeOutcome,
@@ -292,7 +292,7 @@ class _Evaluation:
         return resolve_env_args(self.spec, info)
 
     def _make_env(self, env_args: dict[str, Any]) -> Any:
-        from dexdash.sim import make_env_from_args
+        from dexdash.env import make_env_from_args
 
         try:
             return make_env_from_args(env_args)
@@ -489,7 +489,7 @@ class _Evaluation:
             writer.close()
         stats = aggregate(episodes)
         if robot_timings:
-            from dexdash.robot.stats import with_robot_stats
+            from dexdash.robot.episode_timing import with_robot_stats
 
             stats = with_robot_stats(stats, robot_timings)
         if spec.json_path is not None:
@@ -559,7 +559,7 @@ class _Evaluation:
             # worker's; episode videos are written here.
             return run_indexed_episode(env, policy, index, job, clock=clock)
 
-        # This process runs episodes too: the pool has n_workers - 1 (see rollout/pool.py),
+        # This process runs episodes too: the pool has n_workers - 1 (see rollout/parallel.py),
         # started by _run. It is closed here, so that the run's wall time includes that.
         pool = self.pool
         assert pool is not None and pool.n_workers == n_workers - 1

@@ -11,9 +11,8 @@ from tqdm import tqdm
 
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
 from dexdash.seeding import derive_seed
-from dexdash.sim import make_env
-from dexdash.sim.env import BimanualEnv
-from dexdash.sim.expert import make_expert
+from dexdash.sim.bimanual_env import BimanualEnv
+from dexdash.sim.scripted_expert import make_expert
 
 # Steps recorded after the first success, so a learned policy also sees the hold.
 HOLD_STEPS_AFTER_SUCCESS = 10
@@ -91,7 +90,7 @@ def collect_demos(
     Episode i is seeded with `derive_seed(seed, i)` and written as `demo_i`; failed episodes
     are written too when `keep_failed`. Masks `train` / `valid` split the demos 90 / 10.
     """
-    env = make_env(task, camera_names=camera_names)
+    env = BimanualEnv(task, camera_names=camera_names)
     horizon = env.task.default_horizon if horizon is None else horizon
     written: list[str] = []
     n_success = 0

@@ -26,21 +26,21 @@ from dexdash.viz.channel import (
 from dexdash.viz.feed import EpisodeFeed
 
 if TYPE_CHECKING:
-    from dexdash.viz.streamer import (
+    from dexdash.viz.view import Target
+    from dexdash.viz.viewer import (
         DEFAULT_VISER_PORT,
         EpisodeNotFoundError,
         LiveEpisodeInfo,
         Viewer,
         ViewerStatus,
     )
-    from dexdash.viz.view import Target
 
 _SERVER_SIDE = {
-    "DEFAULT_VISER_PORT": "dexdash.viz.streamer",
-    "EpisodeNotFoundError": "dexdash.viz.streamer",
-    "LiveEpisodeInfo": "dexdash.viz.streamer",
-    "Viewer": "dexdash.viz.streamer",
-    "ViewerStatus": "dexdash.viz.streamer",
+    "DEFAULT_VISER_PORT": "dexdash.viz.viewer",
+    "EpisodeNotFoundError": "dexdash.viz.viewer",
+    "LiveEpisodeInfo": "dexdash.viz.viewer",
+    "Viewer": "dexdash.viz.viewer",
+    "ViewerStatus": "dexdash.viz.viewer",
     "Target": "dexdash.viz.view",
 }
 

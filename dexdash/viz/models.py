@@ -89,7 +89,7 @@ def _build(
     model_xml: str | None,
     first_state: np.ndarray | None,
 ) -> ViewModel:
-    from dexdash.sim import make_env_from_args
+    from dexdash.env import make_env_from_args
 
     # No cameras or point clouds: the viewer only needs kinematics.
     env = make_env_from_args(_simulated(env_args), camera_names=[], pointcloud=False)
@@ -105,7 +105,7 @@ def _simulated(env_args: dict[str, Any]) -> dict[str, Any]:
     connecting to the robot."""
     import inspect
 
-    from dexdash.sim.env import BimanualEnv
+    from dexdash.sim.bimanual_env import BimanualEnv
 
     kwargs = env_args.get("env_kwargs") or {}
     if "robot" not in kwargs:

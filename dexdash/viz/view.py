@@ -23,7 +23,7 @@ from mjviser import ViserMujocoScene
 
 from dexdash.viz.channel import EpisodeKey
 from dexdash.viz.models import ViewModel, quat_to_mat
-from dexdash.viz.replay import Recording
+from dexdash.viz.recordings import Recording
 
 __all__ = ["FOLLOW_LABEL", "SPEEDS", "ClientView", "Target"]
 

@@ -4,11 +4,11 @@ backends that exist, `python server.py`."""
 from __future__ import annotations
 
 import pytest
-from api_fixtures import start_server
 
 from dexdash.api import Settings, create_app
 from dexdash.api.serve import main
 from dexdash.errors import DexdashError
+from tests.helpers.server import start_server
 
 
 def test_settings_come_from_the_environment(monkeypatch, tmp_path):

@@ -6,11 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from api_fixtures import start_server, wait_for_job
 
 from dexdash.api import Settings
-from dexdash.api.checkpoints import CHECKPOINTS_DIRNAME
+from dexdash.api.uploads import CHECKPOINTS_DIRNAME
 from dexdash.policy.loader import demo_checkpoint_path
+from tests.helpers.server import start_server, wait_for_job
 
 DEMO_BYTES = demo_checkpoint_path().read_bytes()
 

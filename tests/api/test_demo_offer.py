@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from api_fixtures import start_server
-
 from dexdash.api import Settings
+from tests.helpers.server import start_server
 
 
 def test_an_empty_store_offers_the_demo_job_until_a_job_exists(tmp_path):

@@ -11,9 +11,11 @@ import time
 
 import h5py
 import imageio
-from api_fixtures import REPLAY_SEED, wait_for, wait_for_job
 
 from dexdash.seeding import derive_seed
+from tests.helpers.replay import REPLAY_SEED
+from tests.helpers.server import wait_for_job
+from tests.helpers.waiting import wait_for
 
 # Steps of an episode that holds still (about 2 ms each): one runs far longer than a test.
 LONG_HORIZON = 20_000

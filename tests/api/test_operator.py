@@ -6,47 +6,16 @@ from __future__ import annotations
 import json
 
 import h5py
-from api_fixtures import wait_for, wait_for_job
 
-# Steps of an episode (about 2 ms each): one runs far longer than a test unless stopped.
-LONG_HORIZON = 20_000
-
-
-def _real_job(client, **extra) -> str:
-    body = {
-        "agent": "expert",
-        "env": "lift_box",
-        "n_rollouts": 2,
-        "horizon": LONG_HORIZON,
-        "seed": 3,
-        "env_kwargs": {"real": True},
-        **extra,
-    }
-    response = client.post("/api/jobs", json=body)
-    assert response.status_code == 201, response.text
-    assert response.json()["real"] is True
-    return response.json()["id"]
-
-
-def _wait_prompt(client, job_id: str, kind: str, episode: int | None = None) -> dict:
-    def asked() -> dict | None:
-        state = client.get(f"/api/jobs/{job_id}/prompt").json()
-        prompt = state["stop"] if kind == "stop" else state["prompt"]
-        if prompt and prompt["kind"] == kind and prompt["episode_index"] == episode:
-            return state
-        return None
-
-    return wait_for(asked, 60, f"a {kind} prompt for episode {episode} of job {job_id}")
-
-
-def _act(client, job_id: str, **body):
-    return client.post(f"/api/jobs/{job_id}/operator", json=body)
+from tests.helpers.prompts import LONG_HORIZON, act, real_job, wait_prompt
+from tests.helpers.server import wait_for_job
+from tests.helpers.waiting import wait_for
 
 
 def test_a_real_robot_job_is_driven_entirely_over_http(client, server, events):
-    job_id = _real_job(client)
+    job_id = real_job(client)
 
-    state = _wait_prompt(client, job_id, "ready", 0)
+    state = wait_prompt(client, job_id, "ready", 0)
     assert state["status"] == "awaiting_operator"
     ready = state["prompt"]
     assert ready["message"] == "Ready for episode 0?"
@@ -54,34 +23,34 @@ def test_a_real_robot_job_is_driven_entirely_over_http(client, server, events):
     assert client.get(f"/api/jobs/{job_id}").json()["status"] == "awaiting_operator"
 
     # Two browsers press Start on the same prompt: the first wins, the second is told.
-    first = _act(client, job_id, action="ready", prompt_id=ready["id"], by="alice")
+    first = act(client, job_id, action="ready", prompt_id=ready["id"], by="alice")
     assert first.status_code == 200, first.text
     assert first.json()["prompt"]["answered_by"] == "alice"
-    second = _act(client, job_id, action="ready", prompt_id=ready["id"], by="bob")
+    second = act(client, job_id, action="ready", prompt_id=ready["id"], by="bob")
     assert second.status_code == 409
     assert second.json()["prompt"]["answered_by"] == "alice"
     assert second.json()["prompt"]["answer"] == {"ready": True}
     assert "first answer wins" in second.json()["detail"]
 
-    stop = _wait_prompt(client, job_id, "stop", 0)["stop"]
+    stop = wait_prompt(client, job_id, "stop", 0)["stop"]
     assert client.get(f"/api/jobs/{job_id}").json()["status"] == "running"
-    response = _act(client, job_id, action="stop", prompt_id=stop["id"], by="alice")
+    response = act(client, job_id, action="stop", prompt_id=stop["id"], by="alice")
     assert response.status_code == 200, response.text
 
-    label = _wait_prompt(client, job_id, "label", 0)["prompt"]
+    label = wait_prompt(client, job_id, "label", 0)["prompt"]
     assert label["message"] == "Episode 0 has ended: success?"
-    response = _act(client, job_id, action="label", success=True, prompt_id=label["id"], by="alice")
+    response = act(client, job_id, action="label", success=True, prompt_id=label["id"], by="alice")
     assert response.status_code == 200, response.text
-    late = _act(client, job_id, action="label", success=False, prompt_id=label["id"], by="bob")
+    late = act(client, job_id, action="label", success=False, prompt_id=label["id"], by="bob")
     assert late.status_code == 409 and late.json()["prompt"]["answer"] == {"success": True}
 
     # Episode 1, answered without prompt ids (what `dexdash label` does).
-    _wait_prompt(client, job_id, "ready", 1)
-    assert _act(client, job_id, action="ready").status_code == 200
-    _wait_prompt(client, job_id, "stop", 1)
-    assert _act(client, job_id, action="stop").status_code == 200
-    _wait_prompt(client, job_id, "label", 1)
-    assert _act(client, job_id, action="label", success=False, by="carol").status_code == 200
+    wait_prompt(client, job_id, "ready", 1)
+    assert act(client, job_id, action="ready").status_code == 200
+    wait_prompt(client, job_id, "stop", 1)
+    assert act(client, job_id, action="stop").status_code == 200
+    wait_prompt(client, job_id, "label", 1)
+    assert act(client, job_id, action="label", success=False, by="carol").status_code == 200
 
     job = wait_for_job(client, job_id, 60)
     assert job["status"] == "completed", job["error"]
@@ -125,7 +94,7 @@ def test_a_past_label_is_corrected_keeping_who_and_when(client, server, events):
     assert auto["label_source"] == "auto"
     corrected = not auto["success"]
 
-    response = _act(client, job_id, action="label", episode=1, success=corrected, by="dana")
+    response = act(client, job_id, action="label", episode=1, success=corrected, by="dana")
     assert response.status_code == 200, response.text
     episode = response.json()["episode"]
     assert episode["success"] is auto["success"]  # the env's own judgement is kept
@@ -152,15 +121,15 @@ def test_a_past_label_is_corrected_keeping_who_and_when(client, server, events):
 
 
 def test_cancelling_a_job_that_waits_for_the_operator_frees_its_worker(client):
-    job_id = _real_job(client)
-    _wait_prompt(client, job_id, "ready", 0)
+    job_id = real_job(client)
+    wait_prompt(client, job_id, "ready", 0)
     assert client.delete(f"/api/jobs/{job_id}").status_code == 200
     job = wait_for_job(client, job_id)
     assert job["status"] == "cancelled"
     assert all(not p["pending"] for p in client.get(f"/api/jobs/{job_id}/prompts").json())
     # The robot is free again: the next real-robot job is asked about its first episode.
-    other = _real_job(client, n_rollouts=1)
-    _wait_prompt(client, other, "ready", 0)
+    other = real_job(client, n_rollouts=1)
+    wait_prompt(client, other, "ready", 0)
     client.delete(f"/api/jobs/{other}")
 
 
@@ -177,25 +146,25 @@ def test_a_checkpoint_for_another_env_is_confirmed_before_the_first_episode(clie
         return response.json()["id"]
 
     declined = mismatched_job()
-    confirm = _wait_prompt(client, declined, "confirm")["prompt"]
+    confirm = wait_prompt(client, declined, "confirm")["prompt"]
     assert confirm["message"] == (
         "The checkpoint was trained for env 'lift_box', not 'pick_place': continue?"
     )
-    assert _act(client, declined, action="confirm", proceed=False).status_code == 200
+    assert act(client, declined, action="confirm", proceed=False).status_code == 200
     job = wait_for_job(client, declined)
     assert job["status"] == "failed"
     assert "the operator stopped the job" in job["error"]
 
     accepted = mismatched_job()
-    _wait_prompt(client, accepted, "confirm")
-    assert _act(client, accepted, action="confirm", proceed=True).status_code == 200
-    _wait_prompt(client, accepted, "ready", 0)  # it goes on to the first episode
+    wait_prompt(client, accepted, "confirm")
+    assert act(client, accepted, action="confirm", proceed=True).status_code == 200
+    wait_prompt(client, accepted, "ready", 0)  # it goes on to the first episode
     client.delete(f"/api/jobs/{accepted}")
 
 
 def test_bad_operator_input_is_refused_and_changes_nothing(client, server):
-    job_id = _real_job(client, n_rollouts=1)
-    ready = _wait_prompt(client, job_id, "ready", 0)["prompt"]
+    job_id = real_job(client, n_rollouts=1)
+    ready = wait_prompt(client, job_id, "ready", 0)["prompt"]
     cases = [
         ({"action": "label"}, 422, "needs success"),
         ({"action": "confirm"}, 422, "needs proceed"),
@@ -209,7 +178,7 @@ def test_bad_operator_input_is_refused_and_changes_nothing(client, server):
         ({"action": "label", "success": True, "episode": 0}, 409, "only completed episodes"),
     ]
     for body, code, text in cases:
-        response = _act(client, job_id, **body)
+        response = act(client, job_id, **body)
         assert response.status_code == code, (body, response.text)
         assert text in response.text, (body, response.text)
     assert client.post("/api/jobs/nosuchjob/operator", json={"action": "ready"}).status_code == 404

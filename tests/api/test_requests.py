@@ -9,9 +9,10 @@ import os
 from urllib.parse import urlsplit
 
 import pytest
-from api_fixtures import EventReader, no_new_jobs, wait_for, wait_for_job
 
 from dexdash.sim.constants import ACTION_DIM, CAMERAS
+from tests.helpers.server import EventReader, no_new_jobs, wait_for_job
+from tests.helpers.waiting import wait_for
 
 GOOD = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 10, "seed": 0}
 

@@ -4,63 +4,19 @@ finishes with every episode exactly once; SIGTERM stops it cleanly."""
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
-import socket
-import subprocess
-import sys
-import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
-from api_fixtures import wait_for, wait_for_job
 
 from dexdash.jobs.store import Store
+from tests.helpers.server import serve_process, wait_for_job
+from tests.helpers.waiting import wait_for
 
 # Episodes that hold still for their whole horizon (a few seconds), so that some are
 # running, far from their end, when the server is killed.
 HORIZON = 1500
 N_EPISODES = 4  # the demos of the hold dataset
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-@contextlib.contextmanager
-def _serve(runs_dir: Path) -> Iterator[tuple[subprocess.Popen, httpx.Client]]:
-    port = _free_port()
-    env = {**os.environ, "MUJOCO_GL": "egl"}
-    env.pop("DEXDASH_TOKEN", None)
-    process = subprocess.Popen(
-        [sys.executable, "-m", "dexdash", "serve", "--port", str(port), "--workers", "2",
-         "--runs_dir", str(runs_dir)],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
-    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
-
-    def healthy() -> bool:
-        if process.poll() is not None:
-            raise AssertionError(f"the server exited: {process.stderr.read()}")
-        with contextlib.suppress(httpx.HTTPError):
-            return client.get("/api/health").status_code == 200
-        return False
-
-    try:
-        wait_for(healthy, 60, "the server to start")
-        yield process, client
-    finally:
-        client.close()
-        if process.poll() is None:
-            process.kill()
-        process.wait(30)
 
 
 def _children(pid: int) -> set[int]:
@@ -88,7 +44,7 @@ def _body(dataset: Path) -> dict:
 
 def test_a_server_killed_mid_job_finishes_it_after_a_restart(tmp_path, hold_dataset):
     runs_dir = tmp_path / "runs"
-    with _serve(runs_dir) as (process, client):
+    with serve_process(runs_dir) as (process, client):
         job_id = client.post("/api/jobs", json=_body(hold_dataset)).json()["id"]
 
         # Episodes 0 and 1 run side by side and end together; once both have, 2 and 3 have
@@ -109,7 +65,7 @@ def test_a_server_killed_mid_job_finishes_it_after_a_restart(tmp_path, hold_data
     cut_short = {i for i, e in before.items() if e.status != "completed" and e.attempts >= 1}
     assert done_before and cut_short
 
-    with _serve(runs_dir) as (process, client):
+    with serve_process(runs_dir) as (process, client):
         job = wait_for_job(client, job_id, 240)
         assert job["status"] == "completed", job["error"]
         episodes = client.get(f"/api/jobs/{job_id}/episodes").json()["data"]
@@ -129,7 +85,7 @@ def test_a_server_killed_mid_job_finishes_it_after_a_restart(tmp_path, hold_data
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_stops_taking_work_and_shuts_down_cleanly(tmp_path, hold_dataset, sig):
     runs_dir = tmp_path / "runs"
-    with _serve(runs_dir) as (process, client):
+    with serve_process(runs_dir) as (process, client):
         job_id = client.post("/api/jobs", json=_body(hold_dataset)).json()["id"]
         wait_for(
             lambda: client.get(f"/api/jobs/{job_id}").json()["progress"]["running"] >= 1,
@@ -149,7 +105,4 @@ def test_sigterm_stops_taking_work_and_shuts_down_cleanly(tmp_path, hold_dataset
     assert not [e for e in episodes if e.status == "running"]
     assert {e.status for e in episodes} <= {"completed", "queued"}
     assert [e for e in episodes if e.status == "queued"]
-    deadline = time.monotonic() + 10
-    while _alive(workers) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not _alive(workers), "worker processes outlived the server"
+    wait_for(lambda: not _alive(workers), 10, "the workers to end with the server")

@@ -3,14 +3,11 @@ episode, `POST /api/viewer/show` picks an episode (live, then its replay)."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import httpx
-from api_fixtures import wait_for, wait_for_job
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "viz"))
-from viser_client import ViserTestClient
+from tests.helpers.server import wait_for_job
+from tests.helpers.viser_client import ViserTestClient
+from tests.helpers.waiting import wait_for
 
 # Steps of an episode that holds still (about 2 ms each): one runs far longer than a test.
 LONG_HORIZON = 20_000

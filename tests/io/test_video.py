@@ -6,9 +6,9 @@ import imageio
 import numpy as np
 import pytest
 
+from dexdash.env import make_env
 from dexdash.errors import DexdashError
 from dexdash.io.video import VideoSink, VideoWriter, episode_video_path, render_frame
-from dexdash.sim import make_env
 
 
 @pytest.fixture(scope="module")

@@ -10,26 +10,17 @@ import re
 import signal
 import socket
 import sys
-from pathlib import Path
 
 import pytest
 
-# With --import-mode=importlib pytest leaves sys.path alone: the helpers of the LocalPool
-# tests and of the API tests are imported from their directories.
-sys.path.insert(0, str(Path(__file__).parent))
-sys.path.insert(0, str(Path(__file__).parents[1] / "api"))
-
-import test_pool
-from api_fixtures import start_server, wait_for_job
-from test_pool import LONG_HORIZON, add_job, running_episode, wait_for
-
 from dexdash.api import Settings, create_app
 from dexdash.errors import DexdashError
-from dexdash.jobs.pool import WorkerInfo
+from dexdash.jobs.local_pool import WorkerInfo
 from dexdash.jobs.ray_pool import RAY_MISSING, RayPool, _open_store
 from dexdash.jobs.store import EpisodeRow, Store
-
-hold_dataset = test_pool.hold_dataset  # the LocalPool tests' fixture (pytest finds it here)
+from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
+from tests.helpers.server import start_server, wait_for_job
+from tests.helpers.waiting import wait_for
 
 # Steps of an episode that holds still (about 2 ms each): seconds, so that a worker can be
 # killed while it runs, and short enough to be run again.

@@ -28,6 +28,7 @@ from dexdash.jobs.store import (
     UnknownPromptError,
     stats_to_json,
 )
+from tests.helpers.waiting import wait_for
 
 SPEC = {"agent": "demo", "n_rollouts": 3, "env_kwargs": {"task": "lift_box", "noise": [0.1, 2]}}
 
@@ -449,9 +450,7 @@ def test_a_process_killed_mid_job_loses_no_completed_episode(store: Store) -> No
         target=_complete_slowly, args=(str(store.path), "doomed")
     )
     proc.start()
-    deadline = time.monotonic() + 30
-    while store.job_progress(job_id).completed < 5 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: store.job_progress(job_id).completed >= 5, 30, "5 completed episodes")
     os.kill(proc.pid, signal.SIGKILL)
     proc.join()
     completed_then = store.job_progress(job_id).completed

@@ -1,22 +1,13 @@
-"""Fixtures of the policy tests; the helpers live in policy_fixtures.py."""
+"""Fixtures of the policy tests; the helpers live in tests/helpers/policies.py."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
-# With --import-mode=importlib pytest leaves sys.path alone; the test modules of this
-# directory import their shared helpers from policy_fixtures.py.
-sys.path.insert(0, str(Path(__file__).parent))
-
-from policy_fixtures import (
-    write_bc_checkpoint,
-    write_dataset,
-    write_dp_checkpoint,
-)
+from tests.helpers.policies import write_bc_checkpoint, write_dataset, write_dp_checkpoint
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from policy_fixtures import ENV_ARGS, make_obs, write_dataset
 
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
@@ -12,6 +11,7 @@ from dexdash.policy import load_agent
 from dexdash.policy.bc import BCPolicy
 from dexdash.policy.checkpoint import load_checkpoint
 from dexdash.policy.replay import ReplayPolicy
+from tests.helpers.policies import ENV_ARGS, make_obs, write_dataset
 
 
 def test_bc_acts_in_batches(bc_path):

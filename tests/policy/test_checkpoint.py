@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from policy_fixtures import ENV_ARGS, OBS_DIMS, dp_checkpoint_dict, write_dp_checkpoint
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import load_agent, policy_from_checkpoint, validate_for_env
@@ -21,6 +20,7 @@ from dexdash.policy.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from tests.helpers.policies import ENV_ARGS, OBS_DIMS, dp_checkpoint_dict, write_dp_checkpoint
 
 
 class _WritesMarker:

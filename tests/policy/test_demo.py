@@ -3,9 +3,9 @@
 import numpy as np
 import torch
 
+from dexdash.env import make_env_from_args
 from dexdash.policy import demo_checkpoint_path, load_agent
 from dexdash.seeding import derive_seed
-from dexdash.sim import make_env_from_args
 
 
 def test_bundled_checkpoint_is_small_and_safe_to_open():

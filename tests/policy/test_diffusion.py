@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from policy_fixtures import OBS_DIM, dp_checkpoint_dict, make_obs, write_dp_checkpoint
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import load_agent, policy_from_checkpoint
@@ -13,6 +12,7 @@ from dexdash.policy.base import Policy
 from dexdash.policy.checkpoint import load_checkpoint
 from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
 from dexdash.policy.unet import ConditionalUnet1D
+from tests.helpers.policies import OBS_DIM, dp_checkpoint_dict, make_obs, write_dp_checkpoint
 
 TO, TA, TP = 2, 4, 8
 

@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from policy_fixtures import ENV_ARGS, make_obs, write_dp_checkpoint
 
 from dexdash.errors import CheckpointError, DexdashError
 from dexdash.policy import (
@@ -25,6 +24,7 @@ from dexdash.policy import (
 )
 from dexdash.policy.diffusion import DiffusionPolicy
 from dexdash.policy.download import CACHE_ENV, cached_path
+from tests.helpers.policies import ENV_ARGS, make_obs, write_dp_checkpoint
 
 
 class _Server:
@@ -148,7 +148,7 @@ def test_dp_eval_steps_only_for_diffusion(bc_path, dataset):
 
 
 def test_expert_must_be_bound_to_an_env():
-    from dexdash.sim import make_env
+    from dexdash.env import make_env
 
     agent, info = load_agent("expert")
     assert isinstance(agent, EnvBoundPolicy) and info.algo_name == "expert" and info.path is None

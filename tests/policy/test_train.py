@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 import torch
-from policy_fixtures import ENV_ARGS, OBS_DIMS, SMALL_BC, SMALL_DP, make_obs, write_dataset
 
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy import load_agent
 from dexdash.policy.train import TrainResult, sequence_index, train
+from tests.helpers.policies import ENV_ARGS, OBS_DIMS, SMALL_BC, SMALL_DP, make_obs, write_dataset
 
 
 def test_sequence_windows_pad_like_robomimic():

@@ -1,18 +1,13 @@
-"""Fixtures of the robot tests; helpers in robot_fixtures.py."""
+"""Fixtures of the robot tests; helpers in tests/helpers/robot.py."""
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-# With --import-mode=importlib pytest leaves sys.path alone; the test modules of this
-# directory import their shared helpers from robot_fixtures.py.
-sys.path.insert(0, str(Path(__file__).parent))
-
-from robot_fixtures import AgentProcess, write_demos
+from tests.helpers.robot import AgentProcess, write_demos
 
 
 @pytest.fixture

@@ -5,13 +5,14 @@ from __future__ import annotations
 import subprocess
 
 import pytest
-from robot_fixtures import run_dexdash
 
+from dexdash.env import make_env
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
 from dexdash.rollout.evaluate import resolve_env_args
-from dexdash.sim import BimanualEnv, make_env
+from dexdash.sim import BimanualEnv
 from dexdash.spec import EvalSpec
+from tests.helpers.robot import run_dexdash
 
 
 def run_agent_cli(*args: str) -> subprocess.CompletedProcess:

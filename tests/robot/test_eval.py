@@ -6,10 +6,11 @@ import json
 
 import h5py
 import pytest
-from robot_fixtures import run_eval, start_eval, wait_for
 
 from dexdash.robot import status
 from dexdash.robot.errors import RobotConnectionError
+from tests.helpers.robot import run_eval, start_eval
+from tests.helpers.waiting import wait_for
 
 
 def eval_args(demos, address, tmp_path, answers, *extra):
@@ -93,7 +94,7 @@ def test_a_killed_agent_ends_the_episode_and_a_restarted_one_takes_the_next(
     )  # fmt: skip
     run = start_eval(*args)
     try:
-        wait_for(lambda: _steps(first.address) >= 5, what="episode 0 to be under way")
+        wait_for(lambda: _steps(first.address) >= 5, 60, "episode 0 to be under way")
         first.kill()  # mid-episode, without a word to the client
         second = start_agent(port=first.port)
         _, err = run.communicate(timeout=180)
@@ -124,7 +125,7 @@ def test_a_killed_agent_that_stays_away_fails_the_run_with_the_reason(start_agen
     )  # fmt: skip
     run = start_eval(*args)
     try:
-        wait_for(lambda: _steps(gone.address) >= 3, what="episode 0 to be under way")
+        wait_for(lambda: _steps(gone.address) >= 3, 60, "episode 0 to be under way")
         gone.kill()
         _, err = run.communicate(timeout=180)
     finally:

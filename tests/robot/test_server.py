@@ -4,20 +4,16 @@ agent killed mid-episode (with and without coming back)."""
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
-from pathlib import Path
 
 import h5py
 import pytest
-from robot_fixtures import wait_for
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
-from api_fixtures import start_server, wait_for_job
-from api_fixtures import wait_for as wait_until
 
 from dexdash.api import Settings
 from dexdash.robot import status
+from tests.helpers.prompts import wait_prompt
+from tests.helpers.server import start_server, wait_for_job
+from tests.helpers.waiting import wait_for
 
 
 @pytest.fixture(scope="module")
@@ -54,16 +50,7 @@ def _job(client, demos, address: str, **extra) -> str:
 
 
 def _prompt(client, job_id: str, kind: str, episode: int) -> dict:
-    def asked() -> dict | None:
-        state = client.get(f"/api/jobs/{job_id}/prompt").json()
-        prompt = state["stop"] if kind == "stop" else state["prompt"]
-        return (
-            prompt
-            if prompt and (prompt["kind"], prompt["episode_index"]) == (kind, episode)
-            else None
-        )
-
-    return wait_until(asked, 60, f"a {kind} prompt for episode {episode}")
+    return wait_prompt(client, job_id, kind, episode)["stop" if kind == "stop" else "prompt"]
 
 
 def _answer(client, job_id: str, prompt: dict, **answer) -> None:
@@ -113,7 +100,7 @@ def test_the_estop_endpoint_holds_the_robot_and_the_job_goes_on(client, start_ag
     robot = start_agent()
     job_id = _job(client, demos, robot.address, n_rollouts=2, horizon=400)
     _answer(client, job_id, _prompt(client, job_id, "ready", 0))
-    wait_for(lambda: status(robot.address).steps >= 3, what="episode 0 under way")
+    wait_for(lambda: status(robot.address).steps >= 3, 60, "episode 0 under way")
     stopped = client.post(f"/api/jobs/{job_id}/estop", json={"reason": "hand in the cell"})
     assert stopped.status_code == 200, stopped.text
     assert stopped.json()["estopped"] and stopped.json()["estop_reason"] == "hand in the cell"
@@ -142,7 +129,7 @@ def test_an_agent_killed_mid_episode_records_the_exception_and_the_job_goes_on(
         env_kwargs={"connect_timeout_s": 60},
     )  # fmt: skip
     _answer(client, job_id, _prompt(client, job_id, "ready", 0))
-    wait_for(lambda: status(first.address).steps >= 5, what="episode 0 under way")
+    wait_for(lambda: status(first.address).steps >= 5, 60, "episode 0 under way")
     first.kill()
     _answer(client, job_id, _prompt(client, job_id, "label", 0), success=False)
     start_agent(port=first.port)  # the agent is back on its port
@@ -164,7 +151,7 @@ def test_an_agent_that_stays_away_fails_the_job_with_the_reason(client, start_ag
         env_kwargs={"connect_timeout_s": 1},
     )  # fmt: skip
     _answer(client, job_id, _prompt(client, job_id, "ready", 0))
-    wait_for(lambda: status(gone.address).steps >= 3, what="episode 0 under way")
+    wait_for(lambda: status(gone.address).steps >= 3, 60, "episode 0 under way")
     gone.kill()
     _answer(client, job_id, _prompt(client, job_id, "label", 0), success=False)
     _answer(client, job_id, _prompt(client, job_id, "ready", 1))

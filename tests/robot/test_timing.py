@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from dexdash.robot.stats import EpisodeTiming, TimingRecorder, with_robot_stats
+from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder, with_robot_stats
 from dexdash.robot.timing import ActionDeadline, RateLimiter
 
 

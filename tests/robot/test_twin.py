@@ -3,20 +3,15 @@ the state it sends, so the live viewer shows a real-robot episode like a simulat
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import mujoco
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "viz"))
-from viser_client import ViserTestClient
-
-from dexdash.robot.env import RealBimanualEnv
+from dexdash.robot.real_env import RealBimanualEnv
 from dexdash.sim import BimanualEnv
-from dexdash.sim.env import STATE_SPEC
+from dexdash.sim.bimanual_env import STATE_SPEC
 from dexdash.viz import EpisodeFeed, Viewer
+from tests.helpers.viser_client import ViserTestClient
 
 
 @pytest.fixture

@@ -18,12 +18,13 @@ import pytest
 
 import dexdash
 import dexdash.rollout.evaluate as evaluate_module
+from dexdash.env import make_env_from_args
 from dexdash.errors import CheckpointError, DexdashError, SpecError
 from dexdash.io.hdf5 import read_env_args
 from dexdash.policy import bind_policy, env_from_checkpoint, policy_from_checkpoint
 from dexdash.policy.train import train
 from dexdash.rollout import OperatorAbort, ScriptedOperator, SlowPolicyWarning, run_episode
-from dexdash.rollout.pool import (
+from dexdash.rollout.parallel import (
     EPISODE_TORCH_THREADS,
     EpisodeJob,
     EpisodePool,
@@ -33,7 +34,6 @@ from dexdash.rollout.pool import (
 )
 from dexdash.rollout.stats import wilson_interval
 from dexdash.seeding import derive_seed
-from dexdash.sim import make_env_from_args
 from dexdash.sim.collect import collect_demos
 
 ROBOMIMIC_KEYS = ("Return", "Horizon", "Success_Rate", "Exception_Rate", "time")

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.env import make_env
 from dexdash.errors import DexdashError
 from dexdash.rollout import (
     CONTINUE_PROMPT,
@@ -21,7 +22,6 @@ from dexdash.rollout import (
     StdinOperator,
     run_episode,
 )
-from dexdash.sim import make_env
 from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 
 

@@ -9,12 +9,9 @@ import re
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "viz"))
-from api_fixtures import write_replay
-from viser_client import ViserTestClient
+from tests.helpers.replay import write_replay
+from tests.helpers.viser_client import ViserTestClient
 
 URL_RE = re.compile(r"dexdash: live viewer at http://127\.0\.0\.1:(\d+)")
 

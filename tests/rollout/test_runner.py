@@ -7,15 +7,15 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.env import make_env
 from dexdash.errors import ActionError, SimulationError
 from dexdash.io.hdf5 import DatasetReader, DatasetWriter
 from dexdash.policy import bind_policy, load_agent
 from dexdash.rollout import EpisodeResult, FrameSink, ScriptedOperator, run_episode
 from dexdash.seeding import derive_seed
-from dexdash.sim import make_env
+from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.collect import collect_demos
 from dexdash.sim.constants import ACTION_DIM, OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
-from dexdash.sim.env import BimanualEnv
 
 
 class HoldPolicy:

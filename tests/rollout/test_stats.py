@@ -9,9 +9,9 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.env import make_env
 from dexdash.rollout import EpisodeStats, aggregate, run_episode
 from dexdash.rollout.stats import two_proportion_p_value, wilson_interval
-from dexdash.sim import make_env
 from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 
 

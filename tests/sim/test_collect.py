@@ -8,9 +8,9 @@ import h5py
 import numpy as np
 import pytest
 
+from dexdash.env import make_env_from_args
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.seeding import derive_seed
-from dexdash.sim import make_env_from_args
 from dexdash.sim.collect import collect_demos
 
 

@@ -1,22 +1,16 @@
 """Fixtures of the viewer tests: a real viewer (viser on a free loopback port, the pose
-channel on another) per test, and real websocket clients; helpers in viz_fixtures.py and
-viser_client.py."""
+channel on another) per test, and real websocket clients; helpers in
+tests/helpers/viz.py and tests/helpers/viser_client.py."""
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
-# With --import-mode=importlib pytest leaves sys.path alone; the test modules of this
-# directory import their shared helpers from it.
-sys.path.insert(0, str(Path(__file__).parent))
-
-from viser_client import ViserTestClient
-
 from dexdash.viz import Viewer
+from tests.helpers.viser_client import ViserTestClient
 
 
 @pytest.fixture

@@ -6,7 +6,8 @@ from __future__ import annotations
 import time
 
 import imageio.v3 as iio
-from viz_fixtures import Driven
+
+from tests.helpers.viz import Driven
 
 
 def test_a_browser_shows_the_running_episode(viewer, browser, tmp_path):

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 
 import dexdash
+from dexdash.env import make_env
 from dexdash.policy import bind_policy
 from dexdash.policy.expert import ExpertAgent
 from dexdash.rollout.runner import run_episode
-from dexdash.sim import make_env
-from dexdash.sim.env import BimanualEnv
+from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.viz import EpisodeFeed, PoseReceiver
 from dexdash.viz.channel import model_id
 

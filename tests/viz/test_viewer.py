@@ -5,15 +5,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from viz_fixtures import POS_ATOL_M, Driven, matches_bodies, poses_of_states, write_episode_file
 
+from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.jobs.worker import episode_artifact_names
-from dexdash.sim import make_env
 from dexdash.viz import EpisodeNotFoundError, Target
 from dexdash.viz.channel import EpisodeKey
-from dexdash.viz.replay import EPISODES_DIR, scan_runs_dir
+from dexdash.viz.recordings import EPISODES_DIR, scan_runs_dir
 from dexdash.viz.view import FOLLOW_LABEL
+from tests.helpers.viz import (
+    POS_ATOL_M,
+    Driven,
+    matches_bodies,
+    poses_of_states,
+    write_episode_file,
+)
 
 
 def _shows_body_at(client, body: str, pos: np.ndarray) -> bool:

@@ -1,30 +1,17 @@
-"""Fixtures of the dashboard tests: a real server with a token, and pages of real headless
-Chromium (the session's `browser`, tests/conftest.py). Screenshots of the main views are
+"""Fixtures of the dashboard tests: pages of real headless Chromium (the session's `browser`)
+on the suite's shared server (`server`, tests/conftest.py). Screenshots of the main views are
 saved under `test-artifacts/` (or `$DEXDASH_TEST_ARTIFACTS`)."""
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Iterator
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "api"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from api_fixtures import TOKEN, RunningServer, shared_settings, start_server
-
-
-@pytest.fixture(scope="session")
-def web_server(tmp_path_factory) -> Iterator[RunningServer]:
-    running = start_server(shared_settings(tmp_path_factory.mktemp("web-runs")))
-    yield running
-    running.stop()
+from tests.conftest import cancel_active_jobs
+from tests.helpers.server import TOKEN
 
 
 @pytest.fixture
-def new_page(browser, web_server):
+def new_page(browser, server):
     """`new_page(token=TOKEN)`: a page of the dashboard in a fresh browser context (its own
     storage), with the token already given unless `token=None`. Page errors fail the test."""
     contexts = []
@@ -37,7 +24,7 @@ def new_page(browser, web_server):
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda exc: errors.append(str(exc)))
-        page.goto(web_server.url + "/")
+        page.goto(server.url + "/")
         page.wait_for_selector("#server-status.live")
         return page
 
@@ -48,9 +35,7 @@ def new_page(browser, web_server):
 
 
 @pytest.fixture
-def api(web_server):
-    with web_server.client() as client:
+def api(server):
+    with server.client() as client:
         yield client
-        for status in ("queued", "running", "awaiting_operator"):
-            for job in client.get("/api/jobs", params={"status": status}).json()["data"]:
-                client.delete(f"/api/jobs/{job['id']}")
+        cancel_active_jobs(client)

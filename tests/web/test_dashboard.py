@@ -4,12 +4,11 @@ prompt, a reload with a pending prompt, label corrections, compare, and the toke
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import h5py
-from api_fixtures import wait_for, wait_for_job
-from web_fixtures import screenshot
+
+from tests.helpers.server import wait_for_job
+from tests.helpers.waiting import wait_for
+from tests.helpers.web import screenshot
 
 # Steps of an episode that runs until the operator stops it (about 2 ms each).
 LONG_HORIZON = 20_000
@@ -91,7 +90,7 @@ def _start_and_stop(page, episode: int) -> None:
     panel.locator(f"text=Episode {episode} has ended: success?").wait_for(timeout=60_000)
 
 
-def test_the_operator_flow_of_a_real_robot_job(new_page, api, web_server):
+def test_the_operator_flow_of_a_real_robot_job(new_page, api, server):
     page = new_page()
     _fill_form(page, episodes=2, horizon=LONG_HORIZON, seed=3)
     page.check("input[name=real]")
@@ -114,7 +113,7 @@ def test_the_operator_flow_of_a_real_robot_job(new_page, api, web_server):
     assert [e["verdict"] for e in episodes] == [True, False]
     assert all(e["label_source"] == "operator" and e["stats"]["stopped_early"] for e in episodes)
     for episode, success in zip(episodes, (True, False), strict=True):
-        path = web_server.settings.runs_dir / job_id / episode["artifacts"]["hdf5"]
+        path = server.settings.runs_dir / job_id / episode["artifacts"]["hdf5"]
         with h5py.File(path, "r") as f:
             attrs = f["data"][f"demo_{episode['index']}"].attrs
             assert bool(attrs["success"]) is success and attrs["label_source"] == "operator"
@@ -255,8 +254,7 @@ def test_the_embedded_viewer_follows_the_selected_job_and_replays(new_page, api)
 
 
 def test_the_estop_button_holds_a_robot_agent(new_page, api, tmp_path):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "robot"))
-    from robot_fixtures import AgentProcess, write_demos
+    from tests.helpers.robot import AgentProcess, write_demos
 
     demos = write_demos(tmp_path / "demos.hdf5", n_demos=1, n_steps=400)
     agent = AgentProcess()

@@ -6,10 +6,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
 
-from dexdash.api.checkpoints import list_checkpoints, save_upload
 from dexdash.api.deps import SettingsDep
 from dexdash.api.errors import PayloadTooLarge
 from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, ErrorPublic
+from dexdash.api.uploads import list_checkpoints, save_upload
 
 router = APIRouter(prefix="/checkpoints", tags=["checkpoints"])
 

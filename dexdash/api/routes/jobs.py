@@ -73,7 +73,7 @@ def _episode_public(episode: EpisodeRow) -> EpisodePublic:
     if episode.stats is not None:
         stats = {k: v for k, v in episode.stats.items() if k != "policy_latencies_s"}
         if ROBOT_STATS_KEY in stats:  # its per-step samples are for the stats, not the row
-            from dexdash.robot.stats import EpisodeTiming
+            from dexdash.robot.episode_timing import EpisodeTiming
 
             stats[ROBOT_STATS_KEY] = EpisodeTiming.from_json(stats[ROBOT_STATS_KEY]).row()
     return EpisodePublic(

@@ -1,6 +1,6 @@
 """`/api/jobs/{id}/prompt` and `/api/jobs/{id}/operator`: a real-robot job driven over HTTP.
 
-The worker running the job asks through `dexdash.jobs.operator.StoreOperator`; these routes
+The worker running the job asks through `dexdash.jobs.store_operator.StoreOperator`; these routes
 show its questions and take the answers. The first answer to a prompt wins: a second one
 gets 409 with the recorded answer (`prompt` in the error body). A `label` with `episode`
 and no pending question corrects a finished episode's label (sim or real); the store keeps

@@ -29,7 +29,7 @@ from dexdash.errors import DexdashError
 from dexdash.viz.channel import DEFAULT_MAX_HZ, EpisodeKey, PoseReceiver
 from dexdash.viz.live import STALE_AFTER_S, LiveEpisode, LiveEpisodes
 from dexdash.viz.models import ModelCache
-from dexdash.viz.replay import EPISODES_DIR, Recording, RecordingRef, Recordings
+from dexdash.viz.recordings import EPISODES_DIR, Recording, RecordingRef, Recordings
 from dexdash.viz.view import ClientView, Target
 
 __all__ = [

@@ -264,8 +264,8 @@ def load_agent_policy(
 
 def load_env_and_policy(setup: WorkerSetup) -> tuple[Any, Any]:
     """Build the env from `setup.env_args` and the agent's policy bound to it."""
+    from dexdash.env import make_env_from_args
     from dexdash.policy.base import bind_policy
-    from dexdash.sim import make_env_from_args
 
     env = make_env_from_args(setup.env_args)
     policy, _ = load_agent_policy(

@@ -15,6 +15,7 @@ import numpy as np
 
 from dexdash.errors import UnknownNameError
 from dexdash.sim import hand, scene
+from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.constants import (
     ACTION_DIM,
     LEFT_HAND_SLICE,
@@ -28,7 +29,6 @@ from dexdash.sim.constants import (
     RIGHT_POS_SLICE,
     RIGHT_QUAT_SLICE,
 )
-from dexdash.sim.env import BimanualEnv
 
 
 def mat_to_quat(mat: np.ndarray) -> np.ndarray:

@@ -4,8 +4,9 @@ import mujoco
 import numpy as np
 import pytest
 
+from dexdash.env import make_env, make_env_from_args
 from dexdash.errors import ActionError, UnknownNameError
-from dexdash.sim import TASKS, make_env, make_env_from_args
+from dexdash.sim import TASKS
 from dexdash.sim.constants import (
     ACTION_DIM,
     LEFT_HAND_SLICE,
@@ -18,8 +19,8 @@ from dexdash.sim.constants import (
     RIGHT_POS_SLICE,
     RIGHT_QUAT_SLICE,
 )
-from dexdash.sim.expert import make_expert, mat_to_quat
 from dexdash.sim.scene import TABLE_TOP_Z_M
+from dexdash.sim.scripted_expert import make_expert, mat_to_quat
 
 
 @pytest.fixture

@@ -1,13 +1,17 @@
-"""Helpers of the API tests: a real uvicorn server in a thread, an SSE reader, replay data."""
+"""Real dexdash servers: uvicorn in a thread of the test process (the suite's shared one), or
+`dexdash serve` as a process of its own; an SSE reader; job waits."""
 
 from __future__ import annotations
 
 import contextlib
 import json
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,15 +20,9 @@ import httpx
 import uvicorn
 
 from dexdash.api import Settings, create_app
-from dexdash.io.hdf5 import DatasetWriter
-from dexdash.policy import bind_policy
-from dexdash.policy.expert import ExpertAgent
-from dexdash.rollout.runner import run_episode
-from dexdash.seeding import derive_seed
-from dexdash.sim import make_env
+from tests.helpers.waiting import wait_for
 
 TOKEN = "s3cret-token"
-REPLAY_SEED = 11  # the base seed of the jobs that replay `expert_then_hold`
 
 
 @dataclass
@@ -58,6 +56,48 @@ def shared_settings(runs_dir: Path) -> Settings:
     )
 
 
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@contextlib.contextmanager
+def serve_process(
+    runs_dir: Path, *args: str, workers: int = 2, env: dict[str, str] | None = None
+) -> Iterator[tuple[subprocess.Popen, httpx.Client]]:
+    """`python -m dexdash serve` on a free loopback port with `workers` (and `args`), until
+    healthy; killed at the end. `env` replaces the process environment."""
+    port = free_port()
+    env = {**os.environ, "MUJOCO_GL": "egl"} if env is None else dict(env)
+    env.pop("DEXDASH_TOKEN", None)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "dexdash", "serve", "--port", str(port), "--workers", str(workers),
+         "--runs_dir", str(runs_dir), *args],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
+
+    def healthy() -> bool:
+        if process.poll() is not None:
+            raise AssertionError(f"the server exited: {process.stderr.read()}")
+        with contextlib.suppress(httpx.HTTPError):
+            return client.get("/api/health").status_code == 200
+        return False
+
+    try:
+        wait_for(healthy, 60, "the server to start")
+        yield process, client
+    finally:
+        client.close()
+        if process.poll() is None:
+            process.kill()
+        process.wait(30)
+
+
 def start_server(settings: Settings) -> RunningServer:
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.bind(("127.0.0.1", 0))
@@ -78,16 +118,6 @@ def start_server(settings: Settings) -> RunningServer:
             raise RuntimeError("the server did not start (see the log above)")
         time.sleep(0.02)
     return RunningServer(f"http://127.0.0.1:{port}", settings, server, thread)
-
-
-def wait_for(predicate: Callable[[], Any], timeout_s: float = 30.0, what: str = "") -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what or predicate}")
 
 
 def wait_for_job(client: httpx.Client, job_id: str, timeout_s: float = 30.0) -> dict:
@@ -143,39 +173,6 @@ class EventReader:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=10)
-
-
-class _Hold:
-    """Holds the robot where it is: a policy that never succeeds."""
-
-    def __init__(self, env: Any) -> None:
-        self.env = env
-
-    def start_episode(self, n: int = 1, *, seeds: Any = None) -> None:
-        pass
-
-    def __call__(self, obs: Any) -> Any:
-        return self.env.hold_action()
-
-
-def write_replay(path: Path, *, expert_first: bool) -> Path:
-    """Replay datasets (demo i is replayed in episode i): one-step demos that hold still
-    (the replay keeps holding: the episode runs its whole horizon), and with `expert_first`
-    demo_0 is the expert's successful episode 0 of a job seeded with REPLAY_SEED (it ends
-    in a few dozen steps)."""
-    env = make_env("lift_box")
-    with DatasetWriter(path, env_args=env.serialize()) as writer:
-        for i in range(4):
-            if i == 0 and expert_first:
-                expert = bind_policy(ExpertAgent(), env)
-                seed = derive_seed(REPLAY_SEED, 0)
-                result = run_episode(env, expert, horizon=200, seed=seed)
-                assert result.stats.success
-            else:
-                result = run_episode(env, _Hold(env), horizon=1, seed=i)
-            writer.write_episode(i, result.trajectory.to_episode_data())
-    env.close()
-    return path
 
 
 @contextlib.contextmanager

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetWriter
 from dexdash.policy import bind_policy
 from dexdash.policy.expert import ExpertAgent
 from dexdash.rollout.runner import run_episode
-from dexdash.sim import make_env
-from dexdash.sim.expert import make_expert
+from dexdash.sim.scripted_expert import make_expert
 from dexdash.viz import EpisodeFeed
 
 # float32 on the wire: positions within a few micrometres of the float64 simulator's.

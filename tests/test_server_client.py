@@ -11,8 +11,10 @@ import sys
 import h5py
 import imageio.v2 as imageio
 import numpy as np
-from api_fixtures import TOKEN, wait_for, wait_for_job
-from test_operator import _act, _real_job, _wait_prompt
+
+from tests.helpers.prompts import act, real_job, wait_prompt
+from tests.helpers.server import TOKEN, wait_for_job
+from tests.helpers.waiting import wait_for
 
 EVAL_FLAGS = [
     "--agent", "expert", "--env", "lift_box", "--n_rollouts", "2", "--horizon", "40",
@@ -107,12 +109,12 @@ def test_a_local_checkpoint_is_uploaded_and_run(server, tmp_path):
 
 
 def test_label_answers_a_prompt_and_corrects_a_past_label(client, server):
-    job_id = _real_job(client, n_rollouts=1)
-    _wait_prompt(client, job_id, "ready", 0)
-    assert _act(client, job_id, action="ready").status_code == 200
-    _wait_prompt(client, job_id, "stop", 0)
-    assert _act(client, job_id, action="stop").status_code == 200
-    _wait_prompt(client, job_id, "label", 0)
+    job_id = real_job(client, n_rollouts=1)
+    wait_prompt(client, job_id, "ready", 0)
+    assert act(client, job_id, action="ready").status_code == 200
+    wait_prompt(client, job_id, "stop", 0)
+    assert act(client, job_id, action="stop").status_code == 200
+    wait_prompt(client, job_id, "label", 0)
 
     ran = _dexdash("label", "--server", server.url, job_id, "yes", "--by", "erin")
     assert ran.returncode == 0, ran.stderr

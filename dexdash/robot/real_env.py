@@ -25,10 +25,11 @@ import numpy as np
 from dexdash.errors import UnknownNameError
 from dexdash.robot.address import parse_address
 from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
+from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
 from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotEStopped
 from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
-from dexdash.robot.stats import EpisodeTiming, TimingRecorder
 from dexdash.sim import hand, scene
+from dexdash.sim.bimanual_env import check_action
 from dexdash.sim.constants import (
     ACTION_DIM,
     CAMERAS,
@@ -39,7 +40,6 @@ from dexdash.sim.constants import (
     OBS_EEF_QUAT,
     SIDES,
 )
-from dexdash.sim.env import check_action
 
 DEFAULT_STEP_TIMEOUT_S = 10.0
 # Homing a real arm takes seconds; the sim stand-in is instant.
@@ -241,7 +241,7 @@ class RealBimanualEnv:
         return self._request(message, self.step_timeout_s)["image"]
 
     def serialize(self) -> dict[str, Any]:
-        """env_args that `dexdash.sim.make_env_from_args` rebuilds this env from."""
+        """env_args that `dexdash.env.make_env_from_args` rebuilds this env from."""
         return {
             "env_name": self.task.name,
             "type": DEXDASH_ENV_TYPE,
@@ -299,7 +299,7 @@ class RealBimanualEnv:
         """The twin's `MjData`, posed (kinematics only) from the latest observation's state."""
         import mujoco
 
-        from dexdash.sim.env import STATE_SPEC
+        from dexdash.sim.bimanual_env import STATE_SPEC
 
         model, data = self._twin()
         if self._twin_state is not self._state and self._state.size == mujoco.mj_stateSize(

@@ -130,15 +130,3 @@ def run_dexdash(*args: str, timeout_s: float = 180.0) -> subprocess.CompletedPro
 
 def start_eval(*args: str) -> subprocess.Popen:
     return dexdash_process("eval", "--no_progress", *args)
-
-
-def wait_for(condition, *, timeout_s: float = 60.0, what: str = "the condition") -> None:
-    """Poll `condition()` until it is true; fail after `timeout_s` (a hang guard, not a
-    timing check)."""
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)

@@ -1,4 +1,4 @@
-"""`dexdash.jobs.pool.LocalPool`: real spawned workers, a real store, real MuJoCo, no HTTP."""
+"""`dexdash.jobs.local_pool.LocalPool`: real spawned workers, a real store, real MuJoCo, no HTTP."""
 
 from __future__ import annotations
 
@@ -6,71 +6,14 @@ import json
 import os
 import signal
 import time
-from collections.abc import Callable
-from pathlib import Path
 
 import h5py
-import pytest
 
-from dexdash.io.hdf5 import DatasetWriter
-from dexdash.jobs.pool import LocalPool
+from dexdash.jobs.local_pool import LocalPool
 from dexdash.jobs.store import Store
-from dexdash.jobs.worker import JobSetup
-from dexdash.rollout.runner import run_episode
 from dexdash.seeding import derive_seed
-from dexdash.sim import make_env
-
-ENV_ARGS = {"env_name": "lift_box", "type": 10, "env_kwargs": {}}
-# Steps of an episode that holds still (about 2 ms each): long enough to act on mid-episode.
-LONG_HORIZON = 20_000
-
-
-class _Hold:
-    """Holds the robot where it is (a policy that never succeeds)."""
-
-    def __init__(self, env) -> None:
-        self.env = env
-
-    def start_episode(self, n: int = 1, *, seeds=None) -> None:
-        pass
-
-    def __call__(self, obs):
-        return self.env.hold_action()
-
-
-@pytest.fixture(scope="module")
-def hold_dataset(tmp_path_factory) -> Path:
-    """A replay dataset of 4 one-step demos that hold still: replayed, an episode runs its
-    whole horizon (the replay holds the last action)."""
-    path = tmp_path_factory.mktemp("replay") / "hold.hdf5"
-    env = make_env("lift_box")
-    with DatasetWriter(path, env_args=env.serialize()) as writer:
-        for i in range(4):
-            result = run_episode(env, _Hold(env), horizon=1, seed=i)
-            writer.write_episode(i, result.trajectory.to_episode_data())
-    env.close()
-    return path
-
-
-def wait_for(predicate: Callable[[], object], timeout_s: float = 30.0, what: str = "") -> object:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what or predicate}")
-
-
-def add_job(store: Store, agent: str, n: int, *, horizon: int, seed: int = 3) -> str:
-    setup = JobSetup(agent=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed)
-    seeds = [derive_seed(seed, i) for i in range(n)]
-    return store.create_job(setup.to_spec(), n_episodes=n, seeds=seeds).id
-
-
-def running_episode(store: Store, job_id: str):
-    running = store.episodes(job_id, status="running")
-    return running[0] if running else None
+from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
+from tests.helpers.waiting import wait_for
 
 
 def test_pool_runs_a_job_and_writes_its_artifacts(tmp_path):

@@ -6,18 +6,19 @@ import time
 
 import numpy as np
 import pytest
-from robot_fixtures import wait_for
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from dexdash.env import make_env_from_args
 from dexdash.robot import estop, release, status
-from dexdash.robot.env import RealBimanualEnv
 from dexdash.robot.errors import RobotBusyError, RobotConnectionError, RobotEStopped
 from dexdash.robot.protocol import PROTOCOL_VERSION, decode, encode
+from dexdash.robot.real_env import RealBimanualEnv
 from dexdash.robot.safety import SafetyLimits
 from dexdash.rollout.operator import ScriptedOperator
 from dexdash.rollout.runner import run_episode
-from dexdash.sim import BimanualEnv, make_env_from_args
+from dexdash.sim import BimanualEnv
+from tests.helpers.waiting import wait_for
 
 
 @pytest.fixture
@@ -152,7 +153,7 @@ def test_a_silent_controller_loses_the_robot(agent):
     assert closed.value.rcvd.code == 4001 and "heartbeat lost" in closed.value.rcvd.reason
     real = RealBimanualEnv(agent.address, connect_timeout_s=10)  # the robot is free again
     real.close()
-    wait_for(lambda: "heartbeat lost; holding position" in agent.log, what="the agent's log")
+    wait_for(lambda: "heartbeat lost; holding position" in agent.log, 60, "the agent's log")
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,23 @@
+"""Jobs written straight into a store, as the server's submit writes them (no HTTP)."""
+
+from __future__ import annotations
+
+from dexdash.jobs.store import EpisodeRow, Store
+from dexdash.jobs.worker import JobSetup
+from dexdash.seeding import derive_seed
+from dexdash.sim.constants import DEXDASH_ENV_TYPE
+
+ENV_ARGS = {"env_name": "lift_box", "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
+# Steps of an episode that holds still (about 2 ms each): long enough to act on mid-episode.
+LONG_HORIZON = 20_000
+
+
+def add_job(store: Store, agent: str, n: int, *, horizon: int, seed: int = 3) -> str:
+    setup = JobSetup(agent=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed)
+    seeds = [derive_seed(seed, i) for i in range(n)]
+    return store.create_job(setup.to_spec(), n_episodes=n, seeds=seeds).id
+
+
+def running_episode(store: Store, job_id: str) -> EpisodeRow | None:
+    running = store.episodes(job_id, status="running")
+    return running[0] if running else None
