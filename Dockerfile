@@ -13,6 +13,7 @@ RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorc
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY dexdash ./dexdash
+COPY web ./web
 RUN pip install --no-cache-dir .
 
 ENV MUJOCO_GL=egl
