@@ -41,14 +41,14 @@ from pathlib import Path
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "api"))
-from api_fixtures import start_server
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test helpers
 from bench_env import command_line, machine_lines
 from machine import load_average as machine_load
 
 import dexdash
 from dexdash.api import Settings
 from dexdash.jobs.store import Store
+from tests.helpers.server import start_server
 
 TASK = "lift_box"
 

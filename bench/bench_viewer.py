@@ -10,17 +10,17 @@ Run from the repository root: `MUJOCO_GL=egl python bench/bench_viewer.py [--qui
 
 2. The feed's cost per control step: `--episodes` scripted-expert lift_box episodes are
    recorded (state before each step, action); then, state by state, an env without a feed
-   and one watched by an `EpisodeFeed` (30 Hz cap, inside an episode) are restored to the
-   state (`reset_to`, untimed) and step the action, only `env.step` timed, the order
-   alternating per state. The difference is small against the step's own jitter: read it
-   with table 1.
+   and one published by an `EpisodeFeed` (30 Hz cap, inside an episode) are restored to
+   the state (`reset_to`, untimed) and step the action, only `env.step` and the feed
+   hook's `after_step` timed, the order alternating per state. The difference is small
+   against the step's own jitter: read it with table 1.
 
 3. Bytes per frame: the datagram of one frame per task, and what a connected websocket
    client receives per drawn frame (all of viser's messages: body positions and
    orientations, the overlay text), with the one-off scene (meshes) per client.
 
 4. Frames per second delivered to a websocket client (a minimal client speaking viser's
-   protocol, `tests/viz/viser_client.py`): a real viewer on loopback, an expert episode
+   protocol, `tests/helpers/viser_client.py`): a real viewer on loopback, an expert episode
    stepped as fast as the CPU allows and published by an `EpisodeFeed`. Counted at the
    client: websocket messages that move a body that moves every frame
    (`/bodies/right_link7/group0`), over `--seconds` after the first one. Cases: feed capped
@@ -61,12 +61,9 @@ import machine
 import mujoco
 import numpy as np
 
-# The websocket client of the viewer tests: viser's wire protocol, decoded.
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "viz"))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "api"))
-from api_fixtures import start_server
-from viser_client import ViserTestClient
-
+# The test helpers (the websocket client of the viewer tests: viser's wire protocol,
+# decoded; a server in a thread), imported from the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from dexdash.api import Settings
 from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
@@ -74,6 +71,8 @@ from dexdash.sim import TASKS
 from dexdash.sim.scripted_expert import make_expert
 from dexdash.viz import EpisodeFeed, FrameMeta, PosePublisher, PoseReceiver, Viewer
 from dexdash.viz.channel import frame_bytes, model_id
+from tests.helpers.server import start_server
+from tests.helpers.viser_client import ViserTestClient
 
 MOVING_HANDLE = "/bodies/right_link7/group0"
 
@@ -180,26 +179,30 @@ def bench_feed_step(*, repeats: int, episodes: int) -> list[str]:
     recorded = [_record(plain, seed) for seed in range(episodes)]
     n_steps = sum(len(states) for states, _ in recorded)
     plain_ms, watched_ms = [], []
-    with PoseReceiver() as receiver, EpisodeFeed(receiver.address, worker="w0") as feed:
-        feed.watch(watched)
-        with feed.episode(watched, job_id="bench", episode_index=0):
-            for r in range(repeats + 1):  # repeat 0 is the warm-up
-                sums = {"plain": 0.0, "watched": 0.0}
-                k = 0
-                for states, actions in recorded:
-                    for state, action in zip(states, actions, strict=True):
-                        k += 1
-                        for which in ("plain", "watched") if k % 2 else ("watched", "plain"):
-                            env = plain if which == "plain" else watched
-                            env.reset_to({"states": state})  # untimed; not published
-                            t0 = time.perf_counter()
-                            env.step(action)
-                            sums[which] += time.perf_counter() - t0
-                    while receiver.recv(0.0) is not None:
-                        pass
-                if r > 0:
-                    plain_ms.append(sums["plain"] / n_steps * 1e3)
-                    watched_ms.append(sums["watched"] / n_steps * 1e3)
+    with (
+        PoseReceiver() as receiver,
+        EpisodeFeed(receiver.address, worker="w0") as feed,
+        feed.episode(watched, job_id="bench", episode_index=0) as hook,
+    ):
+        for r in range(repeats + 1):  # repeat 0 is the warm-up
+            sums = {"plain": 0.0, "watched": 0.0}
+            k = 0
+            for states, actions in recorded:
+                for state, action in zip(states, actions, strict=True):
+                    k += 1
+                    for which in ("plain", "watched") if k % 2 else ("watched", "plain"):
+                        env = plain if which == "plain" else watched
+                        env.reset_to({"states": state})  # untimed; not published
+                        t0 = time.perf_counter()
+                        _, reward, _, info = env.step(action)
+                        if env is watched:
+                            hook.after_step(env, k, reward, info)
+                        sums[which] += time.perf_counter() - t0
+                while receiver.recv(0.0) is not None:
+                    pass
+            if r > 0:
+                plain_ms.append(sums["plain"] / n_steps * 1e3)
+                watched_ms.append(sums["watched"] / n_steps * 1e3)
     plain.close()
     watched.close()
     extra_us = [(w - p) * 1e3 for w, p in zip(watched_ms, plain_ms, strict=True)]
@@ -248,7 +251,6 @@ class _Stepper:
     def __init__(self, address: tuple[str, int], max_hz: float) -> None:
         self.env = make_env("lift_box")
         self.feed = EpisodeFeed(address, worker="w0", max_hz=max_hz)
-        self.feed.watch(self.env)
         self.steps = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -256,14 +258,16 @@ class _Stepper:
     def _run(self) -> None:
         index = 0
         while not self._stop.is_set():
-            with self.feed.episode(self.env, job_id="benchjob", episode_index=index):
+            with self.feed.episode(self.env, job_id="benchjob", episode_index=index) as hook:
                 obs = self.env.reset()
+                hook.after_reset(self.env)
                 expert = make_expert(self.env)
                 expert.start_episode()
-                for _ in range(self.env.task.default_horizon):
+                for step in range(self.env.task.default_horizon):
                     if self._stop.is_set():
                         break
-                    obs, _, done, _ = self.env.step(expert(obs))
+                    obs, reward, done, info = self.env.step(expert(obs))
+                    hook.after_step(self.env, step, reward, info)
                     self.steps += 1
                     if done:
                         break

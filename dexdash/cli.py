@@ -182,13 +182,14 @@ def _run_remote_eval(args: argparse.Namespace) -> int:
     def log(message: str) -> None:
         print(message, file=sys.stderr)
 
-    result = eval_on_server(args, progress=not args.no_progress, log=log)
+    flags = {name: getattr(args, name) for name in (*_EVAL_SPEC_FLAGS, "operator_answers")}
+    result = eval_on_server(flags, server=args.server, progress=not args.no_progress, log=log)
     print(json.dumps(result.stats, indent=4))
     return 0
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    if args.server is not None:
+    if args.server is not None:  # the server checks the flags, as for any job
         return _run_remote_eval(args)
     from dexdash.errors import SpecError
     from dexdash.rollout.evaluate import evaluate_spec

@@ -15,7 +15,7 @@ import os
 import tempfile
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -190,74 +190,78 @@ class RemoteResult:
     stats: dict[str, Any] | None
 
 
-def _job_body(args: Any, agent: str) -> dict[str, Any]:
-    body: dict[str, Any] = {
-        "agent": agent,
-        "n_rollouts": args.n_rollouts,
-        "horizon": args.horizon,
-        "env": args.env,
-        "video": bool(args.video_path or args.per_episode_video),
-        "video_skip": args.video_skip,
-        "camera_names": list(args.camera_names),
-        "camera_height": args.camera_height,
-        "camera_width": args.camera_width,
-        "dataset_obs": bool(args.dataset_obs),
-        "seed": args.seed,
-        "dp_eval_steps": args.dp_eval_steps,
-        "fps": args.fps,
-    }
-    if args.env_kwargs is not None:
-        body["env_kwargs"] = json.loads(args.env_kwargs)
-    if args.workers != 1:  # 1 is the local default; a server job uses its whole pool
-        body["workers"] = args.workers
-    if getattr(args, "robot", None) is not None:
-        body["robot"] = args.robot
-    return {k: v for k, v in body.items() if v is not None}
-
-
 def _agent_for_server(client: ServerClient, agent: str, log: Callable[[str], None]) -> str:
     """A checkpoint file on this machine is uploaded; names, URLs and `upload:` ids pass."""
-    path = Path(agent).expanduser()
-    if agent not in ("demo", "expert") and path.is_file():
-        record = client.upload_checkpoint(path)
-        log(f"dexdash: uploaded {path} as {record['agent']}")
-        return record["agent"]
-    if agent.startswith("replay:"):
+    from dexdash.policy.agent_ref import AgentRef
+
+    ref = AgentRef.parse(agent)
+    if ref.kind == "replay":
         raise RemoteError(
             "--agent replay:... names a dataset on the server's disk; with --server give a "
             "checkpoint (a local file is uploaded), 'demo' or 'expert'"
         )
+    path = None if ref.local_path is None else ref.local_path.expanduser()
+    if path is not None and path.is_file():
+        record = client.upload_checkpoint(path)
+        log(f"dexdash: uploaded {path} as {record['agent']}")
+        return record["agent"]
     return agent
 
 
-def _write_outputs(client: ServerClient, job: dict[str, Any], args: Any) -> None:
+@dataclass(frozen=True)
+class _Outputs:
+    """The output files `dexdash eval` was asked for (None: not asked)."""
+
+    json_path: Path | None
+    dataset_path: Path | None
+    video_path: Path | None
+    per_episode_video: Path | None
+    error_path: Path | None
+    fps: float
+
+    @classmethod
+    def of(cls, flags: Mapping[str, Any]) -> _Outputs:
+        def path(name: str) -> Path | None:
+            return None if flags.get(name) in (None, "") else Path(flags[name])
+
+        return cls(
+            json_path=path("json_path"),
+            dataset_path=path("dataset_path"),
+            video_path=path("video_path"),
+            per_episode_video=path("per_episode_video"),
+            error_path=path("error_path"),
+            fps=float(flags.get("fps") or 20.0),
+        )
+
+
+def _write_outputs(client: ServerClient, job: dict[str, Any], spec: _Outputs) -> None:
     """The files of `dexdash eval`, from the job's artifacts (finished episodes only)."""
     job_id = job["id"]
     episodes = client.request("GET", f"/api/jobs/{job_id}/episodes")["data"]
     done = [e for e in episodes if e["status"] == "completed"]
-    if args.json_path and done:
-        client.download(job_id, "stats.json", Path(args.json_path))
-    if args.per_episode_video:
+    if spec.json_path and done:
+        client.download(job_id, "stats.json", spec.json_path)
+    if spec.per_episode_video:
         for e in done:
             if "video" in e["artifacts"]:
-                dest = Path(args.per_episode_video) / Path(e["artifacts"]["video"]).name
+                dest = spec.per_episode_video / Path(e["artifacts"]["video"]).name
                 client.download(job_id, e["artifacts"]["video"], dest)
-    if not (args.dataset_path or args.video_path) or not done:
+    if not (spec.dataset_path or spec.video_path) or not done:
         return
     with tempfile.TemporaryDirectory(prefix="dexdash-remote-") as tmp:
-        if args.dataset_path:
+        if spec.dataset_path:
             files = [
                 client.download(job_id, e["artifacts"]["hdf5"], Path(tmp) / f"{e['index']}.hdf5")
                 for e in done
             ]
-            _combine_datasets(files, [e["index"] for e in done], Path(args.dataset_path))
-        if args.video_path:
+            _combine_datasets(files, [e["index"] for e in done], spec.dataset_path)
+        if spec.video_path:
             videos = [
                 client.download(job_id, e["artifacts"]["video"], Path(tmp) / f"{e['index']}.mp4")
                 for e in done
                 if "video" in e["artifacts"]
             ]
-            _concat_videos(videos, Path(args.video_path), fps=args.fps)
+            _concat_videos(videos, spec.video_path, fps=spec.fps)
 
 
 def _combine_datasets(files: list[Path], indices: list[int], dest: Path) -> None:
@@ -283,22 +287,32 @@ def _concat_videos(videos: list[Path], dest: Path, *, fps: float) -> None:
 
 
 def eval_on_server(
-    args: Any, *, progress: bool = True, log: Callable[[str], None] = print
+    flags: Mapping[str, Any],
+    *,
+    server: str,
+    token: str | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
 ) -> RemoteResult:
-    """Run `dexdash eval`'s `args` as a job of the server at `args.server`."""
+    """Run `dexdash eval` with `flags` (values by flag name) as a job of the server at
+    `server`; the server checks the flags, and the files asked for are written here."""
     for flag, why in _NOT_WITH_SERVER.items():
-        if getattr(args, flag, None):
+        if flags.get(flag):
             raise RemoteError(why)
     from tqdm import tqdm
 
-    with ServerClient(args.server, token=getattr(args, "token", None)) as client:
-        agent = _agent_for_server(client, args.agent, log)
-        job = client.request("POST", "/api/jobs", json=_job_body(args, agent))
+    from dexdash.api.schemas import JobCreate
+
+    spec = _Outputs.of(flags)
+    agent_text = str(flags["agent"])
+    with ServerClient(server, token=token) as client:
+        agent = _agent_for_server(client, agent_text, log)
+        job = client.request("POST", "/api/jobs", json=JobCreate.body_of(flags, agent=agent))
         job_id = job["id"]
         log(f"dexdash: job {job_id} on {client.url} (seed {job['spec']['seed']})")
         bar = tqdm(
             total=job["n_episodes"],
-            desc=f"eval {Path(args.agent).name}",
+            desc=f"eval {Path(agent_text).name}",
             unit="episode",
             disable=not progress,
             dynamic_ncols=True,
@@ -326,18 +340,18 @@ def eval_on_server(
             raise
         bar.close()
         try:
-            _write_outputs(client, job, args)
+            _write_outputs(client, job, spec)
         except Exception:
-            if args.error_path:
-                Path(args.error_path).write_text(traceback.format_exc())
+            if spec.error_path:
+                spec.error_path.write_text(traceback.format_exc())
             raise
         stats = None
         if job["progress"]["completed"]:
             stats = client.request("GET", f"/api/jobs/{job_id}")["stats"]
     if job["status"] != "completed":
         message = f"job {job_id} {job['status']}: {job['error'] or '(no reason given)'}"
-        if args.error_path:
-            Path(args.error_path).write_text(message + "\n")
+        if spec.error_path:
+            spec.error_path.write_text(message + "\n")
         raise RemoteError(message)
     return RemoteResult(job=job, stats=stats)
 

@@ -260,12 +260,20 @@ class EvalSpec:
         return EvalSpec(**values)
 
     def check_agent(self, info: Any) -> None:
-        """Raise SpecError for flags the loaded agent (its `CheckpointInfo`) cannot take."""
-        if self.dp_eval_steps is not None and info.algo_name != DIFFUSION_POLICY:
+        """Raise SpecError for flags the agent (its `CheckpointInfo`) cannot take."""
+        if self.dp_eval_steps is None:
+            return
+        if info.algo_name != DIFFUSION_POLICY:
             raise SpecError(
                 f"--dp_eval_steps only applies to {DIFFUSION_POLICY} agents; "
                 f"{info.source!r} is {info.algo_name}"
             )
+        from dexdash.policy.diffusion_config import diffusion_settings
+
+        try:
+            diffusion_settings(info.config, dp_eval_steps=self.dp_eval_steps)
+        except ValueError as exc:
+            raise SpecError(f"--dp_eval_steps {self.dp_eval_steps}: {exc}") from None
 
     def check_outputs(self) -> None:
         """Raise SpecError for output paths that cannot be written (before any rollout)."""
@@ -279,11 +287,13 @@ class EvalSpec:
                 raise SpecError(
                     f"{_flag(name)} {path}: parent directory {path.parent} does not exist"
                 )
-        replayed = self.agent.removeprefix("replay:") if self.agent.startswith("replay:") else None
+        from dexdash.policy.agent_ref import AgentRef
+
+        ref = AgentRef.parse(self.agent)
         if (
-            replayed is not None
+            ref.kind == "replay"
             and self.dataset_path is not None
-            and Path(replayed).resolve() == self.dataset_path.resolve()
+            and Path(ref.target).resolve() == self.dataset_path.resolve()
         ):
             raise SpecError(
                 f"--dataset_path {self.dataset_path} is the dataset the agent replays; "

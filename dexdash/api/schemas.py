@@ -8,6 +8,9 @@ server writes every job's files under `runs/<job_id>/` (see `JobCreate.video`).
 
 from __future__ import annotations
 
+import json
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -18,6 +21,7 @@ from dexdash.spec import (
     DEFAULT_FPS,
     DEFAULT_N_ROLLOUTS,
     DEFAULT_VIDEO_SKIP,
+    EvalSpec,
 )
 
 __all__ = [
@@ -126,6 +130,48 @@ class JobCreate(BaseModel):
                 if name in data:
                     raise ValueError(f"{name} is not taken by the server: {why}")
         return data
+
+    def eval_spec(self, agent: str) -> EvalSpec:
+        """The job as `dexdash eval` flags, `agent` as the workers load it (an upload's
+        file). The server writes one video per episode (`videos/` in the job's folder)."""
+        return EvalSpec(
+            agent=agent,
+            n_rollouts=self.n_rollouts,
+            horizon=self.horizon,
+            env=self.env,
+            env_kwargs=self.env_kwargs,
+            video_skip=self.video_skip,
+            camera_names=tuple(self.camera_names),
+            camera_height=self.camera_height,
+            camera_width=self.camera_width,
+            dataset_obs=self.dataset_obs,
+            seed=self.seed,
+            dp_eval_steps=self.dp_eval_steps,
+            workers=1 if self.workers is None else self.workers,
+            fps=self.fps,
+            per_episode_video=Path("videos") if self.video else None,
+            robot=self.robot,
+        )
+
+    @classmethod
+    def body_of(cls, flags: Mapping[str, Any], *, agent: str) -> dict[str, Any]:
+        """The JSON body of a job that runs `dexdash eval`'s `flags` (values by flag name,
+        as given: the server checks them) with `agent`. A job takes the flags of its own
+        fields; `--video_path` or `--per_episode_video` ask for its videos; `--workers 1`,
+        the local default, is left out, so that the job uses the server's whole pool."""
+        body = {
+            name: flags[name]
+            for name in cls.model_fields
+            if flags.get(name) is not None and name not in ("agent", "video", "workers")
+        }
+        if isinstance(body.get("env_kwargs"), str):
+            body["env_kwargs"] = json.loads(body["env_kwargs"])
+        if "camera_names" in body:
+            body["camera_names"] = list(body["camera_names"])
+        if flags.get("workers") not in (None, 1):
+            body["workers"] = flags["workers"]
+        video = bool(flags.get("video_path") or flags.get("per_episode_video"))
+        return {"agent": agent, **body, "video": video}
 
 
 class ProgressPublic(BaseModel):

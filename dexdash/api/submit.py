@@ -1,19 +1,16 @@
-"""Turn a `JobCreate` into a stored job: validate it as `dexdash eval` would, resolve it.
+"""Turn a `JobCreate` into a stored job: validate it as `dexdash eval` would, plan it once.
 
-The rules are `dexdash.spec.EvalSpec`'s (a bad flag is a `SpecError` naming it); then the
-agent is loaded with the safe loader (a missing or unsafe checkpoint is refused here, not
-in a worker), `dp_eval_steps` is checked against it, and what the workers need is fixed
-once: the env's `env_args` (the checkpoint's env, `env` and `env_kwargs` applied), the
-horizon and the base seed (drawn when none is given), and for a real-robot job whose
-`env` is not the checkpoint's, the mismatch the operator confirms before the first
-episode. Nothing is written before all of it passed; the store then gets the job and its
-episodes in one transaction.
+The flags are `dexdash.spec.EvalSpec`'s (a bad one is a `SpecError` naming it). The agent is
+read, not loaded (`dexdash.policy.read_agent_info`: a checkpoint's metadata and config,
+without torch and without building its network; a missing or unsafe checkpoint is refused
+here, not in a worker), and `dexdash.rollout.plan.plan_run` resolves the run: the env, the
+horizon, the base seed (drawn when none is given), a real robot's env mismatch. The store
+then gets the job (the request beside the plan, `RunPlan.to_json()`) and its episodes in
+one transaction; nothing is written before all of it passed. The workers run that plan.
 """
 
 from __future__ import annotations
 
-import inspect
-import secrets
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,9 +19,8 @@ from dexdash.api.schemas import JobCreate
 from dexdash.api.uploads import resolve_upload
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
 from dexdash.jobs.store import JobRow, Store
-from dexdash.jobs.worker import JobSetup, load_agent
-from dexdash.seeding import derive_seed
-from dexdash.spec import EvalSpec
+from dexdash.policy.agent_ref import AgentRef
+from dexdash.rollout.plan import RunPlan, plan_run
 
 __all__ = ["PreparedJob", "prepare_job", "submit_job"]
 
@@ -36,65 +32,13 @@ class PreparedJob:
     """A validated job, ready for `Store.create_job`."""
 
     spec: dict[str, Any]
-    seeds: tuple[int, ...]
+    plan: RunPlan
     priority: int
     workers: int | None
-    real: bool = False
 
-
-def _eval_spec(body: JobCreate, agent: str) -> EvalSpec:
-    return EvalSpec(
-        agent=agent,
-        n_rollouts=body.n_rollouts,
-        horizon=body.horizon,
-        env=body.env,
-        env_kwargs=body.env_kwargs,
-        video_skip=body.video_skip,
-        camera_names=tuple(body.camera_names),
-        camera_height=body.camera_height,
-        camera_width=body.camera_width,
-        dataset_obs=body.dataset_obs,
-        seed=body.seed,
-        dp_eval_steps=body.dp_eval_steps,
-        workers=1 if body.workers is None else body.workers,
-        fps=body.fps,
-        # The server writes one video per episode; this makes EvalSpec check the frame size.
-        per_episode_video=Path("videos") if body.video else None,
-        robot=body.robot,
-    )
-
-
-def _load(spec: EvalSpec) -> tuple[Any, Any]:
-    try:
-        return load_agent(spec.agent)
-    except (CheckpointError, DatasetError, UnknownNameError) as exc:
-        raise SpecError(f"--agent {spec.agent!r}: {exc}") from exc
-
-
-def _check_dp_eval_steps(spec: EvalSpec, info: Any) -> None:
-    spec.check_agent(info)
-    if spec.dp_eval_steps is not None:
-        try:
-            load_agent(spec.agent, dp_eval_steps=spec.dp_eval_steps)
-        except (CheckpointError, ValueError) as exc:
-            raise SpecError(f"--dp_eval_steps {spec.dp_eval_steps}: {exc}") from exc
-
-
-def _env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
-    from dexdash.rollout.evaluate import resolve_env_args
-
-    env_args = resolve_env_args(spec, info)
-    kwargs = dict(env_args["env_kwargs"])
-    if "robot" in kwargs:  # the env is the robot agent's (dexdash.robot.RealBimanualEnv)
-        from dexdash.robot.real_env import RealBimanualEnv as env_class
-    else:
-        from dexdash.sim.bimanual_env import BimanualEnv as env_class
-    try:
-        inspect.signature(env_class).bind(task=env_args["env_name"], **kwargs)
-    except TypeError as exc:
-        allowed = [p for p in inspect.signature(env_class).parameters if p != "task"]
-        raise SpecError(f"--env_kwargs: {exc}; the env takes: {', '.join(allowed)}") from None
-    return env_args
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return tuple(self.plan.episode_seed(i) for i in range(self.plan.n_rollouts))
 
 
 def _check_robot(address: str) -> None:
@@ -110,68 +54,44 @@ def _check_robot(address: str) -> None:
 def prepare_job(
     body: JobCreate, *, max_episodes: int, checkpoints_dir: Path | None = None
 ) -> PreparedJob:
-    """Validate and resolve `body` (raises `SpecError` naming the flag at fault). An agent
+    """Validate and plan `body` (raises `SpecError` naming the flag at fault). An agent
     `upload:<id>` is the checkpoint uploaded to `checkpoints_dir` under that id."""
+    from dexdash.policy.loader import read_agent_info
+
+    try:
+        ref = AgentRef.parse(body.agent)
+    except CheckpointError as exc:
+        raise SpecError(f"--agent {body.agent!r}: {exc}") from None
     agent = body.agent
-    if checkpoints_dir is not None:
-        agent = resolve_upload(checkpoints_dir, agent)
-    spec = _eval_spec(body, agent)
+    if checkpoints_dir is not None and ref.kind == "upload":
+        agent = resolve_upload(checkpoints_dir, ref)
+    spec = body.eval_spec(agent)
     if spec.n_rollouts > max_episodes:
         raise SpecError(
             f"--n_rollouts must be <= {max_episodes} on this server; got {spec.n_rollouts}"
         )
-    policy, info = _load(spec)
-    _check_dp_eval_steps(spec, info)
-    demos = getattr(policy, "demo_names", None)
-    if demos is not None and spec.n_rollouts > len(demos):
+    try:
+        info = read_agent_info(agent)
+    except (CheckpointError, DatasetError, UnknownNameError) as exc:
+        raise SpecError(f"--agent {body.agent!r}: {exc}") from exc
+    if info.max_episodes is not None and spec.n_rollouts > info.max_episodes:
         raise SpecError(
-            f"--n_rollouts {spec.n_rollouts}: agent {spec.agent!r} replays one demo per "
-            f"episode and its dataset holds {len(demos)}"
+            f"--n_rollouts {spec.n_rollouts}: agent {body.agent!r} replays one demo per "
+            f"episode and its dataset holds {info.max_episodes}"
         )
-    env_args = _env_args(spec, info)
+    plan = plan_run(spec, info, agent_name=body.agent, episode_files=True)
     if spec.robot is not None:
         _check_robot(spec.robot)
-    env_mismatch = None
-    trained = None if info.env_metadata is None else info.env_metadata["env_name"]
-    real = bool(env_args["env_kwargs"].get("real"))
-    if real and spec.env is not None and trained not in (None, spec.env):
-        env_mismatch = (spec.env, trained)
-    if real and body.workers not in (None, 1):
+    if plan.real and body.workers not in (None, 1):
         raise SpecError(
             f"--workers {body.workers}: a real-robot job holds the one robot and runs one "
             "episode at a time; leave workers out (or 1)"
         )
-    from dexdash.sim.scene import TASK_TYPES
-
-    horizon = spec.horizon or info.horizon or TASK_TYPES[env_args["env_name"]].default_horizon
-    seed = spec.seed if spec.seed is not None else secrets.randbits(31)
-    setup = JobSetup(
-        agent=spec.agent,
-        env_args=env_args,
-        horizon=int(horizon),
-        seed=seed,
-        dp_eval_steps=spec.dp_eval_steps,
-        video=body.video,
-        camera_names=spec.camera_names,
-        camera_height=spec.camera_height,
-        camera_width=spec.camera_width,
-        video_skip=spec.video_skip,
-        fps=spec.fps,
-        dataset_obs=spec.dataset_obs,
-        env_mismatch=env_mismatch,
-    )
-    stored = {
-        **body.model_dump(mode="json"),
-        **setup.to_spec(),
-        "algo_name": info.algo_name,
-        "agent_name": body.agent,  # what was asked (`agent` is what the workers load)
-    }
     return PreparedJob(
-        spec=stored,
-        seeds=tuple(derive_seed(seed, i) for i in range(spec.n_rollouts)),
+        spec={**body.model_dump(mode="json"), **plan.to_json()},
+        plan=plan,
         priority=body.priority,
         workers=body.workers,
-        real=real,
     )
 
 
@@ -180,11 +100,12 @@ def submit_job(
 ) -> JobRow:
     """Validate `body` and store it as a queued job."""
     job = prepare_job(body, max_episodes=max_episodes, checkpoints_dir=checkpoints_dir)
+    seeds = job.seeds
     return store.create_job(
         job.spec,
-        n_episodes=len(job.seeds),
-        seeds=job.seeds,
+        n_episodes=len(seeds),
+        seeds=seeds,
         priority=job.priority,
         workers=job.workers,
-        real=job.real,
+        real=job.plan.real,
     )

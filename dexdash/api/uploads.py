@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import CheckpointError, DexdashError, SpecError
+from dexdash.policy.agent_ref import UPLOAD_PREFIX, AgentRef
+from dexdash.policy.base import CheckpointInfo
 
 __all__ = [
     "CHECKPOINTS_DIRNAME",
@@ -34,7 +36,6 @@ __all__ = [
 ]
 
 CHECKPOINTS_DIRNAME = "checkpoints"
-UPLOAD_PREFIX = "upload:"
 SUFFIXES = (".pth", ".pt")
 _NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 _ID_RE = re.compile(r"[0-9a-f]{12}_[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
@@ -71,12 +72,13 @@ def _check_name(name: str) -> str:
     return name
 
 
-def _validate(path: Path, name: str) -> Any:
-    """The checkpoint's `PolicyInfo`, loaded safely; a `CheckpointError` says what is wrong."""
-    from dexdash.policy.loader import load_agent
+def _validate(path: Path, name: str) -> CheckpointInfo:
+    """What the checkpoint is, read safely without torch (its config and metadata checked;
+    the weights load in a worker); a `CheckpointError` says what is wrong."""
+    from dexdash.policy.loader import read_agent_info
 
     try:
-        _, info = load_agent(str(path), trust_checkpoint=False, progress=False)
+        info = read_agent_info(str(path))
     except CheckpointError as exc:
         # The message names the temporary file: say it with the name the client gave.
         message = str(exc).removeprefix(f"{exc.path}: ").replace(str(path), name)
@@ -154,16 +156,16 @@ def list_checkpoints(checkpoints_dir: Path) -> list[CheckpointRecord]:
     return sorted(records, key=lambda r: r.uploaded_at, reverse=True)
 
 
-def resolve_upload(checkpoints_dir: Path, agent: str) -> str:
-    """`upload:<id>` as the stored file's path; any other agent string is returned as is."""
-    if not agent.startswith(UPLOAD_PREFIX):
-        return agent
-    checkpoint_id = agent[len(UPLOAD_PREFIX) :]
+def resolve_upload(checkpoints_dir: Path, ref: AgentRef) -> str:
+    """An `upload:<id>` agent as the stored file's path (a SpecError when there is none)."""
+    if ref.kind != "upload":
+        raise ValueError(f"{ref.text!r} is not an upload:<id> agent")
+    checkpoint_id = ref.target
     path = checkpoints_dir / checkpoint_id
     if not (_ID_RE.fullmatch(checkpoint_id) and path.is_file()):
         known = [r.agent for r in list_checkpoints(checkpoints_dir)][:10]
         raise SpecError(
-            f"--agent {agent!r}: no such uploaded checkpoint; uploaded: "
+            f"--agent {ref.text!r}: no such uploaded checkpoint; uploaded: "
             f"{', '.join(known) if known else '(none)'} (see GET /api/checkpoints)"
         )
     return str(path.resolve())

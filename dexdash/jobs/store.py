@@ -714,11 +714,13 @@ class Store:
         label_source: str,
         artifacts: Mapping[str, str] | None = None,
         labelled_by: str | None = None,
+        labelled_at: float | None = None,
     ) -> EpisodeRow:
         """Record a finished episode claimed by `worker`: its `stats` (see `stats_to_json`),
         `success` as judged by `label_source` ("auto": the env; "operator": the operator's
-        label, by `labelled_by`, default the worker) and its artifact paths. The verdict
-        opens the label history. The job finishes when this was its last episode."""
+        label, by `labelled_by`, default the worker, at `labelled_at`, default now) and its
+        artifact paths. The verdict opens the label history. The job finishes when this was
+        its last episode."""
         worker = _text("worker", worker)
         stats_json = _json_object("stats", stats)
         success = _flag("success", success, optional=True)
@@ -728,9 +730,10 @@ class Store:
         artifacts_json = _artifacts(artifacts)
         by = worker if labelled_by is None else _text("labelled_by", labelled_by)
         now = time.time()
+        at = now if labelled_at is None else float(labelled_at)
         history = []
         if success is not None:
-            history.append({"label": success, "source": label_source, "by": by, "at": now})
+            history.append({"label": success, "source": label_source, "by": by, "at": at})
         with self._write() as conn:
             self._running(conn, job_id, index, worker, "completed")
             conn.execute(

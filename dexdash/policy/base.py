@@ -58,6 +58,16 @@ class EnvBoundPolicy(Protocol):
         ...
 
 
+@runtime_checkable
+class IndexedPolicy(Protocol):
+    """A policy whose episode is fixed by the episode's index (a replay plays demo `i` in
+    episode `i`, whichever process runs it)."""
+
+    def seek_episode(self, index: int) -> None:
+        """Make the next `start_episode` start episode `index`."""
+        ...
+
+
 def bind_policy(policy: Policy, env: Any) -> Policy:
     """`policy.bind(env)` for an `EnvBoundPolicy`, else `policy` unchanged."""
     if isinstance(policy, EnvBoundPolicy):
@@ -95,7 +105,8 @@ class CheckpointInfo:
     `path` is the local file (None for `expert`); `source` is the agent string as given
     (a path, URL, `hf://...`, `replay:...` or `expert`). `env_metadata` is robomimic's
     `{"env_name", "type", "env_kwargs"}` (None when the agent does not know its env).
-    `horizon` is `experiment.rollout.horizon` from the config, or None.
+    `horizon` is `experiment.rollout.horizon` from the config, or None. `max_episodes`
+    bounds the episodes it can run (a replay's demo count; None: no bound).
     """
 
     source: str
@@ -107,6 +118,7 @@ class CheckpointInfo:
     config: dict[str, Any] = field(default_factory=dict)
     shape_metadata: dict[str, Any] = field(default_factory=dict)
     action_dim: int = ACTION_DIM
+    max_episodes: int | None = None  # the most episodes it can run (a replay: its demos)
 
 
 def validate_for_env(

@@ -69,15 +69,11 @@ class BCActor(nn.Module):
         return torch.tanh(self.nets["decoder"](self.nets["mlp"](self.nets["encoder"](obs))))
 
 
-def layer_dims(config: Mapping[str, Any]) -> list[int]:
-    """`algo.actor_layer_dims` of a bc config (robomimic's default when missing)."""
-    default = cfg.default_config(cfg.BC)["algo"]["actor_layer_dims"]
-    return [int(d) for d in cfg.get(config, "algo.actor_layer_dims", default)]
-
-
 def build_nets(config: Mapping[str, Any], *, obs_dim: int, action_dim: int) -> nn.ModuleDict:
     """`nets` with robomimic's names: `policy.nets.{encoder,mlp,decoder}`."""
-    return nn.ModuleDict({"policy": BCActor(obs_dim, action_dim, layer_dims(config))}).float()
+    return nn.ModuleDict(
+        {"policy": BCActor(obs_dim, action_dim, cfg.bc_layer_dims(config))}
+    ).float()
 
 
 class BCPolicy:

@@ -3,6 +3,9 @@
 Files are always opened with `torch.load(path, map_location="cpu", weights_only=True)`: a
 file that holds pickled Python objects other than tensors and plain containers is refused,
 and nothing in it runs. `trust_checkpoint=True` lifts that for files the user vouches for.
+`read_checkpoint(path)` reads the same dict without torch, weights as shape-and-dtype stubs
+(`dexdash.policy.torch_file`): what a server checks before it queues a job. torch is imported
+only when a file is loaded or saved.
 """
 
 from __future__ import annotations
@@ -13,17 +16,18 @@ import os
 import pickle
 import re
 import tempfile
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 from dexdash.policy.base import CheckpointInfo
+from dexdash.policy.torch_file import LEGACY_MAGIC, ZIP_MAGIC, UnsafePickleError, read_torch_file
 from dexdash.sim.constants import ACTION_DIM
 
 REQUIRED_KEYS = ("model", "config", "algo_name", "env_metadata", "shape_metadata")
@@ -31,9 +35,6 @@ SUPPORTED_ALGOS = (cfg.BC, cfg.DIFFUSION_POLICY)
 OBS_MODALITIES = ("low_dim", "rgb", "depth", "scan")
 
 _GLOBAL_RE = re.compile(r"GLOBAL ([\w.]+)")
-_ZIP_MAGIC = b"PK\x03\x04"
-# What legacy (non-zip) torch.save files start with: pickle.dumps(MAGIC_NUMBER, protocol=2).
-_LEGACY_MAGIC = pickle.dumps(torch.serialization.MAGIC_NUMBER, protocol=2)[:-1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,37 +113,62 @@ def _unsafe_detail(message: str) -> str:
     return f" (it references {', '.join(found)})" if found else ""
 
 
-def _torch_load(path: Path, *, trust_checkpoint: bool) -> Any:
+def _refused(detail: str) -> str:
+    return (
+        "needs unsafe unpickling: it holds pickled Python objects other than tensors "
+        f"and plain containers{detail}, which could run code when loaded; it was refused and "
+        "nothing in it ran. Load it only if you trust where it came from "
+        "(trust_checkpoint=True, or --trust-checkpoint)"
+    )
+
+
+def _check_file(path: Path) -> None:
+    """Raise CheckpointError unless `path` is a readable torch.save file (by its magic)."""
     if not path.exists():
         raise CheckpointError(path, "no such file")
     if path.is_dir():
         raise CheckpointError(path, "is a directory; expected a .pth checkpoint file")
     try:
         with open(path, "rb") as f:
-            head = f.read(len(_LEGACY_MAGIC))
+            head = f.read(len(LEGACY_MAGIC))
     except OSError as exc:
         raise CheckpointError(path, f"cannot read the file: {exc.strerror or exc}") from None
-    if not (head.startswith(_ZIP_MAGIC) or head == _LEGACY_MAGIC):
+    if not (head.startswith(ZIP_MAGIC) or head == LEGACY_MAGIC):
         raise CheckpointError(
             path,
             "not a torch checkpoint file (neither a torch.save zip archive nor a legacy "
             "torch.save file)",
         )
+
+
+def _torch_load(path: Path, *, trust_checkpoint: bool) -> Any:
+    import torch
+
+    _check_file(path)
     try:
         return torch.load(path, map_location="cpu", weights_only=not trust_checkpoint)
     except Exception as exc:  # torch.load raises many kinds for a bad file
         message = str(exc)
         if not trust_checkpoint and "Weights only load failed" in message:
-            raise CheckpointError(
-                path,
-                "needs unsafe unpickling: it holds pickled Python objects other than tensors "
-                f"and plain containers{_unsafe_detail(message)}, which could run code when "
-                "loaded; it was refused and nothing in it ran. Load it only if you trust "
-                "where it came from (trust_checkpoint=True, or --trust-checkpoint)",
-            ) from None
+            raise CheckpointError(path, _refused(_unsafe_detail(message))) from None
         first_line = message.strip().splitlines()[0] if message.strip() else type(exc).__name__
         raise CheckpointError(
             path, f"not a torch checkpoint file (torch.load failed: {first_line})"
+        ) from None
+
+
+def _read_without_torch(path: Path) -> Any:
+    _check_file(path)
+    try:
+        return read_torch_file(path)
+    except UnsafePickleError as exc:
+        raise CheckpointError(path, _refused(f" ({exc})")) from None
+    except OSError as exc:
+        raise CheckpointError(path, f"cannot read the file: {exc.strerror or exc}") from None
+    except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, ValueError) as exc:
+        first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise CheckpointError(
+            path, f"not a torch checkpoint file (it does not unpickle: {first_line})"
         ) from None
 
 
@@ -227,12 +253,20 @@ def load_checkpoint(path: str | os.PathLike, *, trust_checkpoint: bool = False) 
     return checkpoint_from_dict(path, _torch_load(path, trust_checkpoint=trust_checkpoint))
 
 
+def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
+    """`load_checkpoint` without torch: the same checks, the weights as `TensorStub`s."""
+    path = Path(path)
+    return checkpoint_from_dict(path, _read_without_torch(path))
+
+
 def _plain(value: Any) -> Any:
     """Stats as nested lists of floats (what `weights_only=True` reads back)."""
     if isinstance(value, Mapping):
         return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray | torch.Tensor):
-        return np.asarray(value.tolist() if isinstance(value, torch.Tensor) else value).tolist()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if hasattr(value, "detach") and hasattr(value, "tolist"):  # a torch.Tensor
+        return value.tolist()
     if isinstance(value, list | tuple):
         return [_plain(v) for v in value]
     if isinstance(value, np.generic):
@@ -271,6 +305,8 @@ def save_checkpoint(
         data["action_normalization_stats"] = _plain(action_normalization_stats)
     if variable_state is not None:
         data["variable_state"] = _plain(variable_state)
+    import torch
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

@@ -133,3 +133,13 @@ def get(config: Mapping[str, Any], dotted: str, default: Any = _MISSING) -> Any:
             return default
         node = node[part]
     return node
+
+
+def bc_layer_dims(config: Mapping[str, Any]) -> list[int]:
+    """`algo.actor_layer_dims` of a bc config (robomimic's default when missing); ValueError
+    when empty."""
+    default = default_config(BC)["algo"]["actor_layer_dims"]
+    dims = [int(d) for d in get(config, "algo.actor_layer_dims", default)]
+    if not dims:
+        raise ValueError("algo.actor_layer_dims is empty; give at least one hidden width")
+    return dims

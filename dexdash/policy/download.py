@@ -20,10 +20,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from dexdash.errors import CheckpointError
+from dexdash.policy.agent_ref import HF_PREFIX
 
 CACHE_ENV = "DEXDASH_CACHE"
-HF_PREFIX = "hf://"
-URL_PREFIXES = ("http://", "https://")
 _CHUNK = 1 << 20
 
 

@@ -13,10 +13,9 @@ from typing import Any
 import numpy as np
 
 from dexdash.errors import ActionError, DexdashError
+from dexdash.policy.agent_ref import EXPERT
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_seeds
 from dexdash.sim.constants import ACTION_DIM
-
-EXPERT = "expert"
 
 
 def _unbound() -> DexdashError:

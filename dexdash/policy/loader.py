@@ -1,13 +1,15 @@
-"""Resolve an `--agent` string to a policy, and robomimic's FileUtils-style helpers.
+"""From an agent string (`AgentRef`) to its policy, or to what it is without loading it.
 
-Agent strings:
+- `open_agent(agent)` opens the agent once (a checkpoint file, the demo, the expert, a
+  replay dataset): `.info` says what it is, `.policy(dp_eval_steps=..., device=...)` builds
+  its policy. `load_agent(agent)` is both at once.
+- `read_agent_info(agent)` says what the agent is and checks that dexdash can run it,
+  without torch and without building a network (the checkpoint's metadata and config are
+  read, its weights are not): what the server does before it queues a job.
+- `policy_from_checkpoint` / `env_from_checkpoint` are robomimic's FileUtils helpers.
 
-- a `.pth` path: a robomimic `diffusion_policy` or `bc` checkpoint, opened safely;
-- `demo`: the diffusion policy bundled with dexdash (trained on `lift_box`; README);
-- `expert`: the scripted demonstrator, an `EnvBoundPolicy` (`bind_policy(policy, env)`);
-- `replay:<dataset.hdf5>`: replays demo `i`'s actions in episode `i`;
-- `http://...` / `https://...`: downloaded once into the cache, then opened like a path;
-- `hf://<owner>/<repo>[@<revision>]/<file>`: fetched with huggingface_hub, then the same.
+torch is imported only to build a checkpoint's policy, so an expert or replay run, and the
+HTTP server, never import it.
 """
 
 from __future__ import annotations
@@ -15,31 +17,37 @@ from __future__ import annotations
 import copy
 import importlib.resources
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
+from dexdash.policy.agent_ref import AGENT_FORMS, AgentRef
 from dexdash.policy.base import CheckpointInfo, Policy
-from dexdash.policy.checkpoint import Checkpoint, load_checkpoint
-from dexdash.policy.download import HF_PREFIX, URL_PREFIXES, download, hf_download
-from dexdash.policy.expert import EXPERT, ExpertAgent
-from dexdash.policy.replay import REPLAY_PREFIX, ReplayPolicy
+from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, read_checkpoint
 
-DEMO = "demo"
+if TYPE_CHECKING:
+    import torch
+
+    from dexdash.env import Env
+
+__all__ = [
+    "DEMO_CHECKPOINT",
+    "OpenedAgent",
+    "build_policy",
+    "check_policy",
+    "demo_checkpoint_path",
+    "env_from_checkpoint",
+    "fetch_checkpoint",
+    "load_agent",
+    "open_agent",
+    "policy_from_checkpoint",
+    "read_agent_info",
+]
+
 DEMO_CHECKPOINT = "demo_lift_box.pth"
-
-AGENT_FORMS = (
-    "a .pth checkpoint path",
-    "'demo'",
-    "'expert'",
-    "'replay:<dataset.hdf5>'",
-    "an http(s):// URL",
-    "'hf://<owner>/<repo>/<file>'",
-)
 
 
 def _no_eval_steps(source: str, algo_name: str) -> CheckpointError:
@@ -47,6 +55,79 @@ def _no_eval_steps(source: str, algo_name: str) -> CheckpointError:
         source,
         f"dp_eval_steps only applies to diffusion_policy agents; this agent is {algo_name}",
     )
+
+
+def demo_checkpoint_path() -> Path:
+    """The bundled demo checkpoint inside the installed package."""
+    path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_CHECKPOINT))
+    if not path.is_file():
+        raise CheckpointError(path, "the bundled demo checkpoint is missing from this install")
+    return path
+
+
+def fetch_checkpoint(
+    ref: AgentRef, *, cache_dir: str | os.PathLike | None = None, progress: bool = False
+) -> Path:
+    """The local file of a checkpoint agent: the bundled demo, a path, or a download (URLs
+    and `hf://` files, cached)."""
+    if ref.kind == "demo":
+        return demo_checkpoint_path()
+    if ref.kind == "url":
+        from dexdash.policy.download import download
+
+        return download(ref.target, cache_dir=cache_dir, progress=progress)
+    if ref.kind == "hf":
+        from dexdash.policy.download import hf_download
+
+        return hf_download(ref.target, cache_dir=cache_dir)
+    if ref.kind == "upload":
+        raise CheckpointError(
+            ref.text,
+            "names a checkpoint uploaded to a dexdash server; only that server runs it "
+            "(submit the job there, or give the checkpoint's file)",
+        )
+    if ref.kind == "checkpoint":
+        path = Path(ref.target)
+        if not path.exists():
+            raise CheckpointError(
+                ref.text, f"no such file; an agent is one of: {', '.join(AGENT_FORMS)}"
+            )
+        return path
+    raise ValueError(f"{ref.text!r} is a {ref.kind} agent, not a checkpoint")
+
+
+def _policy_server_unsupported(ref: AgentRef) -> CheckpointError:
+    return CheckpointError(
+        ref.text,
+        "policy servers (ws://, wss://) cannot be evaluated by this version of dexdash; "
+        f"an agent is one of: {', '.join(AGENT_FORMS[:-1])}",
+    )
+
+
+def check_policy(ckpt: Checkpoint, *, dp_eval_steps: int | None = None) -> None:
+    """Raise CheckpointError unless dexdash can build `ckpt`'s policy (with `dp_eval_steps`),
+    judged from its config and metadata alone (no torch; the weights load in a worker)."""
+    from dexdash.policy.lowdim import lowdim_spec
+
+    lowdim_spec(ckpt)  # obs keys, sizes and normalisation stats
+    if ckpt.algo_name == cfg.DIFFUSION_POLICY:
+        from dexdash.policy.diffusion_config import diffusion_settings
+
+        try:
+            diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps)
+        except ValueError as exc:
+            raise CheckpointError(ckpt.path, str(exc)) from None
+        if "nets" not in ckpt.model:
+            raise CheckpointError(
+                ckpt.path, f"model has keys {', '.join(ckpt.model) or '(none)'}; expected 'nets'"
+            )
+        return
+    if dp_eval_steps is not None:
+        raise _no_eval_steps(str(ckpt.path), ckpt.algo_name)
+    try:
+        cfg.bc_layer_dims(ckpt.config)
+    except ValueError as exc:
+        raise CheckpointError(ckpt.path, str(exc)) from None
 
 
 def build_policy(
@@ -67,12 +148,101 @@ def build_policy(
     return BCPolicy.from_checkpoint(ckpt, device=device)
 
 
-def demo_checkpoint_path() -> Path:
-    """The bundled demo checkpoint inside the installed package."""
-    path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_CHECKPOINT))
-    if not path.is_file():
-        raise CheckpointError(path, "the bundled demo checkpoint is missing from this install")
-    return path
+@dataclass(frozen=True, eq=False)
+class OpenedAgent:
+    """An agent opened once: what it is (`info`) and how to build its policy."""
+
+    ref: AgentRef
+    info: CheckpointInfo
+    _build: Callable[[str | torch.device | None, int | None], Policy]
+
+    def policy(
+        self, *, device: str | torch.device | None = None, dp_eval_steps: int | None = None
+    ) -> Policy:
+        """The agent's policy (a checkpoint's network is built here, on `device`)."""
+        return self._build(device, dp_eval_steps)
+
+
+def _fixed(ref: AgentRef, policy: Policy, info: CheckpointInfo) -> OpenedAgent:
+    def build(device: Any, dp_eval_steps: int | None) -> Policy:
+        if dp_eval_steps is not None:
+            raise _no_eval_steps(ref.text, info.algo_name)
+        return policy
+
+    return OpenedAgent(ref, info, build)
+
+
+def _replay_policy(ref: AgentRef) -> Any:
+    from dexdash.policy.replay import ReplayPolicy
+
+    return ReplayPolicy(ref.target)
+
+
+def open_agent(
+    agent: str | os.PathLike | AgentRef,
+    *,
+    trust_checkpoint: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> OpenedAgent:
+    """Open the agent (see `AgentRef`): its file is read once, its policy built on demand."""
+    ref = agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
+    if ref.kind == "expert":
+        from dexdash.policy.expert import ExpertAgent
+
+        expert = ExpertAgent()
+        return _fixed(ref, expert, expert.info())  # type: ignore[arg-type]
+    if ref.kind == "replay":
+        replay = _replay_policy(ref)
+        return _fixed(ref, replay, replay.info())
+    if ref.kind == "policy_server":
+        raise _policy_server_unsupported(ref)
+    path = fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress)
+    ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
+    info = ckpt.info(ref.text)
+
+    def build(device: Any, dp_eval_steps: int | None) -> Policy:
+        return build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
+
+    return OpenedAgent(ref, info, build)
+
+
+def load_agent(
+    agent: str | os.PathLike | AgentRef,
+    *,
+    device: str | torch.device | None = None,
+    dp_eval_steps: int | None = None,
+    trust_checkpoint: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> tuple[Policy, CheckpointInfo]:
+    """Resolve an agent string (see `AgentRef`) to a policy and its info."""
+    opened = open_agent(
+        agent, trust_checkpoint=trust_checkpoint, cache_dir=cache_dir, progress=progress
+    )
+    return opened.policy(device=device, dp_eval_steps=dp_eval_steps), opened.info
+
+
+def read_agent_info(
+    agent: str | os.PathLike | AgentRef,
+    *,
+    dp_eval_steps: int | None = None,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = False,
+) -> CheckpointInfo:
+    """What the agent is, checked as far as its metadata allows, without torch: a bad or
+    unsafe checkpoint, or a `dp_eval_steps` it cannot take, is a CheckpointError."""
+    ref = agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
+    if ref.kind in ("expert", "replay"):
+        info = open_agent(ref).info
+        if dp_eval_steps is not None:
+            raise _no_eval_steps(ref.text, info.algo_name)
+        return info
+    if ref.kind == "policy_server":
+        raise _policy_server_unsupported(ref)
+    ckpt = read_checkpoint(fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress))
+    check_policy(ckpt, dp_eval_steps=dp_eval_steps)
+    return ckpt.info(ref.text)
 
 
 def policy_from_checkpoint(
@@ -88,57 +258,16 @@ def policy_from_checkpoint(
     return policy, ckpt.info()
 
 
-def load_agent(
-    agent: str | os.PathLike,
-    *,
-    device: str | torch.device | None = None,
-    dp_eval_steps: int | None = None,
-    trust_checkpoint: bool = False,
-    cache_dir: str | os.PathLike | None = None,
-    progress: bool = True,
-) -> tuple[Policy, CheckpointInfo]:
-    """Resolve an agent string (see the module docstring) to a policy and its info."""
-    source = os.fspath(agent)
-    if source == EXPERT:
-        if dp_eval_steps is not None:
-            raise _no_eval_steps(source, EXPERT)
-        expert = ExpertAgent()
-        return expert, expert.info()
-    if source.startswith(REPLAY_PREFIX):
-        if dp_eval_steps is not None:
-            raise _no_eval_steps(source, "replay")
-        dataset = source[len(REPLAY_PREFIX) :]
-        if not dataset:
-            raise CheckpointError(source, "expected replay:<dataset.hdf5>")
-        replay = ReplayPolicy(dataset)
-        return replay, replay.info()
-    if source == DEMO:
-        path = demo_checkpoint_path()
-    elif source.startswith(URL_PREFIXES):
-        path = download(source, cache_dir=cache_dir, progress=progress)
-    elif source.startswith(HF_PREFIX):
-        path = hf_download(source, cache_dir=cache_dir)
-    else:
-        path = Path(source)
-        if not path.exists():
-            raise CheckpointError(
-                source, f"no such file; an agent is one of: {', '.join(AGENT_FORMS)}"
-            )
-    ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
-    policy = build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
-    return policy, ckpt.info(source)
-
-
 def env_from_checkpoint(
     ckpt_dict: Mapping[str, Any] | Checkpoint | None = None,
     ckpt_path: str | os.PathLike | None = None,
     env_name: str | None = None,
     **env_kwargs: Any,
-) -> tuple[Any, dict[str, Any]]:
+) -> tuple[Env, dict[str, Any]]:
     """Build the env a checkpoint was trained in; returns (env, checkpoint dict).
 
     `env_name` replaces the checkpoint's task; `env_kwargs` update its `env_kwargs`. The env
-    comes from `dexdash.sim.make_env_from_args(env_metadata)`.
+    comes from `dexdash.env.make_env_from_args(env_metadata)`.
     """
     if ckpt_dict is None:
         if ckpt_path is None:

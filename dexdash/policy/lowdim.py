@@ -1,18 +1,23 @@
-"""The low-dim interface of a checkpoint: which obs keys, their sizes, their normalisation."""
+"""The low-dim interface of a checkpoint: which obs keys, their sizes, their normalisation.
+
+Torch-free (only `load_weights` acts on a torch module), so a server checks it from metadata.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from torch import nn
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 from dexdash.policy.checkpoint import OBS_MODALITIES, Checkpoint
 from dexdash.policy.normalize import Normalizer, flat_obs, obs_normalizer
+
+if TYPE_CHECKING:
+    from torch import nn
 
 ACTION_STATS_KEY = "actions"
 

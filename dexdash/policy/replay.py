@@ -17,11 +17,11 @@ import numpy as np
 
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
+from dexdash.policy.agent_ref import REPLAY_PREFIX
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_seeds
 from dexdash.sim.constants import ACTION_DIM
 
 ON_END = ("hold", "error")
-REPLAY_PREFIX = "replay:"
 
 
 class ReplayPolicy:
@@ -42,6 +42,11 @@ class ReplayPolicy:
         self._actions: list[np.ndarray] = []
         self._steps: list[int] = []
 
+    def seek_episode(self, index: int) -> None:
+        """The next `start_episode` replays demo `index` first (the runner positions a
+        replay so, whichever process runs episode `index`)."""
+        self.next_episode = int(index)
+
     @property
     def current_demos(self) -> tuple[str, ...]:
         """The demo each row of the current batch replays."""
@@ -56,6 +61,7 @@ class ReplayPolicy:
             obs_keys=(),
             horizon=None,
             shape_metadata={"ac_dim": ACTION_DIM},
+            max_episodes=len(self.demo_names),
         )
 
     def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:

@@ -282,10 +282,16 @@ class RealBimanualEnv:
 
     # -- the twin: the agent's own model, posed from the state it sends (the live viewer)
 
+    def scene(self) -> RealBimanualEnv | None:
+        """The twin the live viewer draws (this env, whose `model` and `data` are the agent's
+        scene posed from the state it sends), or None when the agent's driver sends no model
+        (hardware)."""
+        return self if self._model_xml is not None else None
+
     @property
     def model_xml(self) -> str:
         """The MJCF the agent's driver sent (the sim driver's scene); an AttributeError when
-        it sent none (hardware), so that `hasattr(env, "model")` says there is no twin."""
+        it sent none (hardware: `scene()` is None)."""
         if self._model_xml is None:
             raise AttributeError(f"robot agent {self.robot} ({self.driver}) sends no model")
         return self._model_xml

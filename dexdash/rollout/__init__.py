@@ -1,5 +1,6 @@
 """Rollouts: one episode (`run_episode`), its statistics, operators, and the action rate."""
 
+from dexdash.rollout.hooks import BeforeStep, EpisodeHook
 from dexdash.rollout.operator import (
     CONTINUE_PROMPT,
     READY_PROMPT,
@@ -24,6 +25,8 @@ __all__ = [
     "CONTINUE_PROMPT",
     "READY_PROMPT",
     "SUCCESS_PROMPT",
+    "BeforeStep",
+    "EpisodeHook",
     "EpisodeResult",
     "EpisodeStats",
     "FrameSink",

@@ -20,40 +20,36 @@ With `hz`, no episode is run: the policy's action rate is measured and compared 
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-import secrets
 import sys
 import time
-import traceback
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError, SpecError
-from dexdash.io.hdf5 import DatasetWriter
-from dexdash.io.video import VideoWriter
-from dexdash.policy.base import CheckpointInfo
+from dexdash.policy.base import CheckpointInfo, Policy
 from dexdash.rollout.operator import Operator, OperatorAbort
-from dexdash.rollout.parallel import (
+from dexdash.rollout.outputs import EvalOutputs, write_json, write_traceback
+from dexdash.rollout.parallel import EpisodePool, LiveView
+from dexdash.rollout.plan import RunPlan, plan_run
+from dexdash.rollout.planned import (
     EPISODE_TORCH_THREADS,
-    EpisodeJob,
     EpisodeOutcome,
-    EpisodePool,
-    LiveView,
-    StepClock,
-    VideoSettings,
-    WorkerSetup,
-    load_agent_policy,
-    run_indexed_episode,
+    bind_to_env,
+    run_planned_episode,
     torch_threads,
 )
 from dexdash.rollout.rate import RateResult
 from dexdash.rollout.runner import EpisodeStats
 from dexdash.rollout.stats import aggregate
 from dexdash.spec import DEFAULT_CAMERA_NAMES, DEFAULT_CAMERA_SIZE, DEFAULT_N_ROLLOUTS, EvalSpec
+
+if TYPE_CHECKING:
+    from dexdash.env import Env
+    from dexdash.viz.feed import EpisodeFeed
 
 __all__ = ["EvalResult", "EvalTiming", "evaluate", "evaluate_spec"]
 
@@ -93,8 +89,9 @@ class EvalResult:
 
     `stats` is `dexdash.rollout.aggregate` of `episodes` (robomimic's averaged keys and
     dexdash's, with the per-episode table under "episodes"), or the rate figures with `hz`.
-    `seed` is the base seed used (drawn when none was given), `horizon` the steps allowed
-    per episode, `env_args` the env's `serialize()`. `ended_by_operator` is True when the
+    `plan` is the run as resolved (`dexdash.rollout.plan`); `seed` is its base seed (drawn
+    when none was given), `horizon` the steps allowed per episode, `env_args` the env's
+    `serialize()`. `ended_by_operator` is True when the
     operator declined an episode and the run ended before `n_rollouts`.
     """
 
@@ -102,6 +99,7 @@ class EvalResult:
     episodes: tuple[EpisodeStats, ...]
     info: CheckpointInfo
     spec: EvalSpec
+    plan: RunPlan
     seed: int
     horizon: int
     env_args: dict[str, Any]
@@ -176,39 +174,9 @@ def evaluate(
         )
     except SpecError:
         if isinstance(error_path, str | os.PathLike) and os.fspath(error_path):
-            _write_traceback(Path(error_path))
+            write_traceback(Path(error_path))
         raise
     return evaluate_spec(spec, operator=operator, progress=progress)
-
-
-def resolve_env_args(spec: EvalSpec, info: Any) -> dict[str, Any]:
-    """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task,
-    `--env_kwargs` updating its kwargs and `--robot` adding the robot agent's address (a
-    SpecError when no task is known)."""
-    from dexdash.sim.constants import DEXDASH_ENV_TYPE
-    from dexdash.sim.scene import TASKS
-
-    meta = info.env_metadata
-    if meta is None:
-        if spec.env is None:
-            raise SpecError(
-                f"--env: agent {info.source!r} does not say which env it acts in; give --env "
-                f"(valid: {', '.join(TASKS)})"
-            )
-        meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
-    env_args = {
-        "env_name": meta["env_name"] if spec.env is None else spec.env,
-        "type": meta.get("type", DEXDASH_ENV_TYPE),
-        "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
-    }
-    if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)
-        env_args["env_kwargs"].update(robot=spec.robot, real=True)
-    if env_args["env_name"] not in TASKS:
-        raise SpecError(
-            f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
-            f"valid: {', '.join(TASKS)}"
-        )
-    return env_args
 
 
 def evaluate_spec(
@@ -230,23 +198,12 @@ def evaluate_spec(
         ).run()
     except (Exception, KeyboardInterrupt):
         if spec.error_path is not None:
-            _write_traceback(spec.error_path)
+            write_traceback(spec.error_path)
         raise
-
-
-def _write_traceback(path: Path) -> None:
-    try:
-        path.write_text(traceback.format_exc())
-    except OSError as exc:  # the original failure matters more; say why this one failed
-        warnings.warn(f"could not write the traceback to {path}: {exc}", stacklevel=3)
 
 
 # What a `render` run's episodes are called in the viewer (episode i of "eval").
 RENDER_RUN_NAME = "eval"
-
-
-def _fresh_seed() -> int:
-    return secrets.randbits(31)
 
 
 class _Evaluation:
@@ -266,78 +223,21 @@ class _Evaluation:
         self.progress = progress
         self.t_start = time.perf_counter()
         self.live: LiveView | None = None  # set by a `render` run
+        self.feed: EpisodeFeed | None = None  # this process's viewer feed (`render`)
         self.pool: EpisodePool | None = None  # the workers of a `workers > 1` run
-
-    # -- setup ----------------------------------------------------------------------------
-
-    def _load(self) -> tuple[Any, Any]:
-        """The policy (built once) and its info; `check_agent` before dp_eval_steps is used."""
-        spec = self.spec
-        policy, info = load_agent_policy(
-            spec.agent,
-            dp_eval_steps=None,
-            trust_checkpoint=spec.trust_checkpoint,
-            progress=self.progress,
-        )
-        spec.check_agent(info)
-        if spec.dp_eval_steps is not None:
-            from dexdash.policy.checkpoint import load_checkpoint
-            from dexdash.policy.loader import build_policy
-
-            ckpt = load_checkpoint(info.path, trust_checkpoint=spec.trust_checkpoint)
-            policy = build_policy(ckpt, dp_eval_steps=spec.dp_eval_steps)
-        return policy, info
-
-    def _env_args(self, info: Any) -> dict[str, Any]:
-        return resolve_env_args(self.spec, info)
-
-    def _make_env(self, env_args: dict[str, Any]) -> Any:
-        from dexdash.env import make_env_from_args
-
-        try:
-            return make_env_from_args(env_args)
-        except DexdashError:
-            raise
-        except (TypeError, ValueError) as exc:
-            raise SpecError(
-                f"cannot build env {env_args['env_name']!r} with kwargs "
-                f"{json.dumps(env_args['env_kwargs'])}: {exc}"
-            ) from exc
-
-    def _check_env(self, env: Any, info: Any) -> None:
-        from dexdash.policy.base import validate_for_env
-
-        if env.real and self.operator is None and self.make_operator is not None:
-            self.operator = self.make_operator()
-        if env.real and self.operator is None:
-            raise DexdashError(
-                "a real-robot run needs an operator to confirm each episode, stop it and "
-                "label its success: pass operator= (StdinOperator, ScriptedOperator) or "
-                "run it from a terminal or through the server"
-            )
-        trained = None if info.env_metadata is None else info.env_metadata["env_name"]
-        asked = self.spec.env
-        mismatch = env.real and asked is not None and trained is not None and trained != asked
-        if mismatch and not self.operator.confirm_env_mismatch(asked, trained):
-            raise OperatorAbort(
-                f"the operator stopped the run: the checkpoint was trained for env "
-                f"{trained!r}, not {asked!r}"
-            )
-        validate_for_env(info, env.get_observation())
-
-    # -- the run --------------------------------------------------------------------------
 
     def run(self) -> EvalResult:
         """The run; with `render`, a live viewer shows its episodes while they run and,
         with a dataset file, replays them afterwards."""
         if not self.spec.render:
             return self._run()
-        from dexdash.viz import Viewer
+        from dexdash.viz import EpisodeFeed, Viewer
 
         self.spec.check_outputs()
         viewer = Viewer(port=self.spec.viser_port).start()
         print(f"dexdash: live viewer at {viewer.url}", file=sys.stderr)
         self.live = LiveView(viewer.channel_address, run_name=RENDER_RUN_NAME)
+        self.feed = EpisodeFeed(viewer.channel_address, worker=f"pid {os.getpid()}")
         try:
             result = self._run()
             if result.dataset_path is not None:
@@ -353,15 +253,14 @@ class _Evaluation:
                     input(f"dexdash: the viewer at {viewer.url} stays open; press Enter to quit ")
             return result
         finally:
+            self.feed.close()
             viewer.stop()
 
     def _run(self) -> EvalResult:
-        spec = self.spec
-        spec.check_outputs()
-        seed = spec.seed if spec.seed is not None else _fresh_seed()
+        self.spec.check_outputs()
         self.pool = self._prestart_pool()
         try:
-            return self._load_and_run(seed)
+            return self._load_and_run()
         finally:
             if self.pool is not None:
                 self.pool.close()
@@ -374,43 +273,66 @@ class _Evaluation:
         n_workers = min(spec.workers, spec.n_rollouts)
         if n_workers < 2 or spec.hz is not None or spec.real_requested:
             return None
-        return EpisodePool(n_workers - 1, agent=spec.agent, dp_eval_steps=spec.dp_eval_steps)
+        return EpisodePool(n_workers - 1, agent=spec.agent)
 
-    def _load_and_run(self, seed: int) -> EvalResult:
-        from dexdash.policy.base import bind_policy
+    def _load_and_run(self) -> EvalResult:
+        from dexdash.policy.loader import open_agent
 
         spec = self.spec
-        policy, info = self._load()
-        env_args = self._env_args(info)
-        env = self._make_env(env_args)
+        opened = open_agent(
+            spec.agent, trust_checkpoint=spec.trust_checkpoint, progress=self.progress
+        )
+        plan = plan_run(spec, opened.info)
+        policy = opened.policy(dp_eval_steps=plan.dp_eval_steps)
+        env, policy = bind_to_env(plan, opened.info, policy)
         try:
-            self._check_env(env, info)
-            horizon = spec.horizon or info.horizon or env.task.default_horizon
-            policy = bind_policy(policy, env)
+            self._check_operator(plan)
             base = {
-                "info": info,
+                "info": opened.info,
                 "spec": spec,
-                "seed": seed,
-                "horizon": horizon,
+                "plan": plan,
+                "seed": plan.seed,
+                "horizon": plan.horizon,
                 "env_args": env.serialize(),
             }
             with torch_threads(EPISODE_TORCH_THREADS):
                 if spec.hz is not None:
-                    return self._measure_rate(env, policy, **base)
-                return self._rollouts(env, policy, **base)
+                    return self._measure_rate(env, policy, base)
+                return self._rollouts(env, policy, plan, base)
         finally:
             env.close()
 
-    def _measure_rate(self, env: Any, policy: Any, **base: Any) -> EvalResult:
+    def _check_operator(self, plan: RunPlan) -> None:
+        """A real robot's run has an operator, who confirms a checkpoint of another env."""
+        if not plan.real:
+            return
+        if self.operator is None and self.make_operator is not None:
+            self.operator = self.make_operator()
+        if self.operator is None:
+            raise DexdashError(
+                "a real-robot run needs an operator to confirm each episode, stop it and "
+                "label its success: pass operator= (StdinOperator, ScriptedOperator) or "
+                "run it from a terminal or through the server"
+            )
+        mismatch = plan.env_mismatch
+        if mismatch is not None and not self.operator.confirm_env_mismatch(*mismatch):
+            asked, trained = mismatch
+            raise OperatorAbort(
+                f"the operator stopped the run: the checkpoint was trained for env "
+                f"{trained!r}, not {asked!r}"
+            )
+
+    def _measure_rate(self, env: Env, policy: Policy, base: dict[str, Any]) -> EvalResult:
         from dexdash.rollout.rate import measure_action_rate
 
         spec = self.spec
+        plan: RunPlan = base["plan"]
         rate = measure_action_rate(
             env,
             policy,
-            n_steps=min(base["horizon"], RATE_STEPS),
+            n_steps=min(plan.horizon, RATE_STEPS),
             threshold_hz=spec.hz,
-            seed=_first_seed(base["seed"]),
+            seed=plan.episode_seed(0),
         )
         stats = {
             "Action_Rate_Hz": rate.rate_hz,
@@ -421,7 +343,7 @@ class _Evaluation:
             "Num_Steps": rate.n_steps,
         }
         if spec.json_path is not None:
-            _write_json(spec.json_path, stats)
+            write_json(spec.json_path, stats)
         wall_s = time.perf_counter() - self.t_start
         timing = EvalTiming(
             wall_s=wall_s, sim_s=0.0, policy_s=rate.n_steps / rate.rate_hz, workers=1
@@ -430,10 +352,12 @@ class _Evaluation:
             stats=stats, episodes=(), json_path=spec.json_path, rate=rate, timing=timing, **base
         )
 
-    def _rollouts(self, env: Any, policy: Any, **base: Any) -> EvalResult:
+    def _rollouts(
+        self, env: Env, policy: Policy, plan: RunPlan, base: dict[str, Any]
+    ) -> EvalResult:
         spec = self.spec
         n_workers = min(spec.workers, spec.n_rollouts)
-        if env.real and n_workers > 1:
+        if plan.real and n_workers > 1:
             warnings.warn(
                 f"--workers {spec.workers}: a real robot runs one episode at a time, in order; "
                 "using 1 worker",
@@ -443,15 +367,7 @@ class _Evaluation:
         if n_workers == 1 and self.pool is not None:  # the checkpoint's env is a real robot
             self.pool.close()
             self.pool = None
-        job = EpisodeJob(
-            base_seed=base["seed"],
-            horizon=base["horizon"],
-            video_skip=spec.video_skip,
-            record_obs=spec.dataset_obs and spec.dataset_path is not None,
-            video=self._video_settings(in_process=n_workers == 1),
-            live=self.live,
-        )
-        writer = _Outputs(spec, base["env_args"], n_workers=n_workers)
+        outputs = EvalOutputs(spec, base["env_args"], n_workers=n_workers)
         episodes: list[EpisodeStats] = []
         robot_timings: dict[int, Any] = {}  # a real robot's figures (RealBimanualEnv)
         sim_s = policy_s = 0.0
@@ -460,19 +376,19 @@ class _Evaluation:
         bar = _progress_bar(spec, enabled=self.progress)
         try:
             if n_workers == 1:
-                outcomes = self._in_process(env, policy, job, writer.video_writers())
+                outcomes = self._in_process(env, policy, plan, outputs)
             else:
-                outcomes = self._in_pool(env, policy, base, job, n_workers)
+                outcomes = self._in_pool(env, policy, plan, outputs)
             try:
                 for outcome in outcomes:
                     stats = outcome.result.stats
                     episodes.append(stats)
-                    if hasattr(env, "episode_timing"):  # one worker: env ran this episode
-                        robot_timings[stats.index] = env.episode_timing()
+                    if outcome.timing is not None:
+                        robot_timings[stats.index] = outcome.timing
                     sim_s += outcome.sim_s
                     policy_s += outcome.policy_s
                     local_episodes += outcome.worker_pid == os.getpid()
-                    writer.add(outcome)
+                    outputs.add(outcome)
                     n_success = sum(s.success for s in episodes)
                     bar.update(1)
                     bar.set_postfix(success=f"{n_success}/{len(episodes)}")
@@ -486,14 +402,14 @@ class _Evaluation:
                 ended_by_operator = True
         finally:
             bar.close()
-            writer.close()
+            outputs.close()
         stats = aggregate(episodes)
         if robot_timings:
             from dexdash.robot.episode_timing import with_robot_stats
 
             stats = with_robot_stats(stats, robot_timings)
         if spec.json_path is not None:
-            _write_json(spec.json_path, stats)
+            write_json(spec.json_path, stats)
         timing = EvalTiming(
             wall_s=time.perf_counter() - self.t_start,
             sim_s=sim_s,
@@ -505,7 +421,7 @@ class _Evaluation:
             stats=stats,
             episodes=tuple(sorted(episodes, key=lambda s: s.index)),
             video_path=spec.video_path,
-            episode_videos=writer.episode_videos,
+            episode_videos=outputs.episode_videos,
             dataset_path=spec.dataset_path,
             json_path=spec.json_path,
             timing=timing,
@@ -513,66 +429,47 @@ class _Evaluation:
             **base,
         )
 
-    def _video_settings(self, *, in_process: bool) -> VideoSettings | None:
-        spec = self.spec
-        if not spec.writes_video:
-            return None
-        if spec.per_episode_video is not None:
-            spec.per_episode_video.mkdir(parents=True, exist_ok=True)
-        return VideoSettings(
-            camera_names=spec.camera_names,
-            height=spec.camera_height,
-            width=spec.camera_width,
-            fps=spec.fps,
-            per_episode_dir=(
-                None if spec.per_episode_video is None else os.fspath(spec.per_episode_video)
-            ),
-            # In this process frames go straight into the open --video_path writer.
-            keep_frames=spec.video_path is not None and not in_process,
+    def _episode(
+        self, env: Env, policy: Policy, plan: RunPlan, index: int, outputs: EvalOutputs
+    ) -> EpisodeOutcome:
+        """Episode `index` in this process."""
+        hooks = () if self.live is None else self.live.hooks(self.feed, env, index)
+        return run_planned_episode(
+            env,
+            policy,
+            plan,
+            index,
+            operator=self.operator,
+            hooks=hooks,
+            writers=outputs.video_writers(),
+            video_dir=self.spec.per_episode_video,
+            keep_frames=outputs.keep_frames,
         )
 
     def _in_process(
-        self, env: Any, policy: Any, job: EpisodeJob, writers: tuple[VideoWriter, ...]
+        self, env: Env, policy: Policy, plan: RunPlan, outputs: EvalOutputs
     ) -> Iterator[EpisodeOutcome]:
-        clock = StepClock(env)
         for index in range(self.spec.n_rollouts):
-            yield run_indexed_episode(
-                env, policy, index, job, clock=clock, operator=self.operator, writers=writers
-            )
+            yield self._episode(env, policy, plan, index, outputs)
 
     def _in_pool(
-        self, env: Any, policy: Any, base: dict[str, Any], job: EpisodeJob, n_workers: int
+        self, env: Env, policy: Policy, plan: RunPlan, outputs: EvalOutputs
     ) -> Iterator[EpisodeOutcome]:
-        spec = self.spec
-        setup = WorkerSetup(
-            agent=spec.agent,
-            env_args=base["env_args"],
-            dp_eval_steps=spec.dp_eval_steps,
-            trust_checkpoint=spec.trust_checkpoint,
-            torch_threads=EPISODE_TORCH_THREADS,
-            job=job,
-        )
-        clock = StepClock(env)
-
-        def local(index: int) -> EpisodeOutcome:
-            # Frames are kept (job.video.keep_frames) and written in index order like a
-            # worker's; episode videos are written here.
-            return run_indexed_episode(env, policy, index, job, clock=clock)
-
         # This process runs episodes too: the pool has n_workers - 1 (see rollout/parallel.py),
         # started by _run. It is closed here, so that the run's wall time includes that.
         pool = self.pool
-        assert pool is not None and pool.n_workers == n_workers - 1
+        assert pool is not None
         with pool:
-            pool.start(setup)
-            yield from pool.run(list(range(spec.n_rollouts)), local=local)
-
-
-def _first_seed(base_seed: int) -> int:
-    """The seed of episode 0 (what `--hz` resets the env with)."""
-    from dexdash.seeding import derive_seed
-
-    return derive_seed(base_seed, 0)
+            pool.start(
+                plan,
+                video_dir=self.spec.per_episode_video,
+                keep_frames=outputs.keep_frames,
+                live=self.live,
+            )
+            yield from pool.run(
+                list(range(self.spec.n_rollouts)),
+                local=lambda index: self._episode(env, policy, plan, index, outputs),
+            )
 
 
 def _progress_bar(spec: EvalSpec, *, enabled: bool) -> Any:
@@ -585,67 +482,3 @@ def _progress_bar(spec: EvalSpec, *, enabled: bool) -> Any:
         disable=not enabled,
         dynamic_ncols=True,
     )
-
-
-def _write_json(path: Path, stats: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(stats, indent=4) + "\n")
-    os.replace(tmp, path)
-
-
-class _Outputs:
-    """The run's files: HDF5 demos and the combined video in index order, episode videos.
-
-    Outcomes may arrive in any order; they are buffered until every lower index has been
-    written, so `demo_i` is episode `i` and the file is valid after every written episode.
-    """
-
-    def __init__(self, spec: EvalSpec, env_args: dict[str, Any], *, n_workers: int) -> None:
-        self.spec = spec
-        self._next = 0
-        self._pending: dict[int, EpisodeOutcome] = {}
-        self._episode_videos: list[tuple[int, Path]] = []
-        self._dataset: DatasetWriter | None = None
-        self._video: VideoWriter | None = None
-        self._streamed_video = n_workers == 1
-        try:
-            if spec.dataset_path is not None:
-                # As run_trained_agent.py does, an existing rollout file is replaced.
-                self._dataset = DatasetWriter(spec.dataset_path, env_args=env_args, overwrite=True)
-            if spec.video_path is not None:
-                self._video = VideoWriter(spec.video_path, fps=spec.fps)
-        except BaseException:
-            self.close()
-            raise
-
-    def video_writers(self) -> tuple[VideoWriter, ...]:
-        """The open combined-video writer, for episodes that run in this process."""
-        return () if self._video is None else (self._video,)
-
-    @property
-    def episode_videos(self) -> tuple[Path, ...]:
-        return tuple(p for _, p in sorted(self._episode_videos))
-
-    def add(self, outcome: EpisodeOutcome) -> None:
-        index = outcome.result.stats.index
-        if outcome.episode_video is not None:
-            self._episode_videos.append((index, Path(outcome.episode_video)))
-        self._pending[index] = outcome
-        while self._next in self._pending:
-            self._write(self._pending.pop(self._next))
-            self._next += 1
-
-    def _write(self, outcome: EpisodeOutcome) -> None:
-        stats = outcome.result.stats
-        if self._video is not None and not self._streamed_video:
-            self._video.extend(outcome.frames)
-        if self._dataset is not None:
-            attrs = stats.hdf5_attrs()
-            self._dataset.write_episode(
-                stats.index, outcome.result.trajectory.to_episode_data(attrs)
-            )
-
-    def close(self) -> None:
-        for closable in (self._dataset, self._video):
-            if closable is not None:
-                closable.close()

@@ -4,7 +4,9 @@ The semantics are robomimic's `run_trained_agent.py` rollout (FORMATS.md): seed 
 the env, then act until the horizon, until the env says done, or until it reports success.
 A rollout exception (a type in `env.rollout_exceptions`) ends the episode and is counted;
 any other exception propagates. Real-robot episodes (`env.real`) go through an `Operator`:
-it confirms the episode, may stop it early, and labels its success.
+it confirms the episode, may stop it early, and labels its success. `EpisodeHook`s are told
+of the episode as it runs (a cancel check, the live viewer), and the runner times the
+policy and the env itself: nothing wraps the env.
 """
 
 from __future__ import annotations
@@ -14,13 +16,18 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from dexdash.io.hdf5 import EpisodeData
+from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort, SigintStop
 from dexdash.sim.constants import ACTION_DIM
+
+if TYPE_CHECKING:
+    from dexdash.env import Env, Observation
+    from dexdash.policy.base import Policy
 
 LABEL_AUTO = "auto"
 LABEL_OPERATOR = "operator"
@@ -126,15 +133,18 @@ class EpisodeStats:
 
 @dataclass(frozen=True)
 class EpisodeResult:
+    """An episode's stats and trajectory; `sim_s` is the time spent inside `env.step`."""
+
     stats: EpisodeStats
     trajectory: Trajectory
+    sim_s: float = 0.0
 
 
 @runtime_checkable
 class FrameSink(Protocol):
     """Receives the env at frame times; renders (or reads) what it needs from it."""
 
-    def on_frame(self, env: Any, step: int) -> None:
+    def on_frame(self, env: Env, step: int) -> None:
         """`step` = steps taken so far: 0 (after reset), then every `video_skip` steps."""
         ...
 
@@ -148,6 +158,7 @@ class _Rollout:
     latencies_s: tuple[float, ...]
     time_s: float
     loop_s: float
+    sim_s: float
 
 
 def _check_args(
@@ -166,8 +177,8 @@ def _check_args(
 
 
 def run_episode(
-    env: Any,
-    policy: Any,
+    env: Env,
+    policy: Policy,
     *,
     horizon: int,
     seed: int,
@@ -177,6 +188,7 @@ def run_episode(
     video_skip: int = 5,
     record_obs: bool = False,
     rate_hz: float | None = None,
+    hooks: Sequence[EpisodeHook] = (),
 ) -> EpisodeResult:
     """Run episode `index` with `seed` for at most `horizon` steps.
 
@@ -184,6 +196,7 @@ def run_episode(
     started here with `seeds=[seed]`. Sinks get `on_frame(env, step)` at step 0 and after
     every `video_skip` steps. `rate_hz` paces the loop to that many steps per second of
     wall time (a real robot's control rate); the achieved rate is measured either way.
+    `hooks` are told of the reset, of every step before and after it, and of the end.
 
     Real-robot episodes (`env.real`) need `operator`: it confirms the episode first (a
     refusal raises `OperatorAbort`), `should_stop()` is polled before every step, and its
@@ -192,9 +205,18 @@ def run_episode(
     not used in simulated episodes, whose success the env judges.
     """
     _check_args(horizon, seed, index, video_skip, rate_hz)
-    real = bool(getattr(env, "real", False))
-    if not real:
-        run = _rollout(env, policy, horizon, seed, sinks, video_skip, record_obs, rate_hz, None)
+    loop = _Loop(
+        env=env,
+        policy=policy,
+        horizon=horizon,
+        sinks=tuple(sinks),
+        video_skip=video_skip,
+        record_obs=record_obs,
+        period_s=None if rate_hz is None else 1.0 / rate_hz,
+        hooks=tuple(hooks),
+    )
+    if not env.real:
+        run = loop.run(seed, None)
         success, label_source = run.success, LABEL_AUTO
     else:
         if operator is None:
@@ -210,9 +232,7 @@ def run_episode(
             def should_stop() -> bool:
                 return ctrl_c.pressed or bool(operator.should_stop())
 
-            run = _rollout(
-                env, policy, horizon, seed, sinks, video_skip, record_obs, rate_hz, should_stop
-            )
+            run = loop.run(seed, should_stop)
         success, label_source = bool(operator.label_success(index)), LABEL_OPERATOR
 
     latencies = np.asarray(run.latencies_s, dtype=np.float64)
@@ -233,102 +253,128 @@ def run_episode(
         error=run.error,
         policy_latencies_s=run.latencies_s,
     )
-    return EpisodeResult(stats=stats, trajectory=run.trajectory)
+    return EpisodeResult(stats=stats, trajectory=run.trajectory, sim_s=run.sim_s)
 
 
-def _rollout(
-    env: Any,
-    policy: Any,
-    horizon: int,
-    seed: int,
-    sinks: Sequence[FrameSink],
-    video_skip: int,
-    record_obs: bool,
-    rate_hz: float | None,
-    should_stop: Callable[[], bool] | None,
-) -> _Rollout:
-    rollout_exceptions = tuple(getattr(env, "rollout_exceptions", ()))
-    period_s = None if rate_hz is None else 1.0 / rate_hz
-    t_start = time.perf_counter()
-    env.seed(seed)
-    obs = env.reset()
-    initial_state = env.get_state()
-    policy.start_episode(seeds=[seed])
-    for sink in sinks:
-        sink.on_frame(env, 0)
+@dataclass(frozen=True, eq=False)
+class _Loop:
+    """The step loop of one episode, configured once by `run_episode`."""
 
-    actions: list[np.ndarray] = []
-    rewards: list[float] = []
-    states: list[np.ndarray] = []
-    obs_seq: list[dict[str, np.ndarray]] = []
-    next_obs_seq: list[dict[str, np.ndarray]] = []
-    latencies: list[float] = []
-    success = False
-    stopped_early = False
-    error: str | None = None
-    t_loop = t_last = deadline = time.perf_counter()
-    try:
-        for step in range(horizon):
-            if should_stop is not None and should_stop():
-                stopped_early = True
-                break
-            state = np.asarray(env.get_state()["states"], dtype=np.float64)
-            t0 = time.perf_counter()
-            action = policy(obs)
-            latencies.append(time.perf_counter() - t0)
-            next_obs, reward, done, _ = env.step(action)
-            states.append(state)
-            actions.append(np.array(action, dtype=np.float64))
-            rewards.append(float(reward))
-            if record_obs:
-                obs_seq.append(obs)
-                next_obs_seq.append(next_obs)
-            n_done = step + 1
-            if sinks and n_done % video_skip == 0:
-                for sink in sinks:
-                    sink.on_frame(env, n_done)
-            if period_s is not None:
-                deadline += period_s
-                delay_s = deadline - time.perf_counter()
-                if delay_s > 0:
-                    time.sleep(delay_s)
-                else:
-                    deadline = time.perf_counter()
-            t_last = time.perf_counter()
-            success = bool(env.is_success()["task"])
-            if done or success:
-                break
-            obs = next_obs
-    except rollout_exceptions:
-        error = traceback.format_exc()
-    t_end = time.perf_counter()
+    env: Env
+    policy: Policy
+    horizon: int
+    sinks: Sequence[FrameSink]
+    video_skip: int
+    record_obs: bool
+    period_s: float | None
+    hooks: tuple[EpisodeHook, ...]
 
-    n = len(actions)
-    state_dim = np.asarray(initial_state["states"]).size
-    dones = np.zeros(n, dtype=np.int64)
-    if n:
-        dones[-1] = 1
-    trajectory = Trajectory(
-        actions=np.stack(actions) if n else np.zeros((0, ACTION_DIM)),
-        rewards=np.asarray(rewards, dtype=np.float64),
-        dones=dones,
-        states=np.stack(states) if n else np.zeros((0, state_dim)),
-        initial_state=initial_state,
-        obs=_stack(obs_seq, obs) if record_obs else None,
-        next_obs=_stack(next_obs_seq, obs) if record_obs else None,
-    )
-    return _Rollout(
-        trajectory=trajectory,
-        success=success,
-        stopped_early=stopped_early,
-        error=error,
-        latencies_s=tuple(latencies),
-        time_s=t_end - t_start,
-        loop_s=t_last - t_loop,
-    )
+    def run(self, seed: int, should_stop: Callable[[], bool] | None) -> _Rollout:
+        env = self.env
+        t_start = time.perf_counter()
+        env.seed(seed)
+        obs = env.reset()
+        initial_state = env.get_state()
+        self.policy.start_episode(seeds=[seed])
+        try:
+            for hook in self.hooks:
+                hook.after_reset(env)
+            for sink in self.sinks:
+                sink.on_frame(env, 0)
+            return self._steps(obs, initial_state, should_stop, t_start)
+        finally:
+            for hook in self.hooks:
+                hook.after_episode(env)
+
+    def _steps(
+        self,
+        obs: Observation,
+        initial_state: dict[str, Any],
+        should_stop: Callable[[], bool] | None,
+        t_start: float,
+    ) -> _Rollout:
+        env, policy, hooks, sinks = self.env, self.policy, self.hooks, self.sinks
+        perf_counter = time.perf_counter
+        actions: list[np.ndarray] = []
+        rewards: list[float] = []
+        states: list[np.ndarray] = []
+        obs_seq: list[Observation] = []
+        next_obs_seq: list[Observation] = []
+        latencies: list[float] = []
+        sim_s = 0.0
+        success = False
+        stopped_early = False
+        error: str | None = None
+        t_loop = t_last = deadline = perf_counter()
+        try:
+            for step in range(self.horizon):
+                if should_stop is not None and should_stop():
+                    stopped_early = True
+                    break
+                for hook in hooks:
+                    hook.before_step(env, step)
+                state = np.asarray(env.get_state()["states"], dtype=np.float64)
+                t0 = perf_counter()
+                action = policy(obs)
+                t1 = perf_counter()
+                next_obs, reward, done, info = env.step(action)
+                sim_s += perf_counter() - t1
+                latencies.append(t1 - t0)
+                states.append(state)
+                actions.append(np.array(action, dtype=np.float64))
+                rewards.append(float(reward))
+                if self.record_obs:
+                    obs_seq.append(obs)
+                    next_obs_seq.append(next_obs)
+                n_done = step + 1
+                for hook in hooks:
+                    hook.after_step(env, step, float(reward), info)
+                if sinks and n_done % self.video_skip == 0:
+                    for sink in sinks:
+                        sink.on_frame(env, n_done)
+                if self.period_s is not None:
+                    deadline += self.period_s
+                    delay_s = deadline - perf_counter()
+                    if delay_s > 0:
+                        time.sleep(delay_s)
+                    else:
+                        deadline = perf_counter()
+                t_last = perf_counter()
+                success = bool(env.is_success()["task"])
+                if done or success:
+                    break
+                obs = next_obs
+        except tuple(env.rollout_exceptions):
+            error = traceback.format_exc()
+        t_end = perf_counter()
+
+        n = len(actions)
+        state_dim = np.asarray(initial_state["states"]).size
+        dones = np.zeros(n, dtype=np.int64)
+        if n:
+            dones[-1] = 1
+        trajectory = Trajectory(
+            actions=np.stack(actions) if n else np.zeros((0, ACTION_DIM)),
+            rewards=np.asarray(rewards, dtype=np.float64),
+            dones=dones,
+            states=np.stack(states) if n else np.zeros((0, state_dim)),
+            initial_state=initial_state,
+            obs=_stack(obs_seq, obs) if self.record_obs else None,
+            next_obs=_stack(next_obs_seq, obs) if self.record_obs else None,
+        )
+        return _Rollout(
+            trajectory=trajectory,
+            success=success,
+            stopped_early=stopped_early,
+            error=error,
+            latencies_s=tuple(latencies),
+            time_s=t_end - t_start,
+            loop_s=t_last - t_loop,
+            sim_s=sim_s,
+        )
 
 
-def _stack(seq: list[dict[str, np.ndarray]], like: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _stack(seq: list[Observation], like: Observation) -> dict[str, np.ndarray]:
     """Per-key stacks of `seq`; empty (0, ...) arrays shaped like `like` when no step ran."""
     if seq:
         return {k: np.stack([np.asarray(o[k]) for o in seq]) for k in seq[0]}

@@ -334,6 +334,10 @@ class BimanualEnv:
     def control_dt_s(self) -> float:
         return CONTROL_DT_S
 
+    def scene(self) -> BimanualEnv:
+        """The MuJoCo scene the live viewer draws: this env's own model and data."""
+        return self
+
     def __repr__(self) -> str:
         return f"BimanualEnv(task={self.task.name!r}, real={self.real})"
 

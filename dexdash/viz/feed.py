@@ -1,9 +1,12 @@
 """`EpisodeFeed`: the worker's side of the live viewer.
 
-A worker makes one feed, `watch(env)`es each env it loads, and runs each episode inside
-`with feed.episode(env, job_id=..., episode_index=...)`. The feed then publishes the env's
-body poses after `reset()` and after each `step()` (capped at `max_hz`), with the step
-count, reward, return and success so far, and a last frame when the episode ends.
+A worker makes one feed and, for each episode it runs, a hook:
+`feed.episode(env, job_id=..., episode_index=...)` returns a `FeedHook` (a
+`dexdash.rollout.EpisodeHook`) to pass to `run_episode(..., hooks=[hook])`. It publishes the
+env's body poses after `reset()` and after each step (capped at `max_hz`), with the step
+count, reward, return and success so far, and a last frame when the episode ends. Code that
+steps an env itself calls the hook's methods and uses it as a context manager (the last frame
+is sent on exit). The env is never wrapped.
 
 Publishing never raises into the rollout and never waits: see `PosePublisher`. Should the
 feed itself fail (a bug), the traceback is printed once and the feed goes quiet; the
@@ -12,13 +15,12 @@ episode runs on.
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import traceback
-from collections.abc import Iterator
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
+from dexdash.rollout.hooks import EpisodeHook
 from dexdash.viz.channel import (
     DEFAULT_MAX_HZ,
     MAX_DATAGRAM_BYTES,
@@ -29,120 +31,61 @@ from dexdash.viz.channel import (
     model_id,
 )
 
-__all__ = ["EpisodeFeed"]
+if TYPE_CHECKING:
+    from dexdash.env import Env, MujocoScene
 
-_WATCHED = "_dexdash_viz_feed"
-
-
-@dataclass(eq=False)
-class _Current:
-    env: Any
-    meta: FrameMeta
-    step: int = 0
-    reward: float = 0.0
-    return_: float = 0.0
-    success: bool = False
+__all__ = ["EpisodeFeed", "FeedHook"]
 
 
 class EpisodeFeed:
-    """Publishes the poses of the episode a worker runs to the viewer at `address`."""
+    """Publishes the poses of the episodes a worker runs to the viewer at `address`."""
 
     def __init__(
         self, address: tuple[str, int], *, worker: str, max_hz: float = DEFAULT_MAX_HZ
     ) -> None:
         self.worker = str(worker)
         self.publisher = PosePublisher(address, max_hz=max_hz)
-        self._current: _Current | None = None
         self._broken = False
 
-    def watch(self, env: Any) -> None:
-        """Hook `env.reset` and `env.step` (of this instance) so that they publish while an
-        episode of this env is current. Watching an env twice is a no-op."""
-        if getattr(env, _WATCHED, None) is self:
-            return
-        n_body = int(env.model.nbody)
+    def episode(self, env: Env | MujocoScene, *, job_id: str, episode_index: int) -> FeedHook:
+        """The hook that publishes `env`'s frames as episode `episode_index` of `job_id`.
+
+        `env` is an env with a scene (`dexdash.env.scene_of`), or the scene itself."""
+        from dexdash.env import scene_of
+
+        scene = scene_of(env) or env
+        n_body = int(scene.model.nbody)
         if frame_bytes(n_body, 0) > MAX_DATAGRAM_BYTES:
             raise FrameError(
                 f"{env!r} has {n_body} bodies; their poses do not fit one datagram "
                 f"({MAX_DATAGRAM_BYTES} bytes)"
             )
-        reset, step = env.reset, env.step
-
-        def published_reset(*args: Any, **kwargs: Any) -> Any:
-            obs = reset(*args, **kwargs)
-            self._on_reset(env)
-            return obs
-
-        def published_step(action: Any) -> Any:
-            out = step(action)
-            self._on_step(env, out)
-            return out
-
-        env.reset = published_reset
-        env.step = published_step
-        setattr(env, _WATCHED, self)
-
-    @contextlib.contextmanager
-    def episode(self, env: Any, *, job_id: str, episode_index: int) -> Iterator[None]:
-        """Publish `env`'s frames as episode `episode_index` of `job_id` while inside."""
-        if getattr(env, _WATCHED, None) is not self:
-            self.watch(env)
         meta = FrameMeta(
             job_id=str(job_id),
             episode_index=int(episode_index),
             worker=self.worker,
-            model_id=model_id(env.model_xml),
-            env_args=env.serialize(),
+            model_id=model_id(scene.model_xml),
+            env_args=scene.serialize(),
         )
         meta_bytes = len(meta.encode())
-        if frame_bytes(int(env.model.nbody), meta_bytes) > MAX_DATAGRAM_BYTES:
+        if frame_bytes(n_body, meta_bytes) > MAX_DATAGRAM_BYTES:
             raise FrameError(
                 f"episode {job_id}/{episode_index}: {meta_bytes} bytes of frame meta (job id, "
                 f"worker name, env_args) leave no room for the poses in one datagram"
             )
-        self._current = _Current(env, meta)
-        try:
-            yield
-        finally:
-            current, self._current = self._current, None
-            if current is not None:
-                self._send(current, ended=True, force=True)
+        return FeedHook(self, scene, meta)
 
-    def _on_reset(self, env: Any) -> None:
-        current = self._current
-        if current is None or current.env is not env:
-            return
-        current.step = 0
-        current.reward = current.return_ = 0.0
-        current.success = False
-        self._send(current, force=True)  # a new episode shows at once
-
-    def _on_step(self, env: Any, out: Any) -> None:
-        current = self._current
-        if current is None or current.env is not env or self._broken:
-            return
-        try:
-            _, reward, _, info = out
-            current.step += 1
-            current.reward = float(reward)
-            current.return_ += current.reward
-            current.success = current.success or bool(info.get("success", False))
-        except Exception:
-            self._fail()
-            return
-        self._send(current)  # the publisher's rate cap decides whether it goes out
-
-    def _send(self, current: _Current, *, ended: bool = False, force: bool = False) -> None:
+    def _send(self, hook: FeedHook, *, ended: bool = False, force: bool = False) -> None:
         if self._broken:
             return
         try:
             self.publisher.publish(
-                current.meta,
-                current.env.data,
-                step=current.step,
-                reward=current.reward,
-                return_=current.return_,
-                success=current.success,
+                hook.meta,
+                hook.scene.data,
+                step=hook.step,
+                reward=hook.reward,
+                return_=hook.return_,
+                success=hook.success,
                 ended=ended,
                 force=force,
             )
@@ -164,3 +107,51 @@ class EpisodeFeed:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+class FeedHook(EpisodeHook):
+    """One episode's publisher (see `EpisodeFeed.episode`)."""
+
+    def __init__(self, feed: EpisodeFeed, scene: MujocoScene, meta: FrameMeta) -> None:
+        self.feed = feed
+        self.scene = scene
+        self.meta = meta
+        self.step = 0
+        self.reward = 0.0
+        self.return_ = 0.0
+        self.success = False
+        self._ended = False
+
+    def after_reset(self, env: Env) -> None:
+        self.step = 0
+        self.reward = self.return_ = 0.0
+        self.success = False
+        self._ended = False
+        self.feed._send(self, force=True)  # a new episode shows at once
+
+    def after_step(self, env: Env, step: int, reward: float, info: Mapping[str, Any]) -> None:
+        if self.feed._broken:
+            return
+        try:
+            self.step = step + 1
+            self.reward = float(reward)
+            self.return_ += self.reward
+            self.success = self.success or bool(info.get("success", False))
+        except Exception:
+            self.feed._fail()
+            return
+        self.feed._send(self)  # the publisher's rate cap decides whether it goes out
+
+    def after_episode(self, env: Env) -> None:
+        self._end()
+
+    def __enter__(self) -> FeedHook:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._end()
+
+    def _end(self) -> None:
+        if not self._ended:
+            self._ended = True
+            self.feed._send(self, ended=True, force=True)

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 from dexdash.jobs.store import EpisodeRow, Store
-from dexdash.jobs.worker import JobSetup
-from dexdash.seeding import derive_seed
+from dexdash.rollout.plan import RunPlan
 from dexdash.sim.constants import DEXDASH_ENV_TYPE
 
 ENV_ARGS = {"env_name": "lift_box", "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
@@ -13,9 +12,11 @@ LONG_HORIZON = 20_000
 
 
 def add_job(store: Store, agent: str, n: int, *, horizon: int, seed: int = 3) -> str:
-    setup = JobSetup(agent=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed)
-    seeds = [derive_seed(seed, i) for i in range(n)]
-    return store.create_job(setup.to_spec(), n_episodes=n, seeds=seeds).id
+    plan = RunPlan(
+        agent=agent, algo_name=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed, n_rollouts=n
+    )
+    seeds = [plan.episode_seed(i) for i in range(n)]
+    return store.create_job(plan.to_json(), n_episodes=n, seeds=seeds).id
 
 
 def running_episode(store: Store, job_id: str) -> EpisodeRow | None:

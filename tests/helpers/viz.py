@@ -32,21 +32,31 @@ class Driven:
     ):
         self.env = make_env(task)
         self.feed = EpisodeFeed(address, worker=worker, max_hz=max_hz)
-        self.feed.watch(self.env)
         self._expert = make_expert(self.env)
         self._obs = None
+        self._hook = None
+        self._steps = 0
 
     @contextlib.contextmanager
     def episode(self, job_id: str, index: int, *, seed: int = 0) -> Iterator[Driven]:
-        with self.feed.episode(self.env, job_id=job_id, episode_index=index):
+        """An episode published as `run_episode` publishes one: the feed's hook is told of
+        the reset, of every step and of the end."""
+        with self.feed.episode(self.env, job_id=job_id, episode_index=index) as hook:
+            self._hook = hook
             self.env.seed(seed)
             self._obs = self.env.reset()
+            self._steps = 0
+            hook.after_reset(self.env)
             self._expert.start_episode()
             yield self
+        self._hook = None
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
-            self._obs, _, _, _ = self.env.step(self._expert(self._obs))
+            self._obs, reward, _, info = self.env.step(self._expert(self._obs))
+            if self._hook is not None:
+                self._hook.after_step(self.env, self._steps, reward, info)
+            self._steps += 1
 
     def body_pos(self, body: str) -> np.ndarray:
         return self.env.data.xpos[self.env.model.body(body).id].copy()

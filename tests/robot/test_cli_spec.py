@@ -9,7 +9,7 @@ import pytest
 from dexdash.env import make_env
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
-from dexdash.rollout.evaluate import resolve_env_args
+from dexdash.rollout.plan import resolve_env_args
 from dexdash.sim import BimanualEnv
 from dexdash.spec import EvalSpec
 from tests.helpers.robot import run_dexdash

@@ -57,10 +57,12 @@ def test_a_robot_episode_reaches_the_viewer(env, tmp_path):
         feed = EpisodeFeed(viewer.channel_address, worker="robot-worker", max_hz=1000.0)
         client = ViserTestClient(viewer.port)
         try:
-            with feed.episode(env, job_id="robotjob", episode_index=2):
+            with feed.episode(env, job_id="robotjob", episode_index=2) as hook:
                 env.reset()
-                for _ in range(40):
-                    env.step(env.hold_action())
+                hook.after_reset(env)
+                for step in range(40):
+                    _, reward, _, info = env.step(env.hold_action())
+                    hook.after_step(env, step, reward, info)
                 client.wait_for(lambda c: len(c.pose_updates) > 3, timeout_s=60)
             assert "robotjob" in client.overlay() and "episode 2" in client.overlay()
         finally:

@@ -17,21 +17,15 @@ import numpy as np
 import pytest
 
 import dexdash
-import dexdash.rollout.evaluate as evaluate_module
 from dexdash.env import make_env_from_args
 from dexdash.errors import CheckpointError, DexdashError, SpecError
 from dexdash.io.hdf5 import read_env_args
 from dexdash.policy import bind_policy, env_from_checkpoint, policy_from_checkpoint
 from dexdash.policy.train import train
 from dexdash.rollout import OperatorAbort, ScriptedOperator, SlowPolicyWarning, run_episode
-from dexdash.rollout.parallel import (
-    EPISODE_TORCH_THREADS,
-    EpisodeJob,
-    EpisodePool,
-    WorkerError,
-    WorkerSetup,
-    torch_threads,
-)
+from dexdash.rollout.parallel import EpisodePool, WorkerError
+from dexdash.rollout.plan import RunPlan
+from dexdash.rollout.planned import EPISODE_TORCH_THREADS, torch_threads
 from dexdash.rollout.stats import wilson_interval
 from dexdash.seeding import derive_seed
 from dexdash.sim.collect import collect_demos
@@ -253,15 +247,9 @@ def test_dp_eval_steps_and_the_checkpoint_horizon(dp_checkpoint, tmp_path):
 
 def test_a_failing_worker_ends_the_run_with_its_traceback(demos):
     # The dataset holds one demo: the worker has nothing to replay in episode 1.
-    setup = WorkerSetup(
-        agent=f"replay:{demos}",
-        env_args=read_env_args(demos),
-        dp_eval_steps=None,
-        trust_checkpoint=False,
-        torch_threads=1,
-        job=EpisodeJob(base_seed=0, horizon=3, video_skip=5, record_obs=False),
-    )
-    with EpisodePool(1, agent=setup.agent, setup=setup) as pool:
+    plan = _plan(f"replay:{demos}", demos)
+    with EpisodePool(1, agent=plan.agent) as pool:
+        pool.start(plan)
         outcomes = pool.run([0, 1])
         first = next(outcomes)
         assert first.result.stats.index == 0 and first.worker_pid != os.getpid()
@@ -271,19 +259,33 @@ def test_a_failing_worker_ends_the_run_with_its_traceback(demos):
     assert "Traceback" in str(excinfo.value) and "DatasetError" in str(excinfo.value)
 
 
+def _plan(agent: str, demos: Path) -> RunPlan:
+    """A 3-step plan of `agent` in the env of `demos` (seed 0)."""
+    return RunPlan(
+        agent=agent,
+        algo_name=agent.split(":")[0],
+        env_args=read_env_args(demos),
+        horizon=3,
+        seed=0,
+        n_rollouts=2,
+    )
+
+
 def _eval_workers() -> list[mp.process.BaseProcess]:
     return [p for p in mp.active_children() if p.name.startswith("dexdash-eval-worker")]
 
 
 def test_workers_start_while_the_caller_loads_its_agent(monkeypatch):
+    import dexdash.policy.loader as loader_module
+
     alive_at_load = []
-    load = evaluate_module.load_agent_policy
+    load = loader_module.open_agent
 
     def watched_load(*args, **kwargs):
         alive_at_load.append([p.is_alive() for p in _eval_workers()])
         return load(*args, **kwargs)
 
-    monkeypatch.setattr(evaluate_module, "load_agent_policy", watched_load)
+    monkeypatch.setattr(loader_module, "open_agent", watched_load)
     result = dexdash.evaluate(
         "expert", env="lift_box", n_rollouts=3, horizon=4, workers=2, progress=False
     )
@@ -325,22 +327,15 @@ def test_a_checkpoint_for_a_real_robot_runs_in_this_process(demos, tmp_path):
 
 
 def test_a_pool_runs_only_the_setup_it_was_started_for(demos):
-    setup = WorkerSetup(
-        agent="expert",
-        env_args=read_env_args(demos),
-        dp_eval_steps=None,
-        trust_checkpoint=False,
-        torch_threads=1,
-        job=EpisodeJob(base_seed=0, horizon=3, video_skip=5, record_obs=False),
-    )
+    plan = _plan("expert", demos)
     with EpisodePool(1, agent="expert") as pool:
         with pytest.raises(RuntimeError, match="before start"):
             next(pool.run([0]))
         with pytest.raises(ValueError, match="started for agent 'expert'"):
-            pool.start(WorkerSetup(**{**setup.__dict__, "agent": f"replay:{demos}"}))
-        pool.start(setup)
+            pool.start(_plan(f"replay:{demos}", demos))
+        pool.start(plan)
         with pytest.raises(RuntimeError, match="have their setup already"):
-            pool.start(setup)
+            pool.start(plan)
         (outcome,) = pool.run([0])
         assert outcome.worker_pid != os.getpid() and outcome.result.stats.horizon == 3
     assert _eval_workers() == []

@@ -19,6 +19,19 @@ from dexdash.viz import EpisodeFeed, PoseReceiver
 from dexdash.viz.channel import model_id
 
 
+class HoldPolicy:
+    """Holds the robot where it is."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+
+    def start_episode(self, n: int = 1, *, seeds=None) -> None:
+        pass
+
+    def __call__(self, obs):
+        return self.env.hold_action()
+
+
 def _drain(receiver: PoseReceiver) -> list:
     frames = []
     while (frame := receiver.recv(0.3)) is not None:
@@ -29,10 +42,9 @@ def _drain(receiver: PoseReceiver) -> list:
 def test_feed_publishes_an_episode_from_reset_to_its_end():
     env = make_env("lift_box")
     with PoseReceiver() as receiver, EpisodeFeed(receiver.address, worker="w3") as feed:
-        feed.watch(env)
         policy = bind_policy(ExpertAgent(), env)
-        with feed.episode(env, job_id="jobF", episode_index=5):
-            result = run_episode(env, policy, horizon=200, seed=1)
+        hook = feed.episode(env, job_id="jobF", episode_index=5)
+        result = run_episode(env, policy, horizon=200, seed=1, hooks=[hook])
         frames = _drain(receiver)
 
     steps = len(result.trajectory)
@@ -56,40 +68,38 @@ def test_feed_publishes_an_episode_from_reset_to_its_end():
     env.close()
 
 
-def test_feed_is_quiet_outside_an_episode_and_watches_once():
+def test_feed_is_quiet_outside_an_episode_and_never_wraps_the_env():
     env = make_env("lift_box")
     with PoseReceiver() as receiver, EpisodeFeed(receiver.address, worker="w0") as feed:
-        feed.watch(env)
         step = env.step
-        feed.watch(env)  # a second watch does not wrap again
-        assert env.step is step
+        hook = feed.episode(env, job_id="j", episode_index=0)
+        assert env.step == step  # the env is the same object, its methods unchanged
         env.reset()
         env.step(env.hold_action())
         assert receiver.recv(0.2) is None
-        with feed.episode(env, job_id="j", episode_index=0):
+        with hook:
             env.reset()
+            hook.after_reset(env)
         frames = _drain(receiver)
     assert [(f.step, f.ended) for f in frames] == [(0, False), (0, True)]
     env.close()
 
 
-class FiveTupleEnv(BimanualEnv):
-    """An env whose step returns gymnasium's five values, which the feed does not expect."""
+class ListInfoEnv(BimanualEnv):
+    """An env whose step info is a list, which the feed does not expect (a feed bug)."""
 
     def step(self, action):
         obs, reward, done, info = super().step(action)
-        return obs, reward, done, False, info
+        return obs, reward, done, [info]
 
 
 def test_a_failing_feed_never_stops_the_episode(capsys):
-    env = FiveTupleEnv("lift_box")
+    env = ListInfoEnv("lift_box")
     with PoseReceiver() as receiver, EpisodeFeed(receiver.address, worker="w0") as feed:
-        feed.watch(env)
-        with feed.episode(env, job_id="j", episode_index=0):
-            env.reset()
-            outs = [env.step(env.hold_action()) for _ in range(3)]
+        hook = feed.episode(env, job_id="j", episode_index=0)
+        result = run_episode(env, HoldPolicy(env), horizon=3, seed=0, hooks=[hook])
         frames = _drain(receiver)
-    assert all(len(out) == 5 for out in outs)  # the steps ran and returned their values
+    assert len(result.trajectory) == 3  # the steps ran
     assert "viewer feed stopped publishing" in capsys.readouterr().err
     assert [f.step for f in frames] == [0]  # the reset frame; then the feed went quiet
     env.close()

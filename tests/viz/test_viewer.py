@@ -8,7 +8,7 @@ import pytest
 
 from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetReader
-from dexdash.jobs.worker import episode_artifact_names
+from dexdash.jobs.artifacts import episode_artifact_names
 from dexdash.viz import EpisodeNotFoundError, Target
 from dexdash.viz.channel import EpisodeKey
 from dexdash.viz.recordings import EPISODES_DIR, scan_runs_dir

@@ -24,8 +24,8 @@ from dexdash.api.schemas import (
     ProgressPublic,
 )
 from dexdash.api.submit import submit_job
+from dexdash.jobs.artifacts import ROBOT_STATS_KEY, job_stats
 from dexdash.jobs.store import EpisodeRow, JobProgress, JobRow, Store
-from dexdash.jobs.worker import ROBOT_STATS_KEY, job_stats
 from dexdash.rollout.stats import wilson_interval
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])

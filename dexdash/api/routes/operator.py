@@ -9,9 +9,6 @@ every label with who gave it and when, and the episode's HDF5 file is updated to
 
 from __future__ import annotations
 
-import contextlib
-import json
-from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -26,7 +23,7 @@ from dexdash.api.schemas import (
     PromptPublic,
     PromptStatePublic,
 )
-from dexdash.errors import DatasetError
+from dexdash.jobs.artifacts import JobFiles
 from dexdash.jobs.store import (
     BLOCKING_PROMPT_KINDS,
     EpisodeRow,
@@ -148,27 +145,6 @@ def _target(store: Store, job: JobRow, body: OperatorAction) -> PromptRow | None
     )
 
 
-def _relabel_file(settings: SettingsDep, job_id: str, episode: EpisodeRow) -> None:
-    """Keep the episode's HDF5 attributes in step with its corrected label."""
-    from dexdash.io.hdf5 import update_demo_attrs
-
-    name = episode.artifacts.get("hdf5")
-    if name is None:
-        return
-    history = [
-        {"label": c.label, "source": c.source, "by": c.by, "at": c.at}
-        for c in episode.label_history
-    ]
-    attrs = {
-        "success": bool(episode.verdict),
-        "label_source": str(episode.label_source),
-        "labelled_by": episode.label_history[-1].by,
-        "label_history": json.dumps(history),
-    }
-    with contextlib.suppress(DatasetError):  # a file removed by hand: the store still counts
-        update_demo_attrs(Path(settings.runs_dir) / job_id / name, episode.index, attrs)
-
-
 def _label_events(store: Store, episode: EpisodeRow) -> list[Event]:
     job = store.get_job(episode.job_id)
     progress = store.job_progress(job.id)
@@ -225,7 +201,7 @@ def operate(
     if prompt is None:
         assert body.episode is not None and body.success is not None
         episode = store.set_label(job.id, body.episode, body.success, by=by)
-        _relabel_file(settings, job.id, episode)
+        JobFiles(settings.runs_dir, job.id).relabel(episode)
         events.publish_threadsafe(_label_events(store, episode))
         return OperatorResultPublic(
             action=body.action, prompt=None, episode=_episode_public(episode)

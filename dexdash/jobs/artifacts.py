@@ -1,0 +1,173 @@
+"""A job's files under `runs/<job_id>/`: their layout, and the one place they are written.
+
+    runs/<job_id>/stats.json                    the aggregate, as `dexdash eval --json_path`
+    runs/<job_id>/episodes/episode_NNNN.hdf5    demo_N, robomimic's layout
+    runs/<job_id>/videos/episode_NNNN.mp4       with video
+    runs/<job_id>/errors/episode_NNNN.txt       a rollout exception's or a failure's traceback
+
+An episode's HDF5 file carries its verdict as attributes: `success`, `label_source`,
+`labelled_by` and the whole `label_history` (JSON), written by `label_attrs` from the same
+history the store keeps, when the episode is first written and again by `relabel` after a
+correction. Every file is written to a temporary name and renamed, so a reader (or a killed
+process) never sees half a file.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from dexdash.jobs.records import EpisodeRow, LabelChange
+from dexdash.jobs.store import Store
+
+if TYPE_CHECKING:
+    from dexdash.rollout.planned import EpisodeOutcome
+
+__all__ = [
+    "ROBOT_STATS_KEY",
+    "STATS_NAME",
+    "JobFiles",
+    "episode_artifact_names",
+    "job_stats",
+    "label_attrs",
+]
+
+STATS_NAME = "stats.json"
+ROBOT_STATS_KEY = "robot"  # an episode's robot-agent timing figures in its stored stats
+_STATS_LOCK = ".stats.lock"
+
+
+def episode_artifact_names(index: int) -> dict[str, str]:
+    """The names (paths relative to `runs/<job_id>/`) of episode `index`'s files."""
+    stem = f"episode_{index:04d}"
+    return {
+        "hdf5": f"episodes/{stem}.hdf5",
+        "video": f"videos/{stem}.mp4",
+        "error": f"errors/{stem}.txt",
+    }
+
+
+def label_attrs(history: Sequence[LabelChange]) -> dict[str, Any]:
+    """The verdict attributes of an episode's HDF5 group, from its label history (the
+    latest entry is the verdict that counts)."""
+    latest = history[-1]
+    return {
+        "success": bool(latest.label),
+        "label_source": latest.source,
+        "labelled_by": latest.by,
+        "label_history": json.dumps([asdict(change) for change in history]),
+    }
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
+    """`dexdash.rollout.stats.aggregate` over the job's completed episodes (their verdicts),
+    the format of `dexdash eval --json_path`, with a robot agent's timing figures when the
+    episodes ran on one; None while none has completed."""
+    from dexdash.rollout.stats import aggregate
+
+    completed = store.episodes(job_id, status="completed")
+    if not completed:
+        return None
+    stats = aggregate([e.to_episode_stats() for e in completed])
+    timings = {e.index: e.stats[ROBOT_STATS_KEY] for e in completed if ROBOT_STATS_KEY in e.stats}
+    if timings:
+        from dexdash.robot.episode_timing import EpisodeTiming, with_robot_stats
+
+        stats = with_robot_stats(stats, {i: EpisodeTiming.from_json(t) for i, t in timings.items()})
+    return stats
+
+
+class JobFiles:
+    """The files of job `job_id` under `runs_dir`."""
+
+    def __init__(self, runs_dir: str | os.PathLike[str], job_id: str) -> None:
+        self.dir = Path(runs_dir) / job_id
+
+    @property
+    def video_dir(self) -> Path:
+        """Where the job's episode videos go (created on first use)."""
+        path = self.dir / "videos"
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def write_episode(
+        self,
+        outcome: EpisodeOutcome,
+        *,
+        env_args: Mapping[str, Any],
+        history: Sequence[LabelChange],
+    ) -> dict[str, str]:
+        """Write a finished episode's HDF5 file (its verdict from `history`, a robot agent's
+        timing figures as `robot_*`) and error file; the artifact names to record."""
+        from dexdash.io.hdf5 import DatasetWriter
+
+        stats = outcome.result.stats
+        names = episode_artifact_names(stats.index)
+        attrs = {**stats.hdf5_attrs(), **label_attrs(history)}
+        if outcome.timing is not None:
+            timing = outcome.timing.row()
+            attrs.update({f"robot_{k}": v for k, v in timing.items() if v is not None})
+        path = self.dir / names["hdf5"]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with DatasetWriter(tmp, env_args=dict(env_args), overwrite=True) as writer:
+            writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))
+        os.replace(tmp, path)
+        artifacts = {"hdf5": names["hdf5"]}
+        if outcome.episode_video is not None:
+            artifacts["video"] = Path(outcome.episode_video).relative_to(self.dir).as_posix()
+        if stats.error is not None:
+            artifacts["error"] = self.write_error(stats.index, stats.error)
+        return artifacts
+
+    def write_error(self, index: int, text: str) -> str:
+        """Write episode `index`'s error file; its artifact name."""
+        name = episode_artifact_names(index)["error"]
+        _write_text(self.dir / name, text)
+        return name
+
+    def relabel(self, episode: EpisodeRow) -> bool:
+        """Bring the episode's HDF5 verdict attributes in line with its label history in the
+        store (after a correction). The file is updated as a copy, then renamed. False when
+        the episode has no file (removed by hand: the store still counts)."""
+        from dexdash.errors import DatasetError
+        from dexdash.io.hdf5 import update_demo_attrs
+
+        name = episode.artifacts.get("hdf5")
+        if name is None or not episode.label_history:
+            return False
+        path = self.dir / name
+        if not path.is_file():
+            return False
+        tmp = path.with_name(f".{path.name}.relabel.tmp")
+        shutil.copyfile(path, tmp)
+        try:
+            update_demo_attrs(tmp, episode.index, label_attrs(episode.label_history))
+        except DatasetError:
+            tmp.unlink(missing_ok=True)
+            return False
+        os.replace(tmp, path)
+        return True
+
+    def write_stats(self, store: Store) -> None:
+        """Rewrite `stats.json` from the store. Workers that finish episodes of one job at
+        once take turns (a file lock), so the last writer has seen every episode."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        with open(self.dir / _STATS_LOCK, "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            stats = job_stats(store, self.dir.name)
+            if stats is not None:
+                _write_text(self.dir / STATS_NAME, json.dumps(stats, indent=4) + "\n")

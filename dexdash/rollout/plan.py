@@ -1,0 +1,224 @@
+"""`plan_run(spec, info) -> RunPlan`: a run's every setting, resolved and checked once.
+
+`dexdash eval`, `dexdash.evaluate`, the server's submit and the workers all run a `RunPlan`:
+the flags (`EvalSpec`) meet what the agent is (`CheckpointInfo`, read without building its
+network) and are resolved into what every process that runs an episode needs:
+
+- the env: the agent's `env_metadata`, `--env` replacing the task, `--env_kwargs` updating
+  its kwargs, `--robot` adding the robot agent's address (`env_args`, checked against the
+  env's constructor without building it);
+- the horizon (`--horizon`, else the checkpoint's `experiment.rollout.horizon`, else the
+  task's) and the base seed (drawn when none is given: episode `i` runs with
+  `derive_seed(seed, i)`);
+- whether it is a real robot, and for one whose `--env` is not the checkpoint's, the mismatch
+  its operator confirms before the first episode;
+- the frames to render (cameras, size, frame rate, every `video_skip` steps) and whether
+  observations are recorded.
+
+The server stores `plan.to_json()` as the job's spec (the request's fields beside it), and a
+worker runs `RunPlan.from_json(spec)`: exactly what was validated.
+"""
+
+from __future__ import annotations
+
+import secrets
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from dexdash.errors import SpecError
+from dexdash.policy.base import CheckpointInfo
+from dexdash.seeding import derive_seed
+from dexdash.spec import EvalSpec
+
+__all__ = ["RunPlan", "VideoPlan", "plan_run", "resolve_env_args"]
+
+
+@dataclass(frozen=True)
+class VideoPlan:
+    """The frames of a run's videos: every camera at `height` x `width`, side by side."""
+
+    camera_names: tuple[str, ...]
+    height: int
+    width: int
+    fps: float
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """A validated run (see the module docstring).
+
+    `agent` is what the workers load (an uploaded checkpoint resolved to its file);
+    `agent_name` is the agent as it was asked for. `env_mismatch` is (the env asked for,
+    the env the checkpoint was trained for) when a real-robot run's differ.
+    """
+
+    agent: str
+    algo_name: str
+    env_args: dict[str, Any]
+    horizon: int
+    seed: int
+    n_rollouts: int
+    agent_name: str = ""
+    dp_eval_steps: int | None = None
+    trust_checkpoint: bool = False
+    real: bool = False
+    env_mismatch: tuple[str, str] | None = None
+    video_skip: int = 5
+    video: VideoPlan | None = None
+    record_obs: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.agent_name:
+            object.__setattr__(self, "agent_name", self.agent)
+
+    @property
+    def task(self) -> str:
+        return str(self.env_args["env_name"])
+
+    def episode_seed(self, index: int) -> int:
+        """The seed of episode `index` (the same whichever process runs it)."""
+        return derive_seed(self.seed, index)
+
+    def to_json(self) -> dict[str, Any]:
+        """The plan as JSON: the keys of a server job's spec that the workers run."""
+        video = self.video
+        return {
+            "agent": self.agent,
+            "agent_name": self.agent_name,
+            "algo_name": self.algo_name,
+            "env_args": self.env_args,
+            "horizon": self.horizon,
+            "seed": self.seed,
+            "n_rollouts": self.n_rollouts,
+            "dp_eval_steps": self.dp_eval_steps,
+            "trust_checkpoint": self.trust_checkpoint,
+            "real": self.real,
+            "env_mismatch": None if self.env_mismatch is None else list(self.env_mismatch),
+            "video_skip": self.video_skip,
+            "video": video is not None,
+            "camera_names": None if video is None else list(video.camera_names),
+            "camera_height": None if video is None else video.height,
+            "camera_width": None if video is None else video.width,
+            "fps": None if video is None else video.fps,
+            "dataset_obs": self.record_obs,
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RunPlan:
+        """The plan of `to_json()` (other keys, e.g. a job request's own, are ignored)."""
+        missing = [
+            k for k in ("agent", "algo_name", "env_args", "horizon", "seed") if k not in data
+        ]
+        if missing:
+            raise SpecError(
+                f"the job's spec lacks {', '.join(missing)}; it was not written by this "
+                "server's POST /api/jobs"
+            )
+        video = None
+        if data.get("video"):
+            video = VideoPlan(
+                camera_names=tuple(data["camera_names"]),
+                height=int(data["camera_height"]),
+                width=int(data["camera_width"]),
+                fps=float(data["fps"]),
+            )
+        mismatch = data.get("env_mismatch")
+        return cls(
+            agent=str(data["agent"]),
+            agent_name=str(data.get("agent_name") or data["agent"]),
+            algo_name=str(data["algo_name"]),
+            env_args=dict(data["env_args"]),
+            horizon=int(data["horizon"]),
+            seed=int(data["seed"]),
+            n_rollouts=int(data.get("n_rollouts", 1)),
+            dp_eval_steps=data.get("dp_eval_steps"),
+            trust_checkpoint=bool(data.get("trust_checkpoint", False)),
+            real=bool(data.get("real", False)),
+            env_mismatch=None if mismatch is None else (str(mismatch[0]), str(mismatch[1])),
+            video_skip=int(data.get("video_skip", 5)),
+            video=video,
+            record_obs=bool(data.get("dataset_obs", False)),
+        )
+
+
+def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
+    """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task,
+    `--env_kwargs` updating its kwargs and `--robot` adding the robot agent's address (a
+    SpecError when no task is known)."""
+    from dexdash.sim.constants import DEXDASH_ENV_TYPE
+    from dexdash.sim.scene import TASKS
+
+    meta = info.env_metadata
+    if meta is None:
+        if spec.env is None:
+            raise SpecError(
+                f"--env: agent {info.source!r} does not say which env it acts in; give --env "
+                f"(valid: {', '.join(TASKS)})"
+            )
+        meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
+    env_args = {
+        "env_name": meta["env_name"] if spec.env is None else spec.env,
+        "type": meta.get("type", DEXDASH_ENV_TYPE),
+        "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
+    }
+    if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)
+        env_args["env_kwargs"].update(robot=spec.robot, real=True)
+    if env_args["env_name"] not in TASKS:
+        raise SpecError(
+            f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
+            f"valid: {', '.join(TASKS)}"
+        )
+    return env_args
+
+
+def plan_run(
+    spec: EvalSpec,
+    info: CheckpointInfo,
+    *,
+    agent_name: str | None = None,
+    episode_files: bool = False,
+) -> RunPlan:
+    """Resolve `spec` for the agent `info` describes (raises SpecError naming the flag).
+
+    `agent_name` is how the agent was asked for, when `spec.agent` is its resolved form (a
+    server's upload). `episode_files`: every episode's files are written (the server's
+    layout), so `--dataset_obs` records observations without a `--dataset_path`.
+    """
+    from dexdash.env import check_env_args
+    from dexdash.sim.scene import TASK_TYPES
+
+    spec.check_agent(info)
+    env_args = resolve_env_args(spec, info)
+    check_env_args(env_args)
+    kwargs = env_args["env_kwargs"]
+    real = bool(kwargs.get("real")) or kwargs.get("robot") is not None
+    trained = None if info.env_metadata is None else info.env_metadata.get("env_name")
+    mismatch = None
+    if real and spec.env is not None and trained is not None and trained != spec.env:
+        mismatch = (spec.env, str(trained))
+    horizon = spec.horizon or info.horizon or TASK_TYPES[env_args["env_name"]].default_horizon
+    video = None
+    if spec.writes_video:
+        video = VideoPlan(
+            camera_names=spec.camera_names,
+            height=spec.camera_height,
+            width=spec.camera_width,
+            fps=spec.fps,
+        )
+    return RunPlan(
+        agent=spec.agent,
+        agent_name=agent_name or spec.agent,
+        algo_name=info.algo_name,
+        env_args=env_args,
+        horizon=int(horizon),
+        seed=spec.seed if spec.seed is not None else secrets.randbits(31),
+        n_rollouts=spec.n_rollouts,
+        dp_eval_steps=spec.dp_eval_steps,
+        trust_checkpoint=spec.trust_checkpoint,
+        real=real,
+        env_mismatch=mismatch,
+        video_skip=spec.video_skip,
+        video=video,
+        record_obs=spec.dataset_obs and (spec.dataset_path is not None or episode_files),
+    )
