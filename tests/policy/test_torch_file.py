@@ -1,0 +1,127 @@
+"""`read_torch_file`: a torch.save file read without torch gives what torch.load gives, with
+tensors as their shape and dtype; anything outside the allow-list is refused unrun."""
+
+from __future__ import annotations
+
+import collections
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dexdash.errors import CheckpointError
+from dexdash.policy.checkpoint import read_checkpoint
+from dexdash.policy.loader import demo_checkpoint_path, read_agent_info
+from dexdash.policy.torch_file import TensorStub, UnsafePickleError, read_torch_file
+
+
+def _same(stubbed, loaded, path="") -> None:
+    """`stubbed` is `loaded` with every tensor replaced by its TensorStub."""
+    if isinstance(loaded, torch.Tensor):
+        assert isinstance(stubbed, TensorStub), path
+        assert stubbed.shape == tuple(loaded.shape), path
+        assert stubbed.dtype == str(loaded.dtype).removeprefix("torch."), path
+        assert stubbed.numel() == loaded.numel()
+    elif isinstance(loaded, dict):
+        assert type(stubbed) is type(loaded) and list(stubbed) == list(loaded), path
+        for key in loaded:
+            _same(stubbed[key], loaded[key], f"{path}/{key}")
+    elif isinstance(loaded, list | tuple):
+        assert len(stubbed) == len(loaded), path
+        for a, b in zip(stubbed, loaded, strict=True):
+            _same(a, b, path)
+    else:
+        assert stubbed == loaded, path
+
+
+def _objects() -> dict:
+    return {
+        "f64": torch.zeros(3, 4, dtype=torch.float64),
+        "param": torch.nn.Parameter(torch.ones(2)),
+        "view": torch.arange(10)[2:5],
+        "half": torch.zeros(2, dtype=torch.float16),
+        "bf16": torch.zeros(2, dtype=torch.bfloat16),
+        "bool": torch.zeros(2, dtype=torch.bool),
+        "state_dict": torch.nn.Linear(2, 3).state_dict(),
+        "ordered": collections.OrderedDict(x=torch.arange(5)),
+        "bytes": b"\x00\xffxy",
+        "set": {1, 2},
+        "complex": 1 + 2j,
+        "config": '{"algo_name": "bc"}',
+        "nested": [{"a": 1.5, "b": None, "c": (1, "two")}],
+    }
+
+
+@pytest.mark.parametrize("zip_format", [True, False], ids=["zip", "legacy"])
+def test_it_reads_what_torch_load_reads(tmp_path, zip_format):
+    path = tmp_path / "objects.pth"
+    torch.save(_objects(), path, _use_new_zipfile_serialization=zip_format)
+    _same(read_torch_file(path), torch.load(path, weights_only=True))
+
+
+def test_the_bundled_demo_reads_like_torch_load():
+    path = demo_checkpoint_path()
+    _same(read_torch_file(path), torch.load(path, weights_only=True))
+
+
+class _WritesMarker:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.write_text, (self.marker, "pwned"))
+
+
+@pytest.mark.parametrize(
+    ("value", "named"),
+    [(np.zeros(3), "numpy"), (collections.Counter("ab"), "collections.Counter")],
+)
+def test_globals_outside_the_allow_list_are_refused(tmp_path, value, named):
+    path = tmp_path / "bad.pth"
+    torch.save({"x": value}, path)
+    with pytest.raises(UnsafePickleError, match=named):
+        read_torch_file(path)
+
+
+def test_a_hostile_pickle_is_refused_and_nothing_runs(tmp_path):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.pth"
+    torch.save({"model": _WritesMarker(marker), "algo_name": "bc"}, path)
+    with pytest.raises(CheckpointError, match="refused and nothing in it ran") as err:
+        read_checkpoint(path)
+    assert "it references builtins." in str(err.value)  # it names what the file references
+    assert not marker.exists()
+
+
+def test_not_a_torch_file(tmp_path):
+    path = tmp_path / "junk.pth"
+    path.write_bytes(b"PK\x03\x04 but not a zip archive")
+    with pytest.raises(CheckpointError, match="not a torch checkpoint file"):
+        read_checkpoint(path)
+
+
+def test_a_checkpoint_is_checked_without_importing_torch():
+    code = (
+        "import sys; from dexdash.policy.loader import read_agent_info; "
+        "info = read_agent_info('demo'); "
+        "print(info.algo_name, info.env_metadata['env_name'], 'torch' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True,
+        cwd=Path(__file__).parents[2],
+    )  # fmt: skip
+    assert out.stdout.split() == ["diffusion_policy", "lift_box", "False"]
+
+
+def test_read_agent_info_checks_the_config(dp_path, bc_path):
+    info = read_agent_info(dp_path)
+    assert info.algo_name == "diffusion_policy" and info.obs_keys
+    with pytest.raises(CheckpointError, match="exceed the 20 training timesteps"):
+        read_agent_info(dp_path, dp_eval_steps=21)
+    with pytest.raises(CheckpointError, match="dp_eval_steps only applies to diffusion"):
+        read_agent_info(bc_path, dp_eval_steps=2)
+    with pytest.raises(CheckpointError, match="policy servers"):
+        read_agent_info("ws://127.0.0.1:1")
