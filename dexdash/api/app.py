@@ -97,7 +97,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         pool = _make_pool(settings, None if viewer is None else viewer.channel_address)
         await asyncio.to_thread(pool.start)
         stack.push_async_callback(asyncio.to_thread, pool.close)
-        events = EventHub(settings.store_path, poll_s=settings.events_poll_s)
+        events = EventHub(store, poll_s=settings.events_poll_s)
         await events.start()
         stack.push_async_callback(events.stop)
         url = f"http://{settings.host}:{settings.port}/"

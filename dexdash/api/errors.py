@@ -16,7 +16,7 @@ from fastapi.responses import JSONResponse
 
 from dexdash.api.uploads import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
-from dexdash.jobs.store import (
+from dexdash.jobs import (
     PromptClosed,
     StateError,
     StoreError,

@@ -1,29 +1,22 @@
-"""Server-sent events: job and episode changes, pushed to every `GET /api/events` client.
+"""Server-sent events: job, episode and prompt changes, pushed to every `GET /api/events`
+client.
 
-One `EventHub` per app watches the store: every `poll_s` it asks SQLite whether anything
-was committed since it last looked (`PRAGMA data_version`, a few microseconds, no disk
-read). Only then does it read the light state of the jobs it follows (new ones and
-unfinished ones, plus finished ones whose episodes still run) and of their episodes, and
-publish what changed:
+One `EventHub` per app follows the store's change feed (`Store.changes()`, see
+`dexdash.jobs.feed`) in a thread of its own, every `poll_s`, and publishes each change as an
+event whose data is the change as its Public model (`dexdash.api.schemas`):
 
-- `job`: `{"id", "status", "error", "progress": {...counts}}` when a job appears or its
-  status or counts change;
-- `episode`: `{"job_id", "index", "status", "attempts", "worker", "success", "verdict",
-  "label_source"}` when an episode leaves its initial `queued` state or changes again (a
-  label correction included);
-- `prompt`: `{"id", "job_id", "episode_index", "kind", "status", "answer", "answered_by"}`
-  (status `pending`, `answered` or `withdrawn`) when the operator is asked something and
-  when it is answered or withdrawn.
+- `job` (`JobEventPublic`): `{"id", "status", "error", "progress": {...counts}}`;
+- `episode` (`EpisodeEventPublic`): `{"job_id", "index", "status", "attempts", "worker",
+  "success", "verdict", "label_source"}`;
+- `prompt` (`PromptEventPublic`): `{"id", "job_id", "episode_index", "kind", "status",
+  "answer", "answered_by"}` (status `pending`, `answered` or `withdrawn`).
 
-Workers in other processes write the store, so the store (not in-process calls) is the
-source of every event. Each client has a bounded queue; a client that falls that far
-behind is disconnected (it reconnects and re-reads the state). The stream sends a comment
-as a heartbeat every `heartbeat_s`, so proxies keep it open and a gone client is noticed.
-
-The watcher reads the store's tables directly, read-only (the store has no change feed
-yet; when it grows one, `_StoreWatcher` is what it replaces). It stops following a job once
-the job and its episodes have ended, so the one later change, a label corrected over the
-API, is published by that route (`publish_threadsafe`).
+Each client has a bounded queue; a client that falls that far behind is disconnected (it
+reconnects and re-reads the state). The stream sends a comment as a heartbeat every
+`heartbeat_s`, so proxies keep it open and a gone client is noticed. The feed stops
+following a job once the job and its episodes have ended, so the one later change, a label
+corrected over the API, is published by that route (`publish_threadsafe`, with the same
+payload builders: `job_event`, `episode_event`).
 """
 
 from __future__ import annotations
@@ -31,26 +24,28 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import sqlite3
 import sys
 import threading
 import traceback
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dexdash.jobs.store import EPISODE_STATUSES, JOB_ACTIVE, JOB_FINAL, SCHEMA_VERSION, StoreError
+from dexdash.api.schemas import EpisodeEventPublic, JobEventPublic, PromptEventPublic
+from dexdash.jobs.feed import Change, EpisodeChange, JobChange
 
-__all__ = ["Event", "EventHub", "sse_stream"]
+if TYPE_CHECKING:
+    from dexdash.jobs import EpisodeRow, Store
+    from dexdash.jobs.feed import ChangeFeed
+
+__all__ = ["Event", "EventHub", "episode_event", "event_of", "job_event", "sse_stream"]
 
 QUEUE_SIZE = 10_000
-_INITIAL_EPISODE = ("queued", 0, None, None, None, None, "[]")
 
 
 @dataclass(frozen=True)
 class Event:
-    """One server-sent event: its type (`job`, `episode`) and JSON data."""
+    """One server-sent event: its type (`job`, `episode`, `prompt`) and JSON data."""
 
     kind: str
     data: dict[str, Any]
@@ -60,159 +55,32 @@ class Event:
         return f"id: {event_id}\nevent: {self.kind}\ndata: {payload}\n\n"
 
 
-class _StoreWatcher:
-    """Diffs the store's job and episode states between polls (one thread at a time)."""
+def job_event(job: JobChange) -> Event:
+    return Event("job", JobEventPublic.model_validate(job, from_attributes=True).model_dump())
 
-    def __init__(self, store_path: Path) -> None:
-        uri = f"{Path(store_path).resolve().as_uri()}?mode=ro"
-        self._conn = sqlite3.connect(
-            uri, uri=True, isolation_level=None, check_same_thread=False, timeout=10.0
-        )
-        version = self._conn.execute("PRAGMA user_version").fetchone()[0]
-        if version != SCHEMA_VERSION:
-            self._conn.close()
-            raise StoreError(
-                f"{store_path}: store schema version {version}; the event watcher reads "
-                f"version {SCHEMA_VERSION}"
-            )
-        self._data_version: int | None = None
-        self._max_seq = 0
-        self._jobs: dict[str, tuple[Any, ...]] = {}  # followed jobs: id -> (status, error, counts)
-        self._episodes: dict[tuple[str, int], tuple[Any, ...]] = {}
-        self._max_prompt = 0
-        self._pending_prompts: set[int] = set()
-        self.poll()  # the present state is the baseline: no events for it
 
-    def close(self) -> None:
-        self._conn.close()
+def episode_event(episode: EpisodeChange | EpisodeRow) -> Event:
+    """The `episode` event of a change from the feed, or of a row read from the store."""
+    public = EpisodeEventPublic.model_validate(episode, from_attributes=True)
+    return Event("episode", public.model_dump())
 
-    def poll(self) -> list[Event]:
-        """The events since the last poll (none if nothing was committed)."""
-        version = self._conn.execute("PRAGMA data_version").fetchone()[0]
-        if version == self._data_version:
-            return []
-        baseline = self._data_version is None
-        self._data_version = version
-        followed = list(self._jobs)
-        active = ", ".join(f"'{s}'" for s in JOB_ACTIVE)
-        marks = ", ".join("?" for _ in followed)
-        self._conn.execute("BEGIN")
-        try:
-            job_rows = self._conn.execute(
-                f"SELECT id, seq, status, error FROM jobs WHERE seq > ? OR status IN ({active})"
-                + (f" OR id IN ({marks})" if followed else ""),
-                (self._max_seq, *followed),
-            ).fetchall()
-            ids = [r[0] for r in job_rows]
-            episode_rows = []
-            for start in range(0, len(ids), 500):
-                chunk = ids[start : start + 500]
-                episode_rows += self._conn.execute(
-                    "SELECT job_id, episode_index, status, attempts, worker, success, label, "
-                    "label_source, label_history "
-                    f"FROM episodes WHERE job_id IN ({', '.join('?' for _ in chunk)})",
-                    chunk,
-                ).fetchall()
-            pending = list(self._pending_prompts)
-            prompt_rows = self._conn.execute(
-                "SELECT id, job_id, episode_index, kind, answer, answered_at, answered_by, "
-                "withdrawn_at FROM prompts WHERE id > ?"
-                + (f" OR id IN ({', '.join('?' for _ in pending)})" if pending else ""),
-                (self._max_prompt, *pending),
-            ).fetchall()
-        finally:
-            self._conn.execute("ROLLBACK")
-        events = self._diff(job_rows, episode_rows, emit=not baseline)
-        return events + self._diff_prompts(prompt_rows, emit=not baseline)
 
-    def _diff_prompts(self, rows: list, *, emit: bool) -> list[Event]:
-        events = []
-        for prompt_id, job_id, index, kind, answer, answered_at, by, withdrawn_at in rows:
-            self._max_prompt = max(self._max_prompt, prompt_id)
-            status = "answered" if answered_at is not None else "pending"
-            if withdrawn_at is not None:
-                status = "withdrawn"
-            was_pending = prompt_id in self._pending_prompts
-            if status == "pending":
-                self._pending_prompts.add(prompt_id)
-                if was_pending:
-                    continue
-            else:
-                self._pending_prompts.discard(prompt_id)
-            if emit:
-                data = {
-                    "id": prompt_id,
-                    "job_id": job_id,
-                    "episode_index": index,
-                    "kind": kind,
-                    "status": status,
-                    "answer": None if answer is None else json.loads(answer),
-                    "answered_by": by,
-                }
-                events.append(Event("prompt", data))
-        return events
-
-    def _diff(self, job_rows: list, episode_rows: list, *, emit: bool) -> list[Event]:
-        events: list[Event] = []
-        by_job: dict[str, list] = {}
-        for row in episode_rows:
-            by_job.setdefault(row[0], []).append(row)
-        for job_id, seq, status, error in job_rows:
-            self._max_seq = max(self._max_seq, seq)
-            counts = dict.fromkeys(EPISODE_STATUSES, 0)
-            successes = 0
-            for row in by_job.get(job_id, []):
-                _, index, ep_status, attempts, worker, success, label, source, history = row
-                counts[ep_status] += 1
-                verdict = None
-                if ep_status == "completed":
-                    verdict = label if label is not None else success
-                successes += verdict == 1
-                state = (ep_status, attempts, worker, success, label, source, history)
-                key = (job_id, index)
-                if state != self._episodes.get(key, _INITIAL_EPISODE):
-                    self._episodes[key] = state
-                    if emit:
-                        events.append(
-                            Event(
-                                "episode",
-                                {
-                                    "job_id": job_id,
-                                    "index": index,
-                                    "status": ep_status,
-                                    "attempts": attempts,
-                                    "worker": worker,
-                                    "success": None if success is None else bool(success),
-                                    "verdict": None if verdict is None else bool(verdict),
-                                    "label_source": source,
-                                },
-                            )
-                        )
-            progress = {
-                "n_episodes": sum(counts.values()),
-                **counts,
-                "successes": successes,
-                "finished": counts["completed"] + counts["failed"] + counts["cancelled"],
-            }
-            state = (status, error, tuple(progress.values()))
-            if emit and state != self._jobs.get(job_id):
-                job = {"id": job_id, "status": status, "error": error, "progress": progress}
-                events.append(Event("job", job))
-            if status in JOB_FINAL and counts["running"] == 0:
-                self._jobs.pop(job_id, None)  # nothing about it changes by itself any more
-                for index in range(progress["n_episodes"]):
-                    self._episodes.pop((job_id, index), None)
-            else:
-                self._jobs[job_id] = state
-        return events
+def event_of(change: Change) -> Event:
+    """The event that publishes `change`."""
+    if isinstance(change, JobChange):
+        return job_event(change)
+    if isinstance(change, EpisodeChange):
+        return episode_event(change)
+    public = PromptEventPublic.model_validate(change, from_attributes=True)
+    return Event("prompt", public.model_dump())
 
 
 class EventHub:
-    """Watches the store at `store_path` (in a thread of its own) and fans its changes out
-    to the subscribers' queues on the event loop that started it."""
+    """Follows `store`'s changes (in a thread of its own) and fans them out to the
+    subscribers' queues on the event loop that started it."""
 
-    def __init__(self, store_path: str | Path, *, poll_s: float = 0.1) -> None:
-        self.store_path = Path(store_path)
+    def __init__(self, store: Store, *, poll_s: float = 0.1) -> None:
+        self.store = store
         self.poll_s = float(poll_s)
         self._subscribers: set[asyncio.Queue[str | None]] = set()
         self._next_id = 0
@@ -223,9 +91,9 @@ class EventHub:
     async def start(self) -> None:
         """Read the store's present state (no events for it) and start watching."""
         self._loop = asyncio.get_running_loop()
-        watcher = await asyncio.to_thread(_StoreWatcher, self.store_path)
+        feed = await asyncio.to_thread(self.store.changes)
         self._thread = threading.Thread(
-            target=self._watch, args=(watcher,), name="dexdash-events", daemon=True
+            target=self._watch, args=(feed,), name="dexdash-events", daemon=True
         )
         self._thread.start()
 
@@ -280,12 +148,12 @@ class EventHub:
             except asyncio.QueueFull:
                 queue.get_nowait()
 
-    def _watch(self, watcher: _StoreWatcher) -> None:
+    def _watch(self, feed: ChangeFeed) -> None:
         assert self._loop is not None
         try:
             while not self._stop.wait(self.poll_s):
                 try:
-                    events = watcher.poll()
+                    events = [event_of(change) for change in feed.poll()]
                 except Exception:  # printed, never lost; the next poll tries again
                     print("dexdash events: store poll failed:", file=sys.stderr)
                     traceback.print_exc()
@@ -297,7 +165,7 @@ class EventHub:
                     except RuntimeError:  # the loop has closed
                         return
         finally:
-            watcher.close()
+            feed.close()
 
 
 async def sse_stream(hub: EventHub, *, heartbeat_s: float) -> AsyncIterator[str]:

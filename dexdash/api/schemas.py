@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from dexdash.jobs.records import ROBOT_STATS_KEY
 from dexdash.spec import (
     DEFAULT_CAMERA_NAMES,
     DEFAULT_CAMERA_SIZE,
@@ -34,17 +35,20 @@ __all__ = [
     "ComparePublic",
     "ComparedJobPublic",
     "DemoOfferPublic",
+    "EpisodeEventPublic",
     "EpisodePublic",
     "EpisodesPublic",
     "ErrorPublic",
     "HealthPublic",
     "JobCreate",
+    "JobEventPublic",
     "JobPublic",
     "JobsPublic",
     "LabelChangePublic",
     "OperatorAction",
     "OperatorResultPublic",
     "ProgressPublic",
+    "PromptEventPublic",
     "PromptPublic",
     "PromptStatePublic",
     "TaskPublic",
@@ -175,6 +179,11 @@ class JobCreate(BaseModel):
 
 
 class ProgressPublic(BaseModel):
+    """A job's episode counts by status (`successes`: completed ones whose verdict is a
+    success; `finished`: completed, failed and cancelled)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
     n_episodes: int
     queued: int
     running: int
@@ -213,6 +222,8 @@ class JobsPublic(BaseModel):
 
 
 class LabelChangePublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
     label: bool
     source: str
     by: str
@@ -223,6 +234,8 @@ class EpisodePublic(BaseModel):
     """One episode. `stats` is its row of the per-episode table plus robomimic's numbers
     and latency figures (the raw latency samples are left out); `artifacts` maps names to
     paths under the job's artifacts."""
+
+    model_config = ConfigDict(from_attributes=True)
 
     job_id: str
     index: int
@@ -240,6 +253,62 @@ class EpisodePublic(BaseModel):
     finished_at: float | None
     stats: dict[str, Any] | None
     artifacts: dict[str, str]
+
+    @classmethod
+    def of(cls, episode: Any) -> EpisodePublic:
+        """The public form of an `EpisodeRow`: its stats without the raw latency samples,
+        and a robot agent's figures as their table row."""
+        public = cls.model_validate(episode, from_attributes=True)
+        if episode.stats is None:
+            return public
+        stats = {k: v for k, v in episode.stats.items() if k != "policy_latencies_s"}
+        if ROBOT_STATS_KEY in stats:  # its per-step samples are for the stats, not the row
+            from dexdash.robot.episode_timing import EpisodeTiming
+
+            stats[ROBOT_STATS_KEY] = EpisodeTiming.from_json(stats[ROBOT_STATS_KEY]).row()
+        return public.model_copy(update={"stats": stats})
+
+
+class JobEventPublic(BaseModel):
+    """The data of a `job` event of `GET /api/events`: a job's status and counts changed."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    status: str
+    error: str | None
+    progress: ProgressPublic
+
+
+class EpisodeEventPublic(BaseModel):
+    """The data of an `episode` event: an episode's state changed (a label correction
+    included)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    job_id: str
+    index: int
+    status: str
+    attempts: int
+    worker: str | None
+    success: bool | None
+    verdict: bool | None
+    label_source: str | None
+
+
+class PromptEventPublic(BaseModel):
+    """The data of a `prompt` event: the operator is asked something (status `pending`), or
+    a question was answered or withdrawn."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    job_id: str
+    episode_index: int | None
+    kind: str
+    status: str
+    answer: Any
+    answered_by: str | None
 
 
 class EpisodesPublic(BaseModel):

@@ -18,7 +18,8 @@ from typing import Any
 from dexdash.api.schemas import JobCreate
 from dexdash.api.uploads import resolve_upload
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
-from dexdash.jobs.store import JobRow, Store
+from dexdash.jobs import JobRow
+from dexdash.jobs.store import Store
 from dexdash.policy.agent_ref import AgentRef
 from dexdash.rollout.plan import RunPlan, plan_run
 

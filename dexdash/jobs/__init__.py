@@ -1,34 +1,40 @@
-"""Jobs: the durable store of jobs, episodes and operator prompts (`Store`)."""
+"""Jobs: the durable store of jobs, episodes and operator prompts (`Store`), its rows and
+errors, and the workers that run the episodes (`dexdash.jobs.local_pool`,
+`dexdash.jobs.ray_pool`)."""
 
-from dexdash.jobs.store import (
-    BLOCKING_PROMPT_KINDS,
-    EPISODE_STATUSES,
-    JOB_FINAL,
-    JOB_STATUSES,
-    LABEL_SOURCES,
-    PROMPT_KINDS,
-    SCHEMA_VERSION,
-    EpisodeRow,
-    JobProgress,
-    JobRow,
-    LabelChange,
+from dexdash.jobs.db import SCHEMA_VERSION
+from dexdash.jobs.errors import (
     PromptAlreadyAnswered,
     PromptClosed,
-    PromptRow,
     PromptWithdrawn,
     SchemaVersionError,
     StateError,
-    Store,
     StoreError,
     UnknownEpisodeError,
     UnknownJobError,
     UnknownPromptError,
+)
+from dexdash.jobs.records import (
+    BLOCKING_PROMPT_KINDS,
+    EPISODE_STATUSES,
+    JOB_ACTIVE,
+    JOB_FINAL,
+    JOB_STATUSES,
+    LABEL_SOURCES,
+    PROMPT_KINDS,
+    EpisodeRow,
+    JobProgress,
+    JobRow,
+    LabelChange,
+    PromptRow,
     stats_to_json,
 )
+from dexdash.jobs.store import Store
 
 __all__ = [
     "BLOCKING_PROMPT_KINDS",
     "EPISODE_STATUSES",
+    "JOB_ACTIVE",
     "JOB_FINAL",
     "JOB_STATUSES",
     "LABEL_SOURCES",

@@ -23,7 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dexdash.jobs.records import EpisodeRow, LabelChange
+from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange
 from dexdash.jobs.store import Store
 
 if TYPE_CHECKING:
@@ -39,7 +39,6 @@ __all__ = [
 ]
 
 STATS_NAME = "stats.json"
-ROBOT_STATS_KEY = "robot"  # an episode's robot-agent timing figures in its stored stats
 _STATS_LOCK = ".stats.lock"
 
 

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
-from dexdash.jobs.store import StateError, Store, UnknownEpisodeError, UnknownJobError
+from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
+from dexdash.jobs.store import Store
 from dexdash.jobs.worker import IDLE_POLL_S, worker_main
 
 __all__ = ["DEFAULT_MAX_ATTEMPTS", "LocalPool", "WorkerInfo", "WorkerPool"]

@@ -37,8 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
+from dexdash.jobs.errors import StoreError
 from dexdash.jobs.local_pool import _ABANDON_S, DEFAULT_MAX_ATTEMPTS, _Slot, _SupervisedPool
-from dexdash.jobs.store import Store, StoreError
+from dexdash.jobs.store import Store
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
 __all__ = ["RAY_MISSING", "RayPool", "import_ray"]

@@ -1,8 +1,10 @@
-"""What the job store holds, as Python sees it: statuses, errors, rows and input checks.
+"""What the job store holds, as Python sees it: statuses, rows, the verdict rule, input checks.
 
-`dexdash.jobs.store.Store` reads and writes them; the names are re-exported there, so
-`from dexdash.jobs.store import JobRow, StateError` keeps working. Every check here runs
-before a transaction starts, so bad input never half-changes the store.
+`dexdash.jobs.store.Store` reads and writes them (`dexdash.jobs` re-exports the public
+names). Every check here runs before a
+transaction starts, so bad input never half-changes the store. The verdict of an episode
+(the success that counts) is written here once, in its two forms: `verdict_of` for rows in
+Python and `VERDICT_SQL` for SQL over the episodes table.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dataclasses import asdict, dataclass
 from pathlib import PurePosixPath, PureWindowsPath
 from typing import TYPE_CHECKING, Any
 
-from dexdash.errors import DexdashError, UnknownNameError
+from dexdash.errors import UnknownNameError
 
 if TYPE_CHECKING:
     from dexdash.rollout.runner import EpisodeStats
@@ -32,7 +34,7 @@ PROMPT_KINDS = ("ready", "stop", "label", "confirm")
 # `stop` prompt is an offer the operator may take at any time.
 BLOCKING_PROMPT_KINDS = ("ready", "label", "confirm")
 
-_JOB_TRANSITIONS = {
+JOB_TRANSITIONS = {
     "queued": ("running", "awaiting_operator", "completed", "failed", "cancelled"),
     "running": ("awaiting_operator", "completed", "failed", "cancelled"),
     "awaiting_operator": ("running", "completed", "failed", "cancelled"),
@@ -43,78 +45,19 @@ _JOB_TRANSITIONS = {
 _ID_FIRST = string.ascii_lowercase
 _ID_REST = string.ascii_lowercase + string.digits
 _ID_LENGTH = 10
-_MAX_SEED = 2**63 - 1
+MAX_SEED = 2**63 - 1
 
 
-# --- errors ------------------------------------------------------------------------------
+# --- the verdict ---------------------------------------------------------------------------
+
+# The success that counts: the latest label a person gave, else the episode's own success
+# (the env's judgement, or a real robot's operator label when it ended).
+VERDICT_SQL = "COALESCE(label, success)"
 
 
-class StoreError(DexdashError):
-    """A store that cannot be opened or used (not a dexdash store, closed, ...)."""
-
-
-class SchemaVersionError(StoreError, RuntimeError):
-    """The file was written with a schema this dexdash does not read."""
-
-
-class _NotFound(StoreError, KeyError):
-    def __str__(self) -> str:  # KeyError's str() would quote the message
-        return str(self.args[0])
-
-
-class UnknownJobError(_NotFound):
-    def __init__(self, job_id: object) -> None:
-        self.job_id = job_id
-        super().__init__(f"unknown job {job_id!r}")
-
-
-class UnknownEpisodeError(_NotFound):
-    def __init__(self, job_id: str, index: object, n_episodes: int) -> None:
-        self.job_id = job_id
-        self.index = index
-        super().__init__(
-            f"job {job_id!r} has no episode {index!r}; its episodes are 0..{n_episodes - 1}"
-        )
-
-
-class UnknownPromptError(_NotFound):
-    def __init__(self, prompt_id: object) -> None:
-        self.prompt_id = prompt_id
-        super().__init__(f"unknown prompt {prompt_id!r}")
-
-
-class StateError(StoreError, ValueError):
-    """A change the row's current state does not allow (a final job, a stale claim, ...)."""
-
-
-class PromptClosed(StoreError):
-    """The prompt no longer takes answers; `prompt` is the row as recorded."""
-
-    def __init__(self, prompt: PromptRow, message: str) -> None:
-        self.prompt = prompt
-        super().__init__(message)
-
-
-class PromptAlreadyAnswered(PromptClosed):
-    """Someone answered first: `prompt.answer` is the answer that counts."""
-
-    def __init__(self, prompt: PromptRow) -> None:
-        super().__init__(
-            prompt,
-            f"prompt {prompt.id} ({prompt.kind}) was already answered by {prompt.answered_by} "
-            f"with {prompt.answer!r}; the first answer wins",
-        )
-
-
-class PromptWithdrawn(PromptClosed):
-    """The episode that asked ended (or the job did) before anyone answered."""
-
-    def __init__(self, prompt: PromptRow) -> None:
-        super().__init__(
-            prompt,
-            f"prompt {prompt.id} ({prompt.kind}) was withdrawn: the episode or job that asked "
-            "ended before it was answered",
-        )
+def verdict_of(label: bool | None, success: bool | None) -> bool | None:
+    """The verdict of an episode from its `label` and `success` columns."""
+    return label if label is not None else success
 
 
 # --- rows --------------------------------------------------------------------------------
@@ -180,8 +123,8 @@ class EpisodeRow:
 
     @property
     def verdict(self) -> bool | None:
-        """The success that counts: the latest label, else the episode's own success."""
-        return self.label if self.label is not None else self.success
+        """The success that counts (`verdict_of`)."""
+        return verdict_of(self.label, self.success)
 
     def to_episode_stats(self) -> EpisodeStats:
         """The stored stats (written by `stats_to_json`) as `EpisodeStats`, with the verdict
@@ -258,6 +201,8 @@ class JobProgress:
         return asdict(self)
 
 
+ROBOT_STATS_KEY = "robot"  # an episode's robot-agent timing figures in its stored stats
+
 _STATS_KEYS = (
     "index",
     "seed",
@@ -290,13 +235,13 @@ def stats_to_json(stats: EpisodeStats) -> dict[str, Any]:
 # --- input checks (all run before a transaction starts) ----------------------------------
 
 
-def _choice(kind: str, value: object, valid: Sequence[str]) -> str:
+def check_choice(kind: str, value: object, valid: Sequence[str]) -> str:
     if not isinstance(value, str) or value not in valid:
         raise UnknownNameError(kind, value, valid)
     return value
 
 
-def _int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
+def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None) -> int:
     try:
         if isinstance(value, bool):
             raise TypeError
@@ -309,13 +254,13 @@ def _int(name: str, value: object, *, low: int | None = None, high: int | None =
     return number
 
 
-def _text(name: str, value: object) -> str:
+def check_text(name: str, value: object) -> str:
     if not isinstance(value, str) or not value.strip():
         raise ValueError(f"{name} must be a non-empty string; got {value!r}")
     return value
 
 
-def _flag(name: str, value: object, *, optional: bool = False) -> bool | None:
+def check_flag(name: str, value: object, *, optional: bool = False) -> bool | None:
     if value is None and optional:
         return None
     if not isinstance(value, bool):
@@ -324,20 +269,20 @@ def _flag(name: str, value: object, *, optional: bool = False) -> bool | None:
     return value
 
 
-def _dumps(name: str, value: object) -> str:
+def to_json_text(name: str, value: object) -> str:
     try:
         return json.dumps(value, allow_nan=False, separators=(",", ":"))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be JSON-serialisable (no NaN or infinity): {exc}") from None
 
 
-def _json_object(name: str, value: object) -> str:
+def json_object_text(name: str, value: object) -> str:
     if not isinstance(value, Mapping):
         raise ValueError(f"{name} must be a JSON object (a dict); got {type(value).__name__}")
-    return _dumps(name, dict(value))
+    return to_json_text(name, dict(value))
 
 
-def _artifacts(value: Mapping[str, str] | None) -> str:
+def artifacts_text(value: Mapping[str, str] | None) -> str:
     if value is None:
         return "{}"
     if not isinstance(value, Mapping):
@@ -353,17 +298,17 @@ def _artifacts(value: Mapping[str, str] | None) -> str:
                 f"artifact {name!r}: path must be relative to the job's folder, without '..'; "
                 f"got {rel!r}"
             )
-    return _dumps("artifacts", dict(value))
+    return to_json_text("artifacts", dict(value))
 
 
-def _new_job_id() -> str:
+def new_job_id() -> str:
     # Lowercase letters and digits, starting with a letter: safe in URLs, on the command line
     # (never starts with '-') and on case-insensitive file systems (runs/<job_id>/).
     rest = "".join(secrets.choice(_ID_REST) for _ in range(_ID_LENGTH - 1))
     return secrets.choice(_ID_FIRST) + rest
 
 
-def _last_line(text: str | None) -> str:
+def last_line(text: str | None) -> str:
     lines = [line.strip() for line in (text or "").splitlines() if line.strip()]
     return lines[-1] if lines else "(no error text)"
 
@@ -375,7 +320,7 @@ def _bool(value: int | None) -> bool | None:
     return None if value is None else bool(value)
 
 
-def _job(row: sqlite3.Row) -> JobRow:
+def job_row(row: sqlite3.Row) -> JobRow:
     return JobRow(
         id=row["id"],
         spec=json.loads(row["spec"]),
@@ -391,7 +336,7 @@ def _job(row: sqlite3.Row) -> JobRow:
     )
 
 
-def _episode(row: sqlite3.Row) -> EpisodeRow:
+def episode_row(row: sqlite3.Row) -> EpisodeRow:
     return EpisodeRow(
         job_id=row["job_id"],
         index=row["episode_index"],
@@ -411,7 +356,7 @@ def _episode(row: sqlite3.Row) -> EpisodeRow:
     )
 
 
-def _prompt(row: sqlite3.Row) -> PromptRow:
+def prompt_row(row: sqlite3.Row) -> PromptRow:
     return PromptRow(
         id=row["id"],
         job_id=row["job_id"],

@@ -23,7 +23,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from dexdash.jobs.store import PromptRow, Store
+from dexdash.jobs.records import PromptRow
+from dexdash.jobs.store import Store
 
 __all__ = ["DEFAULT_POLL_S", "StoreOperator", "answer_value"]
 
@@ -65,29 +66,29 @@ class StoreOperator:
         self.labelled_by: str | None = None  # who gave the last label
 
     def _ask(self, kind: str, episode_index: int | None) -> PromptRow:
-        prompt = self.store.open_prompt(self.job_id, kind, episode_index)
+        prompt = self.store.prompts.open(self.job_id, kind, episode_index)
         while True:
             self._check()
-            answered = self.store.wait_for_answer(prompt.id, self._poll_s, self._poll_s / 2)
+            answered = self.store.prompts.wait_for_answer(prompt.id, self._poll_s, self._poll_s / 2)
             if answered is not None and answered.answered_at is not None:
                 return answered
             if answered is not None:  # withdrawn (the job ended): ask the check why
                 self._check()
-                prompt = self.store.open_prompt(self.job_id, kind, episode_index)
+                prompt = self.store.prompts.open(self.job_id, kind, episode_index)
 
     def confirm_ready(self, index: int) -> bool:
         self._ask("ready", index)
-        self._stop_prompt = self.store.open_prompt(self.job_id, "stop", index).id
+        self._stop_prompt = self.store.prompts.open(self.job_id, "stop", index).id
         return True
 
     def should_stop(self) -> bool:
         if self._stop_prompt is None:
             return False
-        return self.store.get_prompt(self._stop_prompt).answered_at is not None
+        return self.store.prompts.get(self._stop_prompt).answered_at is not None
 
     def label_success(self, index: int) -> bool:
         if self._stop_prompt is not None:
-            self.store.withdraw_prompt(self._stop_prompt)
+            self.store.prompts.withdraw(self._stop_prompt)
             self._stop_prompt = None
         self.labelled_by = None
         prompt = self._ask("label", index)
@@ -97,7 +98,7 @@ class StoreOperator:
     def confirm_env_mismatch(self, expected: str, got: str) -> bool:
         """Asked once per job: an answer already recorded (by an earlier worker, before a
         restart) stands."""
-        for prompt in reversed(self.store.prompts(self.job_id)):
+        for prompt in reversed(self.store.prompts.of_job(self.job_id)):
             if prompt.kind == "confirm" and prompt.answered_at is not None:
                 return answer_value(prompt)
         return answer_value(self._ask("confirm", None))

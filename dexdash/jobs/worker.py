@@ -48,9 +48,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError
-from dexdash.jobs.artifacts import ROBOT_STATS_KEY, JobFiles
-from dexdash.jobs.records import LabelChange
-from dexdash.jobs.store import EpisodeRow, StateError, Store, stats_to_json
+from dexdash.jobs.artifacts import JobFiles
+from dexdash.jobs.errors import StateError
+from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats_to_json
+from dexdash.jobs.store import Store
 from dexdash.jobs.store_operator import StoreOperator
 from dexdash.robot.errors import RobotConnectionError
 from dexdash.rollout.hooks import BeforeStep, EpisodeHook

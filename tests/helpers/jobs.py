@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dexdash.jobs.store import EpisodeRow, Store
+from dexdash.jobs import EpisodeRow
+from dexdash.jobs.store import Store
 from dexdash.rollout.plan import RunPlan
 from dexdash.sim.constants import DEXDASH_ENV_TYPE
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from dexdash.errors import UnknownNameError
-from dexdash.jobs.store import (
+from dexdash.jobs import (
     SCHEMA_VERSION,
     EpisodeRow,
     LabelChange,
@@ -21,13 +21,13 @@ from dexdash.jobs.store import (
     PromptWithdrawn,
     SchemaVersionError,
     StateError,
-    Store,
     StoreError,
     UnknownEpisodeError,
     UnknownJobError,
     UnknownPromptError,
     stats_to_json,
 )
+from dexdash.jobs.store import Store
 from tests.helpers.waiting import wait_for
 
 SPEC = {"agent": "demo", "n_rollouts": 3, "env_kwargs": {"task": "lift_box", "noise": [0.1, 2]}}
@@ -176,7 +176,7 @@ def test_list_jobs_newest_first_filtered_and_paged(store: Store) -> None:
 
 
 def test_stats_artifacts_and_episode_stats_round_trip(store: Store) -> None:
-    from dexdash.jobs.store import LABEL_SOURCES
+    from dexdash.jobs import LABEL_SOURCES
     from dexdash.rollout.runner import LABEL_AUTO, LABEL_OPERATOR, EpisodeStats
     from dexdash.rollout.stats import aggregate
 
@@ -474,7 +474,7 @@ def test_cancel_stops_the_job_and_keeps_what_finished(store: Store) -> None:
     done = store.claim_next_episode("w1")
     finish(store, done)
     running = [store.claim_next_episode("w1"), store.claim_next_episode("w2")]
-    prompt = store.open_prompt(job_id, "stop", running[0].index)
+    prompt = store.prompts.open(job_id, "stop", running[0].index)
     assert not store.is_cancelled(job_id)
     job = store.cancel_job(job_id)
     assert job.status == "cancelled" and job.finished_at is not None
@@ -486,7 +486,7 @@ def test_cancel_stops_the_job_and_keeps_what_finished(store: Store) -> None:
         "cancelled",
         "cancelled",
     ]
-    assert store.get_prompt(prompt.id).withdrawn_at is not None
+    assert store.prompts.get(prompt.id).withdrawn_at is not None
     assert store.claim_next_episode("w3") is None
     # A running episode that still completes is kept; one stopped early ends cancelled.
     finish(store, running[0])
@@ -508,7 +508,7 @@ def test_cancel_stops_the_job_and_keeps_what_finished(store: Store) -> None:
         finish(store, store.claim_next_episode("w1"))
         store.cancel_job(other)
     with pytest.raises(StateError, match="cancelled; it asks nothing more"):
-        store.open_prompt(job_id, "ready")
+        store.prompts.open(job_id, "ready")
 
 
 def test_job_status_follows_its_episodes(store: Store) -> None:
@@ -604,7 +604,7 @@ def test_label_corrections_keep_who_and_when(store: Store) -> None:
 def test_the_first_answer_wins_across_threads(store: Store) -> None:
     job_id = make_job(store, 1, real=True)
     store.claim_next_episode("robot")
-    prompt = store.open_prompt(job_id, "label", 0)
+    prompt = store.prompts.open(job_id, "label", 0)
     start = threading.Barrier(6)
     won: list[str] = []
     lost: list[PromptAlreadyAnswered] = []
@@ -613,7 +613,7 @@ def test_the_first_answer_wins_across_threads(store: Store) -> None:
         start.wait()
         try:
             won.append(
-                store.answer_prompt(prompt.id, {"success": i % 2 == 0}, by=f"b{i}").answered_by
+                store.prompts.answer(prompt.id, {"success": i % 2 == 0}, by=f"b{i}").answered_by
             )
         except PromptAlreadyAnswered as exc:
             lost.append(exc)
@@ -624,7 +624,7 @@ def test_the_first_answer_wins_across_threads(store: Store) -> None:
     for t in threads:
         t.join()
     assert len(won) == 1 and len(lost) == 5
-    recorded = store.get_prompt(prompt.id)
+    recorded = store.prompts.get(prompt.id)
     assert recorded.answered_by == won[0] and not recorded.pending
     assert recorded.answer == {"success": int(won[0][1:]) % 2 == 0}
     assert all(exc.prompt == recorded for exc in lost)
@@ -634,45 +634,45 @@ def test_the_first_answer_wins_across_threads(store: Store) -> None:
 def test_blocking_prompts_make_the_job_await_the_operator(store: Store) -> None:
     job_id = make_job(store, 2, real=True)
     claim = store.claim_next_episode("robot")
-    ready = store.open_prompt(job_id, "ready", claim.index)
-    assert store.open_prompt(job_id, "ready", claim.index) == ready  # the same question
+    ready = store.prompts.open(job_id, "ready", claim.index)
+    assert store.prompts.open(job_id, "ready", claim.index) == ready  # the same question
     assert store.get_job(job_id).status == "awaiting_operator"
-    assert store.pending_prompt(job_id) == ready
-    assert store.answer_prompt(ready.id, True, by="op").answer is True
+    assert store.prompts.pending(job_id) == ready
+    assert store.prompts.answer(ready.id, True, by="op").answer is True
     assert store.get_job(job_id).status == "running"
-    stop = store.open_prompt(job_id, "stop", claim.index)
+    stop = store.prompts.open(job_id, "stop", claim.index)
     assert store.get_job(job_id).status == "running"  # a stop offer does not block
-    label = store.open_prompt(job_id, "label", claim.index)
-    assert store.pending_prompt(job_id) == label
-    assert store.pending_prompt(job_id, "stop") == stop
-    assert store.withdraw_prompt(stop.id).withdrawn_at is not None
+    label = store.prompts.open(job_id, "label", claim.index)
+    assert store.prompts.pending(job_id) == label
+    assert store.prompts.pending(job_id, "stop") == stop
+    assert store.prompts.withdraw(stop.id).withdrawn_at is not None
     with pytest.raises(PromptWithdrawn, match="withdrawn"):
-        store.answer_prompt(stop.id, True, by="op")
-    store.answer_prompt(label.id, {"success": True}, by="op")
-    assert store.pending_prompt(job_id) is None
-    assert [p.kind for p in store.prompts(job_id)] == ["ready", "stop", "label"]
+        store.prompts.answer(stop.id, True, by="op")
+    store.prompts.answer(label.id, {"success": True}, by="op")
+    assert store.prompts.pending(job_id) is None
+    assert [p.kind for p in store.prompts.of_job(job_id)] == ["ready", "stop", "label"]
     with pytest.raises(UnknownPromptError, match="unknown prompt 999"):
-        store.answer_prompt(999, True, by="op")
+        store.prompts.answer(999, True, by="op")
     with pytest.raises(UnknownEpisodeError):
-        store.open_prompt(job_id, "ready", 5)
+        store.prompts.open(job_id, "ready", 5)
 
 
 def test_wait_for_answer(store: Store) -> None:
     job_id = make_job(store, 1)
-    prompt = store.open_prompt(job_id, "confirm")
+    prompt = store.prompts.open(job_id, "confirm")
     t0 = time.monotonic()
-    assert store.wait_for_answer(prompt.id, timeout_s=0.1, poll_s=0.02) is None
+    assert store.prompts.wait_for_answer(prompt.id, timeout_s=0.1, poll_s=0.02) is None
     assert 0.1 <= time.monotonic() - t0 < 2
-    timer = threading.Timer(0.1, store.answer_prompt, (prompt.id, "yes"), {"by": "op"})
+    timer = threading.Timer(0.1, store.prompts.answer, (prompt.id, "yes"), {"by": "op"})
     timer.start()
-    answered = store.wait_for_answer(prompt.id, timeout_s=10, poll_s=0.01)
+    answered = store.prompts.wait_for_answer(prompt.id, timeout_s=10, poll_s=0.01)
     timer.join()
     assert (answered.answer, answered.answered_by) == ("yes", "op")
-    other = store.open_prompt(job_id, "ready")
+    other = store.prompts.open(job_id, "ready")
     store.cancel_job(job_id)  # the prompt is withdrawn: the waiter stops waiting
-    assert store.wait_for_answer(other.id, timeout_s=10).withdrawn_at is not None
+    assert store.prompts.wait_for_answer(other.id, timeout_s=10).withdrawn_at is not None
     with pytest.raises(ValueError, match="timeout_s"):
-        store.wait_for_answer(other.id, timeout_s=-1)
+        store.prompts.wait_for_answer(other.id, timeout_s=-1)
 
 
 # --- bad input ----------------------------------------------------------------------------
@@ -681,7 +681,7 @@ def test_wait_for_answer(store: Store) -> None:
 def test_bad_input_names_the_field_and_changes_nothing(store: Store) -> None:
     job_id = make_job(store, 2)
     store.claim_next_episode("w1")
-    prompt = store.open_prompt(job_id, "confirm")
+    prompt = store.prompts.open(job_id, "confirm")
     before = dump(store.path)
     bad = [
         (lambda: store.create_job(SPEC, n_episodes=-1, seeds=[]), "n_episodes must be an int >= 1"),
@@ -760,8 +760,8 @@ def test_bad_input_names_the_field_and_changes_nothing(store: Store) -> None:
         ),
         (lambda: store.set_label(job_id, 0, True, by=""), "by must be a non-empty string"),
         (lambda: store.set_label(job_id, 0, None, by="a"), "success must be True or False"),
-        (lambda: store.open_prompt(job_id, "maybe"), "unknown prompt kind 'maybe'"),
-        (lambda: store.answer_prompt(prompt.id, {1, 2}, by="op"), "answer must be JSON"),
+        (lambda: store.prompts.open(job_id, "maybe"), "unknown prompt kind 'maybe'"),
+        (lambda: store.prompts.answer(prompt.id, {1, 2}, by="op"), "answer must be JSON"),
         (lambda: store.list_jobs(limit=0), "limit must be an int >= 1"),
         (lambda: store.list_jobs(offset=-1), "offset must be an int >= 0"),
     ]
@@ -779,7 +779,7 @@ def test_bad_input_names_the_field_and_changes_nothing(store: Store) -> None:
         ),
         (lambda: store.fail_episode(job_id, 7, error="x", retry=True), UnknownEpisodeError),
         (lambda: store.fail_episode(job_id, 1, error="x", retry=True), StateError),
-        (lambda: store.get_prompt(True), UnknownPromptError),
+        (lambda: store.prompts.get(True), UnknownPromptError),
     ]:
         with pytest.raises(error):
             call()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import mimetypes
+from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -20,12 +21,12 @@ from dexdash.api.schemas import (
     JobCreate,
     JobPublic,
     JobsPublic,
-    LabelChangePublic,
     ProgressPublic,
 )
 from dexdash.api.submit import submit_job
-from dexdash.jobs.artifacts import ROBOT_STATS_KEY, job_stats
-from dexdash.jobs.store import EpisodeRow, JobProgress, JobRow, Store
+from dexdash.jobs import JobProgress, JobRow
+from dexdash.jobs.artifacts import job_stats
+from dexdash.jobs.store import Store
 from dexdash.rollout.stats import wilson_interval
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -50,52 +51,11 @@ def _job_public(
         if stats is not None:
             stats.pop("episodes", None)
     return JobPublic(
-        id=job.id,
-        status=job.status,
-        priority=job.priority,
-        real=job.real,
-        workers=job.workers,
-        n_episodes=job.n_episodes,
-        created_at=job.created_at,
-        started_at=job.started_at,
-        finished_at=job.finished_at,
-        error=job.error,
-        spec=job.spec,
-        progress=ProgressPublic(**progress.as_dict(), finished=progress.finished),
+        **asdict(job),
+        progress=ProgressPublic.model_validate(progress, from_attributes=True),
         success_rate=rate,
         success_rate_ci95=ci95,
         stats=stats,
-    )
-
-
-def _episode_public(episode: EpisodeRow) -> EpisodePublic:
-    stats = None
-    if episode.stats is not None:
-        stats = {k: v for k, v in episode.stats.items() if k != "policy_latencies_s"}
-        if ROBOT_STATS_KEY in stats:  # its per-step samples are for the stats, not the row
-            from dexdash.robot.episode_timing import EpisodeTiming
-
-            stats[ROBOT_STATS_KEY] = EpisodeTiming.from_json(stats[ROBOT_STATS_KEY]).row()
-    return EpisodePublic(
-        job_id=episode.job_id,
-        index=episode.index,
-        seed=episode.seed,
-        status=episode.status,
-        success=episode.success,
-        label=episode.label,
-        label_source=episode.label_source,
-        verdict=episode.verdict,
-        label_history=[
-            LabelChangePublic(label=c.label, source=c.source, by=c.by, at=c.at)
-            for c in episode.label_history
-        ],
-        worker=episode.worker,
-        attempts=episode.attempts,
-        error=episode.error,
-        started_at=episode.started_at,
-        finished_at=episode.finished_at,
-        stats=stats,
-        artifacts=episode.artifacts,
     )
 
 
@@ -156,7 +116,7 @@ def list_episodes(
 ) -> EpisodesPublic:
     """The job's episodes in index order."""
     episodes = store.episodes(job_id, status=status)
-    return EpisodesPublic(data=[_episode_public(e) for e in episodes], count=len(episodes))
+    return EpisodesPublic(data=[EpisodePublic.of(e) for e in episodes], count=len(episodes))
 
 
 def _job_dir(settings: SettingsDep, store: Store, job_id: str) -> Path:

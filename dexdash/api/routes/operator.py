@@ -14,25 +14,26 @@ from typing import Any
 from fastapi import APIRouter, Request
 
 from dexdash.api.deps import EventsDep, SettingsDep, StoreDep
-from dexdash.api.events import Event
-from dexdash.api.routes.jobs import _episode_public
+from dexdash.api.events import Event, episode_event, job_event
 from dexdash.api.schemas import (
+    EpisodePublic,
     ErrorPublic,
     OperatorAction,
     OperatorResultPublic,
     PromptPublic,
     PromptStatePublic,
 )
-from dexdash.jobs.artifacts import JobFiles
-from dexdash.jobs.store import (
+from dexdash.jobs import (
     BLOCKING_PROMPT_KINDS,
     EpisodeRow,
     JobRow,
     PromptAlreadyAnswered,
     PromptRow,
     StateError,
-    Store,
 )
+from dexdash.jobs.artifacts import JobFiles
+from dexdash.jobs.feed import JobChange
+from dexdash.jobs.store import Store
 
 __all__ = ["prompt_public", "router"]
 
@@ -90,7 +91,7 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 def get_prompt(job_id: str, store: StoreDep) -> PromptStatePublic:
     """What the job's operator is asked now (a pending prompt survives page reloads)."""
     job = store.get_job(job_id)
-    pending = [p for p in store.prompts(job.id) if p.pending]
+    pending = [p for p in store.prompts.of_job(job.id) if p.pending]
     blocking = [p for p in pending if p.kind in BLOCKING_PROMPT_KINDS]
     stops = [p for p in pending if p.kind == "stop"]
     return PromptStatePublic(
@@ -105,14 +106,14 @@ def get_prompt(job_id: str, store: StoreDep) -> PromptStatePublic:
 def list_prompts(job_id: str, store: StoreDep) -> list[PromptPublic]:
     """Every question the job asked, oldest first, with who answered what and when."""
     job = store.get_job(job_id)
-    return [prompt_public(p, job) for p in store.prompts(job.id)]
+    return [prompt_public(p, job) for p in store.prompts.of_job(job.id)]
 
 
 def _target(store: Store, job: JobRow, body: OperatorAction) -> PromptRow | None:
     """The prompt `body` answers; None for a label correction. Raises 409 (with the recorded
     answer when there is one) if there is nothing of that kind to answer."""
     if body.prompt_id is not None:
-        prompt = store.get_prompt(body.prompt_id)
+        prompt = store.prompts.get(body.prompt_id)
         if prompt.job_id != job.id or prompt.kind != body.action:
             raise StateError(
                 f"prompt {prompt.id} is a {prompt.kind!r} prompt of job {prompt.job_id}; "
@@ -121,7 +122,7 @@ def _target(store: Store, job: JobRow, body: OperatorAction) -> PromptRow | None
         return prompt
     same = [
         p
-        for p in store.prompts(job.id)
+        for p in store.prompts.of_job(job.id)
         if p.kind == body.action and (body.episode is None or p.episode_index == body.episode)
     ]
     pending = [p for p in same if p.pending]
@@ -132,7 +133,7 @@ def _target(store: Store, job: JobRow, body: OperatorAction) -> PromptRow | None
     answered = [p for p in same if p.answered_at is not None]
     if answered:
         raise PromptAlreadyAnswered(answered[-1])
-    waiting = [p.kind for p in store.prompts(job.id) if p.pending]
+    waiting = [p.kind for p in store.prompts.of_job(job.id) if p.pending]
     hint = (
         "; to correct a finished episode's label, give its index as episode"
         if body.action == "label"
@@ -146,32 +147,10 @@ def _target(store: Store, job: JobRow, body: OperatorAction) -> PromptRow | None
 
 
 def _label_events(store: Store, episode: EpisodeRow) -> list[Event]:
+    """The events of a corrected label: the episode, and its job's new counts."""
     job = store.get_job(episode.job_id)
-    progress = store.job_progress(job.id)
-    return [
-        Event(
-            "episode",
-            {
-                "job_id": episode.job_id,
-                "index": episode.index,
-                "status": episode.status,
-                "attempts": episode.attempts,
-                "worker": episode.worker,
-                "success": episode.success,
-                "verdict": episode.verdict,
-                "label_source": episode.label_source,
-            },
-        ),
-        Event(
-            "job",
-            {
-                "id": job.id,
-                "status": job.status,
-                "error": job.error,
-                "progress": {**progress.as_dict(), "finished": progress.finished},
-            },
-        ),
-    ]
+    change = JobChange(job.id, job.status, job.error, store.job_progress(job.id))
+    return [episode_event(episode), job_event(change)]
 
 
 @router.post(
@@ -204,12 +183,12 @@ def operate(
         JobFiles(settings.runs_dir, job.id).relabel(episode)
         events.publish_threadsafe(_label_events(store, episode))
         return OperatorResultPublic(
-            action=body.action, prompt=None, episode=_episode_public(episode)
+            action=body.action, prompt=None, episode=EpisodePublic.of(episode)
         )
-    answered = store.answer_prompt(prompt.id, _ANSWERS[body.action](body), by=by)
+    answered = store.prompts.answer(prompt.id, _ANSWERS[body.action](body), by=by)
     episode = None
     if answered.episode_index is not None and body.action == "label":
-        episode = _episode_public(store.get_episode(job.id, answered.episode_index))
+        episode = EpisodePublic.of(store.get_episode(job.id, answered.episode_index))
     return OperatorResultPublic(
         action=body.action, prompt=prompt_public(answered, job), episode=episode
     )

@@ -17,7 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from dexdash.api.deps import StoreDep
 from dexdash.api.schemas import ErrorPublic
-from dexdash.jobs.store import StateError, Store
+from dexdash.jobs import StateError
+from dexdash.jobs.store import Store
 
 router = APIRouter(prefix="/jobs", tags=["robot"])
 

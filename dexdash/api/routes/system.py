@@ -15,7 +15,7 @@ from dexdash.api.schemas import (
     TasksPublic,
     WorkerPublic,
 )
-from dexdash.jobs.store import JOB_STATUSES
+from dexdash.jobs import JOB_STATUSES
 
 router = APIRouter(tags=["system"])
 

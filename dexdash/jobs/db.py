@@ -1,0 +1,248 @@
+"""The SQLite file of the job store: its schema, its connections and its transactions.
+
+`Database(path)` opens (or creates) the file in WAL mode with foreign keys on and a busy
+timeout, so several threads of one process and several processes can use it at once. Each
+thread gets its own connection (SQLite serialises writers across connections; readers never
+wait for a writer in WAL), so the same locking path serves threads and processes alike.
+Every write is one `BEGIN IMMEDIATE` transaction (`_write`): claiming an episode or answering
+a prompt is atomic across processes. `dexdash.jobs.store.Store` is the database with its
+rules; nothing outside the `dexdash.jobs` package runs SQL on it.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
+
+from dexdash.jobs.errors import SchemaVersionError, StoreError
+from dexdash.jobs.records import EPISODE_STATUSES, JOB_STATUSES, LABEL_SOURCES, PROMPT_KINDS
+
+if TYPE_CHECKING:
+    import os
+
+__all__ = ["APPLICATION_ID", "SCHEMA_VERSION", "Database", "sql_list"]
+
+SCHEMA_VERSION = 1
+# PRAGMA application_id of a dexdash store ("dexd"), so a foreign SQLite file is recognised.
+APPLICATION_ID = 0x64657864
+
+
+def sql_list(values: Sequence[str]) -> str:
+    """`('a', 'b')` for `IN` clauses over this module's own constants (never user input)."""
+    return "(" + ", ".join(f"'{v}'" for v in values) + ")"
+
+
+SCHEMA = (
+    f"""CREATE TABLE jobs (
+        seq INTEGER PRIMARY KEY,
+        id TEXT NOT NULL UNIQUE,
+        spec TEXT NOT NULL,
+        status TEXT NOT NULL CHECK (status IN {sql_list(JOB_STATUSES)}),
+        priority INTEGER NOT NULL,
+        real INTEGER NOT NULL CHECK (real IN (0, 1)),
+        n_episodes INTEGER NOT NULL CHECK (n_episodes >= 1),
+        workers INTEGER CHECK (workers IS NULL OR workers >= 1),
+        created_at REAL NOT NULL,
+        started_at REAL,
+        finished_at REAL,
+        error TEXT,
+        last_served INTEGER NOT NULL DEFAULT 0
+    )""",
+    "CREATE INDEX jobs_by_status ON jobs (status, priority)",
+    f"""CREATE TABLE episodes (
+        job_id TEXT NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
+        episode_index INTEGER NOT NULL CHECK (episode_index >= 0),
+        seed INTEGER NOT NULL,
+        status TEXT NOT NULL CHECK (status IN {sql_list(EPISODE_STATUSES)}),
+        stats TEXT,
+        success INTEGER CHECK (success IN (0, 1)),
+        label INTEGER CHECK (label IN (0, 1)),
+        label_source TEXT CHECK (label_source IN {sql_list(LABEL_SOURCES)}),
+        label_history TEXT NOT NULL DEFAULT '[]',
+        worker TEXT,
+        artifacts TEXT NOT NULL DEFAULT '{{}}',
+        error TEXT,
+        attempts INTEGER NOT NULL DEFAULT 0,
+        started_at REAL,
+        finished_at REAL,
+        PRIMARY KEY (job_id, episode_index)
+    )""",
+    "CREATE INDEX episodes_by_status ON episodes (job_id, status)",
+    f"""CREATE TABLE prompts (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        job_id TEXT NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
+        episode_index INTEGER,
+        kind TEXT NOT NULL CHECK (kind IN {sql_list(PROMPT_KINDS)}),
+        created_at REAL NOT NULL,
+        answer TEXT,
+        answered_at REAL,
+        answered_by TEXT,
+        withdrawn_at REAL,
+        FOREIGN KEY (job_id, episode_index) REFERENCES episodes (job_id, episode_index)
+    )""",
+    "CREATE INDEX prompts_pending ON prompts (job_id) "
+    "WHERE answered_at IS NULL AND withdrawn_at IS NULL",
+)
+
+
+_D = TypeVar("_D", bound="Database")
+
+
+class Database:
+    """The store's SQLite file at `path` (created if missing), with one connection per thread.
+
+    Safe to share between the threads of a process (each thread uses its own connection,
+    opened on first use) and to open from several processes at once. Connections of threads
+    that have ended are closed when a new thread connects; `close()` closes all of them.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, busy_timeout_s: float = 10.0) -> None:
+        if str(path) in ("", ":memory:") or str(path).startswith("file:"):
+            raise ValueError(
+                f"path must be a database file (the store is shared by connections and "
+                f"processes); got {str(path)!r}"
+            )
+        if not (isinstance(busy_timeout_s, int | float) and busy_timeout_s >= 0):
+            raise ValueError(f"busy_timeout_s must be seconds >= 0; got {busy_timeout_s!r}")
+        self.path = Path(path)
+        self._busy_timeout_s = float(busy_timeout_s)
+        self._local = threading.local()
+        self._lock = threading.Lock()
+        self._connections: list[tuple[threading.Thread, sqlite3.Connection]] = []
+        self._closed = False
+        try:
+            self._open_schema()
+        except BaseException:
+            self.close()
+            raise
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r})"
+
+    def __enter__(self: _D) -> _D:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close every connection; the store cannot be used afterwards. Idempotent."""
+        with self._lock:
+            self._closed = True
+            connections, self._connections = self._connections, []
+        for _, conn in connections:
+            conn.close()
+
+    # -- connections and transactions
+
+    def _conn(self) -> sqlite3.Connection:
+        if self._closed:
+            raise StoreError(f"the store at {self.path} is closed")
+        conn = getattr(self._local, "conn", None)
+        if conn is not None:
+            return conn
+        with self._lock:
+            if self._closed:
+                raise StoreError(f"the store at {self.path} is closed")
+            alive = []
+            for thread, other in self._connections:
+                if thread.is_alive():
+                    alive.append((thread, other))
+                else:
+                    other.close()
+            conn = self._connect()
+            alive.append((threading.current_thread(), conn))
+            self._connections = alive
+        self._local.conn = conn
+        return conn
+
+    def _connect(self) -> sqlite3.Connection:
+        conn = None
+        try:
+            # isolation_level=None: no implicit transactions; every write says BEGIN IMMEDIATE.
+            # check_same_thread=False only so that close() may close other threads'
+            # connections; each is used by the thread that opened it.
+            conn = sqlite3.connect(
+                self.path,
+                timeout=self._busy_timeout_s,
+                isolation_level=None,
+                check_same_thread=False,
+            )
+            conn.row_factory = sqlite3.Row
+            conn.execute(f"PRAGMA busy_timeout = {int(self._busy_timeout_s * 1000)}")
+            conn.execute("PRAGMA foreign_keys = ON")
+            # A completed episode must survive a power cut, not only a killed process.
+            conn.execute("PRAGMA synchronous = FULL")
+        except sqlite3.Error as exc:
+            if conn is not None:
+                conn.close()
+            raise StoreError(f"cannot open {self.path} as a dexdash store: {exc}") from exc
+        return conn
+
+    @contextmanager
+    def write(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction, holding the database's write lock from its first statement
+        (so read-then-update is atomic across processes); rolled back on any exception."""
+        conn = self._conn()
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield conn
+            conn.execute("COMMIT")
+        except BaseException:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
+
+    @contextmanager
+    def read(self) -> Iterator[sqlite3.Connection]:
+        """One read transaction: its statements see a single snapshot."""
+        conn = self._conn()
+        conn.execute("BEGIN")
+        try:
+            yield conn
+        finally:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+
+    def _open_schema(self) -> None:
+        conn = self._conn()
+        try:
+            mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"cannot open {self.path} as a dexdash store: {exc}") from exc
+        if str(mode).lower() != "wal":
+            raise StoreError(
+                f"{self.path}: SQLite would not use WAL mode (journal_mode is {mode}); "
+                "the store needs a file on a local file system"
+            )
+        with self.write() as c:
+            version = c.execute("PRAGMA user_version").fetchone()[0]
+            app_id = c.execute("PRAGMA application_id").fetchone()[0]
+            tables = [
+                r[0]
+                for r in c.execute(
+                    "SELECT name FROM sqlite_master WHERE type = 'table' "
+                    "AND name NOT LIKE 'sqlite_%' ORDER BY name"
+                )
+            ]
+            if version == 0 and app_id == 0 and not tables:
+                for statement in SCHEMA:
+                    c.execute(statement)
+                c.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+                c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                return
+            if app_id != APPLICATION_ID:
+                raise StoreError(
+                    f"{self.path} is an SQLite database but not a dexdash store "
+                    f"(application_id {app_id}, tables: {', '.join(tables) or 'none'})"
+                )
+            if version != SCHEMA_VERSION:
+                raise SchemaVersionError(
+                    f"{self.path} has store schema version {version}; this dexdash reads "
+                    f"version {SCHEMA_VERSION} only"
+                    + (" (it was written by a newer dexdash)" if version > SCHEMA_VERSION else "")
+                )
