@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 _EXPORTS = {
     "evaluate": "dexdash.rollout.evaluate",
-    "EvalResult": "dexdash.rollout.evaluate",
+    "EvalResult": "dexdash.rollout.eval_result",
     "EvalSpec": "dexdash.spec",
     "run_episode": "dexdash.rollout.runner",
     "policy_from_checkpoint": "dexdash.policy.loader",
@@ -31,7 +31,8 @@ __all__ = [
 
 if TYPE_CHECKING:
     from dexdash.policy.loader import env_from_checkpoint, policy_from_checkpoint
-    from dexdash.rollout.evaluate import EvalResult, evaluate
+    from dexdash.rollout.eval_result import EvalResult
+    from dexdash.rollout.evaluate import evaluate
     from dexdash.rollout.runner import run_episode
     from dexdash.spec import EvalSpec
 

@@ -26,9 +26,10 @@ from dexdash.api.events import EventHub
 from dexdash.api.routes import api_router
 from dexdash.api.settings import Settings
 from dexdash.errors import DexdashError
-from dexdash.jobs.local_pool import LocalPool, WorkerPool
+from dexdash.jobs.local_pool import LocalPool
 from dexdash.jobs.ray_pool import RayPool, import_ray
 from dexdash.jobs.store import Store
+from dexdash.jobs.supervisor import WorkerPool
 
 __all__ = ["create_app"]
 

@@ -11,8 +11,8 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from dexdash.api.events import EventHub
 from dexdash.api.settings import Settings
-from dexdash.jobs.local_pool import WorkerPool
 from dexdash.jobs.store import Store
+from dexdash.jobs.supervisor import WorkerPool
 
 __all__ = [
     "EventsDep",

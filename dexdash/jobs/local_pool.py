@@ -1,78 +1,37 @@
-"""The server's worker pool: N spawned worker processes and the thread that supervises them.
+"""`LocalPool`: the server's worker pool of N spawned processes (`dexdash serve`).
 
-There is no separate scheduler: each worker claims its next episode from the store, whose
-`claim_next_episode` already orders the work (priority, then round-robin between jobs, the
-`workers` cap of a job, the robot held by a real-robot job). The pool only keeps N workers
-alive (`dexdash.jobs.worker.worker_main`, spawned, never forked) and cleans up after those
-that die:
-
-- a worker that dies (killed, segfault) is replaced; the episode it was running is failed
-  with retry (`fail_episode(retry=True)`): queued again while it has had fewer than
-  `max_attempts` attempts, else failed with "worker died: exit code ...". Workers report
-  each claim over a pipe; an episode claimed but not reported yet is re-queued by
-  `requeue_running(worker=...)`. A worker that keeps dying at start-up is restarted with
-  a growing delay, and its exit is printed.
-- `close()` stops the workers cleanly: no new claims; running episodes get `grace_s` to
-  finish, then are abandoned (back to the queue) within one control step; a worker that
-  still does not exit is terminated and its episode re-queued.
-
-Worker names are unique to this pool (`host:pid:w<slot>.<generation>`), so a result of an
-old process is never taken for a new claim. `dexdash.jobs.ray_pool.RayPool` offers the same
-interface (`start`, `close`, `workers`) on Ray actors: both are a `_SupervisedPool`, whose
-slots do this bookkeeping.
+Each worker is a spawned process (never forked: MuJoCo's GL contexts and torch do not
+survive a fork) around a `dexdash.jobs.worker.Worker` on its own store connection; it
+reports each claim over a pipe. The supervisor thread (`dexdash.jobs.supervisor`) replaces
+a worker that dies and retries its episode. `close()` stops the workers cleanly: no new
+claims; running episodes get `grace_s` to finish, then are abandoned (back to the queue)
+within one control step; a worker that still does not exit is terminated and its episode
+re-queued.
 """
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing as mp
 import multiprocessing.connection
 import os
 import signal
-import socket
-import sys
-import threading
 import time
-import traceback
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any
 
-from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
 from dexdash.jobs.store import Store
-from dexdash.jobs.worker import IDLE_POLL_S, worker_main
+from dexdash.jobs.supervisor import (
+    ABANDON_S,
+    DEFAULT_MAX_ATTEMPTS,
+    Slot,
+    SupervisedPool,
+    WorkerInfo,
+    WorkerPool,
+)
+from dexdash.jobs.worker import IDLE_POLL_S, EpisodeInterrupted, Worker
 
 __all__ = ["DEFAULT_MAX_ATTEMPTS", "LocalPool", "WorkerInfo", "WorkerPool"]
 
-DEFAULT_MAX_ATTEMPTS = 3  # the first run and 2 retries
-_SUPERVISE_S = 0.1
-_ABANDON_S = 5.0  # after `grace_s`: how long workers get to abandon their episode and exit
 _KILL_AFTER_S = 2.0
-_QUICK_DEATH_S = 5.0  # a worker that dies this soon after start, with no claim, backs off
-_MAX_BACKOFF_S = 30.0
-
-
-@dataclass(frozen=True)
-class WorkerInfo:
-    """One worker slot as the pool sees it now."""
-
-    slot: int
-    name: str
-    pid: int | None
-    alive: bool
-    job_id: str | None  # the episode it is running, if any
-    episode_index: int | None
-    restarts: int
-
-
-class WorkerPool(Protocol):
-    """What the server needs of a pool (local processes, or Ray actors)."""
-
-    def start(self) -> None: ...
-
-    def close(self) -> None: ...
-
-    def workers(self) -> list[WorkerInfo]: ...
 
 
 def _describe_exit(code: int | None) -> str:
@@ -84,218 +43,7 @@ def _describe_exit(code: int | None) -> str:
     return f"exit code {code}"
 
 
-class _Slot:
-    """One worker slot and what its worker is doing, whatever runs it (touched by the
-    supervisor thread only, read by `workers()`). Subclasses say how to find the worker's
-    `pid` and whether it is `alive`."""
-
-    def __init__(self, index: int) -> None:
-        self.index = index
-        self.generation = -1
-        self.name = ""
-        self.started_at = 0.0
-        self.claimed: tuple[str, int] | None = None
-        self.ever_claimed = False
-        self.quick_deaths = 0
-        self.restart_at: float | None = None
-        self.restarts = 0
-
-    @property
-    def pid(self) -> int | None:
-        raise NotImplementedError
-
-    @property
-    def alive(self) -> bool:
-        raise NotImplementedError
-
-    def begin(self, prefix: str) -> None:
-        """A new worker takes the slot, under a name no earlier one had."""
-        self.generation += 1
-        self.name = f"{prefix}:w{self.index}.{self.generation}"
-        self.started_at = time.monotonic()
-        self.claimed = None
-        self.ever_claimed = False
-        self.restart_at = None
-
-    def note(self, kind: str, job_id: str, index: int) -> None:
-        """A claim report of the worker: "claimed", or "released" once recorded."""
-        if kind == "claimed":
-            self.claimed = (job_id, index)
-            self.ever_claimed = True
-        elif self.claimed == (job_id, index):
-            self.claimed = None
-
-    def info(self) -> WorkerInfo:
-        return WorkerInfo(
-            slot=self.index,
-            name=self.name,
-            pid=self.pid,
-            alive=self.alive,
-            job_id=None if self.claimed is None else self.claimed[0],
-            episode_index=None if self.claimed is None else self.claimed[1],
-            restarts=self.restarts,
-        )
-
-    def died(
-        self, store: Store, *, cause: str, pid: int | None, max_attempts: int, now: float
-    ) -> None:
-        """The slot's worker ended (`cause`) while the pool runs: retry (or fail) the episode
-        it was running, put back any claim it made but had not reported, and schedule its
-        replacement (later, the more often it dies at start-up)."""
-        if self.claimed is not None:
-            job_id, index = self.claimed
-            # Unless it did record the episode before it died:
-            with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
-                store.fail_episode(
-                    job_id,
-                    index,
-                    error=f"worker died: {cause} (worker {self.name}, pid {pid}) "
-                    f"while running episode {index}",
-                    retry=True,
-                    max_attempts=max_attempts,
-                    worker=self.name,
-                )
-            self.claimed = None
-        store.requeue_running(worker=self.name)
-        quick = not self.ever_claimed and now - self.started_at < _QUICK_DEATH_S
-        self.quick_deaths = self.quick_deaths + 1 if quick else 0
-        delay = 0.0 if not quick else min(_MAX_BACKOFF_S, 0.5 * 2**self.quick_deaths)
-        print(
-            f"dexdash pool: worker {self.name} (pid {pid}) died: {cause}; restarting it"
-            + (f" in {delay:.1f} s" if delay else ""),
-            file=sys.stderr,
-        )
-        self.restart_at = now + delay
-
-
-_S = TypeVar("_S", bound=_Slot)
-_P = TypeVar("_P", bound="_SupervisedPool[Any]")
-
-
-class _SupervisedPool(Generic[_S]):
-    """What every pool shares: its arguments, its slots, and the supervisor thread that
-    replaces a dead worker. A subclass starts a worker in a slot (`_spawn`), waits for news
-    of its workers (`_wait`) and tells whether a slot's worker has ended (`_poll`)."""
-
-    def __init__(
-        self,
-        store_path: str | os.PathLike[str],
-        runs_dir: str | os.PathLike[str],
-        n_workers: int,
-        slot_type: type[_S],
-        *,
-        max_attempts: int,
-        grace_s: float,
-        idle_poll_s: float,
-        viewer_address: tuple[str, int] | None = None,
-    ) -> None:
-        if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
-            raise ValueError(f"n_workers must be an int >= 1; got {n_workers!r}")
-        if isinstance(max_attempts, bool) or not isinstance(max_attempts, int) or max_attempts < 1:
-            raise ValueError(f"max_attempts must be an int >= 1; got {max_attempts!r}")
-        if not grace_s >= 0:
-            raise ValueError(f"grace_s must be seconds >= 0; got {grace_s!r}")
-        self.store_path = Path(store_path)
-        self.runs_dir = Path(runs_dir)
-        self.n_workers = n_workers
-        self.max_attempts = max_attempts
-        self.grace_s = float(grace_s)
-        self.idle_poll_s = float(idle_poll_s)
-        # Where workers publish the poses of their episodes (the live viewer); None: nowhere.
-        self.viewer_address = None if viewer_address is None else tuple(viewer_address)
-        self._prefix = f"{socket.gethostname()}:{os.getpid()}"
-        self._slots = [slot_type(i) for i in range(n_workers)]
-        self._lock = threading.Lock()
-        self._closing = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._store: Store | None = None
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({str(self.store_path)!r}, n_workers={self.n_workers})"
-
-    def __enter__(self: _P) -> _P:
-        self.start()
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
-
-    def start(self) -> None:
-        raise NotImplementedError
-
-    def close(self, *, grace_s: float | None = None) -> None:
-        """Stop claiming, let running episodes finish for `grace_s` (default: the pool's),
-        then abandon them (re-queued), and end every worker. Idempotent."""
-        if self._thread is None or self._closing.is_set():
-            return
-        self._closing.set()
-        self._thread.join()
-        self._stop_workers(self.grace_s if grace_s is None else float(grace_s))
-
-    def workers(self) -> list[WorkerInfo]:
-        """Every worker slot: name, pid, whether it is alive, the episode it runs."""
-        with self._lock:
-            return [s.info() for s in self._slots]
-
-    # -- for the subclasses
-
-    def _check_not_started(self) -> None:
-        if self._thread is not None:
-            raise RuntimeError(f"{self!r} was already started")
-
-    def _start_supervisor(self) -> None:
-        self._thread = threading.Thread(
-            target=self._supervise, name="dexdash-pool-supervisor", daemon=True
-        )
-        self._thread.start()
-
-    def _stop_workers(self, grace_s: float) -> None:
-        """`close()`, once the supervisor thread has stopped."""
-        raise NotImplementedError
-
-    def _spawn(self, slot: _S) -> None:
-        raise NotImplementedError
-
-    def _wait(self, timeout_s: float) -> None:
-        raise NotImplementedError
-
-    def _poll(self, slot: _S) -> tuple[str, int | None] | None:
-        """Read the slot's news; once its worker has ended: why, and its pid."""
-        raise NotImplementedError
-
-    # -- the supervisor thread (`_lock` guards slot changes)
-
-    def _supervise(self) -> None:
-        while not self._closing.is_set():
-            try:
-                self._supervise_once()
-            except Exception:  # never lose a supervisor error, never stop supervising
-                print("dexdash pool: supervisor error:", file=sys.stderr)
-                traceback.print_exc()
-                time.sleep(1.0)
-
-    def _supervise_once(self) -> None:
-        self._wait(_SUPERVISE_S)
-        if self._closing.is_set():
-            return
-        assert self._store is not None
-        now = time.monotonic()
-        with self._lock:
-            for slot in self._slots:
-                if slot.restart_at is not None:
-                    if now >= slot.restart_at:
-                        slot.restarts += 1
-                        self._spawn(slot)
-                    continue
-                ended = self._poll(slot)
-                if ended is not None:
-                    cause, pid = ended
-                    slot.died(
-                        self._store, cause=cause, pid=pid, max_attempts=self.max_attempts, now=now
-                    )
-
-
-class _ProcessSlot(_Slot):
+class _ProcessSlot(Slot):
     """A slot whose worker is a spawned process reporting its claims over a pipe."""
 
     def __init__(self, index: int) -> None:
@@ -312,7 +60,7 @@ class _ProcessSlot(_Slot):
         return self.process is not None and self.process.is_alive()
 
 
-class LocalPool(_SupervisedPool[_ProcessSlot]):
+class LocalPool(SupervisedPool[_ProcessSlot]):
     """`n_workers` spawned processes running episodes from the store at `store_path`,
     writing artifacts under `runs_dir/<job_id>/`."""
 
@@ -360,7 +108,7 @@ class LocalPool(_SupervisedPool[_ProcessSlot]):
         processes = [s.process for s in self._slots if s.process is not None]
         if not _join_all(processes, grace_s):
             self._abandon.value = 1
-            if not _join_all(processes, _ABANDON_S):
+            if not _join_all(processes, ABANDON_S):
                 for process in processes:
                     if process.is_alive():
                         process.terminate()
@@ -392,7 +140,7 @@ class LocalPool(_SupervisedPool[_ProcessSlot]):
         slot.begin(self._prefix)
         receive, send = self._ctx.Pipe(duplex=False)
         slot.process = self._ctx.Process(
-            target=worker_main,
+            target=_worker_main,
             args=(
                 os.fspath(self.store_path),
                 os.fspath(self.runs_dir),
@@ -448,3 +196,50 @@ def _join_all(processes: list[Any], timeout_s: float | None) -> bool:
         remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
         process.join(remaining)
     return all(p.exitcode is not None for p in processes)
+
+
+def _worker_main(
+    store_path: str,
+    runs_dir: str,
+    name: str,
+    conn: Any,
+    stop_claiming: Any,
+    abandon: Any,
+    parent_pid: int,
+    idle_poll_s: float = IDLE_POLL_S,
+    viewer_address: tuple[str, int] | None = None,
+) -> None:
+    """A spawned worker process: a `Worker` on its own store connection.
+
+    `conn` (the write end of a pipe) carries the worker's claim reports to the pool.
+    `stop_claiming` and `abandon` are the pool's flags (shared `RawValue`s: no lock a killed
+    process could leave held). SIGTERM abandons the running episode (re-queued) and exits;
+    so does the parent's death (an orphan must not keep writing results that a restarted
+    server runs again). SIGINT is ignored: Ctrl-C reaches the whole group, the pool stops us.
+    """
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    terminated = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: terminated.append(signum))
+
+    def must_abandon() -> bool:
+        return bool(abandon.value) or bool(terminated) or os.getppid() != parent_pid
+
+    def report(kind: str, job_id: str, index: int) -> None:
+        try:
+            conn.send((kind, job_id, index))
+        except OSError:  # the pool is gone
+            raise EpisodeInterrupted(f"worker {name}: the pool is gone") from None
+
+    with Store(store_path) as store:
+        Worker(
+            store,
+            runs_dir,
+            name,
+            should_stop=lambda: bool(stop_claiming.value),
+            must_abandon=must_abandon,
+            report=report,
+            idle_poll_s=idle_poll_s,
+            viewer_address=viewer_address,
+        ).run()
+    conn.close()

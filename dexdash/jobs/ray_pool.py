@@ -1,6 +1,7 @@
 """`RayPool`: the server's worker pool on Ray actors (`dexdash serve --backend ray`).
 
-The interface and the rules of `dexdash.jobs.local_pool.LocalPool`, with its slot bookkeeping:
+The interface and the rules of `dexdash.jobs.local_pool.LocalPool`, with its slot bookkeeping
+(`dexdash.jobs.supervisor`):
 each of the N actors runs a `dexdash.jobs.worker.Worker` loop on its own `Store(store_path)`
 connection, and its `run()` streams the worker's claim reports back (a Ray streaming
 generator). The supervisor thread, in the server process, reads those streams: it learns of
@@ -38,8 +39,8 @@ from typing import Any
 
 from dexdash.errors import DexdashError
 from dexdash.jobs.errors import StoreError
-from dexdash.jobs.local_pool import _ABANDON_S, DEFAULT_MAX_ATTEMPTS, _Slot, _SupervisedPool
 from dexdash.jobs.store import Store
+from dexdash.jobs.supervisor import ABANDON_S, DEFAULT_MAX_ATTEMPTS, Slot, SupervisedPool
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
 __all__ = ["RAY_MISSING", "RayPool", "import_ray"]
@@ -161,7 +162,7 @@ def _describe_end(ray: Any, exc: Exception) -> str:
     return reason.split(" Some common causes")[0].rstrip(".")
 
 
-class _ActorSlot(_Slot):
+class _ActorSlot(Slot):
     """A slot whose worker is a Ray actor streaming its claim reports."""
 
     def __init__(self, index: int) -> None:
@@ -179,7 +180,7 @@ class _ActorSlot(_Slot):
         return self.actor is not None and self.actor_pid is not None
 
 
-class RayPool(_SupervisedPool[_ActorSlot]):
+class RayPool(SupervisedPool[_ActorSlot]):
     """`n_workers` Ray actors running episodes from the store at `store_path`, writing
     artifacts under `runs_dir/<job_id>/`, on the Ray cluster at `address` (default: a local
     instance)."""
@@ -244,7 +245,7 @@ class RayPool(_SupervisedPool[_ActorSlot]):
             for slot in live:
                 if slot.stream is not None:
                     slot.actor.stop.remote(True)
-            self._await_ended(live, _ABANDON_S)
+            self._await_ended(live, ABANDON_S)
         self._end()
 
     def _init_ray(self) -> None:

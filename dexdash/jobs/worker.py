@@ -30,14 +30,13 @@ row and HDF5 attributes. With a viewer address, the worker publishes the poses o
 episode it runs to the live viewer (`dexdash.viz.EpisodeFeed`: non-blocking, capped at
 30 Hz).
 
-`worker_main` is the spawned process around a `Worker` (see `dexdash.jobs.local_pool`).
+The spawned process around a `Worker` is `dexdash.jobs.local_pool`'s.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import sys
 import time
 import traceback
@@ -45,7 +44,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from dexdash.errors import DexdashError
 from dexdash.jobs.artifacts import JobFiles
@@ -68,7 +67,6 @@ __all__ = [
     "EpisodeCancelled",
     "EpisodeInterrupted",
     "Worker",
-    "worker_main",
 ]
 
 MAX_CACHED_JOBS = 2
@@ -379,53 +377,3 @@ class Worker:
             reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
         with contextlib.suppress(StateError):  # already final (the episode was its last)
             self.store.set_job_status(episode.job_id, "failed", error=reason)
-
-
-# --- the process -------------------------------------------------------------------------
-
-
-def worker_main(
-    store_path: str,
-    runs_dir: str,
-    name: str,
-    conn: Any,
-    stop_claiming: Any,
-    abandon: Any,
-    parent_pid: int,
-    idle_poll_s: float = IDLE_POLL_S,
-    viewer_address: tuple[str, int] | None = None,
-) -> None:
-    """A spawned worker process: a `Worker` on its own store connection.
-
-    `conn` (the write end of a pipe) carries the worker's claim reports to the pool.
-    `stop_claiming` and `abandon` are the pool's flags (shared `RawValue`s: no lock a killed
-    process could leave held). SIGTERM abandons the running episode (re-queued) and exits;
-    so does the parent's death (an orphan must not keep writing results that a restarted
-    server runs again). SIGINT is ignored: Ctrl-C reaches the whole group, the pool stops us.
-    """
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    terminated = []
-    signal.signal(signal.SIGTERM, lambda signum, frame: terminated.append(signum))
-
-    def must_abandon() -> bool:
-        return bool(abandon.value) or bool(terminated) or os.getppid() != parent_pid
-
-    def report(kind: str, job_id: str, index: int) -> None:
-        try:
-            conn.send((kind, job_id, index))
-        except OSError:  # the pool is gone
-            raise EpisodeInterrupted(f"worker {name}: the pool is gone") from None
-
-    with Store(store_path) as store:
-        Worker(
-            store,
-            runs_dir,
-            name,
-            should_stop=lambda: bool(stop_claiming.value),
-            must_abandon=must_abandon,
-            report=report,
-            idle_poll_s=idle_poll_s,
-            viewer_address=viewer_address,
-        ).run()
-    conn.close()

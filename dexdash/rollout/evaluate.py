@@ -25,12 +25,12 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError, SpecError
-from dexdash.policy.base import CheckpointInfo, Policy
+from dexdash.policy.base import Policy
+from dexdash.rollout.eval_result import EvalResult, EvalTiming
 from dexdash.rollout.operator import Operator, OperatorAbort
 from dexdash.rollout.outputs import EvalOutputs, write_json, write_traceback
 from dexdash.rollout.parallel import EpisodePool, LiveView
@@ -42,7 +42,6 @@ from dexdash.rollout.planned import (
     run_planned_episode,
     torch_threads,
 )
-from dexdash.rollout.rate import RateResult
 from dexdash.rollout.runner import EpisodeStats
 from dexdash.rollout.stats import aggregate
 from dexdash.spec import DEFAULT_CAMERA_NAMES, DEFAULT_CAMERA_SIZE, DEFAULT_N_ROLLOUTS, EvalSpec
@@ -55,61 +54,6 @@ __all__ = ["EvalResult", "EvalTiming", "evaluate", "evaluate_spec"]
 
 # `hz`: the number of policy calls timed, at most (fewer when the horizon is shorter).
 RATE_STEPS = 200
-
-
-@dataclass(frozen=True)
-class EvalTiming:
-    """Where the wall time of a run went (seconds, summed over every episode and worker).
-
-    `sim_s` is the time inside `env.step` (physics, IK and observations), `policy_s` the time
-    inside `policy(obs)`; both are measured where the episodes run. `wall_s` is the whole of
-    `evaluate`, loading and writing included.
-    """
-
-    wall_s: float
-    sim_s: float
-    policy_s: float
-    workers: int
-    local_episodes: int = 0  # episodes run in the calling process (all of them with 1 worker)
-
-    @property
-    def inside_s(self) -> float:
-        return self.sim_s + self.policy_s
-
-    @property
-    def overhead_ratio(self) -> float:
-        """Wall time over the time inside physics and policy, per worker process."""
-        per_worker = self.inside_s / self.workers
-        return self.wall_s / per_worker if per_worker > 0 else float("inf")
-
-
-@dataclass(frozen=True)
-class EvalResult:
-    """What an evaluation measured and wrote.
-
-    `stats` is `dexdash.rollout.aggregate` of `episodes` (robomimic's averaged keys and
-    dexdash's, with the per-episode table under "episodes"), or the rate figures with `hz`.
-    `plan` is the run as resolved (`dexdash.rollout.plan`); `seed` is its base seed (drawn
-    when none was given), `horizon` the steps allowed per episode, `env_args` the env's
-    `serialize()`. `ended_by_operator` is True when the
-    operator declined an episode and the run ended before `n_rollouts`.
-    """
-
-    stats: dict[str, Any]
-    episodes: tuple[EpisodeStats, ...]
-    info: CheckpointInfo
-    spec: EvalSpec
-    plan: RunPlan
-    seed: int
-    horizon: int
-    env_args: dict[str, Any]
-    video_path: Path | None = None
-    episode_videos: tuple[Path, ...] = ()
-    dataset_path: Path | None = None
-    json_path: Path | None = None
-    rate: RateResult | None = None
-    timing: EvalTiming | None = None
-    ended_by_operator: bool = False
 
 
 def evaluate(
@@ -334,14 +278,7 @@ class _Evaluation:
             threshold_hz=spec.hz,
             seed=plan.episode_seed(0),
         )
-        stats = {
-            "Action_Rate_Hz": rate.rate_hz,
-            "Threshold_Hz": rate.threshold_hz,
-            "Below_Threshold": rate.below_threshold,
-            "Policy_Latency_Mean_s": rate.latency_mean_s,
-            "Policy_Latency_P95_s": rate.latency_p95_s,
-            "Num_Steps": rate.n_steps,
-        }
+        stats = rate.stats()
         if spec.json_path is not None:
             write_json(spec.json_path, stats)
         wall_s = time.perf_counter() - self.t_start

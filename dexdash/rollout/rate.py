@@ -29,6 +29,17 @@ class RateResult:
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def stats(self) -> dict[str, Any]:
+        """The figures as `dexdash eval --hz --json_path` writes them."""
+        return {
+            "Action_Rate_Hz": self.rate_hz,
+            "Threshold_Hz": self.threshold_hz,
+            "Below_Threshold": self.below_threshold,
+            "Policy_Latency_Mean_s": self.latency_mean_s,
+            "Policy_Latency_P95_s": self.latency_p95_s,
+            "Num_Steps": self.n_steps,
+        }
+
 
 def measure_action_rate(
     env: Any,

@@ -16,9 +16,9 @@ import pytest
 from dexdash.api import Settings, create_app
 from dexdash.errors import DexdashError
 from dexdash.jobs import EpisodeRow
-from dexdash.jobs.local_pool import WorkerInfo
 from dexdash.jobs.ray_pool import RAY_MISSING, RayPool, _open_store
 from dexdash.jobs.store import Store
+from dexdash.jobs.supervisor import WorkerInfo
 from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
 from tests.helpers.server import start_server, wait_for_job
 from tests.helpers.waiting import wait_for

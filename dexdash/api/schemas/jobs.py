@@ -1,17 +1,13 @@
-"""What the HTTP API takes and returns: one pydantic model per direction (Create / Public).
-
-`JobCreate` holds the `dexdash eval` flags a server job takes (their rules live in
-`dexdash.spec.EvalSpec`, applied when the job is submitted), plus `workers` (most episodes of
-the job at once) and `priority`. The eval flags that name output files are not taken: the
-server writes every job's files under `runs/<job_id>/` (see `JobCreate.video`).
-"""
+"""The jobs API's models: a job's request (`JobCreate`, the `dexdash eval` flags a job
+takes; their rules are `dexdash.spec.EvalSpec`'s, applied when the job is submitted), and
+jobs, episodes, artifacts and the event stream's payloads as the API returns them."""
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -26,38 +22,20 @@ from dexdash.spec import (
 )
 
 __all__ = [
-    "ActionSlicePublic",
     "ArtifactPublic",
     "ArtifactsPublic",
-    "CheckpointPublic",
-    "CheckpointsPublic",
-    "ComparePairPublic",
-    "ComparePublic",
-    "ComparedJobPublic",
-    "DemoOfferPublic",
     "EpisodeEventPublic",
     "EpisodePublic",
     "EpisodesPublic",
-    "ErrorPublic",
-    "HealthPublic",
     "JobCreate",
     "JobEventPublic",
     "JobPublic",
     "JobsPublic",
     "LabelChangePublic",
-    "OperatorAction",
-    "OperatorResultPublic",
     "ProgressPublic",
     "PromptEventPublic",
-    "PromptPublic",
-    "PromptStatePublic",
-    "TaskPublic",
-    "TasksPublic",
-    "ViewerPublic",
-    "ViewerShow",
-    "ViewerTargetPublic",
-    "WorkerPublic",
 ]
+
 
 # `dexdash eval` flags a server job does not take, and why.
 _NOT_TAKEN = {
@@ -324,208 +302,3 @@ class ArtifactPublic(BaseModel):
 class ArtifactsPublic(BaseModel):
     job_id: str
     data: list[ArtifactPublic]
-
-
-class TaskPublic(BaseModel):
-    name: str
-    default_horizon: int
-
-
-class ActionSlicePublic(BaseModel):
-    """Action dims [start, stop) of one part of the 46-dim action."""
-
-    name: str
-    start: int
-    stop: int
-
-
-class TasksPublic(BaseModel):
-    tasks: list[TaskPublic]
-    cameras: list[str]
-    action_dim: int
-    action_layout: list[ActionSlicePublic]
-    hand_conventions: list[str]
-    control_hz: float
-
-
-class WorkerPublic(BaseModel):
-    slot: int
-    name: str
-    pid: int | None
-    alive: bool
-    job_id: str | None
-    episode_index: int | None
-    restarts: int
-
-
-class HealthPublic(BaseModel):
-    status: str
-    version: str
-    backend: str
-    workers: list[WorkerPublic]
-    jobs: dict[str, int]
-    event_clients: int
-
-
-class ErrorPublic(BaseModel):
-    """A refused request: what was wrong and what is allowed; `error` names its kind."""
-
-    detail: str
-    error: str
-
-
-class PromptPublic(BaseModel):
-    """A question to the operator: `message` says it in words, `choices` are the answers
-    the operator endpoint takes for it (`{"action": ...}` bodies)."""
-
-    id: int
-    job_id: str
-    episode_index: int | None
-    kind: str
-    message: str
-    choices: list[dict[str, Any]]
-    created_at: float
-    pending: bool
-    answer: Any
-    answered_at: float | None
-    answered_by: str | None
-    withdrawn_at: float | None
-
-
-class PromptStatePublic(BaseModel):
-    """What the operator of a job is asked now: the question the job waits on (`ready`,
-    `label` or `confirm`), and the offer to stop the running episode, each None if none."""
-
-    job_id: str
-    status: str
-    prompt: PromptPublic | None
-    stop: PromptPublic | None
-
-
-OPERATOR_ACTIONS = ("ready", "stop", "label", "confirm")
-
-
-class OperatorAction(BaseModel):
-    """An operator's answer. `ready`: start the episode asked about; `stop`: stop the
-    running episode; `label` with `success`: the verdict of the episode that just ended, or
-    with `episode` a correction of a finished episode's label (sim episodes too: the
-    automatic judgement is kept beside it); `confirm` with `proceed`: go on (or not) with a
-    checkpoint trained for another env. `prompt_id` pins the question answered (a browser
-    sends the one it showed): if someone answered it first, the reply is 409 with their
-    answer. `by` names who answers (default: the client's address)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    action: Literal["ready", "stop", "label", "confirm"]
-    success: bool | None = None
-    proceed: bool | None = None
-    episode: int | None = Field(None, ge=0)
-    prompt_id: int | None = Field(None, ge=1)
-    by: str | None = Field(None, min_length=1, max_length=200)
-
-    @model_validator(mode="after")
-    def _fits_action(self) -> OperatorAction:
-        if self.action == "label" and self.success is None:
-            raise ValueError("action 'label' needs success: true or false")
-        if self.action == "confirm" and self.proceed is None:
-            raise ValueError("action 'confirm' needs proceed: true (continue) or false (abort)")
-        if self.success is not None and self.action != "label":
-            raise ValueError(f"success is only for action 'label', not {self.action!r}")
-        if self.proceed is not None and self.action != "confirm":
-            raise ValueError(f"proceed is only for action 'confirm', not {self.action!r}")
-        return self
-
-
-class OperatorResultPublic(BaseModel):
-    """What an operator action did: the prompt it answered (None for a label correction)
-    and the episode as it stands (for labels)."""
-
-    action: str
-    prompt: PromptPublic | None
-    episode: EpisodePublic | None
-
-
-class CheckpointPublic(BaseModel):
-    """An agent a job can run: `agent` is the value for a job's `agent` field. Uploads carry
-    their size, hash and what the checkpoint is; built-in agents a description."""
-
-    id: str
-    name: str
-    agent: str
-    builtin: bool
-    description: str | None
-    size_bytes: int | None = None
-    sha256: str | None = None
-    algo_name: str | None = None
-    env_name: str | None = None
-    horizon: int | None = None
-    uploaded_at: float | None = None
-
-
-class CheckpointsPublic(BaseModel):
-    data: list[CheckpointPublic]
-
-
-class DemoOfferPublic(BaseModel):
-    """The bundled demo policy as a ready job body; `offer`: the store is empty."""
-
-    offer: bool
-    job: dict[str, Any]
-
-
-class ComparedJobPublic(BaseModel):
-    """One job of a comparison: `n` completed episodes, `successes` of them."""
-
-    id: str
-    status: str
-    agent: str
-    env_name: str | None
-    dp_eval_steps: int | None
-    n: int
-    successes: int
-    success_rate: float | None
-    ci95: tuple[float, float] | None
-
-
-class ComparePairPublic(BaseModel):
-    """Two jobs' success rates tested against each other; `significant`: p below the
-    Bonferroni-corrected threshold (and both jobs have completed episodes)."""
-
-    a: str
-    b: str
-    p_value: float
-    significant: bool
-
-
-class ComparePublic(BaseModel):
-    jobs: list[ComparedJobPublic]
-    pairs: list[ComparePairPublic]
-    alpha: float
-    alpha_bonferroni: float
-
-
-class ViewerShow(BaseModel):
-    """Which episode the viewer should show."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    job_id: str = Field(min_length=1, max_length=100)
-    episode_index: int = Field(ge=0)
-
-
-class ViewerTargetPublic(BaseModel):
-    """An episode the viewer shows: `live` (its newest frames) or `replay` (its states)."""
-
-    kind: str
-    job_id: str
-    episode_index: int
-
-
-class ViewerPublic(BaseModel):
-    enabled: bool
-    url: str | None = None
-    port: int | None = None
-    clients: int = 0
-    running: list[dict[str, Any]] = Field(default_factory=list)
-    showing: ViewerTargetPublic | None = None
-    frames_received: int = 0

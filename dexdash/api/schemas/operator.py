@@ -1,0 +1,88 @@
+"""The operator API's models: what a real-robot job asks its operator, and the answers."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from dexdash.api.schemas.jobs import EpisodePublic
+
+__all__ = [
+    "OPERATOR_ACTIONS",
+    "OperatorAction",
+    "OperatorResultPublic",
+    "PromptPublic",
+    "PromptStatePublic",
+]
+
+
+class PromptPublic(BaseModel):
+    """A question to the operator: `message` says it in words, `choices` are the answers
+    the operator endpoint takes for it (`{"action": ...}` bodies)."""
+
+    id: int
+    job_id: str
+    episode_index: int | None
+    kind: str
+    message: str
+    choices: list[dict[str, Any]]
+    created_at: float
+    pending: bool
+    answer: Any
+    answered_at: float | None
+    answered_by: str | None
+    withdrawn_at: float | None
+
+
+class PromptStatePublic(BaseModel):
+    """What the operator of a job is asked now: the question the job waits on (`ready`,
+    `label` or `confirm`), and the offer to stop the running episode, each None if none."""
+
+    job_id: str
+    status: str
+    prompt: PromptPublic | None
+    stop: PromptPublic | None
+
+
+OPERATOR_ACTIONS = ("ready", "stop", "label", "confirm")
+
+
+class OperatorAction(BaseModel):
+    """An operator's answer. `ready`: start the episode asked about; `stop`: stop the
+    running episode; `label` with `success`: the verdict of the episode that just ended, or
+    with `episode` a correction of a finished episode's label (sim episodes too: the
+    automatic judgement is kept beside it); `confirm` with `proceed`: go on (or not) with a
+    checkpoint trained for another env. `prompt_id` pins the question answered (a browser
+    sends the one it showed): if someone answered it first, the reply is 409 with their
+    answer. `by` names who answers (default: the client's address)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    action: Literal["ready", "stop", "label", "confirm"]
+    success: bool | None = None
+    proceed: bool | None = None
+    episode: int | None = Field(None, ge=0)
+    prompt_id: int | None = Field(None, ge=1)
+    by: str | None = Field(None, min_length=1, max_length=200)
+
+    @model_validator(mode="after")
+    def _fits_action(self) -> OperatorAction:
+        if self.action == "label" and self.success is None:
+            raise ValueError("action 'label' needs success: true or false")
+        if self.action == "confirm" and self.proceed is None:
+            raise ValueError("action 'confirm' needs proceed: true (continue) or false (abort)")
+        if self.success is not None and self.action != "label":
+            raise ValueError(f"success is only for action 'label', not {self.action!r}")
+        if self.proceed is not None and self.action != "confirm":
+            raise ValueError(f"proceed is only for action 'confirm', not {self.action!r}")
+        return self
+
+
+class OperatorResultPublic(BaseModel):
+    """What an operator action did: the prompt it answered (None for a label correction)
+    and the episode as it stands (for labels)."""
+
+    action: str
+    prompt: PromptPublic | None
+    episode: EpisodePublic | None

@@ -1,0 +1,160 @@
+"""The models of the server's other resources: health, tasks, checkpoints, the demo offer,
+comparisons and the live viewer; and the error body of every refused request."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "ActionSlicePublic",
+    "CheckpointPublic",
+    "CheckpointsPublic",
+    "ComparePairPublic",
+    "ComparePublic",
+    "ComparedJobPublic",
+    "DemoOfferPublic",
+    "ErrorPublic",
+    "HealthPublic",
+    "TaskPublic",
+    "TasksPublic",
+    "ViewerPublic",
+    "ViewerShow",
+    "ViewerTargetPublic",
+    "WorkerPublic",
+]
+
+
+class TaskPublic(BaseModel):
+    name: str
+    default_horizon: int
+
+
+class ActionSlicePublic(BaseModel):
+    """Action dims [start, stop) of one part of the 46-dim action."""
+
+    name: str
+    start: int
+    stop: int
+
+
+class TasksPublic(BaseModel):
+    tasks: list[TaskPublic]
+    cameras: list[str]
+    action_dim: int
+    action_layout: list[ActionSlicePublic]
+    hand_conventions: list[str]
+    control_hz: float
+
+
+class WorkerPublic(BaseModel):
+    slot: int
+    name: str
+    pid: int | None
+    alive: bool
+    job_id: str | None
+    episode_index: int | None
+    restarts: int
+
+
+class HealthPublic(BaseModel):
+    status: str
+    version: str
+    backend: str
+    workers: list[WorkerPublic]
+    jobs: dict[str, int]
+    event_clients: int
+
+
+class ErrorPublic(BaseModel):
+    """A refused request: what was wrong and what is allowed; `error` names its kind."""
+
+    detail: str
+    error: str
+
+
+class CheckpointPublic(BaseModel):
+    """An agent a job can run: `agent` is the value for a job's `agent` field. Uploads carry
+    their size, hash and what the checkpoint is; built-in agents a description."""
+
+    id: str
+    name: str
+    agent: str
+    builtin: bool
+    description: str | None
+    size_bytes: int | None = None
+    sha256: str | None = None
+    algo_name: str | None = None
+    env_name: str | None = None
+    horizon: int | None = None
+    uploaded_at: float | None = None
+
+
+class CheckpointsPublic(BaseModel):
+    data: list[CheckpointPublic]
+
+
+class DemoOfferPublic(BaseModel):
+    """The bundled demo policy as a ready job body; `offer`: the store is empty."""
+
+    offer: bool
+    job: dict[str, Any]
+
+
+class ComparedJobPublic(BaseModel):
+    """One job of a comparison: `n` completed episodes, `successes` of them."""
+
+    id: str
+    status: str
+    agent: str
+    env_name: str | None
+    dp_eval_steps: int | None
+    n: int
+    successes: int
+    success_rate: float | None
+    ci95: tuple[float, float] | None
+
+
+class ComparePairPublic(BaseModel):
+    """Two jobs' success rates tested against each other; `significant`: p below the
+    Bonferroni-corrected threshold (and both jobs have completed episodes)."""
+
+    a: str
+    b: str
+    p_value: float
+    significant: bool
+
+
+class ComparePublic(BaseModel):
+    jobs: list[ComparedJobPublic]
+    pairs: list[ComparePairPublic]
+    alpha: float
+    alpha_bonferroni: float
+
+
+class ViewerShow(BaseModel):
+    """Which episode the viewer should show."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    job_id: str = Field(min_length=1, max_length=100)
+    episode_index: int = Field(ge=0)
+
+
+class ViewerTargetPublic(BaseModel):
+    """An episode the viewer shows: `live` (its newest frames) or `replay` (its states)."""
+
+    kind: str
+    job_id: str
+    episode_index: int
+
+
+class ViewerPublic(BaseModel):
+    enabled: bool
+    url: str | None = None
+    port: int | None = None
+    clients: int = 0
+    running: list[dict[str, Any]] = Field(default_factory=list)
+    showing: ViewerTargetPublic | None = None
+    frames_received: int = 0

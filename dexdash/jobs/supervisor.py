@@ -1,0 +1,280 @@
+"""What every worker pool shares: its slots, and the supervisor thread that keeps them full.
+
+There is no separate scheduler: each worker claims its next episode from the store, whose
+`claim_next_episode` already orders the work. A pool only keeps N workers alive and cleans
+up after those that die: a worker that dies (killed, segfault) is replaced; the episode it
+was running is failed with retry (`fail_episode(retry=True)`): queued again while it has had
+fewer than `max_attempts` attempts, else failed with "worker died: ...". An episode claimed
+but not reported yet is re-queued by `requeue_running(worker=...)`. A worker that keeps
+dying at start-up is restarted with a growing delay, and its exit is printed.
+
+Worker names are unique to a pool (`host:pid:w<slot>.<generation>`), so a result of an old
+worker is never taken for a new claim. `dexdash.jobs.local_pool.LocalPool` (spawned
+processes) and `dexdash.jobs.ray_pool.RayPool` (Ray actors) are `SupervisedPool`s; they say
+how a worker starts, how its news arrives and how its end is seen.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, Protocol, TypeVar
+
+from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
+from dexdash.jobs.store import Store
+
+__all__ = [
+    "ABANDON_S",
+    "DEFAULT_MAX_ATTEMPTS",
+    "Slot",
+    "SupervisedPool",
+    "WorkerInfo",
+    "WorkerPool",
+]
+
+DEFAULT_MAX_ATTEMPTS = 3  # the first run and 2 retries
+_SUPERVISE_S = 0.1
+ABANDON_S = 5.0  # after `grace_s`: how long workers get to abandon their episode and exit
+_QUICK_DEATH_S = 5.0  # a worker that dies this soon after start, with no claim, backs off
+_MAX_BACKOFF_S = 30.0
+
+
+@dataclass(frozen=True)
+class WorkerInfo:
+    """One worker slot as the pool sees it now."""
+
+    slot: int
+    name: str
+    pid: int | None
+    alive: bool
+    job_id: str | None  # the episode it is running, if any
+    episode_index: int | None
+    restarts: int
+
+
+class WorkerPool(Protocol):
+    """What the server needs of a pool (local processes, or Ray actors)."""
+
+    def start(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    def workers(self) -> list[WorkerInfo]: ...
+
+
+class Slot:
+    """One worker slot and what its worker is doing, whatever runs it (touched by the
+    supervisor thread only, read by `workers()`). Subclasses say how to find the worker's
+    `pid` and whether it is `alive`."""
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+        self.generation = -1
+        self.name = ""
+        self.started_at = 0.0
+        self.claimed: tuple[str, int] | None = None
+        self.ever_claimed = False
+        self.quick_deaths = 0
+        self.restart_at: float | None = None
+        self.restarts = 0
+
+    @property
+    def pid(self) -> int | None:
+        raise NotImplementedError
+
+    @property
+    def alive(self) -> bool:
+        raise NotImplementedError
+
+    def begin(self, prefix: str) -> None:
+        """A new worker takes the slot, under a name no earlier one had."""
+        self.generation += 1
+        self.name = f"{prefix}:w{self.index}.{self.generation}"
+        self.started_at = time.monotonic()
+        self.claimed = None
+        self.ever_claimed = False
+        self.restart_at = None
+
+    def note(self, kind: str, job_id: str, index: int) -> None:
+        """A claim report of the worker: "claimed", or "released" once recorded."""
+        if kind == "claimed":
+            self.claimed = (job_id, index)
+            self.ever_claimed = True
+        elif self.claimed == (job_id, index):
+            self.claimed = None
+
+    def info(self) -> WorkerInfo:
+        return WorkerInfo(
+            slot=self.index,
+            name=self.name,
+            pid=self.pid,
+            alive=self.alive,
+            job_id=None if self.claimed is None else self.claimed[0],
+            episode_index=None if self.claimed is None else self.claimed[1],
+            restarts=self.restarts,
+        )
+
+    def died(
+        self, store: Store, *, cause: str, pid: int | None, max_attempts: int, now: float
+    ) -> None:
+        """The slot's worker ended (`cause`) while the pool runs: retry (or fail) the episode
+        it was running, put back any claim it made but had not reported, and schedule its
+        replacement (later, the more often it dies at start-up)."""
+        if self.claimed is not None:
+            job_id, index = self.claimed
+            # Unless it did record the episode before it died:
+            with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
+                store.fail_episode(
+                    job_id,
+                    index,
+                    error=f"worker died: {cause} (worker {self.name}, pid {pid}) "
+                    f"while running episode {index}",
+                    retry=True,
+                    max_attempts=max_attempts,
+                    worker=self.name,
+                )
+            self.claimed = None
+        store.requeue_running(worker=self.name)
+        quick = not self.ever_claimed and now - self.started_at < _QUICK_DEATH_S
+        self.quick_deaths = self.quick_deaths + 1 if quick else 0
+        delay = 0.0 if not quick else min(_MAX_BACKOFF_S, 0.5 * 2**self.quick_deaths)
+        print(
+            f"dexdash pool: worker {self.name} (pid {pid}) died: {cause}; restarting it"
+            + (f" in {delay:.1f} s" if delay else ""),
+            file=sys.stderr,
+        )
+        self.restart_at = now + delay
+
+
+_S = TypeVar("_S", bound=Slot)
+_P = TypeVar("_P", bound="SupervisedPool[Any]")
+
+
+class SupervisedPool(Generic[_S]):
+    """What every pool shares: its arguments, its slots, and the supervisor thread that
+    replaces a dead worker. A subclass starts a worker in a slot (`_spawn`), waits for news
+    of its workers (`_wait`) and tells whether a slot's worker has ended (`_poll`)."""
+
+    def __init__(
+        self,
+        store_path: str | os.PathLike[str],
+        runs_dir: str | os.PathLike[str],
+        n_workers: int,
+        slot_type: type[_S],
+        *,
+        max_attempts: int,
+        grace_s: float,
+        idle_poll_s: float,
+        viewer_address: tuple[str, int] | None = None,
+    ) -> None:
+        if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+            raise ValueError(f"n_workers must be an int >= 1; got {n_workers!r}")
+        if isinstance(max_attempts, bool) or not isinstance(max_attempts, int) or max_attempts < 1:
+            raise ValueError(f"max_attempts must be an int >= 1; got {max_attempts!r}")
+        if not grace_s >= 0:
+            raise ValueError(f"grace_s must be seconds >= 0; got {grace_s!r}")
+        self.store_path = Path(store_path)
+        self.runs_dir = Path(runs_dir)
+        self.n_workers = n_workers
+        self.max_attempts = max_attempts
+        self.grace_s = float(grace_s)
+        self.idle_poll_s = float(idle_poll_s)
+        # Where workers publish the poses of their episodes (the live viewer); None: nowhere.
+        self.viewer_address = None if viewer_address is None else tuple(viewer_address)
+        self._prefix = f"{socket.gethostname()}:{os.getpid()}"
+        self._slots = [slot_type(i) for i in range(n_workers)]
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._store: Store | None = None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.store_path)!r}, n_workers={self.n_workers})"
+
+    def __enter__(self: _P) -> _P:
+        self.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        raise NotImplementedError
+
+    def close(self, *, grace_s: float | None = None) -> None:
+        """Stop claiming, let running episodes finish for `grace_s` (default: the pool's),
+        then abandon them (re-queued), and end every worker. Idempotent."""
+        if self._thread is None or self._closing.is_set():
+            return
+        self._closing.set()
+        self._thread.join()
+        self._stop_workers(self.grace_s if grace_s is None else float(grace_s))
+
+    def workers(self) -> list[WorkerInfo]:
+        """Every worker slot: name, pid, whether it is alive, the episode it runs."""
+        with self._lock:
+            return [s.info() for s in self._slots]
+
+    # -- for the subclasses
+
+    def _check_not_started(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError(f"{self!r} was already started")
+
+    def _start_supervisor(self) -> None:
+        self._thread = threading.Thread(
+            target=self._supervise, name="dexdash-pool-supervisor", daemon=True
+        )
+        self._thread.start()
+
+    def _stop_workers(self, grace_s: float) -> None:
+        """`close()`, once the supervisor thread has stopped."""
+        raise NotImplementedError
+
+    def _spawn(self, slot: _S) -> None:
+        raise NotImplementedError
+
+    def _wait(self, timeout_s: float) -> None:
+        raise NotImplementedError
+
+    def _poll(self, slot: _S) -> tuple[str, int | None] | None:
+        """Read the slot's news; once its worker has ended: why, and its pid."""
+        raise NotImplementedError
+
+    # -- the supervisor thread (`_lock` guards slot changes)
+
+    def _supervise(self) -> None:
+        while not self._closing.is_set():
+            try:
+                self._supervise_once()
+            except Exception:  # never lose a supervisor error, never stop supervising
+                print("dexdash pool: supervisor error:", file=sys.stderr)
+                traceback.print_exc()
+                time.sleep(1.0)
+
+    def _supervise_once(self) -> None:
+        self._wait(_SUPERVISE_S)
+        if self._closing.is_set():
+            return
+        assert self._store is not None
+        now = time.monotonic()
+        with self._lock:
+            for slot in self._slots:
+                if slot.restart_at is not None:
+                    if now >= slot.restart_at:
+                        slot.restarts += 1
+                        self._spawn(slot)
+                    continue
+                ended = self._poll(slot)
+                if ended is not None:
+                    cause, pid = ended
+                    slot.died(
+                        self._store, cause=cause, pid=pid, max_attempts=self.max_attempts, now=now
+                    )
