@@ -282,7 +282,8 @@ def _concat_videos(videos: list[Path], dest: Path, *, fps: float) -> None:
     with VideoWriter(dest, fps=fps) as writer:
         for path in videos:
             with imageio.get_reader(str(path), format="FFMPEG") as reader:
-                for frame in reader:
+                # imageio's readers iterate over their frames (untyped there)
+                for frame in reader:  # type: ignore[attr-defined]
                     writer.append(frame)
 
 

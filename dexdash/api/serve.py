@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import os
 import sys
+from typing import Any
 
 from dexdash.errors import DexdashError
 
@@ -37,7 +38,7 @@ def serve(
     from dexdash.api.app import create_app
     from dexdash.api.settings import Settings
 
-    given = {
+    given: dict[str, Any] = {
         "host": host,
         "port": port,
         "workers": workers,

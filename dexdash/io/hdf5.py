@@ -97,8 +97,8 @@ class EpisodeData:
         if dones.dtype.kind == "f" and not np.all(np.isin(dones, (0.0, 1.0))):
             raise DatasetError("dones holds values other than 0 and 1; allowed: 0/1 or bool")
         dones = dones.astype(np.int64)
-        obs = {}
-        next_obs = {}
+        obs: dict[str, np.ndarray] = {}
+        next_obs: dict[str, np.ndarray] = {}
         for group, source, target in (
             ("obs", self.obs, obs),
             ("next_obs", self.next_obs, next_obs),
@@ -129,7 +129,7 @@ class EpisodeData:
                     f"{name} has shape {array.shape} but actions has shape {actions.shape}; "
                     f"every array's first dimension must be the number of steps N={n}"
                 )
-        for name, value in (
+        checked: tuple[tuple[str, Any], ...] = (
             ("actions", actions),
             ("states", states),
             ("rewards", rewards),
@@ -137,7 +137,8 @@ class EpisodeData:
             ("obs", obs),
             ("next_obs", next_obs),
             ("attrs", attrs),
-        ):
+        )
+        for name, value in checked:
             object.__setattr__(self, name, value)
 
     def __len__(self) -> int:
@@ -188,10 +189,13 @@ class DatasetWriter:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    def _data(self) -> h5py.Group:
+    def _open_file(self) -> h5py.File:
         if self._file is None:
             raise DatasetError(f"{self.path}: writer is closed")
-        return self._file["data"]
+        return self._file
+
+    def _data(self) -> h5py.Group:
+        return self._open_file()["data"]
 
     def write_episode(self, index: int, episode: EpisodeData) -> str:
         """Write `episode` as `data/demo_{index}`, flush, and return the demo name."""
@@ -233,7 +237,7 @@ class DatasetWriter:
             del data[name]
             raise
         data.attrs["total"] = int(data.attrs["total"]) + len(episode)
-        self._file.flush()
+        self._open_file().flush()
         return name
 
     def write_mask(self, name: str, demo_names: Sequence[str]) -> None:
@@ -252,11 +256,11 @@ class DatasetWriter:
                 f"mask {name!r} names demos not in {self.path}: {_listing(missing)}; "
                 f"written: {_listing(_sorted_demos(data.keys()))}"
             )
-        masks = self._file.require_group("mask")
+        masks = self._open_file().require_group("mask")
         if name in masks:
             raise DatasetError(f"{self.path}: mask {name!r} already written")
         masks.create_dataset(name, data=np.array([n.encode() for n in names], dtype="S"))
-        self._file.flush()
+        self._open_file().flush()
 
     def close(self) -> None:
         """Flush and close the file; safe to call more than once."""

@@ -11,11 +11,15 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dexdash.errors import DexdashError
+
+if TYPE_CHECKING:
+    from dexdash.env import Env
+
 
 __all__ = [
     "VideoSink",
@@ -37,7 +41,7 @@ def episode_video_path(directory: str | os.PathLike, index: int) -> Path:
     return Path(directory) / f"episode_{index:04d}.mp4"
 
 
-def render_frame(env: Any, camera_names: Sequence[str], *, height: int, width: int) -> np.ndarray:
+def render_frame(env: Env, camera_names: Sequence[str], *, height: int, width: int) -> np.ndarray:
     """The env's cameras rendered at `height` x `width`, side by side (uint8, H x W*n x 3)."""
     images = [
         env.render(mode="rgb_array", height=height, width=width, camera_name=cam)
@@ -56,6 +60,7 @@ class VideoWriter:
         self.fps = float(fps)
         self.n_frames = 0
         self._shape: tuple[int, ...] | None = None
+        self._writer: Any = None  # imageio's FFMPEG writer, None once closed
         try:
             self._writer = imageio.get_writer(
                 self.path,
@@ -99,7 +104,7 @@ class VideoWriter:
 
     def close(self) -> None:
         """Finish the file; safe to call more than once."""
-        writer, self._writer = getattr(self, "_writer", None), None
+        writer, self._writer = self._writer, None
         if writer is not None:
             writer.close()
 
@@ -127,7 +132,7 @@ class VideoSink:
         self.keep_frames = bool(keep_frames)
         self.frames: list[np.ndarray] = []
 
-    def on_frame(self, env: Any, step: int) -> None:
+    def on_frame(self, env: Env, step: int) -> None:
         frame = render_frame(env, self.camera_names, height=self.height, width=self.width)
         for writer in self.writers:
             writer.append(frame)

@@ -81,7 +81,11 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
     if not completed:
         return None
     stats = aggregate([e.to_episode_stats() for e in completed])
-    timings = {e.index: e.stats[ROBOT_STATS_KEY] for e in completed if ROBOT_STATS_KEY in e.stats}
+    timings = {
+        e.index: e.stats[ROBOT_STATS_KEY]
+        for e in completed
+        if e.stats is not None and ROBOT_STATS_KEY in e.stats
+    }
     if timings:
         from dexdash.robot.episode_timing import EpisodeTiming, with_robot_stats
 

@@ -207,13 +207,13 @@ class ChangeFeed:
                     if emit:
                         changes.append(episode)
             progress = JobProgress(n_episodes=sum(counts.values()), successes=successes, **counts)
-            state = (status, error, tuple(progress.as_dict().values()))
-            if emit and state != self._jobs.get(job_id):
+            job_state = (status, error, tuple(progress.as_dict().values()))
+            if emit and job_state != self._jobs.get(job_id):
                 changes.append(JobChange(id=job_id, status=status, error=error, progress=progress))
             if status in JOB_FINAL and counts["running"] == 0:
                 self._jobs.pop(job_id, None)  # nothing about it changes by itself any more
                 for index in range(progress.n_episodes):
                     self._episodes.pop((job_id, index), None)
             else:
-                self._jobs[job_id] = state
+                self._jobs[job_id] = job_state
         return changes

@@ -234,7 +234,8 @@ class Store(Database):
 
     def episodes(self, job_id: str, *, status: str | None = None) -> list[EpisodeRow]:
         """The job's episodes in index order, optionally only those with `status`."""
-        sql, params = "SELECT * FROM episodes WHERE job_id = ?", (job_id,)
+        sql = "SELECT * FROM episodes WHERE job_id = ?"
+        params: tuple[str, ...] = (job_id,)
         if status is not None:
             sql += " AND status = ?"
             params += (check_choice("episode status", status, EPISODE_STATUSES),)

@@ -61,6 +61,7 @@ if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
     from dexdash.rollout.planned import EpisodeOutcome
+    from dexdash.viz.feed import EpisodeFeed
 
 __all__ = [
     "MAX_CACHED_JOBS",
@@ -170,11 +171,12 @@ class Worker:
         self._max_cached_jobs = max(1, int(max_cached_jobs))
         self._loaded: OrderedDict[str, _LoadedJob] = OrderedDict()
         self._running_job: str | None = None
-        self._feed = None
+        self._feed: EpisodeFeed | None = None
         if viewer_address is not None:
             from dexdash.viz.feed import EpisodeFeed
 
-            self._feed = EpisodeFeed(tuple(viewer_address), worker=name)
+            host, port = viewer_address
+            self._feed = EpisodeFeed((str(host), int(port)), worker=name)
 
     # -- the loop
 

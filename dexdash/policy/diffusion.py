@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -25,7 +25,7 @@ from dexdash.policy.sampler import DDIMSampler, DDPMSampler
 from dexdash.policy.unet import ConditionalUnet1D
 
 if TYPE_CHECKING:
-    from diffusers import DDIMScheduler, DDPMScheduler
+    pass
 
 __all__ = [
     "ConditionalUnet1D",
@@ -48,12 +48,14 @@ def _scheduler_kwargs(settings: DiffusionSettings) -> dict[str, Any]:
     }
 
 
-def make_noise_scheduler(settings: DiffusionSettings) -> DDPMScheduler | DDIMScheduler:
+def make_noise_scheduler(settings: DiffusionSettings) -> Any:
     """The diffusers scheduler of `settings` (training adds noise with it), its inference
-    timesteps already set."""
+    timesteps already set. (diffusers' schedulers are typed as Any: their methods are not
+    declared on the classes.)"""
     from diffusers import DDIMScheduler, DDPMScheduler
 
     common = _scheduler_kwargs(settings)
+    scheduler: Any
     if settings.scheduler == "ddpm":
         scheduler = DDPMScheduler(**common)
     else:
@@ -133,6 +135,7 @@ class DiffusionPolicy:
         self.settings = settings
         self.spec = spec
         self.scheduler = make_sampler(settings)
+        self.action_dim = spec.action_normalizer.dim
         self.inference_count = 0
         self.start_episode(1)
 
@@ -164,8 +167,12 @@ class DiffusionPolicy:
         return cls(nets, settings, spec, device=device)
 
     @property
+    def _policy_nets(self) -> nn.ModuleDict:
+        return cast(nn.ModuleDict, self.nets["policy"])
+
+    @property
     def noise_pred_net(self) -> ConditionalUnet1D:
-        return self.nets["policy"]["noise_pred_net"]
+        return cast(ConditionalUnet1D, self._policy_nets["noise_pred_net"])
 
     @property
     def num_inference_steps(self) -> int:
@@ -176,7 +183,9 @@ class DiffusionPolicy:
         seeds = check_seeds(n, seeds)
         self._n = n
         self._generators = None if seeds is None else _generators(seeds)
-        self._obs_history = [deque(maxlen=self.settings.observation_horizon) for _ in range(n)]
+        self._obs_history: list[deque[np.ndarray]] = [
+            deque(maxlen=self.settings.observation_horizon) for _ in range(n)
+        ]
         self._action_queue: list[deque[np.ndarray]] = [deque() for _ in range(n)]
 
     def __call__(self, obs: Observation) -> np.ndarray:
@@ -190,11 +199,11 @@ class DiffusionPolicy:
             history.extend([features] * (to if not history else 1))
         rows = [i for i, queue in enumerate(self._action_queue) if not queue]
         if rows:
-            history = np.stack([np.stack(self._obs_history[i]) for i in rows])
+            stacked = np.stack([np.stack(self._obs_history[i]) for i in rows])
             generators = None
             if self._generators is not None:
                 generators = [self._generators[i] for i in rows]
-            chunk = self.sample_chunk(history, generators=generators)
+            chunk = self.sample_chunk(stacked, generators=generators)
             start = to - 1
             executed = chunk[:, start : start + self.settings.action_horizon]
             for row, actions in zip(rows, executed, strict=True):
@@ -208,18 +217,18 @@ class DiffusionPolicy:
         """Denoise action chunks (B, Tp, A), normalised, for histories (B, To, obs_dim)."""
         self.inference_count += 1
         obs = torch.as_tensor(obs_history, dtype=torch.float32, device=self.device)
-        policy = self.nets["policy"]
+        policy = self._policy_nets
         obs_cond = policy["obs_encoder"](obs).flatten(start_dim=1)
         batch = obs.shape[0]
-        shape = (self.settings.prediction_horizon, self.noise_pred_net.final_conv[-1].out_channels)
+        shape = (self.settings.prediction_horizon, self.action_dim)
         if generators is None:
             sample = torch.randn((batch, *shape), device=self.device)
         else:
             sample = torch.cat([torch.randn((1, *shape), generator=g) for g in generators])
             sample = sample.to(self.device)
-        step_generator = list(generators) if generators is not None else None
-        if step_generator is not None and len(step_generator) == 1:
-            step_generator = step_generator[0]
+        step_generator: torch.Generator | list[torch.Generator] | None = None
+        if generators is not None:
+            step_generator = generators[0] if len(generators) == 1 else list(generators)
         for t in self.scheduler.timesteps:
             noise_pred = policy["noise_pred_net"](sample=sample, timestep=t, global_cond=obs_cond)
             sample = self.scheduler.step(

@@ -20,7 +20,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
@@ -191,7 +191,7 @@ def open_agent(
         from dexdash.policy.expert import ExpertAgent
 
         expert = ExpertAgent()
-        return _fixed(ref, expert, expert.info())  # type: ignore[arg-type]
+        return _fixed(ref, cast(Policy, expert), expert.info())  # bound to its env later
     if ref.kind == "replay":
         replay = _replay_policy(ref)
         return _fixed(ref, replay, replay.info())

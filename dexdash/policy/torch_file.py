@@ -22,7 +22,7 @@ import pickle
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 __all__ = ["LEGACY_MAGIC", "ZIP_MAGIC", "TensorStub", "UnsafePickleError", "read_torch_file"]
 
@@ -149,7 +149,7 @@ class _Unpickler(pickle.Unpickler):
         return _Storage(dtype)
 
 
-def _unpickle(data: io.BufferedIOBase | io.BytesIO) -> Any:
+def _unpickle(data: IO[bytes]) -> Any:
     return _Unpickler(data).load()
 
 
@@ -173,6 +173,6 @@ def read_torch_file(path: str | Path) -> Any:
                     return _unpickle(io.BytesIO(pkl.read()))
         if head == LEGACY_MAGIC:
             for _ in range(3):  # magic number, protocol version, system info
-                _unpickle(f)  # type: ignore[arg-type]
-            return _unpickle(f)  # type: ignore[arg-type]
+                _unpickle(f)
+            return _unpickle(f)
     raise ValueError("neither a torch.save zip archive nor a legacy torch.save file")

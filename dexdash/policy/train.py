@@ -14,12 +14,13 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import h5py
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 from tqdm import tqdm
 
 from dexdash.errors import DatasetError, UnknownNameError
@@ -298,7 +299,7 @@ def _trainer(algo: str, config: dict[str, Any], obs_dim: int, device: torch.devi
     ema = None
     if settings.ema_enabled:
         ema = EMAModel(nets.parameters(), power=settings.ema_power, use_ema_warmup=True)
-    policy = nets["policy"]
+    policy = cast(nn.ModuleDict, nets["policy"])
 
     def diffusion_step(obs: torch.Tensor, actions: torch.Tensor) -> float:
         obs_cond = policy["obs_encoder"](obs).flatten(start_dim=1)

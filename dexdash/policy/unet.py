@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import nn
@@ -23,8 +24,8 @@ class SinusoidalPosEmb(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         half_dim = self.dim // 2
-        freq = math.log(10000) / (half_dim - 1)
-        freq = torch.exp(torch.arange(half_dim, device=x.device) * -freq)
+        scale = math.log(10000) / (half_dim - 1)
+        freq = torch.exp(torch.arange(half_dim, device=x.device) * -scale)
         emb = x[:, None].float() * freq[None, :]
         return torch.cat((emb.sin(), emb.cos()), dim=-1)
 
@@ -172,13 +173,15 @@ class ConditionalUnet1D(nn.Module):
         if global_cond is not None:
             feature = torch.cat([feature, global_cond], dim=-1)
         skips = []
-        for resnet, resnet2, downsample in self.down_modules:
+        for level in self.down_modules:
+            resnet, resnet2, downsample = cast(nn.ModuleList, level)
             x = resnet2(resnet(x, feature), feature)
             skips.append(x)
             x = downsample(x)
         for mid in self.mid_modules:
             x = mid(x, feature)
-        for resnet, resnet2, upsample in self.up_modules:
+        for level in self.up_modules:
+            resnet, resnet2, upsample = cast(nn.ModuleList, level)
             x = torch.cat((x, skips.pop()), dim=1)
             x = upsample(resnet2(resnet(x, feature), feature))
         return self.final_conv(x).moveaxis(-1, -2)

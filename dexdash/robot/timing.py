@@ -52,6 +52,7 @@ class RateLimiter:
         """
         if self._next is None:
             self.restart()
+        assert self._next is not None
         now = self._clock()
         delay = self._next - now
         if delay > 0:

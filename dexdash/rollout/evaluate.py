@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 from dexdash.errors import DexdashError, SpecError
 from dexdash.policy.base import Policy
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
+from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort
 from dexdash.rollout.outputs import EvalOutputs, write_json, write_traceback
 from dexdash.rollout.parallel import EpisodePool, LiveView
@@ -91,31 +92,33 @@ def evaluate(
     (`env_kwargs={"real": True}`, or `robot="HOST:PORT"` for a robot agent); `progress`
     shows a tqdm bar.
     """
+    # EvalSpec checks and converts each flag (paths, JSON text): the raw values go in.
+    flags: dict[str, Any] = dict(
+        agent=agent,
+        n_rollouts=n_rollouts,
+        horizon=horizon,
+        env=env,
+        env_kwargs=env_kwargs,
+        video_path=video_path,
+        video_skip=video_skip,
+        camera_names=tuple(camera_names),
+        camera_height=camera_height,
+        camera_width=camera_width,
+        dataset_path=dataset_path,
+        dataset_obs=dataset_obs,
+        seed=seed,
+        json_path=json_path,
+        error_path=error_path,
+        hz=hz,
+        dp_eval_steps=dp_eval_steps,
+        workers=workers,
+        fps=fps,
+        per_episode_video=per_episode_video,
+        trust_checkpoint=trust_checkpoint,
+        robot=robot,
+    )
     try:
-        spec = EvalSpec(
-            agent=agent,
-            n_rollouts=n_rollouts,
-            horizon=horizon,
-            env=env,
-            env_kwargs=env_kwargs,
-            video_path=video_path,
-            video_skip=video_skip,
-            camera_names=tuple(camera_names),
-            camera_height=camera_height,
-            camera_width=camera_width,
-            dataset_path=dataset_path,
-            dataset_obs=dataset_obs,
-            seed=seed,
-            json_path=json_path,
-            error_path=error_path,
-            hz=hz,
-            dp_eval_steps=dp_eval_steps,
-            workers=workers,
-            fps=fps,
-            per_episode_video=per_episode_video,
-            trust_checkpoint=trust_checkpoint,
-            robot=robot,
-        )
+        spec = EvalSpec(**flags)
     except SpecError:
         if isinstance(error_path, str | os.PathLike) and os.fspath(error_path):
             write_traceback(Path(error_path))
@@ -340,13 +343,13 @@ class _Evaluation:
         finally:
             bar.close()
             outputs.close()
-        stats = aggregate(episodes)
+        aggregated = aggregate(episodes)
         if robot_timings:
             from dexdash.robot.episode_timing import with_robot_stats
 
-            stats = with_robot_stats(stats, robot_timings)
+            aggregated = with_robot_stats(aggregated, robot_timings)
         if spec.json_path is not None:
-            write_json(spec.json_path, stats)
+            write_json(spec.json_path, aggregated)
         timing = EvalTiming(
             wall_s=time.perf_counter() - self.t_start,
             sim_s=sim_s,
@@ -355,7 +358,7 @@ class _Evaluation:
             local_episodes=local_episodes,
         )
         return EvalResult(
-            stats=stats,
+            stats=aggregated,
             episodes=tuple(sorted(episodes, key=lambda s: s.index)),
             video_path=spec.video_path,
             episode_videos=outputs.episode_videos,
@@ -370,7 +373,9 @@ class _Evaluation:
         self, env: Env, policy: Policy, plan: RunPlan, index: int, outputs: EvalOutputs
     ) -> EpisodeOutcome:
         """Episode `index` in this process."""
-        hooks = () if self.live is None else self.live.hooks(self.feed, env, index)
+        hooks: tuple[EpisodeHook, ...] = ()
+        if self.live is not None and self.feed is not None:
+            hooks = self.live.hooks(self.feed, env, index)
         return run_planned_episode(
             env,
             policy,

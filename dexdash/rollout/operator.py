@@ -213,7 +213,7 @@ class ScriptedOperator:
 
     def should_stop(self) -> bool:
         answer = self._peek()
-        if self._is_stop(answer) and self._polls >= answer:
+        if isinstance(answer, int) and self._is_stop(answer) and self._polls >= answer:
             self._next += 1
             return True
         self._polls += 1

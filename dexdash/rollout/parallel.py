@@ -25,13 +25,17 @@ import signal
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError
 from dexdash.policy.agent_ref import AgentRef
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import EpisodeOutcome, load_plan, run_planned_episode
+
+if TYPE_CHECKING:
+    from dexdash.env import Env
+    from dexdash.viz.feed import EpisodeFeed
 
 __all__ = ["EpisodePool", "LiveView", "WorkerError"]
 
@@ -55,7 +59,7 @@ class LiveView:
     address: tuple[str, int]
     run_name: str
 
-    def hooks(self, feed: Any, env: Any, index: int) -> tuple[EpisodeHook, ...]:
+    def hooks(self, feed: EpisodeFeed, env: Env, index: int) -> tuple[EpisodeHook, ...]:
         """The hook that shows episode `index` of `env` through `feed` (an `EpisodeFeed`),
         when the env has a scene to show."""
         from dexdash.env import scene_of
@@ -217,14 +221,14 @@ class EpisodePool:
             helping = helping and len(indices) - n_local > len(self._processes)
             message = self._next_message(block=not helping)
             if message is None:  # no worker result waiting: run one episode here
-                index = self._take_job()
-                if index is None:
+                taken = self._take_job()
+                if taken is None:
                     helping = False
                     continue
                 n_local += 1
-                pending.discard(index)
+                pending.discard(taken)
                 assert local is not None
-                yield local(index)
+                yield local(taken)
                 continue
             kind, index, pid, payload = message
             if kind == "failed":

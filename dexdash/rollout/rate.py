@@ -6,9 +6,13 @@ import math
 import time
 import warnings
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from dexdash.env import Env
+    from dexdash.policy.base import Policy
 
 
 class SlowPolicyWarning(UserWarning):
@@ -42,8 +46,8 @@ class RateResult:
 
 
 def measure_action_rate(
-    env: Any,
-    policy: Any,
+    env: Env,
+    policy: Policy,
     *,
     n_steps: int,
     threshold_hz: float | None = None,

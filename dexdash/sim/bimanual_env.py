@@ -297,7 +297,7 @@ class BimanualEnv:
             n_points=self.pointcloud_points,
         )
 
-    def _renderer(self, height: int, width: int):
+    def _renderer(self, height: int, width: int) -> mujoco.Renderer:
         key = (int(height), int(width))
         if key not in self._renderers:
             self._renderers[key] = mujoco.Renderer(self.model, height=key[0], width=key[1])

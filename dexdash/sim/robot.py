@@ -12,7 +12,9 @@ Naming, for a side `s` in ("right", "left"):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -245,7 +247,9 @@ def _palm_box(side: str) -> tuple[np.ndarray, np.ndarray]:
     return centre, half
 
 
-def _capsule_to(body: mujoco.MjsBody, end: tuple[float, float, float], radius: float, **kw) -> None:
+def _capsule_to(
+    body: mujoco.MjsBody, end: tuple[float, float, float], radius: float, **kw: Any
+) -> None:
     end_arr = np.asarray(end, dtype=float)
     if np.linalg.norm(end_arr) < 1e-6:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], **kw)
@@ -269,7 +273,9 @@ def _robot_geom_kw(rgba: tuple[float, ...], mass_kg: float) -> dict:
     }
 
 
-def add_panda(spec: mujoco.MjSpec, side: str, base_pos, base_quat) -> mujoco.MjsBody:
+def add_panda(
+    spec: mujoco.MjSpec, side: str, base_pos: Sequence[float], base_quat: Sequence[float]
+) -> mujoco.MjsBody:
     """Add one Panda arm with its actuators under the world body; returns its flange body."""
     parent = spec.worldbody.add_body(name=f"{side}_base", pos=list(base_pos), quat=list(base_quat))
     links = PANDA_LINKS
@@ -309,9 +315,9 @@ def add_leap_hand(spec: mujoco.MjSpec, flange: mujoco.MjsBody, side: str) -> Non
     centre, half = _palm_box(side)
     wrist_x = centre[0] - half[0]
     # Mount: the wrist end of the palm sits HAND_MOUNT_GAP_M beyond the flange, centred on it.
-    mount_rot = np.zeros(9)
-    mujoco.mju_quat2Mat(mount_rot, np.array(HAND_MOUNT_QUAT[side]))
-    mount_rot = mount_rot.reshape(3, 3)
+    mount_flat = np.zeros(9)
+    mujoco.mju_quat2Mat(mount_flat, np.array(HAND_MOUNT_QUAT[side]))
+    mount_rot = mount_flat.reshape(3, 3)
     palm_anchor = np.array([wrist_x, centre[1], centre[2]])
     mount_pos = np.array([0, 0, HAND_MOUNT_GAP_M]) - mount_rot @ palm_anchor
     palm = flange.add_body(

@@ -6,8 +6,9 @@ reports its object observations and judges success from the simulator state alon
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 import mujoco
 import numpy as np
@@ -25,7 +26,7 @@ def _yaw_quat(yaw_rad: float) -> np.ndarray:
     return np.array([np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2)])
 
 
-def _world_geom_kw(rgba, **extra) -> dict:
+def _world_geom_kw(rgba: Sequence[float], **extra: Any) -> dict[str, Any]:
     return {
         "rgba": list(rgba),
         "contype": robot.WORLD_CONTYPE,
@@ -93,7 +94,15 @@ def add_workcell(spec: mujoco.MjSpec) -> None:
     look_at(world, "top", eye=(0.45, 0.0, 2.45), target=(0.45, 0.0, 0.75), fovy=50, up=(1, 0, 0))
 
 
-def look_at(parent: mujoco.MjsBody, name: str, *, eye, target, fovy: float, up=(0, 0, 1)) -> None:
+def look_at(
+    parent: mujoco.MjsBody,
+    name: str,
+    *,
+    eye: Sequence[float],
+    target: Sequence[float],
+    fovy: float,
+    up: Sequence[float] = (0, 0, 1),
+) -> None:
     """Add a fixed camera at `eye` looking at `target`."""
     eye_arr, target_arr = np.asarray(eye, float), np.asarray(target, float)
     forward = target_arr - eye_arr
@@ -267,7 +276,10 @@ class PickPlace:
         return bool(inside and low)
 
 
-TASK_TYPES: dict[str, type] = {LiftBox.name: LiftBox, PickPlace.name: PickPlace}
+TASK_TYPES: dict[str, type[LiftBox] | type[PickPlace]] = {
+    LiftBox.name: LiftBox,
+    PickPlace.name: PickPlace,
+}
 TASKS: tuple[str, ...] = tuple(TASK_TYPES)
 
 

@@ -76,7 +76,9 @@ class Phase:
 OPEN_HAND = np.zeros(16)
 
 
-def curled_hand(mcp: float, pip: float, dip: float, thumb: tuple[float, float, float, float]):
+def curled_hand(
+    mcp: float, pip: float, dip: float, thumb: tuple[float, float, float, float]
+) -> np.ndarray:
     """Joint angles of a hand whose three fingers share one curl, plus a thumb pose."""
     q = np.zeros(16)
     for base in (0, 4, 8):

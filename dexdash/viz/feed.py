@@ -47,13 +47,14 @@ class EpisodeFeed:
         self.publisher = PosePublisher(address, max_hz=max_hz)
         self._broken = False
 
-    def episode(self, env: Env | MujocoScene, *, job_id: str, episode_index: int) -> FeedHook:
-        """The hook that publishes `env`'s frames as episode `episode_index` of `job_id`.
-
-        `env` is an env with a scene (`dexdash.env.scene_of`), or the scene itself."""
+    def episode(self, env: object, *, job_id: str, episode_index: int) -> FeedHook:
+        """The hook that publishes `env`'s frames as episode `episode_index` of `job_id`
+        (`env` has a scene to show: `dexdash.env.scene_of`)."""
         from dexdash.env import scene_of
 
-        scene = scene_of(env) or env
+        scene = scene_of(env)
+        if scene is None:
+            raise FrameError(f"{env!r} has no MuJoCo scene for the viewer to show")
         n_body = int(scene.model.nbody)
         if frame_bytes(n_body, 0) > MAX_DATAGRAM_BYTES:
             raise FrameError(

@@ -52,7 +52,7 @@ class LiveEpisodes:
         with self._lock:
             old = self._episodes.get(key)
             same_worker = old is not None and old.worker == frame.meta.worker
-            if same_worker and frame.seq <= old.latest.seq:
+            if old is not None and same_worker and frame.seq <= old.latest.seq:
                 return  # datagrams can arrive late or out of order; keep the newest
             # A re-queued episode runs again (another worker, or the same one later).
             new_run = old is None or not same_worker or (old.ended and not frame.ended)

@@ -5,12 +5,15 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
 
 from dexdash.viz.channel import model_id
+
+if TYPE_CHECKING:
+    from dexdash.sim.bimanual_env import BimanualEnv
 
 __all__ = ["ModelCache", "ViewModel", "quat_to_mat"]
 
@@ -22,7 +25,7 @@ class ViewModel:
     """A model the viewer can draw, with an env of it to turn stored states into poses."""
 
     model_id: str
-    env: Any  # dexdash.sim.BimanualEnv, without cameras
+    env: BimanualEnv  # without cameras
     task: str
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -89,13 +92,15 @@ def _build(
     model_xml: str | None,
     first_state: np.ndarray | None,
 ) -> ViewModel:
-    from dexdash.env import make_env_from_args
+    from dexdash.sim.bimanual_env import BimanualEnv
 
     # No cameras or point clouds: the viewer only needs kinematics.
-    env = make_env_from_args(_simulated(env_args), camera_names=[], pointcloud=False)
+    sim_args = _simulated(env_args)
+    kwargs = {**sim_args["env_kwargs"], "camera_names": [], "pointcloud": False}
+    env = BimanualEnv(sim_args["env_name"], **kwargs)
     if model_xml is not None and first_state is not None:
         env.reset_to({"states": first_state, "model": model_xml})  # loads that MJCF if it differs
-    actual_id = model_id(env.model_xml)
+    actual_id = model_id(env.get_state()["model"])
     return ViewModel(model_id=wanted_id or actual_id, env=env, task=str(env.name))
 
 

@@ -14,7 +14,7 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
@@ -76,15 +76,16 @@ class ClientView:
         self.replay_of: Recording | None = None
 
         gui = client.gui
-        self.overlay = gui.add_markdown("_Waiting for an episode to run..._")
-        self.episode_dropdown = gui.add_dropdown(
+        # viser types the handles' `value` as read-only; it is set at run time (Any here).
+        self.overlay: Any = gui.add_markdown("_Waiting for an episode to run..._")
+        self.episode_dropdown: Any = gui.add_dropdown(
             "Episode", (FOLLOW_LABEL,), initial_value=FOLLOW_LABEL
         )
         self.replay_folder = gui.add_folder("Replay", visible=False)
         with self.replay_folder:
             self.play_button = gui.add_button("Pause")
-            self.speed_dropdown = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x")
-            self.step_slider = gui.add_slider("Step", min=0, max=1, step=1, initial_value=0)
+            self.speed_dropdown: Any = gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x")
+            self.step_slider: Any = gui.add_slider("Step", min=0, max=1, step=1, initial_value=0)
         self.episode_dropdown.on_update(self._on_choose)
         self.play_button.on_click(self._on_play)
         self.speed_dropdown.on_update(self._on_speed)
@@ -208,7 +209,7 @@ class ClientView:
         # Each scene gets its own copy: mjviser rescales the model's visual options.
         model = copy.copy(view_model.model)
         _own_colors_over_materials(model)
-        scene = ViserMujocoScene(self.client, model, num_envs=1)  # type: ignore[arg-type]
+        scene = ViserMujocoScene(self.client, model, num_envs=1)
         scene.camera_tracking_enabled = False  # the world stays put; the robot moves in it
         # Image-based lighting washes MuJoCo's flat colours out to near white; viser's
         # default lights alone show them as MuJoCo renders them.

@@ -186,9 +186,9 @@ def operate(
             action=body.action, prompt=None, episode=EpisodePublic.of(episode)
         )
     answered = store.prompts.answer(prompt.id, _ANSWERS[body.action](body), by=by)
-    episode = None
+    labelled = None
     if answered.episode_index is not None and body.action == "label":
-        episode = EpisodePublic.of(store.get_episode(job.id, answered.episode_index))
+        labelled = EpisodePublic.of(store.get_episode(job.id, answered.episode_index))
     return OperatorResultPublic(
-        action=body.action, prompt=prompt_public(answered, job), episode=episode
+        action=body.action, prompt=prompt_public(answered, job), episode=labelled
     )

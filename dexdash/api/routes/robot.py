@@ -11,6 +11,7 @@ software stop on top of the hardware's own e-stop, not a replacement for it.
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import TYPE_CHECKING, Any
 
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
@@ -20,9 +21,12 @@ from dexdash.api.schemas import ErrorPublic
 from dexdash.jobs import StateError
 from dexdash.jobs.store import Store
 
+if TYPE_CHECKING:
+    from dexdash.robot.client import AgentStatus
+
 router = APIRouter(prefix="/jobs", tags=["robot"])
 
-_ERRORS = {
+_ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorPublic, "description": "no such job"},
     409: {"model": ErrorPublic, "description": "the job runs on no robot agent"},
     502: {"model": ErrorPublic, "description": "the robot agent cannot be reached"},
@@ -61,7 +65,7 @@ def _address(store: Store, job_id: str) -> str:
     return address
 
 
-def _public(address: str, status: object) -> RobotPublic:
+def _public(address: str, status: AgentStatus) -> RobotPublic:
     return RobotPublic(address=address, **asdict(status))
 
 
@@ -80,7 +84,8 @@ def estop(job_id: str, store: StoreDep, body: EStop | None = None) -> RobotPubli
     from dexdash.robot import estop as latch
 
     address = _address(store, job_id)
-    return _public(address, latch(address, reason=(body or EStop()).reason))
+    reason = "e-stop from the dashboard" if body is None else body.reason
+    return _public(address, latch(address, reason=reason))
 
 
 @router.post("/{job_id}/estop/release", responses=_ERRORS)

@@ -75,7 +75,9 @@ def get_viewer(request: Request) -> ViewerPublic:
 )
 def show(body: ViewerShow, request: Request) -> ViewerTargetPublic:
     """Show a job's episode: live while it runs, its replay once it has finished."""
-    return _target(_viewer(request).show(body.job_id, body.episode_index))
+    target = _target(_viewer(request).show(body.job_id, body.episode_index))
+    assert target is not None  # show() raises when there is no such episode
+    return target
 
 
 @router.post("/follow", responses={409: {"model": ErrorPublic}})

@@ -12,11 +12,15 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dexdash.robot.drivers.base import DriverObservation, ObsConfig
 from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
+
+if TYPE_CHECKING:
+    from dexdash.sim.bimanual_env import BimanualEnv
 
 _NOISY_KEYS = (OBS_EEF_POS, OBS_EEF_HAND, OBS_OBJECT_POS)
 
@@ -40,7 +44,7 @@ class SimDriver:
         self._rng = np.random.default_rng()
         self._obs = self._env.get_observation()
 
-    def _build(self, obs: ObsConfig):
+    def _build(self, obs: ObsConfig) -> BimanualEnv:
         from dexdash.sim import BimanualEnv
 
         env = BimanualEnv(
