@@ -20,6 +20,9 @@ _EXPORTS = {
     "validate_for_env": "dexdash.policy.base",
     "SUPPORTED_ALGOS": "dexdash.policy.checkpoint",
     "load_agent": "dexdash.policy.loader",
+    "open_agent": "dexdash.policy.loader",
+    "read_agent_info": "dexdash.policy.loader",
+    "AgentRef": "dexdash.policy.agent_ref",
     "demo_checkpoint_path": "dexdash.policy.loader",
     "policy_from_checkpoint": "dexdash.policy.loader",
     "env_from_checkpoint": "dexdash.policy.loader",
@@ -33,6 +36,7 @@ _EXPORTS = {
 
 __all__ = [
     "SUPPORTED_ALGOS",
+    "AgentRef",
     "BCPolicy",
     "Checkpoint",
     "CheckpointInfo",
@@ -48,12 +52,15 @@ __all__ = [
     "env_from_checkpoint",
     "load_agent",
     "load_checkpoint",
+    "open_agent",
     "policy_from_checkpoint",
+    "read_agent_info",
     "save_checkpoint",
     "validate_for_env",
 ]
 
 if TYPE_CHECKING:
+    from dexdash.policy.agent_ref import AgentRef
     from dexdash.policy.base import (
         CheckpointInfo,
         EnvBoundPolicy,
@@ -74,7 +81,9 @@ if TYPE_CHECKING:
         demo_checkpoint_path,
         env_from_checkpoint,
         load_agent,
+        open_agent,
         policy_from_checkpoint,
+        read_agent_info,
     )
     from dexdash.policy.replay import ReplayPolicy
     from dexdash.policy.train import TrainResult

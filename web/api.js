@@ -1,0 +1,68 @@
+// The JSON API: every request carries the token (asked for once, when a request needs it).
+
+import { $ } from "./dom.js";
+import { state } from "./state.js";
+
+class ApiError extends Error {
+  constructor(status, body) {
+    super(typeof body?.detail === "string" ? body.detail : `HTTP ${status}`);
+    this.status = status;
+    this.body = body;
+  }
+}
+
+let tokenAsk = null;
+
+export function askToken() {
+  // One dialog at a time; every request waiting for a token gets the same answer.
+  if (tokenAsk) return tokenAsk;
+  tokenAsk = new Promise((resolve) => {
+    const dialog = $("#token-dialog");
+    const input = $("#token-input");
+    input.value = "";
+    const done = (value) => {
+      dialog.close();
+      tokenAsk = null;
+      resolve(value);
+    };
+    $("#token-ok").onclick = (e) => {
+      e.preventDefault();
+      done(input.value.trim());
+    };
+    $("#token-cancel").onclick = () => done(null);
+    dialog.showModal();
+    input.focus();
+  });
+  return tokenAsk;
+}
+
+export async function api(method, path, { json, body, headers = {} } = {}) {
+  for (let attempt = 0; attempt < 3; attempt++) {
+    const h = { ...headers };
+    if (state.token) h.Authorization = `Bearer ${state.token}`;
+    let payload = body;
+    if (json !== undefined) {
+      h["Content-Type"] = "application/json";
+      payload = JSON.stringify(json);
+    }
+    const response = await fetch(path, { method, headers: h, body: payload });
+    if (response.status === 401 && method !== "GET") {
+      const token = await askToken();
+      if (!token) throw new ApiError(401, { detail: "a token is needed for changes" });
+      state.token = token;
+      localStorage.setItem("dexdash-token", token);
+      $("#token-button").hidden = false;
+      continue;
+    }
+    const text = await response.text();
+    let data = null;
+    try {
+      data = text ? JSON.parse(text) : null;
+    } catch {
+      data = { detail: text };
+    }
+    if (!response.ok) throw new ApiError(response.status, data);
+    return data;
+  }
+  throw new ApiError(401, { detail: "the token was refused" });
+}

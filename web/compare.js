@@ -1,0 +1,36 @@
+// Compare: the selected jobs' success rates side by side.
+
+import { api } from "./api.js";
+import { $, el, interval, pct, rateBar } from "./dom.js";
+import { state } from "./state.js";
+
+export async function showCompare() {
+  const ids = [...state.compare];
+  const query = ids.map((id) => `job=${encodeURIComponent(id)}`).join("&");
+  const data = await api("GET", `/api/compare?${query}`);
+  $("#compare-view").hidden = false;
+  $("#job-detail").hidden = true;
+  $("#placeholder").hidden = true;
+  $("#operator-panel").hidden = true;
+  const body = $("#compare-table tbody");
+  body.replaceChildren(...data.jobs.map((j) => el(
+    "tr",
+    {},
+    el("td", { class: "mono", text: j.id }),
+    el("td", { class: "agent", text: j.agent.replace(/^upload:[0-9a-f]{12}_/, "") }),
+    el("td", { text: j.env_name || "" }),
+    el("td", { class: "num", text: j.dp_eval_steps ?? "" }),
+    el("td", { class: "num", text: `${j.successes}/${j.n}` }),
+    el("td", {}, `${pct(j.success_rate)} `, el("span", { class: "muted small", text: interval(j.ci95) })),
+    el("td", {}, rateBar(j.success_rate, j.ci95)),
+  )));
+  const pairs = $("#pairs-table tbody");
+  pairs.replaceChildren(...data.pairs.map((p) => el(
+    "tr",
+    {},
+    el("td", { class: "mono", text: `${p.a} vs ${p.b}` }),
+    el("td", { class: "num", text: p.p_value < 0.001 ? p.p_value.toExponential(1) : p.p_value.toFixed(3) }),
+    el("td", { class: p.significant ? "yes" : "muted", text: p.significant ? "significant" : "not significant" }),
+  )));
+  $("#compare-note").textContent = `Two-proportion z-test, two-sided; significant below ${data.alpha_bonferroni.toPrecision(2)}` + (data.pairs.length > 1 ? ` (${data.alpha} split over ${data.pairs.length} pairs, Bonferroni).` : ".");
+}

@@ -1,0 +1,120 @@
+// The new-job form: agents, tasks, cameras, uploads, field errors.
+
+import { api } from "./api.js";
+import { $, $$, el } from "./dom.js";
+import { selectJob } from "./jobs.js";
+import { state } from "./state.js";
+
+export async function loadForm() {
+  const [tasks, checkpoints] = await Promise.all([api("GET", "/api/tasks"), api("GET", "/api/checkpoints")]);
+  state.tasks = tasks;
+  const agent = $("#agent-select");
+  const current = agent.value;
+  agent.replaceChildren(
+    ...checkpoints.data.map((c) => el("option", { value: c.agent, text: c.builtin ? `${c.agent} — ${c.description}` : `${c.name} (${c.algo_name}, ${c.env_name})` })),
+    el("option", { value: "__upload__", text: "upload a checkpoint…" }),
+  );
+  if (current) agent.value = current;
+  const task = $("#task-select");
+  task.replaceChildren(el("option", { value: "", text: "the checkpoint's" }), ...tasks.tasks.map((t) => el("option", { value: t.name, text: t.name })));
+  const boxes = $("#camera-boxes");
+  boxes.replaceChildren(...tasks.cameras.map((cam, i) => el("label", { class: "check" }, el("input", { type: "checkbox", name: "camera", value: cam, checked: i === 0 }), cam)));
+}
+
+function clearErrors() {
+  for (const node of $$("#job-form .field-error")) node.textContent = "";
+  for (const node of $$("#job-form .invalid")) node.classList.remove("invalid");
+}
+
+const FIELD_OF = { camera_width: "camera_height", workers: "_form", priority: "_form", fps: "_form", video_skip: "_form", real: "env_kwargs" };
+
+function showError(field, message) {
+  const name = FIELD_OF[field] || field;
+  const slot = $(`#job-form .field-error[data-for="${name}"]`) || $('#job-form .field-error[data-for="_form"]');
+  slot.textContent = message;
+  const input = $(`#job-form [name="${name}"]`);
+  if (input) input.classList.add("invalid");
+}
+
+function showApiError(err) {
+  const detail = err.body?.detail;
+  if (Array.isArray(detail)) {
+    // FastAPI's request validation: each error has its field's location.
+    for (const d of detail) {
+      const field = d.loc?.filter((x) => typeof x === "string" && x !== "body").pop() || "_form";
+      showError(field, d.msg);
+    }
+    return;
+  }
+  const text = typeof detail === "string" ? detail : err.message;
+  const match = text.match(/--([a-z_]+)/) || text.match(/^([a-z_]+)[: ]/);
+  showError(match ? match[1] : "_form", text);
+}
+
+async function uploadCheckpoint() {
+  const file = $("#upload-input").files[0];
+  if (!file) {
+    showError("upload", "choose a .pth file to upload");
+    return null;
+  }
+  try {
+    const record = await api("POST", `/api/checkpoints?name=${encodeURIComponent(file.name)}`, {
+      body: file,
+      headers: { "Content-Type": "application/octet-stream" },
+    });
+    await loadForm();
+    $("#agent-select").value = record.agent;
+    $("#upload-row").hidden = true;
+    return record.agent;
+  } catch (err) {
+    showError("upload", err.message);
+    return null;
+  }
+}
+
+function formBody(agent) {
+  const form = $("#job-form");
+  const value = (name) => form.elements[name].value.trim();
+  const number = (name) => (value(name) === "" ? undefined : Number(value(name)));
+  const size = number("camera_size");
+  const body = {
+    agent,
+    env: value("env") || undefined,
+    n_rollouts: number("n_rollouts"),
+    horizon: number("horizon"),
+    seed: number("seed"),
+    camera_names: $$('#camera-boxes input:checked').map((i) => i.value),
+    video: form.elements.video.checked,
+    dataset_obs: form.elements.dataset_obs.checked,
+    dp_eval_steps: number("dp_eval_steps"),
+    camera_height: size,
+    camera_width: size,
+  };
+  if (form.elements.real.checked) body.env_kwargs = { real: true };
+  return Object.fromEntries(Object.entries(body).filter(([, v]) => v !== undefined));
+}
+
+export async function submitJob(event) {
+  event.preventDefault();
+  clearErrors();
+  let agent = $("#agent-select").value;
+  if (agent === "__upload__") {
+    agent = await uploadCheckpoint();
+    if (!agent) return;
+  }
+  await createJob(formBody(agent));
+}
+
+export async function createJob(body) {
+  try {
+    const job = await api("POST", "/api/jobs", { json: body });
+    state.jobs.set(job.id, job);
+    state.order = [job.id, ...state.order.filter((id) => id !== job.id)];
+    $("#demo-offer").hidden = true;
+    await selectJob(job.id);
+    return job;
+  } catch (err) {
+    showApiError(err);
+    return null;
+  }
+}

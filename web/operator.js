@@ -1,0 +1,97 @@
+// The operator panel of a real-robot job: its prompt, the answers, the e-stop.
+
+import { api } from "./api.js";
+import { $, $$, el } from "./dom.js";
+import { FINAL, state } from "./state.js";
+
+export async function loadPrompt() {
+  const id = state.selected;
+  if (!id) return;
+  const job = state.jobs.get(id);
+  // An answer and an SSE event can both reload the prompt; their responses may arrive out
+  // of order, and an older one shown last would hide the newer prompt (no Stop button).
+  const request = ++state.promptRequests;
+  const data = await api("GET", `/api/jobs/${id}/prompt`);
+  if (id !== state.selected || request !== state.promptRequests) return;
+  state.prompt = data;
+  renderOperator(job);
+}
+
+function renderOperator(job) {
+  const panel = $("#operator-panel");
+  const data = state.prompt;
+  const prompt = data?.prompt;
+  const stop = data?.stop;
+  const real = job?.real || (data && (prompt || stop));
+  panel.hidden = !real || (job && FINAL.has(job.status) && !prompt);
+  if (panel.hidden) return;
+  $("#operator-job").textContent = job ? job.id : "";
+  const message = $("#operator-message");
+  const buttons = $("#operator-buttons");
+  buttons.replaceChildren();
+  panel.dataset.kind = prompt?.kind || (stop ? "stop" : "idle");
+  if (prompt) {
+    message.textContent = prompt.message;
+    const labels = {
+      ready: [["Start", "primary big", "ready"]],
+      label: [["Yes", "yes big", "yes"], ["No", "no big", "no"]],
+      confirm: [["Continue", "primary big", "yes"], ["Abort", "danger big", "no"]],
+    }[prompt.kind] || [];
+    prompt.choices.forEach((choice, i) => {
+      const [text, cls, key] = labels[i] || [choice.action, "", ""];
+      buttons.append(el("button", { type: "button", class: cls, "data-key": key, text, onclick: () => answer(prompt, choice) }));
+    });
+  } else if (stop) {
+    message.textContent = stop.message.replace(": stop it?", "");
+    buttons.append(el("button", { type: "button", class: "danger big", "data-key": "stop", text: "Stop episode", onclick: () => answer(stop, stop.choices[0]) }));
+  } else if (job && job.status === "running") {
+    message.textContent = "Episode running…";
+  } else {
+    message.textContent = job && FINAL.has(job.status) ? `Job ${job.status}.` : "Waiting for the worker…";
+  }
+  $("#operator-note").textContent = state.promptNote;
+  const robot = job?.spec?.env_args?.env_kwargs?.robot;
+  $("#estop-row").hidden = !robot || FINAL.has(job.status);
+}
+
+export function robotOf(id) {
+  return state.jobs.get(id)?.spec?.env_args?.env_kwargs?.robot;
+}
+
+export async function robotCall(path, text) {
+  const id = state.selected;
+  try {
+    const status = await api("POST", `/api/jobs/${id}/${path}`, path === "estop" ? { json: { reason: "e-stop from the dashboard" } } : {});
+    $("#estop-state").textContent = status.estopped ? `e-stop latched (${status.estop_reason}): the robot holds` : text;
+  } catch (err) {
+    $("#estop-state").textContent = err.message;
+  }
+}
+
+async function answer(prompt, choice) {
+  const job = state.selected;
+  try {
+    await api("POST", `/api/jobs/${job}/operator`, { json: { ...choice, prompt_id: prompt.id } });
+    state.promptNote = "";
+  } catch (err) {
+    const recorded = err.body?.prompt;
+    if (err.status === 409 && recorded) {
+      state.promptNote = `Already answered by ${recorded.answered_by}: ${JSON.stringify(recorded.answer)}. That answer counts.`;
+    } else {
+      state.promptNote = err.message;
+    }
+  }
+  await loadPrompt();
+}
+
+document.addEventListener("keydown", (e) => {
+  if (e.target.closest("input,select,textarea,dialog") || e.ctrlKey || e.metaKey || e.altKey) return;
+  if ($("#operator-panel").hidden) return;
+  const key = e.key === " " ? ["ready", "stop"] : e.key === "y" ? ["yes"] : e.key === "n" ? ["no"] : null;
+  if (!key) return;
+  const button = $$("#operator-buttons button").find((b) => key.includes(b.dataset.key));
+  if (button) {
+    e.preventDefault();
+    button.click();
+  }
+});

@@ -1,0 +1,17 @@
+// What the page knows: the jobs, the selection, the prompt shown, the token.
+
+export const FINAL = new Set(["completed", "failed", "cancelled"]);
+export const state = {
+  jobs: new Map(), // id -> job (as GET /api/jobs returns it; events update status/progress)
+  order: [], // job ids, newest first
+  selected: null,
+  episodes: [],
+  prompt: null, // GET /api/jobs/{id}/prompt of the selected job
+  promptNote: "",
+  promptRequests: 0, // GET .../prompt requests sent: only the newest one's answer is shown
+  compare: new Set(),
+  tasks: null,
+  viewer: null,
+  shownVideo: null,
+  token: localStorage.getItem("dexdash-token") || "",
+};
