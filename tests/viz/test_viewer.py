@@ -48,7 +48,8 @@ def test_live_frames_reach_the_client_as_body_poses(viewer, connect):
         # The feed caps frames at 30 Hz; the last one may have been capped away, so let
         # the episode's end frame (always sent) carry the final poses.
     box_end = driven.body_pos("box")
-    client.wait_for(lambda c: _shows_body_at(c, "box", box_end))
+    # The end frame follows the last step's frame, which may already show the final poses.
+    client.wait_for(lambda c: _shows_body_at(c, "box", box_end) and "(ended)" in c.overlay())
     assert box_end[2] > box_start[2] + 0.02  # the expert lifted it, and the client saw it
     with client.lock:
         pos = driven.env.data.xpos
