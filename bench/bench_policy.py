@@ -74,8 +74,8 @@ from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
+from dexdash.policy.diffusion_config import config_unet_sizes
 from dexdash.policy.loader import load_agent
-from dexdash.policy.lowdim import ACTION_STATS_KEY
 from dexdash.sim.constants import (
     ACTION_DIM,
     DEXDASH_ENV_TYPE,
@@ -165,7 +165,9 @@ def random_model(name: str, unet: dict[str, Any], origin: str, *, seed: int = 0)
     config["observation"]["modalities"]["obs"]["low_dim"] = list(OBS_DIMS)
     torch.manual_seed(seed)
     settings = diffusion_settings(config)
-    nets = build_nets(settings, obs_dim=sum(OBS_DIMS.values()), action_dim=ACTION_DIM)
+    obs_dim = sum(OBS_DIMS.values())
+    sizes = config_unet_sizes(settings, obs_dim=obs_dim, action_dim=ACTION_DIM)
+    nets = build_nets(sizes, obs_dim=obs_dim)
     state = {k: v.detach().clone() for k, v in nets.state_dict().items()}
     rng = np.random.default_rng(seed)
     obs_stats = {
@@ -178,7 +180,7 @@ def random_model(name: str, unet: dict[str, Any], origin: str, *, seed: int = 0)
     low = rng.uniform(-1.0, 0.0, (1, ACTION_DIM))
     high = low + rng.uniform(0.1, 1.5, (1, ACTION_DIM))
     action_stats = {
-        ACTION_STATS_KEY: {
+        cfg.ACTION_KEY: {
             "offset": ((high + low) / 2).tolist(),
             "scale": ((high - low) / 2).tolist(),
         }

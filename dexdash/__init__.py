@@ -9,7 +9,13 @@ imported on first use, so `import dexdash` stays light (no torch, no MuJoCo).
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING, Any
+
+try:
+    __version__ = version("dexdash")
+except PackageNotFoundError:  # run from a source tree that was never installed
+    __version__ = "unknown"
 
 _EXPORTS = {
     "evaluate": "dexdash.rollout.evaluate",

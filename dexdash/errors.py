@@ -39,5 +39,9 @@ class SpecError(DexdashError, ValueError):
     """An evaluation spec with invalid or conflicting options."""
 
 
+class TrainingError(DexdashError, ValueError):
+    """Training arguments or a training config that dexdash cannot train with."""
+
+
 class SimulationError(DexdashError, RuntimeError):
     """The physics became unstable (NaN state, diverging accelerations) during a rollout."""

@@ -223,3 +223,17 @@ def test_server_script_runs_serve():
     result = run_cli("--ray_address", "auto", script=(str(REPO_ROOT / "server.py"),))
     assert result.returncode == 2
     assert "dexdash: error: --ray_address 'auto' needs --backend ray" in result.stderr
+
+
+def test_train_settings_it_cannot_train_are_errors_without_traceback(tmp_path):
+    from tests.helpers.policies import write_dataset
+
+    dataset = write_dataset(tmp_path / "demos.hdf5")
+    common = ["train", "--dataset", str(dataset), "--out", str(tmp_path / "m.pth")]
+    common += ["--epochs", "1", "--seed", "0"]
+    result = run_cli(*common, "--algo", "diffusion_policy", "--robomimic_version", "0.3")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "robomimic 0.3 has no diffusion_policy" in result.stderr
+    result = run_cli(*common, "--algo", "bc", "--robomimic_version", "0.6")
+    assert result.returncode == 2 and "invalid choice: '0.6'" in result.stderr
+    assert not (tmp_path / "m.pth").exists()

@@ -1,12 +1,23 @@
-"""Argument types of the command line: each refuses a bad value with what is allowed."""
+"""Argument types of the command line (each refuses a bad value with what is allowed), and
+how commands print warnings."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-from collections.abc import Callable
+import sys
+import warnings
+from collections.abc import Callable, Iterator
 
-__all__ = ["count_type", "int_at_least", "json_object", "positive_float", "seed_type"]
+__all__ = [
+    "count_type",
+    "int_at_least",
+    "json_object",
+    "positive_float",
+    "printed_warnings",
+    "seed_type",
+]
 
 
 def int_at_least(minimum: int) -> Callable[[str], int]:
@@ -45,3 +56,22 @@ def json_object(text: str) -> dict:
 
 count_type = int_at_least(1)
 seed_type = int_at_least(0)
+
+
+@contextlib.contextmanager
+def printed_warnings() -> Iterator[None]:
+    """Within it, warnings print as `dexdash: warning: <message>` (no file and line)."""
+
+    def show(
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: object = None,
+        line: str | None = None,
+    ) -> None:
+        print(f"dexdash: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield

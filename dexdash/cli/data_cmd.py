@@ -6,7 +6,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dexdash.cli.args import count_type, json_object, positive_float, seed_type
+from dexdash.cli.args import count_type, json_object, positive_float, printed_warnings, seed_type
+from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
+from dexdash.policy.robomimic_form import DEFAULT_VERSION
 from dexdash.sim.constants import CAMERAS
 
 __all__ = ["TRAIN_ALGOS", "add_data_parsers"]
@@ -40,15 +42,17 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     optional = {k: getattr(args, k) for k in ("device", "batch_size", "checkpoint_every", "lr")}
-    result = train(
-        dataset=args.dataset,
-        algo=args.algo,
-        out=args.out,
-        epochs=args.epochs,
-        seed=args.seed,
-        config_overrides=args.config,
-        **{k: v for k, v in optional.items() if v is not None},
-    )
+    with printed_warnings():
+        result = train(
+            dataset=args.dataset,
+            algo=args.algo,
+            out=args.out,
+            epochs=args.epochs,
+            seed=args.seed,
+            config_overrides=args.config,
+            robomimic_version=args.robomimic_version,
+            **{k: v for k, v in optional.items() if v is not None},
+        )
     print(f"final loss: {result.final_loss:.6g}")
     return 0
 
@@ -112,5 +116,13 @@ def add_data_parsers(commands: argparse._SubParsersAction) -> None:
         metavar="JSON",
         help="overrides merged into the algorithm's robomimic-style default config, e.g. "
         '\'{"algo": {"unet": {"down_dims": [32, 64, 128]}}}\'',
+    )
+    train.add_argument(
+        "--robomimic_version",
+        choices=ROBOMIMIC_VERSIONS,
+        default=DEFAULT_VERSION,
+        help="the robomimic version whose checkpoint form is written, so that its "
+        "policy_from_checkpoint loads it (default: %(default)s; diffusion_policy needs 0.5; "
+        "0.3 and 0.4 have no action normalisation)",
     )
     train.set_defaults(run=_run_train)

@@ -8,12 +8,11 @@ import json
 import os
 import secrets
 import sys
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from dexdash.cli.args import int_at_least
+from dexdash.cli.args import int_at_least, printed_warnings
 from dexdash.errors import DexdashError
 from dexdash.sim.constants import CAMERAS
 
@@ -84,17 +83,6 @@ def _operator_factory(args: argparse.Namespace) -> Callable[[], Operator]:
     return scripted
 
 
-def _print_warning(
-    message: Warning | str,
-    category: type[Warning],
-    filename: str,
-    lineno: int,
-    file: object = None,
-    line: str | None = None,
-) -> None:
-    print(f"dexdash: warning: {message}", file=sys.stderr)
-
-
 def _run_remote_eval(args: argparse.Namespace) -> int:
     from dexdash.server_client import eval_on_server
 
@@ -127,8 +115,7 @@ def _run_eval(args: argparse.Namespace) -> int:
         # robomimic leaves such a run unseeded; here it gets a fresh seed, said out loud.
         spec = spec.replace(seed=secrets.randbits(31))
         print(f"dexdash: seed {spec.seed} (pass --seed {spec.seed} to repeat)", file=sys.stderr)
-    with warnings.catch_warnings():
-        warnings.showwarning = _print_warning
+    with printed_warnings():
         try:
             result = evaluate_spec(
                 spec, make_operator=_operator_factory(args), progress=not args.no_progress

@@ -27,12 +27,16 @@ import numpy as np
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 from dexdash.policy.base import CheckpointInfo
+from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
 from dexdash.policy.torch_file import LEGACY_MAGIC, ZIP_MAGIC, UnsafePickleError, read_torch_file
 from dexdash.sim.constants import ACTION_DIM
 
 REQUIRED_KEYS = ("model", "config", "algo_name", "env_metadata", "shape_metadata")
 SUPPORTED_ALGOS = (cfg.BC, cfg.DIFFUSION_POLICY)
 OBS_MODALITIES = ("low_dim", "rgb", "depth", "scan")
+# The top-level key under which dexdash's training records what robomimic's keys cannot (its
+# version, the robomimic form it wrote, GroupNorm groups); robomimic ignores unknown keys.
+DEXDASH_KEY = "dexdash"
 
 _GLOBAL_RE = re.compile(r"GLOBAL ([\w.]+)")
 
@@ -72,6 +76,25 @@ class Checkpoint:
         if keys is None:
             return self.obs_keys
         return tuple(keys)
+
+    @property
+    def dexdash_metadata(self) -> dict[str, Any]:
+        """What dexdash's training recorded in the file (`DEXDASH_KEY`); {} for others'."""
+        value = self.raw.get(DEXDASH_KEY)
+        return dict(value) if isinstance(value, Mapping) else {}
+
+    @property
+    def robomimic_version(self) -> str:
+        """The robomimic version whose checkpoint form this file has ("0.3", "0.4", "0.5"):
+        what dexdash recorded when it wrote the file, else read from its form: 0.5 wraps the
+        weights (`model["nets"]`), 0.4 stores them bare and records `use_depths`, 0.3 has
+        neither. The versions apply the observation stats differently (`ObsNormalizer`)."""
+        written = self.dexdash_metadata.get("robomimic_version")
+        if written in ROBOMIMIC_VERSIONS:
+            return str(written)
+        if "nets" in self.model:
+            return "0.5"
+        return "0.4" if "use_depths" in self.shape_metadata else "0.3"
 
     @property
     def action_dim(self) -> int:
@@ -285,6 +308,7 @@ def save_checkpoint(
     obs_normalization_stats: Mapping[str, Any] | None = None,
     action_normalization_stats: Mapping[str, Any] | None = None,
     variable_state: Mapping[str, Any] | None = None,
+    dexdash_metadata: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write a robomimic checkpoint dict atomically (temp file, then rename); return the path.
 
@@ -305,6 +329,8 @@ def save_checkpoint(
         data["action_normalization_stats"] = _plain(action_normalization_stats)
     if variable_state is not None:
         data["variable_state"] = _plain(variable_state)
+    if dexdash_metadata is not None:
+        data[DEXDASH_KEY] = _plain(dexdash_metadata)
     import torch
 
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,35 +13,103 @@ DIFFUSION_POLICY = "diffusion_policy"
 BC = "bc"
 TRAINABLE_ALGOS = (BC, DIFFUSION_POLICY)
 
+ACTION_KEY = "actions"  # robomimic's `train.action_keys` default: the dataset's `actions`
+
 _MISSING = object()
 
 
 def _common(algo_name: str) -> dict[str, Any]:
+    """Every block robomimic 0.5's `train.py` writes besides `algo` (its `config.dump()`), with
+    dexdash's defaults where they differ from robomimic's (obs normalisation on, min_max
+    actions, 400-step rollouts)."""
     return {
         "algo_name": algo_name,
         "experiment": {
             "name": f"dexdash_{algo_name}",
-            "rollout": {"enabled": False, "n": 10, "horizon": 400},
+            "validate": False,
+            "logging": {
+                "terminal_output_to_txt": False,
+                "log_tb": False,
+                "log_wandb": False,
+                "wandb_proj_name": "debug",
+            },
+            "save": {
+                "enabled": True,
+                "every_n_seconds": None,
+                "every_n_epochs": None,
+                "epochs": [],
+                "on_best_validation": False,
+                "on_best_rollout_return": False,
+                "on_best_rollout_success_rate": False,
+            },
+            "epoch_every_n_steps": None,
+            "validation_epoch_every_n_steps": 10,
+            "env": None,
+            "additional_envs": None,
+            "render": False,
+            "render_video": False,
+            "keep_all_videos": False,
+            "video_skip": 5,
+            "rollout": {
+                "enabled": False,
+                "n": 10,
+                "horizon": 400,
+                "rate": 50,
+                "warmstart": 0,
+                "terminate_on_success": True,
+            },
+            "env_meta_update_dict": {},
+            "ckpt_path": None,
         },
         "train": {
             "data": None,
             "output_dir": None,
-            "num_epochs": 1,
-            "batch_size": 256,
-            "seed": 0,
-            "frame_stack": 1,
-            "seq_length": 1,
-            "pad_frame_stack": True,
-            "pad_seq_length": True,
+            "normalize_weights_by_ds_size": False,
+            "num_data_workers": 0,
+            "hdf5_cache_mode": "all",
+            "hdf5_use_swmr": True,
+            "hdf5_load_next_obs": False,
             "hdf5_normalize_obs": True,
+            "hdf5_filter_key": None,
+            "hdf5_validation_filter_key": None,
+            "seq_length": 1,
+            "pad_seq_length": True,
+            "frame_stack": 1,
+            "pad_frame_stack": True,
+            "dataset_keys": ["actions", "rewards", "dones"],
+            "action_keys": [ACTION_KEY],
+            # Absolute 46-dim actions (poses and joint angles, not deltas): min_max maps each
+            # dim onto robomimic's [-1, 1], which BC's tanh and DP's clipping cover.
+            "action_config": {ACTION_KEY: {"normalization": "min_max"}},
+            "goal_mode": None,
             "cuda": True,
+            "batch_size": 256,
+            "num_epochs": 1,
+            "seed": 0,
+            "max_grad_norm": None,
         },
         "observation": {
             "modalities": {
                 "obs": {"low_dim": list(LOW_DIM_OBS_KEYS), "rgb": [], "depth": [], "scan": []},
                 "goal": {"low_dim": [], "rgb": [], "depth": [], "scan": []},
             },
+            "encoder": {
+                "low_dim": _encoder(None),
+                "rgb": _encoder("VisualCore"),
+                "depth": _encoder("VisualCore"),
+                "scan": _encoder("ScanCore"),
+            },
         },
+        "meta": {"hp_base_config_file": None, "hp_keys": [], "hp_values": []},
+    }
+
+
+def _encoder(core_class: str | None) -> dict[str, Any]:
+    return {
+        "core_class": core_class,
+        "core_kwargs": {},
+        "obs_randomizer_class": None,
+        "obs_randomizer_kwargs": {},
     }
 
 
@@ -51,7 +119,17 @@ def _diffusion_algo() -> dict[str, Any]:
         "optim_params": {
             "policy": {
                 "optimizer_type": "adamw",
-                "learning_rate": {"initial": 1e-4},
+                # A constant rate (multistep without milestones); robomimic's template
+                # decays it on a cosine ("scheduler_type": "cosine", 500 warmup steps).
+                "learning_rate": {
+                    "initial": 1e-4,
+                    "decay_factor": 0.1,
+                    "step_every_batch": True,
+                    "scheduler_type": "multistep",
+                    "num_cycles": 0.5,
+                    "warmup_steps": 0,
+                    "epoch_schedule": [],
+                },
                 "regularization": {"L2": 1e-6},
             }
         },
@@ -84,15 +162,41 @@ def _diffusion_algo() -> dict[str, Any]:
 
 
 def _bc_algo() -> dict[str, Any]:
+    low_noise = {"std_activation": "softplus", "low_noise_eval": True}
     return {
         "optim_params": {
             "policy": {
                 "optimizer_type": "adam",
-                "learning_rate": {"initial": 1e-4},
+                "learning_rate": {
+                    "initial": 1e-4,
+                    "decay_factor": 0.1,
+                    "epoch_schedule": [],
+                    "scheduler_type": "multistep",
+                },
                 "regularization": {"L2": 0.0},
             }
         },
+        "loss": {"l2_weight": 1.0, "l1_weight": 0.0, "cos_weight": 0.0},
         "actor_layer_dims": [1024, 1024],
+        "gaussian": {
+            "enabled": False,
+            "fixed_std": False,
+            "init_std": 0.1,
+            "min_std": 0.01,
+            **low_noise,
+        },
+        "gmm": {"enabled": False, "num_modes": 5, "min_std": 0.0001, **low_noise},
+        "vae": {"enabled": False},
+        "rnn": {
+            "enabled": False,
+            "horizon": 10,
+            "hidden_dim": 400,
+            "rnn_type": "LSTM",
+            "num_layers": 2,
+            "open_loop": False,
+            "kwargs": {"bidirectional": False},
+        },
+        "transformer": {"enabled": False},
     }
 
 
@@ -135,11 +239,11 @@ def get(config: Mapping[str, Any], dotted: str, default: Any = _MISSING) -> Any:
     return node
 
 
-def bc_layer_dims(config: Mapping[str, Any]) -> list[int]:
+def bc_layer_dims(config: Mapping[str, Any], *, allow_empty: bool = False) -> list[int]:
     """`algo.actor_layer_dims` of a bc config (robomimic's default when missing); ValueError
-    when empty."""
+    when empty, unless `allow_empty` (BC-RNN: the RNN's output feeds the head directly)."""
     default = default_config(BC)["algo"]["actor_layer_dims"]
     dims = [int(d) for d in get(config, "algo.actor_layer_dims", default)]
-    if not dims:
+    if not dims and not allow_empty:
         raise ValueError("algo.actor_layer_dims is empty; give at least one hidden width")
     return dims

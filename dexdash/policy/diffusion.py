@@ -9,23 +9,24 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, cast
 
 import numpy as np
 import torch
 from torch import nn
 
-from dexdash.errors import CheckpointError
 from dexdash.policy.base import Observation, check_batch, check_seeds
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
-from dexdash.policy.diffusion_config import DiffusionSettings, diffusion_settings
+from dexdash.policy.diffusion_config import (
+    DiffusionSettings,
+    UnetSizes,
+    checked_network,
+    diffusion_settings,
+)
 from dexdash.policy.lowdim import LowDimSpec, load_weights, lowdim_spec
 from dexdash.policy.sampler import DDIMSampler, DDPMSampler
 from dexdash.policy.unet import ConditionalUnet1D
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = [
     "ConditionalUnet1D",
@@ -95,15 +96,16 @@ class LowDimObsEncoder(nn.Module):
         return obs
 
 
-def build_nets(settings: DiffusionSettings, *, obs_dim: int, action_dim: int) -> nn.ModuleDict:
-    """`nets` with robomimic's names: `policy.obs_encoder`, `policy.noise_pred_net`."""
+def build_nets(sizes: UnetSizes, *, obs_dim: int) -> nn.ModuleDict:
+    """`nets` with robomimic's names: `policy.obs_encoder` (no parameters for low-dim
+    observations), `policy.noise_pred_net`."""
     unet = ConditionalUnet1D(
-        input_dim=action_dim,
-        global_cond_dim=obs_dim * settings.observation_horizon,
-        diffusion_step_embed_dim=settings.diffusion_step_embed_dim,
-        down_dims=settings.down_dims,
-        kernel_size=settings.kernel_size,
-        n_groups=settings.n_groups,
+        input_dim=sizes.input_dim,
+        global_cond_dim=sizes.global_cond_dim,
+        diffusion_step_embed_dim=sizes.diffusion_step_embed_dim,
+        down_dims=sizes.down_dims,
+        kernel_size=sizes.kernel_size,
+        n_groups=sizes.n_groups,
     )
     policy = nn.ModuleDict({"obs_encoder": LowDimObsEncoder(obs_dim), "noise_pred_net": unet})
     return nn.ModuleDict({"policy": policy}).float()
@@ -147,24 +149,13 @@ class DiffusionPolicy:
         device: str | torch.device | None = None,
         dp_eval_steps: int | None = None,
     ) -> DiffusionPolicy:
-        """Build the nets the config describes and load the (EMA) weights."""
-        try:
-            settings = diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps)
-        except ValueError as exc:
-            raise CheckpointError(ckpt.path, str(exc)) from None
+        """Build the network the weights describe and load them: the EMA weights when the
+        config enables EMA, else the trained ones (what robomimic acts with)."""
         spec = lowdim_spec(ckpt)
-        nets = build_nets(settings, obs_dim=spec.obs_dim, action_dim=ckpt.action_dim)
-        model = ckpt.model
-        if "nets" not in model:
-            raise CheckpointError(
-                ckpt.path, f"model has keys {', '.join(model) or '(none)'}; expected 'nets'"
-            )
-        ema = model.get("ema")
-        if ema is not None:
-            load_weights(ckpt, nets, ema, "model['ema']")
-        else:
-            load_weights(ckpt, nets, model["nets"], "model['nets']")
-        return cls(nets, settings, spec, device=device)
+        net = checked_network(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
+        nets = build_nets(net.sizes, obs_dim=spec.obs_dim)
+        load_weights(ckpt, nets, net.weights, net.weights_name)
+        return cls(nets, net.settings, spec, device=device)
 
     @property
     def _policy_nets(self) -> nn.ModuleDict:

@@ -1,20 +1,47 @@
-"""The settings of a diffusion_policy config (horizons, scheduler, UNet sizes), checked.
+"""The settings of a diffusion_policy config (horizons, scheduler, EMA) and the sizes of
+its UNet, checked.
 
-Torch-free, so that a server checks a diffusion policy's config (and `dp_eval_steps`) from
-the checkpoint's metadata without building its networks.
+Torch-free, so that a server checks a diffusion policy's config (and `dp_eval_steps`) and
+the shapes of its weights from the checkpoint's metadata without building its networks.
+robomimic builds its UNet with ConditionalUnet1D's default sizes whatever `algo.unet` says,
+so the sizes of a checkpoint's network come from its weights (`unet_sizes_of`), not from
+its config; dexdash's training honours `algo.unet` (`config_unet_sizes`) and records in the
+checkpoint whether robomimic could build that network (`robomimic_builds`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 
-__all__ = ["PREDICTION_TYPES", "SCHEDULERS", "DiffusionSettings", "diffusion_settings"]
+if TYPE_CHECKING:
+    from dexdash.policy.checkpoint import Checkpoint
+
+ROBOMIMIC_N_GROUPS = 8
+
+__all__ = [
+    "PREDICTION_TYPES",
+    "ROBOMIMIC_N_GROUPS",
+    "ROBOMIMIC_UNET",
+    "SCHEDULERS",
+    "CheckedNetwork",
+    "DiffusionSettings",
+    "UnetSizes",
+    "check_unet",
+    "checked_network",
+    "config_unet_sizes",
+    "diffusion_settings",
+    "inference_weights",
+    "robomimic_builds",
+    "unet_sizes_of",
+    "written_n_groups",
+]
 
 SCHEDULERS = ("ddpm", "ddim")
 
@@ -77,16 +104,9 @@ def diffusion_settings(
             f"observation_horizon - 1 + action_horizon = {to - 1 + ta} exceeds "
             f"prediction_horizon = {tp}; the executed actions must lie inside the chunk"
         )
+    # algo.unet is what dexdash trains (robomimic ignores it: `config_unet_sizes`).
     unet = algo["unet"]
     down_dims = tuple(int(d) for d in unet["down_dims"])
-    if not down_dims:
-        raise ValueError("algo.unet.down_dims is empty; give at least one level")
-    factor = 2 ** (len(down_dims) - 1)
-    if tp % factor:
-        raise ValueError(
-            f"prediction_horizon {tp} is not divisible by {factor} "
-            f"(2 ** (len(down_dims) - 1) for down_dims {list(down_dims)})"
-        )
     train_steps = _positive_int(f"algo.{kind}.num_train_timesteps", sched["num_train_timesteps"])
     steps = sched["num_inference_timesteps"] if dp_eval_steps is None else dp_eval_steps
     name = "dp_eval_steps" if dp_eval_steps is not None else f"algo.{kind}.num_inference_timesteps"
@@ -121,3 +141,149 @@ def diffusion_settings(
         ema_enabled=bool(algo["ema"].get("enabled", False)),
         ema_power=float(algo["ema"].get("power", 0.75)),
     )
+
+
+@dataclass(frozen=True)
+class UnetSizes:
+    """The sizes of a ConditionalUnet1D: the config's, or read from trained weights."""
+
+    input_dim: int
+    global_cond_dim: int
+    diffusion_step_embed_dim: int
+    down_dims: tuple[int, ...]
+    kernel_size: int
+    n_groups: int = ROBOMIMIC_N_GROUPS
+
+
+# robomimic builds its UNet with ConditionalUnet1D's default sizes whatever `algo.unet` says
+# (`algo/diffusion_policy.py`); its GroupNorms have 8 groups, which no weight records.
+ROBOMIMIC_UNET = {"diffusion_step_embed_dim": 256, "down_dims": (256, 512, 1024), "kernel_size": 5}
+_NET = "policy.noise_pred_net."
+
+
+def unet_sizes_of(state: Mapping[str, Any], *, n_groups: int = ROBOMIMIC_N_GROUPS) -> UnetSizes:
+    """A UNet's sizes from its state dict (`policy.noise_pred_net.*` weights)."""
+    try:
+        dsed = int(state[f"{_NET}diffusion_step_encoder.1.weight"].shape[1])
+        down: list[int] = []
+        while f"{_NET}down_modules.{len(down)}.0.blocks.0.block.0.weight" in state:
+            down.append(
+                int(state[f"{_NET}down_modules.{len(down)}.0.blocks.0.block.0.weight"].shape[0])
+            )
+        first = state[f"{_NET}down_modules.0.0.blocks.0.block.0.weight"]
+        cond = int(state[f"{_NET}down_modules.0.0.cond_encoder.1.weight"].shape[1])
+    except (KeyError, IndexError, AttributeError) as exc:
+        raise ValueError(f"the weights are not a ConditionalUnet1D's (no {exc})") from None
+    return UnetSizes(
+        input_dim=int(first.shape[1]),
+        global_cond_dim=cond - dsed,
+        diffusion_step_embed_dim=dsed,
+        down_dims=tuple(down),
+        kernel_size=int(first.shape[2]),
+        n_groups=n_groups,
+    )
+
+
+def config_unet_sizes(settings: DiffusionSettings, *, obs_dim: int, action_dim: int) -> UnetSizes:
+    """The UNet sizes a config's `algo.unet` describes (dexdash's training honours them);
+    ValueError when they cannot be built for its horizons."""
+    if not settings.down_dims:
+        raise ValueError("algo.unet.down_dims is empty; give at least one level")
+    sizes = UnetSizes(
+        input_dim=action_dim,
+        global_cond_dim=obs_dim * settings.observation_horizon,
+        diffusion_step_embed_dim=settings.diffusion_step_embed_dim,
+        down_dims=settings.down_dims,
+        kernel_size=settings.kernel_size,
+        n_groups=settings.n_groups,
+    )
+    check_unet(sizes, settings, obs_dim=obs_dim, action_dim=action_dim)
+    return sizes
+
+
+def robomimic_builds(sizes: UnetSizes) -> bool:
+    """Whether robomimic, which ignores `algo.unet`, would build a UNet of these sizes."""
+    return (
+        sizes.diffusion_step_embed_dim == ROBOMIMIC_UNET["diffusion_step_embed_dim"]
+        and sizes.down_dims == ROBOMIMIC_UNET["down_dims"]
+        and sizes.kernel_size == ROBOMIMIC_UNET["kernel_size"]
+        and sizes.n_groups == ROBOMIMIC_N_GROUPS
+    )
+
+
+def written_n_groups(ckpt: Checkpoint) -> int:
+    """The GroupNorm groups of a checkpoint's UNet: what dexdash recorded when it trained it,
+    else robomimic's 8 (no weight records them)."""
+    unet = ckpt.dexdash_metadata.get("unet") or {}
+    return int(unet.get("n_groups", ROBOMIMIC_N_GROUPS))
+
+
+def inference_weights(
+    ckpt: Checkpoint, settings: DiffusionSettings
+) -> tuple[Mapping[str, Any], str]:
+    """The weights robomimic acts with, and their name: `model["ema"]` when `algo.ema` is
+    enabled, else `model["nets"]`. An enabled EMA without EMA weights is refused: robomimic
+    would act with an untrained copy of the network."""
+    model = ckpt.model
+    if "nets" not in model:
+        raise CheckpointError(
+            ckpt.path, f"model has keys {', '.join(model) or '(none)'}; expected 'nets'"
+        )
+    if settings.ema_enabled:
+        ema = model.get("ema")
+        if not isinstance(ema, Mapping):
+            raise CheckpointError(
+                ckpt.path,
+                "algo.ema.enabled is true but model['ema'] holds no weights; robomimic would "
+                "act with an untrained EMA copy of the network",
+            )
+        return ema, "model['ema']"
+    return model["nets"], "model['nets']"
+
+
+def check_unet(
+    sizes: UnetSizes, settings: DiffusionSettings, *, obs_dim: int, action_dim: int
+) -> None:
+    """ValueError unless the UNet fits the observations, actions and horizons."""
+    if sizes.input_dim != action_dim:
+        raise ValueError(f"the UNet predicts {sizes.input_dim}-dim actions, not {action_dim}")
+    want = obs_dim * settings.observation_horizon
+    if sizes.global_cond_dim != want:
+        raise ValueError(
+            f"the UNet is conditioned on {sizes.global_cond_dim} values; the observations give "
+            f"{obs_dim} x observation_horizon {settings.observation_horizon} = {want}"
+        )
+    factor = 2 ** (len(sizes.down_dims) - 1)
+    if settings.prediction_horizon % factor:
+        raise ValueError(
+            f"prediction_horizon {settings.prediction_horizon} is not divisible by {factor} "
+            f"(2 ** (levels - 1) for down_dims {list(sizes.down_dims)})"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class CheckedNetwork:
+    """A diffusion checkpoint's settings and the weights it acts with, checked to fit."""
+
+    settings: DiffusionSettings
+    weights: Mapping[str, Any]
+    weights_name: str
+    sizes: UnetSizes
+
+
+def checked_network(
+    ckpt: Checkpoint, *, obs_dim: int, dp_eval_steps: int | None = None
+) -> CheckedNetwork:
+    """The settings, inference weights and UNet sizes of a diffusion checkpoint, checked
+    against each other (tensor shapes only, so torch-free); CheckpointError naming the fault."""
+    try:
+        settings = diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps)
+    except ValueError as exc:
+        raise CheckpointError(ckpt.path, str(exc)) from None
+    weights, what = inference_weights(ckpt, settings)
+    try:
+        sizes = unet_sizes_of(weights, n_groups=written_n_groups(ckpt))
+        check_unet(sizes, settings, obs_dim=obs_dim, action_dim=ckpt.action_dim)
+    except ValueError as exc:
+        raise CheckpointError(ckpt.path, f"{what}: {exc}") from None
+    return CheckedNetwork(settings, weights, what, sizes)

@@ -109,23 +109,18 @@ def check_policy(ckpt: Checkpoint, *, dp_eval_steps: int | None = None) -> None:
     judged from its config and metadata alone (no torch; the weights load in a worker)."""
     from dexdash.policy.lowdim import lowdim_spec
 
-    lowdim_spec(ckpt)  # obs keys, sizes and normalisation stats
+    spec = lowdim_spec(ckpt)  # obs keys, sizes and normalisation stats
     if ckpt.algo_name == cfg.DIFFUSION_POLICY:
-        from dexdash.policy.diffusion_config import diffusion_settings
+        from dexdash.policy.diffusion_config import checked_network
 
-        try:
-            diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps)
-        except ValueError as exc:
-            raise CheckpointError(ckpt.path, str(exc)) from None
-        if "nets" not in ckpt.model:
-            raise CheckpointError(
-                ckpt.path, f"model has keys {', '.join(ckpt.model) or '(none)'}; expected 'nets'"
-            )
+        checked_network(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
         return
     if dp_eval_steps is not None:
         raise _no_eval_steps(str(ckpt.path), ckpt.algo_name)
+    from dexdash.policy.bc_config import bc_settings
+
     try:
-        cfg.bc_layer_dims(ckpt.config)
+        bc_settings(ckpt.config)
     except ValueError as exc:
         raise CheckpointError(ckpt.path, str(exc)) from None
 

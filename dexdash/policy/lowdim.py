@@ -14,12 +14,10 @@ import numpy as np
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 from dexdash.policy.checkpoint import OBS_MODALITIES, Checkpoint
-from dexdash.policy.normalize import Normalizer, flat_obs, obs_normalizer
+from dexdash.policy.normalize import ActionNormalizer, ObsNormalizer, flat_obs, obs_normalizer
 
 if TYPE_CHECKING:
     from torch import nn
-
-ACTION_STATS_KEY = "actions"
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,15 +26,15 @@ class LowDimSpec:
 
     obs_keys: tuple[str, ...]
     obs_dims: dict[str, int]
-    obs_normalizer: Normalizer
-    action_normalizer: Normalizer
+    obs_normalizer: ObsNormalizer
+    action_normalizer: ActionNormalizer
 
     @property
     def obs_dim(self) -> int:
         return sum(self.obs_dims.values())
 
     def features(self, obs: Mapping[str, Any]) -> np.ndarray:
-        """The normalised, concatenated low-dim features (obs_dim,) of one observation."""
+        """The normalised, concatenated low-dim features (obs_dim,) float32 of one observation."""
         return self.obs_normalizer.normalize(flat_obs(obs, self.obs_keys, self.obs_dims))
 
 
@@ -52,27 +50,56 @@ def _check_modalities(ckpt: Checkpoint) -> None:
                 )
 
 
-def action_normalizer(ckpt: Checkpoint) -> Normalizer:
-    """The action normaliser from `action_normalization_stats` (identity when absent)."""
+def feature_keys(ckpt: Checkpoint) -> tuple[str, ...]:
+    """The obs keys in the order their features are concatenated: robomimic's, the key order
+    of `shape_metadata["all_shapes"]` (which robomimic writes sorted), restricted to the
+    config's observation keys; the config's order when the metadata has no shapes."""
+    keys = ckpt.low_dim_keys
+    shapes = ckpt.shape_metadata.get("all_shapes")
+    if not shapes:
+        return keys
+    return tuple(k for k in shapes if k in keys)
+
+
+def action_normalizer(ckpt: Checkpoint) -> ActionNormalizer:
+    """robomimic 0.5's action map from `action_normalization_stats`, its keys concatenated in
+    `train.action_keys` order (identity when there are no stats: robomimic 0.3 and 0.4)."""
     stats = ckpt.action_normalization_stats
     if not stats:
-        return Normalizer.identity(ckpt.action_dim)
-    key = ACTION_STATS_KEY if ACTION_STATS_KEY in stats else next(iter(stats))
-    if len(stats) > 1 and key != ACTION_STATS_KEY:
-        raise CheckpointError(
-            ckpt.path,
-            f"action_normalization_stats has keys {', '.join(stats)}; expected one "
-            f"({ACTION_STATS_KEY!r})",
-        )
-    try:
-        normalizer = Normalizer.from_stats(stats[key])
-    except ValueError as exc:
-        raise CheckpointError(ckpt.path, f"action_normalization_stats[{key!r}]: {exc}") from None
+        return ActionNormalizer.identity(ckpt.action_dim)
+    action_keys = list(cfg.get(ckpt.config, "train.action_keys", None) or [cfg.ACTION_KEY])
+    missing = [k for k in action_keys if k not in stats]
+    if missing:
+        if len(stats) == 1 and action_keys == [cfg.ACTION_KEY]:
+            action_keys = list(stats)  # one action vector, under another name
+        else:
+            raise CheckpointError(
+                ckpt.path,
+                f"action_normalization_stats has keys {', '.join(stats)}; train.action_keys "
+                f"names {', '.join(missing)} too",
+            )
+    action_config = cfg.get(ckpt.config, "train.action_config", None) or {}
+    parts = []
+    for key in action_keys:
+        fmt = (action_config.get(key) or {}).get("format")
+        if fmt is not None:
+            raise CheckpointError(
+                ckpt.path,
+                f"train.action_config[{key!r}].format is {fmt!r}: robomimic converts that "
+                "action at run time, which dexdash does not; supported: plain action vectors",
+            )
+        try:
+            parts.append(ActionNormalizer.from_stats(stats[key]))
+        except ValueError as exc:
+            raise CheckpointError(
+                ckpt.path, f"action_normalization_stats[{key!r}]: {exc}"
+            ) from None
+    normalizer = ActionNormalizer.concat(parts)
     if normalizer.dim != ckpt.action_dim:
         raise CheckpointError(
             ckpt.path,
-            f"action_normalization_stats[{key!r}] has {normalizer.dim} dims; "
-            f"actions have {ckpt.action_dim}",
+            f"action_normalization_stats have {normalizer.dim} dims in all; actions have "
+            f"{ckpt.action_dim}",
         )
     return normalizer
 
@@ -80,12 +107,17 @@ def action_normalizer(ckpt: Checkpoint) -> Normalizer:
 def lowdim_spec(ckpt: Checkpoint) -> LowDimSpec:
     """The `LowDimSpec` of a checkpoint; CheckpointError for image or goal inputs, bad stats."""
     _check_modalities(ckpt)
-    keys = ckpt.low_dim_keys
+    keys = feature_keys(ckpt)
     if not keys:
         raise CheckpointError(ckpt.path, "the config names no low_dim observation keys")
     dims = {k: ckpt.obs_dim(k) for k in keys}
     try:
-        obs_norm = obs_normalizer(keys, dims, ckpt.obs_normalization_stats)
+        obs_norm = obs_normalizer(
+            keys,
+            dims,
+            ckpt.obs_normalization_stats,
+            float64_first=ckpt.robomimic_version == "0.3",
+        )
     except ValueError as exc:
         raise CheckpointError(ckpt.path, f"obs_normalization_stats: {exc}") from None
     return LowDimSpec(keys, dims, obs_norm, action_normalizer(ckpt))

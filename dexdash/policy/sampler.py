@@ -5,9 +5,22 @@ and its whole utility layer), in every process that loads a diffusion policy: ea
 `dexdash eval` run and each spawned worker. Inference needs only the noise schedule and
 one update rule per scheduler, so this module reproduces `DDPMScheduler.step` (variance
 type `fixed_small`) and `DDIMScheduler.step` (eta 0) operation for operation, for the
-settings robomimic's diffusion policy uses (`leading` timestep spacing, clipping of the
-predicted sample, `epsilon` or `sample` prediction). The tests compare every step with
-diffusers' schedulers, bit for bit. Training still uses diffusers (`add_noise`, EMA).
+settings robomimic's diffusion policy uses (clipping of the predicted sample, `epsilon` or
+`sample` prediction). Training still uses diffusers (`add_noise`, EMA).
+
+DDPM has two rules (`rule=`), because diffusers changed its DDPM step after the version
+robomimic pins (0.11.1), and robomimic's policies act by that version:
+
+- "robomimic" (the default, what policies use): diffusers 0.11.1. The inference timesteps are
+  `arange(0, T, T // n)` from the last (which is more than `n` when `n` does not divide T),
+  and every step goes back to `t - 1` in its posterior, whichever timestep comes next; the
+  step's beta is the schedule's `betas[t]`. With `n = T` (robomimic's default) this is the
+  textbook DDPM.
+- "diffusers": today's diffusers (`leading` spacing, `n` steps, the posterior to the next
+  timestep, beta from the cumulative alphas). The tests compare it with the installed
+  diffusers bit for bit. With `n = T` the two rules differ only by float32 rounding.
+
+DDIM is the same in both versions.
 """
 
 from __future__ import annotations
@@ -18,7 +31,14 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-__all__ = ["BETA_SCHEDULES", "PREDICTION_TYPES", "DDIMSampler", "DDPMSampler", "betas"]
+__all__ = [
+    "BETA_SCHEDULES",
+    "DDPM_RULES",
+    "PREDICTION_TYPES",
+    "DDIMSampler",
+    "DDPMSampler",
+    "betas",
+]
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 PREDICTION_TYPES = ("epsilon", "sample")
@@ -118,11 +138,39 @@ class _Sampler:
         return x0
 
 
+DDPM_RULES = ("robomimic", "diffusers")
+
+
 class DDPMSampler(_Sampler):
-    """`diffusers.DDPMScheduler` at inference (variance type `fixed_small`)."""
+    """`diffusers.DDPMScheduler` at inference (variance type `fixed_small`), by `rule` (see
+    the module docstring)."""
+
+    def __init__(self, *, rule: str = "robomimic", **kwargs: object) -> None:
+        if rule not in DDPM_RULES:
+            raise ValueError(f"DDPM rule {rule!r} is not one of {', '.join(DDPM_RULES)}")
+        super().__init__(**kwargs)  # type: ignore[arg-type]
+        self.rule = rule
+
+    def set_timesteps(self, num_inference_steps: int) -> None:
+        super().set_timesteps(num_inference_steps)
+        if self.rule == "robomimic":
+            n = int(num_inference_steps)
+            spaced = np.arange(0, self.num_train_timesteps, self.num_train_timesteps // n)
+            self.timesteps = torch.from_numpy(spaced[::-1].copy().astype(np.int64))
+
+    def _previous(self, timestep: int) -> int:
+        return timestep - 1 if self.rule == "robomimic" else super()._previous(timestep)
 
     def _prev_alpha(self, prev_t: int) -> torch.Tensor:
         return self.alphas_cumprod[prev_t] if prev_t >= 0 else self.one
+
+    def _beta_alpha(self, t: int, alpha_prod_t_prev: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The step's beta and alpha: the schedule's (robomimic) or from the cumulative
+        alphas (diffusers)."""
+        if self.rule == "robomimic":
+            return self.betas[t], self.alphas[t]
+        current_alpha_t = self.alphas_cumprod[t] / alpha_prod_t_prev
+        return 1 - current_alpha_t, current_alpha_t
 
     def step(
         self,
@@ -138,8 +186,7 @@ class DDPMSampler(_Sampler):
         alpha_prod_t_prev = self._prev_alpha(prev_t)
         beta_prod_t = 1 - alpha_prod_t
         beta_prod_t_prev = 1 - alpha_prod_t_prev
-        current_alpha_t = alpha_prod_t / alpha_prod_t_prev
-        current_beta_t = 1 - current_alpha_t
+        current_beta_t, current_alpha_t = self._beta_alpha(t, alpha_prod_t_prev)
         if self.prediction_type == "epsilon":
             x0 = (sample - beta_prod_t ** (0.5) * model_output) / alpha_prod_t ** (0.5)
         else:
@@ -156,7 +203,7 @@ class DDPMSampler(_Sampler):
     def _variance(self, t: int) -> torch.Tensor:
         alpha_prod_t = self.alphas_cumprod[t]
         alpha_prod_t_prev = self._prev_alpha(self._previous(t))
-        current_beta_t = 1 - alpha_prod_t / alpha_prod_t_prev
+        current_beta_t, _ = self._beta_alpha(t, alpha_prod_t_prev)
         variance = (1 - alpha_prod_t_prev) / (1 - alpha_prod_t) * current_beta_t
         return torch.clamp(variance, min=1e-20)
 

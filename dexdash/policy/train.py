@@ -1,36 +1,42 @@
 """Train a low-dim `diffusion_policy` or `bc` on a robomimic HDF5 and write robomimic checkpoints.
 
-Samples follow robomimic's SequenceDataset with frame stacking: the sample at step `t` of a
-demo holds observations `t-To+1 .. t` and actions `t-To+1 .. t-To+Tp`, the first frame
-repeated before the demo's start and the last one after its end (`To = Tp = 1` for bc).
-Observations are normalised with their mean/std; actions are mapped onto [-1, 1] with their
-min/max (the range the diffusion scheduler clips samples to, and bc's tanh covers).
+Samples follow robomimic's SequenceDataset with frame stacking (`dexdash.policy.train_data`).
+Features are concatenated in the sorted order of their keys and normalised with their
+mean/std (robomimic's rules); actions are mapped onto [-1, 1] by robomimic 0.5's min_max
+rule (the range the diffusion scheduler clips samples to, and bc's tanh covers). The
+checkpoints are what robomimic's own `train.py` writes for the chosen robomimic version
+(`dexdash.policy.robomimic_form`), so robomimic's `policy_from_checkpoint` loads them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import os
+import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
-import h5py
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from dexdash.errors import DatasetError, UnknownNameError
-from dexdash.io.hdf5 import DatasetReader
+from dexdash import __version__
+from dexdash.errors import DexdashError, TrainingError, UnknownNameError
 from dexdash.policy import config as cfg
+from dexdash.policy import normalize
+from dexdash.policy import robomimic_form as form
 from dexdash.policy.checkpoint import save_checkpoint
 from dexdash.policy.device import resolve_device
-from dexdash.policy.lowdim import ACTION_STATS_KEY
-from dexdash.policy.normalize import Normalizer, mean_std_stats, min_max_stats
-from dexdash.sim.constants import ACTION_DIM, LOW_DIM_OBS_KEYS
+from dexdash.policy.lr_schedule import LRSchedule, lr_schedule
+from dexdash.policy.normalize import ActionNormalizer
+from dexdash.policy.train_data import SequenceData, read_demos, sequence_index
+from dexdash.sim.constants import ACTION_DIM
 
 
 @dataclass(frozen=True)
@@ -41,84 +47,6 @@ class TrainResult:
     final_loss: float
     losses: tuple[float, ...]
     epoch_paths: tuple[Path, ...] = ()
-
-
-@dataclass(frozen=True, eq=False)
-class SequenceData:
-    """All demos' normalised obs (N, D) and actions (N, A), and per-sample index windows."""
-
-    obs: np.ndarray
-    actions: np.ndarray
-    obs_index: np.ndarray
-    action_index: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.obs_index.shape[0])
-
-    def batch(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """obs (B, To, D) and actions (B, Tp, A) of samples `rows`."""
-        return self.obs[self.obs_index[rows]], self.actions[self.action_index[rows]]
-
-
-def sequence_index(
-    lengths: list[int], *, observation_horizon: int, prediction_horizon: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Global row indices of every sample's obs window (Ns, To) and action window (Ns, Tp)."""
-    obs_windows, action_windows = [], []
-    start = 0
-    for n in lengths:
-        t = np.arange(n)[:, None]
-        first = t - observation_horizon + 1
-        obs_rows = np.clip(first + np.arange(observation_horizon), 0, n - 1)
-        action_rows = np.clip(first + np.arange(prediction_horizon), 0, n - 1)
-        obs_windows.append(obs_rows + start)
-        action_windows.append(action_rows + start)
-        start += n
-    return np.concatenate(obs_windows), np.concatenate(action_windows)
-
-
-def _file_obs_keys(path: Path, demo: str) -> list[str]:
-    with h5py.File(path, "r") as f:
-        group = f["data"][demo].get("obs")
-        return sorted(group.keys()) if isinstance(group, h5py.Group) else []
-
-
-def _obs_keys(path: Path, demo: str, requested: list[str] | None) -> list[str]:
-    available = _file_obs_keys(path, demo)
-    if requested is not None:
-        missing = [k for k in requested if k not in available]
-        if missing:
-            raise DatasetError(
-                f"{path} {demo}: no obs key(s) {', '.join(missing)}; "
-                f"it has: {', '.join(available) or '(none)'}"
-            )
-        return list(requested)
-    keys = [k for k in LOW_DIM_OBS_KEYS if k in available]
-    if not keys:
-        raise DatasetError(
-            f"{path} {demo}: none of the low-dim obs keys {', '.join(LOW_DIM_OBS_KEYS)} "
-            f"is recorded (it has: {', '.join(available) or 'no obs group'}); "
-            "record the dataset with observations"
-        )
-    return keys
-
-
-def _read(path: Path, requested: list[str] | None) -> tuple[dict, list[str], list[Any]]:
-    with DatasetReader(path) as reader:
-        if not reader.demo_names:
-            raise DatasetError(f"{path}: holds no demos to train on")
-        keys = _obs_keys(path, reader.demo_names[0], requested)
-        episodes = [reader.episode(name, obs_keys=keys) for name in reader.demo_names]
-        env_args = reader.env_args
-    for name, episode in zip(reader.demo_names, episodes, strict=True):
-        if episode.actions.shape[1] != ACTION_DIM:
-            raise DatasetError(
-                f"{path} {name}: actions have {episode.actions.shape[1]} dims; "
-                f"dexdash policies act in {ACTION_DIM}"
-            )
-        if len(episode) == 0:
-            raise DatasetError(f"{path} {name}: has no steps")
-    return env_args, keys, episodes
 
 
 def _config(algo: str, overrides: dict | None) -> dict[str, Any]:
@@ -137,6 +65,18 @@ def _config(algo: str, overrides: dict | None) -> dict[str, Any]:
 
 def _epoch_path(out: Path, epoch: int) -> Path:
     return out.with_name(f"{out.stem}_epoch{epoch}{out.suffix}")
+
+
+@contextlib.contextmanager
+def _setting_errors() -> Iterator[None]:
+    """A ValueError about the arguments or the config becomes a TrainingError (the command
+    line prints it without a traceback)."""
+    try:
+        yield
+    except DexdashError:
+        raise
+    except ValueError as exc:
+        raise TrainingError(str(exc)) from None
 
 
 def _check_args(epochs: int, batch_size: int, lr: float, checkpoint_every: int) -> None:
@@ -168,20 +108,26 @@ def train(
     checkpoint_every: int = 0,
     progress: bool = True,
     config_overrides: dict | None = None,
+    robomimic_version: str = form.DEFAULT_VERSION,
 ) -> TrainResult:
     """Train `algo` (`diffusion_policy` or `bc`) on `dataset`, write the checkpoint to `out`.
 
     `config_overrides` merges into the default robomimic config (e.g. smaller
     `algo.unet.down_dims`); `epochs`, `batch_size`, `lr` and `seed` always win over it. Every
     `checkpoint_every` epochs (0: never) a checkpoint `<out stem>_epoch<k><suffix>` is written.
+    The checkpoints have the form robomimic `robomimic_version` writes and reads
+    (`dexdash.policy.robomimic_form`).
     """
     if algo not in cfg.TRAINABLE_ALGOS:
         raise UnknownNameError("algorithm", algo, cfg.TRAINABLE_ALGOS)
-    _check_args(epochs, batch_size, lr, checkpoint_every)
+    with _setting_errors():
+        _check_args(epochs, batch_size, lr, checkpoint_every)
+        form.check_version(robomimic_version, algo)
     dataset, out = Path(dataset), Path(out)
-    config = _config(algo, config_overrides)
+    with _setting_errors():
+        config = _config(algo, config_overrides)
     requested = cfg.get(config_overrides or {}, "observation.modalities.obs.low_dim", None)
-    env_args, keys, episodes = _read(dataset, None if requested is None else list(requested))
+    env_args, keys, episodes = read_demos(dataset, None if requested is None else list(requested))
 
     config["observation"]["modalities"]["obs"]["low_dim"] = keys
     config["train"].update(
@@ -196,20 +142,33 @@ def train(
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     torch_device = resolve_device(device)
+    config["train"]["cuda"] = torch_device.type == "cuda"
 
-    dims = {k: int(np.prod(episodes[0].obs[k].shape[1:])) for k in keys}
-    raw_obs = {k: np.concatenate([e.obs[k].reshape(len(e), -1) for e in episodes]) for k in keys}
+    # robomimic concatenates features in the sorted order of the keys (`all_shapes`).
+    features = sorted(keys)
+    shapes = {k: list(episodes[0].obs[k].shape[1:]) for k in features}
+    dims = {k: int(np.prod(shapes[k])) for k in features}
+    raw_obs = {
+        k: np.concatenate([e.obs[k].reshape(len(e), -1) for e in episodes]) for k in features
+    }
     raw_actions = np.concatenate([e.actions for e in episodes]).astype(np.float64)
-    obs_stats = {k: mean_std_stats(raw_obs[k]) for k in keys}
-    action_stats = {ACTION_STATS_KEY: min_max_stats(raw_actions)}
-    obs_norm = Normalizer.concat([Normalizer.from_stats(obs_stats[k]) for k in keys])
-    action_norm = Normalizer.from_stats(action_stats[ACTION_STATS_KEY])
-    flat = np.concatenate([raw_obs[k] for k in keys], axis=1)
+    obs_stats = {k: normalize.obs_stats(raw_obs[k], form=robomimic_version) for k in features}
+    obs_norm = normalize.obs_normalizer(
+        features, dims, obs_stats, float64_first=robomimic_version == "0.3"
+    )
+    action_stats = _action_stats(raw_actions, robomimic_version, algo)
+    action_norm = (
+        ActionNormalizer.identity(ACTION_DIM)
+        if action_stats is None
+        else ActionNormalizer.from_stats(action_stats[cfg.ACTION_KEY])
+    )
+    flat = np.concatenate([raw_obs[k] for k in features], axis=1)
 
     if algo == cfg.DIFFUSION_POLICY:
         from dexdash.policy.diffusion import diffusion_settings
 
-        settings = diffusion_settings(config)
+        with _setting_errors():
+            settings = diffusion_settings(config)
         to, tp = settings.observation_horizon, settings.prediction_horizon
         config["train"].update(frame_stack=to, seq_length=tp)
     else:
@@ -220,27 +179,36 @@ def train(
     data = SequenceData(
         obs_norm.normalize(flat), action_norm.normalize(raw_actions), obs_index, action_index
     )
+    batches = math.ceil(len(data) / batch_size)
+    # robomimic's train.py records the schedule's length; DP's cosine schedule needs it.
+    config["algo"]["optim_params"]["policy"].update(num_train_batches=batches, num_epochs=epochs)
 
     obs_dim = sum(dims.values())
-    shape_metadata = {
-        "ac_dim": ACTION_DIM,
-        "all_shapes": {k: list(episodes[0].obs[k].shape[1:]) for k in keys},
-        "all_obs_keys": keys,
-        "use_images": False,
+    with _setting_errors():
+        trainer = _trainer(algo, config, obs_dim, torch_device, total_steps=batches * epochs)
+    marker = {
+        "version": __version__,
+        "robomimic_version": robomimic_version,
+        "features": features,
+        **trainer.metadata,
     }
-    step, serialize = _trainer(algo, config, obs_dim, torch_device)
+    written_config = form.version_config(config, version=robomimic_version, dataset=dataset)
 
     def write(path: Path, epoch: int, losses: list[float]) -> Path:
+        nets, ema = trainer.serialize()
         return save_checkpoint(
             path,
             algo_name=algo,
-            config=config,
-            model=serialize(),
-            env_metadata=env_args,
-            shape_metadata=shape_metadata,
+            config=written_config,
+            model=form.model_entry(
+                nets, version=robomimic_version, diffusion=algo == cfg.DIFFUSION_POLICY, ema=ema
+            ),
+            env_metadata=form.env_metadata(env_args, version=robomimic_version),
+            shape_metadata=form.shape_metadata(ACTION_DIM, shapes, version=robomimic_version),
             obs_normalization_stats=obs_stats,
             action_normalization_stats=action_stats,
-            variable_state={"epoch": epoch, "epoch_losses": list(losses)},
+            variable_state=form.variable_state(epoch) if robomimic_version == "0.5" else None,
+            dexdash_metadata={**marker, "epoch_losses": list(losses)},
         )
 
     losses: list[float] = []
@@ -252,11 +220,12 @@ def train(
         for begin in range(0, len(order), batch_size):
             obs, actions = data.batch(order[begin : begin + batch_size])
             batch_losses.append(
-                step(
+                trainer.step(
                     torch.as_tensor(obs, device=torch_device),
                     torch.as_tensor(actions, device=torch_device),
                 )
             )
+        trainer.schedule.after_epoch()
         losses.append(float(np.mean(batch_losses)))
         bar.set_postfix(loss=f"{losses[-1]:.4g}")
         if checkpoint_every and epoch % checkpoint_every == 0:
@@ -268,40 +237,107 @@ def train(
     )
 
 
-def _trainer(algo: str, config: dict[str, Any], obs_dim: int, device: torch.device) -> tuple:
-    """(step(obs, actions) -> loss, serialize() -> checkpoint `model`) for `algo`."""
+def _action_stats(raw_actions: np.ndarray, version: str, algo: str) -> dict | None:
+    """robomimic 0.5's min_max action stats; None for 0.3/0.4, which act with the network's
+    output as it is (warning when that cannot reach the dataset's actions)."""
+    if version == "0.5":
+        return {cfg.ACTION_KEY: normalize.min_max_stats(raw_actions)}
+    outside = np.flatnonzero(np.abs(raw_actions).max(axis=0) > 1.0)
+    if outside.size:
+        warnings.warn(
+            f"robomimic {version} does not normalise actions, and a {algo} policy's output "
+            f"lies in (-1, 1); {outside.size} of {raw_actions.shape[1]} action dims of this "
+            f"dataset leave that range (dims {', '.join(map(str, outside[:8]))}"
+            f"{', ...' if outside.size > 8 else ''}), so the policy cannot reproduce them. "
+            "Write robomimic 0.5 (min_max action stats) unless the checkpoint must load in "
+            "an older robomimic",
+            stacklevel=3,
+        )
+    return None
+
+
+@dataclass(frozen=True)
+class _Trainer:
+    """One gradient step (obs, actions) -> loss; the weights to save (nets, EMA or None);
+    what the checkpoint records of the network under DEXDASH_KEY."""
+
+    step: Callable[[torch.Tensor, torch.Tensor], float]
+    serialize: Callable[[], tuple[dict[str, torch.Tensor], dict[str, torch.Tensor] | None]]
+    metadata: dict[str, Any]
+    schedule: LRSchedule
+
+
+def _optimizer_settings(config: dict[str, Any]) -> tuple[float, float]:
     optim = config["algo"]["optim_params"]["policy"]
     lr = float(optim["learning_rate"]["initial"])
-    weight_decay = float(optim.get("regularization", {}).get("L2", 0.0))
+    return lr, float(optim.get("regularization", {}).get("L2", 0.0))
+
+
+def _bc_trainer(
+    config: dict[str, Any], obs_dim: int, device: torch.device, *, total_steps: int
+) -> _Trainer:
+    from dexdash.policy.bc import build_nets
+    from dexdash.policy.bc_config import bc_settings
+
+    settings = bc_settings(config)
+    if settings.head != "deterministic" or settings.rnn is not None:
+        raise ValueError(
+            "dexdash trains bc with an MLP and its deterministic head (what robomimic's "
+            "`bc` template trains); for a Gaussian or GMM head or BC-RNN train with "
+            "robomimic, whose checkpoints dexdash evaluates"
+        )
+    lr, weight_decay = _optimizer_settings(config)
+    nets = build_nets(config, obs_dim=obs_dim, action_dim=ACTION_DIM).to(device).train()
+    policy = nets["policy"]
+    optimizer = torch.optim.Adam(nets.parameters(), lr=lr, weight_decay=weight_decay)
+    schedule = lr_schedule(optimizer, config, total_steps=total_steps)
+
+    def step(obs: torch.Tensor, actions: torch.Tensor) -> float:
+        loss = F.mse_loss(policy(obs[:, 0]), actions[:, 0])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        schedule.after_batch()
+        return float(loss.detach())
+
+    return _Trainer(step, lambda: (_cpu_state(nets), None), {}, schedule)
+
+
+def _trainer(
+    algo: str, config: dict[str, Any], obs_dim: int, device: torch.device, *, total_steps: int
+) -> _Trainer:
+    """The `_Trainer` of `algo` on features of `obs_dim`, for `total_steps` gradient steps."""
     if algo == cfg.BC:
-        from dexdash.policy.bc import build_nets as build_bc
-
-        nets = build_bc(config, obs_dim=obs_dim, action_dim=ACTION_DIM).to(device).train()
-        optimizer = torch.optim.Adam(nets.parameters(), lr=lr, weight_decay=weight_decay)
-
-        def bc_step(obs: torch.Tensor, actions: torch.Tensor) -> float:
-            loss = F.mse_loss(nets["policy"](obs[:, 0]), actions[:, 0])
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            return float(loss.detach())
-
-        return bc_step, lambda: _cpu_state(nets)
+        return _bc_trainer(config, obs_dim, device, total_steps=total_steps)
 
     from diffusers.training_utils import EMAModel
 
     from dexdash.policy.diffusion import build_nets, diffusion_settings, make_noise_scheduler
+    from dexdash.policy.diffusion_config import config_unet_sizes, robomimic_builds
 
     settings = diffusion_settings(config)
-    nets = build_nets(settings, obs_dim=obs_dim, action_dim=ACTION_DIM).to(device).train()
+    sizes = config_unet_sizes(settings, obs_dim=obs_dim, action_dim=ACTION_DIM)
+    builds = robomimic_builds(sizes)
+    if not builds:
+        warnings.warn(
+            f"algo.unet (diffusion_step_embed_dim {sizes.diffusion_step_embed_dim}, "
+            f"down_dims {list(sizes.down_dims)}, kernel_size {sizes.kernel_size}, n_groups "
+            f"{sizes.n_groups}) is not robomimic's UNet (256, [256, 512, 1024], 5, 8): robomimic "
+            "builds its default UNet whatever algo.unet says, so it cannot load this "
+            "checkpoint; dexdash evaluates it",
+            stacklevel=3,
+        )
+    lr, weight_decay = _optimizer_settings(config)
+    nets = build_nets(sizes, obs_dim=obs_dim).to(device).train()
     scheduler = make_noise_scheduler(settings)
     optimizer = torch.optim.AdamW(nets.parameters(), lr=lr, weight_decay=weight_decay)
+    schedule = lr_schedule(optimizer, config, total_steps=total_steps)
     ema = None
     if settings.ema_enabled:
         ema = EMAModel(nets.parameters(), power=settings.ema_power, use_ema_warmup=True)
     policy = cast(nn.ModuleDict, nets["policy"])
 
-    def diffusion_step(obs: torch.Tensor, actions: torch.Tensor) -> float:
+    def step(obs: torch.Tensor, actions: torch.Tensor) -> float:
         obs_cond = policy["obs_encoder"](obs).flatten(start_dim=1)
         noise = torch.randn(actions.shape, device=device)
         timesteps = torch.randint(
@@ -314,16 +350,18 @@ def _trainer(algo: str, config: dict[str, Any], obs_dim: int, device: torch.devi
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+        schedule.after_batch()
         if ema is not None:
             ema.step(nets.parameters())
         return float(loss.detach())
 
-    def serialize() -> dict[str, Any]:
+    def serialize() -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor] | None]:
         ema_state = None
         if ema is not None:
             averaged = copy.deepcopy(nets)
             ema.copy_to(averaged.parameters())
             ema_state = _cpu_state(averaged)
-        return {"nets": _cpu_state(nets), "ema": ema_state}
+        return _cpu_state(nets), ema_state
 
-    return diffusion_step, serialize
+    metadata = {"unet": {"n_groups": sizes.n_groups}, "robomimic_builds": builds}
+    return _Trainer(step, serialize, metadata, schedule)

@@ -76,10 +76,12 @@ def stats(seed: int = 0) -> tuple[dict, dict]:
 def dp_checkpoint_dict(scheduler: str = "ddpm", *, ema: bool = True, seed: int = 0) -> dict:
     """The keyword arguments of `save_checkpoint` for a random tiny diffusion policy."""
     from dexdash.policy.diffusion import build_nets, diffusion_settings
+    from dexdash.policy.diffusion_config import config_unet_sizes
 
     config = dp_config(scheduler, ema)
     torch.manual_seed(seed)
-    nets = build_nets(diffusion_settings(config), obs_dim=OBS_DIM, action_dim=ACTION_DIM)
+    sizes = config_unet_sizes(diffusion_settings(config), obs_dim=OBS_DIM, action_dim=ACTION_DIM)
+    nets = build_nets(sizes, obs_dim=OBS_DIM)
     ema_state = None
     if ema:
         averaged = copy.deepcopy(nets)

@@ -11,6 +11,7 @@ from dexdash.policy import load_agent, policy_from_checkpoint
 from dexdash.policy.base import Policy
 from dexdash.policy.checkpoint import load_checkpoint
 from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
+from dexdash.policy.diffusion_config import config_unet_sizes
 from dexdash.policy.unet import ConditionalUnet1D
 from tests.helpers.policies import OBS_DIM, dp_checkpoint_dict, make_obs, write_dp_checkpoint
 
@@ -40,10 +41,18 @@ def test_schedulers_give_finite_actions(tmp_path, scheduler):
     assert action.shape == (46,) and np.all(np.isfinite(action))
 
 
-@pytest.mark.parametrize(("scheduler", "default_steps"), [("ddpm", 6), ("ddim", 4)])
-def test_dp_eval_steps_sets_the_denoising_steps_run(tmp_path, scheduler, default_steps):
+# (dp_eval_steps, UNet calls per inference): DDIM runs n steps; robomimic's DDPM (diffusers
+# 0.11.1) runs the timesteps arange(0, T, T // n), more than n when n does not divide T = 20.
+DENOISING_STEPS = {
+    "ddpm": ((None, 7), (6, 7), (5, 5), (4, 4), (1, 1)),
+    "ddim": ((None, 4), (3, 3), (1, 1)),
+}
+
+
+@pytest.mark.parametrize("scheduler", ["ddpm", "ddim"])
+def test_dp_eval_steps_sets_the_denoising_steps_run(tmp_path, scheduler):
     path = write_dp_checkpoint(tmp_path / "dp.pth", scheduler)
-    for steps, expected in ((None, default_steps), (3, 3), (1, 1)):
+    for steps, expected in DENOISING_STEPS[scheduler]:
         policy, _ = load_agent(path, device="cpu", dp_eval_steps=steps)
         calls = count_forward_calls(policy)
         policy.start_episode()
@@ -185,8 +194,9 @@ def test_unet_default_sizes_and_shapes():
 
 
 def test_config_errors_name_the_setting():
+    settings = diffusion_settings({"algo": {"horizon": {"prediction_horizon": 10}}})
     with pytest.raises(ValueError, match="not divisible by 4"):
-        diffusion_settings({"algo": {"horizon": {"prediction_horizon": 10}}})
+        config_unet_sizes(settings, obs_dim=OBS_DIM, action_dim=46)
     with pytest.raises(ValueError, match="exceeds prediction_horizon"):
         diffusion_settings({"algo": {"horizon": {"observation_horizon": 10}}})
     with pytest.raises(ValueError, match="enable one"):
@@ -197,7 +207,7 @@ def test_config_errors_name_the_setting():
 
 def test_build_nets_has_no_obs_encoder_parameters():
     settings = diffusion_settings({"algo": {"unet": {"down_dims": [8, 16]}}})
-    nets = build_nets(settings, obs_dim=OBS_DIM, action_dim=46)
+    nets = build_nets(config_unet_sizes(settings, obs_dim=OBS_DIM, action_dim=46), obs_dim=OBS_DIM)
     assert not list(nets["policy"]["obs_encoder"].parameters())
 
 

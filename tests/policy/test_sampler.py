@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
@@ -33,14 +35,16 @@ def test_the_betas_are_diffusers_betas(schedule):
 @pytest.mark.parametrize("schedule", ["squaredcos_cap_v2", "linear"])
 @pytest.mark.parametrize("clip_sample", [True, False])
 @pytest.mark.parametrize("generators", ["one", "per_row", "none"])
-def test_ddpm_steps_equal_diffusers(prediction_type, schedule, clip_sample, generators):
+def test_ddpm_diffusers_rule_steps_equal_diffusers(
+    prediction_type, schedule, clip_sample, generators
+):
     kwargs = {
         "num_train_timesteps": 100,
         "beta_schedule": schedule,
         "clip_sample": clip_sample,
         "prediction_type": prediction_type,
     }
-    ours, theirs = DDPMSampler(**kwargs), DDPMScheduler(**kwargs)
+    ours, theirs = DDPMSampler(rule="diffusers", **kwargs), DDPMScheduler(**kwargs)
     ours.set_timesteps(10)
     theirs.set_timesteps(10)
     assert torch.equal(ours.timesteps, theirs.timesteps)
@@ -112,3 +116,34 @@ def test_loading_the_demo_policy_does_not_import_diffusers():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["diffusion_policy", "False"]
+
+
+STEPS_0_11_1 = Path(__file__).parents[1] / "fixtures" / "robomimic" / "diffusers_0_11_1_steps.npz"
+
+
+@pytest.mark.parametrize("case", ["ddpm_100_100", "ddpm_100_10", "ddpm_100_7", "ddim_100_10"])
+def test_the_robomimic_rule_steps_as_diffusers_0_11_1(case):
+    """robomimic's diffusion policy runs diffusers 0.11.1 (its pin); the steps that version
+    took on fixed inputs are recorded (make_robomimic_fixtures.py scheduler-steps)."""
+    with np.load(STEPS_0_11_1) as data:
+        assert str(data["diffusers_version"]) == "0.11.1"
+        timesteps, outputs, samples = (
+            data[f"{case}/{k}"] for k in ("timesteps", "model_outputs", "samples")
+        )
+    kind, train_steps, steps = case.split("_")
+    kwargs = {
+        "num_train_timesteps": int(train_steps),
+        "beta_schedule": "squaredcos_cap_v2",
+        "clip_sample": True,
+        "prediction_type": "epsilon",
+    }
+    sampler = DDPMSampler(**kwargs) if kind == "ddpm" else DDIMSampler(**kwargs)
+    sampler.set_timesteps(int(steps))
+    np.testing.assert_array_equal(sampler.timesteps.numpy(), timesteps)
+    noise = torch.Generator().manual_seed(0)
+    sample = torch.from_numpy(samples[0])
+    for i, t in enumerate(sampler.timesteps):
+        sample = sampler.step(torch.from_numpy(outputs[i]), t, sample, generator=noise)
+        # Equal here; the margin is for another CPU's vector code (today's rule is 2e-5 off at
+        # 100/100 steps and 2.1 off at 100/10).
+        np.testing.assert_allclose(sample.numpy(), samples[i + 1], rtol=0, atol=1e-6)

@@ -10,13 +10,14 @@ from dexdash.api.deps import SettingsDep
 from dexdash.api.errors import PayloadTooLarge
 from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, ErrorPublic
 from dexdash.api.uploads import list_checkpoints, save_upload
+from dexdash.policy.agent_ref import DEMO, EXPERT
 
 router = APIRouter(prefix="/checkpoints", tags=["checkpoints"])
 
 # Agents every server runs without an upload.
 BUILTIN_AGENTS = (
-    ("demo", "the bundled diffusion policy for lift_box"),
-    ("expert", "the scripted expert of each task (no learning: an upper bound)"),
+    (DEMO, "the bundled diffusion policy for lift_box"),
+    (EXPERT, "the scripted expert of each task (no learning: an upper bound)"),
 )
 
 

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
-
 from fastapi import APIRouter
 
+from dexdash import __version__
 from dexdash.api.deps import EventsDep, PoolDep, SettingsDep, StoreDep
 from dexdash.api.schemas import (
     ActionSlicePublic,
@@ -20,13 +19,6 @@ from dexdash.jobs import JOB_STATUSES
 router = APIRouter(tags=["system"])
 
 
-def _version() -> str:
-    try:
-        return version("dexdash")
-    except PackageNotFoundError:  # a source checkout that was not installed
-        return "unknown"
-
-
 @router.get("/health")
 def health(
     store: StoreDep, pool: PoolDep, events: EventsDep, settings: SettingsDep
@@ -37,7 +29,7 @@ def health(
     jobs = {status: store.count_jobs(status) for status in JOB_STATUSES}
     return HealthPublic(
         status="ok",
-        version=_version(),
+        version=__version__,
         backend=settings.backend,
         workers=workers,
         jobs=jobs,
