@@ -20,4 +20,6 @@ ENV MUJOCO_GL=egl
 # 8000: the HTTP API and the dashboard; 8080: the viser live 3D viewer.
 EXPOSE 8000 8080
 # The job store and every job's files live under /app/runs: mount a volume there to keep them.
+# Listening on 0.0.0.0 needs a token: docker run -e DEXDASH_TOKEN=... (or -e
+# DEXDASH_INSECURE=1 when the published port stays on the host's loopback, -p 127.0.0.1:...).
 CMD ["dexdash", "serve", "--host", "0.0.0.0"]

@@ -32,6 +32,7 @@ class CheckpointError(DexdashError, ValueError):
 
     def __init__(self, path: object, message: str) -> None:
         self.path = path
+        self.message = message
         super().__init__(f"{path}: {message}")
 
 

@@ -23,6 +23,7 @@ from fastapi.staticfiles import StaticFiles
 from dexdash.api.deps import require_token
 from dexdash.api.errors import install_error_handlers
 from dexdash.api.events import EventHub
+from dexdash.api.resolver import Resolver
 from dexdash.api.routes import api_router
 from dexdash.api.settings import Settings
 from dexdash.errors import DexdashError
@@ -101,18 +102,32 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         events = EventHub(store, poll_s=settings.events_poll_s)
         await events.start()
         stack.push_async_callback(events.stop)
+        resolver = Resolver(threads=settings.resolve_threads, timeout_s=settings.resolve_timeout_s)
+        stack.callback(resolver.close)
         url = f"http://{settings.host}:{settings.port}/"
         print(f"dexdash: dashboard at {url} (API docs at {url}docs)", file=sys.stderr)
         if store.count_jobs() == 0:
             print("dexdash: no jobs yet: press 'Run the demo' in the dashboard", file=sys.stderr)
         if viewer is not None:
             print(f"dexdash: live 3D viewer at {viewer.url}", file=sys.stderr)
-        yield {"store": store, "pool": pool, "events": events, "viewer": viewer}
+        yield {
+            "store": store,
+            "pool": pool,
+            "events": events,
+            "viewer": viewer,
+            "resolver": resolver,
+        }
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The FastAPI app of the job server (`Settings()` from the environment by default)."""
     settings = Settings() if settings is None else settings
+    if settings.token is None and settings.listens_beyond_loopback and not settings.insecure:
+        raise DexdashError(
+            f"--host {settings.host} makes the server reachable from other machines, and "
+            "without a token anyone there can submit and cancel jobs: set DEXDASH_TOKEN, "
+            "or pass --insecure (DEXDASH_INSECURE=1) if this network is yours alone"
+        )
     if settings.backend == "ray":
         import_ray()  # refused now rather than in the lifespan, when Ray is missing
     elif settings.ray_address is not None:

@@ -10,6 +10,7 @@ from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from dexdash.api.events import EventHub
+from dexdash.api.resolver import Resolver
 from dexdash.api.settings import Settings
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerPool
@@ -17,10 +18,12 @@ from dexdash.jobs.supervisor import WorkerPool
 __all__ = [
     "EventsDep",
     "PoolDep",
+    "ResolverDep",
     "SettingsDep",
     "StoreDep",
     "get_events",
     "get_pool",
+    "get_resolver",
     "get_settings",
     "get_store",
     "require_token",
@@ -45,10 +48,15 @@ def get_events(request: Request) -> EventHub:
     return request.state.events
 
 
+def get_resolver(request: Request) -> Resolver:
+    return request.state.resolver
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 PoolDep = Annotated[WorkerPool, Depends(get_pool)]
 EventsDep = Annotated[EventHub, Depends(get_events)]
+ResolverDep = Annotated[Resolver, Depends(get_resolver)]
 
 _bearer = HTTPBearer(
     auto_error=False,

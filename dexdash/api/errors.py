@@ -14,6 +14,8 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
+from dexdash.api.access import AccessRefused
+from dexdash.api.resolver import ResolveTimeout
 from dexdash.api.uploads import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
 from dexdash.jobs import (
@@ -59,6 +61,8 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (UnknownPromptError, 404),
     (UnknownArtifactError, 404),
     (ArtifactNameError, 400),
+    (AccessRefused, 403),
+    (ResolveTimeout, 504),
     (PayloadTooLarge, 413),
     (UploadTooLarge, 413),
     (PromptClosed, 409),

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import sys
 from typing import Any
 
@@ -22,33 +21,23 @@ BACKENDS = ("local", "ray")  # the choices of `Settings.backend`
 GRACEFUL_SHUTDOWN_S = 3
 
 
-def serve(
-    host: str | None = None,
-    port: int | None = None,
-    workers: int | None = None,
-    runs_dir: str | os.PathLike[str] | None = None,
-    backend: str | None = None,
-    ray_address: str | None = None,
-    viser_port: int | None = None,
-    viewer: bool | None = None,
-) -> None:
-    """Serve until SIGINT / SIGTERM, then stop taking work and shut down cleanly."""
+def serve(**options: Any) -> None:
+    """Serve until SIGINT / SIGTERM, then stop taking work and shut down cleanly. `options`
+    are `Settings` fields (host, port, workers, runs_dir, ...); those None or left out come
+    from the `DEXDASH_*` variables, else the defaults."""
     import uvicorn
+    from pydantic import ValidationError
 
     from dexdash.api.app import create_app
     from dexdash.api.settings import Settings
 
-    given: dict[str, Any] = {
-        "host": host,
-        "port": port,
-        "workers": workers,
-        "runs_dir": runs_dir,
-        "backend": backend,
-        "ray_address": ray_address,
-        "viser_port": viser_port,
-        "viewer": viewer,
-    }
-    settings = Settings(**{k: v for k, v in given.items() if v is not None})
+    try:
+        settings = Settings(**{k: v for k, v in options.items() if v is not None})
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"--{'.'.join(map(str, e['loc'])) or 'settings'}: {e['msg']}" for e in exc.errors()
+        )
+        raise DexdashError(f"bad server settings: {problems}") from None
     app = create_app(settings)
     config = uvicorn.Config(
         app,
@@ -100,6 +89,30 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         help="port of the live 3D viewer (default: 8080, or the next free one; 0: any)",
     )
     parser.add_argument(
+        "--checkpoint_dirs",
+        metavar="DIR[,DIR...]",
+        help="server directories a job's agent (a .pth path) or replay: dataset may lie in, "
+        "besides uploads and --runs_dir (default: none)",
+    )
+    parser.add_argument(
+        "--allow_agent_urls",
+        metavar="HOST[,HOST...]",
+        help="hosts an http(s):// or hf:// agent may be fetched from (* : any public host; "
+        "a loopback, link-local or private address only when listed, as a host, an "
+        "address or a network such as 10.0.0.0/8; default: none)",
+    )
+    parser.add_argument(
+        "--robot_agents",
+        metavar="HOST:PORT[,...]",
+        help="robot agents a job may drive (HOST:* : any port on HOST; default: none)",
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_const",
+        const=True,
+        help="allow listening beyond loopback (--host) without a token (DEXDASH_TOKEN)",
+    )
+    parser.add_argument(
         "--no_viewer",
         dest="viewer",
         action="store_const",
@@ -119,6 +132,10 @@ def run_serve(args: argparse.Namespace) -> int:
         ray_address=args.ray_address,
         viser_port=args.viser_port,
         viewer=args.viewer,
+        checkpoint_dirs=args.checkpoint_dirs,
+        allow_agent_urls=args.allow_agent_urls,
+        robot_agents=args.robot_agents,
+        insecure=args.insecure,
     )
     return 0
 

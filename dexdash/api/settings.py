@@ -7,12 +7,15 @@ them (`dexdash serve --port 9000` does `Settings(port=9000)`).
 
 from __future__ import annotations
 
+import ipaddress
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from dexdash.api.access import ServerAccess
 
 __all__ = ["STORE_FILENAME", "Settings", "default_workers"]
 
@@ -46,7 +49,20 @@ class Settings(BaseSettings):
     viewer: bool = True
     viser_port: int = Field(8080, ge=0, le=65535)
     token: SecretStr | None = None
+    # Without a token, a server that listens beyond loopback is refused unless `insecure`.
+    insecure: bool = False
+    # What a job may name (`dexdash.api.access`): server directories its agent and replay
+    # files may lie in (besides uploads and the runs directory), hosts its agents may be
+    # fetched from, robot agents it may drive. Comma-separated in `DEXDASH_*` variables.
+    checkpoint_dirs: Annotated[tuple[Path, ...], NoDecode] = ()
+    allow_agent_urls: Annotated[tuple[str, ...], NoDecode] = ()
+    robot_agents: Annotated[tuple[str, ...], NoDecode] = ()
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)
+    max_download_bytes: int = Field(512 * 1024 * 1024, ge=1)
+    # A submission's slow part (a download, the robot agent's answer) runs beside the
+    # request handlers, in at most `resolve_threads` threads, for at most `resolve_timeout_s`.
+    resolve_threads: int = Field(4, ge=1)
+    resolve_timeout_s: float = Field(30.0, gt=0)
     max_episodes_per_job: int = Field(10_000, ge=1)
     # How long running episodes get to finish at shutdown before they are re-queued.
     shutdown_grace_s: float = Field(10.0, ge=0)
@@ -58,6 +74,46 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_is_none(cls, value: object) -> object:
         return None if value == "" else value
+
+    @field_validator("checkpoint_dirs", "allow_agent_urls", "robot_agents", mode="before")
+    @classmethod
+    def _comma_separated(cls, value: object) -> object:
+        if isinstance(value, str):
+            return tuple(part.strip() for part in value.split(",") if part.strip())
+        return value
+
+    @field_validator("robot_agents")
+    @classmethod
+    def _robot_addresses(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        from dexdash.robot.address import parse_address
+
+        for entry in value:
+            host, _, port = entry.rpartition(":")
+            if port != "*":
+                parse_address(entry)  # ValueError names the form
+            elif not host:
+                raise ValueError(f"a robot agent is HOST:PORT or HOST:*; got {entry!r}")
+        return value
+
+    @property
+    def access(self) -> ServerAccess:
+        """What jobs on this server may read, fetch and connect to."""
+        return ServerAccess.build(
+            runs_dir=self.runs_dir,
+            checkpoint_dirs=self.checkpoint_dirs,
+            allow_agent_urls=self.allow_agent_urls,
+            robot_agents=self.robot_agents,
+        )
+
+    @property
+    def listens_beyond_loopback(self) -> bool:
+        """Whether `host` is reachable from other machines (not a loopback address)."""
+        if self.host == "localhost":
+            return False
+        try:
+            return not ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return True  # a host name: assume it resolves beyond this machine
 
     @property
     def store_path(self) -> Path:

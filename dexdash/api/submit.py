@@ -1,21 +1,33 @@
 """Turn a `JobCreate` into a stored job: validate it as `dexdash eval` would, plan it once.
 
-The flags are `dexdash.spec.EvalSpec`'s (a bad one is a `SpecError` naming it). The agent is
-read, not loaded (`dexdash.policy.read_agent_info`: a checkpoint's metadata and config,
-without torch and without building its network; a missing or unsafe checkpoint is refused
-here, not in a worker), and `dexdash.rollout.plan.plan_run` resolves the run: the env, the
-horizon, the base seed (drawn when none is given), a real robot's env mismatch. The store
-then gets the job (the request beside the plan, `RunPlan.to_json()`) and its episodes in
-one transaction; nothing is written before all of it passed. The workers run that plan.
+The flags are `dexdash.spec.EvalSpec`'s (a bad one is a `SpecError` naming it). What the job
+names is judged by the server's access policy first (`dexdash.api.access`: its files, URLs
+and robot agents), before anything is read, fetched or connected to. The agent is read,
+not loaded (`dexdash.policy.read_agent_info`: a checkpoint's metadata and config, without
+torch and without building its network; a missing or unsafe checkpoint is refused here, not
+in a worker), and `dexdash.rollout.plan.plan_run` resolves the run: the env, the horizon,
+the base seed (drawn when none is given), a real robot's env mismatch. The store then gets
+the job (the request beside the plan, `RunPlan.to_json()`) and its episodes in one
+transaction; nothing is written before all of it passed. The workers run that plan.
+
+On a server (`submit_job`), the slow steps (downloading a URL agent, asking the robot agent
+whether it is up) run in the `Resolver`'s threads, bounded in time; the rest runs in the
+request thread pool, and no request waits on another's download.
 """
 
 from __future__ import annotations
 
+import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from starlette.concurrency import run_in_threadpool
+
+from dexdash.api.access import ServerAccess
+from dexdash.api.resolver import Resolver
 from dexdash.api.schemas import JobCreate
+from dexdash.api.settings import Settings
 from dexdash.api.uploads import resolve_upload
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
 from dexdash.jobs import JobRow
@@ -23,9 +35,10 @@ from dexdash.jobs.store import Store
 from dexdash.policy.agent_ref import AgentRef
 from dexdash.rollout.plan import RunPlan, plan_run
 
-__all__ = ["PreparedJob", "prepare_job", "submit_job"]
+__all__ = ["PreparedJob", "fetch_agent", "prepare_job", "submit_job"]
 
 ROBOT_CHECK_S = 3.0  # how long a submit waits for the robot agent to answer
+READ_TIMEOUT_S = 10.0  # a download's connect and each read, at most
 
 
 @dataclass(frozen=True)
@@ -52,21 +65,73 @@ def _check_robot(address: str) -> None:
         raise SpecError(f"--robot {address}: {exc}") from None
 
 
+def _parse(agent: str) -> AgentRef:
+    try:
+        return AgentRef.parse(agent)
+    except CheckpointError as exc:
+        raise SpecError(f"--agent {agent!r}: {exc}") from None
+
+
+def fetch_agent(ref: AgentRef, settings: Settings) -> None:
+    """Bring a URL or `hf://` agent into the download cache as this server allows: only from
+    allowed addresses, at most `max_download_bytes`, within `resolve_timeout_s`, and cached
+    only once it reads as a checkpoint. Other agents need no fetching."""
+    from dexdash.policy import download
+    from dexdash.policy.checkpoint import read_checkpoint
+
+    access = settings.access
+    access.check_agent(ref)
+    if ref.kind == "url":
+
+        def validate(path: Path) -> None:
+            try:
+                read_checkpoint(path)
+            except CheckpointError as exc:  # named by its URL, not the cache's temp file
+                raise CheckpointError(ref.target, exc.message) from None
+
+        download.download(
+            ref.target,
+            progress=False,
+            timeout_s=min(READ_TIMEOUT_S, settings.resolve_timeout_s),
+            deadline_s=settings.resolve_timeout_s,
+            max_bytes=settings.max_download_bytes,
+            opener=access.opener(),
+            validate=validate,
+        )
+    elif ref.kind == "hf":
+        from dexdash.api.access import hf_endpoint
+
+        endpoint = urllib.parse.urlsplit(hf_endpoint())
+        access.resolve(endpoint.hostname or "", endpoint.port or 443)
+        download.hf_download(ref.target, max_bytes=settings.max_download_bytes)
+
+
 def prepare_job(
-    body: JobCreate, *, max_episodes: int, checkpoints_dir: Path | None = None
+    body: JobCreate,
+    *,
+    max_episodes: int,
+    checkpoints_dir: Path | None = None,
+    access: ServerAccess | None = None,
+    check_robot: bool = True,
 ) -> PreparedJob:
-    """Validate and plan `body` (raises `SpecError` naming the flag at fault). An agent
-    `upload:<id>` is the checkpoint uploaded to `checkpoints_dir` under that id."""
+    """Validate and plan `body` (raises `SpecError` naming the flag at fault, or
+    `AccessRefused` for what `access` does not allow). An agent `upload:<id>` is the
+    checkpoint uploaded to `checkpoints_dir` under that id. `check_robot`: ask a robot job's
+    agent whether it is up (a server does that in its resolver, `submit_job`)."""
     from dexdash.policy.loader import read_agent_info
 
-    try:
-        ref = AgentRef.parse(body.agent)
-    except CheckpointError as exc:
-        raise SpecError(f"--agent {body.agent!r}: {exc}") from None
+    ref = _parse(body.agent)
+    if access is not None:
+        access.check_agent(ref)
     agent = body.agent
     if checkpoints_dir is not None and ref.kind == "upload":
         agent = resolve_upload(checkpoints_dir, ref)
     spec = body.eval_spec(agent)
+    if access is not None:
+        if spec.robot is not None:
+            access.check_robot(spec.robot, flag="robot")
+        if spec.env_kwargs.get("robot") is not None:
+            access.check_robot(str(spec.env_kwargs["robot"]), flag="env_kwargs.robot")
     if spec.n_rollouts > max_episodes:
         raise SpecError(
             f"--n_rollouts must be <= {max_episodes} on this server; got {spec.n_rollouts}"
@@ -81,7 +146,7 @@ def prepare_job(
             f"episode and its dataset holds {info.max_episodes}"
         )
     plan = plan_run(spec, info, agent_name=body.agent, episode_files=True)
-    if spec.robot is not None:
+    if check_robot and spec.robot is not None:
         _check_robot(spec.robot)
     if plan.real and body.workers not in (None, 1):
         raise SpecError(
@@ -96,13 +161,29 @@ def prepare_job(
     )
 
 
-def submit_job(
-    store: Store, body: JobCreate, *, max_episodes: int, checkpoints_dir: Path | None = None
+async def submit_job(
+    store: Store, body: JobCreate, *, settings: Settings, resolver: Resolver
 ) -> JobRow:
-    """Validate `body` and store it as a queued job."""
-    job = prepare_job(body, max_episodes=max_episodes, checkpoints_dir=checkpoints_dir)
+    """Validate `body` as this server allows and store it as a queued job; downloads and
+    the robot check run in `resolver`."""
+    ref = _parse(body.agent)
+    if ref.kind in ("url", "hf"):
+        settings.access.check_agent(ref)  # refused before a thread is taken
+        await resolver.run(f"fetching {body.agent!r}", lambda: fetch_agent(ref, settings))
+    job = await run_in_threadpool(
+        prepare_job,
+        body,
+        max_episodes=settings.max_episodes_per_job,
+        checkpoints_dir=settings.checkpoints_dir,
+        access=settings.access,
+        check_robot=False,
+    )
+    robot = job.plan.env_args["env_kwargs"].get("robot")
+    if robot is not None:
+        await resolver.run(f"the robot agent at {robot}", lambda: _check_robot(robot))
     seeds = job.seeds
-    return store.create_job(
+    return await run_in_threadpool(
+        store.create_job,
         job.spec,
         n_episodes=len(seeds),
         seeds=seeds,

@@ -12,14 +12,17 @@ import hashlib
 import http.client
 import os
 import tempfile
+import time
 import urllib.error
 import urllib.parse
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 from tqdm import tqdm
 
-from dexdash.errors import CheckpointError
+from dexdash.errors import CheckpointError, DexdashError
 from dexdash.policy.agent_ref import HF_PREFIX
 
 CACHE_ENV = "DEXDASH_CACHE"
@@ -48,8 +51,18 @@ def download(
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
     timeout_s: float = 60.0,
+    max_bytes: int | None = None,
+    deadline_s: float | None = None,
+    opener: urllib.request.OpenerDirector | None = None,
+    validate: Callable[[Path], None] | None = None,
 ) -> Path:
-    """The cached file of `url`, downloading it first (with a progress bar) if not cached."""
+    """The cached file of `url`, downloading it first (with a progress bar) if not cached.
+
+    `timeout_s` bounds each connect and read, `deadline_s` the whole download, `max_bytes`
+    its size (announced or received); `opener` opens the URL (a server's guarded opener,
+    `dexdash.api.access`); `validate(file)` must accept the complete file before it is
+    cached. Whatever fails, nothing is left in the cache.
+    """
     target = cached_path(url, cache_dir)
     if target.is_file():
         return target
@@ -57,41 +70,73 @@ def download(
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as out:
-            try:
-                response = urllib.request.urlopen(url, timeout=timeout_s)
-            except urllib.error.HTTPError as exc:
-                message = f"download failed: HTTP {exc.code} {exc.reason}"
-                raise CheckpointError(url, message) from None
-            except (urllib.error.URLError, OSError) as exc:
-                reason = getattr(exc, "reason", exc)
-                raise CheckpointError(url, f"download failed: {reason}") from None
-            with response:
-                length = response.headers.get("Content-Length")
-                total = int(length) if length and length.isdigit() else None
-                received = 0
-                with tqdm(
-                    total=total,
-                    unit="B",
-                    unit_scale=True,
-                    desc=target.name.split("-", 1)[-1],
-                    disable=not progress,
-                ) as bar:
-                    try:
-                        while chunk := response.read(_CHUNK):
-                            out.write(chunk)
-                            received += len(chunk)
-                            bar.update(len(chunk))
-                    except (http.client.HTTPException, OSError) as exc:
-                        raise CheckpointError(
-                            url, f"download interrupted after {received} bytes: {exc!r}"
-                        ) from None
-            if total is not None and received != total:
-                raise CheckpointError(url, f"download incomplete: got {received} of {total} bytes")
+            _fetch(
+                url, out, progress=progress, timeout_s=timeout_s, max_bytes=max_bytes,
+                deadline_s=deadline_s, opener=opener, name=target.name.split("-", 1)[-1],
+            )  # fmt: skip
+        if validate is not None:
+            validate(Path(tmp))
         os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def _too_large(url: str, size: int, max_bytes: int) -> CheckpointError:
+    return CheckpointError(
+        url, f"download refused: {size} bytes is more than the {max_bytes} this server takes"
+    )
+
+
+def _fetch(
+    url: str,
+    out: IO[bytes],
+    *,
+    progress: bool,
+    timeout_s: float,
+    max_bytes: int | None,
+    deadline_s: float | None,
+    opener: urllib.request.OpenerDirector | None,
+    name: str,
+) -> int:
+    """Write the body of `url` to `out`; the number of bytes."""
+    open_url = urllib.request.urlopen if opener is None else opener.open
+    start = time.monotonic()
+    try:
+        response = open_url(url, timeout=timeout_s)
+    except urllib.error.HTTPError as exc:
+        raise CheckpointError(url, f"download failed: HTTP {exc.code} {exc.reason}") from None
+    except (urllib.error.URLError, OSError) as exc:
+        reason = getattr(exc, "reason", exc)
+        if isinstance(reason, DexdashError):  # the opener refused the address
+            raise reason from None
+        raise CheckpointError(url, f"download failed: {reason}") from None
+    with response:
+        length = response.headers.get("Content-Length")
+        total = int(length) if length and length.isdigit() else None
+        if max_bytes is not None and total is not None and total > max_bytes:
+            raise _too_large(url, total, max_bytes)
+        received = 0
+        with tqdm(total=total, unit="B", unit_scale=True, desc=name, disable=not progress) as bar:
+            try:
+                while chunk := response.read(_CHUNK):
+                    out.write(chunk)
+                    received += len(chunk)
+                    bar.update(len(chunk))
+                    if max_bytes is not None and received > max_bytes:
+                        raise _too_large(url, received, max_bytes)
+                    if deadline_s is not None and time.monotonic() - start > deadline_s:
+                        raise CheckpointError(
+                            url, f"download took longer than {deadline_s:g} s; refused"
+                        )
+            except (http.client.HTTPException, OSError) as exc:
+                raise CheckpointError(
+                    url, f"download interrupted after {received} bytes: {exc!r}"
+                ) from None
+    if total is not None and received != total:
+        raise CheckpointError(url, f"download incomplete: got {received} of {total} bytes")
+    return received
 
 
 def parse_hf(spec: str) -> tuple[str, str, str | None]:
@@ -106,22 +151,32 @@ def parse_hf(spec: str) -> tuple[str, str, str | None]:
     return f"{parts[0]}/{repo}", "/".join(parts[2:]), revision
 
 
-def hf_download(spec: str, *, cache_dir: str | os.PathLike | None = None) -> Path:
-    """The local file of `hf://<owner>/<repo>/<file>`, via `huggingface_hub.hf_hub_download`."""
+def hf_download(
+    spec: str, *, cache_dir: str | os.PathLike | None = None, max_bytes: int | None = None
+) -> Path:
+    """The local file of `hf://<owner>/<repo>/<file>`, via `huggingface_hub.hf_hub_download`
+    (`max_bytes`: refused first when the Hub says the file is larger)."""
     repo_id, filename, revision = parse_hf(spec)
     try:
-        from huggingface_hub import hf_hub_download
+        import huggingface_hub
     except ImportError:
         raise CheckpointError(
             spec, "hf:// agents need the huggingface_hub package (pip install huggingface_hub)"
         ) from None
     try:
-        local = hf_hub_download(
+        if max_bytes is not None:
+            url = huggingface_hub.hf_hub_url(repo_id, filename, revision=revision)
+            size = huggingface_hub.get_hf_file_metadata(url).size
+            if size is not None and size > max_bytes:
+                raise _too_large(spec, size, max_bytes)
+        local = huggingface_hub.hf_hub_download(
             repo_id=repo_id,
             filename=filename,
             revision=revision,
             cache_dir=str(cache_root(cache_dir) / "hf"),
         )
+    except CheckpointError:
+        raise
     except Exception as exc:  # huggingface_hub raises many kinds (network, 404, auth, offline)
         first_line = (str(exc).strip().splitlines() or [""])[0]
         raise CheckpointError(

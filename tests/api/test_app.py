@@ -38,3 +38,15 @@ def test_a_second_server_on_the_same_runs_dir_is_refused(server, capfd):
     assert "another dexdash server is using" in capfd.readouterr().err
     with server.client() as client:
         assert client.get("/api/health").json()["status"] == "ok"
+
+
+def test_listening_beyond_loopback_needs_a_token_or_insecure(tmp_path, capsys):
+    with pytest.raises(DexdashError, match="set DEXDASH_TOKEN, or pass --insecure"):
+        create_app(Settings(runs_dir=tmp_path, host="0.0.0.0"))
+    create_app(Settings(runs_dir=tmp_path, host="0.0.0.0", token="t"))
+    create_app(Settings(runs_dir=tmp_path, host="0.0.0.0", insecure=True))
+    create_app(Settings(runs_dir=tmp_path, host="localhost"))
+    assert main(["--host", "0.0.0.0", "--runs_dir", str(tmp_path)]) == 2
+    assert "--insecure" in capsys.readouterr().err
+    assert main(["--robot_agents", "nohost", "--runs_dir", str(tmp_path)]) == 2
+    assert "--robot_agents: Value error, a robot address is HOST:PORT" in capsys.readouterr().err

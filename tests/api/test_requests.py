@@ -22,7 +22,7 @@ GOOD = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 10, "s
     [
         ({"env": "stack_cups"}, ["--env", "stack_cups", "lift_box"]),
         ({"camera_names": ["agentview", "nope"]}, ["--camera_names", "'nope'", "agentview"]),
-        ({"agent": "/no/such/policy.pth"}, ["--agent", "no such file"]),
+        ({"agent": "/tmp/no/such/policy.pth"}, ["--agent", "no such file"]),
         ({"agent": ""}, ["--agent"]),
         ({"n_rollouts": 0}, ["--n_rollouts", ">= 1"]),
         ({"n_rollouts": -3}, ["--n_rollouts"]),

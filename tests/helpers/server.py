@@ -9,6 +9,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -44,9 +45,12 @@ class RunningServer:
 
 def shared_settings(runs_dir: Path) -> Settings:
     """The settings of the suite's shared servers: the token, two workers, fast events, the
-    viewer on a free port, no grace at shutdown."""
+    viewer on a free port, no grace at shutdown; the tests' files (under the temp dir) and
+    robot agents on loopback are allowed."""
     return Settings(
         runs_dir=runs_dir,
+        checkpoint_dirs=(Path(tempfile.gettempdir()),),
+        robot_agents=("127.0.0.1:*",),
         workers=2,
         token=TOKEN,
         shutdown_grace_s=0.0,
@@ -67,13 +71,15 @@ def serve_process(
     runs_dir: Path, *args: str, workers: int = 2, env: dict[str, str] | None = None
 ) -> Iterator[tuple[subprocess.Popen, httpx.Client]]:
     """`python -m dexdash serve` on a free loopback port with `workers` (and `args`), until
-    healthy; killed at the end. `env` replaces the process environment."""
+    healthy; killed at the end. `env` replaces the process environment. The tests' files
+    (under the temp dir) are allowed as agents unless `args` say otherwise."""
     port = free_port()
     env = {**os.environ, "MUJOCO_GL": "egl"} if env is None else dict(env)
     env.pop("DEXDASH_TOKEN", None)
     process = subprocess.Popen(
         [sys.executable, "-m", "dexdash", "serve", "--port", str(port), "--workers", str(workers),
-         "--runs_dir", str(runs_dir), *args],
+         "--runs_dir", str(runs_dir), *args,
+         *([] if "--checkpoint_dirs" in args else ["--checkpoint_dirs", tempfile.gettempdir()])],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

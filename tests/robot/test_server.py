@@ -20,6 +20,8 @@ from tests.helpers.waiting import wait_for
 def server(tmp_path_factory) -> Iterator:
     settings = Settings(
         runs_dir=tmp_path_factory.mktemp("robot-runs"),
+        checkpoint_dirs=(tmp_path_factory.getbasetemp(),),
+        robot_agents=("127.0.0.1:*",),
         workers=1,
         shutdown_grace_s=0.0,
         events_poll_s=0.05,

@@ -9,8 +9,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, status
 from fastapi.responses import FileResponse
+from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import SettingsDep, StoreDep
+from dexdash.api.deps import ResolverDep, SettingsDep, StoreDep
 from dexdash.api.errors import ArtifactNameError, UnknownArtifactError
 from dexdash.api.schemas import (
     ArtifactPublic,
@@ -62,18 +63,20 @@ def _job_public(
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
-    responses={422: {"model": ErrorPublic, "description": "a field is invalid"}},
+    responses={
+        403: {"model": ErrorPublic, "description": "names what this server does not allow"},
+        422: {"model": ErrorPublic, "description": "a field is invalid"},
+        504: {"model": ErrorPublic, "description": "a download or robot agent took too long"},
+    },
 )
-def create_job(body: JobCreate, store: StoreDep, settings: SettingsDep) -> JobPublic:
-    """Queue a job. The agent is loaded (safely) and every field checked first: a bad one
-    is a 422 naming it, and nothing is stored."""
-    job = submit_job(
-        store,
-        body,
-        max_episodes=settings.max_episodes_per_job,
-        checkpoints_dir=settings.checkpoints_dir,
-    )
-    return _job_public(store, job)
+async def create_job(
+    body: JobCreate, store: StoreDep, settings: SettingsDep, resolver: ResolverDep
+) -> JobPublic:
+    """Queue a job. The agent is read (safely) and every field checked first: a bad one
+    is a 422 naming it, a file, URL or robot agent this server does not allow a 403, a
+    download or robot agent that does not answer in time a 504; nothing is stored."""
+    job = await submit_job(store, body, settings=settings, resolver=resolver)
+    return await run_in_threadpool(_job_public, store, job)
 
 
 @router.get("")
