@@ -18,11 +18,11 @@ address in the kwargs means the real robot), so `dexdash.sim` never imports
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+from pydantic import BaseModel, ValidationError
 
 from dexdash.errors import SpecError, UnknownNameError
 from dexdash.sim.constants import DEXDASH_ENV_TYPE
@@ -39,6 +39,7 @@ __all__ = [
     "MujocoScene",
     "Observation",
     "check_env_args",
+    "env_options",
     "make_env",
     "make_env_from_args",
     "scene_of",
@@ -184,20 +185,48 @@ def make_env_from_args(env_args: Mapping[str, Any], **overrides: Any) -> Env:
     return make_env(env_args["env_name"], **kwargs)
 
 
+def env_options(env_kwargs: Mapping[str, Any]) -> type[BaseModel]:
+    """The typed kwargs of the env `env_kwargs` build: the robot env's with a `robot`
+    address, else the simulator's (without importing either env)."""
+    if env_kwargs.get("robot") is not None:
+        from dexdash.robot.real_env import RealEnvOptions
+
+        return RealEnvOptions
+    from dexdash.sim.options import SimEnvOptions
+
+    return SimEnvOptions
+
+
+def _options_error(exc: ValidationError, options: type[BaseModel]) -> SpecError:
+    problems, unknown = [], False
+    for error in exc.errors():
+        where = ".".join(str(part) for part in error["loc"]) or "env_kwargs"
+        if error["type"] == "extra_forbidden":
+            unknown = True
+            problems.append(f"{where}: not a kwarg of this env")
+        else:
+            problems.append(f"{where}: {error['msg']} (got {error.get('input')!r})")
+    message = "--env_kwargs: " + "; ".join(problems)
+    if unknown:
+        message += f"; the env takes: {', '.join(options.model_fields)}"
+    return SpecError(message)
+
+
 def check_env_args(env_args: Mapping[str, Any]) -> None:
-    """Raise SpecError unless `make_env_from_args(env_args)` would accept these kwargs (their
-    names; the values are the env's to check), without building the env."""
+    """Raise SpecError unless `make_env_from_args(env_args)` would accept these kwargs: their
+    names, types, ranges and choices (the env's `options` model), without building it."""
     try:
         _check_type(env_args)
     except ValueError as exc:
         raise SpecError(f"--env: {exc}") from None
-    kwargs = dict(env_args["env_kwargs"])
-    env_class = _env_class(kwargs)
+    kwargs = env_args["env_kwargs"]
+    if not isinstance(kwargs, Mapping):
+        raise SpecError(f"--env_kwargs must be a dict; got {type(kwargs).__name__}")
+    kwargs = dict(kwargs)
     if kwargs.get("robot") is None:
         kwargs.pop("robot", None)
-    signature = inspect.signature(env_class)
+    options = env_options(kwargs)
     try:
-        signature.bind(task=env_args["env_name"], **kwargs)
-    except TypeError as exc:
-        allowed = [p for p in signature.parameters if p != "task"]
-        raise SpecError(f"--env_kwargs: {exc}; the env takes: {', '.join(allowed)}") from None
+        options.model_validate(kwargs)
+    except ValidationError as exc:
+        raise _options_error(exc, options) from None

@@ -19,6 +19,7 @@ from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.sim.constants import CAMERAS
+from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 
 __all__ = ["DEFAULT_CAMERA_SIZE", "DEFAULT_N_ROLLOUTS", "EvalSpec"]
 
@@ -30,31 +31,45 @@ DEFAULT_CAMERA_NAMES = ("agentview",)
 DIFFUSION_POLICY = "diffusion_policy"
 
 DEFAULT_VISER_PORT = 8080  # where `--render`'s viewer starts looking for a free port
+# What any run can be at all (a server bounds runs further: `dexdash.api.limits`).
+MAX_COUNT = 10**9  # episodes, steps, denoising steps, the video's frame stride
+MAX_WORKERS = 1024
+MAX_FPS = 1000.0
 
 
 def _flag(name: str) -> str:
     return f"--{name}"
 
 
-def _int(name: str, value: Any, *, minimum: int, optional: bool = False) -> int | None:
+def _int(
+    name: str, value: Any, *, minimum: int, maximum: int, optional: bool = False
+) -> int | None:
     if value is None and optional:
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         allowed = f"an integer >= {minimum}" + (" or None" if optional else "")
         raise SpecError(f"{_flag(name)} must be {allowed}; got {value!r}")
-    if value < minimum:
-        raise SpecError(f"{_flag(name)} must be >= {minimum}; got {value}")
-    return int(value)
+    number = int(value)
+    if number < minimum:
+        raise SpecError(f"{_flag(name)} must be >= {minimum}; got {number}")
+    if number > maximum:
+        raise SpecError(f"{_flag(name)} must be <= {maximum}; got {number}")
+    return number
 
 
-def _positive_float(name: str, value: Any, *, optional: bool = False) -> float | None:
+def _positive_float(
+    name: str, value: Any, *, maximum: float = math.inf, optional: bool = False
+) -> float | None:
     if value is None and optional:
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise SpecError(f"{_flag(name)} must be a number > 0; got {value!r}")
-    if not math.isfinite(value) or value <= 0:
+    number = float(value)
+    if not math.isfinite(number) or number <= 0:
         raise SpecError(f"{_flag(name)} must be a finite number > 0; got {value!r}")
-    return float(value)
+    if number > maximum:
+        raise SpecError(f"{_flag(name)} must be <= {maximum:g}; got {value!r}")
+    return number
 
 
 def _path(name: str, value: Any) -> Path | None:
@@ -183,29 +198,35 @@ class EvalSpec:
             )
         values: dict[str, Any] = {
             "agent": agent,
-            "n_rollouts": _int("n_rollouts", self.n_rollouts, minimum=1),
-            "horizon": _int("horizon", self.horizon, minimum=1, optional=True),
+            "n_rollouts": _int("n_rollouts", self.n_rollouts, minimum=1, maximum=MAX_COUNT),
+            "horizon": _int("horizon", self.horizon, minimum=1, maximum=MAX_COUNT, optional=True),
             "env": _env_name(self.env),
             "env_kwargs": _env_kwargs(self.env_kwargs),
             "render": _bool("render", self.render),
             "video_path": _path("video_path", self.video_path),
-            "video_skip": _int("video_skip", self.video_skip, minimum=1),
+            "video_skip": _int("video_skip", self.video_skip, minimum=1, maximum=MAX_COUNT),
             "camera_names": _cameras(self.camera_names),
-            "camera_height": _int("camera_height", self.camera_height, minimum=2),
-            "camera_width": _int("camera_width", self.camera_width, minimum=2),
+            "camera_height": _int(
+                "camera_height", self.camera_height, minimum=2, maximum=MAX_CAMERA_SIZE
+            ),
+            "camera_width": _int(
+                "camera_width", self.camera_width, minimum=2, maximum=MAX_CAMERA_SIZE
+            ),
             "dataset_path": _path("dataset_path", self.dataset_path),
             "dataset_obs": _bool("dataset_obs", self.dataset_obs),
-            "seed": _int("seed", self.seed, minimum=0, optional=True),
+            "seed": _int("seed", self.seed, minimum=0, maximum=MAX_SEED, optional=True),
             "json_path": _path("json_path", self.json_path),
             "error_path": _path("error_path", self.error_path),
             "hz": _positive_float("hz", self.hz, optional=True),
-            "dp_eval_steps": _int("dp_eval_steps", self.dp_eval_steps, minimum=1, optional=True),
-            "workers": _int("workers", self.workers, minimum=1),
-            "fps": _positive_float("fps", self.fps),
+            "dp_eval_steps": _int(
+                "dp_eval_steps", self.dp_eval_steps, minimum=1, maximum=MAX_COUNT, optional=True
+            ),
+            "workers": _int("workers", self.workers, minimum=1, maximum=MAX_WORKERS),
+            "fps": _positive_float("fps", self.fps, maximum=MAX_FPS),
             "per_episode_video": _path("per_episode_video", self.per_episode_video),
             "trust_checkpoint": _bool("trust_checkpoint", self.trust_checkpoint),
             "robot": _robot(self.robot),
-            "viser_port": _int("viser_port", self.viser_port, minimum=0),
+            "viser_port": _int("viser_port", self.viser_port, minimum=0, maximum=65535),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)

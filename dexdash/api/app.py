@@ -20,8 +20,9 @@ from typing import Any
 from fastapi import Depends, FastAPI
 from fastapi.staticfiles import StaticFiles
 
+from dexdash.api.body_limit import BodyLimit
 from dexdash.api.deps import require_token
-from dexdash.api.errors import install_error_handlers
+from dexdash.api.errors import AsciiJSONResponse, install_error_handlers
 from dexdash.api.events import EventHub
 from dexdash.api.resolver import Resolver
 from dexdash.api.routes import api_router
@@ -99,7 +100,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         pool = _make_pool(settings, None if viewer is None else viewer.channel_address)
         await asyncio.to_thread(pool.start)
         stack.push_async_callback(asyncio.to_thread, pool.close)
-        events = EventHub(store, poll_s=settings.events_poll_s)
+        events = EventHub(store, poll_s=settings.events_poll_s, redacted=settings.token is not None)
         await events.start()
         stack.push_async_callback(events.stop)
         resolver = Resolver(threads=settings.resolve_threads, timeout_s=settings.resolve_timeout_s)
@@ -137,11 +138,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     app = FastAPI(
         title="dexdash",
+        default_response_class=AsciiJSONResponse,
         summary="Evaluation server for learned bimanual dexterous manipulation policies",
         lifespan=_lifespan,
         dependencies=[Depends(require_token)],
     )
     app.state.settings = settings
+    app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
     install_error_handlers(app)
     app.include_router(api_router)
     # The dashboard: static files shipped in the package, served after the API routes.

@@ -21,11 +21,13 @@ __all__ = [
     "ResolverDep",
     "SettingsDep",
     "StoreDep",
+    "TrustedDep",
     "get_events",
     "get_pool",
     "get_resolver",
     "get_settings",
     "get_store",
+    "is_trusted",
     "require_token",
 ]
 
@@ -64,6 +66,28 @@ _bearer = HTTPBearer(
 )
 
 
+def _has_token(settings: Settings, credentials: HTTPAuthorizationCredentials | None) -> bool:
+    """Whether no token is configured, or the request carries it."""
+    if settings.token is None:
+        return True
+    if credentials is None:
+        return False
+    expected = settings.token.get_secret_value().encode()
+    return secrets.compare_digest(credentials.credentials.encode(), expected)
+
+
+def is_trusted(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> bool:
+    """Whether the reader may see the server's details (paths, tracebacks, PIDs): always
+    without a token configured, else with it (`dexdash.api.redact`)."""
+    return _has_token(settings, credentials)
+
+
+TrustedDep = Annotated[bool, Depends(is_trusted)]
+
+
 def require_token(
     request: Request,
     settings: SettingsDep,
@@ -71,14 +95,11 @@ def require_token(
 ) -> None:
     """With a token configured, refuse a mutating request (not GET, HEAD or OPTIONS) that
     does not carry `Authorization: Bearer <token>` (401)."""
-    if settings.token is None or request.method in SAFE_METHODS:
+    if request.method in SAFE_METHODS or _has_token(settings, credentials):
         return
-    expected = settings.token.get_secret_value().encode()
-    given = b"" if credentials is None else credentials.credentials.encode()
-    if credentials is None or not secrets.compare_digest(given, expected):
-        raise HTTPException(
-            status_code=status.HTTP_401_UNAUTHORIZED,
-            detail="this server needs 'Authorization: Bearer <token>' (the DEXDASH_TOKEN it "
-            "was started with) on every request that changes something",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
+    raise HTTPException(
+        status_code=status.HTTP_401_UNAUTHORIZED,
+        detail="this server needs 'Authorization: Bearer <token>' (the DEXDASH_TOKEN it "
+        "was started with) on every request that changes something",
+        headers={"WWW-Authenticate": "Bearer"},
+    )

@@ -8,10 +8,13 @@ what was wrong and what is allowed. A prompt answered (or withdrawn) before this
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from dexdash.api.access import AccessRefused
@@ -30,6 +33,7 @@ from dexdash.robot.errors import RobotConnectionError, RobotError
 
 __all__ = [
     "ArtifactNameError",
+    "AsciiJSONResponse",
     "PayloadTooLarge",
     "UnknownArtifactError",
     "ViewerDisabled",
@@ -80,6 +84,15 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
 )
 
 
+class AsciiJSONResponse(JSONResponse):
+    """JSON with every non-ASCII character escaped: a client's text that is not valid
+    Unicode (a lone surrogate escape such as backslash-ud800) comes back escaped instead of
+    failing to encode."""
+
+    def render(self, content: Any) -> bytes:
+        return json.dumps(content, separators=(",", ":"), allow_nan=False).encode("ascii")
+
+
 def http_status(exc: DexdashError) -> int:
     """The HTTP status code of a domain error."""
     for kind, status in _STATUS:
@@ -93,8 +106,15 @@ async def _dexdash_error(request: Request, exc: Exception) -> JSONResponse:
     content: dict[str, Any] = {"detail": str(exc), "error": type(exc).__name__}
     if isinstance(exc, PromptClosed):  # the second answer is told what was recorded
         content["prompt"] = asdict(exc.prompt)
-    return JSONResponse(status_code=http_status(exc), content=content)
+    return AsciiJSONResponse(status_code=http_status(exc), content=content)
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 for a malformed request, encoded safely (see AsciiJSONResponse)."""
+    assert isinstance(exc, RequestValidationError)
+    return AsciiJSONResponse(status_code=422, content={"detail": jsonable_encoder(exc.errors())})
 
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(DexdashError, _dexdash_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)

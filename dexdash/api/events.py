@@ -31,6 +31,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from dexdash.api.redact import redact
 from dexdash.api.schemas import EpisodeEventPublic, JobEventPublic, PromptEventPublic
 from dexdash.jobs.feed import Change, EpisodeChange, JobChange
 
@@ -79,9 +80,12 @@ class EventHub:
     """Follows `store`'s changes (in a thread of its own) and fans them out to the
     subscribers' queues on the event loop that started it."""
 
-    def __init__(self, store: Store, *, poll_s: float = 0.1) -> None:
+    def __init__(self, store: Store, *, poll_s: float = 0.1, redacted: bool = False) -> None:
         self.store = store
         self.poll_s = float(poll_s)
+        # The stream needs no token: on a server with one, a job's error is told as
+        # `dexdash.api.redact` tells it (GET /api/jobs/{id} with the token has it whole).
+        self.redacted = redacted
         self._subscribers: set[asyncio.Queue[str | None]] = set()
         self._next_id = 0
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -131,6 +135,8 @@ class EventHub:
         """Queue `events` for every subscriber. Event-loop thread only."""
         for event in events:
             self._next_id += 1
+            if self.redacted and event.kind == "job":
+                event = Event(event.kind, {**event.data, "error": redact(event.data["error"])})
             text = event.encode(self._next_id)
             for queue in list(self._subscribers):
                 try:

@@ -16,6 +16,7 @@ from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from dexdash.api.access import ServerAccess
+from dexdash.api.limits import JobLimits
 
 __all__ = ["STORE_FILENAME", "Settings", "default_workers"]
 
@@ -64,6 +65,12 @@ class Settings(BaseSettings):
     resolve_threads: int = Field(4, ge=1)
     resolve_timeout_s: float = Field(30.0, gt=0)
     max_episodes_per_job: int = Field(10_000, ge=1)
+    # The largest job this server takes (`dexdash.api.limits`) and request body it reads
+    # (uploads have max_upload_bytes).
+    max_horizon: int = Field(100_000, ge=1)
+    max_camera_size: int = Field(1024, ge=2)
+    max_pointcloud_points: int = Field(65_536, ge=1)
+    max_request_bytes: int = Field(1024 * 1024, ge=1024)
     # How long running episodes get to finish at shutdown before they are re-queued.
     shutdown_grace_s: float = Field(10.0, ge=0)
     # Server-sent events: how often the store is checked for changes, and the heartbeat.
@@ -103,6 +110,15 @@ class Settings(BaseSettings):
             checkpoint_dirs=self.checkpoint_dirs,
             allow_agent_urls=self.allow_agent_urls,
             robot_agents=self.robot_agents,
+        )
+
+    @property
+    def limits(self) -> JobLimits:
+        return JobLimits(
+            max_episodes=self.max_episodes_per_job,
+            max_horizon=self.max_horizon,
+            max_camera_size=self.max_camera_size,
+            max_pointcloud_points=self.max_pointcloud_points,
         )
 
     @property

@@ -25,6 +25,7 @@ from typing import Any
 from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.access import ServerAccess
+from dexdash.api.limits import JobLimits
 from dexdash.api.resolver import Resolver
 from dexdash.api.schemas import JobCreate
 from dexdash.api.settings import Settings
@@ -39,6 +40,7 @@ __all__ = ["PreparedJob", "fetch_agent", "prepare_job", "submit_job"]
 
 ROBOT_CHECK_S = 3.0  # how long a submit waits for the robot agent to answer
 READ_TIMEOUT_S = 10.0  # a download's connect and each read, at most
+DEFAULT_LIMITS = JobLimits()
 
 
 @dataclass(frozen=True)
@@ -109,13 +111,13 @@ def fetch_agent(ref: AgentRef, settings: Settings) -> None:
 def prepare_job(
     body: JobCreate,
     *,
-    max_episodes: int,
+    limits: JobLimits = DEFAULT_LIMITS,
     checkpoints_dir: Path | None = None,
     access: ServerAccess | None = None,
     check_robot: bool = True,
 ) -> PreparedJob:
-    """Validate and plan `body` (raises `SpecError` naming the flag at fault, or
-    `AccessRefused` for what `access` does not allow). An agent `upload:<id>` is the
+    """Validate and plan `body` within `limits` (raises `SpecError` naming the flag at
+    fault, or `AccessRefused` for what `access` does not allow). An agent `upload:<id>` is the
     checkpoint uploaded to `checkpoints_dir` under that id. `check_robot`: ask a robot job's
     agent whether it is up (a server does that in its resolver, `submit_job`)."""
     from dexdash.policy.loader import read_agent_info
@@ -132,10 +134,8 @@ def prepare_job(
             access.check_robot(spec.robot, flag="robot")
         if spec.env_kwargs.get("robot") is not None:
             access.check_robot(str(spec.env_kwargs["robot"]), flag="env_kwargs.robot")
-    if spec.n_rollouts > max_episodes:
-        raise SpecError(
-            f"--n_rollouts must be <= {max_episodes} on this server; got {spec.n_rollouts}"
-        )
+    if spec.n_rollouts > limits.max_episodes:  # before reading the agent: cheap to refuse
+        limits.check_count(spec.n_rollouts)
     try:
         info = read_agent_info(agent)
     except (CheckpointError, DatasetError, UnknownNameError) as exc:
@@ -146,6 +146,7 @@ def prepare_job(
             f"episode and its dataset holds {info.max_episodes}"
         )
     plan = plan_run(spec, info, agent_name=body.agent, episode_files=True)
+    limits.check(plan)
     if check_robot and spec.robot is not None:
         _check_robot(spec.robot)
     if plan.real and body.workers not in (None, 1):
@@ -173,7 +174,7 @@ async def submit_job(
     job = await run_in_threadpool(
         prepare_job,
         body,
-        max_episodes=settings.max_episodes_per_job,
+        limits=settings.limits,
         checkpoints_dir=settings.checkpoints_dir,
         access=settings.access,
         check_robot=False,

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import CheckpointError, DexdashError, SpecError
+from dexdash.io.durable import replace_durably, write_text_durably
 from dexdash.policy.agent_ref import UPLOAD_PREFIX, AgentRef
 from dexdash.policy.base import CheckpointInfo
 
@@ -127,8 +128,8 @@ async def save_upload(
             horizon=info.horizon,
             uploaded_at=time.time(),
         )
-        os.replace(tmp, path)
-        _sidecar(path).write_text(json.dumps(record.as_dict(), indent=2) + "\n")
+        replace_durably(tmp, path)
+        write_text_durably(_sidecar(path), json.dumps(record.as_dict(), indent=2) + "\n")
         return record, True
     finally:
         with contextlib.suppress(FileNotFoundError):

@@ -23,6 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dexdash.io.durable import replace_durably, write_text_durably
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange
 from dexdash.jobs.store import Store
 
@@ -39,6 +40,7 @@ __all__ = [
 ]
 
 STATS_NAME = "stats.json"
+ERRORS_DIR = "errors"  # tracebacks: for readers with the token (dexdash.api.redact)
 _STATS_LOCK = ".stats.lock"
 
 
@@ -48,7 +50,7 @@ def episode_artifact_names(index: int) -> dict[str, str]:
     return {
         "hdf5": f"episodes/{stem}.hdf5",
         "video": f"videos/{stem}.mp4",
-        "error": f"errors/{stem}.txt",
+        "error": f"{ERRORS_DIR}/{stem}.txt",
     }
 
 
@@ -62,13 +64,6 @@ def label_attrs(history: Sequence[LabelChange]) -> dict[str, Any]:
         "labelled_by": latest.by,
         "label_history": json.dumps([asdict(change) for change in history]),
     }
-
-
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
@@ -128,7 +123,7 @@ class JobFiles:
         tmp = path.with_name(f".{path.name}.tmp")
         with DatasetWriter(tmp, env_args=dict(env_args), overwrite=True) as writer:
             writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))
-        os.replace(tmp, path)
+        replace_durably(tmp, path)  # on disk before the store records the episode done
         artifacts = {"hdf5": names["hdf5"]}
         if outcome.episode_video is not None:
             artifacts["video"] = Path(outcome.episode_video).relative_to(self.dir).as_posix()
@@ -139,7 +134,7 @@ class JobFiles:
     def write_error(self, index: int, text: str) -> str:
         """Write episode `index`'s error file; its artifact name."""
         name = episode_artifact_names(index)["error"]
-        _write_text(self.dir / name, text)
+        write_text_durably(self.dir / name, text)
         return name
 
     def relabel(self, episode: EpisodeRow) -> bool:
@@ -162,7 +157,7 @@ class JobFiles:
         except DatasetError:
             tmp.unlink(missing_ok=True)
             return False
-        os.replace(tmp, path)
+        replace_durably(tmp, path)
         return True
 
     def write_stats(self, store: Store) -> None:
@@ -173,4 +168,4 @@ class JobFiles:
             fcntl.flock(lock, fcntl.LOCK_EX)
             stats = job_stats(store, self.dir.name)
             if stats is not None:
-                _write_text(self.dir / STATS_NAME, json.dumps(stats, indent=4) + "\n")
+                write_text_durably(self.dir / STATS_NAME, json.dumps(stats, indent=4) + "\n")

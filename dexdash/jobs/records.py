@@ -45,7 +45,6 @@ JOB_TRANSITIONS = {
 _ID_FIRST = string.ascii_lowercase
 _ID_REST = string.ascii_lowercase + string.digits
 _ID_LENGTH = 10
-MAX_SEED = 2**63 - 1
 
 
 # --- the verdict ---------------------------------------------------------------------------

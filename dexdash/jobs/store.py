@@ -33,7 +33,6 @@ from dexdash.jobs.records import (
     JOB_STATUSES,
     JOB_TRANSITIONS,
     LABEL_SOURCES,
-    MAX_SEED,
     VERDICT_SQL,
     EpisodeRow,
     JobProgress,
@@ -49,6 +48,7 @@ from dexdash.jobs.records import (
     new_job_id,
 )
 from dexdash.jobs.scheduling import claim_next
+from dexdash.sim.options import MAX_SEED
 
 if TYPE_CHECKING:
     import os

@@ -228,14 +228,20 @@ def read_agent_info(
     """What the agent is, checked as far as its metadata allows, without torch: a bad or
     unsafe checkpoint, or a `dp_eval_steps` it cannot take, is a CheckpointError."""
     ref = agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
-    if ref.kind in ("expert", "replay"):
-        info = open_agent(ref).info
-        if dp_eval_steps is not None:
-            raise _no_eval_steps(ref.text, info.algo_name)
-        return info
-    if ref.kind == "policy_server":
-        raise _policy_server_unsupported(ref)
-    ckpt = read_checkpoint(fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress))
+    try:
+        if ref.kind in ("expert", "replay"):
+            info = open_agent(ref).info
+            if dp_eval_steps is not None:
+                raise _no_eval_steps(ref.text, info.algo_name)
+            return info
+        if ref.kind == "policy_server":
+            raise _policy_server_unsupported(ref)
+        ckpt = read_checkpoint(fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress))
+    except OSError as exc:  # a name too long, a permission, an I/O error: said, not raised
+        reason = exc.strerror or type(exc).__name__
+        raise CheckpointError(ref.text, f"cannot be read: {reason}") from None
+    except UnicodeError:
+        raise CheckpointError(ref.text, "is not a path this system can encode") from None
     check_policy(ckpt, dp_eval_steps=dp_eval_steps)
     return ckpt.info(ref.text)
 

@@ -18,9 +18,10 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
 from dexdash.errors import UnknownNameError
 from dexdash.robot.address import parse_address
@@ -40,10 +41,22 @@ from dexdash.sim.constants import (
     OBS_EEF_QUAT,
     SIDES,
 )
+from dexdash.sim.options import SimEnvOptions
 
 DEFAULT_STEP_TIMEOUT_S = 10.0
 # Homing a real arm takes seconds; the sim stand-in is instant.
 DEFAULT_RESET_TIMEOUT_S = 120.0
+
+
+class RealEnvOptions(SimEnvOptions):
+    """`RealBimanualEnv(robot, task, **kwargs)`'s kwargs: the simulator's, the robot agent's
+    address (`HOST:PORT`), `real` true, and the connection's timeouts."""
+
+    robot: Annotated[str, Field(min_length=3, max_length=300)]
+    real: Literal[True] = True
+    connect_timeout_s: Annotated[float, Field(gt=0, le=600)] = DEFAULT_CONNECT_TIMEOUT_S
+    step_timeout_s: Annotated[float, Field(gt=0, le=600)] = DEFAULT_STEP_TIMEOUT_S
+    reset_timeout_s: Annotated[float, Field(gt=0, le=600)] = DEFAULT_RESET_TIMEOUT_S
 
 
 class RealBimanualEnv:
@@ -56,6 +69,7 @@ class RealBimanualEnv:
         RobotDriverError,
     )
     action_dimension: int = ACTION_DIM
+    options = RealEnvOptions
 
     def __init__(
         self,

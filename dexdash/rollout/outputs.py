@@ -4,12 +4,12 @@ the episode videos, the stats JSON and, when a run fails, its traceback."""
 from __future__ import annotations
 
 import json
-import os
 import traceback
 import warnings
 from pathlib import Path
 from typing import Any
 
+from dexdash.io.durable import write_text_durably
 from dexdash.io.hdf5 import DatasetWriter
 from dexdash.io.video import VideoWriter
 from dexdash.rollout.planned import EpisodeOutcome
@@ -20,9 +20,7 @@ __all__ = ["EvalOutputs", "write_json", "write_traceback"]
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write `data` as indented JSON, atomically (a reader never sees half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=4) + "\n")
-    os.replace(tmp, path)
+    write_text_durably(path, json.dumps(data, indent=4) + "\n")
 
 
 def write_traceback(path: Path) -> None:

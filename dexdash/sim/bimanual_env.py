@@ -34,6 +34,7 @@ from dexdash.sim.constants import (
     image_obs_key,
 )
 from dexdash.sim.ik import DifferentialIK
+from dexdash.sim.options import SimEnvOptions
 
 # Where a commanded palm position may be, per axis, in the world frame (metres). The table
 # top is at scene.TABLE_TOP_Z_M; the arm bases stand on its back edge at x = 0.
@@ -64,6 +65,7 @@ class BimanualEnv:
 
     rollout_exceptions: tuple[type[Exception], ...] = (SimulationError,)
     action_dimension: int = ACTION_DIM
+    options = SimEnvOptions  # the kwargs below, typed (checked before an env is built)
 
     def __init__(
         self,

@@ -127,5 +127,9 @@ def test_a_download_that_never_answers_holds_up_nothing_else(api, silent):
     assert all(r.status_code == 200 for r in health) and jobs.status_code == 200
     assert pending == n  # every submission was still waiting on its download meanwhile
     assert len(results) == n
-    assert {r.status_code for r in results} == {504}
-    assert "did not finish within 5 s" in results[0].json()["detail"]
+    for response in results:  # out of time waiting (504), or the read itself timed out (422)
+        detail = response.json()["detail"]
+        assert (response.status_code, "did not finish within 5 s" in detail) == (504, True) or (
+            response.status_code == 422 and "timed out" in detail
+        ), response.text
+    assert any(r.status_code == 504 for r in results)  # the queued ones never ran

@@ -39,6 +39,28 @@ GOOD = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 10, "s
         ({"n_rollout": 3}, ["n_rollout", "extra"]),
         ({"n_rollouts": "3"}, ["n_rollouts", "integer"]),
         ({"priority": 10**7}, ["priority"]),
+        ({"env_kwargs": {"seed": "x"}}, ["--env_kwargs", "seed", "valid integer"]),
+        ({"env_kwargs": {"hand_convention": "zzz"}}, ["hand_convention", "'dexcap'"]),
+        ({"env_kwargs": {"camera_height": -1}}, ["camera_height", "greater than or equal to 1"]),
+        ({"env_kwargs": {"camera_names": 5}}, ["camera_names", "tuple"]),
+        (
+            {"env_kwargs": {"pointcloud": True, "pointcloud_points": 10**12}},
+            ["pointcloud_points", "less than or equal to 1000000"],
+        ),
+        ({"env_kwargs": {"real": "yes"}}, ["real", "valid boolean"]),
+        ({"horizon": 10**9}, ["--horizon must be <= 100000 on this server"]),
+        ({"video": True, "camera_height": 10**6}, ["--camera_height must be <= 4096"]),
+        ({"video": True, "camera_width": 2048}, ["--camera_width must be <= 1024 on this server"]),
+        ({"env_kwargs": {"camera_height": 2048}}, ["env_kwargs.camera_height must be <= 1024"]),
+        (
+            {"env_kwargs": {"pointcloud": True, "pointcloud_points": 10**5}},
+            ["env_kwargs.pointcloud_points must be <= 65536"],
+        ),
+        ({"workers": 2**63}, ["--workers must be <= 1024"]),
+        ({"seed": 2**63}, ["--seed must be <= 9223372036854775807"]),
+        ({"agent": "x" * 5000}, ["agent", "at most 4096 characters"]),
+        ({"agent": "/tmp/" + "a" * 300 + ".pth"}, ["--agent", "File name too long"]),
+        ({"camera_names": ["agentview"] * 17}, ["camera_names", "at most 16 items"]),
     ],
 )
 def test_a_bad_spec_is_a_422_naming_the_field_and_stores_nothing(client, change, names):
@@ -59,6 +81,35 @@ def test_malformed_or_missing_bodies_are_422(client):
     assert bad_json.status_code == 422 and "json" in bad_json.text.lower()
     assert no_agent.status_code == 422 and "agent" in no_agent.text
     assert not_an_object.status_code == 422
+
+
+def test_no_input_is_a_server_error(client):
+    """The findings of a probe that once got 500s: integers beyond what SQLite stores, text
+    that is not valid Unicode, bodies larger than the server reads."""
+    job_id = client.post("/api/jobs", json=GOOD).json()["id"]
+    wait_for_job(client, job_id)
+    surrogate = b'{"agent": "\\ud800", "env": "lift_box"}'
+    responses = {
+        "offset": client.get("/api/jobs", params={"offset": 2**63}),
+        "surrogate": client.post(
+            "/api/jobs", content=surrogate, headers={"Content-Type": "application/json"}
+        ),
+        "prompt_id": client.post(
+            f"/api/jobs/{job_id}/operator", json={"action": "stop", "prompt_id": 2**63}
+        ),
+        "episode": client.post(
+            f"/api/jobs/{job_id}/operator",
+            json={"action": "label", "success": True, "episode": 2**63},
+        ),
+        "viewer": client.post("/api/viewer/show", json={"job_id": job_id, "episode_index": 2**63}),
+        "body": client.post("/api/jobs", json={**GOOD, "env_kwargs": {"x": "y" * 2**21}}),
+    }
+    for name, response in responses.items():
+        assert 400 <= response.status_code < 500, (name, response.status_code, response.text)
+    assert responses["body"].status_code == 413
+    assert "DEXDASH_MAX_REQUEST_BYTES" in responses["body"].json()["detail"]
+    assert responses["surrogate"].status_code in (403, 422)
+    assert "\\ud800" in responses["surrogate"].text  # escaped, not a failed encoding
 
 
 def test_a_replay_agent_needs_a_demo_per_episode(client, hold_dataset):

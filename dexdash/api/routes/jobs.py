@@ -7,13 +7,15 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import FileResponse
 from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import ResolverDep, SettingsDep, StoreDep
+from dexdash.api.deps import ResolverDep, SettingsDep, StoreDep, TrustedDep
 from dexdash.api.errors import ArtifactNameError, UnknownArtifactError
+from dexdash.api.redact import redact
 from dexdash.api.schemas import (
+    MAX_INTEGER,
     ArtifactPublic,
     ArtifactsPublic,
     EpisodePublic,
@@ -26,7 +28,7 @@ from dexdash.api.schemas import (
 )
 from dexdash.api.submit import submit_job
 from dexdash.jobs import JobProgress, JobRow
-from dexdash.jobs.artifacts import job_stats
+from dexdash.jobs.artifacts import ERRORS_DIR, job_stats
 from dexdash.jobs.store import Store
 from dexdash.rollout.stats import wilson_interval
 
@@ -39,7 +41,12 @@ _MEDIA_TYPES = {".hdf5": "application/x-hdf5", ".json": "application/json", ".tx
 
 
 def _job_public(
-    store: Store, job: JobRow, *, with_stats: bool = False, progress: JobProgress | None = None
+    store: Store,
+    job: JobRow,
+    *,
+    with_stats: bool = False,
+    progress: JobProgress | None = None,
+    trusted: bool = True,
 ) -> JobPublic:
     progress = store.job_progress(job.id) if progress is None else progress
     rate = ci95 = None
@@ -51,12 +58,17 @@ def _job_public(
         stats = job_stats(store, job.id)
         if stats is not None:
             stats.pop("episodes", None)
-    return JobPublic(
+    public = JobPublic(
         **asdict(job),
         progress=ProgressPublic.model_validate(progress, from_attributes=True),
         success_rate=rate,
         success_rate_ci95=ci95,
         stats=stats,
+    )
+    if trusted:
+        return public
+    return public.model_copy(
+        update={"spec": redact(public.spec), "error": redact(public.error), "stats": redact(stats)}
     )
 
 
@@ -82,23 +94,25 @@ async def create_job(
 @router.get("")
 def list_jobs(
     store: StoreDep,
+    trusted: TrustedDep,
     status: Annotated[str | None, Query(description="only jobs with this status")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_INTEGER)] = 0,
 ) -> JobsPublic:
     """Jobs, newest first; `count` is the number of jobs matching `status` in all."""
     jobs = store.list_jobs(status, limit=limit, offset=offset)
     progress = store.jobs_progress([j.id for j in jobs])  # one read for the whole page
     return JobsPublic(
-        data=[_job_public(store, j, progress=progress[j.id]) for j in jobs],
+        data=[_job_public(store, j, progress=progress[j.id], trusted=trusted) for j in jobs],
         count=store.count_jobs(status),
     )
 
 
 @router.get("/{job_id}", responses=_ERRORS)
-def get_job(job_id: str, store: StoreDep) -> JobPublic:
-    """The job, its progress and its stats so far (with the Wilson interval)."""
-    return _job_public(store, store.get_job(job_id), with_stats=True)
+def get_job(job_id: str, store: StoreDep, trusted: TrustedDep) -> JobPublic:
+    """The job, its progress and its stats so far (with the Wilson interval). Without the
+    token (when the server has one) paths and tracebacks are cut (`dexdash.api.redact`)."""
+    return _job_public(store, store.get_job(job_id), with_stats=True, trusted=trusted)
 
 
 @router.delete(
@@ -115,11 +129,15 @@ def cancel_job(job_id: str, store: StoreDep) -> JobPublic:
 def list_episodes(
     job_id: str,
     store: StoreDep,
+    trusted: TrustedDep,
     status: Annotated[str | None, Query(description="only episodes with this status")] = None,
 ) -> EpisodesPublic:
-    """The job's episodes in index order."""
-    episodes = store.episodes(job_id, status=status)
-    return EpisodesPublic(data=[EpisodePublic.of(e) for e in episodes], count=len(episodes))
+    """The job's episodes in index order (an error's traceback cut to its last line
+    without the token, when the server has one)."""
+    episodes = [EpisodePublic.of(e) for e in store.episodes(job_id, status=status)]
+    if not trusted:
+        episodes = [e.model_copy(update={"error": redact(e.error)}) for e in episodes]
+    return EpisodesPublic(data=episodes, count=len(episodes))
 
 
 def _job_dir(settings: SettingsDep, store: Store, job_id: str) -> Path:
@@ -149,11 +167,19 @@ def list_artifacts(job_id: str, store: StoreDep, settings: SettingsDep) -> Artif
         404: {"model": ErrorPublic, "description": "no such job or file"},
     },
 )
-def get_artifact(job_id: str, name: str, store: StoreDep, settings: SettingsDep) -> FileResponse:
+def get_artifact(
+    job_id: str, name: str, store: StoreDep, settings: SettingsDep, trusted: TrustedDep
+) -> FileResponse:
     """One of the job's files: `stats.json`, `episodes/episode_0000.hdf5`,
-    `videos/episode_0000.mp4`, `errors/episode_0000.txt`. The name must stay inside the
-    job's folder."""
+    `videos/episode_0000.mp4`, `errors/episode_0000.txt` (tracebacks: with the token, when
+    the server has one). The name must stay inside the job's folder."""
     job_dir = _job_dir(settings, store, job_id)
+    if not trusted and name.split("/", 1)[0] == ERRORS_DIR:
+        raise HTTPException(
+            status_code=status.HTTP_401_UNAUTHORIZED,
+            detail="a job's error files (tracebacks) need 'Authorization: Bearer <token>'",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     if "\x00" in name or "\\" in name:
         raise ArtifactNameError(f"artifact name {name!r} holds a NUL or a backslash")
     path = (job_dir / name).resolve()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from dexdash import __version__
-from dexdash.api.deps import EventsDep, PoolDep, SettingsDep, StoreDep
+from dexdash.api.deps import EventsDep, PoolDep, SettingsDep, StoreDep, TrustedDep
 from dexdash.api.schemas import (
     ActionSlicePublic,
     DemoOfferPublic,
@@ -21,11 +21,13 @@ router = APIRouter(tags=["system"])
 
 @router.get("/health")
 def health(
-    store: StoreDep, pool: PoolDep, events: EventsDep, settings: SettingsDep
+    store: StoreDep, pool: PoolDep, events: EventsDep, settings: SettingsDep, trusted: TrustedDep
 ) -> HealthPublic:
-    """The server is up: its workers (pid, the episode each runs), job counts and how many
-    clients follow the event stream."""
+    """The server is up: its workers (the episode each runs; their PIDs with the token, when
+    the server has one), job counts and how many clients follow the event stream."""
     workers = [WorkerPublic(**vars(w)) for w in pool.workers()]
+    if not trusted:
+        workers = [w.model_copy(update={"pid": None}) for w in workers]
     jobs = {status: store.count_jobs(status) for status in JOB_STATUSES}
     return HealthPublic(
         status="ok",

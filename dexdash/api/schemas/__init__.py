@@ -4,6 +4,7 @@ answers), `system` (health, tasks, checkpoints, comparisons, the viewer, errors)
 """
 
 from dexdash.api.schemas.jobs import (
+    MAX_INTEGER,
     ArtifactPublic,
     ArtifactsPublic,
     EpisodeEventPublic,
@@ -43,6 +44,7 @@ from dexdash.api.schemas.system import (
 )
 
 __all__ = [
+    "MAX_INTEGER",
     "OPERATOR_ACTIONS",
     "ActionSlicePublic",
     "ArtifactPublic",

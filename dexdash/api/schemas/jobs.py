@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -22,6 +22,7 @@ from dexdash.spec import (
 )
 
 __all__ = [
+    "MAX_INTEGER",
     "ArtifactPublic",
     "ArtifactsPublic",
     "EpisodeEventPublic",
@@ -36,6 +37,11 @@ __all__ = [
     "PromptEventPublic",
 ]
 
+
+# The largest integer a field may hold: what the store keeps (SQLite's INTEGER, 8 bytes).
+MAX_INTEGER = 2**63 - 1
+MAX_AGENT_LENGTH = 4096  # a path or URL
+MAX_NAME_LENGTH = 100  # a task or camera name
 
 # `dexdash eval` flags a server job does not take, and why.
 _NOT_TAKEN = {
@@ -64,11 +70,14 @@ class JobCreate(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     agent: str = Field(
+        max_length=MAX_AGENT_LENGTH,
         description="a .pth checkpoint path on the server, 'demo', 'expert', "
-        "'replay:<dataset.hdf5>', an http(s) URL or hf://<owner>/<repo>/<file>"
+        "'replay:<dataset.hdf5>', an http(s) URL or hf://<owner>/<repo>/<file>",
     )
     env: str | None = Field(
-        None, description="task (lift_box, pick_place); default: the checkpoint's"
+        None,
+        max_length=MAX_NAME_LENGTH,
+        description="task (lift_box, pick_place); default: the checkpoint's",
     )
     n_rollouts: int = Field(DEFAULT_N_ROLLOUTS, description="number of episodes")
     horizon: int | None = Field(
@@ -80,8 +89,10 @@ class JobCreate(BaseModel):
     env_kwargs: dict[str, Any] = Field(
         default_factory=dict, description="kwargs updating the checkpoint env's"
     )
-    camera_names: list[str] = Field(
-        default_factory=lambda: list(DEFAULT_CAMERA_NAMES), description="cameras of the video"
+    camera_names: list[Annotated[str, Field(max_length=MAX_NAME_LENGTH)]] = Field(
+        default_factory=lambda: list(DEFAULT_CAMERA_NAMES),
+        max_length=16,
+        description="cameras of the video",
     )
     camera_height: int = Field(DEFAULT_CAMERA_SIZE, description="video height per camera (px)")
     camera_width: int = Field(DEFAULT_CAMERA_SIZE, description="video width per camera (px)")
@@ -97,6 +108,7 @@ class JobCreate(BaseModel):
     )
     robot: str | None = Field(
         None,
+        max_length=300,
         description="HOST:PORT of a `dexdash robot-agent`: the job runs on that robot "
         "(a real-robot job: the operator confirms, stops and labels each episode)",
     )

@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from dexdash.api.schemas.jobs import EpisodePublic
+from dexdash.api.schemas.jobs import MAX_INTEGER, EpisodePublic
 
 __all__ = [
     "OPERATOR_ACTIONS",
@@ -62,8 +62,8 @@ class OperatorAction(BaseModel):
     action: Literal["ready", "stop", "label", "confirm"]
     success: bool | None = None
     proceed: bool | None = None
-    episode: int | None = Field(None, ge=0)
-    prompt_id: int | None = Field(None, ge=1)
+    episode: int | None = Field(None, ge=0, le=MAX_INTEGER)
+    prompt_id: int | None = Field(None, ge=1, le=MAX_INTEGER)
     by: str | None = Field(None, min_length=1, max_length=200)
 
     @model_validator(mode="after")

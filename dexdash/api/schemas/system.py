@@ -7,6 +7,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from dexdash.api.schemas.jobs import MAX_INTEGER
+
 __all__ = [
     "ActionSlicePublic",
     "CheckpointPublic",
@@ -139,7 +141,7 @@ class ViewerShow(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     job_id: str = Field(min_length=1, max_length=100)
-    episode_index: int = Field(ge=0)
+    episode_index: int = Field(ge=0, le=MAX_INTEGER)
 
 
 class ViewerTargetPublic(BaseModel):
