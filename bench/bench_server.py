@@ -19,6 +19,10 @@ It prints the machine, the exact command and three tables.
    pair. Target: server / eval at most 1.1.
 3. Resident memory (VmRSS) of each server worker once it has run an `expert` job, and
    once it has run a job of the bundled `demo` diffusion policy (torch loaded).
+4. Submissions that hang: `--hanging` clients submit jobs whose agent is a URL on a port that
+   accepts connections and never answers (the server allows the host), all at once; while
+   they wait, `GET /api/health` is timed every 50 ms for `--health_s` seconds. Target: its
+   p95 well under a second.
 
 The machine may be shared: the load average is printed before each part. The exit status
 is 0 once everything was measured, whatever the figures.
@@ -202,7 +206,47 @@ def worker_memory(args: argparse.Namespace, url: str) -> None:
         print(f"| {agent} | {', '.join(f'{v:.0f}' for v in values)} |")
 
 
-PARTS = {1: api_latency, 2: throughput, 3: worker_memory}
+def hanging_submissions(args: argparse.Namespace, url: str) -> None:
+    print(f"\n4. GET /api/health while {args.hanging} submissions wait on a URL that never answers")
+    print(f"load avg {machine_load()}")
+    import socket
+
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(1024)
+        port = silent.getsockname()[1]
+        answered: list[int] = []
+
+        def submit(i: int) -> None:
+            body = {"agent": f"http://127.0.0.1:{port}/{i}.pth", "env": TASK, "n_rollouts": 1}
+            with httpx.Client(base_url=url, timeout=300) as client:
+                answered.append(client.post("/api/jobs", json=body).status_code)
+
+        threads = [threading.Thread(target=submit, args=(i,)) for i in range(args.hanging)]
+        for t in threads:
+            t.start()
+        time.sleep(0.5)  # let every submission reach the server
+        latencies = []
+        with httpx.Client(base_url=url, timeout=60) as client:
+            deadline = time.monotonic() + args.health_s
+            while time.monotonic() < deadline:
+                latencies.append(_timed(client, 1, "GET", "/api/health")[0])
+                time.sleep(0.05)
+        waiting = args.hanging - len(answered)
+        for t in threads:
+            t.join()
+    print("| GET /api/health | n | median (ms) | p95 (ms) | max (ms) | submissions still waiting |")
+    print("|---|---|---|---|---|---|")
+    print(
+        f"| while they wait | {len(latencies)} | {statistics.median(latencies) * 1e3:.1f} | "
+        f"{_percentile(latencies, 95) * 1e3:.1f} | {max(latencies) * 1e3:.1f} | "
+        f"{waiting} of {args.hanging} |"
+    )
+    codes = {c: answered.count(c) for c in sorted(set(answered))}
+    print(f"the submissions' answers, once their time was up: {codes}")
+
+
+PARTS = {1: api_latency, 2: throughput, 3: worker_memory, 4: hanging_submissions}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -214,7 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=32, help="episodes of the job (32)")
     parser.add_argument("--server_workers", type=int, default=2, help="N (default 2)")
     parser.add_argument("--repeats", type=int, default=5, help="measured pairs (5)")
-    parser.add_argument("--parts", default="1,2,3", help="which parts to run (1,2,3)")
+    parser.add_argument("--hanging", type=int, default=50, help="hanging submissions (50)")
+    parser.add_argument("--health_s", type=float, default=10.0, help="health timed for (10 s)")
+    parser.add_argument("--parts", default="1,2,3,4", help="which parts to run (1,2,3,4)")
     args = parser.parse_args(argv)
     print("\n".join(machine_lines()))
     print(f"command    {command_line()}")
@@ -226,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
                 workers=args.server_workers,
                 shutdown_grace_s=0.0,
                 viser_port=0,
+                allow_agent_urls=("127.0.0.1",) if part == 4 else (),
             )
             if part == 1:
                 store_jobs(settings.store_path, args.jobs)

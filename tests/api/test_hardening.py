@@ -88,7 +88,8 @@ def test_server_paths_outside_the_allowed_directories_are_refused_alike(api, all
 def test_urls_are_fetched_only_from_allowed_hosts_and_never_probed(api, silent):
     with no_new_jobs(api):
         for url in ("http://127.0.0.2:9/m.pth", "http://localhost:1/m.pth",
-                    "http://169.254.169.254/latest/meta-data"):  # fmt: skip
+                    "http://169.254.169.254/latest/meta-data",
+                    "hf://owner/repo/m.pth"):  # fmt: skip
             response = api.post("/api/jobs", json=_job(url))
             assert response.status_code == 403, response.text
             assert "--allow_agent_urls" in response.json()["detail"]
