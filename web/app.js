@@ -58,6 +58,35 @@ function connectEvents() {
     else refreshJob(data.job_id);
   });
 }
+// What is wrong with the server (a full disk, a read-only start, a stalled supervisor), in
+// a banner above everything; read from /api/health now and every few seconds.
+const HEALTH_POLL_MS = 5000;
+const SERVER_TROUBLE = {
+  disk_full: (h) => `The server's disk is full: ${h.disk.reason}. No episode starts and new jobs are refused until space is freed; work resumes by itself.`,
+  read_only: (h) => `${h.read_only}. Past jobs and their files can be read; new work is refused until space is freed.`,
+  supervisor_stalled: (h) => `The worker supervisor has not answered for ${Math.round(h.supervisor.heartbeat_age_s ?? 0)} s: episodes may not be started or retried.`,
+};
+
+let shownStatus = null;
+
+function showHealth(health) {
+  if (shownStatus !== null && health.status !== shownStatus && state.selected) refreshJob(state.selected); // its "waiting" changed too
+  shownStatus = health.status;
+  const banner = $("#server-banner");
+  const say = SERVER_TROUBLE[health.status];
+  banner.hidden = !say && health.status === "ok";
+  banner.textContent = say ? say(health) : health.status === "ok" ? "" : `Server status: ${health.status}`;
+}
+
+async function pollHealth() {
+  try {
+    showHealth(await api("GET", "/api/health"));
+  } catch {
+    // the event stream's status shows a server that is down
+  }
+  setTimeout(pollHealth, HEALTH_POLL_MS);
+}
+
 async function start() {
   $("#job-form").addEventListener("submit", submitJob);
   $("#agent-select").addEventListener("change", (e) => {
@@ -82,6 +111,8 @@ async function start() {
   });
   const [health, demo] = await Promise.all([api("GET", "/api/health"), api("GET", "/api/demo"), loadForm(), loadViewer()]);
   $("#server-status").textContent = `${health.workers.length} workers · ${health.backend}`;
+  showHealth(health);
+  setTimeout(pollHealth, HEALTH_POLL_MS);
   if (demo.offer) {
     $("#demo-offer").hidden = false;
     $("#demo-run").onclick = () => createJob(demo.job);

@@ -154,6 +154,9 @@ function renderDetail(job) {
   } else {
     rate.append(el("span", { class: "muted", text: "no episode completed yet" }));
   }
+  const waiting = $("#detail-waiting");
+  waiting.hidden = !job.waiting;
+  waiting.textContent = job.waiting ? job.waiting[0].toUpperCase() + job.waiting.slice(1) : "";
   const error = $("#detail-error");
   error.hidden = !job.error;
   error.textContent = job.error || "";

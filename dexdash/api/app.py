@@ -3,7 +3,9 @@
 The lifespan takes the runs directory (one server per directory), opens the store in it,
 re-queues the episodes a previous server left running (they were cut short: completed ones
 are never re-run), starts the worker pool and the event hub, and stops them in reverse
-order.
+order. On a disk too full to open the store for writing it starts read-only instead (past
+jobs, episodes, files and the page readable, new work refused with 507), and takes work
+once space is back (`dexdash.api.core`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from fastapi import Depends, FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from dexdash.api.body_limit import BodyLimit
+from dexdash.api.core import IdlePool, ServerCore
 from dexdash.api.deps import require_token
 from dexdash.api.errors import AsciiJSONResponse, install_error_handlers
 from dexdash.api.events import EventHub
@@ -28,6 +31,8 @@ from dexdash.api.resolver import Resolver
 from dexdash.api.routes import api_router
 from dexdash.api.settings import Settings
 from dexdash.errors import DexdashError
+from dexdash.io.disk import DiskFullError, is_disk_full
+from dexdash.jobs.errors import StoreError
 from dexdash.jobs.local_pool import LocalPool
 from dexdash.jobs.ray_pool import RayPool, import_ray
 from dexdash.jobs.store import Store
@@ -36,6 +41,7 @@ from dexdash.jobs.supervisor import WorkerPool
 __all__ = ["create_app"]
 
 LOCK_FILENAME = ".dexdash-server.lock"
+RECOVER_POLL_S = 2.0  # how often a read-only server looks for space again
 
 
 def web_dir() -> Path:
@@ -52,6 +58,7 @@ def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> Wo
             address=settings.ray_address,
             grace_s=settings.shutdown_grace_s,
             viewer_address=viewer_address,
+            min_free_mb=settings.min_free_mb,
         )
     return LocalPool(
         settings.store_path,
@@ -59,7 +66,60 @@ def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> Wo
         settings.workers,
         grace_s=settings.shutdown_grace_s,
         viewer_address=viewer_address,
+        min_free_mb=settings.min_free_mb,
     )
+
+
+def _open_writable(settings: Settings) -> Store:
+    """The store, open for writing, with what a previous server left running re-queued."""
+    store = Store(settings.store_path)
+    try:
+        store.requeue_running()
+    except BaseException:
+        store.close()
+        raise
+    return store
+
+
+def _open_store(settings: Settings) -> tuple[Store, str | None]:
+    """The store for writing, or, on a disk too full for that, read-only with the reason."""
+    try:
+        return _open_writable(settings), None
+    except (StoreError, DiskFullError, OSError) as exc:
+        state = settings.disk.state()
+        if not (is_disk_full(exc) or not state.ok):
+            raise
+        reason = state.reason() or f"the store cannot be written: {exc}"
+    print(f"dexdash: starting read-only: {reason}", file=sys.stderr)
+    return Store(settings.store_path, read_only=True), f"the server is read-only: {reason}"
+
+
+async def _take_work_when_space(
+    core: ServerCore, settings: Settings, stack: AsyncExitStack, viewer_address: Any
+) -> None:
+    """A read-only server's wait for space: then the store is opened for writing, the pool
+    and a new event hub started and swapped in (the old hub's clients reconnect)."""
+    while True:
+        await asyncio.sleep(RECOVER_POLL_S)
+        if not settings.disk.state().ok:
+            continue
+        try:
+            store = await asyncio.to_thread(_open_writable, settings)
+        except (StoreError, DiskFullError, OSError) as exc:
+            if not (is_disk_full(exc) or not settings.disk.state().ok):
+                print(f"dexdash: still read-only: {exc}", file=sys.stderr)
+            continue
+        stack.callback(store.close)
+        pool = _make_pool(settings, viewer_address)
+        await asyncio.to_thread(pool.start)
+        stack.push_async_callback(asyncio.to_thread, pool.close)
+        events = EventHub(store, poll_s=settings.events_poll_s, redacted=settings.token is not None)
+        await events.start()  # stopped at the end as `core.events`
+        old_events = core.events
+        core.store, core.pool, core.events, core.read_only = store, pool, events, None
+        await old_events.stop()
+        print("dexdash: there is space again: the server takes work", file=sys.stderr)
+        return
 
 
 @contextmanager
@@ -86,8 +146,8 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
     settings: Settings = app.state.settings
     async with AsyncExitStack() as stack:
         stack.enter_context(_runs_dir_lock(settings.runs_dir))
-        store = stack.enter_context(Store(settings.store_path))
-        store.requeue_running()
+        store, read_only = _open_store(settings)
+        stack.callback(store.close)
         viewer = None
         if settings.viewer:
             from dexdash.viz import Viewer
@@ -97,27 +157,28 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
             )
             await asyncio.to_thread(viewer.start)
             stack.callback(viewer.stop)  # after the pool: workers publish until they stop
-        pool = _make_pool(settings, None if viewer is None else viewer.channel_address)
-        await asyncio.to_thread(pool.start)
-        stack.push_async_callback(asyncio.to_thread, pool.close)
+        viewer_address = None if viewer is None else viewer.channel_address
+        pool: WorkerPool = IdlePool()
+        if read_only is None:
+            pool = _make_pool(settings, viewer_address)
+            await asyncio.to_thread(pool.start)
+            stack.push_async_callback(asyncio.to_thread, pool.close)
         events = EventHub(store, poll_s=settings.events_poll_s, redacted=settings.token is not None)
-        await events.start()
-        stack.push_async_callback(events.stop)
+        await events.start(follow=read_only is None)
+        stack.push_async_callback(lambda: core.events.stop())  # the hub in use at the end
         resolver = Resolver(threads=settings.resolve_threads, timeout_s=settings.resolve_timeout_s)
         stack.callback(resolver.close)
+        core = ServerCore(store, pool, events, resolver, viewer, settings.disk, read_only)
+        if read_only is not None:
+            task = asyncio.create_task(_take_work_when_space(core, settings, stack, viewer_address))
+            stack.callback(task.cancel)
         url = f"http://{settings.host}:{settings.port}/"
         print(f"dexdash: dashboard at {url} (API docs at {url}docs)", file=sys.stderr)
         if store.count_jobs() == 0:
             print("dexdash: no jobs yet: press 'Run the demo' in the dashboard", file=sys.stderr)
         if viewer is not None:
             print(f"dexdash: live 3D viewer at {viewer.url}", file=sys.stderr)
-        yield {
-            "store": store,
-            "pool": pool,
-            "events": events,
-            "viewer": viewer,
-            "resolver": resolver,
-        }
+        yield {"core": core}
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

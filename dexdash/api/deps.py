@@ -1,5 +1,5 @@
 """Typed dependencies of the routes: the store, settings, pool and event hub of the running
-app (opened by its lifespan), and the token check."""
+app (its `ServerCore`, opened by its lifespan), and the token check."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from dexdash.api.core import ServerCore
 from dexdash.api.events import EventHub
 from dexdash.api.resolver import Resolver
 from dexdash.api.settings import Settings
@@ -16,12 +17,14 @@ from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerPool
 
 __all__ = [
+    "CoreDep",
     "EventsDep",
     "PoolDep",
     "ResolverDep",
     "SettingsDep",
     "StoreDep",
     "TrustedDep",
+    "get_core",
     "get_events",
     "get_pool",
     "get_resolver",
@@ -38,23 +41,28 @@ def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
+def get_core(request: Request) -> ServerCore:
+    return request.state.core
+
+
 def get_store(request: Request) -> Store:
-    return request.state.store
+    return get_core(request).store
 
 
 def get_pool(request: Request) -> WorkerPool:
-    return request.state.pool
+    return get_core(request).pool
 
 
 def get_events(request: Request) -> EventHub:
-    return request.state.events
+    return get_core(request).events
 
 
 def get_resolver(request: Request) -> Resolver:
-    return request.state.resolver
+    return get_core(request).resolver
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+CoreDep = Annotated[ServerCore, Depends(get_core)]
 StoreDep = Annotated[Store, Depends(get_store)]
 PoolDep = Annotated[WorkerPool, Depends(get_pool)]
 EventsDep = Annotated[EventHub, Depends(get_events)]

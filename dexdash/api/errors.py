@@ -21,6 +21,7 @@ from dexdash.api.access import AccessRefused
 from dexdash.api.resolver import ResolveTimeout
 from dexdash.api.uploads import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
+from dexdash.io.disk import DiskFullError, free_mb, is_disk_full
 from dexdash.jobs import (
     PromptClosed,
     StateError,
@@ -67,6 +68,7 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (ArtifactNameError, 400),
     (AccessRefused, 403),
     (ResolveTimeout, 504),
+    (DiskFullError, 507),  # no space: new work waits until there is
     (PayloadTooLarge, 413),
     (UploadTooLarge, 413),
     (PromptClosed, 409),
@@ -115,6 +117,25 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     return AsciiJSONResponse(status_code=422, content={"detail": jsonable_encoder(exc.errors())})
 
 
+async def _os_error(request: Request, exc: Exception) -> JSONResponse:
+    """An `OSError` that reached a route (a file the server writes): a full disk is a 507
+    that says so; anything else a 500 without the server's details."""
+    assert isinstance(exc, OSError)
+    if is_disk_full(exc):
+        runs_dir = request.app.state.settings.runs_dir
+        detail = (
+            f"no space left on the server's disk ({free_mb(runs_dir):.0f} MB free in its "
+            f"runs directory): {exc.strerror or exc}; try again once space is freed"
+        )
+        return AsciiJSONResponse(status_code=507, content={"detail": detail, "error": "DiskFull"})
+    return AsciiJSONResponse(
+        status_code=500,
+        content={"detail": f"the server could not read or write a file: {exc.strerror or exc}",
+                 "error": "OSError"},
+    )  # fmt: skip
+
+
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(DexdashError, _dexdash_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(OSError, _os_error)

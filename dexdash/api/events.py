@@ -92,9 +92,12 @@ class EventHub:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    async def start(self) -> None:
-        """Read the store's present state (no events for it) and start watching."""
+    async def start(self, *, follow: bool = True) -> None:
+        """Read the store's present state (no events for it) and start watching; without
+        `follow` (a read-only server: nothing changes), only heartbeats are sent."""
         self._loop = asyncio.get_running_loop()
+        if not follow:
+            return
         feed = await asyncio.to_thread(self.store.changes)
         self._thread = threading.Thread(
             target=self._watch, args=(feed,), name="dexdash-events", daemon=True

@@ -63,6 +63,16 @@ def _positive(text: str) -> int:
     return value
 
 
+def _free_mb(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MB (a number); got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be MB >= 0; got {text}")
+    return value
+
+
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of `dexdash serve`."""
     parser.add_argument("--host", help="address to listen on (default: 127.0.0.1)")
@@ -107,6 +117,13 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         help="robot agents a job may drive (HOST:* : any port on HOST; default: none)",
     )
     parser.add_argument(
+        "--min_free_mb",
+        type=_free_mb,
+        metavar="MB",
+        help="free space the runs directory keeps: below it workers stop claiming and new "
+        "jobs are refused (507) until space is freed (default: 500)",
+    )
+    parser.add_argument(
         "--insecure",
         action="store_const",
         const=True,
@@ -136,6 +153,7 @@ def run_serve(args: argparse.Namespace) -> int:
         allow_agent_urls=args.allow_agent_urls,
         robot_agents=args.robot_agents,
         insecure=args.insecure,
+        min_free_mb=args.min_free_mb,
     )
     return 0
 

@@ -17,6 +17,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from dexdash.api.access import ServerAccess
 from dexdash.api.limits import JobLimits
+from dexdash.io.disk import DEFAULT_MIN_FREE_MB, DiskGuard
 
 __all__ = ["STORE_FILENAME", "Settings", "default_workers"]
 
@@ -71,6 +72,9 @@ class Settings(BaseSettings):
     max_camera_size: int = Field(1024, ge=2)
     max_pointcloud_points: int = Field(65_536, ge=1)
     max_request_bytes: int = Field(1024 * 1024, ge=1024)
+    # Free space the runs directory (and the store in it) keeps: below it, workers stop
+    # claiming and new work is refused with 507, until space is freed (`dexdash.io.disk`).
+    min_free_mb: float = Field(DEFAULT_MIN_FREE_MB, ge=0)
     # How long running episodes get to finish at shutdown before they are re-queued.
     shutdown_grace_s: float = Field(10.0, ge=0)
     # Server-sent events: how often the store is checked for changes, and the heartbeat.
@@ -120,6 +124,11 @@ class Settings(BaseSettings):
             max_camera_size=self.max_camera_size,
             max_pointcloud_points=self.max_pointcloud_points,
         )
+
+    @property
+    def disk(self) -> DiskGuard:
+        """The free-space guard of the runs directory."""
+        return DiskGuard([self.runs_dir], self.min_free_mb)
 
     @property
     def listens_beyond_loopback(self) -> bool:

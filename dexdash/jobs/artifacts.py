@@ -23,6 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dexdash.io import faults
 from dexdash.io.durable import replace_durably, write_text_durably
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange
 from dexdash.jobs.store import Store
@@ -121,9 +122,14 @@ class JobFiles:
         path = self.dir / names["hdf5"]
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.tmp")
-        with DatasetWriter(tmp, env_args=dict(env_args), overwrite=True) as writer:
-            writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))
-        replace_durably(tmp, path)  # on disk before the store records the episode done
+        try:
+            faults.check("artifacts", tmp)
+            with DatasetWriter(tmp, env_args=dict(env_args), overwrite=True) as writer:
+                writer.write_episode(stats.index, outcome.result.trajectory.to_episode_data(attrs))
+            replace_durably(tmp, path)  # on disk before the store records the episode done
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # a half-written file only takes space (a full disk)
+            raise
         artifacts = {"hdf5": names["hdf5"]}
         if outcome.episode_video is not None:
             artifacts["video"] = Path(outcome.episode_video).relative_to(self.dir).as_posix()
@@ -134,6 +140,7 @@ class JobFiles:
     def write_error(self, index: int, text: str) -> str:
         """Write episode `index`'s error file; its artifact name."""
         name = episode_artifact_names(index)["error"]
+        faults.check("artifacts", self.dir / name)
         write_text_durably(self.dir / name, text)
         return name
 
@@ -168,4 +175,5 @@ class JobFiles:
             fcntl.flock(lock, fcntl.LOCK_EX)
             stats = job_stats(store, self.dir.name)
             if stats is not None:
+                faults.check("artifacts", self.dir / STATS_NAME)
                 write_text_durably(self.dir / STATS_NAME, json.dumps(stats, indent=4) + "\n")

@@ -5,12 +5,17 @@ timeout, so several threads of one process and several processes can use it at o
 thread gets its own connection (SQLite serialises writers across connections; readers never
 wait for a writer in WAL), so the same locking path serves threads and processes alike.
 Every write is one `BEGIN IMMEDIATE` transaction (`_write`): claiming an episode or answering
-a prompt is atomic across processes. `dexdash.jobs.store.Store` is the database with its
-rules; nothing outside the `dexdash.jobs` package runs SQL on it.
+a prompt is atomic across processes. A write that finds the disk full raises
+`dexdash.io.disk.DiskFullError` (rolled back, nothing half-recorded). `Database(path,
+read_only=True)` opens a store that cannot be written, on a disk too full even to open it
+for writing: it reads the file as it is, and every write raises `DiskFullError`.
+`dexdash.jobs.store.Store` is the database with its rules; nothing outside the
+`dexdash.jobs` package runs SQL on it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 import threading
 from collections.abc import Iterator, Sequence
@@ -18,6 +23,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
+from dexdash.io import faults
+from dexdash.io.disk import DiskFullError, free_mb, is_disk_full_at
 from dexdash.jobs.errors import SchemaVersionError, StoreError
 from dexdash.jobs.records import EPISODE_STATUSES, JOB_STATUSES, LABEL_SOURCES, PROMPT_KINDS
 
@@ -92,15 +99,36 @@ SCHEMA = (
 _D = TypeVar("_D", bound="Database")
 
 
+def _schema_of(conn: sqlite3.Connection) -> tuple[int, int, list[str]]:
+    """The file's schema version, application id and table names."""
+    version = conn.execute("PRAGMA user_version").fetchone()[0]
+    app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+    tables = [
+        r[0]
+        for r in conn.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table' "
+            "AND name NOT LIKE 'sqlite_%' ORDER BY name"
+        )
+    ]
+    return version, app_id, tables
+
+
 class Database:
     """The store's SQLite file at `path` (created if missing), with one connection per thread.
 
     Safe to share between the threads of a process (each thread uses its own connection,
     opened on first use) and to open from several processes at once. Connections of threads
     that have ended are closed when a new thread connects; `close()` closes all of them.
+    With `read_only`, the file is only read (see the module docstring).
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, busy_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        busy_timeout_s: float = 10.0,
+        read_only: bool = False,
+    ) -> None:
         if str(path) in ("", ":memory:") or str(path).startswith("file:"):
             raise ValueError(
                 f"path must be a database file (the store is shared by connections and "
@@ -109,6 +137,7 @@ class Database:
         if not (isinstance(busy_timeout_s, int | float) and busy_timeout_s >= 0):
             raise ValueError(f"busy_timeout_s must be seconds >= 0; got {busy_timeout_s!r}")
         self.path = Path(path)
+        self.read_only = bool(read_only)
         self._busy_timeout_s = float(busy_timeout_s)
         self._local = threading.local()
         self._lock = threading.Lock()
@@ -161,6 +190,8 @@ class Database:
         return conn
 
     def _connect(self) -> sqlite3.Connection:
+        if self.read_only:
+            return self._connect_read_only()
         conn = None
         try:
             # isolation_level=None: no implicit transactions; every write says BEGIN IMMEDIATE.
@@ -183,18 +214,67 @@ class Database:
             raise StoreError(f"cannot open {self.path} as a dexdash store: {exc}") from exc
         return conn
 
+    def _connect_read_only(self) -> sqlite3.Connection:
+        """A connection that never writes. SQLite's read-only mode still needs the WAL index
+        (`-shm`), which a full disk may not let it create; then, if the WAL holds nothing
+        (the last server closed cleanly), the file is read as immutable."""
+        base = self.path.resolve().as_uri()
+        wal = self.path.with_name(self.path.name + "-wal")
+        for query in ("mode=ro", "immutable=1"):
+            if query == "immutable=1" and wal.exists() and wal.stat().st_size > 0:
+                break  # its last changes are in the WAL: immutable would not see them
+            conn = None
+            try:
+                conn = sqlite3.connect(
+                    f"{base}?{query}",
+                    uri=True,
+                    timeout=self._busy_timeout_s,
+                    isolation_level=None,
+                    check_same_thread=False,
+                )
+                conn.row_factory = sqlite3.Row
+                conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+                return conn
+            except sqlite3.Error:
+                if conn is not None:
+                    conn.close()
+        raise StoreError(
+            f"cannot open {self.path} even to read it: its disk is full "
+            f"({free_mb(self.path.parent):.0f} MB free) and its last changes are still in "
+            f"{wal.name}; free some space and start again"
+        )
+
+    def _full(self, exc: BaseException) -> DiskFullError:
+        return DiskFullError(
+            f"the store {self.path} cannot record this: {exc} "
+            f"({free_mb(self.path.parent):.0f} MB free on its disk)"
+        )
+
     @contextmanager
     def write(self) -> Iterator[sqlite3.Connection]:
         """One write transaction, holding the database's write lock from its first statement
-        (so read-then-update is atomic across processes); rolled back on any exception."""
+        (so read-then-update is atomic across processes); rolled back on any exception. A
+        full disk raises `DiskFullError`."""
+        if self.read_only:
+            raise DiskFullError(
+                f"the store {self.path} is open read-only (its disk was too full to open it "
+                "for writing); nothing can be recorded until there is space"
+            )
         conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
         try:
-            yield conn
-            conn.execute("COMMIT")
-        except BaseException:
-            if conn.in_transaction:
-                conn.execute("ROLLBACK")
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield conn
+                faults.check("store", self.path)
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    with contextlib.suppress(sqlite3.Error):
+                        conn.execute("ROLLBACK")
+                raise
+        except sqlite3.Error as exc:
+            if is_disk_full_at(exc, self.path.parent):
+                raise self._full(exc) from exc
             raise
 
     @contextmanager
@@ -210,6 +290,13 @@ class Database:
 
     def _open_schema(self) -> None:
         conn = self._conn()
+        if self.read_only:
+            with self.read() as c:
+                version, app_id, tables = _schema_of(c)
+            if version == 0 and app_id == 0 and not tables:
+                raise StoreError(f"{self.path} holds no store yet, and it is opened read-only")
+            self._check_schema(version, app_id, tables)
+            return
         try:
             mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
         except sqlite3.DatabaseError as exc:
@@ -220,29 +307,24 @@ class Database:
                 "the store needs a file on a local file system"
             )
         with self.write() as c:
-            version = c.execute("PRAGMA user_version").fetchone()[0]
-            app_id = c.execute("PRAGMA application_id").fetchone()[0]
-            tables = [
-                r[0]
-                for r in c.execute(
-                    "SELECT name FROM sqlite_master WHERE type = 'table' "
-                    "AND name NOT LIKE 'sqlite_%' ORDER BY name"
-                )
-            ]
+            version, app_id, tables = _schema_of(c)
             if version == 0 and app_id == 0 and not tables:
                 for statement in SCHEMA:
                     c.execute(statement)
                 c.execute(f"PRAGMA application_id = {APPLICATION_ID}")
                 c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
                 return
-            if app_id != APPLICATION_ID:
-                raise StoreError(
-                    f"{self.path} is an SQLite database but not a dexdash store "
-                    f"(application_id {app_id}, tables: {', '.join(tables) or 'none'})"
-                )
-            if version != SCHEMA_VERSION:
-                raise SchemaVersionError(
-                    f"{self.path} has store schema version {version}; this dexdash reads "
-                    f"version {SCHEMA_VERSION} only"
-                    + (" (it was written by a newer dexdash)" if version > SCHEMA_VERSION else "")
-                )
+            self._check_schema(version, app_id, tables)
+
+    def _check_schema(self, version: int, app_id: int, tables: list[str]) -> None:
+        if app_id != APPLICATION_ID:
+            raise StoreError(
+                f"{self.path} is an SQLite database but not a dexdash store "
+                f"(application_id {app_id}, tables: {', '.join(tables) or 'none'})"
+            )
+        if version != SCHEMA_VERSION:
+            raise SchemaVersionError(
+                f"{self.path} has store schema version {version}; this dexdash reads "
+                f"version {SCHEMA_VERSION} only"
+                + (" (it was written by a newer dexdash)" if version > SCHEMA_VERSION else "")
+            )

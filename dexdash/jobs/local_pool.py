@@ -18,6 +18,7 @@ import signal
 import time
 from typing import Any
 
+from dexdash.io.disk import DEFAULT_MIN_FREE_MB, DiskGuard
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import (
     ABANDON_S,
@@ -26,6 +27,7 @@ from dexdash.jobs.supervisor import (
     SupervisedPool,
     WorkerInfo,
     WorkerPool,
+    requeue_owed,
 )
 from dexdash.jobs.worker import IDLE_POLL_S, EpisodeInterrupted, Worker
 
@@ -74,6 +76,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
         grace_s: float = 10.0,
         idle_poll_s: float = IDLE_POLL_S,
         viewer_address: tuple[str, int] | None = None,
+        min_free_mb: float = DEFAULT_MIN_FREE_MB,
     ) -> None:
         super().__init__(
             store_path,
@@ -84,6 +87,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
             grace_s=grace_s,
             idle_poll_s=idle_poll_s,
             viewer_address=viewer_address,
+            min_free_mb=min_free_mb,
         )
         self._ctx = mp.get_context("spawn")
         # Flags in shared memory, not Events: a worker killed inside Event.wait() would leave
@@ -122,10 +126,11 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
             for slot in self._slots:
                 if slot.process is not None and slot.process.exitcode != 0:
                     # Stopped before it could re-queue its episode itself: not its failure.
-                    self._store.requeue_running(worker=slot.name)
+                    self._owed.append(requeue_owed(slot.name))
                 slot.claimed = None
                 if slot.conn is not None:
                     slot.conn.close()
+        self._pay_owed_at_close()
         self._store.close()
 
     # -- what it is doing
@@ -151,6 +156,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
                 os.getpid(),
                 self.idle_poll_s,
                 self.viewer_address,
+                self.min_free_mb,
             ),
             name=f"dexdash-worker-{slot.index}",
             daemon=True,
@@ -163,7 +169,9 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
         waitables = []
         for slot in self._slots:
             if slot.process is not None and slot.restart_at is None:
-                waitables += [slot.conn, slot.process.sentinel]
+                waitables.append(slot.process.sentinel)
+                if slot.conn is not None and not slot.conn.closed:  # a dead one's is closed
+                    waitables.append(slot.conn)
         if waitables:
             multiprocessing.connection.wait(waitables, timeout=timeout_s)
         else:
@@ -208,6 +216,7 @@ def _worker_main(
     parent_pid: int,
     idle_poll_s: float = IDLE_POLL_S,
     viewer_address: tuple[str, int] | None = None,
+    min_free_mb: float = DEFAULT_MIN_FREE_MB,
 ) -> None:
     """A spawned worker process: a `Worker` on its own store connection.
 
@@ -241,5 +250,6 @@ def _worker_main(
             report=report,
             idle_poll_s=idle_poll_s,
             viewer_address=viewer_address,
+            disk=DiskGuard([runs_dir, os.path.dirname(os.path.abspath(store_path))], min_free_mb),
         ).run()
     conn.close()

@@ -38,9 +38,16 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
+from dexdash.io.disk import DEFAULT_MIN_FREE_MB, DiskGuard
 from dexdash.jobs.errors import StoreError
 from dexdash.jobs.store import Store
-from dexdash.jobs.supervisor import ABANDON_S, DEFAULT_MAX_ATTEMPTS, Slot, SupervisedPool
+from dexdash.jobs.supervisor import (
+    ABANDON_S,
+    DEFAULT_MAX_ATTEMPTS,
+    Slot,
+    SupervisedPool,
+    requeue_owed,
+)
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
 __all__ = ["RAY_MISSING", "RayPool", "import_ray"]
@@ -92,8 +99,10 @@ class _RayWorker:
         name: str,
         idle_poll_s: float,
         viewer_address: tuple[str, int] | None = None,
+        min_free_mb: float = DEFAULT_MIN_FREE_MB,
     ) -> None:
         self._store_path = store_path
+        self._min_free_mb = min_free_mb
         self._viewer_address = viewer_address
         self._runs_dir = runs_dir
         self._name = name
@@ -127,6 +136,9 @@ class _RayWorker:
                     report=lambda *report: reports.put(report),
                     idle_poll_s=self._idle_poll_s,
                     viewer_address=self._viewer_address,
+                    disk=DiskGuard(
+                        [self._runs_dir, os.path.dirname(self._store_path)], self._min_free_mb
+                    ),
                 ).run()
             except BaseException as exc:
                 failure.append(exc)
@@ -196,6 +208,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
         grace_s: float = 10.0,
         idle_poll_s: float = IDLE_POLL_S,
         viewer_address: tuple[str, int] | None = None,
+        min_free_mb: float = DEFAULT_MIN_FREE_MB,
     ) -> None:
         # Absolute: an actor's working directory is not the server's.
         super().__init__(
@@ -207,6 +220,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
             grace_s=grace_s,
             idle_poll_s=idle_poll_s,
             viewer_address=viewer_address,
+            min_free_mb=min_free_mb,
         )
         self.address = address
         self._ray: Any = None
@@ -281,8 +295,9 @@ class RayPool(SupervisedPool[_ActorSlot]):
                 if slot.name:
                     # Killed before it could re-queue its episode itself (one that ended
                     # cleanly left none running).
-                    self._store.requeue_running(worker=slot.name)
+                    self._owed.append(requeue_owed(slot.name))
                 slot.claimed = None
+        self._pay_owed_at_close()
         self._store.close()
         if self._owns_ray:
             self._ray.shutdown()
@@ -331,6 +346,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
             slot.name,
             self.idle_poll_s,
             self.viewer_address,
+            self.min_free_mb,
         )
         slot.stream = slot.actor.run.remote()
 

@@ -16,6 +16,7 @@ they, the errors and the input checks live in `dexdash.jobs.records` and
 
 from __future__ import annotations
 
+import functools
 import json
 import sqlite3
 import time
@@ -51,8 +52,6 @@ from dexdash.jobs.scheduling import claim_next
 from dexdash.sim.options import MAX_SEED
 
 if TYPE_CHECKING:
-    import os
-
     from dexdash.jobs.feed import ChangeFeed
 
 __all__ = ["Store"]
@@ -65,9 +64,10 @@ class Store(Database):
     once (see `dexdash.jobs.db.Database`).
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, busy_timeout_s: float = 10.0) -> None:
-        super().__init__(path, busy_timeout_s=busy_timeout_s)
-        self.prompts = Prompts(self)
+    @functools.cached_property
+    def prompts(self) -> Prompts:
+        """The operator's prompts (`dexdash.jobs.prompts`)."""
+        return Prompts(self)
 
     def changes(self) -> ChangeFeed:
         """A feed of what changes from now on (read-only, on its own connection)."""
@@ -397,6 +397,28 @@ class Store(Database):
                 "WHERE job_id = ? AND episode_index = ?",
                 (status, error, status, status, status, now, job_id, index),
             )
+            rules.withdraw(conn, job_id, now, index)
+            rules.settle(conn, job_id, now)
+            return rules.get_episode(conn, job_id, index)
+
+    def requeue_episode(self, job_id: str, index: int, *, worker: str, reason: str) -> EpisodeRow:
+        """Put a running episode of `worker` back in the queue because of `reason` (the disk
+        was full): the attempt does not count against its `max_attempts`, and `reason` is
+        its error until it runs again. An episode of a finished job is cancelled instead."""
+        worker = check_text("worker", worker)
+        reason = check_text("reason", reason)
+        now = time.time()
+        with self.write() as conn:
+            self._running(conn, job_id, index, worker, "queued again")
+            final = rules.get_job(conn, job_id).finished
+            conn.execute(
+                "UPDATE episodes SET status = ?, error = ?, worker = NULL, "
+                "attempts = CASE WHEN ? THEN attempts ELSE MAX(attempts - 1, 0) END, "
+                "started_at = CASE WHEN ? THEN started_at END, finished_at = ? "
+                "WHERE job_id = ? AND episode_index = ?",
+                ("cancelled" if final else "queued", reason, final, final,
+                 now if final else None, job_id, index),
+            )  # fmt: skip
             rules.withdraw(conn, job_id, now, index)
             rules.settle(conn, job_id, now)
             return rules.get_episode(conn, job_id, index)

@@ -5,8 +5,15 @@ There is no separate scheduler: each worker claims its next episode from the sto
 up after those that die: a worker that dies (killed, segfault) is replaced; the episode it
 was running is failed with retry (`fail_episode(retry=True)`): queued again while it has had
 fewer than `max_attempts` attempts, else failed with "worker died: ...". An episode claimed
-but not reported yet is re-queued by `requeue_running(worker=...)`. A worker that keeps
-dying at start-up is restarted with a growing delay, and its exit is printed.
+but not reported yet is re-queued by `requeue_running(worker=...)`. A worker that dies again
+and again (at start-up, or episode after episode) is restarted with a growing delay, and its
+exit is printed.
+
+The supervisor never stops and never spins: the store writes a death needs are owed until
+they succeed (tried again with backoff: a full disk may refuse them for hours); an error in
+the supervisor is printed once per kind (where it was raised) with its traceback, then
+counted, and the loop backs off while errors repeat. `supervisor()` says when the loop last
+went round (its heartbeat), so a stuck one shows in `/api/health`.
 
 Worker names are unique to a pool (`host:pid:w<slot>.<generation>`), so a result of an old
 worker is never taken for a new claim. `dexdash.jobs.local_pool.LocalPool` (spawned
@@ -23,10 +30,12 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
+from dexdash.io.disk import DEFAULT_MIN_FREE_MB
 from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
 from dexdash.jobs.store import Store
 
@@ -35,15 +44,21 @@ __all__ = [
     "DEFAULT_MAX_ATTEMPTS",
     "Slot",
     "SupervisedPool",
+    "SupervisorState",
     "WorkerInfo",
     "WorkerPool",
+    "requeue_owed",
 ]
 
 DEFAULT_MAX_ATTEMPTS = 3  # the first run and 2 retries
 _SUPERVISE_S = 0.1
 ABANDON_S = 5.0  # after `grace_s`: how long workers get to abandon their episode and exit
 _QUICK_DEATH_S = 5.0  # a worker that dies this soon after start, with no claim, backs off
+_STABLE_S = 60.0  # a worker that lived this long before it died starts its count afresh
 _MAX_BACKOFF_S = 30.0
+_REPEAT_REPORT_S = 60.0  # how often a repeating supervisor error is counted aloud
+
+Owed = Callable[[Store], None]  # a store write the supervisor owes until it succeeds
 
 
 @dataclass(frozen=True)
@@ -59,6 +74,17 @@ class WorkerInfo:
     restarts: int
 
 
+@dataclass(frozen=True)
+class SupervisorState:
+    """The supervisor thread as `/api/health` shows it."""
+
+    alive: bool
+    heartbeat_at: float | None  # time.time() when its loop last went round
+    errors: int  # supervisor errors so far (each kind printed once)
+    last_error: str | None  # the latest one's last line
+    owed_writes: int  # store writes of dead workers not yet recorded (a full disk)
+
+
 class WorkerPool(Protocol):
     """What the server needs of a pool (local processes, or Ray actors)."""
 
@@ -67,6 +93,8 @@ class WorkerPool(Protocol):
     def close(self) -> None: ...
 
     def workers(self) -> list[WorkerInfo]: ...
+
+    def supervisor(self) -> SupervisorState: ...
 
 
 class Slot:
@@ -81,7 +109,7 @@ class Slot:
         self.started_at = 0.0
         self.claimed: tuple[str, int] | None = None
         self.ever_claimed = False
-        self.quick_deaths = 0
+        self.deaths = 0  # in a row: reset by a recorded episode or a long life
         self.restart_at: float | None = None
         self.restarts = 0
 
@@ -109,6 +137,7 @@ class Slot:
             self.ever_claimed = True
         elif self.claimed == (job_id, index):
             self.claimed = None
+            self.deaths = 0  # it got an episode done
 
     def info(self) -> WorkerInfo:
         return WorkerInfo(
@@ -121,36 +150,42 @@ class Slot:
             restarts=self.restarts,
         )
 
-    def died(
-        self, store: Store, *, cause: str, pid: int | None, max_attempts: int, now: float
-    ) -> None:
-        """The slot's worker ended (`cause`) while the pool runs: retry (or fail) the episode
-        it was running, put back any claim it made but had not reported, and schedule its
-        replacement (later, the more often it dies at start-up)."""
-        if self.claimed is not None:
-            job_id, index = self.claimed
-            # Unless it did record the episode before it died:
-            with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
-                store.fail_episode(
-                    job_id,
-                    index,
-                    error=f"worker died: {cause} (worker {self.name}, pid {pid}) "
-                    f"while running episode {index}",
-                    retry=True,
-                    max_attempts=max_attempts,
-                    worker=self.name,
-                )
-            self.claimed = None
-        store.requeue_running(worker=self.name)
+    def died(self, *, cause: str, pid: int | None, max_attempts: int, now: float) -> Owed:
+        """The slot's worker ended (`cause`) while the pool runs: schedule its replacement
+        (later, the more often it has died in a row), and return the store writes its death
+        needs: retry (or fail) the episode it was running, put back any claim it made but
+        had not reported. The supervisor owes them until they succeed."""
+        claimed, name = self.claimed, self.name
+        self.claimed = None
         quick = not self.ever_claimed and now - self.started_at < _QUICK_DEATH_S
-        self.quick_deaths = self.quick_deaths + 1 if quick else 0
-        delay = 0.0 if not quick else min(_MAX_BACKOFF_S, 0.5 * 2**self.quick_deaths)
+        if now - self.started_at >= _STABLE_S:
+            self.deaths = 0
+        self.deaths += 1
+        delay = 0.0 if self.deaths == 1 and not quick else min(_MAX_BACKOFF_S, 0.5 * 2**self.deaths)
+        self.restart_at = now + delay
         print(
-            f"dexdash pool: worker {self.name} (pid {pid}) died: {cause}; restarting it"
+            f"dexdash pool: worker {name} (pid {pid}) died: {cause}; restarting it"
             + (f" in {delay:.1f} s" if delay else ""),
             file=sys.stderr,
         )
-        self.restart_at = now + delay
+
+        def record(store: Store) -> None:
+            if claimed is not None:
+                job_id, index = claimed
+                # Unless it did record the episode before it died:
+                with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
+                    store.fail_episode(
+                        job_id,
+                        index,
+                        error=f"worker died: {cause} (worker {name}, pid {pid}) "
+                        f"while running episode {index}",
+                        retry=True,
+                        max_attempts=max_attempts,
+                        worker=name,
+                    )
+            store.requeue_running(worker=name)
+
+        return record
 
 
 _S = TypeVar("_S", bound=Slot)
@@ -173,6 +208,7 @@ class SupervisedPool(Generic[_S]):
         grace_s: float,
         idle_poll_s: float,
         viewer_address: tuple[str, int] | None = None,
+        min_free_mb: float = DEFAULT_MIN_FREE_MB,
     ) -> None:
         if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
             raise ValueError(f"n_workers must be an int >= 1; got {n_workers!r}")
@@ -186,6 +222,9 @@ class SupervisedPool(Generic[_S]):
         self.max_attempts = max_attempts
         self.grace_s = float(grace_s)
         self.idle_poll_s = float(idle_poll_s)
+        if not (isinstance(min_free_mb, int | float) and min_free_mb >= 0):
+            raise ValueError(f"min_free_mb must be MB >= 0; got {min_free_mb!r}")
+        self.min_free_mb = float(min_free_mb)  # below it, workers do not claim
         # Where workers publish the poses of their episodes (the live viewer); None: nowhere.
         self.viewer_address = None if viewer_address is None else tuple(viewer_address)
         self._prefix = f"{socket.gethostname()}:{os.getpid()}"
@@ -194,6 +233,11 @@ class SupervisedPool(Generic[_S]):
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
         self._store: Store | None = None
+        self._owed: list[Owed] = []
+        self._owed_retry_at = 0.0
+        self._owed_delay = 0.0
+        self._errors = _ErrorLog()
+        self._heartbeat_at: float | None = None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.store_path)!r}, n_workers={self.n_workers})"
@@ -222,6 +266,18 @@ class SupervisedPool(Generic[_S]):
         with self._lock:
             return [s.info() for s in self._slots]
 
+    def supervisor(self) -> SupervisorState:
+        """Whether the supervisor thread runs, when its loop last went round, its errors."""
+        with self._lock:
+            owed = len(self._owed)
+        return SupervisorState(
+            alive=self._thread is not None and self._thread.is_alive(),
+            heartbeat_at=self._heartbeat_at,
+            errors=self._errors.total,
+            last_error=self._errors.last,
+            owed_writes=owed,
+        )
+
     # -- for the subclasses
 
     def _check_not_started(self) -> None:
@@ -229,6 +285,7 @@ class SupervisedPool(Generic[_S]):
             raise RuntimeError(f"{self!r} was already started")
 
     def _start_supervisor(self) -> None:
+        self._heartbeat_at = time.time()
         self._thread = threading.Thread(
             target=self._supervise, name="dexdash-pool-supervisor", daemon=True
         )
@@ -251,13 +308,16 @@ class SupervisedPool(Generic[_S]):
     # -- the supervisor thread (`_lock` guards slot changes)
 
     def _supervise(self) -> None:
+        failing = 0  # supervisor errors in a row: the loop waits longer after each
         while not self._closing.is_set():
             try:
                 self._supervise_once()
-            except Exception:  # never lose a supervisor error, never stop supervising
-                print("dexdash pool: supervisor error:", file=sys.stderr)
-                traceback.print_exc()
-                time.sleep(1.0)
+                failing = 0
+            except Exception as exc:  # never lose a supervisor error, never stop supervising
+                self._errors.report(exc)
+                failing += 1
+                self._closing.wait(min(5.0, 0.1 * 2**failing))
+            self._heartbeat_at = time.time()
 
     def _supervise_once(self) -> None:
         self._wait(_SUPERVISE_S)
@@ -269,12 +329,90 @@ class SupervisedPool(Generic[_S]):
             for slot in self._slots:
                 if slot.restart_at is not None:
                     if now >= slot.restart_at:
+                        try:
+                            self._spawn(slot)
+                        except Exception:
+                            slot.restart_at = now + 5.0  # could not start one: try again
+                            raise
                         slot.restarts += 1
-                        self._spawn(slot)
                     continue
                 ended = self._poll(slot)
                 if ended is not None:
                     cause, pid = ended
-                    slot.died(
-                        self._store, cause=cause, pid=pid, max_attempts=self.max_attempts, now=now
+                    self._owed.append(
+                        slot.died(cause=cause, pid=pid, max_attempts=self.max_attempts, now=now)
                     )
+                    self._owed_retry_at = now
+        self._pay_owed(now)
+
+    def _pay_owed_at_close(self) -> None:
+        """What is still owed when the pool closes: tried once; what fails is left to the
+        next server's start (it re-queues every running episode)."""
+        try:
+            self._pay_owed(time.monotonic(), report=False)
+        finally:
+            if self._owed:
+                print(
+                    f"dexdash pool: {len(self._owed)} store writes could not be recorded at "
+                    "close (the disk is full?); the next start re-queues their episodes",
+                    file=sys.stderr,
+                )
+
+    def _pay_owed(self, now: float, *, report: bool = True) -> None:
+        """Try the owed store writes, in order, when their backoff allows; one that fails
+        stays owed (with those after it) and is tried again later, the delay doubling."""
+        if not self._owed or (report and now < self._owed_retry_at):
+            return
+        assert self._store is not None
+        while self._owed:
+            try:
+                self._owed[0](self._store)
+            except Exception as exc:  # reported once per kind; workers are still watched
+                if report:
+                    self._errors.report(exc)
+                self._owed_delay = min(_MAX_BACKOFF_S, max(0.5, self._owed_delay * 2))
+                self._owed_retry_at = now + self._owed_delay
+                return
+            with self._lock:
+                self._owed.pop(0)
+        self._owed_delay = 0.0
+
+
+def requeue_owed(worker: str) -> Owed:
+    """The owed write that puts `worker`'s running episodes back in the queue."""
+
+    def record(store: Store) -> None:
+        store.requeue_running(worker=worker)
+
+    return record
+
+
+class _ErrorLog:
+    """Supervisor errors: each kind (its type and where it was raised) printed once with its
+    traceback; repeats are counted and said at most once a minute."""
+
+    def __init__(self) -> None:
+        self.total = 0
+        self.last: str | None = None
+        self._seen: dict[tuple[str, str, int], int] = {}
+        self._said_at: dict[tuple[str, str, int], float] = {}
+
+    def report(self, exc: BaseException) -> None:
+        self.total += 1
+        self.last = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        frames = traceback.extract_tb(exc.__traceback__)
+        where = (frames[-1].filename, frames[-1].lineno or 0) if frames else ("?", 0)
+        key = (type(exc).__qualname__, *where)
+        count = self._seen.get(key, 0) + 1
+        self._seen[key] = count
+        now = time.monotonic()
+        if count == 1:
+            print("dexdash pool: supervisor error (it goes on):", file=sys.stderr)
+            traceback.print_exception(exc, file=sys.stderr)
+            self._said_at[key] = now
+        elif now - self._said_at[key] >= _REPEAT_REPORT_S:
+            print(
+                f"dexdash pool: supervisor error seen {count} times so far: {self.last}",
+                file=sys.stderr,
+            )
+            self._said_at[key] = now

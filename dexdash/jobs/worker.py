@@ -22,7 +22,13 @@ What can go wrong, and where it ends up:
   The check sits on the env rather than the policy so that its ~20 us do not count as
   policy latency and a `ReplayPolicy` is still found (and positioned) by the runner;
 - the worker must stop (`must_abandon`: the pool shuts down, or its parent died): the same
-  check raises `EpisodeInterrupted` and the episode goes back to the queue.
+  check raises `EpisodeInterrupted` and the episode goes back to the queue;
+- the disk is full (`dexdash.io.disk`): below the guard's `min_free_mb` the worker does not
+  claim; an episode whose files or store row could not be written for lack of space goes
+  back to the queue with the reason as its error (`Store.requeue_episode`: the attempt does
+  not count), and runs again once there is space. Store writes that record an outcome are
+  retried with backoff while the disk is full; a `stats.json` that could not be rewritten
+  is rewritten once there is space.
 
 Real-robot jobs (`plan.real`) ask their operator through `dexdash.jobs.store_operator.StoreOperator`
 (prompts in the store, answered over HTTP); the label and who gave it go into the episode's
@@ -44,9 +50,10 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 from dexdash.errors import DexdashError
+from dexdash.io.disk import DiskFullError, DiskGuard, free_mb, is_disk_full
 from dexdash.jobs.artifacts import JobFiles
 from dexdash.jobs.errors import StateError
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats_to_json
@@ -72,6 +79,10 @@ __all__ = [
 
 MAX_CACHED_JOBS = 2
 IDLE_POLL_S = 0.1
+DISK_POLL_S = 1.0  # how often a worker looks again at a disk below its guard
+_MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a full disk
+
+_T = TypeVar("_T")
 
 
 class EpisodeCancelled(DexdashError):
@@ -143,7 +154,8 @@ class Worker:
     control step (stop now: the running episode is re-queued). `idle(seconds)` waits while
     nothing is queued. `report(kind, job_id, index)` is told of every claim ("claimed") and
     of its end ("released", once the store has recorded the episode), so a supervisor knows
-    which episode to re-queue if this worker dies.
+    which episode to re-queue if this worker dies. With a `disk` guard, nothing is claimed
+    while the disk is below it.
     """
 
     def __init__(
@@ -159,6 +171,7 @@ class Worker:
         idle_poll_s: float = IDLE_POLL_S,
         max_cached_jobs: int = MAX_CACHED_JOBS,
         viewer_address: tuple[str, int] | None = None,
+        disk: DiskGuard | None = None,
     ) -> None:
         self.store = store
         self.runs_dir = Path(runs_dir)
@@ -171,6 +184,9 @@ class Worker:
         self._max_cached_jobs = max(1, int(max_cached_jobs))
         self._loaded: OrderedDict[str, _LoadedJob] = OrderedDict()
         self._running_job: str | None = None
+        self._disk = disk
+        self._disk_reason: str | None = None  # why it is not claiming, while it is not
+        self._stale_stats: set[str] = set()  # jobs whose stats.json found no space
         self._feed: EpisodeFeed | None = None
         if viewer_address is not None:
             from dexdash.viz.feed import EpisodeFeed
@@ -184,7 +200,15 @@ class Worker:
         """Claim and run episodes until `should_stop()` (or `must_abandon()`)."""
         try:
             while not (self._should_stop() or self._must_abandon()):
-                episode = self.store.claim_next_episode(self.name)
+                if not self._disk_ok():
+                    self._idle(DISK_POLL_S)
+                    continue
+                try:
+                    episode = self.store.claim_next_episode(self.name)
+                except DiskFullError as exc:
+                    self._waiting_for_disk(str(exc))
+                    self._idle(DISK_POLL_S)
+                    continue
                 if episode is None:
                     self._idle(self._idle_poll_s)
                     continue
@@ -193,6 +217,75 @@ class Worker:
             pass
         finally:
             self.close()
+
+    # -- the disk
+
+    def _disk_ok(self) -> bool:
+        """Whether there is space to claim (the guard's bound); once there is again, the
+        `stats.json` files that found none are rewritten."""
+        if self._disk is not None:
+            state = self._disk.state()
+            if not state.ok:
+                self._waiting_for_disk(state.reason() or "the disk is full")
+                return False
+        if self._disk_reason is not None:
+            print(f"dexdash worker {self.name}: claiming again: there is space", file=sys.stderr)
+            self._disk_reason = None
+        for job_id in sorted(self._stale_stats):
+            try:
+                JobFiles(self.runs_dir, job_id).write_stats(self.store)
+            except Exception as exc:
+                if not is_disk_full(exc):
+                    raise
+                self._waiting_for_disk(str(exc))
+                return False
+            self._stale_stats.discard(job_id)
+        return True
+
+    def _waiting_for_disk(self, reason: str) -> None:
+        if self._disk_reason is None:  # said once, when it starts waiting
+            print(f"dexdash worker {self.name}: not claiming: {reason}", file=sys.stderr)
+        self._disk_reason = reason
+
+    def _out_of_space(self, exc: BaseException) -> bool:
+        """Whether `exc` came from a full disk: it says so, or it came while the disk is
+        below the guard (a video encoder that lost its output says only "broken pipe")."""
+        if is_disk_full(exc):
+            return True
+        return self._disk is not None and not self._disk.state().ok
+
+    def _until_recorded(self, write: Callable[[], _T]) -> _T:
+        """The store write `write`, tried again with backoff while the disk is full; raises
+        `EpisodeInterrupted` if the worker must stop meanwhile (the pool re-queues)."""
+        delay = 0.25
+        while True:
+            try:
+                return write()
+            except DiskFullError as exc:
+                if self._must_abandon():
+                    raise EpisodeInterrupted(f"worker {self.name} is stopping") from exc
+                self._waiting_for_disk(str(exc))
+                self._idle(delay)
+                delay = min(_MAX_STORE_RETRY_S, delay * 2)
+
+    def _requeue_for_disk(self, episode: EpisodeRow, exc: BaseException) -> None:
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = (
+            f"no space left in RUNS_DIR {self.runs_dir}: {free_mb(self.runs_dir):.0f} MB free "
+            f"({type(exc).__name__}: {detail}); the episode is queued again and runs once "
+            "there is space"
+        )
+        self._waiting_for_disk(reason)
+        print(
+            f"dexdash worker {self.name}: episode {episode.index} of job {episode.job_id} "
+            f"queued again: {reason}",
+            file=sys.stderr,
+        )
+        self._until_recorded(
+            lambda: self.store.requeue_episode(
+                episode.job_id, episode.index, worker=self.name, reason=reason
+            )
+        )
 
     def close(self) -> None:
         """Close every loaded env (and the viewer feed)."""
@@ -266,8 +359,11 @@ class Worker:
         except EpisodeInterrupted:
             self.store.requeue_running(worker=self.name)
             raise
-        except Exception:
-            self._setup_failed(episode, traceback.format_exc())
+        except Exception as exc:
+            if self._out_of_space(exc):
+                self._requeue_for_disk(episode, exc)
+            else:
+                self._setup_failed(episode, traceback.format_exc())
             return
         finally:
             self._running_job = None
@@ -293,9 +389,12 @@ class Worker:
             self._drop(episode.job_id)
             self._setup_failed(episode, traceback.format_exc(), reason=str(exc))
             return
-        except Exception:
+        except Exception as exc:
             self._drop(episode.job_id)  # the env or policy may be in a bad state
-            self._fail(episode, traceback.format_exc())
+            if self._out_of_space(exc):  # its video found no space
+                self._requeue_for_disk(episode, exc)
+            else:
+                self._fail(episode, traceback.format_exc())
             return
         finally:
             self._running_job = None
@@ -337,8 +436,11 @@ class Worker:
             artifacts = loaded.files.write_episode(
                 outcome, env_args=loaded.env.serialize(), history=[verdict]
             )
-        except Exception:
-            self._fail(episode, traceback.format_exc())
+        except Exception as exc:
+            if self._out_of_space(exc):
+                self._requeue_for_disk(episode, exc)
+            else:
+                self._fail(episode, traceback.format_exc())
             return
         stored = stats_to_json(stats)
         if outcome.timing is not None:  # a robot agent's latency, drops, clamps
@@ -358,7 +460,16 @@ class Worker:
         except StateError as exc:  # re-queued meanwhile (a restart): the new claim counts
             print(f"dexdash worker {self.name}: result dropped: {exc}", file=sys.stderr)
             return
-        loaded.files.write_stats(self.store)
+        except DiskFullError as exc:  # the files are written; the row found no space
+            self._requeue_for_disk(episode, exc)
+            return
+        try:
+            loaded.files.write_stats(self.store)
+        except Exception as exc:
+            if not is_disk_full(exc):
+                raise
+            self._stale_stats.add(episode.job_id)
+            self._waiting_for_disk(str(exc))
 
     def _fail(self, episode: EpisodeRow, error: str, *, error_file: bool = True) -> None:
         """Record the episode as failed (cancelled, if its job has ended) with `error`; the
@@ -367,8 +478,10 @@ class Worker:
             with contextlib.suppress(OSError):
                 JobFiles(self.runs_dir, episode.job_id).write_error(episode.index, error)
         try:
-            self.store.fail_episode(
-                episode.job_id, episode.index, error=error, retry=False, worker=self.name
+            self._until_recorded(
+                lambda: self.store.fail_episode(
+                    episode.job_id, episode.index, error=error, retry=False, worker=self.name
+                )
             )
         except StateError as exc:
             print(f"dexdash worker {self.name}: failure not recorded: {exc}", file=sys.stderr)
@@ -378,4 +491,6 @@ class Worker:
         if reason is None:
             reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
         with contextlib.suppress(StateError):  # already final (the episode was its last)
-            self.store.set_job_status(episode.job_id, "failed", error=reason)
+            self._until_recorded(
+                lambda: self.store.set_job_status(episode.job_id, "failed", error=reason)
+            )

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
 
-from dexdash.api.deps import SettingsDep
+from dexdash.api.deps import CoreDep, SettingsDep
 from dexdash.api.errors import PayloadTooLarge
 from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, ErrorPublic
 from dexdash.api.uploads import list_checkpoints, save_upload
@@ -28,6 +28,7 @@ BUILTIN_AGENTS = (
         200: {"model": CheckpointPublic, "description": "the same file was uploaded before"},
         413: {"model": ErrorPublic, "description": "larger than the server's upload limit"},
         422: {"model": ErrorPublic, "description": "not a checkpoint dexdash loads safely"},
+        507: {"model": ErrorPublic, "description": "no space for it (the disk)"},
     },
     openapi_extra={
         "requestBody": {
@@ -40,12 +41,14 @@ async def upload_checkpoint(
     request: Request,
     response: Response,
     settings: SettingsDep,
+    core: CoreDep,
     name: Annotated[str, Query(description="the file name, e.g. model_epoch_2000.pth")],
 ) -> CheckpointPublic:
     """Upload a `.pth` file as the raw request body (`curl --data-binary @model.pth
     'http://HOST:PORT/api/checkpoints?name=model.pth'`). It is opened with the safe loader
     (pickled code is refused without running) and must be a policy dexdash evaluates; then
     a job runs it with `agent` set to the returned `agent` (`upload:<id>`)."""
+    core.check_takes_work("uploads are refused")
     length = request.headers.get("content-length")
     if length is not None and length.isdigit() and int(length) > settings.max_upload_bytes:
         raise PayloadTooLarge(

@@ -11,7 +11,7 @@ from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import FileResponse
 from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import ResolverDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
 from dexdash.api.errors import ArtifactNameError, UnknownArtifactError
 from dexdash.api.redact import redact
 from dexdash.api.schemas import (
@@ -47,7 +47,10 @@ def _job_public(
     with_stats: bool = False,
     progress: JobProgress | None = None,
     trusted: bool = True,
+    waiting: str | None = None,
 ) -> JobPublic:
+    """The job as the API shows it; `waiting` (why queued work does not start: a full
+    disk) is told on an unfinished job that has queued episodes."""
     progress = store.job_progress(job.id) if progress is None else progress
     rate = ci95 = None
     if progress.completed:
@@ -64,11 +67,17 @@ def _job_public(
         success_rate=rate,
         success_rate_ci95=ci95,
         stats=stats,
+        waiting=waiting if progress.queued and not job.finished else None,
     )
     if trusted:
         return public
     return public.model_copy(
-        update={"spec": redact(public.spec), "error": redact(public.error), "stats": redact(stats)}
+        update={
+            "spec": redact(public.spec),
+            "error": redact(public.error),
+            "stats": redact(stats),
+            "waiting": redact(public.waiting),
+        }
     )
 
 
@@ -79,40 +88,50 @@ def _job_public(
         403: {"model": ErrorPublic, "description": "names what this server does not allow"},
         422: {"model": ErrorPublic, "description": "a field is invalid"},
         504: {"model": ErrorPublic, "description": "a download or robot agent took too long"},
+        507: {"model": ErrorPublic, "description": "no space for new work (the disk)"},
     },
 )
-async def create_job(
-    body: JobCreate, store: StoreDep, settings: SettingsDep, resolver: ResolverDep
-) -> JobPublic:
+async def create_job(body: JobCreate, core: CoreDep, settings: SettingsDep) -> JobPublic:
     """Queue a job. The agent is read (safely) and every field checked first: a bad one
     is a 422 naming it, a file, URL or robot agent this server does not allow a 403, a
-    download or robot agent that does not answer in time a 504; nothing is stored."""
-    job = await submit_job(store, body, settings=settings, resolver=resolver)
-    return await run_in_threadpool(_job_public, store, job)
+    download or robot agent that does not answer in time a 504, a disk below the server's
+    `--min_free_mb` (or a read-only server) a 507; nothing is stored."""
+    core.check_takes_work()
+    job = await submit_job(core.store, body, settings=settings, resolver=core.resolver)
+    return await run_in_threadpool(_job_public, core.store, job)
 
 
 @router.get("")
 def list_jobs(
-    store: StoreDep,
+    core: CoreDep,
     trusted: TrustedDep,
     status: Annotated[str | None, Query(description="only jobs with this status")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_INTEGER)] = 0,
 ) -> JobsPublic:
     """Jobs, newest first; `count` is the number of jobs matching `status` in all."""
+    store = core.store
     jobs = store.list_jobs(status, limit=limit, offset=offset)
     progress = store.jobs_progress([j.id for j in jobs])  # one read for the whole page
+    waiting = core.waiting_reason()
     return JobsPublic(
-        data=[_job_public(store, j, progress=progress[j.id], trusted=trusted) for j in jobs],
+        data=[
+            _job_public(store, j, progress=progress[j.id], trusted=trusted, waiting=waiting)
+            for j in jobs
+        ],
         count=store.count_jobs(status),
     )
 
 
 @router.get("/{job_id}", responses=_ERRORS)
-def get_job(job_id: str, store: StoreDep, trusted: TrustedDep) -> JobPublic:
-    """The job, its progress and its stats so far (with the Wilson interval). Without the
-    token (when the server has one) paths and tracebacks are cut (`dexdash.api.redact`)."""
-    return _job_public(store, store.get_job(job_id), with_stats=True, trusted=trusted)
+def get_job(job_id: str, core: CoreDep, trusted: TrustedDep) -> JobPublic:
+    """The job, its progress and its stats so far (with the Wilson interval), and why its
+    queued episodes wait, if they do. Without the token (when the server has one) paths
+    and tracebacks are cut (`dexdash.api.redact`)."""
+    job = core.store.get_job(job_id)
+    return _job_public(
+        core.store, job, with_stats=True, trusted=trusted, waiting=core.waiting_reason()
+    )
 
 
 @router.delete(

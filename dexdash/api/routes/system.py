@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import time
+
 from fastapi import APIRouter
 
 from dexdash import __version__
-from dexdash.api.deps import EventsDep, PoolDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.redact import redact
 from dexdash.api.schemas import (
     ActionSlicePublic,
     DemoOfferPublic,
+    DiskPublic,
     HealthPublic,
+    SupervisorPublic,
     TaskPublic,
     TasksPublic,
     WorkerPublic,
@@ -20,22 +25,40 @@ router = APIRouter(tags=["system"])
 
 
 @router.get("/health")
-def health(
-    store: StoreDep, pool: PoolDep, events: EventsDep, settings: SettingsDep, trusted: TrustedDep
-) -> HealthPublic:
-    """The server is up: its workers (the episode each runs; their PIDs with the token, when
-    the server has one), job counts and how many clients follow the event stream."""
-    workers = [WorkerPublic(**vars(w)) for w in pool.workers()]
+def health(core: CoreDep, settings: SettingsDep, trusted: TrustedDep) -> HealthPublic:
+    """The server is up (200 whatever its state): `status` ("ok", or what is wrong), the
+    disk's free space, the supervisor's heartbeat, its workers (the episode each runs; their
+    PIDs with the token, when the server has one), job counts and how many clients follow
+    the event stream. Without the token, server paths and the supervisor's error text are
+    left out."""
+    workers = [WorkerPublic(**vars(w)) for w in core.pool.workers()]
     if not trusted:
         workers = [w.model_copy(update={"pid": None}) for w in workers]
-    jobs = {status: store.count_jobs(status) for status in JOB_STATUSES}
+    jobs = {status: core.store.count_jobs(status) for status in JOB_STATUSES}
+    disk = core.disk_state()
+    supervisor = core.pool.supervisor()
+    beat = supervisor.heartbeat_at
+    read_only, reason = core.read_only, disk.reason()
+    if not trusted:
+        read_only, reason = redact(read_only), redact(reason)
     return HealthPublic(
-        status="ok",
+        status=core.status(disk),
         version=__version__,
         backend=settings.backend,
         workers=workers,
         jobs=jobs,
-        event_clients=events.n_subscribers,
+        event_clients=core.events.n_subscribers,
+        disk=DiskPublic(
+            free_mb=round(disk.free_mb, 1), min_free_mb=disk.min_free_mb, ok=disk.ok, reason=reason
+        ),
+        supervisor=SupervisorPublic(
+            alive=supervisor.alive,
+            heartbeat_age_s=None if beat is None else round(max(0.0, time.time() - beat), 3),
+            errors=supervisor.errors,
+            last_error=supervisor.last_error if trusted else None,
+            owed_writes=supervisor.owed_writes,
+        ),
+        read_only=read_only,
     )
 
 

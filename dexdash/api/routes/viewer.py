@@ -19,7 +19,7 @@ router = APIRouter(prefix="/viewer", tags=["viewer"])
 
 
 def _viewer(request: Request) -> Any:
-    viewer = request.state.viewer
+    viewer = request.state.core.viewer
     if viewer is None:
         raise ViewerDisabled(
             "this server runs without the live viewer (started with --no_viewer); "
@@ -40,7 +40,7 @@ def _target(target: Any) -> ViewerTargetPublic | None:
 def get_viewer(request: Request) -> ViewerPublic:
     """The viewer's URL and port, how many browsers watch, the running episodes it has
     frames of, and what browsers following the dashboard show (`null`: the newest)."""
-    viewer = request.state.viewer
+    viewer = request.state.core.viewer
     if viewer is None:
         return ViewerPublic(enabled=False)
     status = viewer.status()

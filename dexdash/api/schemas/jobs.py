@@ -204,6 +204,8 @@ class JobPublic(BaseModel):
     success_rate: float | None
     success_rate_ci95: tuple[float, float] | None
     stats: dict[str, Any] | None = None
+    # Why its queued episodes do not start now (a full disk); null when they do.
+    waiting: str | None = None
 
 
 class JobsPublic(BaseModel):

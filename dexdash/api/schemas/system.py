@@ -60,13 +60,41 @@ class WorkerPublic(BaseModel):
     restarts: int
 
 
+class DiskPublic(BaseModel):
+    """Free space in the runs directory against the server's `--min_free_mb`; `reason` says
+    why nothing is written now (null when the disk is fine)."""
+
+    free_mb: float
+    min_free_mb: float
+    ok: bool
+    reason: str | None
+
+
+class SupervisorPublic(BaseModel):
+    """The worker pool's supervisor: whether it runs, seconds since its loop last went round
+    (it goes round ten times a second), its errors, store writes it still owes."""
+
+    alive: bool
+    heartbeat_age_s: float | None
+    errors: int
+    last_error: str | None
+    owed_writes: int
+
+
 class HealthPublic(BaseModel):
+    """`status` is "ok", or what is wrong: "disk_full" (below `--min_free_mb`: nothing is
+    claimed, new jobs get 507), "read_only" (started on a full disk: past results readable,
+    new work refused; `read_only` says why), "supervisor_stalled"."""
+
     status: str
     version: str
     backend: str
     workers: list[WorkerPublic]
     jobs: dict[str, int]
     event_clients: int
+    disk: DiskPublic
+    supervisor: SupervisorPublic
+    read_only: str | None = None
 
 
 class ErrorPublic(BaseModel):
