@@ -34,6 +34,11 @@ DEFAULT_VISER_PORT = 8080  # where `--render`'s viewer starts looking for a free
 # What any run can be at all (a server bounds runs further: `dexdash.api.limits`).
 MAX_COUNT = 10**9  # episodes, steps, denoising steps, the video's frame stride
 MAX_WORKERS = 1024
+MAX_BATCH_SIZE = 1024
+# `batch_size` left out: a network's episodes run in batches of this many per worker (the
+# bundled demo's episodes per second peak about here on a CPU, BENCHMARKS.md "Batched
+# evaluation"); the expert, a replay and a real robot run one at a time.
+DEFAULT_POLICY_BATCH_SIZE = 16
 MAX_FPS = 1000.0
 
 
@@ -125,6 +130,17 @@ def _cameras(value: Any) -> tuple[str, ...]:
     return names
 
 
+def parse_device(value: Any) -> str | None:
+    """`--device`: None / "auto" (a GPU when there is one), "cpu", "cuda" or "cuda:N"."""
+    if value is None or value == "auto":
+        return None
+    if isinstance(value, str) and (
+        value in ("cpu", "cuda") or (value.startswith("cuda:") and value[5:].isdigit())
+    ):
+        return value
+    raise SpecError(f"--device must be auto, cpu, cuda or cuda:N; got {value!r}")
+
+
 def _robot(value: Any) -> str | None:
     if value is None:
         return None
@@ -156,7 +172,9 @@ class EvalSpec:
     checkpoint's env), `render`, `video_path`, `video_skip` (5), `camera_names`
     (agentview), `dataset_path`, `dataset_obs`, `seed` (None: a fresh seed is drawn and
     reported). DexCap's: `json_path`, `error_path`, `hz`, `dp_eval_steps`. dexdash's:
-    `workers` (1), `fps` (20), `per_episode_video`, `env_kwargs` (a dict, or its JSON
+    `workers` (1), `batch_size` (None: 16 for a network, 1 for the expert, a replay and a
+    real robot; episodes each worker runs in lockstep), `device` (None: a GPU when there is
+    one), `fps` (20), `per_episode_video`, `env_kwargs` (a dict, or its JSON
     text), `trust_checkpoint`, `camera_height` / `camera_width` (512), `robot` (None: the
     simulator; "HOST:PORT": the real robot served by `dexdash robot-agent` there),
     `viser_port` (8080: where `render`'s live viewer starts looking for a free port).
@@ -181,6 +199,8 @@ class EvalSpec:
     hz: float | None = None
     dp_eval_steps: int | None = None
     workers: int = 1
+    batch_size: int | None = None
+    device: str | None = None
     fps: float = DEFAULT_FPS
     per_episode_video: Path | None = None
     trust_checkpoint: bool = False
@@ -222,6 +242,10 @@ class EvalSpec:
                 "dp_eval_steps", self.dp_eval_steps, minimum=1, maximum=MAX_COUNT, optional=True
             ),
             "workers": _int("workers", self.workers, minimum=1, maximum=MAX_WORKERS),
+            "batch_size": _int(
+                "batch_size", self.batch_size, minimum=1, maximum=MAX_BATCH_SIZE, optional=True
+            ),
+            "device": parse_device(self.device),
             "fps": _positive_float("fps", self.fps, maximum=MAX_FPS),
             "per_episode_video": _path("per_episode_video", self.per_episode_video),
             "trust_checkpoint": _bool("trust_checkpoint", self.trust_checkpoint),
@@ -236,6 +260,11 @@ class EvalSpec:
                 "--render and --video_path are mutually exclusive (as in run_trained_agent.py): "
                 "--render shows the rollouts live, --video_path writes them to a file; "
                 "pick one"
+            )
+        if self.real_requested and (self.batch_size or 1) > 1:
+            raise SpecError(
+                f"--batch_size {self.batch_size}: a real robot runs one episode at a time; "
+                "drop --batch_size (or give 1)"
             )
         if self.robot is not None and not self.env_kwargs.get("real", True):
             raise SpecError(

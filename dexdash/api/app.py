@@ -67,6 +67,7 @@ def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> Wo
         grace_s=settings.shutdown_grace_s,
         viewer_address=viewer_address,
         min_free_mb=settings.min_free_mb,
+        device=settings.device,
     )
 
 

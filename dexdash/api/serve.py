@@ -117,6 +117,11 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         help="robot agents a job may drive (HOST:* : any port on HOST; default: none)",
     )
     parser.add_argument(
+        "--device",
+        help="the workers' torch device: auto (a GPU when there is one; the default), cpu, "
+        "cuda (worker k on GPU k modulo the GPUs there are) or cuda:N",
+    )
+    parser.add_argument(
         "--min_free_mb",
         type=_free_mb,
         metavar="MB",
@@ -154,6 +159,7 @@ def run_serve(args: argparse.Namespace) -> int:
         robot_agents=args.robot_agents,
         insecure=args.insecure,
         min_free_mb=args.min_free_mb,
+        device=args.device,
     )
     return 0
 

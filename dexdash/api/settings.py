@@ -72,6 +72,9 @@ class Settings(BaseSettings):
     max_camera_size: int = Field(1024, ge=2)
     max_pointcloud_points: int = Field(65_536, ge=1)
     max_request_bytes: int = Field(1024 * 1024, ge=1024)
+    # The torch device of the workers' policies: None ("auto": a GPU when there is one),
+    # "cpu", "cuda" (worker k on GPU k modulo the GPUs there are) or "cuda:N".
+    device: str | None = None
     # Free space the runs directory (and the store in it) keeps: below it, workers stop
     # claiming and new work is refused with 507, until space is freed (`dexdash.io.disk`).
     min_free_mb: float = Field(DEFAULT_MIN_FREE_MB, ge=0)
@@ -81,10 +84,17 @@ class Settings(BaseSettings):
     events_poll_s: float = Field(0.1, gt=0)
     events_heartbeat_s: float = Field(15.0, gt=0)
 
-    @field_validator("token", "ray_address", mode="before")
+    @field_validator("token", "ray_address", "device", mode="before")
     @classmethod
     def _empty_is_none(cls, value: object) -> object:
         return None if value == "" else value
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, value: str | None) -> str | None:
+        from dexdash.spec import parse_device
+
+        return parse_device(value)
 
     @field_validator("checkpoint_dirs", "allow_agent_urls", "robot_agents", mode="before")
     @classmethod

@@ -42,6 +42,8 @@ _EVAL_SPEC_FLAGS = (
     "hz",
     "dp_eval_steps",
     "workers",
+    "batch_size",
+    "device",
     "fps",
     "per_episode_video",
     "trust_checkpoint",
@@ -233,6 +235,20 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         default=1,
         help="rollouts run N at a time, in this process and N-1 spawned ones (default: 1; "
         "real robot: always 1)",
+    )
+    ev.add_argument(
+        "--batch_size",
+        type=int,
+        default=None,
+        metavar="B",
+        help="episodes each worker steps in lockstep, with one policy call per step for all "
+        "of them (default: 16 for a network, 1 for the expert, a replay and a real robot)",
+    )
+    ev.add_argument(
+        "--device",
+        default=None,
+        help="the policy's torch device: auto (a GPU when there is one; the default), cpu, "
+        "cuda or cuda:N",
     )
     ev.add_argument(
         "--fps",

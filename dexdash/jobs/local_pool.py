@@ -77,7 +77,9 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
         idle_poll_s: float = IDLE_POLL_S,
         viewer_address: tuple[str, int] | None = None,
         min_free_mb: float = DEFAULT_MIN_FREE_MB,
+        device: str | None = None,
     ) -> None:
+        self.device = device  # the policies' torch device (None: a GPU when there is one)
         super().__init__(
             store_path,
             runs_dir,
@@ -127,7 +129,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
                 if slot.process is not None and slot.process.exitcode != 0:
                     # Stopped before it could re-queue its episode itself: not its failure.
                     self._owed.append(requeue_owed(slot.name))
-                slot.claimed = None
+                slot.claimed = set()
                 if slot.conn is not None:
                     slot.conn.close()
         self._pay_owed_at_close()
@@ -157,6 +159,8 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
                 self.idle_poll_s,
                 self.viewer_address,
                 self.min_free_mb,
+                _slot_device(self.device, slot.index),
+                self.n_workers,
             ),
             name=f"dexdash-worker-{slot.index}",
             daemon=True,
@@ -197,6 +201,22 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
             pass
 
 
+def _slot_device(device: str | None, slot: int) -> str | None:
+    """What worker `slot` is told: "cuda" becomes "cuda#<slot>" (resolved to a GPU in the
+    worker, which knows how many there are: `_gpu_of`)."""
+    return f"cuda#{slot}" if device == "cuda" else device
+
+
+def _gpu_of(device: str | None) -> str | None:
+    """A worker's device: "cuda#k" is GPU k modulo the GPUs this machine has."""
+    if device is None or not device.startswith("cuda#"):
+        return device
+    import torch
+
+    count = torch.cuda.device_count()
+    return f"cuda:{int(device[5:]) % count}" if count > 1 else "cuda"
+
+
 def _join_all(processes: list[Any], timeout_s: float | None) -> bool:
     """Join every process within `timeout_s` in all (None: wait); True if all ended."""
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -217,6 +237,8 @@ def _worker_main(
     idle_poll_s: float = IDLE_POLL_S,
     viewer_address: tuple[str, int] | None = None,
     min_free_mb: float = DEFAULT_MIN_FREE_MB,
+    device: str | None = None,
+    pool_size: int = 1,
 ) -> None:
     """A spawned worker process: a `Worker` on its own store connection.
 
@@ -251,5 +273,7 @@ def _worker_main(
             idle_poll_s=idle_poll_s,
             viewer_address=viewer_address,
             disk=DiskGuard([runs_dir, os.path.dirname(os.path.abspath(store_path))], min_free_mb),
+            device=_gpu_of(device),
+            pool_size=pool_size,
         ).run()
     conn.close()

@@ -100,9 +100,11 @@ class _RayWorker:
         idle_poll_s: float,
         viewer_address: tuple[str, int] | None = None,
         min_free_mb: float = DEFAULT_MIN_FREE_MB,
+        pool_size: int = 1,
     ) -> None:
         self._store_path = store_path
         self._min_free_mb = min_free_mb
+        self._pool_size = pool_size
         self._viewer_address = viewer_address
         self._runs_dir = runs_dir
         self._name = name
@@ -139,6 +141,7 @@ class _RayWorker:
                     disk=DiskGuard(
                         [self._runs_dir, os.path.dirname(self._store_path)], self._min_free_mb
                     ),
+                    pool_size=self._pool_size,
                 ).run()
             except BaseException as exc:
                 failure.append(exc)
@@ -296,7 +299,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
                     # Killed before it could re-queue its episode itself (one that ended
                     # cleanly left none running).
                     self._owed.append(requeue_owed(slot.name))
-                slot.claimed = None
+                slot.claimed = set()
         self._pay_owed_at_close()
         self._store.close()
         if self._owns_ray:
@@ -347,6 +350,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
             self.idle_poll_s,
             self.viewer_address,
             self.min_free_mb,
+            self.n_workers,
         )
         slot.stream = slot.actor.run.remote()
 

@@ -69,9 +69,10 @@ class WorkerInfo:
     name: str
     pid: int | None
     alive: bool
-    job_id: str | None  # the episode it is running, if any
+    job_id: str | None  # the episode it is running, if any (the first of a batch)
     episode_index: int | None
     restarts: int
+    episodes: int = 0  # how many it runs now (a batch runs several in lockstep)
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,8 @@ class Slot:
         self.generation = -1
         self.name = ""
         self.started_at = 0.0
-        self.claimed: tuple[str, int] | None = None
+        # The episodes it runs (several when it runs a batch in lockstep).
+        self.claimed: set[tuple[str, int]] = set()
         self.ever_claimed = False
         self.deaths = 0  # in a row: reset by a recorded episode or a long life
         self.restart_at: float | None = None
@@ -126,28 +128,30 @@ class Slot:
         self.generation += 1
         self.name = f"{prefix}:w{self.index}.{self.generation}"
         self.started_at = time.monotonic()
-        self.claimed = None
+        self.claimed = set()
         self.ever_claimed = False
         self.restart_at = None
 
     def note(self, kind: str, job_id: str, index: int) -> None:
         """A claim report of the worker: "claimed", or "released" once recorded."""
         if kind == "claimed":
-            self.claimed = (job_id, index)
+            self.claimed.add((job_id, index))
             self.ever_claimed = True
-        elif self.claimed == (job_id, index):
-            self.claimed = None
+        elif (job_id, index) in self.claimed:
+            self.claimed.discard((job_id, index))
             self.deaths = 0  # it got an episode done
 
     def info(self) -> WorkerInfo:
+        first = min(self.claimed) if self.claimed else None
         return WorkerInfo(
             slot=self.index,
             name=self.name,
             pid=self.pid,
             alive=self.alive,
-            job_id=None if self.claimed is None else self.claimed[0],
-            episode_index=None if self.claimed is None else self.claimed[1],
+            job_id=None if first is None else first[0],
+            episode_index=None if first is None else first[1],
             restarts=self.restarts,
+            episodes=len(self.claimed),
         )
 
     def died(self, *, cause: str, pid: int | None, max_attempts: int, now: float) -> Owed:
@@ -155,8 +159,8 @@ class Slot:
         (later, the more often it has died in a row), and return the store writes its death
         needs: retry (or fail) the episode it was running, put back any claim it made but
         had not reported. The supervisor owes them until they succeed."""
-        claimed, name = self.claimed, self.name
-        self.claimed = None
+        claimed, name = sorted(self.claimed), self.name
+        self.claimed = set()
         quick = not self.ever_claimed and now - self.started_at < _QUICK_DEATH_S
         if now - self.started_at >= _STABLE_S:
             self.deaths = 0
@@ -170,8 +174,7 @@ class Slot:
         )
 
         def record(store: Store) -> None:
-            if claimed is not None:
-                job_id, index = claimed
+            for job_id, index in claimed:
                 # Unless it did record the episode before it died:
                 with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
                     store.fail_episode(

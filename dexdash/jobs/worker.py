@@ -42,12 +42,13 @@ The spawned process around a `Worker` is `dexdash.jobs.local_pool`'s.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import sys
 import time
 import traceback
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
@@ -99,13 +100,18 @@ class _LoadedJob:
 
     plan: RunPlan
     files: JobFiles
-    env: Env
+    envs: list[Env]  # one per batch row (`plan.batch_size`)
     policy: Policy
     stop_check: EpisodeHook
     operator: StoreOperator | None = None  # real-robot jobs
 
+    @property
+    def env(self) -> Env:
+        return self.envs[0]
+
     def close(self) -> None:
-        self.env.close()
+        for env in self.envs:
+            env.close()
 
 
 def _load_job(
@@ -114,9 +120,9 @@ def _load_job(
     stop_check: Callable[[], None],
     make_operator: Callable[[], StoreOperator],
 ) -> _LoadedJob:
-    from dexdash.rollout.planned import load_plan
+    from dexdash.rollout.planned import load_plan_rows
 
-    env, policy = load_plan(plan)
+    envs, policy = load_plan_rows(plan, rows=plan.batch_size)
     try:
         operator = None
         if plan.real:
@@ -130,13 +136,22 @@ def _load_job(
                     f"{got!r}, not {expected!r}"
                 )
     except BaseException:
-        env.close()
+        for each in envs:
+            each.close()
         raise
-    return _LoadedJob(plan, files, env, policy, BeforeStep(stop_check), operator)
+    return _LoadedJob(plan, files, envs, policy, BeforeStep(stop_check), operator)
 
 
 def _never() -> bool:
     return False
+
+
+def _seed_mismatch(episode: EpisodeRow, plan: RunPlan) -> str:
+    return (
+        f"episode {episode.index} is stored with seed {episode.seed}, but the job's base "
+        f"seed {plan.seed} gives {plan.episode_seed(episode.index)}; the job was not created "
+        "by this server"
+    )
 
 
 def _last_line(text: str) -> str:
@@ -155,7 +170,9 @@ class Worker:
     nothing is queued. `report(kind, job_id, index)` is told of every claim ("claimed") and
     of its end ("released", once the store has recorded the episode), so a supervisor knows
     which episode to re-queue if this worker dies. With a `disk` guard, nothing is claimed
-    while the disk is below it.
+    while the disk is below it; `device` is the torch device its policies run on;
+    `pool_size` the number of workers in its pool (a batch takes at most its share of a
+    job's episodes).
     """
 
     def __init__(
@@ -172,8 +189,12 @@ class Worker:
         max_cached_jobs: int = MAX_CACHED_JOBS,
         viewer_address: tuple[str, int] | None = None,
         disk: DiskGuard | None = None,
+        device: str | None = None,
+        pool_size: int = 1,
     ) -> None:
         self.store = store
+        self._device = device  # overrides the plans' device (the server's --device)
+        self._pool_size = max(1, int(pool_size))  # workers in the pool, this one included
         self.runs_dir = Path(runs_dir)
         self.name = name
         self._should_stop = should_stop
@@ -329,6 +350,12 @@ class Worker:
         for other in [j for j in self._loaded if self.store.get_job(j).finished]:
             self._drop(other)
         plan = RunPlan.from_json(self.store.get_job(job_id).spec)
+        if self._device is not None:
+            plan = dataclasses.replace(plan, device=self._device)
+        # A batch no larger than this worker's share of the job, so that the other workers
+        # get theirs (a 10-episode job on 2 workers: 5 rows each).
+        share = -(-plan.n_rollouts // self._pool_size)
+        plan = dataclasses.replace(plan, batch_size=max(1, min(plan.batch_size, share)))
         loaded = _load_job(
             plan,
             JobFiles(self.runs_dir, job_id),
@@ -369,12 +396,10 @@ class Worker:
             self._running_job = None
         plan = loaded.plan
         if episode.seed != plan.episode_seed(episode.index):
-            self._fail(
-                episode,
-                f"episode {episode.index} is stored with seed {episode.seed}, but the job's "
-                f"base seed {plan.seed} gives {plan.episode_seed(episode.index)}; the job was "
-                "not created by this server",
-            )
+            self._fail(episode, _seed_mismatch(episode, plan))
+            return
+        if plan.batch_size > 1:
+            self._run_batch(loaded, episode)
             return
         self._running_job = episode.job_id
         try:
@@ -399,6 +424,78 @@ class Worker:
         finally:
             self._running_job = None
         self._record(loaded, episode, outcome)
+
+    def _run_batch(self, loaded: _LoadedJob, first: EpisodeRow) -> None:
+        """Episode `first` and more of its job in lockstep (`plan.batch_size` rows): a row
+        that frees claims the job's next queued episode, and each episode is recorded the
+        moment it ends. What stops the batch (a cancel, a stop, an error) ends every episode
+        in it as it would end one."""
+        from dexdash.rollout.planned import run_planned_batch
+
+        job_id, plan = first.job_id, loaded.plan
+        in_flight: dict[int, EpisodeRow] = {}
+
+        def claims() -> Iterator[int]:
+            episode: EpisodeRow | None = first
+            while episode is not None:
+                if episode.seed != plan.episode_seed(episode.index):
+                    self._fail(episode, _seed_mismatch(episode, plan))
+                else:
+                    in_flight[episode.index] = episode
+                    yield episode.index
+                if self._should_stop() or self._must_abandon() or not self._disk_ok():
+                    return
+                try:
+                    episode = self.store.claim_next_episode(self.name, job_id=job_id)
+                except DiskFullError:
+                    return
+                if episode is not None:
+                    self._tell("claimed", episode)
+
+        def hooks(env: Env, index: int, row: int) -> list[EpisodeHook]:
+            from dexdash.env import scene_of
+
+            watchers: list[EpisodeHook] = [loaded.stop_check]
+            if self._feed is not None and scene_of(env) is not None:
+                feed = self._feed.row(row)
+                watchers.append(feed.episode(env, job_id=job_id, episode_index=index))
+            return watchers
+
+        self._running_job = job_id
+        try:
+            outcomes = run_planned_batch(
+                loaded.envs,
+                loaded.policy,
+                plan,
+                claims(),
+                hooks=hooks,
+                video_dir=None if plan.video is None else loaded.files.video_dir,
+            )
+            for outcome in outcomes:
+                episode = in_flight.pop(outcome.result.stats.index)
+                try:
+                    self._record(loaded, episode, outcome)
+                finally:
+                    if episode is not first:  # `first` is released by run_claimed
+                        self._tell("released", episode)
+        except EpisodeCancelled as exc:
+            for episode in in_flight.values():
+                self._fail(episode, str(exc), error_file=False)
+        except EpisodeInterrupted:
+            self.store.requeue_running(worker=self.name)
+            raise
+        except Exception as exc:
+            self._drop(job_id)  # the envs or policy may be in a bad state
+            for episode in in_flight.values():
+                if self._out_of_space(exc):
+                    self._requeue_for_disk(episode, exc)
+                else:
+                    self._fail(episode, traceback.format_exc())
+        finally:
+            self._running_job = None
+            for episode in in_flight.values():
+                if episode is not first:
+                    self._tell("released", episode)
 
     def _episode(self, loaded: _LoadedJob, episode: EpisodeRow) -> EpisodeOutcome:
         from dexdash.env import scene_of

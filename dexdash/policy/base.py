@@ -7,6 +7,9 @@ the `n == 1` case. A row whose episode has ended early keeps being fed (its last
 will do) and its actions are ignored until the caller starts the next batch with
 `start_episode`. `seeds`, when given (one per row), makes each row's sampling noise come from
 its own generator, so a row acts the same whether it runs alone or in a batch.
+`restart_row(row, index=, seed=)` (a `RowRestartPolicy`, as every dexdash policy is) starts
+a new episode in one row while the others go on: batched evaluation refills a row the moment
+its episode ends.
 
 Policies that need the simulator (the scripted expert) are `EnvBoundPolicy`: call
 `bind_policy(policy, env)` before the first episode; for every other policy it returns the
@@ -47,6 +50,34 @@ class Policy(Protocol):
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
         """The actions (B, 46) for one observation per row (`B == n`)."""
         ...
+
+
+@runtime_checkable
+class RowRestartPolicy(Protocol):
+    """A policy whose rows can start new episodes one at a time (batched evaluation)."""
+
+    def restart_row(self, row: int, *, index: int, seed: int) -> None:
+        """Start episode `index` with `seed` in batch row `row` of the current batch: its
+        history and queued actions are dropped, its noise restarts from `seed` (as
+        `start_episode(seeds=[seed])` would for that row); the other rows go on."""
+        ...
+
+
+@runtime_checkable
+class ChunkedPolicy(Protocol):
+    """A policy that predicts chunks of actions and acts from a queue (a diffusion policy):
+    it runs its network only on a step where some row's queue is empty."""
+
+    def queued_actions(self, row: int) -> int:
+        """How many actions row `row` has queued (0: its next call runs the network)."""
+        ...
+
+
+def check_row(kind: str, n: int, row: int) -> int:
+    """`row` as an int, or ValueError unless it is a row of the `n` started episodes."""
+    if isinstance(row, bool) or not isinstance(row, int) or not 0 <= row < n:
+        raise ValueError(f"{kind}.restart_row: row must be an int in [0, {n}); got {row!r}")
+    return row
 
 
 @runtime_checkable

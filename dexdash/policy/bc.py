@@ -34,7 +34,7 @@ from torch import nn
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
-from dexdash.policy.base import Observation, check_batch, check_seeds
+from dexdash.policy.base import Observation, check_batch, check_row, check_seeds
 from dexdash.policy.bc_config import BCSettings, RNNSettings, bc_settings
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
@@ -242,6 +242,14 @@ class BCPolicy:
         self._steps = [0] * n
         self._rnn_state: Any = None
 
+    def restart_row(self, row: int, *, index: int, seed: int) -> None:
+        """Start a new episode in `row` only: its RNN state is zeroed at its next step (see
+        `dexdash.policy.base.RowRestartPolicy`)."""
+        row = check_row("BCPolicy", self._n, row)
+        self._steps[row] = 0
+        if self._generators is not None:
+            self._generators[row] = _generators([seed])[0]
+
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]
 
@@ -257,8 +265,14 @@ class BCPolicy:
     def _rnn_step(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         rnn = self.settings.rnn
         assert rnn is not None
-        if self._rnn_state is None or self._steps[0] % rnn.horizon == 0:
+        # robomimic zeroes the state every `horizon` steps of an episode; each row counts its
+        # own steps (a row restarted mid-batch is at another step than the others).
+        reset = [i for i, step in enumerate(self._steps) if step % rnn.horizon == 0]
+        if self._rnn_state is None or len(reset) == len(self._steps):
             self._rnn_state = self._zero_state(x.shape[0])
+        elif reset:
+            for h in self._rnn_state if isinstance(self._rnn_state, tuple) else [self._rnn_state]:
+                h[:, reset] = 0.0
         self._steps = [s + 1 for s in self._steps]
         out, self._rnn_state = self.actor.rnn_step(x, self._rnn_state)
         return out

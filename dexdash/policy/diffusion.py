@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dexdash.policy.base import Observation, check_batch, check_seeds
+from dexdash.policy.base import Observation, check_batch, check_row, check_seeds
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
 from dexdash.policy.diffusion_config import (
@@ -178,6 +178,18 @@ class DiffusionPolicy:
             deque(maxlen=self.settings.observation_horizon) for _ in range(n)
         ]
         self._action_queue: list[deque[np.ndarray]] = [deque() for _ in range(n)]
+
+    def restart_row(self, row: int, *, index: int, seed: int) -> None:
+        """Start a new episode in `row` only (see `dexdash.policy.base.RowRestartPolicy`)."""
+        row = check_row("DiffusionPolicy", self._n, row)
+        self._obs_history[row] = deque(maxlen=self.settings.observation_horizon)
+        self._action_queue[row] = deque()
+        if self._generators is not None:
+            self._generators[row] = _generators([seed])[0]
+
+    def queued_actions(self, row: int) -> int:
+        """Actions row `row` has queued (see `dexdash.policy.base.ChunkedPolicy`)."""
+        return len(self._action_queue[check_row("DiffusionPolicy", self._n, row)])
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]

@@ -14,7 +14,7 @@ import numpy as np
 
 from dexdash.errors import ActionError, DexdashError
 from dexdash.policy.agent_ref import EXPERT
-from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_seeds
+from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
 from dexdash.sim.constants import ACTION_DIM
 
 
@@ -32,27 +32,34 @@ class ExpertPolicy:
         if not experts:
             raise ValueError("ExpertPolicy needs at least one expert")
         self.experts = list(experts)
+        self._n = len(self.experts)
 
     def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
-        """Start every row's expert (call after resetting the envs); `n` = number of envs."""
+        """Start the first `n` rows' experts (call after resetting their envs); `n` is at
+        most the number of bound envs."""
         check_seeds(n, seeds)
-        if n != len(self.experts):
+        if n > len(self.experts):
             raise ValueError(
                 f"start_episode(n={n}) on an expert bound to {len(self.experts)} env(s); "
-                f"n must equal the number of bound envs"
+                f"n must be at most the number of bound envs"
             )
-        for expert in self.experts:
+        self._n = n
+        for expert in self.experts[:n]:
             expert.start_episode()
+
+    def restart_row(self, row: int, *, index: int, seed: int) -> None:
+        """Start row `row`'s expert again (call after resetting its env)."""
+        self.experts[check_row("ExpertPolicy", self._n, row)].start_episode()
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]
 
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
-        check_batch("ExpertPolicy", len(self.experts), obs_list)
+        check_batch("ExpertPolicy", self._n, obs_list)
         actions = np.stack(
             [
                 np.asarray(e(obs), dtype=np.float64)
-                for e, obs in zip(self.experts, obs_list, strict=True)
+                for e, obs in zip(self.experts[: self._n], obs_list, strict=True)
             ]
         )
         if actions.shape[1:] != (ACTION_DIM,):

@@ -18,7 +18,7 @@ import numpy as np
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy.agent_ref import REPLAY_PREFIX
-from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_seeds
+from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
 from dexdash.sim.constants import ACTION_DIM
 
 ON_END = ("hold", "error")
@@ -75,6 +75,12 @@ class ReplayPolicy:
                 f"{self.demo_names[-1]})"
             )
         demos = list(self.demo_names[first:stop])
+        self._actions = self._read_actions(demos)
+        self.next_episode = stop
+        self._demos = demos
+        self._steps = [0] * n
+
+    def _read_actions(self, demos: Sequence[str]) -> list[np.ndarray]:
         with DatasetReader(self.path) as reader:
             actions = [reader.episode(name, obs_keys=[]).actions for name in demos]
         for name, acts in zip(demos, actions, strict=True):
@@ -83,10 +89,20 @@ class ReplayPolicy:
                     f"{self.path} {name}: actions have shape {acts.shape}; "
                     f"replay needs at least one {ACTION_DIM}-dim action"
                 )
-        self.next_episode = stop
-        self._demos = demos
-        self._actions = [np.asarray(a, dtype=np.float64) for a in actions]
-        self._steps = [0] * n
+        return [np.asarray(a, dtype=np.float64) for a in actions]
+
+    def restart_row(self, row: int, *, index: int, seed: int) -> None:
+        """Replay demo `index` in row `row` from its first action; the other rows go on."""
+        row = check_row("ReplayPolicy", len(self._demos), row)
+        if not 0 <= index < len(self.demo_names):
+            raise DatasetError(
+                f"{self.path}: out of demos; episode {index} needs a demo beyond the "
+                f"{len(self.demo_names)} it holds"
+            )
+        name = self.demo_names[index]
+        self._actions[row] = self._read_actions([name])[0]
+        self._demos[row] = name
+        self._steps[row] = 0
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]

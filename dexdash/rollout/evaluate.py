@@ -2,9 +2,10 @@
 
 Load the agent, rebuild its env from the checkpoint's `env_metadata` (`env` overrides the
 name, `env_kwargs` the kwargs), check the policy's observation keys against the env, then
-run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`), `workers` at a
-time (this process and `workers - 1` spawned ones, `dexdash.rollout.parallel`), and write what
-was asked for:
+run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`) in `workers`
+processes (this one and `workers - 1` spawned ones, `dexdash.rollout.parallel`), each
+stepping `batch_size` episodes in lockstep with one policy call per step for all of them
+(`dexdash.rollout.batch`), and write what was asked for:
 
 - `video_path`: one MP4 of every episode in index order; `per_episode_video`: one per
   episode (`episode_{i:04d}.mp4`);
@@ -39,7 +40,8 @@ from dexdash.rollout.plan import RunPlan, plan_run
 from dexdash.rollout.planned import (
     EPISODE_TORCH_THREADS,
     EpisodeOutcome,
-    bind_to_env,
+    bind_to_envs,
+    run_planned_batch,
     run_planned_episode,
     torch_threads,
 )
@@ -77,6 +79,8 @@ def evaluate(
     hz: float | None = None,
     dp_eval_steps: int | None = None,
     workers: int = 1,
+    batch_size: int | None = None,
+    device: str | None = None,
     fps: float = 20.0,
     per_episode_video: str | os.PathLike | None = None,
     operator: Operator | None = None,
@@ -112,6 +116,8 @@ def evaluate(
         hz=hz,
         dp_eval_steps=dp_eval_steps,
         workers=workers,
+        batch_size=batch_size,
+        device=device,
         fps=fps,
         per_episode_video=per_episode_video,
         trust_checkpoint=trust_checkpoint,
@@ -230,8 +236,9 @@ class _Evaluation:
             spec.agent, trust_checkpoint=spec.trust_checkpoint, progress=self.progress
         )
         plan = plan_run(spec, opened.info)
-        policy = opened.policy(dp_eval_steps=plan.dp_eval_steps)
-        env, policy = bind_to_env(plan, opened.info, policy)
+        policy = opened.policy(device=plan.device, dp_eval_steps=plan.dp_eval_steps)
+        envs, policy = bind_to_envs(plan, opened.info, policy, rows=self._rows(plan))
+        env = envs[0]
         try:
             self._check_operator(plan)
             base = {
@@ -245,9 +252,16 @@ class _Evaluation:
             with torch_threads(EPISODE_TORCH_THREADS):
                 if spec.hz is not None:
                     return self._measure_rate(env, policy, base)
-                return self._rollouts(env, policy, plan, base)
+                return self._rollouts(envs, policy, plan, base)
         finally:
-            env.close()
+            for each in envs:
+                each.close()
+
+    def _rows(self, plan: RunPlan) -> int:
+        """The batch rows of each process: `plan.batch_size`, but no more than its share of
+        the episodes (an env per row is built whether or not it gets one)."""
+        n_processes = 1 if self.pool is None else self.pool.n_workers + 1
+        return max(1, min(plan.batch_size, -(-plan.n_rollouts // n_processes)))
 
     def _check_operator(self, plan: RunPlan) -> None:
         """A real robot's run has an operator, who confirms a checkpoint of another env."""
@@ -293,7 +307,7 @@ class _Evaluation:
         )
 
     def _rollouts(
-        self, env: Env, policy: Policy, plan: RunPlan, base: dict[str, Any]
+        self, envs: list[Env], policy: Policy, plan: RunPlan, base: dict[str, Any]
     ) -> EvalResult:
         spec = self.spec
         n_workers = min(spec.workers, spec.n_rollouts)
@@ -307,7 +321,7 @@ class _Evaluation:
         if n_workers == 1 and self.pool is not None:  # the checkpoint's env is a real robot
             self.pool.close()
             self.pool = None
-        outputs = EvalOutputs(spec, base["env_args"], n_workers=n_workers)
+        outputs = EvalOutputs(spec, base["env_args"], n_workers=n_workers, batch_size=len(envs))
         episodes: list[EpisodeStats] = []
         robot_timings: dict[int, Any] = {}  # a real robot's figures (RealBimanualEnv)
         sim_s = policy_s = 0.0
@@ -316,9 +330,9 @@ class _Evaluation:
         bar = _progress_bar(spec, enabled=self.progress)
         try:
             if n_workers == 1:
-                outcomes = self._in_process(env, policy, plan, outputs)
+                outcomes = self._local(envs, policy, plan, outputs, iter(range(spec.n_rollouts)))
             else:
-                outcomes = self._in_pool(env, policy, plan, outputs)
+                outcomes = self._in_pool(envs, policy, plan, outputs)
             try:
                 for outcome in outcomes:
                     stats = outcome.result.stats
@@ -388,14 +402,34 @@ class _Evaluation:
             keep_frames=outputs.keep_frames,
         )
 
-    def _in_process(
-        self, env: Env, policy: Policy, plan: RunPlan, outputs: EvalOutputs
+    def _local(
+        self,
+        envs: list[Env],
+        policy: Policy,
+        plan: RunPlan,
+        outputs: EvalOutputs,
+        indices: Iterator[int],
     ) -> Iterator[EpisodeOutcome]:
-        for index in range(self.spec.n_rollouts):
-            yield self._episode(env, policy, plan, index, outputs)
+        """The episodes `indices` in this process: one at a time, or in lockstep batches."""
+        if len(envs) == 1:
+            for index in indices:
+                yield self._episode(envs[0], policy, plan, index, outputs)
+            return
+        live, feed = self.live, self.feed
+        yield from run_planned_batch(
+            envs,
+            policy,
+            plan,
+            indices,
+            hooks=lambda env, index, row: (
+                () if live is None or feed is None else live.hooks(feed, env, index, row)
+            ),
+            video_dir=self.spec.per_episode_video,
+            keep_frames=outputs.keep_frames,
+        )
 
     def _in_pool(
-        self, env: Env, policy: Policy, plan: RunPlan, outputs: EvalOutputs
+        self, envs: list[Env], policy: Policy, plan: RunPlan, outputs: EvalOutputs
     ) -> Iterator[EpisodeOutcome]:
         # This process runs episodes too: the pool has n_workers - 1 (see rollout/parallel.py),
         # started by _run. It is closed here, so that the run's wall time includes that.
@@ -407,10 +441,11 @@ class _Evaluation:
                 video_dir=self.spec.per_episode_video,
                 keep_frames=outputs.keep_frames,
                 live=self.live,
+                rows=len(envs),
             )
             yield from pool.run(
                 list(range(self.spec.n_rollouts)),
-                local=lambda index: self._episode(env, policy, plan, index, outputs),
+                local=lambda indices: self._local(envs, policy, plan, outputs, indices),
             )
 
 

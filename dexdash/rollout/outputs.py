@@ -36,18 +36,21 @@ class EvalOutputs:
 
     Outcomes may arrive in any order; they are buffered until every lower index has been
     written, so `demo_i` is episode `i` and the file is valid after every written episode.
-    With one worker the combined video is written as the episodes run (`video_writers`);
-    with several, from the frames each outcome brings back.
+    With one worker running one episode at a time the combined video is written as the
+    episodes run (`video_writers`); otherwise (several workers, batches), from the frames
+    each outcome brings back.
     """
 
-    def __init__(self, spec: EvalSpec, env_args: dict[str, Any], *, n_workers: int) -> None:
+    def __init__(
+        self, spec: EvalSpec, env_args: dict[str, Any], *, n_workers: int, batch_size: int = 1
+    ) -> None:
         self.spec = spec
         self._next = 0
         self._pending: dict[int, EpisodeOutcome] = {}
         self._episode_videos: list[tuple[int, Path]] = []
         self._dataset: DatasetWriter | None = None
         self._video: VideoWriter | None = None
-        self._streamed_video = n_workers == 1
+        self._streamed_video = n_workers == 1 and batch_size == 1
         try:
             if spec.dataset_path is not None:
                 # As run_trained_agent.py does, an existing rollout file is replaced.

@@ -31,7 +31,12 @@ from dexdash.errors import DexdashError
 from dexdash.policy.agent_ref import AgentRef
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.plan import RunPlan
-from dexdash.rollout.planned import EpisodeOutcome, load_plan, run_planned_episode
+from dexdash.rollout.planned import (
+    EpisodeOutcome,
+    load_plan_rows,
+    run_planned_batch,
+    run_planned_episode,
+)
 
 if TYPE_CHECKING:
     from dexdash.env import Env
@@ -59,13 +64,17 @@ class LiveView:
     address: tuple[str, int]
     run_name: str
 
-    def hooks(self, feed: EpisodeFeed, env: Env, index: int) -> tuple[EpisodeHook, ...]:
-        """The hook that shows episode `index` of `env` through `feed` (an `EpisodeFeed`),
-        when the env has a scene to show."""
+    def hooks(
+        self, feed: EpisodeFeed, env: Env, index: int, row: int | None = None
+    ) -> tuple[EpisodeHook, ...]:
+        """The hook that shows episode `index` of `env` through `feed` (an `EpisodeFeed`;
+        batch row `row`'s own), when the env has a scene to show."""
         from dexdash.env import scene_of
 
         if scene_of(env) is None:
             return ()
+        if row is not None:
+            feed = feed.row(row)
         return (feed.episode(env, job_id=self.run_name, episode_index=index),)
 
 
@@ -77,11 +86,13 @@ class _WorkerStart:
     video_dir: str | None  # where episode videos are written (where the episode runs)
     keep_frames: bool  # frames travel back for the combined --video_path file
     live: LiveView | None
+    rows: int = 1  # episodes it runs in lockstep (its batch's rows)
 
 
 def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
     """A worker process: import what `agent` needs, wait for its `_WorkerStart` (None: the
-    pool closed first), load once, then run episode indices from `jobs` until None."""
+    pool closed first), load once, then run episode indices from `jobs` until None (one at
+    a time, or `plan.batch_size` in lockstep, each row taking the next index when free)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     # Mesa's CPU renderer (llvmpipe) renders with one thread per core by default; the
     # workers already use the cores, so each renders on one (before its first GL context).
@@ -96,7 +107,7 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
         start = setups.get()
         if start is None:
             return
-        env, policy = load_plan(start.plan)
+        envs, policy = load_plan_rows(start.plan, rows=start.rows)
         if start.live is not None:
             from dexdash.viz.feed import EpisodeFeed
 
@@ -105,26 +116,41 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
         results.put(("failed", None, pid, traceback.format_exc()))
         return
     results.put(("ready", None, pid, None))
-    while True:
-        index = jobs.get()
-        if index is None:
-            break
-        try:
-            hooks = () if feed is None else start.live.hooks(feed, env, index)
-            outcome = run_planned_episode(
-                env,
+
+    def hooks(env: Env, index: int, row: int | None = None) -> tuple[EpisodeHook, ...]:
+        return () if feed is None else start.live.hooks(feed, env, index, row)
+
+    index = None
+    try:
+        if start.rows > 1:
+            outcomes = run_planned_batch(
+                envs,
                 policy,
                 start.plan,
-                index,
+                iter(jobs.get, None),
                 hooks=hooks,
                 video_dir=start.video_dir,
                 keep_frames=start.keep_frames,
             )
-        except BaseException:
-            results.put(("failed", index, pid, traceback.format_exc()))
-            return
-        results.put(("done", index, pid, outcome))
-    env.close()
+            for outcome in outcomes:
+                results.put(("done", outcome.result.stats.index, pid, outcome))
+        else:
+            while (index := jobs.get()) is not None:
+                outcome = run_planned_episode(
+                    envs[0],
+                    policy,
+                    start.plan,
+                    index,
+                    hooks=hooks(envs[0], index),
+                    video_dir=start.video_dir,
+                    keep_frames=start.keep_frames,
+                )
+                results.put(("done", index, pid, outcome))
+    except BaseException:
+        results.put(("failed", index, pid, traceback.format_exc()))
+        return
+    for env in envs:
+        env.close()
 
 
 class EpisodePool:
@@ -174,9 +200,11 @@ class EpisodePool:
         video_dir: str | os.PathLike[str] | None = None,
         keep_frames: bool = False,
         live: LiveView | None = None,
+        rows: int = 1,
     ) -> None:
-        """Give every worker `plan`: they load its env and policy, then take episodes.
-        Episode videos go to `video_dir`; `keep_frames` sends every frame back."""
+        """Give every worker `plan`: they load its env and policy, then take episodes, one
+        at a time or `rows` in lockstep. Episode videos go to `video_dir`; `keep_frames`
+        sends every frame back."""
         if self._started:
             raise RuntimeError("the pool's workers have their setup already (a plan)")
         if plan.agent != self._agent:
@@ -188,6 +216,7 @@ class EpisodePool:
             video_dir=None if video_dir is None else os.fspath(video_dir),
             keep_frames=keep_frames,
             live=live,
+            rows=rows,
         )
         for _ in self._processes:
             self._setups.put(start)
@@ -197,16 +226,16 @@ class EpisodePool:
         self,
         indices: list[int],
         *,
-        local: Callable[[int], EpisodeOutcome] | None = None,
+        local: Callable[[Iterator[int]], Iterator[EpisodeOutcome]] | None = None,
     ) -> Iterator[EpisodeOutcome]:
         """Yield the outcome of every index as it finishes (any order).
 
-        `local(index)` runs an episode in the calling process: the caller takes episodes
-        from the same queue as the workers (collecting their results between its own
-        episodes), from the start, while the workers are still loading. It leaves at least
-        one episode per worker, so that a run the caller could finish alone before the
-        workers are up still ends in parallel. A worker that raises or dies ends the run
-        with a `WorkerError` holding its traceback.
+        `local(taken)` runs episodes in the calling process: it gets an iterator over the
+        indices this process takes from the same queue as the workers (lazily: one per free
+        row), from the start, while the workers are still loading, and the workers' results
+        are collected between its own. It leaves at least one episode per worker, so that a
+        run the caller could finish alone before the workers are up still ends in parallel.
+        A worker that raises or dies ends the run with a `WorkerError` holding its traceback.
         """
         if not self._started:
             raise RuntimeError("EpisodePool.run before start(plan): the workers wait for it")
@@ -215,30 +244,37 @@ class EpisodePool:
         for _ in self._processes:
             self._jobs.put(None)
         pending = set(indices)
-        helping = local is not None
-        n_local = 0
+        taken = 0
+
+        def take() -> Iterator[int]:
+            nonlocal taken
+            while len(indices) - taken > len(self._processes):
+                index = self._take_job()
+                if index is None:
+                    return
+                taken += 1
+                yield index
+
+        if local is not None:
+            for outcome in local(take()):
+                pending.discard(outcome.result.stats.index)
+                yield outcome
+                while (message := self._next_message(block=False)) is not None:
+                    yield from self._receive(message, pending)
         while pending:
-            helping = helping and len(indices) - n_local > len(self._processes)
-            message = self._next_message(block=not helping)
-            if message is None:  # no worker result waiting: run one episode here
-                taken = self._take_job()
-                if taken is None:
-                    helping = False
-                    continue
-                n_local += 1
-                pending.discard(taken)
-                assert local is not None
-                yield local(taken)
-                continue
-            kind, index, pid, payload = message
-            if kind == "failed":
-                where = (
-                    "while loading its env and policy" if index is None else (f"in episode {index}")
-                )
-                raise WorkerError(f"worker (pid {pid}) failed {where}:\n{payload}")
-            elif kind == "done":
-                pending.discard(index)
-                yield payload
+            message = self._next_message(block=True)
+            assert message is not None
+            yield from self._receive(message, pending)
+
+    @staticmethod
+    def _receive(message: tuple[Any, ...], pending: set[int]) -> Iterator[EpisodeOutcome]:
+        kind, index, pid, payload = message
+        if kind == "failed":
+            where = "while loading its env and policy" if index is None else f"in episode {index}"
+            raise WorkerError(f"worker (pid {pid}) failed {where}:\n{payload}")
+        if kind == "done":
+            pending.discard(index)
+            yield payload
 
     def _take_job(self) -> int | None:
         """The next queued index for the calling process, or None when none is left."""
@@ -257,7 +293,10 @@ class EpisodePool:
                 return self._results.get(timeout=_POLL_S) if block else self._results.get_nowait()
             except queue.Empty:
                 dead = [p for p in self._processes if p.exitcode not in (None, 0)]
-                if dead or all(p.exitcode is not None for p in self._processes):
+                # Workers that ran out of episodes exit cleanly: only a wait for a result
+                # that none of them is left to send is an error.
+                ended = block and all(p.exitcode is not None for p in self._processes)
+                if dead or ended:
                     codes = ", ".join(f"{p.name} exit code {p.exitcode}" for p in self._processes)
                     raise WorkerError(
                         f"worker process(es) ended before the run did ({codes})"

@@ -67,6 +67,8 @@ class RunPlan:
     video_skip: int = 5
     video: VideoPlan | None = None
     record_obs: bool = False
+    batch_size: int = 1  # episodes a worker runs in lockstep
+    device: str | None = None  # the policy's torch device (None: a GPU when there is one)
 
     def __post_init__(self) -> None:
         if not self.agent_name:
@@ -102,6 +104,8 @@ class RunPlan:
             "camera_width": None if video is None else video.width,
             "fps": None if video is None else video.fps,
             "dataset_obs": self.record_obs,
+            "batch_size": self.batch_size,
+            "device": self.device,
         }
 
     @classmethod
@@ -139,6 +143,8 @@ class RunPlan:
             video_skip=int(data.get("video_skip", 5)),
             video=video,
             record_obs=bool(data.get("dataset_obs", False)),
+            batch_size=int(data.get("batch_size") or 1),
+            device=data.get("device"),
         )
 
 
@@ -221,4 +227,27 @@ def plan_run(
         video_skip=spec.video_skip,
         video=video,
         record_obs=spec.dataset_obs and (spec.dataset_path is not None or episode_files),
+        batch_size=_batch_size(spec, info, real),
+        device=spec.device,
     )
+
+
+def _batch_size(spec: EvalSpec, info: CheckpointInfo, real: bool) -> int:
+    """The episodes a worker runs at once: `--batch_size`, else one for an agent that gains
+    nothing from batches (the expert, a replay: no network) or a real robot, else
+    `DEFAULT_POLICY_BATCH_SIZE`; never more than the run's episodes."""
+    from dexdash.spec import DEFAULT_POLICY_BATCH_SIZE
+
+    if real:
+        if (spec.batch_size or 1) > 1:
+            raise SpecError(
+                f"--batch_size {spec.batch_size}: a real robot runs one episode at a time"
+            )
+        return 1
+    if spec.batch_size is not None:
+        size = spec.batch_size
+    elif info.algo_name in ("expert", "replay") or spec.hz is not None:
+        size = 1
+    else:
+        size = DEFAULT_POLICY_BATCH_SIZE
+    return max(1, min(size, spec.n_rollouts))

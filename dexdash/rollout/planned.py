@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -25,7 +25,7 @@ from dexdash.policy.base import CheckpointInfo, IndexedPolicy, Policy, bind_poli
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator
 from dexdash.rollout.plan import RunPlan
-from dexdash.rollout.runner import EpisodeResult, run_episode
+from dexdash.rollout.runner import EpisodeResult, FrameSink, run_episode
 
 if TYPE_CHECKING:
     from dexdash.env import Env
@@ -35,7 +35,10 @@ __all__ = [
     "EPISODE_TORCH_THREADS",
     "EpisodeOutcome",
     "bind_to_env",
+    "bind_to_envs",
     "load_plan",
+    "load_plan_rows",
+    "run_planned_batch",
     "run_planned_episode",
     "torch_threads",
 ]
@@ -88,29 +91,92 @@ def torch_threads(n: int) -> Iterator[None]:
 def bind_to_env(plan: RunPlan, info: CheckpointInfo, policy: Policy) -> tuple[Env, Policy]:
     """The plan's env, and `policy` bound to it; a CheckpointError (the env is closed) when
     the env lacks an observation the policy reads."""
+    envs, bound = bind_to_envs(plan, info, policy, rows=1)
+    return envs[0], bound
+
+
+def bind_to_envs(
+    plan: RunPlan, info: CheckpointInfo, policy: Policy, *, rows: int
+) -> tuple[list[Env], Policy]:
+    """`rows` envs of the plan (one per batch row), and `policy` bound to them (to the one
+    env itself when `rows` is 1); a CheckpointError (the envs closed) when the env lacks an
+    observation the policy reads."""
     from dexdash.policy.base import validate_for_env
 
-    env = make_env_from_args(plan.env_args)
+    envs: list[Env] = []
     try:
+        envs.append(make_env_from_args(plan.env_args))
         if info.obs_keys:  # the expert and replay read none
-            validate_for_env(info, env.get_observation())
-        return env, bind_policy(policy, env)
+            validate_for_env(info, envs[0].get_observation())
+        envs += [make_env_from_args(plan.env_args) for _ in range(rows - 1)]
+        return envs, bind_policy(policy, envs[0] if rows == 1 else envs)
     except BaseException:
-        env.close()
+        for env in envs:
+            env.close()
         raise
 
 
 def load_plan(plan: RunPlan, *, progress: bool = False) -> tuple[Env, Policy]:
     """Load the plan's agent and build its env, as a worker process does (torch, when the
     agent needs it, runs on `EPISODE_TORCH_THREADS` threads from here on)."""
+    envs, policy = load_plan_rows(plan, rows=1, progress=progress)
+    return envs[0], policy
+
+
+def load_plan_rows(plan: RunPlan, *, rows: int, progress: bool = False) -> tuple[list[Env], Policy]:
+    """`load_plan` with `rows` envs (one per batch row of `run_planned_batch`)."""
     from dexdash.policy.loader import open_agent
 
     opened = open_agent(plan.agent, trust_checkpoint=plan.trust_checkpoint, progress=progress)
-    policy = opened.policy(dp_eval_steps=plan.dp_eval_steps)
+    policy = opened.policy(device=plan.device, dp_eval_steps=plan.dp_eval_steps)
     torch = sys.modules.get("torch")
     if torch is not None:  # oversubscribed cores make torch many times slower
         torch.set_num_threads(EPISODE_TORCH_THREADS)
-    return bind_to_env(plan, opened.info, policy)
+    return bind_to_envs(plan, opened.info, policy, rows=rows)
+
+
+@dataclass(eq=False)
+class _EpisodeVideo:
+    """Where an episode's frames go: the sink that renders them, its own file's writer."""
+
+    sink: VideoSink | None = None
+    writer: VideoWriter | None = None
+    path: str | None = None
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+    @property
+    def frames(self) -> tuple[np.ndarray, ...]:
+        return () if self.sink is None else tuple(self.sink.frames)
+
+
+def _episode_video(
+    plan: RunPlan,
+    index: int,
+    writers: Sequence[VideoWriter],
+    video_dir: str | os.PathLike[str] | None,
+    keep_frames: bool,
+) -> _EpisodeVideo:
+    video = plan.video
+    if video is None:
+        return _EpisodeVideo()
+    all_writers = list(writers)
+    out = _EpisodeVideo()
+    if video_dir is not None:
+        out.path = str(episode_video_path(video_dir, index))
+        out.writer = VideoWriter(out.path, fps=video.fps)
+        all_writers.append(out.writer)
+    out.sink = VideoSink(
+        all_writers,
+        camera_names=video.camera_names,
+        height=video.height,
+        width=video.width,
+        keep_frames=keep_frames,
+    )
+    return out
 
 
 def run_planned_episode(
@@ -133,23 +199,7 @@ def run_planned_episode(
     """
     if isinstance(policy, IndexedPolicy):
         policy.seek_episode(index)  # a replay plays demo `index` in episode `index`
-    video = plan.video
-    sink = None
-    episode_writer = None
-    episode_video = None
-    if video is not None:
-        all_writers = list(writers)
-        if video_dir is not None:
-            episode_video = str(episode_video_path(video_dir, index))
-            episode_writer = VideoWriter(episode_video, fps=video.fps)
-            all_writers.append(episode_writer)
-        sink = VideoSink(
-            all_writers,
-            camera_names=video.camera_names,
-            height=video.height,
-            width=video.width,
-            keep_frames=keep_frames,
-        )
+    video = _episode_video(plan, index, writers, video_dir, keep_frames)
     try:
         result = run_episode(
             env,
@@ -158,17 +208,59 @@ def run_planned_episode(
             seed=plan.episode_seed(index),
             index=index,
             operator=operator,
-            sinks=() if sink is None else (sink,),
+            sinks=() if video.sink is None else (video.sink,),
             video_skip=plan.video_skip,
             record_obs=plan.record_obs,
             hooks=hooks,
         )
     finally:
-        if episode_writer is not None:
-            episode_writer.close()
+        video.close()
     return EpisodeOutcome(
-        result=result,
-        frames=tuple(sink.frames) if sink is not None else (),
-        episode_video=episode_video,
-        timing=timing_of(env),
+        result=result, frames=video.frames, episode_video=video.path, timing=timing_of(env)
     )
+
+
+def run_planned_batch(
+    envs: Sequence[Env],
+    policy: Policy,
+    plan: RunPlan,
+    indices: Iterable[int],
+    *,
+    hooks: Callable[[Env, int, int], Sequence[EpisodeHook]] = lambda env, index, row: (),
+    video_dir: str | os.PathLike[str] | None = None,
+    keep_frames: bool = False,
+) -> Iterator[EpisodeOutcome]:
+    """Episodes `indices` of `plan` in lockstep over `envs` (`dexdash.rollout.batch`), each
+    with seed `plan.episode_seed(index)`; outcomes as they end (in any order). `indices`
+    is read lazily: a row takes the next index the moment it is free. `hooks(env, index,
+    row)` watch an episode; videos go to `video_dir` per episode, frames are kept with
+    `keep_frames` (the combined video is written in index order by the caller)."""
+    from dexdash.rollout.batch import BatchEpisode, run_batch
+
+    videos: dict[int, _EpisodeVideo] = {}
+    row_of = {id(env): row for row, env in enumerate(envs)}
+
+    def episode(index: int) -> BatchEpisode:
+        def sinks(env: Env) -> Sequence[FrameSink]:
+            video = videos[index] = _episode_video(plan, index, (), video_dir, keep_frames)
+            return () if video.sink is None else (video.sink,)
+
+        return BatchEpisode(
+            index=index,
+            seed=plan.episode_seed(index),
+            hooks=lambda env: hooks(env, index, row_of[id(env)]),
+            sinks=sinks,
+            done=lambda: videos[index].close() if index in videos else None,
+        )
+
+    results = run_batch(
+        envs,
+        policy,
+        (episode(i) for i in indices),
+        horizon=plan.horizon,
+        video_skip=plan.video_skip,
+        record_obs=plan.record_obs,
+    )
+    for result in results:
+        video = videos.pop(result.stats.index, _EpisodeVideo())
+        yield EpisodeOutcome(result=result, frames=video.frames, episode_video=video.path)

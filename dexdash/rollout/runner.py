@@ -235,6 +235,13 @@ def run_episode(
             run = loop.run(seed, should_stop)
         success, label_source = bool(operator.label_success(index)), LABEL_OPERATOR
 
+    return episode_result(run, index=index, seed=seed, success=success, label_source=label_source)
+
+
+def episode_result(
+    run: _Rollout, *, index: int, seed: int, success: bool, label_source: str
+) -> EpisodeResult:
+    """The result of episode `index` from what its loop recorded."""
     latencies = np.asarray(run.latencies_s, dtype=np.float64)
     n_steps = len(run.trajectory)
     stats = EpisodeStats(
@@ -254,6 +261,80 @@ def run_episode(
         policy_latencies_s=run.latencies_s,
     )
     return EpisodeResult(stats=stats, trajectory=run.trajectory, sim_s=run.sim_s)
+
+
+class EpisodeRecorder:
+    """What one episode's loop records, step by step, and the trajectory it makes: the
+    serial loop here and the lockstep rows of `dexdash.rollout.batch` share it."""
+
+    def __init__(self, initial_state: dict[str, Any], *, record_obs: bool, t_start: float):
+        self.initial_state = initial_state
+        self.record_obs = record_obs
+        self.t_start = t_start
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.states: list[np.ndarray] = []
+        self.obs_seq: list[Observation] = []
+        self.next_obs_seq: list[Observation] = []
+        self.latencies: list[float] = []
+        self.sim_s = 0.0
+
+    def record(
+        self,
+        state: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        obs: Observation,
+        next_obs: Observation,
+        *,
+        latency_s: float,
+        sim_s: float,
+    ) -> None:
+        """One completed step: the state before `action`, the reward after it."""
+        self.sim_s += sim_s
+        self.latencies.append(latency_s)
+        self.states.append(state)
+        self.actions.append(np.array(action, dtype=np.float64))
+        self.rewards.append(float(reward))
+        if self.record_obs:
+            self.obs_seq.append(obs)
+            self.next_obs_seq.append(next_obs)
+
+    def finish(
+        self,
+        last_obs: Observation,
+        *,
+        success: bool,
+        stopped_early: bool,
+        error: str | None,
+        t_end: float,
+        loop_s: float,
+    ) -> _Rollout:
+        """The episode as recorded (`last_obs` shapes empty obs arrays of a 0-step one)."""
+        n = len(self.actions)
+        state_dim = np.asarray(self.initial_state["states"]).size
+        dones = np.zeros(n, dtype=np.int64)
+        if n:
+            dones[-1] = 1
+        trajectory = Trajectory(
+            actions=np.stack(self.actions) if n else np.zeros((0, ACTION_DIM)),
+            rewards=np.asarray(self.rewards, dtype=np.float64),
+            dones=dones,
+            states=np.stack(self.states) if n else np.zeros((0, state_dim)),
+            initial_state=self.initial_state,
+            obs=_stack(self.obs_seq, last_obs) if self.record_obs else None,
+            next_obs=_stack(self.next_obs_seq, last_obs) if self.record_obs else None,
+        )
+        return _Rollout(
+            trajectory=trajectory,
+            success=success,
+            stopped_early=stopped_early,
+            error=error,
+            latencies_s=tuple(self.latencies),
+            time_s=t_end - self.t_start,
+            loop_s=loop_s,
+            sim_s=self.sim_s,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,13 +376,7 @@ class _Loop:
     ) -> _Rollout:
         env, policy, hooks, sinks = self.env, self.policy, self.hooks, self.sinks
         perf_counter = time.perf_counter
-        actions: list[np.ndarray] = []
-        rewards: list[float] = []
-        states: list[np.ndarray] = []
-        obs_seq: list[Observation] = []
-        next_obs_seq: list[Observation] = []
-        latencies: list[float] = []
-        sim_s = 0.0
+        recorder = EpisodeRecorder(initial_state, record_obs=self.record_obs, t_start=t_start)
         success = False
         stopped_early = False
         error: str | None = None
@@ -318,14 +393,10 @@ class _Loop:
                 action = policy(obs)
                 t1 = perf_counter()
                 next_obs, reward, done, info = env.step(action)
-                sim_s += perf_counter() - t1
-                latencies.append(t1 - t0)
-                states.append(state)
-                actions.append(np.array(action, dtype=np.float64))
-                rewards.append(float(reward))
-                if self.record_obs:
-                    obs_seq.append(obs)
-                    next_obs_seq.append(next_obs)
+                recorder.record(
+                    state, action, reward, obs, next_obs, latency_s=t1 - t0,
+                    sim_s=perf_counter() - t1,
+                )  # fmt: skip
                 n_done = step + 1
                 for hook in hooks:
                     hook.after_step(env, step, float(reward), info)
@@ -347,31 +418,10 @@ class _Loop:
         except tuple(env.rollout_exceptions):
             error = traceback.format_exc()
         t_end = perf_counter()
-
-        n = len(actions)
-        state_dim = np.asarray(initial_state["states"]).size
-        dones = np.zeros(n, dtype=np.int64)
-        if n:
-            dones[-1] = 1
-        trajectory = Trajectory(
-            actions=np.stack(actions) if n else np.zeros((0, ACTION_DIM)),
-            rewards=np.asarray(rewards, dtype=np.float64),
-            dones=dones,
-            states=np.stack(states) if n else np.zeros((0, state_dim)),
-            initial_state=initial_state,
-            obs=_stack(obs_seq, obs) if self.record_obs else None,
-            next_obs=_stack(next_obs_seq, obs) if self.record_obs else None,
-        )
-        return _Rollout(
-            trajectory=trajectory,
-            success=success,
-            stopped_early=stopped_early,
-            error=error,
-            latencies_s=tuple(latencies),
-            time_s=t_end - t_start,
+        return recorder.finish(
+            obs, success=success, stopped_early=stopped_early, error=error, t_end=t_end,
             loop_s=t_last - t_loop,
-            sim_s=sim_s,
-        )
+        )  # fmt: skip
 
 
 def _stack(seq: list[Observation], like: Observation) -> dict[str, np.ndarray]:

@@ -44,8 +44,22 @@ class EpisodeFeed:
         self, address: tuple[str, int], *, worker: str, max_hz: float = DEFAULT_MAX_HZ
     ) -> None:
         self.worker = str(worker)
+        self.address = address
+        self.max_hz = max_hz
         self.publisher = PosePublisher(address, max_hz=max_hz)
         self._broken = False
+        self._rows: dict[int, EpisodeFeed] = {}
+
+    def row(self, index: int) -> EpisodeFeed:
+        """The feed of batch row `index` (its own publisher and rate cap, named
+        "<worker> row <index>"): the viewer takes a worker's new episode for the end of its
+        previous one, and the rows of a batch run theirs at once."""
+        feed = self._rows.get(index)
+        if feed is None:
+            name = f"{self.worker} row {index}"
+            feed = EpisodeFeed(self.address, worker=name, max_hz=self.max_hz)
+            self._rows[index] = feed
+        return feed
 
     def episode(self, env: object, *, job_id: str, episode_index: int) -> FeedHook:
         """The hook that publishes `env`'s frames as episode `episode_index` of `job_id`
@@ -101,6 +115,8 @@ class EpisodeFeed:
         )
 
     def close(self) -> None:
+        for feed in self._rows.values():
+            feed.close()
         self.publisher.close()
 
     def __enter__(self) -> EpisodeFeed:

@@ -169,3 +169,25 @@ def test_a_killed_worker_is_replaced_and_its_episode_run_again(client, hold_data
     slots = {w["slot"]: w for w in client.get("/api/health").json()["workers"]}
     replaced = slots[worker["slot"]]
     assert replaced["alive"] and replaced["pid"] != worker["pid"] and replaced["restarts"] >= 1
+
+
+def test_a_job_runs_its_episodes_in_batches(client):
+    response = client.post(
+        "/api/jobs",
+        json={"agent": "demo", "n_rollouts": 6, "seed": 0, "horizon": 30, "batch_size": 4},
+    )
+    assert response.status_code == 201, response.text
+    job = response.json()
+    assert job["spec"]["batch_size"] == 4
+    done = wait_for_job(client, job["id"], 120)
+    assert done["status"] == "completed" and done["progress"]["completed"] == 6
+    episodes = client.get(f"/api/jobs/{job['id']}/episodes").json()["data"]
+    assert all(e["attempts"] == 1 for e in episodes)
+    default = client.post("/api/jobs", json={"agent": "demo", "n_rollouts": 2, "horizon": 5})
+    assert default.json()["spec"]["batch_size"] == 2  # 16 for a network, at most the episodes
+    refused = client.post(
+        "/api/jobs",
+        json={"agent": "expert", "env": "lift_box", "env_kwargs": {"real": True}, "batch_size": 2},
+    )
+    assert refused.status_code == 422
+    assert "a real robot runs one episode at a time" in refused.json()["detail"]

@@ -63,3 +63,23 @@ def test_a_finished_episode_is_shown_as_a_replay(client):
     bad = client.post("/api/viewer/show", json={"job_id": job_id, "episode_index": -1})
     assert bad.status_code == 422
     client.post("/api/viewer/follow")
+
+
+def test_the_viewer_shows_every_row_of_a_batch(client, hold_dataset):
+    body = {
+        "agent": f"replay:{hold_dataset}", "n_rollouts": 3, "horizon": LONG_HORIZON,
+        "batch_size": 3, "workers": 3,
+    }  # fmt: skip
+    job_id = client.post("/api/jobs", json=body).json()["id"]
+
+    def rows() -> set[int]:
+        live = client.get("/api/viewer").json()["running"]
+        found = {e["episode_index"] for e in live if e["job_id"] == job_id}
+        return found if len(found) == 3 else set()
+
+    assert wait_for(rows, 60, "frames of the batch's three episodes") == {0, 1, 2}
+    shown = client.post("/api/viewer/show", json={"job_id": job_id, "episode_index": 2})
+    assert shown.json() == {"kind": "live", "job_id": job_id, "episode_index": 2}
+    client.delete(f"/api/jobs/{job_id}")
+    wait_for_job(client, job_id)
+    client.post("/api/viewer/follow")

@@ -12,10 +12,13 @@ ENV_ARGS = {"env_name": "lift_box", "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
 LONG_HORIZON = 20_000
 
 
-def add_job(store: Store, agent: str, n: int, *, horizon: int, seed: int = 3) -> str:
+def add_job(
+    store: Store, agent: str, n: int, *, horizon: int, seed: int = 3, batch_size: int = 1
+) -> str:
     plan = RunPlan(
-        agent=agent, algo_name=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed, n_rollouts=n
-    )
+        agent=agent, algo_name=agent, env_args=ENV_ARGS, horizon=horizon, seed=seed,
+        n_rollouts=n, batch_size=batch_size,
+    )  # fmt: skip
     seeds = [plan.episode_seed(i) for i in range(n)]
     return store.create_job(plan.to_json(), n_episodes=n, seeds=seeds).id
 

@@ -105,10 +105,10 @@ def write_dp_checkpoint(path: Path, scheduler: str = "ddpm", **kwargs: Any) -> P
     return save_checkpoint(path, **dp_checkpoint_dict(scheduler, **kwargs))
 
 
-def write_bc_checkpoint(path: Path, seed: int = 0) -> Path:
+def write_bc_checkpoint(path: Path, seed: int = 0, overrides: dict | None = None) -> Path:
     from dexdash.policy.bc import build_nets
 
-    config = cfg.merge(cfg.default_config(cfg.BC), SMALL_BC)
+    config = cfg.merge(cfg.merge(cfg.default_config(cfg.BC), SMALL_BC), overrides or {})
     torch.manual_seed(seed)
     nets = build_nets(config, obs_dim=OBS_DIM, action_dim=ACTION_DIM)
     obs_stats, action_stats = stats(seed)

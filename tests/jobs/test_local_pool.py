@@ -98,3 +98,59 @@ def test_an_agent_that_cannot_load_fails_the_job_with_the_reason(tmp_path):
     assert "Traceback" in store.get_episode(job_id, 0).error
     assert (tmp_path / job_id / "errors" / "episode_0000.txt").is_file()
     store.close()
+
+
+def test_a_worker_runs_a_jobs_episodes_in_batches_and_records_each_as_it_ends(tmp_path):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, "expert", 7, horizon=60, batch_size=3)
+    with LocalPool(store.path, tmp_path, 1) as pool:
+        batch = wait_for(
+            lambda: (w := pool.workers()[0]).episodes == 3 and w, 60, "a batch of three"
+        )
+        assert len(store.episodes(job_id, status="running")) == 3
+        assert batch.job_id == job_id
+        wait_for(lambda: store.get_job(job_id).finished, 60, "the job to finish")
+    episodes = store.episodes(job_id)
+    assert store.get_job(job_id).status == "completed"
+    assert all(e.status == "completed" and e.attempts == 1 for e in episodes)
+    assert [e.seed for e in episodes] == [derive_seed(3, i) for i in range(7)]
+    for e in episodes:
+        with h5py.File(tmp_path / job_id / e.artifacts["hdf5"]) as f:
+            assert f[f"data/demo_{e.index}"].attrs["seed"] == e.seed
+    stats = json.loads((tmp_path / job_id / "stats.json").read_text())
+    assert stats["Num_Episode"] == 7
+    store.close()
+
+
+def test_a_killed_batch_worker_loses_no_finished_episode(tmp_path):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, "expert", 12, horizon=150, batch_size=3)
+    with LocalPool(store.path, tmp_path, 1, max_attempts=3) as pool:
+
+        def mid_job():
+            done = store.episodes(job_id, status="completed")
+            running = store.episodes(job_id, status="running")
+            return len(done) >= 3 and len(running) == 3 and done
+
+        finished = wait_for(mid_job, 120, "a batch to run after three episodes finished")
+        os.kill(pool.workers()[0].pid, signal.SIGKILL)
+        wait_for(lambda: store.get_job(job_id).finished, 120, "the job to finish")
+    assert store.get_job(job_id).status == "completed"
+    after = {e.index: e for e in store.episodes(job_id)}
+    for e in finished:  # recorded before the kill: never run again
+        assert after[e.index].attempts == 1 and after[e.index].finished_at == e.finished_at
+    assert all(e.status == "completed" for e in after.values())
+    assert any(e.attempts == 2 for e in after.values())  # the batch the kill cut short
+    store.close()
+
+
+def test_a_batch_takes_only_its_share_of_a_job_so_every_worker_gets_some(tmp_path):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, "expert", 6, horizon=60, batch_size=16)
+    with LocalPool(store.path, tmp_path, 2):
+        wait_for(lambda: store.get_job(job_id).finished, 60, "the job to finish")
+    episodes = store.episodes(job_id)
+    assert all(e.status == "completed" for e in episodes)
+    by_worker = {e.worker for e in episodes}
+    assert len(by_worker) == 2, by_worker  # 3 rows each, not 6 on the first to claim
+    store.close()

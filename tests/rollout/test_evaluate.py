@@ -200,10 +200,11 @@ def test_diffusion_policy_episodes_do_not_depend_on_the_worker_count(dp_checkpoi
 
     threads = torch.get_num_threads()
     for workers in (1, 2):
-        dexdash.evaluate(
+        dexdash.evaluate(  # one episode at a time: bit-identical (batches: float tolerance)
             dp_checkpoint,
             n_rollouts=3,
             workers=workers,
+            batch_size=1,
             dataset_path=tmp_path / f"w{workers}.hdf5",
             progress=False,
         )

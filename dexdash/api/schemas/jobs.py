@@ -60,6 +60,7 @@ _NOT_TAKEN = {
     "hz": "measuring the action rate (--hz) is done by `dexdash eval`, not the server",
     "trust_checkpoint": "never taken over HTTP: the server loads checkpoints only with the "
     "safe loader",
+    "device": "the server's workers run on the server's --device",
 }
 
 
@@ -106,6 +107,11 @@ class JobCreate(BaseModel):
     workers: int | None = Field(
         None, description="most episodes of this job at once (default: as many as free)"
     )
+    batch_size: int | None = Field(
+        None,
+        description="episodes a worker runs in lockstep, one policy call per step for all "
+        "(default: 16 for a network, 1 for the expert, a replay and a real robot)",
+    )
     robot: str | None = Field(
         None,
         max_length=300,
@@ -142,6 +148,7 @@ class JobCreate(BaseModel):
             seed=self.seed,
             dp_eval_steps=self.dp_eval_steps,
             workers=1 if self.workers is None else self.workers,
+            batch_size=self.batch_size,
             fps=self.fps,
             per_episode_video=Path("videos") if self.video else None,
             robot=self.robot,

@@ -58,6 +58,7 @@ class WorkerPublic(BaseModel):
     job_id: str | None
     episode_index: int | None
     restarts: int
+    episodes: int = 0  # episodes it runs now (a batch runs several in lockstep)
 
 
 class DiskPublic(BaseModel):
