@@ -13,7 +13,12 @@ from dexdash.api.app import web_dir
 from tests.helpers.server import serve_process
 
 REPO = Path(__file__).resolve().parents[1]
-PAGE_FILES = ("index.html", "app.js", "style.css")
+PAGE_FILES = ("index.html", "app.js", "style.css", "operator.html", "operator_view.js", "health.js")
+
+
+def _path_of(name: str) -> str:
+    """Where the server serves a page file (the pages at their routes)."""
+    return {"index.html": "/", "operator.html": "/operator/somejob"}.get(name, f"/{name}")
 
 
 def test_the_listed_packages_are_the_packages_of_the_tree():
@@ -30,7 +35,7 @@ def test_the_listed_packages_are_the_packages_of_the_tree():
 def test_this_install_serves_the_page_from_the_repository(client):
     assert web_dir() == REPO / "web"
     for name in PAGE_FILES:
-        response = client.get("/" if name == "index.html" else f"/{name}")
+        response = client.get(_path_of(name))
         assert response.status_code == 200
         assert response.content == (REPO / "web" / name).read_bytes()
 
@@ -58,6 +63,6 @@ def test_a_wheel_install_serves_the_page(tmp_path):
     assert Path(where) == target / "dexdash" / "web"
     with serve_process(tmp_path / "runs", "--no_viewer", workers=1, env=env) as (_, served):
         for name in PAGE_FILES:
-            response = served.get("/" if name == "index.html" else f"/{name}")
+            response = served.get(_path_of(name))
             assert response.status_code == 200
             assert response.content == (REPO / "web" / name).read_bytes()

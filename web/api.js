@@ -1,6 +1,6 @@
 // The JSON API: every request carries the token (asked for once, when a request needs it).
 
-import { $ } from "./dom.js";
+import { $, el } from "./dom.js";
 import { state } from "./state.js";
 
 class ApiError extends Error {
@@ -13,11 +13,39 @@ class ApiError extends Error {
 
 let tokenAsk = null;
 
+function tokenDialog() {
+  // The dialog that asks for the token, made the first time it is needed.
+  let dialog = $("#token-dialog");
+  if (dialog) return dialog;
+  dialog = el("dialog", { id: "token-dialog" },
+    el("form", { method: "dialog", id: "token-form" },
+      el("p", {}, "This server needs its access token (", el("code", { text: "DEXDASH_TOKEN" }), ") for changes."),
+      el("label", {}, "Token ", el("input", { type: "password", id: "token-input", autocomplete: "off" })),
+      el("div", { class: "row" },
+        el("button", { value: "cancel", type: "button", id: "token-cancel", text: "Cancel" }),
+        el("button", { value: "ok", class: "primary", id: "token-ok", text: "Use token" }))));
+  document.body.append(dialog);
+  return dialog;
+}
+
+export function setupTokenButton() {
+  // The header's "token" link: shown once a token is kept; it asks for another one.
+  const button = $("#token-button");
+  button.hidden = !state.token;
+  button.addEventListener("click", async () => {
+    const token = await askToken();
+    if (token !== null) {
+      state.token = token;
+      localStorage.setItem("dexdash-token", token);
+    }
+  });
+}
+
 export function askToken() {
   // One dialog at a time; every request waiting for a token gets the same answer.
   if (tokenAsk) return tokenAsk;
   tokenAsk = new Promise((resolve) => {
-    const dialog = $("#token-dialog");
+    const dialog = tokenDialog();
     const input = $("#token-input");
     input.value = "";
     const done = (value) => {

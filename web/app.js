@@ -2,12 +2,13 @@
 // Plain ES modules, no build step: everything it needs is served by the dexdash server.
 // State comes from the JSON API; changes arrive over /api/events (server-sent events).
 
-import { api, askToken } from "./api.js";
+import { api, setupTokenButton } from "./api.js";
+import { followHealth } from "./health.js";
 import { showCompare } from "./compare.js";
 import { $, debounce } from "./dom.js";
 import { createJob, loadForm, submitJob } from "./form.js";
 import { cancelJob, loadArtifacts, loadEpisodes, loadJobs, refreshJob, renderJobs, selectJob } from "./jobs.js";
-import { loadPrompt, robotCall, robotOf } from "./operator.js";
+import { loadPrompt, robotCall, robotOf, setupSoundToggle } from "./operator.js";
 import { state } from "./state.js";
 import { loadViewer } from "./viewer.js";
 
@@ -58,36 +59,8 @@ function connectEvents() {
     else refreshJob(data.job_id);
   });
 }
-// What is wrong with the server (a full disk, a read-only start, a stalled supervisor), in
-// a banner above everything; read from /api/health now and every few seconds.
-const HEALTH_POLL_MS = 5000;
-const SERVER_TROUBLE = {
-  disk_full: (h) => `The server's disk is full: ${h.disk.reason}. No episode starts and new jobs are refused until space is freed; work resumes by itself.`,
-  read_only: (h) => `${h.read_only}. Past jobs and their files can be read; new work is refused until space is freed.`,
-  supervisor_stalled: (h) => `The worker supervisor has not answered for ${Math.round(h.supervisor.heartbeat_age_s ?? 0)} s: episodes may not be started or retried.`,
-};
-
-let shownStatus = null;
-
-function showHealth(health) {
-  if (shownStatus !== null && health.status !== shownStatus && state.selected) refreshJob(state.selected); // its "waiting" changed too
-  shownStatus = health.status;
-  const banner = $("#server-banner");
-  const say = SERVER_TROUBLE[health.status];
-  banner.hidden = !say && health.status === "ok";
-  banner.textContent = say ? say(health) : health.status === "ok" ? "" : `Server status: ${health.status}`;
-}
-
-async function pollHealth() {
-  try {
-    showHealth(await api("GET", "/api/health"));
-  } catch {
-    // the event stream's status shows a server that is down
-  }
-  setTimeout(pollHealth, HEALTH_POLL_MS);
-}
-
 async function start() {
+  setupSoundToggle();
   $("#job-form").addEventListener("submit", submitJob);
   $("#agent-select").addEventListener("change", (e) => {
     $("#upload-row").hidden = e.target.value !== "__upload__";
@@ -101,18 +74,10 @@ async function start() {
     if (state.selected) selectJob(state.selected);
     else $("#placeholder").hidden = false;
   });
-  $("#token-button").hidden = !state.token;
-  $("#token-button").addEventListener("click", async () => {
-    const token = await askToken();
-    if (token !== null) {
-      state.token = token;
-      localStorage.setItem("dexdash-token", token);
-    }
-  });
+  setupTokenButton();
   const [health, demo] = await Promise.all([api("GET", "/api/health"), api("GET", "/api/demo"), loadForm(), loadViewer()]);
   $("#server-status").textContent = `${health.workers.length} workers · ${health.backend}`;
-  showHealth(health);
-  setTimeout(pollHealth, HEALTH_POLL_MS);
+  followHealth(health, () => state.selected && refreshJob(state.selected)); // its "waiting" too
   if (demo.offer) {
     $("#demo-offer").hidden = false;
     $("#demo-run").onclick = () => createJob(demo.job);

@@ -46,3 +46,18 @@ export function rateBar(rate, ci) {
   }
   return bar;
 }
+
+export function showRate(box, job) {
+  // A job's success rate, its counts and its 95% interval, as a number and a bar.
+  box.replaceChildren();
+  const p = job.progress;
+  if (job.success_rate !== null && job.success_rate !== undefined) {
+    box.append(
+      el("span", { class: "rate-value", text: pct(job.success_rate) }),
+      el("span", { class: "rate-text", text: ` success (${p.successes}/${p.completed}) · 95% interval ${interval(job.success_rate_ci95)}` }),
+      rateBar(job.success_rate, job.success_rate_ci95),
+    );
+  } else {
+    box.append(el("span", { class: "muted", text: "no episode completed yet" }));
+  }
+}

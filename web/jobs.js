@@ -1,7 +1,7 @@
 // The jobs list, one job's detail, its episodes, videos and files.
 
 import { api } from "./api.js";
-import { $, agentName, el, interval, pct, rateBar } from "./dom.js";
+import { $, agentName, el, pct, showRate } from "./dom.js";
 import { loadPrompt } from "./operator.js";
 import { FINAL, state } from "./state.js";
 import { followRunning, showViewer, viewerShow } from "./viewer.js";
@@ -51,6 +51,7 @@ export function renderJobs() {
         type: "checkbox",
         class: "compare-box",
         title: "compare",
+        "aria-label": `compare job ${id}`,
         checked: state.compare.has(id),
         onchange: (e) => {
           if (e.target.checked) state.compare.add(id);
@@ -86,7 +87,9 @@ function renderBanner() {
   banner.hidden = waiting.length === 0;
   for (const id of waiting) {
     banner.append(el("span", {}, `Job ${id} waits for its operator `,
-      el("button", { type: "button", class: "primary small", text: "open", onclick: () => selectJob(id) })));
+      el("button", { type: "button", class: "primary small", text: "open", onclick: () => selectJob(id) }),
+      " ",
+      el("a", { href: `/operator/${id}`, text: "operator view" })));
   }
 }
 
@@ -143,17 +146,7 @@ function renderDetail(job) {
   const p = job.progress;
   $("#detail-progress-bar").style.width = `${p.n_episodes ? (100 * p.finished) / p.n_episodes : 0}%`;
   $("#detail-progress-text").textContent = `${p.finished} of ${p.n_episodes} finished · ${p.running} running · ${p.queued} queued` + (p.failed ? ` · ${p.failed} failed` : "");
-  const rate = $("#detail-rate");
-  rate.replaceChildren();
-  if (job.success_rate !== null && job.success_rate !== undefined) {
-    rate.append(
-      el("span", { class: "rate-value", text: pct(job.success_rate) }),
-      el("span", { class: "rate-text", text: ` success (${p.successes}/${p.completed}) · 95% interval ${interval(job.success_rate_ci95)}` }),
-      rateBar(job.success_rate, job.success_rate_ci95),
-    );
-  } else {
-    rate.append(el("span", { class: "muted", text: "no episode completed yet" }));
-  }
+  showRate($("#detail-rate"), job);
   const waiting = $("#detail-waiting");
   waiting.hidden = !job.waiting;
   waiting.textContent = job.waiting ? job.waiting[0].toUpperCase() + job.waiting.slice(1) : "";

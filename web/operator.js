@@ -22,10 +22,13 @@ function renderOperator(job) {
   const data = state.prompt;
   const prompt = data?.prompt;
   const stop = data?.stop;
+  attend(prompt || null);
   const real = job?.real || (data && (prompt || stop));
   panel.hidden = !real || (job && FINAL.has(job.status) && !prompt);
   if (panel.hidden) return;
   $("#operator-job").textContent = job ? job.id : "";
+  const link = $("#operator-view-link");
+  if (link && job) link.href = `/operator/${job.id}`;
   const message = $("#operator-message");
   const buttons = $("#operator-buttons");
   buttons.replaceChildren();
@@ -52,6 +55,55 @@ function renderOperator(job) {
   $("#operator-note").textContent = state.promptNote;
   const robot = job?.spec?.env_args?.env_kwargs?.robot;
   $("#estop-row").hidden = !robot || FINAL.has(job.status);
+}
+
+// Attention: an operator looking at the robot, not the screen, notices a new prompt: a short
+// tone (made here, no file), a vibration where the device has one, a mark in the tab title.
+let attended = null; // the prompt last announced
+const baseTitle = document.title;
+
+function attend(prompt) {
+  document.title = prompt ? `(!) ${prompt.message} · ${baseTitle}` : baseTitle;
+  if (!prompt || prompt.id === attended) return;
+  attended = prompt.id;
+  if (navigator.vibrate) navigator.vibrate([120, 60, 120]);
+  if (soundOn()) beep();
+}
+
+function soundOn() {
+  return localStorage.getItem("dexdash-sound") !== "off";
+}
+
+let audio = null;
+
+function beep() {
+  try {
+    audio = audio || new AudioContext();
+    const tone = audio.createOscillator();
+    const gain = audio.createGain();
+    tone.frequency.value = 880;
+    gain.gain.setValueAtTime(0.2, audio.currentTime);
+    gain.gain.exponentialRampToValueAtTime(0.001, audio.currentTime + 0.35);
+    tone.connect(gain).connect(audio.destination);
+    tone.start();
+    tone.stop(audio.currentTime + 0.35);
+  } catch {
+    // no audio output here: the title and the panel still show the prompt
+  }
+}
+
+export function setupSoundToggle() {
+  const toggle = $("#sound-toggle");
+  if (!toggle) return;
+  toggle.checked = soundOn();
+  toggle.addEventListener("change", () => localStorage.setItem("dexdash-sound", toggle.checked ? "on" : "off"));
+  // Browsers start audio only after a user gesture: the first tap or key unlocks it.
+  const unlock = () => {
+    audio = audio || new AudioContext();
+    audio.resume?.();
+  };
+  document.addEventListener("pointerdown", unlock, { once: true });
+  document.addEventListener("keydown", unlock, { once: true });
 }
 
 export function robotOf(id) {

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import Depends, FastAPI
+from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
 from dexdash.api.body_limit import BodyLimit
@@ -209,6 +210,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimit, max_bytes=settings.max_request_bytes)
     install_error_handlers(app)
     app.include_router(api_router)
+
+    @app.get("/operator", include_in_schema=False)
+    @app.get("/operator/{job_id}", include_in_schema=False)
+    def operator_page(job_id: str | None = None) -> FileResponse:
+        """The operator's view of a real-robot job (a phone or tablet by the robot)."""
+        return FileResponse(web_dir() / "operator.html", media_type="text/html")
+
     # The dashboard: static files shipped in the package, served after the API routes.
     app.mount("/", StaticFiles(directory=web_dir(), html=True), name="web")
     return app

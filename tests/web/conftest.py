@@ -12,19 +12,31 @@ from tests.helpers.server import TOKEN
 
 @pytest.fixture
 def new_page(browser, server):
-    """`new_page(token=TOKEN)`: a page of the dashboard in a fresh browser context (its own
-    storage), with the token already given unless `token=None`. Page errors fail the test."""
+    """`new_page(token=TOKEN, width=1400, height=950, path="/", init_script=None, **context)`:
+    a page of the dashboard (or of `path`) in a fresh browser context (its own storage,
+    `context` options such as a phone's `is_mobile` and `has_touch`), with the token
+    already given unless `token=None`, `init_script` run first. Page errors fail the test."""
     contexts = []
     errors: list[str] = []
 
-    def make(token: str | None = TOKEN, width: int = 1400, height: int = 950):
-        context = browser.new_context(viewport={"width": width, "height": height})
+    def make(
+        token: str | None = TOKEN,
+        width: int = 1400,
+        height: int = 950,
+        path: str = "/",
+        init_script: str | None = None,
+        **options,
+    ):
+        options.setdefault("viewport", {"width": width, "height": height})
+        context = browser.new_context(**options)
         if token is not None:
             context.add_init_script(f"localStorage.setItem('dexdash-token', {token!r})")
+        if init_script is not None:
+            context.add_init_script(init_script)
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda exc: errors.append(str(exc)))
-        page.goto(server.url + "/")
+        page.goto(server.url + path)
         page.wait_for_selector("#server-status.live")
         return page
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import mimetypes
+import sys
 from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Any
@@ -98,6 +99,9 @@ async def create_job(body: JobCreate, core: CoreDep, settings: SettingsDep) -> J
     `--min_free_mb` (or a read-only server) a 507; nothing is stored."""
     core.check_takes_work()
     job = await submit_job(core.store, body, settings=settings, resolver=core.resolver)
+    if job.real:
+        url = f"http://{settings.host}:{settings.port}/operator/{job.id}"
+        print(f"dexdash: job {job.id} runs on a real robot; its operator: {url}", file=sys.stderr)
     return await run_in_threadpool(_job_public, core.store, job)
 
 

@@ -1,0 +1,180 @@
+"""The page on a phone and a tablet by the robot, in real headless Chromium with mobile
+emulation (touch): the operator view driving a real-robot stand-in job by taps, the
+attention signals of a new prompt, no sideways scrolling at any width, and no serious or
+critical accessibility violations (axe-core) on the dashboard, the operator view and the
+compare view. Screenshots go to `test-artifacts/`."""
+
+from __future__ import annotations
+
+import pytest
+from axe_playwright_python.sync_playwright import Axe
+
+from tests.helpers.server import wait_for_job
+from tests.helpers.web import screenshot
+
+LONG_HORIZON = 20_000
+PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
+TABLET = {"viewport": {"width": 768, "height": 1024}, "is_mobile": True, "has_touch": True}
+# Records what the page asks of the device: vibrations and tones.
+SIGNALS = """
+window.__vibrations = [];
+navigator.vibrate = (pattern) => { window.__vibrations.push(pattern); return true; };
+window.__tones = 0;
+const createOscillator = AudioContext.prototype.createOscillator;
+AudioContext.prototype.createOscillator = function () {
+  window.__tones += 1;
+  return createOscillator.call(this);
+};
+"""
+
+
+@pytest.fixture
+def device_page(new_page):
+    """`device_page(path, **context)`: a page of `path` (the token given, `SIGNALS` first)."""
+
+    def make(path: str, **options):
+        return new_page(path=path, init_script=SIGNALS, **options)
+
+    return make
+
+
+def _real_job(api, n: int = 2) -> str:
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": n, "horizon": LONG_HORIZON,
+            "seed": 5, "env_kwargs": {"real": True}}  # fmt: skip
+    return api.post("/api/jobs", json=body).json()["id"]
+
+
+def _serious(page) -> list[str]:
+    violations = Axe().run(page).response["violations"]
+    return [
+        f"{v['impact']} {v['id']}: {[n['target'] for n in v['nodes']][:3]}"
+        for v in violations
+        if v["impact"] in ("serious", "critical")
+    ]
+
+
+def _tap_through_episode(page, episode: int, label: str) -> None:
+    page.locator(f"#operator-message:has-text('Ready for episode {episode}?')").wait_for(
+        timeout=60_000
+    )
+    page.locator("#operator-buttons button:has-text('Start')").tap()
+    stop = page.locator("#operator-buttons button:has-text('Stop episode')")
+    stop.wait_for(timeout=60_000)
+    stop.tap()
+    page.locator(f"#operator-message:has-text('Episode {episode} has ended: success?')").wait_for(
+        timeout=60_000
+    )
+    page.locator(f"#operator-buttons button:has-text('{label}')").tap()
+
+
+def test_the_operator_view_drives_a_real_robot_job_by_taps_on_a_phone(device_page, api):
+    job_id = _real_job(api)
+    page = device_page("/operator", **PHONE)  # no job in the URL: the one waiting is found
+    page.wait_for_url(f"**/operator/{job_id}")
+    page.locator("#operator-message:has-text('Ready for episode 0?')").wait_for(timeout=60_000)
+    start = page.locator("#operator-buttons button:has-text('Start')")
+    box = start.bounding_box()
+    assert box["height"] >= 48 and box["width"] >= 48  # a touch target
+    assert page.title().startswith("(!) Ready for episode 0?")  # the tab says so
+    assert page.evaluate("window.__vibrations.length") >= 1
+    assert page.locator("#op-episodes").inner_text() == "Episode 1 of 2 · 0 finished"
+    assert page.locator("#viewer-frame").is_visible()
+    screenshot(page, "operator_view_phone_ready")
+
+    _tap_through_episode(page, 0, "Yes")
+    page.locator("#op-episodes:has-text('1 finished')").wait_for(timeout=30_000)
+    _tap_through_episode(page, 1, "No")
+    page.locator("#op-episodes:has-text('Job completed')").wait_for(timeout=60_000)
+    screenshot(page, "operator_view_phone_done")
+
+    job = wait_for_job(api, job_id)
+    assert job["stats"]["Num_Episode"] == 2 and job["stats"]["Num_Success"] == 1
+    episodes = api.get(f"/api/jobs/{job_id}/episodes").json()["data"]
+    assert [e["verdict"] for e in episodes] == [True, False]
+    assert all(e["label_source"] == "operator" for e in episodes)
+    assert not page.title().startswith("(!)")  # nothing waits any more
+
+
+def test_a_new_prompt_sounds_unless_the_sound_is_off(device_page, api):
+    job_id = _real_job(api, n=1)
+    page = device_page(f"/operator/{job_id}", **TABLET)
+    page.locator("#operator-message:has-text('Ready for episode 0?')").wait_for(timeout=60_000)
+    page.wait_for_function("window.__tones >= 1")  # the tone of the first prompt
+    page.locator("#sound-toggle").tap()  # off
+    page.locator("#operator-buttons button:has-text('Start')").tap()
+    page.locator("#operator-buttons button:has-text('Stop episode')").wait_for(timeout=60_000)
+    tones = page.evaluate("window.__tones")
+    vibrations = page.evaluate("window.__vibrations.length")
+    page.locator("#operator-buttons button:has-text('Stop episode')").tap()
+    page.locator("#operator-message:has-text('success?')").wait_for(timeout=60_000)
+    page.wait_for_function(f"window.__vibrations.length > {vibrations}")
+    assert page.evaluate("window.__tones") == tones  # still vibrates, no tone
+    assert page.evaluate("localStorage.getItem('dexdash-sound')") == "off"
+    page.locator("#operator-buttons button:has-text('Yes')").tap()
+    wait_for_job(api, job_id)
+
+
+@pytest.mark.parametrize("width", [360, 390, 768, 1280])
+def test_no_page_scrolls_sideways_and_axe_finds_nothing_serious(device_page, api, width):
+    real = _real_job(api, n=1)
+    done = []
+    for horizon in (200, 3):
+        body = {"agent": "expert", "env": "lift_box", "n_rollouts": 2, "horizon": horizon,
+                "seed": 1}  # fmt: skip
+        done.append(api.post("/api/jobs", json=body).json()["id"])
+    for job_id in done:
+        wait_for_job(api, job_id, 120)
+    options = {"viewport": {"width": width, "height": 900}, "is_mobile": width < 1000,
+               "has_touch": width < 1000}  # fmt: skip
+
+    def check(page, name: str) -> None:
+        page.wait_for_timeout(300)  # layout settles after the data arrives
+        scroll, inner = page.evaluate("[document.documentElement.scrollWidth, innerWidth]")
+        assert scroll <= inner == width, f"{name} at {width} px scrolls sideways: {scroll}"
+        assert _serious(page) == [], f"{name} at {width} px"
+        screenshot(page, f"{name}_{width}")
+
+    dashboard = device_page(f"/?job={real}", **options)
+    dashboard.locator("#operator-message:has-text('Ready for episode 0?')").wait_for(timeout=60_000)
+    check(dashboard, "dashboard")
+    if width < 1000:  # the operator's panel comes first on a narrow screen
+        panel = dashboard.locator("#operator-panel").bounding_box()
+        form = dashboard.locator("#new-job").bounding_box()
+        assert panel["y"] < form["y"]
+    for job_id in done:
+        dashboard.locator(f"#jobs-table tr:has-text('{job_id}') input.compare-box").check()
+    dashboard.click("#compare-button")
+    dashboard.locator("#compare-table tbody tr").nth(1).wait_for()
+    check(dashboard, "compare")
+
+    operator = device_page(f"/operator/{real}", **options)
+    operator.locator("#operator-message:has-text('Ready for episode 0?')").wait_for(timeout=60_000)
+    check(operator, "operator_view")
+
+
+def test_the_estop_stays_on_a_phones_screen_and_holds_the_robot(device_page, api, tmp_path):
+    from tests.helpers.robot import AgentProcess, write_demos
+
+    demos = write_demos(tmp_path / "demos.hdf5", n_demos=1, n_steps=400)
+    agent = AgentProcess()
+    try:
+        body = {"agent": f"replay:{demos}", "robot": agent.address, "n_rollouts": 1, "seed": 0}
+        job_id = api.post("/api/jobs", json=body).json()["id"]
+        page = device_page(f"/operator/{job_id}", **PHONE)
+        page.locator("#operator-message:has-text('Ready for episode 0?')").wait_for(timeout=60_000)
+        estop = page.locator("#estop-button")
+        for scroll in ("0", "document.body.scrollHeight"):  # top and bottom of the page
+            page.evaluate(f"window.scrollTo(0, {scroll})")
+            box = estop.bounding_box()
+            assert box["height"] >= 48 and box["y"] >= 0 and box["y"] + box["height"] <= 844
+        page.locator("#operator-buttons button:has-text('Start')").tap()
+        page.locator("#operator-buttons button:has-text('Stop episode')").wait_for(timeout=60_000)
+        estop.tap()
+        page.locator("#estop-state:has-text('e-stop latched')").wait_for(timeout=20_000)
+        assert api.get(f"/api/jobs/{job_id}/robot").json()["estopped"] is True
+        screenshot(page, "operator_view_phone_estop")
+        page.locator("#operator-message:has-text('success?')").wait_for(timeout=30_000)
+        page.locator("#operator-buttons button:has-text('No')").tap()
+        assert wait_for_job(api, job_id)["status"] == "completed"
+    finally:
+        agent.kill()
