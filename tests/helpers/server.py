@@ -46,7 +46,8 @@ class RunningServer:
 def shared_settings(runs_dir: Path) -> Settings:
     """The settings of the suite's shared servers: the token, two workers, fast events, the
     viewer on a free port, no grace at shutdown; the tests' files (under the temp dir) and
-    robot agents on loopback are allowed."""
+    robot agents on loopback are allowed; the free-space guard at 1 MB (a test machine's
+    disk may have less than the 500 MB default free; tests of the guard set their own)."""
     return Settings(
         runs_dir=runs_dir,
         checkpoint_dirs=(Path(tempfile.gettempdir()),),
@@ -57,6 +58,7 @@ def shared_settings(runs_dir: Path) -> Settings:
         events_poll_s=0.05,
         events_heartbeat_s=0.5,
         viser_port=0,
+        min_free_mb=1.0,
     )
 
 
@@ -79,7 +81,8 @@ def serve_process(
     process = subprocess.Popen(
         [sys.executable, "-m", "dexdash", "serve", "--port", str(port), "--workers", str(workers),
          "--runs_dir", str(runs_dir), *args,
-         *([] if "--checkpoint_dirs" in args else ["--checkpoint_dirs", tempfile.gettempdir()])],
+         *([] if "--checkpoint_dirs" in args else ["--checkpoint_dirs", tempfile.gettempdir()]),
+         *([] if "--min_free_mb" in args else ["--min_free_mb", "1"])],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
