@@ -72,13 +72,16 @@ def test_the_operator_view_drives_a_real_robot_job_by_taps_on_a_phone(device_pag
     page = device_page("/operator", **PHONE)  # no job in the URL: the one waiting is found
     page.wait_for_url(f"**/operator/{job_id}")
     page.locator("#operator-message:has-text('Ready for episode 0?')").wait_for(timeout=60_000)
-    start = page.locator("#operator-buttons button:has-text('Start')")
-    box = start.bounding_box()
-    assert box["height"] >= 48 and box["width"] >= 48  # a touch target
+    # A touch target (measured in the page: a refresh re-creates the buttons).
+    size = page.evaluate(
+        "() => { const r = document.querySelector('#operator-buttons button')"
+        ".getBoundingClientRect(); return [r.width, r.height]; }"
+    )
+    assert min(size) >= 48, size
     assert page.title().startswith("(!) Ready for episode 0?")  # the tab says so
     assert page.evaluate("window.__vibrations.length") >= 1
     assert page.locator("#op-episodes").inner_text() == "Episode 1 of 2 · 0 finished"
-    assert page.locator("#viewer-frame").is_visible()
+    page.locator("#viewer-frame").wait_for(state="visible")
     screenshot(page, "operator_view_phone_ready")
 
     _tap_through_episode(page, 0, "Yes")
