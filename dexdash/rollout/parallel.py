@@ -50,6 +50,8 @@ _POLL_S = 0.5
 _KILL_AFTER_S = 5.0
 # How long the calling process waits for a queued index before it leaves them to workers.
 _TAKE_S = 1.0
+# The index a worker reports when its batch (several episodes at once) fails.
+_IN_BATCH = -1
 
 
 class WorkerError(DexdashError, RuntimeError):
@@ -120,9 +122,10 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
     def hooks(env: Env, index: int, row: int | None = None) -> tuple[EpisodeHook, ...]:
         return () if feed is None else start.live.hooks(feed, env, index, row)
 
-    index = None
+    index: int | None = None
     try:
         if start.rows > 1:
+            index = _IN_BATCH
             outcomes = run_planned_batch(
                 envs,
                 policy,
@@ -270,7 +273,11 @@ class EpisodePool:
     def _receive(message: tuple[Any, ...], pending: set[int]) -> Iterator[EpisodeOutcome]:
         kind, index, pid, payload = message
         if kind == "failed":
-            where = "while loading its env and policy" if index is None else f"in episode {index}"
+            where = (
+                "while loading its env and policy" if index is None
+                else "in its batch of episodes" if index == _IN_BATCH
+                else f"in episode {index}"
+            )  # fmt: skip
             raise WorkerError(f"worker (pid {pid}) failed {where}:\n{payload}")
         if kind == "done":
             pending.discard(index)
