@@ -118,8 +118,8 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--device",
-        help="the workers' torch device: auto (a GPU when there is one; the default), cpu, "
-        "cuda (worker k on GPU k modulo the GPUs there are) or cuda:N",
+        help="the local workers' torch device: auto (a GPU when there is one; the default), "
+        "cpu, cuda (worker k on GPU k modulo the GPUs there are) or cuda:N",
     )
     parser.add_argument(
         "--min_free_mb",
