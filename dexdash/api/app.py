@@ -194,6 +194,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     if settings.backend == "ray":
         import_ray()  # refused now rather than in the lifespan, when Ray is missing
+        if settings.device is not None:
+            raise DexdashError(
+                f"--device {settings.device} applies to the local backend's workers; Ray "
+                "places its workers itself (drop --device, or use --backend local)"
+            )
     elif settings.ray_address is not None:
         raise DexdashError(
             f"--ray_address {settings.ray_address!r} needs --backend ray; this server's "

@@ -184,3 +184,11 @@ def test_batches_in_two_processes_give_the_serial_results(tmp_path):
     assert both.timing.workers == 2 and both.plan.batch_size == 3
     with h5py.File(tmp_path / "r.hdf5") as f:
         assert list(f["data"]) == [f"demo_{i}" for i in range(7)]
+
+
+def test_the_ray_backend_refuses_a_device(tmp_path):
+    from dexdash.api import Settings, create_app
+    from dexdash.errors import DexdashError
+
+    with pytest.raises(DexdashError, match="--device cuda applies to the local backend"):
+        create_app(Settings(runs_dir=tmp_path, backend="ray", device="cuda"))
