@@ -29,8 +29,12 @@ def test_the_notebook_runs_and_is_kept_without_outputs(path, tmp_path):
     outputs = [o for c in code for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
-    assert "success rate" in text and "observation keys" in text
-    assert any("video/mp4" in str(o.get("data", {})) or "<video" in str(o.get("data", {}))
-               for o in outputs)  # fmt: skip
-    assert any("image/png" in o.get("data", {}) for o in outputs)  # the plot
-    assert (tmp_path / "rollout.mp4").stat().st_size > 0
+    assert "success rate" in text
+    if path.stem == "run_policy":
+        assert "observation keys" in text
+        assert any("<video" in str(o.get("data", {})) for o in outputs)  # the video inline
+        assert any("image/png" in o.get("data", {}) for o in outputs)  # the plot
+        assert (tmp_path / "rollout.mp4").stat().st_size > 0
+    else:  # serve_jobs: a refused field, a followed job, a comparison
+        assert "refused:" in text and "completed: 6 of 6 completed" in text
+        assert "denoising steps 2" in text
