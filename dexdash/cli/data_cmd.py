@@ -26,6 +26,11 @@ def _run_collect(args: argparse.Namespace) -> int:
         out=args.out,
         overwrite=args.overwrite,
         camera_names=list(args.camera_names),
+        camera_height=args.camera_height,
+        camera_width=args.camera_width,
+        pointcloud=args.pointcloud,
+        pointcloud_points=args.pointcloud_points,
+        pointcloud_camera=args.pointcloud_camera,
         record_obs=not args.no_obs,
         horizon=args.horizon,
         keep_failed=args.keep_failed,
@@ -41,7 +46,9 @@ def _run_train(args: argparse.Namespace) -> int:
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    optional = {k: getattr(args, k) for k in ("device", "batch_size", "checkpoint_every", "lr")}
+    optional = {
+        k: getattr(args, k) for k in ("device", "batch_size", "checkpoint_every", "lr", "obs_keys")
+    }
     with printed_warnings():
         result = train(
             dataset=args.dataset,
@@ -79,6 +86,30 @@ def add_data_parsers(commands: argparse._SubParsersAction) -> None:
         "default: none, low-dim observations only)",
     )
     collect.add_argument(
+        "--camera_height", type=count_type, default=84, help="image height in pixels (84)"
+    )
+    collect.add_argument(
+        "--camera_width", type=count_type, default=84, help="image width in pixels (84)"
+    )
+    collect.add_argument(
+        "--pointcloud",
+        action="store_true",
+        help="record obs/pointcloud: the colored point cloud of the table workspace "
+        "(N x 6: world xyz, rgb in [0, 1]), as DexCap's policies read it",
+    )
+    collect.add_argument(
+        "--pointcloud_points",
+        type=count_type,
+        default=10000,
+        help="points per cloud (10000, as DexCap's datasets; its PointNet reads 1000 of them)",
+    )
+    collect.add_argument(
+        "--pointcloud_camera",
+        choices=CAMERAS,
+        default="agentview",
+        help="the camera whose depth and color make the cloud (agentview)",
+    )
+    collect.add_argument(
         "--horizon", type=count_type, help="maximum steps per episode (default: the task's)"
     )
     collect.add_argument(
@@ -105,6 +136,14 @@ def add_data_parsers(commands: argparse._SubParsersAction) -> None:
         "--checkpoint_every", type=count_type, metavar="K", help="save a checkpoint every K epochs"
     )
     train.add_argument("--lr", type=positive_float, help="learning rate (default: the config's)")
+    train.add_argument(
+        "--obs_keys",
+        nargs="+",
+        metavar="KEY",
+        help="observations the policy reads (default: every low-dim key); <camera>_image "
+        "keys are images (robomimic's VisualCore), pointcloud the colored cloud (DexCap's "
+        "PointNet), e.g. --obs_keys robot0_eef_pos robot0_eef_quat agentview_image",
+    )
     train.add_argument(
         "--threads",
         type=count_type,

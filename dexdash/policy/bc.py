@@ -6,7 +6,9 @@ The networks carry robomimic's parameter names (`policy.nets.mlp._model.*`,
 state dict, which is the truth of what was trained. What is computed is what robomimic's
 `RolloutPolicy` computes (see `dexdash.policy.bc_config` for the variants):
 
-- features: the normalised low-dim observations (`dexdash.policy.lowdim`), float32;
+- features: the normalised low-dim observations (`dexdash.policy.obs_spec`), float32,
+  with the encoded images and point clouds in robomimic's key order when the policy reads
+  them (`policy.nets.encoder`, `dexdash.policy.obs_encoder`);
 - MLP: Linear + ReLU for every hidden layer, the last one included, then one Linear per
   output; the action is `tanh` of the `action` output;
 - Gaussian head (low-noise evaluation): `tanh(clamp(mean, -9, 9))`, nothing drawn;
@@ -38,7 +40,8 @@ from dexdash.policy.base import Observation, check_batch, check_row, check_seeds
 from dexdash.policy.bc_config import BCSettings, RNNSettings, bc_settings
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
-from dexdash.policy.lowdim import LowDimSpec, load_weights, lowdim_spec
+from dexdash.policy.obs_spec import ObsSpec, load_weights, obs_spec
+from dexdash.policy.step_inputs import batch_inputs, cloud_generators, step_inputs
 
 __all__ = ["BCPolicy", "build_nets", "head_outputs"]
 
@@ -177,9 +180,12 @@ def build_nets(
     obs_dim: int,
     action_dim: int,
     state: Mapping[str, Any] | None = None,
+    encoder: nn.Module | None = None,
 ) -> nn.ModuleDict:
     """`nets` with robomimic's names (`policy.nets.*`), sized from `state` when given (a
-    checkpoint's weights), else from the config (training)."""
+    checkpoint's weights), else from the config (training). `encoder` (robomimic's
+    `policy.nets.encoder`, an `ObservationGroupEncoder`) encodes vision keys into the
+    `obs_dim` features; a low-dim policy needs none (robomimic's has no parameters)."""
     settings = bc_settings(config)
     if state is not None:
         layer_dims = _layer_dims(state)
@@ -194,6 +200,8 @@ def build_nets(
     else:
         layer_dims = cfg.bc_layer_dims(config, allow_empty=settings.rnn is not None)
     actor = _Actor(settings, obs_dim=obs_dim, action_dim=action_dim, layer_dims=layer_dims)
+    if encoder is not None:
+        actor.nets["encoder"] = encoder
     return nn.ModuleDict({"policy": actor}).float()
 
 
@@ -205,7 +213,7 @@ class BCPolicy:
     """A robomimic bc policy (any head, with or without an RNN), one stream per batch row."""
 
     def __init__(
-        self, nets: nn.ModuleDict, spec: LowDimSpec, *, device: str | torch.device | None = None
+        self, nets: nn.ModuleDict, spec: ObsSpec, *, device: str | torch.device | None = None
     ) -> None:
         self.device = resolve_device(device)
         self.nets = nets.to(self.device).eval()
@@ -218,14 +226,23 @@ class BCPolicy:
     def from_checkpoint(
         cls, ckpt: Checkpoint, *, device: str | torch.device | None = None
     ) -> BCPolicy:
-        spec = lowdim_spec(ckpt)
+        spec = obs_spec(ckpt)
         # robomimic 0.5 wraps the weights ({"nets", "optimizers", ...}); 0.3 stores them bare.
         state = ckpt.model.get("nets", ckpt.model)
         if not isinstance(state, Mapping):
             raise CheckpointError(ckpt.path, f"model['nets'] is a {type(state).__name__}")
+        encoder = None
+        if spec.vision:
+            from dexdash.policy.obs_encoder import ObservationGroupEncoder
+
+            encoder = ObservationGroupEncoder(spec)
         try:
             nets = build_nets(
-                ckpt.config, obs_dim=spec.obs_dim, action_dim=ckpt.action_dim, state=state
+                ckpt.config,
+                obs_dim=spec.obs_dim,
+                action_dim=ckpt.action_dim,
+                state=state,
+                encoder=encoder,
             )
         except ValueError as exc:
             raise CheckpointError(ckpt.path, str(exc)) from None
@@ -241,6 +258,7 @@ class BCPolicy:
         )
         self._steps = [0] * n
         self._rnn_state: Any = None
+        self._cloud_rngs = cloud_generators(self.spec, seeds, n)
 
     def restart_row(self, row: int, *, index: int, seed: int) -> None:
         """Start a new episode in `row` only: its RNN state is zeroed at its next step (see
@@ -249,6 +267,9 @@ class BCPolicy:
         self._steps[row] = 0
         if self._generators is not None:
             self._generators[row] = _generators([seed])[0]
+        fresh = cloud_generators(self.spec, [seed], 1)
+        if self._cloud_rngs is not None and fresh is not None:
+            self._cloud_rngs[row] = fresh[0]
 
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]
@@ -256,8 +277,14 @@ class BCPolicy:
     @torch.no_grad()
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
         check_batch("BCPolicy", self._n, obs_list)
-        features = np.stack([self.spec.features(obs) for obs in obs_list])
-        x = torch.as_tensor(features, device=self.device)
+        if self.spec.vision:
+            inputs = batch_inputs(
+                [step_inputs(self.spec, o, self._cloud_rngs, i) for i, o in enumerate(obs_list)]
+            )
+            x = self.actor.nets["encoder"](*inputs.tensors(self.device))
+        else:
+            features = np.stack([self.spec.features(obs) for obs in obs_list])
+            x = torch.as_tensor(features, device=self.device)
         out = self.actor.head(x) if self.settings.rnn is None else self._rnn_step(x)
         actions = self._act(out).float().cpu().numpy()
         return self.spec.action_normalizer.unnormalize(actions)

@@ -97,6 +97,22 @@ class Checkpoint:
         return "0.4" if "use_depths" in self.shape_metadata else "0.3"
 
     @property
+    def flavor(self) -> str:
+        """Whose code wrote the file: "dexcap" for DexCap's robomimic fork (its diffusion
+        policy executes another window of each chunk), else "robomimic" (robomimic or
+        dexdash). The fork's files are told by what they lack: an `env_metadata` (it saves
+        {}), `variable_state`, optimizer state and dexdash's record."""
+        if (
+            self.algo_name == cfg.DIFFUSION_POLICY
+            and not self.env_metadata
+            and "variable_state" not in self.raw
+            and "optimizers" not in self.model
+            and not self.dexdash_metadata
+        ):
+            return "dexcap"
+        return "robomimic"
+
+    @property
     def action_dim(self) -> int:
         return int(self.shape_metadata["ac_dim"])
 
@@ -105,8 +121,8 @@ class Checkpoint:
         value = cfg.get(self.config, "experiment.rollout.horizon", None)
         return None if value is None else int(value)
 
-    def obs_dim(self, key: str) -> int:
-        """The flat size of `key` from `shape_metadata["all_shapes"]`."""
+    def obs_shape(self, key: str) -> tuple[int, ...]:
+        """The shape of `key` from `shape_metadata["all_shapes"]` (images: (3, H, W))."""
         shapes = self.shape_metadata.get("all_shapes") or {}
         if key not in shapes:
             raise CheckpointError(
@@ -114,7 +130,11 @@ class Checkpoint:
                 f"shape_metadata.all_shapes has no entry for obs key {key!r}; "
                 f"it has: {', '.join(shapes) or '(none)'}",
             )
-        return math.prod(int(d) for d in shapes[key])
+        return tuple(int(d) for d in shapes[key])
+
+    def obs_dim(self, key: str) -> int:
+        """The flat size of `key` from `shape_metadata["all_shapes"]`."""
+        return math.prod(self.obs_shape(key))
 
     def info(self, source: str | None = None) -> CheckpointInfo:
         """The `CheckpointInfo` of this file (`source` defaults to its path)."""

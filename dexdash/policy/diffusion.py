@@ -1,4 +1,8 @@
-"""robomimic's low-dim Diffusion Policy (UNet): networks, noise schedulers and the rollout policy.
+"""robomimic's Diffusion Policy (UNet): networks, noise schedulers and the rollout policy.
+
+Low-dim observations condition the UNet as they are; images and point clouds go through the
+obs encoder first (`dexdash.policy.obs_encoder`: robomimic's `VisualCore` with GroupNorm,
+DexCap's `PointNet`), one frame at a time.
 
 Inference follows robomimic: the last `To` observations (the first one repeated at episode
 start) condition the denoising of a `Tp`-step action chunk; actions `[To-1 : To-1+Ta]` of it,
@@ -8,7 +12,7 @@ exactly `Ta` of them, are queued and executed before the next inference.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, cast
 
 import numpy as np
@@ -24,8 +28,9 @@ from dexdash.policy.diffusion_config import (
     checked_network,
     diffusion_settings,
 )
-from dexdash.policy.lowdim import LowDimSpec, load_weights, lowdim_spec
+from dexdash.policy.obs_spec import ObsSpec, load_weights, obs_spec
 from dexdash.policy.sampler import DDIMSampler, DDPMSampler
+from dexdash.policy.step_inputs import StepInputs, cloud_generators, stack_inputs, step_inputs
 from dexdash.policy.unet import ConditionalUnet1D
 
 __all__ = [
@@ -92,13 +97,18 @@ class LowDimObsEncoder(nn.Module):
         super().__init__()
         self.obs_dim = obs_dim
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, obs: torch.Tensor, vision: Mapping[str, torch.Tensor] | None = None
+    ) -> torch.Tensor:
         return obs
 
 
-def build_nets(sizes: UnetSizes, *, obs_dim: int) -> nn.ModuleDict:
-    """`nets` with robomimic's names: `policy.obs_encoder` (no parameters for low-dim
-    observations), `policy.noise_pred_net`."""
+def build_nets(
+    sizes: UnetSizes, *, obs_dim: int, encoder: nn.Module | None = None
+) -> nn.ModuleDict:
+    """`nets` with robomimic's names: `policy.obs_encoder` (`encoder`, e.g. an
+    `ObservationGroupEncoder` for vision keys; by default the low-dim one, which has no
+    parameters), `policy.noise_pred_net`."""
     unet = ConditionalUnet1D(
         input_dim=sizes.input_dim,
         global_cond_dim=sizes.global_cond_dim,
@@ -107,7 +117,8 @@ def build_nets(sizes: UnetSizes, *, obs_dim: int) -> nn.ModuleDict:
         kernel_size=sizes.kernel_size,
         n_groups=sizes.n_groups,
     )
-    policy = nn.ModuleDict({"obs_encoder": LowDimObsEncoder(obs_dim), "noise_pred_net": unet})
+    obs_encoder = LowDimObsEncoder(obs_dim) if encoder is None else encoder
+    policy = nn.ModuleDict({"obs_encoder": obs_encoder, "noise_pred_net": unet})
     return nn.ModuleDict({"policy": policy}).float()
 
 
@@ -128,7 +139,7 @@ class DiffusionPolicy:
         self,
         nets: nn.ModuleDict,
         settings: DiffusionSettings,
-        spec: LowDimSpec,
+        spec: ObsSpec,
         *,
         device: str | torch.device | None = None,
     ) -> None:
@@ -151,9 +162,14 @@ class DiffusionPolicy:
     ) -> DiffusionPolicy:
         """Build the network the weights describe and load them: the EMA weights when the
         config enables EMA, else the trained ones (what robomimic acts with)."""
-        spec = lowdim_spec(ckpt)
+        spec = obs_spec(ckpt)
         net = checked_network(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
-        nets = build_nets(net.sizes, obs_dim=spec.obs_dim)
+        encoder = None
+        if spec.vision:
+            from dexdash.policy.obs_encoder import ObservationGroupEncoder
+
+            encoder = ObservationGroupEncoder(spec)
+        nets = build_nets(net.sizes, obs_dim=spec.obs_dim, encoder=encoder)
         load_weights(ckpt, nets, net.weights, net.weights_name)
         return cls(nets, net.settings, spec, device=device)
 
@@ -174,9 +190,10 @@ class DiffusionPolicy:
         seeds = check_seeds(n, seeds)
         self._n = n
         self._generators = None if seeds is None else _generators(seeds)
-        self._obs_history: list[deque[np.ndarray]] = [
+        self._obs_history: list[deque[StepInputs]] = [
             deque(maxlen=self.settings.observation_horizon) for _ in range(n)
         ]
+        self._cloud_rngs = cloud_generators(self.spec, seeds, n)
         self._action_queue: list[deque[np.ndarray]] = [deque() for _ in range(n)]
 
     def restart_row(self, row: int, *, index: int, seed: int) -> None:
@@ -186,6 +203,9 @@ class DiffusionPolicy:
         self._action_queue[row] = deque()
         if self._generators is not None:
             self._generators[row] = _generators([seed])[0]
+        fresh = cloud_generators(self.spec, [seed], 1)
+        if self._cloud_rngs is not None and fresh is not None:
+            self._cloud_rngs[row] = fresh[0]
 
     def queued_actions(self, row: int) -> int:
         """Actions row `row` has queued (see `dexdash.policy.base.ChunkedPolicy`)."""
@@ -197,32 +217,36 @@ class DiffusionPolicy:
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
         check_batch("DiffusionPolicy", self._n, obs_list)
         to = self.settings.observation_horizon
-        for history, obs in zip(self._obs_history, obs_list, strict=True):
-            features = self.spec.features(obs)
-            history.extend([features] * (to if not history else 1))
+        for row, (history, obs) in enumerate(zip(self._obs_history, obs_list, strict=True)):
+            inputs = step_inputs(self.spec, obs, self._cloud_rngs, row)
+            history.extend([inputs] * (to if not history else 1))
         rows = [i for i, queue in enumerate(self._action_queue) if not queue]
         if rows:
-            stacked = np.stack([np.stack(self._obs_history[i]) for i in rows])
+            stacked = stack_inputs([list(self._obs_history[i]) for i in rows])
             generators = None
             if self._generators is not None:
                 generators = [self._generators[i] for i in rows]
             chunk = self.sample_chunk(stacked, generators=generators)
-            start = to - 1
-            executed = chunk[:, start : start + self.settings.action_horizon]
+            executed = chunk[:, self.settings.execute_start : self.settings.execute_stop]
             for row, actions in zip(rows, executed, strict=True):
                 self._action_queue[row].extend(self.spec.action_normalizer.unnormalize(actions))
         return np.stack([queue.popleft() for queue in self._action_queue])
 
     @torch.no_grad()
     def sample_chunk(
-        self, obs_history: np.ndarray, *, generators: Sequence[torch.Generator] | None = None
+        self,
+        obs_history: np.ndarray | StepInputs,
+        *,
+        generators: Sequence[torch.Generator] | None = None,
     ) -> np.ndarray:
-        """Denoise action chunks (B, Tp, A), normalised, for histories (B, To, obs_dim)."""
+        """Denoise action chunks (B, Tp, A), normalised, for histories: low-dim features
+        (B, To, D), or `StepInputs` stacked to (B, To, ...) for a policy with vision."""
         self.inference_count += 1
-        obs = torch.as_tensor(obs_history, dtype=torch.float32, device=self.device)
+        inputs = obs_history if isinstance(obs_history, StepInputs) else StepInputs(obs_history)
+        lowdim, vision = inputs.tensors(self.device)
         policy = self._policy_nets
-        obs_cond = policy["obs_encoder"](obs).flatten(start_dim=1)
-        batch = obs.shape[0]
+        obs_cond = policy["obs_encoder"](lowdim, vision).flatten(start_dim=1)
+        batch = lowdim.shape[0]
         shape = (self.settings.prediction_horizon, self.action_dim)
         if generators is None:
             sample = torch.randn((batch, *shape), device=self.device)

@@ -26,6 +26,8 @@ if TYPE_CHECKING:
 ROBOMIMIC_N_GROUPS = 8
 
 __all__ = [
+    "DEXCAP_WINDOW",
+    "FLAVORS",
     "PREDICTION_TYPES",
     "ROBOMIMIC_N_GROUPS",
     "ROBOMIMIC_UNET",
@@ -67,6 +69,27 @@ class DiffusionSettings:
     n_groups: int
     ema_enabled: bool
     ema_power: float
+    # The chunk indices executed after an inference, [start, stop): robomimic's
+    # [To - 1, To - 1 + Ta]; DexCap's fork queues window[3:13] of that window.
+    execute_start: int = -1
+    execute_stop: int = -1
+    flavor: str = "robomimic"
+
+    def __post_init__(self) -> None:
+        if self.execute_start < 0:
+            start = self.observation_horizon - 1
+            object.__setattr__(self, "execute_start", start)
+            object.__setattr__(self, "execute_stop", start + self.action_horizon)
+
+    @property
+    def executed_actions(self) -> int:
+        """Actions executed per inference (what a batch aligns its rows on)."""
+        return self.execute_stop - self.execute_start
+
+
+FLAVORS = ("robomimic", "dexcap")
+# DexCap's DiffusionPolicyUNetDex: `action_queue.extend(window[3:13])` of the Ta window.
+DEXCAP_WINDOW = (3, 13)
 
 
 def _positive_int(name: str, value: Any) -> int:
@@ -79,9 +102,11 @@ PREDICTION_TYPES = ("epsilon", "sample")
 
 
 def diffusion_settings(
-    config: Mapping[str, Any], *, dp_eval_steps: int | None = None
+    config: Mapping[str, Any], *, dp_eval_steps: int | None = None, flavor: str = "robomimic"
 ) -> DiffusionSettings:
     """Read and check a diffusion_policy config; `dp_eval_steps` overrides the inference steps.
+    `flavor` is whose code trained it: "robomimic", or "dexcap" (DexCap's fork, which
+    executes `window[3:13]` of each inference's Ta-step window).
 
     Raises ValueError naming the offending setting.
     """
@@ -122,7 +147,20 @@ def diffusion_settings(
             f"algo.{kind}.prediction_type {prediction_type!r} is not supported; "
             f"allowed: {', '.join(PREDICTION_TYPES)}"
         )
+    start, stop = to - 1, to - 1 + ta
+    if flavor == "dexcap":
+        start, stop = to - 1 + DEXCAP_WINDOW[0], to - 1 + min(ta, DEXCAP_WINDOW[1])
+        if stop <= start:
+            raise ValueError(
+                f"action_horizon {ta}: DexCap's policy executes actions 3..12 of each "
+                "inference's window, so it needs an action_horizon of at least 4"
+            )
+    elif flavor not in FLAVORS:
+        raise ValueError(f"flavor {flavor!r} is not one of {', '.join(FLAVORS)}")
     return DiffusionSettings(
+        execute_start=start,
+        execute_stop=stop,
+        flavor=flavor,
         observation_horizon=to,
         action_horizon=ta,
         prediction_horizon=tp,
@@ -223,7 +261,8 @@ def inference_weights(
 ) -> tuple[Mapping[str, Any], str]:
     """The weights robomimic acts with, and their name: `model["ema"]` when `algo.ema` is
     enabled, else `model["nets"]`. An enabled EMA without EMA weights is refused: robomimic
-    would act with an untrained copy of the network."""
+    would act with an untrained copy of the network. DexCap's fork denoises with the EMA
+    UNet but encodes observations with the trained (`nets`) encoder."""
     model = ckpt.model
     if "nets" not in model:
         raise CheckpointError(
@@ -237,6 +276,10 @@ def inference_weights(
                 "algo.ema.enabled is true but model['ema'] holds no weights; robomimic would "
                 "act with an untrained EMA copy of the network",
             )
+        if settings.flavor == "dexcap":
+            merged = {k: v for k, v in ema.items() if k.startswith(_NET)}
+            merged.update((k, v) for k, v in model["nets"].items() if not k.startswith(_NET))
+            return merged, "model['ema'] (UNet) and model['nets'] (obs encoder)"
         return ema, "model['ema']"
     return model["nets"], "model['nets']"
 
@@ -277,7 +320,7 @@ def checked_network(
     """The settings, inference weights and UNet sizes of a diffusion checkpoint, checked
     against each other (tensor shapes only, so torch-free); CheckpointError naming the fault."""
     try:
-        settings = diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps)
+        settings = diffusion_settings(ckpt.config, dp_eval_steps=dp_eval_steps, flavor=ckpt.flavor)
     except ValueError as exc:
         raise CheckpointError(ckpt.path, str(exc)) from None
     weights, what = inference_weights(ckpt, settings)

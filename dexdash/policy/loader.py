@@ -107,9 +107,9 @@ def _policy_server_unsupported(ref: AgentRef) -> CheckpointError:
 def check_policy(ckpt: Checkpoint, *, dp_eval_steps: int | None = None) -> None:
     """Raise CheckpointError unless dexdash can build `ckpt`'s policy (with `dp_eval_steps`),
     judged from its config and metadata alone (no torch; the weights load in a worker)."""
-    from dexdash.policy.lowdim import lowdim_spec
+    from dexdash.policy.obs_spec import obs_spec
 
-    spec = lowdim_spec(ckpt)  # obs keys, sizes and normalisation stats
+    spec = obs_spec(ckpt)  # obs keys, sizes and normalisation stats
     if ckpt.algo_name == cfg.DIFFUSION_POLICY:
         from dexdash.policy.diffusion_config import checked_network
 

@@ -73,16 +73,20 @@ def version_config(config: Mapping[str, Any], *, version: str, dataset: os.PathL
 
 
 def shape_metadata(
-    action_dim: int, shapes: Mapping[str, Sequence[int]], *, version: str
+    action_dim: int,
+    shapes: Mapping[str, Sequence[int]],
+    *,
+    version: str,
+    images: bool = False,
 ) -> dict[str, Any]:
-    """`shape_metadata` of low-dim obs `shapes`: keys sorted, as robomimic writes them (and
-    robomimic concatenates features in this order)."""
+    """`shape_metadata` of obs `shapes` (images as (3, H, W)): keys sorted, as robomimic
+    writes them (and robomimic concatenates features in this order)."""
     keys = sorted(shapes)
     meta: dict[str, Any] = {
         "ac_dim": int(action_dim),
         "all_shapes": {k: [int(d) for d in shapes[k]] for k in keys},
         "all_obs_keys": keys,
-        "use_images": False,
+        "use_images": bool(images),
     }
     if version != "0.3":
         meta["use_depths"] = False

@@ -8,7 +8,7 @@ its end (`To = Tp = 1` for bc).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,21 +22,41 @@ from dexdash.sim.constants import ACTION_DIM, LOW_DIM_OBS_KEYS
 __all__ = ["SequenceData", "read_demos", "sequence_index"]
 
 
+POINTNET_POINTS = 1000  # DexCap's PointNet trains on a random 1000 points per cloud
+
+
 @dataclass(frozen=True, eq=False)
 class SequenceData:
-    """All demos' normalised obs (N, D) and actions (N, A), and per-sample index windows."""
+    """All demos' normalised low-dim obs (N, D), vision obs (N, ...) by key (uint8 images,
+    float32 clouds) and actions (N, A), and per-sample index windows."""
 
     obs: np.ndarray
     actions: np.ndarray
     obs_index: np.ndarray
     action_index: np.ndarray
+    vision: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.obs_index.shape[0])
 
-    def batch(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """obs (B, To, D) and actions (B, Tp, A) of samples `rows`."""
-        return self.obs[self.obs_index[rows]], self.actions[self.action_index[rows]]
+    def batch(
+        self, rows: np.ndarray, *, rng: np.random.Generator | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """obs (B, To, D), vision (B, To, ...) and actions (B, Tp, A) of samples `rows`.
+
+        A cloud of more than 1000 points gives a random 1000 of them from `rng`, the same
+        ones for the whole batch (as DexCap's PointNet draws one `randperm` per forward)."""
+        index = self.obs_index[rows]
+        vision = {}
+        for key, values in self.vision.items():
+            if values.ndim == 3 and values.shape[1] > POINTNET_POINTS:
+                if rng is None:
+                    raise ValueError("subsampling point clouds needs a generator")
+                keep = np.sort(rng.choice(values.shape[1], POINTNET_POINTS, replace=False))
+                vision[key] = values[index[:, :, None], keep[None, None, :]]
+            else:
+                vision[key] = values[index]
+        return self.obs[index], vision, self.actions[self.action_index[rows]]
 
 
 def sequence_index(

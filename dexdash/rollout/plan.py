@@ -163,11 +163,13 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
                 f"(valid: {', '.join(TASKS)})"
             )
         meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
+    needs = _obs_env_kwargs(info)
     env_args = {
         "env_name": meta["env_name"] if spec.env is None else spec.env,
         "type": meta.get("type", DEXDASH_ENV_TYPE),
-        "env_kwargs": {**(meta.get("env_kwargs") or {}), **spec.env_kwargs},
+        "env_kwargs": {**(meta.get("env_kwargs") or {}), **needs, **spec.env_kwargs},
     }
+    _check_obs_env_kwargs(needs, env_args["env_kwargs"])
     if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)
         env_args["env_kwargs"].update(robot=spec.robot, real=True)
     if env_args["env_name"] not in TASKS:
@@ -176,6 +178,38 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
             f"valid: {', '.join(TASKS)}"
         )
     return env_args
+
+
+def _obs_env_kwargs(info: CheckpointInfo) -> dict[str, Any]:
+    """What the env must render for the policy (its cameras, its cloud; nothing for a
+    low-dim one); nothing is asked for an agent without a config (the expert, a replay)."""
+    from dexdash.errors import CheckpointError
+    from dexdash.policy.obs_spec import env_kwargs_for_obs
+
+    if not info.config:
+        return {}
+    try:
+        return env_kwargs_for_obs(info.config, info.shape_metadata, where=info.source)
+    except CheckpointError as exc:
+        raise SpecError(str(exc)) from None
+
+
+def _check_obs_env_kwargs(needs: dict[str, Any], kwargs: dict[str, Any]) -> None:
+    """SpecError where `--env_kwargs` takes away what the policy reads."""
+    missing = [c for c in needs.get("camera_names") or () if c not in kwargs["camera_names"]]
+    if missing:
+        raise SpecError(
+            f"--env_kwargs camera_names {kwargs['camera_names']}: the policy reads images of "
+            f"{', '.join(missing)} too"
+        )
+    for name in ("camera_height", "camera_width"):
+        if name in needs and kwargs.get(name) != needs[name]:
+            raise SpecError(
+                f"--env_kwargs {name} {kwargs.get(name)}: the policy reads "
+                f"{needs['camera_height']}x{needs['camera_width']} images"
+            )
+    if needs.get("pointcloud") and not kwargs.get("pointcloud"):
+        raise SpecError("--env_kwargs pointcloud false: the policy reads the point cloud")
 
 
 def plan_run(

@@ -111,10 +111,10 @@ class BimanualEnv:
         self._xml: str | None = None
         self._load_model(model)
         self._renderers: dict[tuple[int, int], Any] = {}
-        self._rng = np.random.default_rng(seed)
+        self.seed(seed)
         self.reset()
         # The first reset() a user calls gets the seed's first scene, as after seed(s).
-        self._rng = np.random.default_rng(seed)
+        self.seed(seed)
 
     # -- construction ---------------------------------------------------------------------
 
@@ -157,8 +157,13 @@ class BimanualEnv:
         return self.task.name
 
     def seed(self, seed: int | None) -> None:
-        """Reseed the initial-state sampler."""
+        """Reseed the initial-state sampler and the point-cloud subsampler.
+
+        The subsampler has a generator of its own, so a run with a point cloud samples the
+        same scenes as one without.
+        """
         self._rng = np.random.default_rng(seed)
+        self._cloud_rng = np.random.default_rng(None if seed is None else [seed, 1])
 
     def reset(self) -> dict[str, np.ndarray]:
         """Arms at home, hands open, task objects sampled from the seeded generator."""
@@ -281,22 +286,17 @@ class BimanualEnv:
         return renderer.render()
 
     def render_pointcloud(self) -> np.ndarray:
-        """Points (N x 3, world frame, float32) of the table workspace from a depth render."""
-        from dexdash.sim.render import depth_to_pointcloud
+        """The colored cloud (N x 6 float32: world xyz, rgb in [0, 1]) of the table workspace
+        seen by `pointcloud_camera`, from one depth and one color render at the camera size."""
+        from dexdash.sim.render import render_colored_pointcloud
 
-        renderer = self._renderer(self.camera_height, self.camera_width)
-        renderer.enable_depth_rendering()
-        try:
-            renderer.update_scene(self.data, camera=self.pointcloud_camera)
-            depth = renderer.render()
-        finally:
-            renderer.disable_depth_rendering()
-        return depth_to_pointcloud(
+        return render_colored_pointcloud(
+            self._renderer(self.camera_height, self.camera_width),
             self.model,
             self.data,
-            depth,
             camera=self.pointcloud_camera,
             n_points=self.pointcloud_points,
+            rng=self._cloud_rng,
         )
 
     def _renderer(self, height: int, width: int) -> mujoco.Renderer:

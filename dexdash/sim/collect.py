@@ -80,6 +80,11 @@ def collect_demos(
     out: Path,
     overwrite: bool = False,
     camera_names: Sequence[str] = (),
+    camera_height: int = 84,
+    camera_width: int = 84,
+    pointcloud: bool = False,
+    pointcloud_points: int = 10000,
+    pointcloud_camera: str = "agentview",
     record_obs: bool = True,
     horizon: int | None = None,
     keep_failed: bool = False,
@@ -89,8 +94,20 @@ def collect_demos(
 
     Episode i is seeded with `derive_seed(seed, i)` and written as `demo_i`; failed episodes
     are written too when `keep_failed`. Masks `train` / `valid` split the demos 90 / 10.
+    `camera_names` are recorded as `obs/<camera>_image` (uint8, camera_height x
+    camera_width x 3; robomimic's image policies train on 84 x 84), `pointcloud` as
+    `obs/pointcloud` (pointcloud_points x 6 float32, world xyz + rgb, DexCap's 10000 by
+    default) from `pointcloud_camera`.
     """
-    env = BimanualEnv(task, camera_names=camera_names)
+    env = BimanualEnv(
+        task,
+        camera_names=camera_names,
+        camera_height=camera_height,
+        camera_width=camera_width,
+        pointcloud=pointcloud,
+        pointcloud_points=pointcloud_points,
+        pointcloud_camera=pointcloud_camera,
+    )
     horizon = env.task.default_horizon if horizon is None else horizon
     written: list[str] = []
     n_success = 0

@@ -1,4 +1,4 @@
-"""Camera geometry: back-projecting a depth render into a world-frame point cloud."""
+"""Camera geometry of the MuJoCo scene: intrinsics, poses, and the colored point cloud."""
 
 from __future__ import annotations
 
@@ -6,44 +6,74 @@ import mujoco
 import numpy as np
 
 from dexdash.sim import scene
+from dexdash.vision.pointcloud import WorkspaceBox, colored_pointcloud, intrinsics_from_fovy
+
+# The points a point-cloud policy sees: the table top (1 cm below it, so its surface is in)
+# and 60 cm above it, as DexCap crops its chest camera's cloud to the workspace.
+TABLE_WORKSPACE = WorkspaceBox(
+    lo=(
+        scene.TABLE_CENTRE_X_M - scene.TABLE_HALF_SIZE_M[0],
+        -scene.TABLE_HALF_SIZE_M[1],
+        scene.TABLE_TOP_Z_M - 0.01,
+    ),
+    hi=(
+        scene.TABLE_CENTRE_X_M + scene.TABLE_HALF_SIZE_M[0],
+        scene.TABLE_HALF_SIZE_M[1],
+        scene.TABLE_TOP_Z_M + 0.6,
+    ),
+)
+# MuJoCo's camera frame looks along -z with y up; OpenCV's looks along +z with y down.
+_GL_TO_CV = np.diag([1.0, -1.0, -1.0])
 
 
 def camera_intrinsics(model: mujoco.MjModel, camera: str, height: int, width: int) -> np.ndarray:
     """The 3x3 pinhole matrix of a MuJoCo camera (fovy is the vertical field of view)."""
-    fovy_rad = np.deg2rad(model.cam_fovy[model.camera(camera).id])
-    focal_px = 0.5 * height / np.tan(fovy_rad / 2)
-    return np.array([[focal_px, 0, width / 2], [0, focal_px, height / 2], [0, 0, 1.0]])
+    return intrinsics_from_fovy(float(model.cam_fovy[model.camera(camera).id]), height, width)
 
 
-def depth_to_pointcloud(
+def camera_pose(model: mujoco.MjModel, data: mujoco.MjData, camera: str) -> np.ndarray:
+    """The 4x4 world pose of a MuJoCo camera, in OpenCV axes (x right, y down, z forward)."""
+    cam_id = model.camera(camera).id
+    pose = np.eye(4)
+    pose[:3, :3] = data.cam_xmat[cam_id].reshape(3, 3) @ _GL_TO_CV
+    pose[:3, 3] = data.cam_xpos[cam_id]
+    return pose
+
+
+def render_rgbd(
+    renderer: mujoco.Renderer, data: mujoco.MjData, camera: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """One color (H x W x 3 uint8) and one depth (H x W float32, metres) render of `camera`."""
+    renderer.update_scene(data, camera=camera)
+    rgb = renderer.render().copy()
+    renderer.enable_depth_rendering()
+    try:
+        renderer.update_scene(data, camera=camera)
+        depth = renderer.render().astype(np.float32)
+    finally:
+        renderer.disable_depth_rendering()
+    return rgb, depth
+
+
+def render_colored_pointcloud(
+    renderer: mujoco.Renderer,
     model: mujoco.MjModel,
     data: mujoco.MjData,
-    depth_m: np.ndarray,
     *,
     camera: str,
     n_points: int,
-    z_min_m: float = scene.TABLE_TOP_Z_M - 0.01,
-    max_range_m: float = 4.0,
+    rng: np.random.Generator,
+    workspace: WorkspaceBox = TABLE_WORKSPACE,
 ) -> np.ndarray:
-    """World-frame points (n_points x 3, float32) seen by `camera`, table top and above.
-
-    Points below the table top or beyond `max_range_m` are dropped; the rest are subsampled
-    with a fixed stride pattern (deterministic), or repeated when fewer than `n_points`.
-    """
-    height, width = depth_m.shape
-    intr = camera_intrinsics(model, camera, height, width)
-    v, u = np.mgrid[0:height, 0:width]
-    z = depth_m.astype(np.float64)
-    # MuJoCo renders image row 0 at the top; the camera looks along -z with y up.
-    x_cam = (u + 0.5 - intr[0, 2]) * z / intr[0, 0]
-    y_cam = -(v + 0.5 - intr[1, 2]) * z / intr[1, 1]
-    pts_cam = np.stack([x_cam, y_cam, -z], axis=-1).reshape(-1, 3)
-    cam_id = model.camera(camera).id
-    world_R_cam = data.cam_xmat[cam_id].reshape(3, 3)
-    pts = pts_cam @ world_R_cam.T + data.cam_xpos[cam_id]
-    keep = (z.reshape(-1) < max_range_m) & (pts[:, 2] >= z_min_m)
-    pts = pts[keep]
-    if len(pts) == 0:
-        return np.zeros((n_points, 3), dtype=np.float32)
-    idx = np.linspace(0, len(pts) - 1, n_points).round().astype(int)
-    return pts[idx].astype(np.float32)
+    """The colored cloud (n_points x 6 float32) `camera` sees of `workspace`."""
+    rgb, depth = render_rgbd(renderer, data, camera)
+    height, width = depth.shape
+    return colored_pointcloud(
+        depth,
+        rgb,
+        intrinsics=camera_intrinsics(model, camera, height, width),
+        world_T_cam=camera_pose(model, data, camera),
+        workspace=workspace,
+        n_points=n_points,
+        rng=rng,
+    )

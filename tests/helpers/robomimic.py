@@ -7,6 +7,7 @@ the real one cannot be imported, and the stub must not leak into the test proces
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -21,11 +22,18 @@ FIXTURES = Path(__file__).parents[1] / "fixtures" / "robomimic"
 GENERATOR = FIXTURES / "make_robomimic_fixtures.py"
 
 
+def load_fixture(folder: Path) -> tuple[dict, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """A parity fixture's meta.json, obs.npz and actions.npz."""
+    meta = json.loads((folder / "meta.json").read_text())
+    with np.load(folder / "obs.npz") as obs, np.load(folder / "actions.npz") as actions:
+        return meta, dict(obs), dict(actions)
+
+
 def dexdash_actions(model: Path, obs: Mapping[str, np.ndarray], seeds: Sequence[int]) -> np.ndarray:
     """dexdash's actions (E, T, A) on observations `obs[key]` (E, T, D), episode e seeded
     `seeds[e]` (as robomimic's rollouts are: `torch.manual_seed` before the episode)."""
     policy, _ = load_agent(model, device="cpu")
-    keys = [k for k in obs if not k.startswith("stacked/")]
+    keys = [k for k in obs if not k.startswith("stacked")]
     episodes, steps = obs[keys[0]].shape[:2]
     out = []
     for e in range(episodes):

@@ -205,11 +205,21 @@ def test_weights_that_do_not_fit_the_config(tmp_path):
         policy_from_checkpoint(path)
 
 
-def test_image_observations_are_refused(tmp_path):
+def test_depth_observations_are_refused(tmp_path):
+    data = dp_checkpoint_dict()
+    data["config"]["observation"]["modalities"]["obs"]["depth"] = ["agentview_depth"]
+    path = save_checkpoint(tmp_path / "depth.pth", **data)
+    with pytest.raises(CheckpointError, match="depth observations \\(agentview_depth\\)"):
+        policy_from_checkpoint(path)
+
+
+def test_an_image_key_without_a_shape_is_refused(tmp_path):
     data = dp_checkpoint_dict()
     data["config"]["observation"]["modalities"]["obs"]["rgb"] = ["agentview_image"]
     path = save_checkpoint(tmp_path / "rgb.pth", **data)
-    with pytest.raises(CheckpointError, match="rgb observations \\(agentview_image\\)"):
+    with pytest.raises(
+        CheckpointError, match="all_shapes has no entry for obs key 'agentview_image'"
+    ):
         policy_from_checkpoint(path)
 
 

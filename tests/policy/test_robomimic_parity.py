@@ -18,7 +18,7 @@ from dexdash.errors import CheckpointError
 from dexdash.policy import load_agent, read_agent_info
 from dexdash.policy.bc import BCPolicy
 from dexdash.policy.diffusion import DiffusionPolicy
-from tests.helpers.robomimic import FIXTURES, dexdash_actions
+from tests.helpers.robomimic import FIXTURES, dexdash_actions, load_fixture
 
 CASES = sorted(p.parent.name for p in FIXTURES.glob("*/model.pth"))
 # Deterministic heads to 1e-6; sampled actions (GMM, diffusion) to 1e-4 (robomimic's DDPM runs
@@ -40,10 +40,7 @@ TOLERANCE = {
 
 
 def _fixture(case: str) -> tuple[dict, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    folder = FIXTURES / case
-    meta = json.loads((folder / "meta.json").read_text())
-    with np.load(folder / "obs.npz") as obs, np.load(folder / "actions.npz") as actions:
-        return meta, dict(obs), dict(actions)
+    return load_fixture(FIXTURES / case)
 
 
 def test_every_case_has_a_tolerance():
@@ -126,8 +123,8 @@ def _set(dotted: str, value):
         ("bc_norm", _set("train.action_config.actions.format", "rot_6d"), "rot_6d"),
         (
             "bc_mlp",
-            _set("observation.modalities.obs.rgb", ["agentview_image"]),
-            "low_dim obs only",
+            _set("observation.modalities.obs.depth", ["agentview_depth"]),
+            "reads depth observations",
         ),
         ("dp_ddpm_ema", lambda config, raw: raw["model"].pop("ema"), "untrained EMA copy"),
     ],

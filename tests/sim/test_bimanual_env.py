@@ -299,30 +299,61 @@ def test_render_sizes():
     env.close()
 
 
-def test_pointcloud_lies_on_the_scene():
-    env = make_env(
+def _cloud_env(seed: int = 0, **kwargs):
+    return make_env(
         "lift_box",
-        seed=0,
+        seed=seed,
         pointcloud=True,
         pointcloud_camera="top",
         camera_height=128,
         camera_width=128,
         pointcloud_points=2048,
+        **kwargs,
     )
+
+
+def test_pointcloud_lies_on_the_scene_in_its_colors():
+    env = _cloud_env()
     obs = env.reset()
     cloud = obs["pointcloud"].astype(np.float64)
-    assert cloud.shape == (2048, 3)
+    assert cloud.shape == (2048, 6)
     assert obs["pointcloud"].dtype == np.float32
-    assert (cloud[:, 2] >= TABLE_TOP_Z_M - 0.011).all()
+    xyz, rgb = cloud[:, :3], cloud[:, 3:]
+    assert (xyz[:, 2] >= TABLE_TOP_Z_M - 0.011).all()
+    assert ((rgb >= 0) & (rgb <= 1)).all()
     # Back-projection is metric: most points lie on the table top, within millimetres.
-    on_table = np.abs(cloud[:, 2] - TABLE_TOP_Z_M) < 0.004
+    on_table = np.abs(xyz[:, 2] - TABLE_TOP_Z_M) < 0.004
     assert on_table.mean() > 0.5
     # And some on the box top (centre object_pos, half height 0.11 m), inside its footprint.
     box = obs["object_pos"]
-    on_top = (np.abs(cloud[:, 2] - (box[2] + 0.11)) < 0.004) & (
-        np.linalg.norm(cloud[:, :2] - box[:2], axis=1) < 0.17
+    on_top = (np.abs(xyz[:, 2] - (box[2] + 0.11)) < 0.004) & (
+        np.linalg.norm(xyz[:, :2] - box[:2], axis=1) < 0.17
     )
     assert on_top.sum() > 30
+    # The colors are the surfaces': the box is yellow (0.93, 0.72, 0.2), the table brown
+    # (0.62, 0.52, 0.42); lit from above, so compare hues and brightness, not values.
+    box_rgb, table_rgb = rgb[on_top].mean(axis=0), rgb[on_table].mean(axis=0)
+    assert box_rgb[2] < 0.7 * box_rgb[:2].min()
+    assert table_rgb[0] > table_rgb[1] > table_rgb[2] > 0.6 * table_rgb[0]
+    assert box_rgb.sum() > table_rgb.sum()
+    env.close()
+
+
+def test_pointcloud_subsample_is_seeded_and_leaves_the_scene_alone():
+    def first_cloud(seed, **kwargs):
+        env = _cloud_env(**kwargs)
+        env.seed(seed)
+        obs = env.reset()
+        env.close()
+        return obs
+
+    a, b, c = first_cloud(3), first_cloud(3), first_cloud(4)
+    np.testing.assert_array_equal(a["pointcloud"], b["pointcloud"])
+    assert not np.array_equal(a["pointcloud"], c["pointcloud"])
+    # The subsampler draws from a generator of its own: the scene is the seed's either way.
+    env = make_env("lift_box", seed=0)
+    env.seed(3)
+    np.testing.assert_array_equal(env.reset()["object_pos"], a["object_pos"])
     env.close()
 
 

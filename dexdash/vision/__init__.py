@@ -1,0 +1,1 @@
+"""What vision policies see: colored point clouds (numpy only) and camera frames."""
