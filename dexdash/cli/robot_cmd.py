@@ -3,10 +3,56 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from dexdash.cli.args import int_at_least, positive_float
 
+if TYPE_CHECKING:
+    from dexdash.robot.camera_obs import CameraRig
+    from dexdash.robot.drivers import Driver
+
 __all__ = ["add_robot_agent_parser"]
+
+
+def _camera_names(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected camera names separated by commas; got {text!r}")
+    return names
+
+
+def _box(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 6:
+        raise argparse.ArgumentTypeError(
+            f"expected six numbers LO_X,LO_Y,LO_Z,HI_X,HI_Y,HI_Z (metres); got {text!r}"
+        )
+    return values
+
+
+def _cameras(args: argparse.Namespace, driver: Driver) -> CameraRig:
+    """The agent's camera rig from the camera flags (ValueError for a bad combination)."""
+    from dexdash.robot.camera_obs import CameraRig
+    from dexdash.robot.cameras import open_cameras
+    from dexdash.vision.pointcloud import WorkspaceBox
+
+    kind = args.camera_source or ("sim" if args.driver == "sim" else "none")
+    workspace = None
+    if args.cloud_workspace is not None:
+        box = args.cloud_workspace
+        workspace = WorkspaceBox(lo=box[:3], hi=box[3:])
+    sources = open_cameras(
+        kind,
+        driver=driver,
+        names=args.cameras,
+        latency_s=args.camera_latency_s,
+        realsense_serial=args.realsense_serial,
+        extrinsics=args.camera_extrinsics,
+    )
+    return CameraRig(sources, workspace=workspace)
 
 
 def _run_robot_agent(args: argparse.Namespace) -> int:
@@ -34,13 +80,22 @@ def _run_robot_agent(args: argparse.Namespace) -> int:
         driver = make_driver(args.driver, **options)
     except (OSError, ValueError) as exc:
         args.parser.error(str(exc))
-    run_agent(driver, settings, host=args.host, port=args.port)
+    try:
+        cameras = _cameras(args, driver)
+    except (OSError, ValueError) as exc:
+        driver.close()
+        args.parser.error(str(exc))
+    except BaseException:
+        driver.close()
+        raise
+    run_agent(driver, settings, host=args.host, port=args.port, cameras=cameras)
     return 0
 
 
 def add_robot_agent_parser(commands: argparse._SubParsersAction) -> None:
     from dexdash.robot.address import DEFAULT_PORT
     from dexdash.robot.agent import DEFAULT_HEARTBEAT_TIMEOUT_S
+    from dexdash.robot.cameras import CAMERA_SOURCES
     from dexdash.robot.drivers import DRIVERS
     from dexdash.robot.timing import DEFAULT_DEADLINE_PERIODS, DEFAULT_HZ
 
@@ -83,5 +138,43 @@ def add_robot_agent_parser(commands: argparse._SubParsersAction) -> None:
     )
     agent.add_argument(
         "--driver_config", metavar="JSON", help="deoxys_leap driver: its wiring and gains"
+    )
+    cameras = agent.add_argument_group(
+        "cameras", "where <camera>_image and pointcloud observations come from"
+    )
+    cameras.add_argument(
+        "--camera_source",
+        choices=CAMERA_SOURCES,
+        help="sim: render the sim driver's scene; realsense: an Intel RealSense through "
+        "pyrealsense2; none (default: sim for --driver sim, none otherwise)",
+    )
+    cameras.add_argument(
+        "--cameras",
+        type=_camera_names,
+        metavar="NAMES",
+        help="comma-separated names served: sim, which of the scene's cameras (default all); "
+        "realsense, the one name the camera is served as (default agentview)",
+    )
+    cameras.add_argument(
+        "--camera_latency_s",
+        type=float,
+        default=0.0,
+        help="sim camera source: delay every frame after capture",
+    )
+    cameras.add_argument(
+        "--realsense_serial", metavar="SERIAL", help="realsense: the device (default: the only one)"
+    )
+    cameras.add_argument(
+        "--camera_extrinsics",
+        metavar="JSON",
+        help='realsense: {"world_T_cam": 4x4 rows (OpenCV axes, metres)} and optionally '
+        '"color_size", "depth_size" ([w, h]) and "fps"',
+    )
+    cameras.add_argument(
+        "--cloud_workspace",
+        type=_box,
+        metavar="LO_X,LO_Y,LO_Z,HI_X,HI_Y,HI_Z",
+        help="the world box the point cloud is cropped to (default: the table top and 60 cm "
+        "above it)",
     )
     agent.set_defaults(run=_run_robot_agent, parser=agent)

@@ -3,7 +3,8 @@
 - `dexdash robot-agent --driver sim|deoxys_leap` runs `agent.RobotAgent` (network side)
   around `control.RobotControl` (the robot side); protocol in `protocol`, limits in
   `safety`, rate and deadline in `timing`, drivers in `drivers`, hardware conversions in
-  `hardware`.
+  `hardware`. Camera sources (`--camera_source sim|realsense`) in `cameras` and
+  `realsense`; the images and point clouds built from their frames in `camera_obs`.
 - `RealBimanualEnv("HOST:PORT", task=...)` is the env contract over that connection;
   `dexdash.env.make_env_from_args` builds it when env_kwargs hold `robot`.
 - `estop(address)`, `release(address)`, `status(address)`: one-shot monitor calls.

@@ -8,7 +8,9 @@ agent enforces:
   hand joint ranges; every clamp is counted in the step reply;
 - timing (`dexdash.robot.timing`): commands on a grid of the configured rate; an action
   whose observation is older than the deadline when it arrives is dropped, and the robot
-  keeps the previous command for that period;
+  keeps the previous command for that period; an observation's age counts from its oldest
+  reading, a camera frame included (`late_frames`: frames already past the deadline when
+  the observation is sent);
 - the e-stop: latched; the robot holds its measured pose and steps are refused until a
   `release` or the next `reset` (which the runner sends only after the operator has
   confirmed the next episode);
@@ -17,7 +19,8 @@ agent enforces:
 
 Each connection runs in its own thread (`websockets.sync.server`); this module is the
 network side (hello, one controller at a time, the heartbeat, the message loop), and
-`dexdash.robot.control` what is done with the robot.
+`dexdash.robot.control` what is done with the robot. Its cameras (`dexdash.robot.cameras`)
+give the images and point clouds a controller's hello asks for.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import Server, ServerConnection, serve
 
 from dexdash.errors import DexdashError
+from dexdash.robot.camera_obs import CameraRig
 from dexdash.robot.control import (
     DEFAULT_HEARTBEAT_TIMEOUT_S,
     AgentSettings,
@@ -82,10 +86,11 @@ class RobotAgent:
         driver: Driver,
         settings: AgentSettings | None = None,
         *,
+        cameras: CameraRig | None = None,
         log: Callable[[str], None] = _stderr,
     ) -> None:
         self.settings = settings or AgentSettings()
-        self.control = RobotControl(driver, self.settings, log=log)
+        self.control = RobotControl(driver, self.settings, cameras=cameras, log=log)
         self._log = log
         self._state_lock = threading.Lock()  # one controller: the check and the claim
         self._server: Server | None = None
@@ -159,6 +164,7 @@ class RobotAgent:
             "deadline_s": self.settings.action_deadline_s,
             "heartbeat_timeout_s": self.settings.heartbeat_timeout_s,
             "obs_keys": list(obs_keys),
+            "cameras": list(self.control.cameras.names),
             "model_xml": self.control.driver.model_xml if session is not None else None,
             "estopped": self.control.estopped,
         }
@@ -239,10 +245,11 @@ def run_agent(
     *,
     host: str,
     port: int,
+    cameras: CameraRig | None = None,
     log: Callable[[str], None] = _stderr,
 ) -> None:
-    """Serve until SIGINT or SIGTERM, then hold the robot and close the driver."""
-    agent = RobotAgent(driver, settings, log=log)
+    """Serve until SIGINT or SIGTERM, then hold the robot and close the driver and cameras."""
+    agent = RobotAgent(driver, settings, cameras=cameras, log=log)
     server = agent.serve(host, port)
     stop = threading.Event()
     previous = {
@@ -250,9 +257,11 @@ def run_agent(
     }
     thread = threading.Thread(target=server.serve_forever, name="robot-agent", daemon=True)
     thread.start()
+    names = agent.control.cameras.names
     log(
         f"listening on {host}:{agent.port} (driver {driver.name}, task {settings.task}, "
-        f"{settings.hz:g} Hz, deadline {settings.action_deadline_s * 1000:.0f} ms)"
+        f"{settings.hz:g} Hz, deadline {settings.action_deadline_s * 1000:.0f} ms, "
+        f"cameras: {', '.join(names) if names else 'none'})"
     )
     try:
         while not stop.wait(0.2) and thread.is_alive():

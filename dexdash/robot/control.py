@@ -3,9 +3,14 @@
 `RobotControl` is the agent without the network: `open_session` checks a controller's hello
 and prepares the driver, `handle(session, message)` answers one request (see
 `dexdash.robot.protocol`), `estop` / `release` / `status` serve any connection. Every
-driver call runs on one driver thread (`_DriverThread`); the wait for the next control tick
-happens outside it, so an e-stop from another connection holds the robot within one
-driver call.
+driver call runs on one driver thread (`_DriverThread`), camera captures included; the wait
+for the next control tick and the building of images and point clouds happen outside it,
+so an e-stop from another connection holds the robot within one driver call.
+
+An observation carries each key's capture time (`obs_times`, agent clock) and the time it
+was sent (`sent_s`); it is stamped with its oldest capture, and camera frames already past
+the deadline when it is sent are listed in `late_frames`: the action that answers it is
+dropped as late (`dexdash.robot.timing`).
 """
 
 from __future__ import annotations
@@ -21,8 +26,10 @@ from typing import Any
 import numpy as np
 
 from dexdash.errors import ActionError
-from dexdash.robot.drivers.base import Driver, DriverObservation, ObsConfig
-from dexdash.robot.errors import ProtocolError, RobotEStopped
+from dexdash.robot.camera_obs import CameraRig, CapturePlan, ObsConfig, cloud_rng
+from dexdash.robot.cameras import CameraFrame
+from dexdash.robot.drivers.base import Driver, DriverObservation
+from dexdash.robot.errors import CameraError, ProtocolError, RobotEStopped
 from dexdash.robot.protocol import error_reply, require
 from dexdash.robot.safety import HAND_SLICES, Clamps, SafetyFilter, SafetyLimits
 from dexdash.robot.timing import DEFAULT_DEADLINE_PERIODS, DEFAULT_HZ, ActionDeadline, RateLimiter
@@ -94,17 +101,33 @@ class Session:
     deadline: ActionDeadline
     safety: SafetyFilter
     command: np.ndarray
+    cameras: CapturePlan
+    cloud_rng: np.random.Generator = field(default_factory=lambda: cloud_rng(None))
     last_seq: int = -1
+
+
+@dataclass(frozen=True, eq=False)
+class _Reading:
+    """What one observation is made of: the driver's reading and the camera frames."""
+
+    driver: DriverObservation
+    frames: dict[str, CameraFrame]
 
 
 class RobotControl:
     """The robot's state between connections: driver, e-stop latch, rate, controller."""
 
     def __init__(
-        self, driver: Driver, settings: AgentSettings, *, log: Callable[[str], None]
+        self,
+        driver: Driver,
+        settings: AgentSettings,
+        *,
+        cameras: CameraRig | None = None,
+        log: Callable[[str], None],
     ) -> None:
         self.driver = driver
         self.settings = settings
+        self.cameras = CameraRig() if cameras is None else cameras
         self._log = log
         self._on_driver = _DriverThread()
         self._rate = RateLimiter(settings.period_s)
@@ -118,13 +141,16 @@ class RobotControl:
         return self._estopped.is_set()
 
     def close(self) -> None:
-        """Hold the robot, close the driver and stop the driver thread."""
+        """Hold the robot, close the driver and the cameras, and stop the driver thread."""
 
         def hold_and_close() -> None:
             try:
                 self.driver.hold()
             finally:
-                self.driver.close()
+                try:
+                    self.driver.close()
+                finally:
+                    self.cameras.close()
 
         try:
             self._on_driver(hold_and_close)
@@ -191,15 +217,8 @@ class RobotControl:
                 f"the env asks for task {task!r}; this agent runs task {self.settings.task!r}",
             )
         convention = hand.check_convention(require(hello, "hand_convention", str))
-        obs = ObsConfig(
-            camera_names=tuple(require(hello, "camera_names", list)),
-            camera_height=require(hello, "camera_height", int),
-            camera_width=require(hello, "camera_width", int),
-            pointcloud=require(hello, "pointcloud", bool),
-            pointcloud_camera=require(hello, "pointcloud_camera", str),
-            pointcloud_points=require(hello, "pointcloud_points", int),
-        )
-        obs_keys = self._on_driver(self.driver.configure, obs)
+        plan = self.cameras.plan(ObsConfig.from_hello(hello))
+        obs_keys = (*self._on_driver(lambda: self.driver.obs_keys), *plan.keys)
         command = self._on_driver(self.driver.hold)
         safety = SafetyFilter(self.settings.limits, period_s=self.settings.period_s)
         safety.reset(command)
@@ -209,6 +228,7 @@ class RobotControl:
             deadline=ActionDeadline(self.settings.action_deadline_s),
             safety=safety,
             command=command,
+            cameras=plan,
         )
         return session, obs_keys
 
@@ -227,7 +247,7 @@ class RobotControl:
         rid = message.get("id")
         try:
             reply = getattr(self, f"_on_{message['type']}")(session, message)
-        except (ProtocolError, ActionError) as exc:
+        except (ProtocolError, ActionError, CameraError) as exc:
             return error_reply(rid, "bad_request", str(exc))
         except RobotEStopped as exc:
             return error_reply(rid, "estopped", str(exc))
@@ -239,14 +259,33 @@ class RobotControl:
 
     # -- requests
 
-    def _obs_reply(
-        self, session: Session, reading: DriverObservation, **extra: Any
-    ) -> dict[str, Any]:
-        values = dict(reading.values)
+    def _read(self, session: Session) -> _Reading:
+        """On the driver thread: a driver reading, then the session's camera frames."""
+        return _Reading(self.driver.observe(), self.cameras.capture(session.cameras))
+
+    def _obs_reply(self, session: Session, reading: _Reading, **extra: Any) -> dict[str, Any]:
+        values = dict(reading.driver.values)
         if OBS_EEF_HAND in values:
             values[OBS_EEF_HAND] = hand.from_sim(values[OBS_EEF_HAND], session.hand_convention)
-        obs_id = session.deadline.stamp(reading.captured_s)
-        return {"type": "obs", "obs_id": obs_id, "obs": values, "state": reading.state, **extra}
+        times = dict.fromkeys(values, reading.driver.captured_s)
+        frames, frame_times = self.cameras.arrays(
+            session.cameras, reading.frames, session.cloud_rng
+        )
+        values.update(frames)
+        times.update(frame_times)
+        sent_s = time.monotonic()
+        late_frames = session.deadline.late_keys(frame_times, sent_s)
+        obs_id = session.deadline.stamp(min(times.values()), late_frame=bool(late_frames))
+        return {
+            "type": "obs",
+            "obs_id": obs_id,
+            "obs": values,
+            "state": reading.driver.state,
+            "obs_times": times,
+            "sent_s": sent_s,
+            "late_frames": list(late_frames),
+            **extra,
+        }
 
     def _refuse_if_estopped(self) -> None:
         if self._estopped.is_set():
@@ -260,15 +299,16 @@ class RobotControl:
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ProtocolError(f"'reset' field 'seed' must be an int or None; got {seed!r}")
 
-        def reset() -> tuple[bool, DriverObservation]:
+        def reset() -> tuple[bool, _Reading]:
             released = self._estopped.is_set()
             self._estopped.clear()
             self._estop_reason = None
             self.driver.reset(seed)
             self._hold()
             session.last_seq = -1
+            session.cloud_rng = cloud_rng(seed)
             self._rate.restart()
-            return released, self.driver.observe()
+            return released, self._read(session)
 
         released, reading = self._on_driver(reset)
         self._episodes += 1
@@ -277,7 +317,7 @@ class RobotControl:
         return self._obs_reply(session, reading, released_estop=released)
 
     def _on_observe(self, session: Session, message: dict[str, Any]) -> dict[str, Any]:
-        return self._obs_reply(session, self._on_driver(self.driver.observe))
+        return self._obs_reply(session, self._on_driver(self._read, session))
 
     def _on_step(self, session: Session, message: dict[str, Any]) -> dict[str, Any]:
         from dexdash.sim.bimanual_env import check_action
@@ -309,11 +349,12 @@ class RobotControl:
         session.last_seq = seq
         self._steps += 1
         self._rate.wait()
-        reading = self._on_driver(self.driver.observe)
+        reading = self._on_driver(self._read, session)
         step = {
             "seq": seq,
             "dropped": verdict.dropped,
             "age_s": verdict.age_s,
+            "late_frame": verdict.late_frame,
             "sent_at": message.get("sent_at"),
             "clamped": {"workspace": 0, "speed": 0, "hand": 0}
             if clamps is None
@@ -324,18 +365,18 @@ class RobotControl:
     def _on_reset_to(self, session: Session, message: dict[str, Any]) -> dict[str, Any]:
         state = require(message, "state", np.ndarray)
 
-        def reset_to() -> DriverObservation:
+        def reset_to() -> _Reading:
             self.driver.reset_to(np.asarray(state, dtype=np.float64))
             self._hold()
-            return self.driver.observe()
+            return self._read(session)
 
         return self._obs_reply(session, self._on_driver(reset_to))
 
     def _on_render(self, session: Session, message: dict[str, Any]) -> dict[str, Any]:
         camera = require(message, "camera", str)
         height, width = require(message, "height", int), require(message, "width", int)
-        image = self._on_driver(self.driver.render, camera, height, width)
-        return {"type": "image", "image": np.asarray(image, dtype=np.uint8)}
+        image = self._on_driver(self.cameras.render, camera, height, width)
+        return {"type": "image", "image": image}
 
     def _on_estop(self, session: Session | None, message: dict[str, Any]) -> dict[str, Any]:
         reason = message.get("reason")

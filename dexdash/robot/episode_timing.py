@@ -9,7 +9,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,14 +31,20 @@ class EpisodeTiming:
     `obs_to_action_s` holds, per step, the age of the observation an action answered when
     the action reached the agent (agent clock: policy time, network both ways and any
     sensor latency); `late_dropped` counts actions the agent dropped for being past their
-    deadline. `round_trip_s` is send-to-reply on the client's clock. `clamped_*` count the
-    safety filter's clamps; `estopped` / `connection_lost` say how the episode was cut.
+    deadline (those that answered an observation with a late camera frame included).
+    `round_trip_s` is send-to-reply on the client's clock. `frame_age_s` holds, per
+    observation with camera frames, its oldest frame's age when the agent sent it;
+    `late_frames` counts the observations whose frame was then already past the deadline.
+    `clamped_*` count the safety filter's clamps; `estopped` / `connection_lost` say how the
+    episode was cut.
     """
 
     steps: int = 0
     late_dropped: int = 0
     obs_to_action_s: tuple[float, ...] = ()
     round_trip_s: tuple[float, ...] = ()
+    late_frames: int = 0
+    frame_age_s: tuple[float, ...] = ()
     clamped_workspace: int = 0
     clamped_speed: int = 0
     clamped_hand: int = 0
@@ -59,12 +65,13 @@ class EpisodeTiming:
             **{name: getattr(self, name) for name in self.__dataclass_fields__},
             "obs_to_action_s": list(self.obs_to_action_s),
             "round_trip_s": list(self.round_trip_s),
+            "frame_age_s": list(self.frame_age_s),
         }
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> EpisodeTiming:
         values = {name: data[name] for name in cls.__dataclass_fields__ if name in data}
-        for name in ("obs_to_action_s", "round_trip_s"):
+        for name in ("obs_to_action_s", "round_trip_s", "frame_age_s"):
             values[name] = tuple(float(x) for x in values.get(name, ()))
         return cls(**values)
 
@@ -76,6 +83,9 @@ class EpisodeTiming:
             "obs_to_action_latency_mean_s": self.obs_to_action_mean_s,
             "obs_to_action_latency_p95_s": self.obs_to_action_p95_s,
             "round_trip_mean_s": _mean(self.round_trip_s),
+            "late_frames": self.late_frames,
+            "frame_age_mean_s": _mean(self.frame_age_s),
+            "frame_age_p95_s": _p95(self.frame_age_s),
             "clamped_workspace": self.clamped_workspace,
             "clamped_speed": self.clamped_speed,
             "clamped_hand": self.clamped_hand,
@@ -92,8 +102,10 @@ class TimingRecorder:
 
     def start(self) -> None:
         self._steps = self._late = self._ws = self._speed = self._hand = 0
+        self._late_frames = 0
         self._ages: list[float] = []
         self._round_trips: list[float] = []
+        self._frame_ages: list[float] = []
         self._estopped = self._lost = False
 
     def record(self, step: Mapping[str, Any], round_trip_s: float) -> None:
@@ -109,6 +121,12 @@ class TimingRecorder:
         self._speed += int(clamped["speed"])
         self._hand += int(clamped["hand"])
 
+    def record_frames(self, frame_ages_s: Sequence[float], *, late: bool) -> None:
+        """One observation's camera frames: their ages when sent, and whether one was late."""
+        if frame_ages_s:
+            self._frame_ages.append(float(max(frame_ages_s)))
+        self._late_frames += bool(late)
+
     def mark_estopped(self) -> None:
         self._estopped = True
 
@@ -121,6 +139,8 @@ class TimingRecorder:
             late_dropped=self._late,
             obs_to_action_s=tuple(self._ages),
             round_trip_s=tuple(self._round_trips),
+            late_frames=self._late_frames,
+            frame_age_s=tuple(self._frame_ages),
             clamped_workspace=self._ws,
             clamped_speed=self._speed,
             clamped_hand=self._hand,
@@ -133,6 +153,7 @@ def robot_stats(timings: Mapping[int, EpisodeTiming]) -> dict[str, Any]:
     """The run's robot figures over every episode (latency percentiles over every step)."""
     values = list(timings.values())
     ages = tuple(a for t in values for a in t.obs_to_action_s)
+    frame_ages = tuple(a for t in values for a in t.frame_age_s)
     steps = sum(t.steps for t in values)
     late = sum(t.late_dropped for t in values)
     return {
@@ -140,6 +161,8 @@ def robot_stats(timings: Mapping[int, EpisodeTiming]) -> dict[str, Any]:
         "Robot_Obs_To_Action_Latency_P95_s": _p95(ages),
         "Robot_Late_Actions_Dropped": late,
         "Robot_Late_Action_Rate": late / steps if steps else 0.0,
+        "Robot_Late_Frames": sum(t.late_frames for t in values),
+        "Robot_Frame_Age_P95_s": _p95(frame_ages),
         "Robot_Clamps": {
             "workspace": sum(t.clamped_workspace for t in values),
             "speed": sum(t.clamped_speed for t in values),

@@ -35,4 +35,9 @@ class ProtocolError(RobotError, ValueError):
 
 
 class DriverUnavailable(RobotError, ImportError):
-    """A driver whose packages are not installed (the hardware driver on a dev machine)."""
+    """A driver or camera source whose packages are not installed (the hardware driver, a
+    RealSense, on a dev machine)."""
+
+
+class CameraError(RobotError, ValueError):
+    """A camera the agent cannot provide (it names the ones it has), or one that fails."""

@@ -20,15 +20,16 @@ answers `error` with code `version` and closes.
 client -> agent                             agent -> client
 -----------------------------------------   ----------------------------------------------
 hello {version, role: control|monitor,      welcome {version, driver, task, hz, deadline_s,
-  client, task, hand_convention, camera_      heartbeat_timeout_s, obs_keys, state_size,
-  names, camera_height, camera_width,         model_xml (str|None), estopped}
+  client, task, hand_convention, camera_      heartbeat_timeout_s, obs_keys, cameras
+  names, camera_height, camera_width,         (names), model_xml (str|None), estopped}
   pointcloud, pointcloud_camera,
   pointcloud_points}       (control only)
 reset {seed (int|None)}                     obs {obs_id, obs (map of arrays), state,
-observe {}                                    released_estop (reset only), step (step only:
-step {seq, action (46 f8), obs_id,            {seq, dropped, age_s, sent_at, clamped:
-  sent_at (client clock, echoed back)}        {workspace, speed, hand}})}
-reset_to {state}
+observe {}                                    obs_times {key: capture time, agent clock},
+step {seq, action (46 f8), obs_id,            sent_s (agent clock), late_frames [keys],
+  sent_at (client clock, echoed back)}        released_estop (reset only), step (step only:
+reset_to {state}                              {seq, dropped, age_s, late_frame, sent_at,
+                                              clamped: {workspace, speed, hand}})}
 render {camera, height, width}              image {image (H x W x 3 uint8)}
 estop {reason}  release {}  status {}       status {driver, task, hz, estopped,
                                               estop_reason, controller, steps, episodes}
@@ -41,9 +42,16 @@ bye {}                                      status {...}, then the agent closes
 status. Heartbeat: a controller must send some message at least every
 `heartbeat_timeout_s` (the client sends `heartbeat` every quarter of it from a thread);
 otherwise, or when its connection drops, the agent holds the robot and closes it.
+Cameras: the hello's `camera_names` give `<camera>_image` in `obs` (uint8 camera_height x
+camera_width x 3) and `pointcloud` gives `pointcloud` ((pointcloud_points, 6) float32:
+world xyz in metres, rgb in [0, 1]) from `pointcloud_camera`'s depth; a camera the agent
+lacks is a `bad_request` error that names the `cameras` it has (also in `welcome`).
 Timing: `obs_id` names the observation an action answers; the agent drops (holds) an action
 whose observation is older than `deadline_s` when it arrives, measured on the agent's own
-clock, so no clock synchronisation is needed. `sent_at` is echoed for round-trip times.
+clock, so no clock synchronisation is needed. An observation is as old as its oldest
+reading (`obs_times`); `late_frames` lists the camera keys already older than `deadline_s`
+at `sent_s`, and the action answering such an observation is dropped as late
+(`late_frame` true). `sent_at` is echoed for round-trip times.
 """
 
 from __future__ import annotations

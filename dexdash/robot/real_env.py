@@ -10,7 +10,11 @@ driver fault raise the types in `rollout_exceptions`: the runner ends the episod
 exception and records it; the next `reset()` reconnects (retrying for
 `connect_timeout_s`) and, the operator having confirmed the episode, releases a latched
 e-stop. `episode_timing()` gives the agent's figures of the episode (observation-to-action
-latency, late actions dropped, clamps).
+latency, late actions dropped, late camera frames, clamps).
+
+Images (`<camera>_image`) and the point cloud (`pointcloud`, (n, 6): world xyz, rgb in
+[0, 1]) come from the agent's cameras; `observation_ages_s()` says how old each key of the
+latest observation was when the agent sent it.
 """
 
 from __future__ import annotations
@@ -39,7 +43,9 @@ from dexdash.sim.constants import (
     OBS_EEF_HAND,
     OBS_EEF_POS,
     OBS_EEF_QUAT,
+    OBS_POINTCLOUD,
     SIDES,
+    image_obs_key,
 )
 from dexdash.sim.options import SimEnvOptions
 
@@ -112,6 +118,10 @@ class RealBimanualEnv:
             "pointcloud_camera": pointcloud_camera,
             "pointcloud_points": int(pointcloud_points),
         }
+        self._frame_keys = tuple(image_obs_key(c) for c in camera_names) + (
+            (OBS_POINTCLOUD,) if pointcloud else ()
+        )
+        self._obs_ages_s: dict[str, float] = {}
         self._next_seed = seed
         self._timing = TimingRecorder()
         self._n_steps = 0
@@ -167,6 +177,10 @@ class RealBimanualEnv:
         self._obs_id = int(reply["obs_id"])
         self._obs = dict(reply["obs"])
         self._state = np.asarray(reply["state"], dtype=np.float64)
+        sent_s = float(reply.get("sent_s", 0.0))
+        self._obs_ages_s = {k: sent_s - float(t) for k, t in reply.get("obs_times", {}).items()}
+        frame_ages = [self._obs_ages_s[k] for k in self._frame_keys if k in self._obs_ages_s]
+        self._timing.record_frames(frame_ages, late=bool(reply.get("late_frames")))
         return self._obs
 
     # -- robomimic env contract
@@ -209,6 +223,7 @@ class RealBimanualEnv:
         clamped = step["clamped"]
         info = {
             "dropped": bool(step["dropped"]),
+            "late_frame": bool(step.get("late_frame", False)),
             "obs_to_action_s": float(step["age_s"]),
             "clamped_workspace": int(clamped["workspace"]),
             "clamped_speed": int(clamped["speed"]),
@@ -279,6 +294,11 @@ class RealBimanualEnv:
     def episode_timing(self) -> EpisodeTiming:
         """The agent's figures of the episode since the last `reset()`."""
         return self._timing.result()
+
+    def observation_ages_s(self) -> dict[str, float]:
+        """Each key of the latest observation: how old its reading was when the agent sent
+        it (seconds, agent clock; a camera frame's age includes the camera's latency)."""
+        return dict(self._obs_ages_s)
 
     def hold_action(self) -> np.ndarray:
         """The action that holds the palm poses and hand joints of the latest observation."""

@@ -5,15 +5,18 @@ command the agent waits for the next tick before it reads the observation it sen
 `ActionDeadline` stamps each observation the agent sends with its capture time (the agent's
 monotonic clock) and judges each action by how old its observation is when the action
 arrives: older than `deadline_s`, or answering an observation that is not the latest, and
-the action is dropped (the robot holds the previous command). Both take the clock as an
-argument so their rules are tested with explicit times.
+the action is dropped (the robot holds the previous command). The same bound applies to
+camera frames: a frame captured more than `deadline_s` before its observation is sent makes
+a late frame (`late_keys`), and the observation is stamped with its oldest capture, so the
+action that answers it is dropped as late. Both take the clock as an argument so their
+rules are tested with explicit times.
 """
 
 from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 DEFAULT_HZ = 20.0
@@ -71,6 +74,9 @@ class Verdict:
     age_s: float
     late: bool
     stale: bool  # answers an observation other than the latest one sent
+    # Its observation held a camera frame already past the deadline when it was sent (the
+    # age counts from that frame, so such an action is late too).
+    late_frame: bool = False
 
     @property
     def dropped(self) -> bool:
@@ -85,14 +91,23 @@ class ActionDeadline:
             raise ValueError(f"deadline_s must be > 0; got {deadline_s!r}")
         self.deadline_s = float(deadline_s)
         self._keep = keep
-        self._stamps: OrderedDict[int, float] = OrderedDict()
+        self._stamps: OrderedDict[int, tuple[float, bool]] = OrderedDict()
         self._next_id = 0
 
-    def stamp(self, captured_s: float) -> int:
-        """Record an observation captured at `captured_s`; returns its id."""
+    def is_late(self, captured_s: float, at_s: float) -> bool:
+        """Whether something captured at `captured_s` is past the deadline at `at_s`."""
+        return float(at_s) - float(captured_s) > self.deadline_s
+
+    def late_keys(self, captured_s: Mapping[str, float], sent_s: float) -> tuple[str, ...]:
+        """The keys (camera frames) captured more than `deadline_s` before `sent_s`."""
+        return tuple(key for key, t in captured_s.items() if self.is_late(t, sent_s))
+
+    def stamp(self, captured_s: float, *, late_frame: bool = False) -> int:
+        """Record an observation captured at `captured_s` (its oldest reading), sent with a
+        late camera frame or not; returns its id."""
         obs_id = self._next_id
         self._next_id += 1
-        self._stamps[obs_id] = float(captured_s)
+        self._stamps[obs_id] = (float(captured_s), bool(late_frame))
         while len(self._stamps) > self._keep:
             self._stamps.popitem(last=False)
         return obs_id
@@ -102,6 +117,13 @@ class ActionDeadline:
         return next(reversed(self._stamps)) if self._stamps else None
 
     def judge(self, obs_id: int, arrival_s: float) -> Verdict:
-        captured = self._stamps.get(obs_id)
-        age = float("inf") if captured is None else float(arrival_s) - captured
-        return Verdict(age_s=age, late=age > self.deadline_s, stale=obs_id != self.latest)
+        stamp = self._stamps.get(obs_id)
+        if stamp is None:
+            return Verdict(age_s=float("inf"), late=True, stale=obs_id != self.latest)
+        captured, late_frame = stamp
+        return Verdict(
+            age_s=float(arrival_s) - captured,
+            late=self.is_late(captured, arrival_s),
+            stale=obs_id != self.latest,
+            late_frame=late_frame,
+        )

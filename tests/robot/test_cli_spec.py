@@ -9,6 +9,8 @@ import pytest
 from dexdash.env import make_env
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
+from dexdash.robot.cameras import open_cameras
+from dexdash.robot.errors import CameraError
 from dexdash.rollout.plan import resolve_env_args
 from dexdash.sim import BimanualEnv
 from dexdash.spec import EvalSpec
@@ -25,6 +27,8 @@ def test_help_lists_the_agent_flags():
     for flag in (
         "--driver", "--host", "--port", "--hz", "--task", "--latency_s", "--obs_noise",
         "--deadline_s", "--heartbeat_timeout_s", "--limits", "--driver_config",
+        "--camera_source", "--cameras", "--camera_latency_s", "--realsense_serial",
+        "--camera_extrinsics", "--cloud_workspace",
     ):  # fmt: skip
         assert flag in result.stdout
     assert "{sim,deoxys_leap}" in result.stdout
@@ -40,6 +44,34 @@ def test_help_lists_the_agent_flags():
         (("--driver", "sim", "--task", "nope"), "unknown task 'nope'; valid: lift_box"),
         (("--driver", "sim", "--limits", "/nonexistent.json"), "No such file"),
         (("--driver", "gripper"), "invalid choice: 'gripper'"),
+        (("--driver", "sim", "--camera_source", "webcam"), "invalid choice: 'webcam'"),
+        (
+            ("--driver", "sim", "--camera_source", "realsense"),
+            "--camera_source realsense needs --camera_extrinsics FILE",
+        ),
+        (
+            ("--driver", "sim", "--realsense_serial", "f1234"),
+            "--realsense_serial and --camera_extrinsics are for --camera_source realsense",
+        ),
+        (
+            ("--driver", "sim", "--camera_source", "none", "--camera_latency_s", "0.1"),
+            "--camera_latency_s is for --camera_source sim",
+        ),
+        (("--driver", "sim", "--camera_latency_s", "-1"), "camera latency_s must be a number >= 0"),
+        (
+            ("--driver", "sim", "--cameras", "agentview,nope"),
+            "unknown camera 'nope'; valid: agentview, top, right_wrist, left_wrist",
+        ),
+        (
+            ("--driver", "sim", "--camera_source", "realsense", "--cameras", "chest"),
+            "unknown camera 'chest'; valid: agentview, top",
+        ),
+        (
+            ("--driver", "sim", "--camera_source", "realsense", "--cameras", "top,agentview"),
+            "--camera_source realsense serves one camera",
+        ),
+        (("--driver", "sim", "--cloud_workspace", "0,0"), "expected six numbers LO_X,LO_Y"),
+        (("--driver", "sim", "--cloud_workspace", "1,0,0,0,1,1"), "workspace box needs lo < hi"),
     ],
 )
 def test_agent_usage_errors_say_what_is_wrong(args, message):
@@ -77,3 +109,12 @@ def test_make_env_without_a_robot_is_the_simulator():
     env = make_env("lift_box", robot=None)
     assert isinstance(env, BimanualEnv)
     env.close()
+
+
+def test_sim_cameras_need_a_driver_with_a_scene():
+    class Hardware:  # the deoxys_leap driver's shape: no MuJoCo scene to render
+        name = "deoxys_leap"
+
+    with pytest.raises(CameraError, match="the deoxys_leap driver has none"):
+        open_cameras("sim", driver=Hardware())
+    assert open_cameras("none", driver=Hardware()) == []

@@ -1,4 +1,5 @@
-"""The agent's rate and deadline rules, and the episode timing figures, with explicit times."""
+"""The agent's rate and deadline rules (for actions and camera frames), and the episode
+timing figures, with explicit times."""
 
 from __future__ import annotations
 
@@ -67,14 +68,35 @@ def test_an_action_for_an_older_observation_is_stale():
     assert math.isinf(unknown.age_s) and unknown.late
 
 
+def test_a_frame_older_than_the_deadline_when_sent_makes_its_action_late():
+    deadline = ActionDeadline(0.1)
+    captured = {"agentview_image": 10.0, "right_wrist_image": 10.05, "pointcloud": 10.0}
+    assert deadline.late_keys(captured, 10.1) == ()  # exactly at the bound is on time
+    assert deadline.late_keys(captured, 10.12) == ("agentview_image", "pointcloud")
+    # The observation is stamped with its oldest reading and marked: its action is late
+    # however fast it comes back.
+    obs = deadline.stamp(10.0, late_frame=True)
+    verdict = deadline.judge(obs, 10.13)
+    assert verdict.late and verdict.late_frame and verdict.dropped
+    assert verdict.age_s == pytest.approx(0.13)
+    fresh = deadline.judge(deadline.stamp(10.1), 10.13)
+    assert not (fresh.dropped or fresh.late_frame)
+
+
 def test_the_recorder_counts_drops_latency_and_clamps():
     recorder = TimingRecorder()
     clamps = {"workspace": 0, "speed": 0, "hand": 0}
     recorder.record({"dropped": False, "age_s": 0.01, "clamped": clamps}, 0.05)
     recorder.record({"dropped": True, "age_s": 0.31, "clamped": {**clamps, "workspace": 2}}, 0.4)
     recorder.record({"dropped": True, "age_s": float("inf"), "clamped": {**clamps, "hand": 1}}, 0.4)
+    recorder.record_frames([0.02, 0.03], late=False)
+    recorder.record_frames([], late=False)  # an observation without camera frames
+    recorder.record_frames([0.3], late=True)
     recorder.mark_connection_lost()
     timing = recorder.result()
+    assert (timing.late_frames, timing.frame_age_s) == (1, (0.03, 0.3))
+    assert timing.row()["late_frames"] == 1
+    assert timing.row()["frame_age_mean_s"] == pytest.approx(0.165)
     assert (timing.steps, timing.late_dropped) == (3, 2)
     assert timing.obs_to_action_s == (0.01, 0.31)
     assert timing.obs_to_action_mean_s == pytest.approx(0.16)
@@ -87,9 +109,13 @@ def test_robot_stats_join_the_aggregate():
     stats = {"Success_Rate": 0.5, "episodes": [{"index": 0}, {"index": 1}, {"index": 2}]}
     timings = {
         0: EpisodeTiming(steps=4, late_dropped=4, obs_to_action_s=(0.3,) * 4, clamped_speed=1),
-        2: EpisodeTiming(steps=2, obs_to_action_s=(0.01, 0.03), estopped=True),
-    }
+        2: EpisodeTiming(
+            steps=2, obs_to_action_s=(0.01, 0.03), estopped=True, late_frames=2,
+            frame_age_s=(0.2, 0.2),
+        ),
+    }  # fmt: skip
     out = with_robot_stats(stats, timings)
+    assert out["Robot_Late_Frames"] == 2 and out["Robot_Frame_Age_P95_s"] == pytest.approx(0.2)
     assert out["Success_Rate"] == 0.5
     assert out["Robot_Late_Actions_Dropped"] == 4
     assert out["Robot_Late_Action_Rate"] == pytest.approx(4 / 6)
@@ -105,6 +131,7 @@ def test_robot_stats_join_the_aggregate():
 
 def test_episode_timing_round_trips_through_json():
     timing = EpisodeTiming(
-        steps=2, late_dropped=1, obs_to_action_s=(0.1, 0.2), round_trip_s=(0.05,)
-    )
+        steps=2, late_dropped=1, obs_to_action_s=(0.1, 0.2), round_trip_s=(0.05,),
+        late_frames=1, frame_age_s=(0.01, 0.15),
+    )  # fmt: skip
     assert EpisodeTiming.from_json(json.loads(json.dumps(timing.to_json()))) == timing

@@ -6,9 +6,9 @@ from __future__ import annotations
 from typing import Any
 
 from dexdash.errors import UnknownNameError
-from dexdash.robot.drivers.base import Driver, DriverObservation, ObsConfig
+from dexdash.robot.drivers.base import Driver, DriverObservation
 
-__all__ = ["DRIVERS", "Driver", "DriverObservation", "ObsConfig", "make_driver"]
+__all__ = ["DRIVERS", "Driver", "DriverObservation", "make_driver"]
 
 DRIVERS = ("sim", "deoxys_leap")
 

@@ -2,7 +2,9 @@
 
 A driver speaks the `radians` hand convention (`q_sim`, LEAP hardware order) and the
 46-dim layout; the agent converts the client's convention and applies the safety limits
-before a command reaches it. One thread at a time calls a driver (the agent holds a lock).
+before a command reaches it. Every call comes from the agent's one driver thread. A driver
+reads the robot (and the stand-in's objects); cameras are the agent's camera sources
+(`dexdash.robot.cameras`).
 """
 
 from __future__ import annotations
@@ -11,18 +13,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-
-
-@dataclass(frozen=True)
-class ObsConfig:
-    """The observation a client asks for (the low-dim keys are always there)."""
-
-    camera_names: tuple[str, ...] = ()
-    camera_height: int = 128
-    camera_width: int = 128
-    pointcloud: bool = False
-    pointcloud_camera: str = "agentview"
-    pointcloud_points: int = 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,8 +35,9 @@ class Driver(Protocol):
         """The MJCF of the robot's stand-in model, if any (written as HDF5 `model_file`)."""
         ...
 
-    def configure(self, obs: ObsConfig) -> tuple[str, ...]:
-        """Prepare `obs`; returns the observation keys. ValueError for what it cannot give."""
+    @property
+    def obs_keys(self) -> tuple[str, ...]:
+        """The keys of its readings (the robot's, and the stand-in's object pose)."""
         ...
 
     def reset(self, seed: int | None) -> None:
@@ -63,10 +54,6 @@ class Driver(Protocol):
 
     def observe(self) -> DriverObservation:
         """A fresh reading."""
-        ...
-
-    def render(self, camera: str, height: int, width: int) -> np.ndarray:
-        """An RGB frame (H x W x 3, uint8) from `camera`."""
         ...
 
     def reset_to(self, state: np.ndarray) -> None:

@@ -29,8 +29,9 @@ whose `deoxys` is an unrelated project.
 Assumptions to check on the robot: Desk's end effector is the bare flange (F_T_EE
 identity; checked against the model at start, see `MAX_EE_FRAME_ERROR_M`), the arm bases
 and hand mounts sit where the simulator's model puts them (`BimanualKinematics`), and the
-LEAP hands' motor ids are 0..15 in hardware order. Observations carry the robot keys only
-(no object pose, no cameras).
+LEAP hands' motor ids are 0..15 in hardware order. Its readings carry the robot keys only
+(no object pose); images and point clouds come from the agent's camera sources
+(`--camera_source realsense`).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from dexdash.robot.drivers.base import DriverObservation, ObsConfig
+from dexdash.robot.drivers.base import DriverObservation
 from dexdash.robot.errors import DriverUnavailable, RobotDriverError
 from dexdash.robot.hardware import (
     NO_GRIPPER,
@@ -230,13 +231,7 @@ class DeoxysLeapDriver:
                     "set the end effector to none in Desk (F_T_EE identity) and check the arm"
                 )
 
-    def configure(self, obs: ObsConfig) -> tuple[str, ...]:
-        if obs.camera_names or obs.pointcloud:
-            raise ValueError(
-                "the deoxys_leap driver has no cameras: camera_names must be empty and "
-                "pointcloud false"
-            )
-        return (OBS_EEF_POS, OBS_EEF_QUAT, OBS_EEF_HAND)
+    obs_keys = (OBS_EEF_POS, OBS_EEF_QUAT, OBS_EEF_HAND)
 
     def observe(self) -> DriverObservation:
         captured = time.monotonic()
@@ -299,9 +294,6 @@ class DeoxysLeapDriver:
             self._hands[side].command(np.zeros(HAND_DOF))
         for t in threads:
             t.join()
-
-    def render(self, camera: str, height: int, width: int) -> np.ndarray:
-        raise RobotDriverError("the deoxys_leap driver has no cameras to render")
 
     def reset_to(self, state: np.ndarray) -> None:
         raise RobotDriverError("a real robot cannot be set to a recorded state (reset_to)")

@@ -6,6 +6,7 @@ every observation after it is captured (a slow camera or bus: the observation th
 gets is that much older); `obs_noise` adds Gaussian noise of that standard deviation to the
 positions and hand joints it reports (quaternions stay exact), drawn from the episode's seed.
 Simulated time advances only with commands: while the agent holds, the scene stands still.
+Its readings are low-dim; the agent's `sim` camera source renders its scene (`scene()`).
 """
 
 from __future__ import annotations
@@ -16,11 +17,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dexdash.robot.drivers.base import DriverObservation, ObsConfig
+from dexdash.robot.drivers.base import DriverObservation
 from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
 
 if TYPE_CHECKING:
-    from dexdash.sim.bimanual_env import BimanualEnv
+    import mujoco
 
 _NOISY_KEYS = (OBS_EEF_POS, OBS_EEF_HAND, OBS_OBJECT_POS)
 
@@ -39,38 +40,23 @@ class SimDriver:
         self.task = task
         self.latency_s = float(latency_s)
         self.obs_noise = float(obs_noise)
-        self._obs_config: ObsConfig | None = None
-        self._env = self._build(ObsConfig())
-        self._rng = np.random.default_rng()
-        self._obs = self._env.get_observation()
-
-    def _build(self, obs: ObsConfig) -> BimanualEnv:
         from dexdash.sim import BimanualEnv
 
-        env = BimanualEnv(
-            self.task,
-            hand_convention="radians",
-            camera_names=obs.camera_names,
-            camera_height=obs.camera_height,
-            camera_width=obs.camera_width,
-            pointcloud=obs.pointcloud,
-            pointcloud_camera=obs.pointcloud_camera,
-            pointcloud_points=obs.pointcloud_points,
-            real=True,
-        )
-        self._obs_config = obs
-        return env
+        self._env = BimanualEnv(task, hand_convention="radians", real=True)
+        self._rng = np.random.default_rng()
+        self._obs = self._env.get_observation()
 
     @property
     def model_xml(self) -> str:
         return self._env.model_xml
 
-    def configure(self, obs: ObsConfig) -> tuple[str, ...]:
-        if obs != self._obs_config:
-            self._env.close()
-            self._env = self._build(obs)
-            self._obs = self._env.get_observation()
+    @property
+    def obs_keys(self) -> tuple[str, ...]:
         return tuple(self._obs)
+
+    def scene(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """The scene's model and data as they are now (what the sim cameras render)."""
+        return self._env.model, self._env.data
 
     def reset(self, seed: int | None) -> None:
         if seed is not None:
@@ -97,9 +83,6 @@ class SimDriver:
         if self.latency_s > 0:
             time.sleep(self.latency_s)
         return DriverObservation(values=values, state=state, captured_s=captured)
-
-    def render(self, camera: str, height: int, width: int) -> np.ndarray:
-        return self._env.render(height=height, width=width, camera_name=camera)
 
     def reset_to(self, state: np.ndarray) -> None:
         self._obs = self._env.reset_to({"states": state})
