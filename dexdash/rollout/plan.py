@@ -156,7 +156,7 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
     from dexdash.sim.scene import TASKS
 
     meta = info.env_metadata
-    if meta is None:
+    if not meta or not meta.get("env_name"):  # None, or {} as DexCap's fork saves it
         if spec.env is None:
             raise SpecError(
                 f"--env: agent {info.source!r} does not say which env it acts in; give --env "

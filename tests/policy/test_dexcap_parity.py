@@ -105,3 +105,13 @@ def test_a_dexcap_window_needs_four_actions(tmp_path, ta):
     torch.save(raw, path)
     with pytest.raises(CheckpointError, match="needs an action_horizon of at least 4"):
         read_agent_info(path)
+
+
+def test_a_dexcap_checkpoint_evaluates_in_the_env_it_is_given():
+    import dexdash
+    from dexdash.errors import SpecError
+
+    with pytest.raises(SpecError, match="does not say which env it acts in; give --env"):
+        dexdash.evaluate(MODEL, n_rollouts=1, horizon=2, progress=False)
+    result = dexdash.evaluate(MODEL, env="lift_box", n_rollouts=2, horizon=8, progress=False)
+    assert result.stats["Num_Episode"] == 2
