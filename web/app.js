@@ -11,6 +11,7 @@ import { cancelJob, loadArtifacts, loadEpisodes, loadJobs, refreshJob, renderJob
 import { loadPrompt, robotCall, robotOf, setupSoundToggle } from "./operator.js";
 import { state } from "./state.js";
 import { loadViewer } from "./viewer.js";
+import { setupVision } from "./vision.js";
 
 const refreshSelected = debounce(() => {
   if (!state.selected) return;
@@ -61,6 +62,7 @@ function connectEvents() {
 }
 async function start() {
   setupSoundToggle();
+  setupVision();
   $("#job-form").addEventListener("submit", submitJob);
   $("#agent-select").addEventListener("change", (e) => {
     $("#upload-row").hidden = e.target.value !== "__upload__";

@@ -5,6 +5,7 @@ import { $, agentName, el, pct, showRate } from "./dom.js";
 import { loadPrompt } from "./operator.js";
 import { FINAL, state } from "./state.js";
 import { followRunning, showViewer, viewerShow } from "./viewer.js";
+import { followVision, jobHasVision, resetVision, showVision } from "./vision.js";
 
 export async function loadJobs() {
   const data = await api("GET", "/api/jobs?limit=200");
@@ -119,6 +120,7 @@ export async function selectJob(id) {
   state.promptNote = "";
   $("#compare-view").hidden = true;
   $("#video-box").hidden = true;
+  resetVision();
   renderJobs();
   await Promise.all([refreshJob(id), loadEpisodes(), loadPrompt(), loadArtifacts()]);
   showViewer();
@@ -163,6 +165,7 @@ export async function loadEpisodes() {
   state.episodes = data.data;
   renderEpisodes();
   followRunning();
+  followVision();
 }
 
 function labelCell(episode) {
@@ -198,10 +201,19 @@ function renderEpisodes() {
       actions.append(el("button", { type: "button", class: "small", text: "▶ video", onclick: () => playVideo(e) }));
     }
     if (state.viewer && e.status === "running") {
-      actions.append(el("button", { type: "button", class: "small", text: "watch", onclick: () => viewerShow(e) }));
+      actions.append(el("button", { type: "button", class: "small", text: "watch", onclick: () => { viewerShow(e); showVision(e, { pinned: true }); } }));
     }
     if (state.viewer && e.artifacts.hdf5) {
-      actions.append(el("button", { type: "button", class: "small", text: "replay", onclick: () => viewerShow(e) }));
+      actions.append(el("button", { type: "button", class: "small", text: "replay", onclick: () => { viewerShow(e); showVision(e, { pinned: true }); } }));
+    }
+    if (jobHasVision(job) && e.status !== "queued") {
+      actions.append(el("button", {
+        type: "button",
+        class: "small",
+        text: "images",
+        "aria-label": `show what the policy sees in episode ${e.index}`,
+        onclick: () => showVision(e, { pinned: true }),
+      }));
     }
     if (e.status === "completed") {
       const next = !e.verdict;
@@ -246,6 +258,7 @@ function playVideo(episode) {
   $("#video-index").textContent = episode.index;
   player.src = `/api/jobs/${state.selected}/artifacts/${episode.artifacts.video}`;
   player.play().catch(() => {});
+  if (jobHasVision(state.jobs.get(state.selected))) showVision(episode, { pinned: true });
   renderEpisodes();
 }
 

@@ -13,5 +13,6 @@ export const state = {
   tasks: null,
   viewer: null,
   shownVideo: null,
+  visionPinned: false, // the episode whose images are shown was chosen (not the running one)
   token: localStorage.getItem("dexdash-token") || "",
 };

@@ -152,6 +152,7 @@ def _start(row: _Row, i: int, episode: BatchEpisode, policy: Any, record_obs: bo
     row.hooks, row.sinks = tuple(episode.hooks(env)), tuple(episode.sinks(env))
     for hook in row.hooks:
         hook.after_reset(env)
+        hook.after_observation(env, 0, row.obs)
     for sink in row.sinks:
         sink.on_frame(env, 0)
     row.t_loop = row.t_last = time.perf_counter()
@@ -197,6 +198,7 @@ def _lockstep(
         except tuple(env.rollout_exceptions):
             error = traceback.format_exc()
         if error is not None or done or success or row.step >= horizon:
+                hook.after_observation(env, row.step, next_obs)
             yield i, _finish(row, success=success, error=error)
 
 

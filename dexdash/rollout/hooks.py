@@ -1,8 +1,10 @@
 """`EpisodeHook`: what `run_episode` tells of an episode while it runs.
 
-A hook is told when the env has been reset, before and after every control step, and when
-the episode has ended (however it ended). The server's cancel check is a `before_step`
-that raises; the live viewer's feed publishes the poses `after_reset` and `after_step`.
+A hook is told when the env has been reset, before and after every control step, of each
+observation the policy is given, and when the episode has ended (however it ended). The
+server's cancel check is a `before_step` that raises; the live viewer's feed publishes the
+poses `after_reset` and `after_step`, and the camera images and point cloud (a few times a
+second) `after_observation`.
 Hooks are passed to `run_episode(..., hooks=[...])`: the env is never wrapped.
 """
 
@@ -29,6 +31,10 @@ class EpisodeHook:
 
     def after_step(self, env: Env, step: int, reward: float, info: Mapping[str, Any]) -> None:
         """Control step `step` has been taken (`env.step`'s reward and info)."""
+
+    def after_observation(self, env: Env, step: int, obs: Mapping[str, Any]) -> None:
+        """The observation after `step` control steps (0: the reset's), as `env` returned
+        it; the hook must not change it (the policy reads the same arrays)."""
 
     def after_episode(self, env: Env) -> None:
         """The episode has ended (the horizon, success, done, a stop, or an error)."""

@@ -361,6 +361,7 @@ class _Loop:
             for hook in self.hooks:
                 hook.after_reset(env)
             for sink in self.sinks:
+                hook.after_observation(env, 0, obs)
                 sink.on_frame(env, 0)
             return self._steps(obs, initial_state, should_stop, t_start)
         finally:
@@ -407,6 +408,7 @@ class _Loop:
                     deadline += self.period_s
                     delay_s = deadline - perf_counter()
                     if delay_s > 0:
+                    hook.after_observation(env, n_done, next_obs)
                         time.sleep(delay_s)
                     else:
                         deadline = perf_counter()

@@ -13,6 +13,9 @@ Wire format (little-endian), version 1::
 
 The meta JSON names the episode (job, index, worker) and its model (id and env_args); it
 is the same for every frame of an episode, so the publisher encodes it once.
+
+The same address takes a second kind of datagram, an episode's camera images and point cloud
+(magic b"DXO1", `dexdash.viz.observations`); `PoseReceiver.recv` returns either kind.
 """
 
 from __future__ import annotations
@@ -25,11 +28,14 @@ import socket
 import struct
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dexdash.errors import DexdashError
+
+if TYPE_CHECKING:
+    from dexdash.viz.observations import ObsFrame
 
 __all__ = [
     "DEFAULT_MAX_HZ",
@@ -41,6 +47,7 @@ __all__ = [
     "PosePublisher",
     "PoseReceiver",
     "decode_frame",
+    "decode_meta",
     "encode_frame",
     "frame_bytes",
     "model_id",
@@ -195,7 +202,7 @@ def decode_frame(datagram: bytes, *, meta_cache: dict[bytes, FrameMeta] | None =
     meta_raw = datagram[start : start + meta_len]
     meta = None if meta_cache is None else meta_cache.get(meta_raw)
     if meta is None:
-        meta = _decode_meta(meta_raw)
+        meta = decode_meta(meta_raw)
         if meta_cache is not None:
             meta_cache[meta_raw] = meta
     start += meta_len
@@ -216,7 +223,8 @@ def decode_frame(datagram: bytes, *, meta_cache: dict[bytes, FrameMeta] | None =
     )
 
 
-def _decode_meta(raw: bytes) -> FrameMeta:
+def decode_meta(raw: bytes) -> FrameMeta:
+    """The `FrameMeta` of its `encode()`d bytes, or a FrameError."""
     try:
         obj = json.loads(raw)
         return FrameMeta(
@@ -313,7 +321,9 @@ class PosePublisher:
 
 
 class PoseReceiver:
-    """The viewer's end: a datagram socket bound to `(host, port)` (port 0: any free one)."""
+    """The viewer's end: a datagram socket bound to `(host, port)` (port 0: any free one).
+
+    It takes both kinds of datagram: pose frames and observation frames."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
         family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
@@ -328,16 +338,23 @@ class PoseReceiver:
         self.malformed = 0
         self.last_error: str | None = None
 
-    def recv(self, timeout_s: float | None) -> PoseFrame | None:
-        """The next frame, or None when none came within `timeout_s` or a datagram was not
-        a frame (counted in `malformed`, its reason in `last_error`)."""
+    def recv(self, timeout_s: float | None) -> PoseFrame | ObsFrame | None:
+        """The next frame (a `PoseFrame`, or an `ImageFrame` / `CloudFrame` of
+        `dexdash.viz.observations`), or None when none came within `timeout_s` or a
+        datagram was not a frame (counted in `malformed`, its reason in `last_error`)."""
+        from dexdash.viz.observations import OBS_MAGIC, decode_obs_frame
+
         self._sock.settimeout(timeout_s)
         try:
             datagram = self._sock.recv(MAX_DATAGRAM_BYTES)
         except (TimeoutError, BlockingIOError):
             return None
+        frame: PoseFrame | ObsFrame
         try:
-            frame = decode_frame(datagram, meta_cache=self._meta_cache)
+            if datagram[:4] == OBS_MAGIC:
+                frame = decode_obs_frame(datagram, meta_cache=self._meta_cache)
+            else:
+                frame = decode_frame(datagram, meta_cache=self._meta_cache)
         except FrameError as exc:
             self.malformed += 1
             self.last_error = str(exc)

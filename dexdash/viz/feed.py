@@ -4,7 +4,9 @@ A worker makes one feed and, for each episode it runs, a hook:
 `feed.episode(env, job_id=..., episode_index=...)` returns a `FeedHook` (a
 `dexdash.rollout.EpisodeHook`) to pass to `run_episode(..., hooks=[hook])`. It publishes the
 env's body poses after `reset()` and after each step (capped at `max_hz`), with the step
-count, reward, return and success so far, and a last frame when the episode ends. Code that
+count, reward, return and success so far, and a last frame when the episode ends. When the
+episode's observations hold camera images or a point cloud, it sends them too, a few times a
+second (`dexdash.viz.observations`: one datagram per key, PNG or a compact cloud). Code that
 steps an env itself calls the hook's methods and uses it as a context manager (the last frame
 is sent on exit). The env is never wrapped.
 
@@ -30,6 +32,7 @@ from dexdash.viz.channel import (
     frame_bytes,
     model_id,
 )
+from dexdash.viz.observations import DEFAULT_OBS_HZ, ObsPublisher
 
 if TYPE_CHECKING:
     from dexdash.env import Env, MujocoScene
@@ -41,12 +44,19 @@ class EpisodeFeed:
     """Publishes the poses of the episodes a worker runs to the viewer at `address`."""
 
     def __init__(
-        self, address: tuple[str, int], *, worker: str, max_hz: float = DEFAULT_MAX_HZ
+        self,
+        address: tuple[str, int],
+        *,
+        worker: str,
+        max_hz: float = DEFAULT_MAX_HZ,
+        obs_hz: float = DEFAULT_OBS_HZ,
     ) -> None:
         self.worker = str(worker)
         self.address = address
         self.max_hz = max_hz
+        self.obs_hz = obs_hz
         self.publisher = PosePublisher(address, max_hz=max_hz)
+        self._obs_publisher: ObsPublisher | None = None  # made for the first vision episode
         self._broken = False
         self._rows: dict[int, EpisodeFeed] = {}
 
@@ -57,7 +67,7 @@ class EpisodeFeed:
         feed = self._rows.get(index)
         if feed is None:
             name = f"{self.worker} row {index}"
-            feed = EpisodeFeed(self.address, worker=name, max_hz=self.max_hz)
+            feed = EpisodeFeed(self.address, worker=name, max_hz=self.max_hz, obs_hz=self.obs_hz)
             self._rows[index] = feed
         return feed
 
@@ -107,6 +117,22 @@ class EpisodeFeed:
         except Exception:
             self._fail()
 
+    def _send_obs(self, hook: FeedHook, obs: Mapping[str, Any], *, step: int, force: bool) -> None:
+        if self._broken:
+            return
+        try:
+            publisher = self._obs_publisher
+            if publisher is None:
+                publisher = self._obs_publisher = ObsPublisher(self.address, max_hz=self.obs_hz)
+            publisher.publish(hook.meta, obs, step=step, force=force)
+        except Exception:
+            self._fail()
+
+    @property
+    def obs_publisher(self) -> ObsPublisher | None:
+        """The publisher of camera images and point clouds, once an episode had them."""
+        return self._obs_publisher
+
     def _fail(self) -> None:
         self._broken = True
         print(
@@ -118,6 +144,8 @@ class EpisodeFeed:
         for feed in self._rows.values():
             feed.close()
         self.publisher.close()
+        if self._obs_publisher is not None:
+            self._obs_publisher.close()
 
     def __enter__(self) -> EpisodeFeed:
         return self
@@ -138,6 +166,7 @@ class FeedHook(EpisodeHook):
         self.return_ = 0.0
         self.success = False
         self._ended = False
+        self._has_vision: bool | None = None  # None: not known before the first observation
 
     def after_reset(self, env: Env) -> None:
         self.step = 0
@@ -158,6 +187,18 @@ class FeedHook(EpisodeHook):
             self.feed._fail()
             return
         self.feed._send(self)  # the publisher's rate cap decides whether it goes out
+
+    def after_observation(self, env: Env, step: int, obs: Mapping[str, Any]) -> None:
+        if self._has_vision is False:
+            return  # a low-dim episode: its obs never hold images (decided on the first)
+        if self._has_vision is None:
+            from dexdash.viz.observations import vision_keys
+
+            self._has_vision = bool(vision_keys(obs))
+            if not self._has_vision:
+                return
+        # The reset's observation shows at once; later ones at the publisher's rate.
+        self.feed._send_obs(self, obs, step=step, force=step == 0)
 
     def after_episode(self, env: Env) -> None:
         self._end()

@@ -1,4 +1,5 @@
-"""`LiveEpisodes`: the running episodes the viewer knows of, from the frames it receives."""
+"""`LiveEpisodes`: the running episodes the viewer knows of, from the frames it receives;
+`LiveObservations`: the newest camera images and point cloud each of them sent."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 from dexdash.viz.channel import EpisodeKey, PoseFrame
+from dexdash.viz.observations import ObsFrame
 
-__all__ = ["STALE_AFTER_S", "LiveEpisode", "LiveEpisodes"]
+__all__ = ["STALE_AFTER_S", "LiveEpisode", "LiveEpisodes", "LiveObservations"]
 
 # An episode that sent nothing for this long is no longer listed as running (its end
 # frame may have been dropped, or its worker died).
@@ -100,3 +102,40 @@ class LiveEpisodes:
         ended = [k for k, e in self._episodes.items() if e.ended]
         for k in ended[: max(0, len(ended) - KEEP_ENDED)]:
             del self._episodes[k]
+
+
+# Episodes whose newest camera images and clouds are kept (the newest episodes to send one).
+KEEP_OBSERVED = 64
+
+
+class LiveObservations:
+    """Thread-safe newest observation frame of each (episode, key), for the last
+    `KEEP_OBSERVED` episodes that sent one."""
+
+    def __init__(self, *, keep: int = KEEP_OBSERVED) -> None:
+        self._keep = max(1, int(keep))
+        self._episodes: OrderedDict[EpisodeKey, dict[str, ObsFrame]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def add(self, frame: ObsFrame) -> None:
+        key = frame.meta.key
+        with self._lock:
+            frames = self._episodes.get(key)
+            if frames is None:
+                frames = self._episodes[key] = {}
+            old = frames.get(frame.key)
+            if old is not None and old.meta.worker == frame.meta.worker and frame.seq <= old.seq:
+                return  # late or out of order; keep the newest
+            frames[frame.key] = frame
+            self._episodes.move_to_end(key)
+            while len(self._episodes) > self._keep:
+                self._episodes.popitem(last=False)
+
+    def get(self, key: EpisodeKey, obs_key: str) -> ObsFrame | None:
+        with self._lock:
+            return self._episodes.get(key, {}).get(obs_key)
+
+    def of(self, key: EpisodeKey) -> dict[str, ObsFrame]:
+        """The newest frame of each of the episode's keys (empty: none was received)."""
+        with self._lock:
+            return dict(self._episodes.get(key, {}))

@@ -2,6 +2,8 @@
 
 A recording's body poses are computed once, when it is first shown (`env.reset_to` each
 stored state, then read `xpos`/`xquat`), so playing, pausing and scrubbing only index them.
+An episode recorded with its point cloud (`obs/pointcloud`) keeps it too, subsampled for
+display, so that the replay shows the cloud the policy saw at the replayed step.
 """
 
 from __future__ import annotations
@@ -16,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dexdash.errors import DexdashError
+from dexdash.errors import DatasetError, DexdashError
 from dexdash.viz.channel import EpisodeKey
 from dexdash.viz.models import ModelCache, ViewModel
+from dexdash.viz.observations import POINTCLOUD_KEY, cloud_for_display
 
 __all__ = ["Recording", "RecordingRef", "Recordings", "load_recording", "scan_runs_dir"]
 
@@ -48,6 +51,9 @@ class Recording:
     body_quat_world_wxyz: np.ndarray  # (N, n_body, 4) float32
     rewards: np.ndarray  # (N,)
     success: bool | None  # the episode's verdict (its `success` attr), when stored
+    # The point cloud before each action, when recorded: per state, (n, 3) float32 world
+    # metres and (n, 3) uint8 colours, at most MAX_CLOUD_POINTS (`cloud_for_display`).
+    clouds: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None
 
     def __len__(self) -> int:
         return int(self.body_pos_world_m.shape[0])
@@ -63,7 +69,10 @@ def load_recording(ref: RecordingRef, models: ModelCache) -> Recording:
             demo = f"demo_{ref.key.episode_index}"
             if demo not in reader.demo_names and len(reader) == 1:
                 demo = reader.demo_names[0]
-        episode = reader.episode(demo, obs_keys=[])
+        try:
+            episode = reader.episode(demo, obs_keys=[POINTCLOUD_KEY])
+        except DatasetError:  # recorded without observations, or without a cloud
+            episode = reader.episode(demo, obs_keys=[])
         env_args = reader.env_args
     states = episode.states
     if len(episode) == 0 or states.shape[1] == 0:
@@ -82,6 +91,10 @@ def load_recording(ref: RecordingRef, models: ModelCache) -> Recording:
             pos[t] = env.data.xpos
             quat[t] = env.data.xquat
     success = episode.attrs.get("success")
+    cloud = episode.obs.get(POINTCLOUD_KEY)
+    clouds = None
+    if cloud is not None and len(cloud) == len(states):
+        clouds = tuple(cloud_for_display(c) for c in cloud)
     return Recording(
         ref=ref,
         view_model=view_model,
@@ -89,6 +102,7 @@ def load_recording(ref: RecordingRef, models: ModelCache) -> Recording:
         body_quat_world_wxyz=quat,
         rewards=episode.rewards,
         success=None if success is None else bool(success),
+        clouds=clouds,
     )
 
 

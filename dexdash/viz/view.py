@@ -28,6 +28,8 @@ from dexdash.viz.recordings import Recording
 __all__ = ["FOLLOW_LABEL", "SPEEDS", "ClientView", "Target"]
 
 FOLLOW_LABEL = "Follow: newest / dashboard"
+CLOUD_NODE = "/dexdash/pointcloud"  # the policy's point cloud, in the world frame
+CLOUD_POINT_SIZE_M = 0.006
 SPEEDS = {"0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "4x": 4.0}
 _CAMERA = "agentview"  # the first view of a scene, when its model has this camera
 
@@ -66,6 +68,8 @@ class ClientView:
         self._mocap_bodies = np.zeros(0, dtype=np.int64)
         self._camera_set = False
         self._overlay_text = ""
+        self._cloud: Any = None  # viser's PointCloudHandle of the shown cloud
+        self._cloud_identity: object = None
         # Replay playback, in stored states (control steps).
         self.playing = True
         self.speed = 1.0
@@ -185,6 +189,34 @@ class ClientView:
             self._overlay_text = text
             self.overlay.content = text
 
+    def show_cloud(self, identity: object, points_world_m: np.ndarray, rgb: np.ndarray) -> None:
+        """Show a point cloud (world frame, metres; uint8 colours); `identity` names it, so
+        that the same cloud is sent once."""
+        if identity == self._cloud_identity and self._cloud is not None:
+            return
+        if len(points_world_m) == 0:
+            self.hide_cloud()
+            return
+        if self._cloud is None:
+            self._cloud = self.client.scene.add_point_cloud(
+                CLOUD_NODE,
+                points=points_world_m,
+                colors=rgb,
+                point_size=CLOUD_POINT_SIZE_M,
+                point_shape="circle",
+                point_shading="flat",
+            )
+        else:
+            self._cloud.points = points_world_m
+            self._cloud.colors = rgb
+        self._cloud_identity = identity
+
+    def hide_cloud(self) -> None:
+        if self._cloud is not None:
+            self._cloud.remove()
+        self._cloud = None
+        self._cloud_identity = None
+
     def draw(self, view_model: ViewModel, pos_world_m: np.ndarray, quat_wxyz: np.ndarray) -> None:
         """Move this browser's bodies to the given poses (building the scene on a new model)."""
         model = view_model.model
@@ -206,6 +238,8 @@ class ClientView:
 
     def _build_scene(self, view_model: ViewModel) -> None:
         self.client.scene.reset()  # the previous model's handles, all of them this client's
+        self._cloud = None
+        self._cloud_identity = None
         # Each scene gets its own copy: mjviser rescales the model's visual options.
         model = copy.copy(view_model.model)
         _own_colors_over_materials(model)

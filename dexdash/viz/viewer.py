@@ -6,6 +6,12 @@ moves each browser's bodies to the newest frame of the episode that browser show
 the current state of its replay. A frame a browser had no time for is never drawn: only the
 newest counts. With no browser connected nothing is drawn at all.
 
+Workers also send what the policy sees (camera images, the point cloud: a few times a
+second, `dexdash.viz.observations`); the newest of each episode's keys is kept for the API
+(`observations`, `observation`), and a browser showing an episode sees its point cloud in
+the scene (live: the newest, until the episode ends; replay: the recorded one at the
+replayed step, when the episode was recorded with its observations).
+
 Each browser chooses for itself (`ClientView`). One that has not chosen follows the
 viewer's default: the newest running episode, or the episode the API asked for with
 `show(job_id, episode_index)` until `follow_live()`. That default is shared by every
@@ -26,9 +32,10 @@ from typing import Any
 import viser
 
 from dexdash.errors import DexdashError
-from dexdash.viz.channel import DEFAULT_MAX_HZ, EpisodeKey, PoseReceiver
-from dexdash.viz.live import STALE_AFTER_S, LiveEpisode, LiveEpisodes
+from dexdash.viz.channel import DEFAULT_MAX_HZ, EpisodeKey, PoseFrame, PoseReceiver
+from dexdash.viz.live import STALE_AFTER_S, LiveEpisode, LiveEpisodes, LiveObservations
 from dexdash.viz.models import ModelCache
+from dexdash.viz.observations import POINTCLOUD_KEY, CloudFrame, ObsFrame
 from dexdash.viz.recordings import EPISODES_DIR, Recording, RecordingRef, Recordings
 from dexdash.viz.view import ClientView, Target
 
@@ -108,6 +115,7 @@ class Viewer:
         self.models = ModelCache()
         self.recordings = Recordings(self.models, runs_dir)
         self.live = LiveEpisodes(stale_after_s=stale_after_s)
+        self.observed = LiveObservations()
         self._server: viser.ViserServer | None = None
         self._receiver: PoseReceiver | None = None
         self._views: dict[int, ClientView] = {}
@@ -246,6 +254,15 @@ class Viewer:
             RecordingRef(EpisodeKey(str(job_id), int(episode_index)), path, demo, mtime_s)
         )
 
+    def observations(self, job_id: str, episode_index: int) -> dict[str, ObsFrame]:
+        """The newest camera image and point cloud of each key an episode sent (empty: it
+        sent none, or it is no longer among the last episodes that did)."""
+        return self.observed.of(EpisodeKey(str(job_id), int(episode_index)))
+
+    def observation(self, job_id: str, episode_index: int, key: str) -> ObsFrame | None:
+        """The newest frame of one observation key of an episode, if any came."""
+        return self.observed.get(EpisodeKey(str(job_id), int(episode_index)), key)
+
     def status(self) -> ViewerStatus:
         now = time.monotonic()
         running = tuple(_info(e) for e in self.live.running(now))
@@ -282,8 +299,10 @@ class Viewer:
         while not self._stop.is_set():
             try:
                 frame = receiver.recv(_RECV_TIMEOUT_S)
-                if frame is not None:
+                if isinstance(frame, PoseFrame):
                     self.live.add(frame, time.monotonic())
+                elif frame is not None:
+                    self.observed.add(frame)
                 elif receiver.malformed > malformed:
                     malformed = receiver.malformed
                     self._report(
@@ -362,6 +381,7 @@ class Viewer:
         if target != view.shown:
             view.shown = target
             view.drawn = None
+            view.hide_cloud()
             if target.kind == "live":
                 view.stop_replay()
         if target.kind == "live":
@@ -379,11 +399,21 @@ class Viewer:
             return
         frame = episode.latest
         running = self.live.is_running(episode, now_s)
-        identity = (target, frame.meta.worker, frame.seq, running)
+        seen = self.observed.of(target.key)
+        cloud = seen.get(POINTCLOUD_KEY)
+        if not isinstance(cloud, CloudFrame) or cloud.meta.worker != frame.meta.worker:
+            cloud = None  # none sent, or one of an earlier run of this episode
+        identity = (target, frame.meta.worker, frame.seq, running, cloud and cloud.seq)
         if view.drawn == identity:
             return
         view_model = self.models.get(frame.meta.model_id, frame.meta.env_args)
         view.draw(view_model, frame.body_pos_world_m, frame.body_quat_world_wxyz)
+        if cloud is not None and running:
+            view.show_cloud(
+                (target, cloud.meta.worker, cloud.seq), cloud.points_world_m, cloud.colors_rgb
+            )
+        else:
+            view.hide_cloud()
         view.drawn = identity
         view.drawn_at_s = now_s
         self.frames_drawn += 1
@@ -398,6 +428,7 @@ class Viewer:
             f"worker `{frame.meta.worker}` · {view_model.task}\n\n"
             f"step {frame.step} · reward {frame.reward:.3g} · return {frame.return_:.3g} · "
             f"success so far: {'yes' if frame.success else 'no'}"
+            f"{_sees(seen, cloud if running else None)}"
         )
 
     def _draw_replay(self, view: ClientView, target: Target, now_s: float) -> None:
@@ -427,6 +458,11 @@ class Viewer:
             recording.body_pos_world_m[index],
             recording.body_quat_world_wxyz[index],
         )
+        clouds = recording.clouds
+        if clouds is not None:
+            view.show_cloud((target, recording.ref, index), *clouds[index])
+        else:
+            view.hide_cloud()
         view.drawn = identity
         view.drawn_at_s = now_s
         self.frames_drawn += 1
@@ -439,7 +475,26 @@ class Viewer:
             f"step {index} of {len(recording)} · reward {last_reward:.3g} · "
             f"return {float(earned.sum()):.3g} · "
             f"success so far: {'yes' if (earned > 0).any() else 'no'} · episode: {verdict}"
+            + (
+                ""
+                if clouds is None
+                else f"\n\npoint cloud (recorded): {len(clouds[index][0])} points"
+            )
         )
+
+
+def _sees(seen: dict[str, ObsFrame], cloud: CloudFrame | None) -> str:
+    """The overlay's line on what the policy sees (empty for a low-dim episode)."""
+    cameras = sorted(k for k, f in seen.items() if f.kind == "image")
+    parts = []
+    if cameras:
+        parts.append(f"cameras: {', '.join(cameras)} (on the dashboard)")
+    if cloud is not None:
+        parts.append(
+            f"point cloud: {len(cloud.points_world_m)} of {cloud.source_points} points "
+            f"(step {cloud.step})"
+        )
+    return "\n\n" + " · ".join(parts) if parts else ""
 
 
 def _info(episode: LiveEpisode) -> LiveEpisodeInfo:

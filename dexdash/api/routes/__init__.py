@@ -7,6 +7,7 @@ from dexdash.api.routes import (
     compare,
     events,
     jobs,
+    observations,
     operator,
     robot,
     system,
@@ -18,6 +19,7 @@ __all__ = ["api_router"]
 api_router = APIRouter(prefix="/api")
 api_router.include_router(system.router)
 api_router.include_router(jobs.router)
+api_router.include_router(observations.router)
 api_router.include_router(operator.router)
 api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)

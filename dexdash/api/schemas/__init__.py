@@ -1,6 +1,7 @@
 """What the HTTP API takes and returns: one pydantic model per direction (Create / Public),
-by resource: `jobs` (requests, jobs, episodes, artifacts, events), `operator` (prompts and
-answers), `system` (health, tasks, checkpoints, comparisons, the viewer, errors).
+by resource: `jobs` (requests, jobs, episodes, artifacts, events), `observations` (what an
+episode's policy sees), `operator` (prompts and answers), `system` (health, tasks,
+checkpoints, comparisons, the viewer, errors).
 """
 
 from dexdash.api.schemas.jobs import (
@@ -18,6 +19,7 @@ from dexdash.api.schemas.jobs import (
     ProgressPublic,
     PromptEventPublic,
 )
+from dexdash.api.schemas.observations import ObservationKeyPublic, ObservationsPublic
 from dexdash.api.schemas.operator import (
     OPERATOR_ACTIONS,
     OperatorAction,
@@ -68,6 +70,8 @@ __all__ = [
     "JobPublic",
     "JobsPublic",
     "LabelChangePublic",
+    "ObservationKeyPublic",
+    "ObservationsPublic",
     "OperatorAction",
     "OperatorResultPublic",
     "ProgressPublic",
