@@ -29,12 +29,17 @@ __all__ = [
     "AGENT_FORMS",
     "CHECKPOINT_KINDS",
     "DEMO",
+    "DEMO_FILES",
+    "DEMO_VISION",
     "EXPERT",
     "KINDS",
     "AgentRef",
 ]
 
 DEMO = "demo"
+DEMO_VISION = "demo_vision"
+# The bundled demos: their agent names and their files in dexdash/assets.
+DEMO_FILES = {DEMO: "demo_lift_box.pth", DEMO_VISION: "demo_vision_lift_box.pth"}
 EXPERT = "expert"
 REPLAY_PREFIX = "replay:"
 UPLOAD_PREFIX = "upload:"
@@ -47,7 +52,7 @@ KINDS = ("checkpoint", "demo", "expert", "replay", "url", "hf", "upload", "polic
 CHECKPOINT_KINDS = ("checkpoint", "demo", "url", "hf", "upload")
 AGENT_FORMS = (
     "a .pth checkpoint path",
-    "'demo'",
+    "'demo' or 'demo_vision'",
     "'expert'",
     "'replay:<dataset.hdf5>'",
     "an http(s):// URL",
@@ -58,7 +63,7 @@ AGENT_FORMS = (
 
 _DESCRIPTIONS = {
     "checkpoint": "checkpoint {target}",
-    "demo": "the bundled demo policy (a diffusion policy for lift_box)",
+    "demo": "the bundled demo policy {target} (a diffusion policy for lift_box)",
     "expert": "the scripted expert of the task",
     "replay": "replay of the demos in {target}",
     "url": "checkpoint downloaded from {target}",
@@ -85,8 +90,8 @@ class AgentRef:
             raise CheckpointError(
                 str(agent), f"not an agent; an agent is one of: {', '.join(AGENT_FORMS)}"
             )
-        if text == DEMO:
-            return cls(text, "demo", DEMO)
+        if text in DEMO_FILES:
+            return cls(text, "demo", text)
         if text == EXPERT:
             return cls(text, "expert", EXPERT)
         for prefix, kind, form in (

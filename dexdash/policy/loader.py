@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
-from dexdash.policy.agent_ref import AGENT_FORMS, AgentRef
+from dexdash.policy.agent_ref import AGENT_FORMS, DEMO, DEMO_FILES, AgentRef
 from dexdash.policy.base import CheckpointInfo, Policy
 from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, read_checkpoint
 
@@ -34,7 +34,6 @@ if TYPE_CHECKING:
     from dexdash.env import Env
 
 __all__ = [
-    "DEMO_CHECKPOINT",
     "OpenedAgent",
     "build_policy",
     "check_policy",
@@ -47,8 +46,6 @@ __all__ = [
     "read_agent_info",
 ]
 
-DEMO_CHECKPOINT = "demo_lift_box.pth"
-
 
 def _no_eval_steps(source: str, algo_name: str) -> CheckpointError:
     return CheckpointError(
@@ -57,11 +54,13 @@ def _no_eval_steps(source: str, algo_name: str) -> CheckpointError:
     )
 
 
-def demo_checkpoint_path() -> Path:
-    """The bundled demo checkpoint inside the installed package."""
-    path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_CHECKPOINT))
+def demo_checkpoint_path(name: str = DEMO) -> Path:
+    """The checkpoint of a bundled demo (`demo`, `demo_vision`) inside the installed package."""
+    if name not in DEMO_FILES:
+        raise CheckpointError(name, f"not a bundled demo; the demos are {', '.join(DEMO_FILES)}")
+    path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_FILES[name]))
     if not path.is_file():
-        raise CheckpointError(path, "the bundled demo checkpoint is missing from this install")
+        raise CheckpointError(path, f"the bundled {name} checkpoint is missing from this install")
     return path
 
 
@@ -71,7 +70,7 @@ def fetch_checkpoint(
     """The local file of a checkpoint agent: the bundled demo, a path, or a download (URLs
     and `hf://` files, cached)."""
     if ref.kind == "demo":
-        return demo_checkpoint_path()
+        return demo_checkpoint_path(ref.target)
     if ref.kind == "url":
         from dexdash.policy.download import download
 

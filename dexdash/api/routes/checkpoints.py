@@ -10,13 +10,14 @@ from dexdash.api.deps import CoreDep, SettingsDep
 from dexdash.api.errors import PayloadTooLarge
 from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, ErrorPublic
 from dexdash.api.uploads import list_checkpoints, save_upload
-from dexdash.policy.agent_ref import DEMO, EXPERT
+from dexdash.policy.agent_ref import DEMO, DEMO_VISION, EXPERT
 
 router = APIRouter(prefix="/checkpoints", tags=["checkpoints"])
 
 # Agents every server runs without an upload.
 BUILTIN_AGENTS = (
     (DEMO, "the bundled diffusion policy for lift_box"),
+    (DEMO_VISION, "the bundled point-cloud diffusion policy for lift_box (it sees no object pose)"),
     (EXPERT, "the scripted expert of each task (no learning: an upper bound)"),
 )
 
