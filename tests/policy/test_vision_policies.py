@@ -160,3 +160,16 @@ def test_vision_policies_evaluate_in_sim_batched(rgb_bc, cloud_dp):
             path, n_rollouts=2, horizon=4, seed=0, batch_size=2, progress=False
         )
         assert result.stats["Num_Episode"] == 2
+
+
+def test_images_and_a_cloud_train_together(vision_data):
+    keys = ["robot0_eef_pos", "agentview_image", "pointcloud"]
+    path = _train(vision_data, "bc", "bc_mixed.pth", keys)
+    policy, _ = load_agent(path, device="cpu")
+    # Feature order is robomimic's sorted key order: image (64), cloud (64), then eef pos (6).
+    assert policy.spec.order == ("agentview_image", "pointcloud", "robot0_eef_pos")
+    assert policy.spec.obs_dim == 64 + 64 + 6
+    with DatasetReader(vision_data) as reader:
+        obs = reader.episode(0).obs
+    policy.start_episode(1, seeds=[0])
+    assert np.isfinite(policy({k: v[0] for k, v in obs.items()})).all()
