@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
 
 class DexdashError(Exception):
@@ -46,3 +46,27 @@ class TrainingError(DexdashError, ValueError):
 
 class SimulationError(DexdashError, RuntimeError):
     """The physics became unstable (NaN state, diverging accelerations) during a rollout."""
+
+
+class PolicyError(DexdashError, RuntimeError):
+    """A policy could not act in an episode: a policy server's reply of the wrong shape or
+    holding NaN, its error, a lost connection. The runner ends the episode as a rollout
+    exception with this message. In a batch, `row_errors` maps the rows it concerns to their
+    own message (None: every row) and `actions` (B, 46) holds the other rows' actions, which
+    they go on with."""
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        row_errors: Mapping[int, str] | None = None,
+        actions: object = None,
+    ) -> None:
+        self.row_errors = None if row_errors is None else dict(row_errors)
+        self.actions = actions
+        super().__init__(message)
+
+
+class PolicyServerUnavailable(DexdashError, RuntimeError):
+    """A policy server that cannot be reached (after retries) or refuses the connection:
+    the run (or job) fails, as its episodes could not run."""

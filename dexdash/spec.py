@@ -91,22 +91,28 @@ def _bool(name: str, value: Any) -> bool:
     return value
 
 
-def _env_kwargs(value: Any) -> dict[str, Any]:
-    if value is None:
-        return {}
+def json_object(flag: str, value: Any, *, example: str) -> Mapping[Any, Any]:
+    """A flag's JSON object: a mapping as it is, or JSON text parsed (SpecError naming
+    `flag`, with `example`, for anything else)."""
     if isinstance(value, str | bytes):
         try:
             value = json.loads(value)
         except ValueError as exc:
             raise SpecError(
-                f"--env_kwargs must be a JSON object, e.g. '{{\"real\": true}}'; "
-                f"got {value!r} ({exc})"
+                f"{flag} must be a JSON object, e.g. '{example}'; got {value!r} ({exc})"
             ) from None
     if not isinstance(value, Mapping):
         raise SpecError(
-            f"--env_kwargs must be a JSON object (a dict of env kwargs), e.g. "
-            f"'{{\"real\": true}}'; got a {type(value).__name__}: {value!r}"
+            f"{flag} must be a JSON object, e.g. '{example}'; got a {type(value).__name__}: "
+            f"{value!r}"
         )
+    return value
+
+
+def _env_kwargs(value: Any) -> dict[str, Any]:
+    if value is None:
+        return {}
+    value = json_object("--env_kwargs", value, example='{"real": true}')
     bad = [k for k in value if not isinstance(k, str)]
     if bad:
         raise SpecError(f"--env_kwargs keys must be str; got {bad!r}")
@@ -163,6 +169,12 @@ def _env_name(value: Any) -> str | None:
     return value
 
 
+def _policy_obs_map(value: Any) -> dict[str, Any] | None:
+    from dexdash.policy.obs_map import ObsMap
+
+    return ObsMap.parse(value).to_json()
+
+
 @dataclass(frozen=True)
 class EvalSpec:
     """One evaluation run: the `run_trained_agent.py` flags plus dexdash's own.
@@ -178,6 +190,26 @@ class EvalSpec:
     text), `trust_checkpoint`, `camera_height` / `camera_width` (512), `robot` (None: the
     simulator; "HOST:PORT": the real robot served by `dexdash robot-agent` there),
     `viser_port` (8080: where `render`'s live viewer starts looking for a free port).
+    A policy server agent (`ws://`): `policy_obs_map` (what it is sent, a dict or its JSON
+    text: `dexdash.policy.obs_map`), `policy_action_horizon` (steps of each reply's chunk to
+    execute; None: the server's, else the chunk's length).
+
+    Each field is checked and converted when the spec is built (paths become `Path`s, JSON
+    text becomes a dict); the spec is frozen, and `replace(**changes)` makes a checked copy.
+
+    Raises:
+        SpecError: A field is invalid or conflicts with another; the message names the
+            option by its command-line flag, says what was wrong and what is allowed.
+
+    Example:
+        ```python
+        from dexdash import EvalSpec
+        from dexdash.rollout.evaluate import evaluate_spec
+
+        spec = EvalSpec(agent="demo", n_rollouts=10, seed=0, json_path="demo_eval.json")
+        result = evaluate_spec(spec)
+        EvalSpec(agent="demo", n_rollouts=0)  # SpecError: --n_rollouts must be >= 1; got 0
+        ```
     """
 
     agent: str
@@ -206,6 +238,8 @@ class EvalSpec:
     trust_checkpoint: bool = False
     robot: str | None = None
     viser_port: int = DEFAULT_VISER_PORT
+    policy_obs_map: dict[str, Any] | None = None
+    policy_action_horizon: int | None = None
 
     def __post_init__(self) -> None:
         agent = self.agent
@@ -251,10 +285,28 @@ class EvalSpec:
             "trust_checkpoint": _bool("trust_checkpoint", self.trust_checkpoint),
             "robot": _robot(self.robot),
             "viser_port": _int("viser_port", self.viser_port, minimum=0, maximum=65535),
+            "policy_obs_map": _policy_obs_map(self.policy_obs_map),
+            "policy_action_horizon": _int(
+                "policy_action_horizon",
+                self.policy_action_horizon,
+                minimum=1,
+                maximum=MAX_COUNT,
+                optional=True,
+            ),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)
 
+        served = [
+            _flag(n)
+            for n in ("policy_obs_map", "policy_action_horizon")
+            if getattr(self, n) is not None
+        ]
+        if served and not agent.startswith(("ws://", "wss://")):
+            raise SpecError(
+                f"{' and '.join(served)} only apply to a policy server agent (ws://HOST:PORT, "
+                f"wss://...); --agent is {agent!r}"
+            )
         if self.render and self.video_path is not None:
             raise SpecError(
                 "--render and --video_path are mutually exclusive (as in run_trained_agent.py): "

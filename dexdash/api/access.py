@@ -13,7 +13,9 @@ reads, fetches and connects only where its operator allowed (`dexdash serve` fla
   host or the address (or a network holding it, `10.0.0.0/8`) is listed explicitly. The
   check is made on the resolved addresses, the connection goes to an address that passed,
   and every redirect is checked again; no proxy is used;
-- robot agents: the `HOST:PORT` entries of `--robot_agents` (`HOST:*`: any port there).
+- robot agents: the `HOST:PORT` entries of `--robot_agents` (`HOST:*`: any port there);
+- policy servers (`ws://`, `wss://` agents): the `HOST:PORT` entries of
+  `--allow_policy_servers` (`HOST:*`: any port there).
 
 Everything else is an `AccessRefused` (403) naming the flag to change. `dexdash eval` on a
 user's own machine does not use this policy.
@@ -68,6 +70,7 @@ class ServerAccess:
     url_networks: tuple[Network, ...]
     any_public_host: bool
     robot_agents: frozenset[str]
+    policy_servers: frozenset[str] = frozenset()
 
     @classmethod
     def build(
@@ -77,6 +80,7 @@ class ServerAccess:
         checkpoint_dirs: Iterable[Path] = (),
         allow_agent_urls: Iterable[str] = (),
         robot_agents: Iterable[str] = (),
+        policy_servers: Iterable[str] = (),
     ) -> ServerAccess:
         hosts, networks, any_host = set(), [], False
         for entry in (e.strip().lower() for e in allow_agent_urls):
@@ -93,6 +97,7 @@ class ServerAccess:
             url_networks=tuple(networks),
             any_public_host=any_host,
             robot_agents=frozenset(_robot_key(a) for a in robot_agents),
+            policy_servers=frozenset(_robot_key(a) for a in policy_servers),
         )
 
     # -- files
@@ -121,6 +126,8 @@ class ServerAccess:
             self.check_url(ref.target)
         elif ref.kind == "hf":
             self.check_url(hf_endpoint(), flag="--agent (hf://, via the Hub's host)")
+        elif ref.kind == "policy_server":
+            self.check_policy_server(ref.target)
 
     # -- URLs
 
@@ -233,6 +240,24 @@ class ServerAccess:
         raise AccessRefused(
             f"{flag} {address!r}: this server connects only to the robot agents of "
             "`dexdash serve --robot_agents HOST:PORT[,...]` (DEXDASH_ROBOT_AGENTS)"
+        )
+
+    # -- policy servers
+
+    def check_policy_server(self, url: str) -> None:
+        """Refuse a `ws://` / `wss://` agent whose HOST:PORT is not in
+        `--allow_policy_servers`."""
+        try:
+            parsed = urllib.parse.urlsplit(url)
+            port = parsed.port or (443 if parsed.scheme == "wss" else 80)
+        except ValueError:
+            parsed, port = None, 0
+        host = "" if parsed is None else (parsed.hostname or "").lower()
+        if host and (f"{host}:{port}" in self.policy_servers or f"{host}:*" in self.policy_servers):
+            return
+        raise AccessRefused(
+            f"--agent {url!r}: this server evaluates only the policy servers of "
+            "`dexdash serve --allow_policy_servers HOST:PORT[,...]` (DEXDASH_ALLOW_POLICY_SERVERS)"
         )
 
 

@@ -117,6 +117,12 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         help="robot agents a job may drive (HOST:* : any port on HOST; default: none)",
     )
     parser.add_argument(
+        "--allow_policy_servers",
+        metavar="HOST:PORT[,...]",
+        help="policy servers a job's ws:// agent may name (HOST:* : any port on HOST; "
+        "default: none)",
+    )
+    parser.add_argument(
         "--device",
         help="the local workers' torch device: auto (a GPU when there is one; the default), "
         "cpu, cuda (worker k on GPU k modulo the GPUs there are) or cuda:N",
@@ -157,6 +163,7 @@ def run_serve(args: argparse.Namespace) -> int:
         checkpoint_dirs=args.checkpoint_dirs,
         allow_agent_urls=args.allow_agent_urls,
         robot_agents=args.robot_agents,
+        allow_policy_servers=args.allow_policy_servers,
         insecure=args.insecure,
         min_free_mb=args.min_free_mb,
         device=args.device,

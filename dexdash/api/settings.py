@@ -59,6 +59,8 @@ class Settings(BaseSettings):
     checkpoint_dirs: Annotated[tuple[Path, ...], NoDecode] = ()
     allow_agent_urls: Annotated[tuple[str, ...], NoDecode] = ()
     robot_agents: Annotated[tuple[str, ...], NoDecode] = ()
+    # Policy servers (`ws://HOST:PORT` agents) a job may evaluate: HOST:PORT or HOST:*.
+    allow_policy_servers: Annotated[tuple[str, ...], NoDecode] = ()
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1)
     max_download_bytes: int = Field(512 * 1024 * 1024, ge=1)
     # A submission's slow part (a download, the robot agent's answer) runs beside the
@@ -96,14 +98,16 @@ class Settings(BaseSettings):
 
         return parse_device(value)
 
-    @field_validator("checkpoint_dirs", "allow_agent_urls", "robot_agents", mode="before")
+    @field_validator(
+        "checkpoint_dirs", "allow_agent_urls", "robot_agents", "allow_policy_servers", mode="before"
+    )
     @classmethod
     def _comma_separated(cls, value: object) -> object:
         if isinstance(value, str):
             return tuple(part.strip() for part in value.split(",") if part.strip())
         return value
 
-    @field_validator("robot_agents")
+    @field_validator("robot_agents", "allow_policy_servers")
     @classmethod
     def _robot_addresses(cls, value: tuple[str, ...]) -> tuple[str, ...]:
         from dexdash.robot.address import parse_address
@@ -113,7 +117,7 @@ class Settings(BaseSettings):
             if port != "*":
                 parse_address(entry)  # ValueError names the form
             elif not host:
-                raise ValueError(f"a robot agent is HOST:PORT or HOST:*; got {entry!r}")
+                raise ValueError(f"an entry is HOST:PORT or HOST:*; got {entry!r}")
         return value
 
     @property
@@ -124,6 +128,7 @@ class Settings(BaseSettings):
             checkpoint_dirs=self.checkpoint_dirs,
             allow_agent_urls=self.allow_agent_urls,
             robot_agents=self.robot_agents,
+            policy_servers=self.allow_policy_servers,
         )
 
     @property

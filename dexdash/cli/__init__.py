@@ -2,8 +2,9 @@
 
 Subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py` flags; with
 `--server` as a job of a server) and `label` (`dexdash.cli.eval_cmd`), `collect` and `train`
-(`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`) and `serve` (the
-evaluation server, `dexdash.api.serve`).
+(`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`), `serve-policy` (a
+checkpoint over openpi's websocket protocol, `dexdash.cli.serve_policy_cmd`) and `serve`
+(the evaluation server, `dexdash.api.serve`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import sys
 from dexdash.cli.data_cmd import add_data_parsers
 from dexdash.cli.eval_cmd import add_eval_parser, add_label_parser
 from dexdash.cli.robot_cmd import add_robot_agent_parser
+from dexdash.cli.serve_policy_cmd import add_serve_policy_parser
 from dexdash.errors import DexdashError
 
 __all__ = ["build_parser", "main"]
@@ -29,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_eval_parser(commands)
     add_label_parser(commands)
     add_robot_agent_parser(commands)
+    add_serve_policy_parser(commands)
 
     add_data_parsers(commands)
 

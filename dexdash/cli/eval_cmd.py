@@ -49,6 +49,8 @@ _EVAL_SPEC_FLAGS = (
     "trust_checkpoint",
     "robot",
     "viser_port",
+    "policy_obs_map",
+    "policy_action_horizon",
 )
 
 
@@ -151,8 +153,8 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
     ev.add_argument(
         "--agent",
         required=True,
-        help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), 'expert' or "
-        "'replay:<dataset.hdf5>'",
+        help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), 'expert', "
+        "'replay:<dataset.hdf5>' or a policy server ws://HOST:PORT (openpi's protocol)",
     )
     ev.add_argument(
         "--n_rollouts",
@@ -280,6 +282,22 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help="run on the real robot served by `dexdash robot-agent` at HOST:PORT (the "
         "operator answers on the terminal or from --operator_answers)",
+    )
+    ev.add_argument(
+        "--policy_obs_map",
+        metavar="JSON",
+        help="policy server agents (ws://): what the server is sent, a JSON object of "
+        'dexdash obs key -> server key, or -> {"key": K, "resize": [H, W]} for an image, or '
+        '{"key": K, "const": V} for a constant such as a prompt (default: every obs key as '
+        "it is)",
+    )
+    ev.add_argument(
+        "--policy_action_horizon",
+        type=int,
+        metavar="TA",
+        help="policy server agents (ws://): actions of each returned chunk to execute before "
+        "the next request (default: the server metadata's action_horizon, else the chunk's "
+        "length)",
     )
     ev.add_argument(
         "--server",

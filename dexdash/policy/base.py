@@ -73,6 +73,30 @@ class ChunkedPolicy(Protocol):
         ...
 
 
+@runtime_checkable
+class RowSubsetPolicy(Protocol):
+    """A policy that acts for some of its rows at a time (a policy server batches the
+    requests that arrive together, whichever rows they come from)."""
+
+    def act_rows(self, rows: Sequence[int], obs_list: Sequence[Observation]) -> np.ndarray:
+        """The actions (len(rows), 46) of `rows` (distinct), one observation each; the
+        other rows' histories and queues are untouched. `act_batch(obs)` is
+        `act_rows(range(n), obs)`."""
+        ...
+
+
+def check_rows(
+    kind: str, n: int, rows: Sequence[int], obs_list: Sequence[Observation]
+) -> list[int]:
+    """`rows` as a list of distinct rows of the `n` started episodes, one observation each."""
+    checked = [check_row(kind, n, r) for r in rows]
+    if len(set(checked)) != len(checked):
+        raise ValueError(f"{kind}.act_rows: rows must be distinct; got {list(rows)}")
+    if isinstance(obs_list, Mapping) or len(obs_list) != len(checked):
+        raise ValueError(f"{kind}.act_rows: give one observation dict per row ({len(checked)})")
+    return checked
+
+
 def check_row(kind: str, n: int, row: int) -> int:
     """`row` as an int, or ValueError unless it is a row of the `n` started episodes."""
     if isinstance(row, bool) or not isinstance(row, int) or not 0 <= row < n:

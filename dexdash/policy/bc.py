@@ -36,7 +36,7 @@ from torch import nn
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
-from dexdash.policy.base import Observation, check_batch, check_row, check_seeds
+from dexdash.policy.base import Observation, check_batch, check_row, check_rows, check_seeds
 from dexdash.policy.bc_config import BCSettings, RNNSettings, bc_settings
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
@@ -274,34 +274,46 @@ class BCPolicy:
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]
 
-    @torch.no_grad()
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
         check_batch("BCPolicy", self._n, obs_list)
+        return self.act_rows(range(self._n), obs_list)
+
+    @torch.no_grad()
+    def act_rows(self, rows: Sequence[int], obs_list: Sequence[Observation]) -> np.ndarray:
+        """The actions of `rows` only (see `dexdash.policy.base.RowSubsetPolicy`)."""
+        rows = check_rows("BCPolicy", self._n, rows, obs_list)
         if self.spec.vision:
             inputs = batch_inputs(
-                [step_inputs(self.spec, o, self._cloud_rngs, i) for i, o in enumerate(obs_list)]
+                [
+                    step_inputs(self.spec, o, self._cloud_rngs, i)
+                    for i, o in zip(rows, obs_list, strict=True)
+                ]
             )
             x = self.actor.nets["encoder"](*inputs.tensors(self.device))
         else:
             features = np.stack([self.spec.features(obs) for obs in obs_list])
             x = torch.as_tensor(features, device=self.device)
-        out = self.actor.head(x) if self.settings.rnn is None else self._rnn_step(x)
-        actions = self._act(out).float().cpu().numpy()
+        out = self.actor.head(x) if self.settings.rnn is None else self._rnn_step(x, rows)
+        actions = self._act(out, rows).float().cpu().numpy()
         return self.spec.action_normalizer.unnormalize(actions)
 
-    def _rnn_step(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _rnn_step(self, x: torch.Tensor, rows: list[int]) -> dict[str, torch.Tensor]:
         rnn = self.settings.rnn
         assert rnn is not None
         # robomimic zeroes the state every `horizon` steps of an episode; each row counts its
         # own steps (a row restarted mid-batch is at another step than the others).
-        reset = [i for i, step in enumerate(self._steps) if step % rnn.horizon == 0]
-        if self._rnn_state is None or len(reset) == len(self._steps):
-            self._rnn_state = self._zero_state(x.shape[0])
-        elif reset:
-            for h in self._rnn_state if isinstance(self._rnn_state, tuple) else [self._rnn_state]:
-                h[:, reset] = 0.0
-        self._steps = [s + 1 for s in self._steps]
-        out, self._rnn_state = self.actor.rnn_step(x, self._rnn_state)
+        if self._rnn_state is None:
+            self._rnn_state = self._zero_state(self._n)
+        states = self._rnn_state if isinstance(self._rnn_state, tuple) else (self._rnn_state,)
+        reset = [i for i in rows if self._steps[i] % rnn.horizon == 0]
+        for h in states:
+            h[:, reset] = 0.0
+        for i in rows:
+            self._steps[i] += 1
+        picked = tuple(h[:, rows] for h in states)
+        out, new = self.actor.rnn_step(x, picked if len(picked) == 2 else picked[0])
+        for h, h_new in zip(states, new if isinstance(new, tuple) else (new,), strict=True):
+            h[:, rows] = h_new
         return out
 
     def _zero_state(self, batch: int) -> Any:
@@ -311,27 +323,27 @@ class BCPolicy:
         h = torch.zeros(layers, batch, rnn.hidden_dim, device=self.device)
         return (h, torch.zeros_like(h)) if rnn.rnn_type == "LSTM" else h
 
-    def _act(self, out: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The normalised actions (B, A) of the decoder's outputs."""
+    def _act(self, out: dict[str, torch.Tensor], rows: list[int]) -> torch.Tensor:
+        """The normalised actions (B, A) of the decoder's outputs for `rows`."""
         head = self.settings.head
         if head == "deterministic":
             return torch.tanh(out["action"])
         if head == "gaussian":
             limit = GAUSSIAN_MEAN_LIMIT
             return torch.tanh(torch.clamp(out["mean"], min=-limit, max=limit))
-        return self._sample_gmm(out)
+        return self._sample_gmm(out, rows)
 
-    def _sample_gmm(self, out: dict[str, torch.Tensor]) -> torch.Tensor:
+    def _sample_gmm(self, out: dict[str, torch.Tensor], rows: list[int]) -> torch.Tensor:
         batch, action_dim = out["logits"].shape[0], self.actor.action_dim
         modes = out["logits"].shape[-1]
         means = torch.tanh(out["mean"].reshape(batch, modes, action_dim))
         scales = torch.ones_like(means) * LOW_NOISE_STD
         # torch.distributions.Categorical's probabilities (its logits normalised first).
         probs = torch.distributions.Categorical(logits=out["logits"]).probs
-        rows = []
+        picked = []
         for i in range(batch):
-            g = None if self._generators is None else self._generators[i]
+            g = None if self._generators is None else self._generators[rows[i]]
             mode = torch.multinomial(probs[i : i + 1], 1, True, generator=g)[0, 0]
             samples = torch.normal(means[i : i + 1], scales[i : i + 1], generator=g)
-            rows.append(samples[0, mode])
-        return torch.stack(rows)
+            picked.append(samples[0, mode])
+        return torch.stack(picked)

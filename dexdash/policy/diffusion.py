@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dexdash.policy.base import Observation, check_batch, check_row, check_seeds
+from dexdash.policy.base import Observation, check_batch, check_row, check_rows, check_seeds
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.device import resolve_device
 from dexdash.policy.diffusion_config import (
@@ -216,21 +216,28 @@ class DiffusionPolicy:
 
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
         check_batch("DiffusionPolicy", self._n, obs_list)
+        return self.act_rows(range(self._n), obs_list)
+
+    def act_rows(self, rows: Sequence[int], obs_list: Sequence[Observation]) -> np.ndarray:
+        """The actions of `rows` only (see `dexdash.policy.base.RowSubsetPolicy`): the rows
+        whose queue is empty denoise in one forward."""
+        rows = check_rows("DiffusionPolicy", self._n, rows, obs_list)
         to = self.settings.observation_horizon
-        for row, (history, obs) in enumerate(zip(self._obs_history, obs_list, strict=True)):
+        for row, obs in zip(rows, obs_list, strict=True):
+            history = self._obs_history[row]
             inputs = step_inputs(self.spec, obs, self._cloud_rngs, row)
             history.extend([inputs] * (to if not history else 1))
-        rows = [i for i, queue in enumerate(self._action_queue) if not queue]
-        if rows:
-            stacked = stack_inputs([list(self._obs_history[i]) for i in rows])
+        empty = [i for i in rows if not self._action_queue[i]]
+        if empty:
+            stacked = stack_inputs([list(self._obs_history[i]) for i in empty])
             generators = None
             if self._generators is not None:
-                generators = [self._generators[i] for i in rows]
+                generators = [self._generators[i] for i in empty]
             chunk = self.sample_chunk(stacked, generators=generators)
             executed = chunk[:, self.settings.execute_start : self.settings.execute_stop]
-            for row, actions in zip(rows, executed, strict=True):
+            for row, actions in zip(empty, executed, strict=True):
                 self._action_queue[row].extend(self.spec.action_normalizer.unnormalize(actions))
-        return np.stack([queue.popleft() for queue in self._action_queue])
+        return np.stack([self._action_queue[i].popleft() for i in rows])
 
     @torch.no_grad()
     def sample_chunk(

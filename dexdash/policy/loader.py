@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     import torch
 
     from dexdash.env import Env
+    from dexdash.policy.remote import RemoteOptions
 
 __all__ = [
     "OpenedAgent",
@@ -93,14 +94,6 @@ def fetch_checkpoint(
             )
         return path
     raise ValueError(f"{ref.text!r} is a {ref.kind} agent, not a checkpoint")
-
-
-def _policy_server_unsupported(ref: AgentRef) -> CheckpointError:
-    return CheckpointError(
-        ref.text,
-        "policy servers (ws://, wss://) cannot be evaluated by this version of dexdash; "
-        f"an agent is one of: {', '.join(AGENT_FORMS[:-1])}",
-    )
 
 
 def check_policy(ckpt: Checkpoint, *, dp_eval_steps: int | None = None) -> None:
@@ -178,8 +171,10 @@ def open_agent(
     trust_checkpoint: bool = False,
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
+    remote: RemoteOptions | None = None,
 ) -> OpenedAgent:
-    """Open the agent (see `AgentRef`): its file is read once, its policy built on demand."""
+    """Open the agent (see `AgentRef`): its file is read once, its policy built on demand.
+    A policy server (`ws://`) is connected to here, with `remote`'s options."""
     ref = agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
     if ref.kind == "expert":
         from dexdash.policy.expert import ExpertAgent
@@ -190,7 +185,10 @@ def open_agent(
         replay = _replay_policy(ref)
         return _fixed(ref, replay, replay.info())
     if ref.kind == "policy_server":
-        raise _policy_server_unsupported(ref)
+        from dexdash.policy.remote import RemotePolicy, server_info
+
+        served = RemotePolicy(ref.target, remote)
+        return _fixed(ref, served, server_info(ref.target, served.metadata))
     path = fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress)
     ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
     info = ckpt.info(ref.text)
@@ -233,8 +231,17 @@ def read_agent_info(
             if dp_eval_steps is not None:
                 raise _no_eval_steps(ref.text, info.algo_name)
             return info
-        if ref.kind == "policy_server":
-            raise _policy_server_unsupported(ref)
+        if ref.kind == "policy_server":  # its metadata, from one connection
+            from dexdash.errors import PolicyServerUnavailable
+            from dexdash.policy.remote import read_server_info
+
+            try:
+                info = read_server_info(ref.target)
+            except PolicyServerUnavailable as exc:
+                raise CheckpointError(ref.text, str(exc)) from None
+            if dp_eval_steps is not None:
+                raise _no_eval_steps(ref.text, info.algo_name)
+            return info
         ckpt = read_checkpoint(fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress))
     except OSError as exc:  # a name too long, a permission, an I/O error: said, not raised
         reason = exc.strerror or type(exc).__name__

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dexdash.errors import SpecError
+from dexdash.errors import PolicyError, SpecError
 from dexdash.policy.base import ChunkedPolicy, RowRestartPolicy
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.runner import (
@@ -170,10 +170,20 @@ def _lockstep(
             hook.before_step(row.env, row.step)
         row.state = np.asarray(row.env.get_state()["states"], dtype=np.float64)
     t0 = perf_counter()
-    actions = policy.act_batch([r.obs for r in rows])
+    failed: dict[int, str] = {}
+    actions: Any
+    try:
+        actions = policy.act_batch([r.obs for r in rows])
+    except PolicyError as exc:  # a policy server's fault: the rows it names end, the rest go on
+        errors = exc.row_errors if exc.row_errors is not None else dict.fromkeys(active, str(exc))
+        failed = {i: f"dexdash.errors.PolicyError: {m}\n" for i, m in errors.items()}
+        actions = exc.actions if exc.row_errors is not None else None
     latency_s = perf_counter() - t0
     for i in active:
         row = rows[i]
+        if i in failed:
+            yield i, _finish(row, success=False, error=failed[i])
+            continue
         env, recorder = row.env, row.recorder
         assert recorder is not None
         error = None
@@ -188,6 +198,7 @@ def _lockstep(
             row.step += 1
             for hook in row.hooks:
                 hook.after_step(env, row.step - 1, float(reward), info)
+                hook.after_observation(env, row.step, next_obs)
             if row.sinks and row.step % video_skip == 0:
                 for sink in row.sinks:
                     sink.on_frame(env, row.step)
@@ -198,7 +209,6 @@ def _lockstep(
         except tuple(env.rollout_exceptions):
             error = traceback.format_exc()
         if error is not None or done or success or row.step >= horizon:
-                hook.after_observation(env, row.step, next_obs)
             yield i, _finish(row, success=success, error=error)
 
 

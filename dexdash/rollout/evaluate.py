@@ -87,6 +87,8 @@ def evaluate(
     trust_checkpoint: bool = False,
     robot: str | None = None,
     progress: bool = True,
+    policy_obs_map: dict[str, Any] | str | None = None,
+    policy_action_horizon: int | None = None,
 ) -> EvalResult:
     """Evaluate `agent` with the options of `dexdash eval` (see `dexdash.spec.EvalSpec`).
 
@@ -94,7 +96,69 @@ def evaluate(
     CLI's) default is None, for which a fresh base seed is drawn and reported in
     `EvalResult.seed`. `operator` answers the prompts of real-robot episodes
     (`env_kwargs={"real": True}`, or `robot="HOST:PORT"` for a robot agent); `progress`
-    shows a tqdm bar.
+    shows a tqdm bar. Every option is checked before anything runs.
+
+    Args:
+        agent: What to evaluate: a robomimic or DexCap checkpoint path, `"demo"`,
+            `"demo_vision"`, `"expert"`, `"replay:<file.hdf5>"`, an `https://` or `hf://`
+            URL, or a `ws://` / `wss://` policy server.
+        n_rollouts: Episodes to run (robomimic's default, 27).
+        horizon: Steps allowed per episode; None: the checkpoint's
+            `experiment.rollout.horizon`, else the task's.
+        env: The task to run in (`"lift_box"`, `"pick_place"`); None: the checkpoint's.
+        env_kwargs: Updates to the env's kwargs (`dexdash.sim.options`), a dict or its JSON
+            text, e.g. `{"real": True}` for the real-robot stand-in.
+        video_path: One MP4 of every episode, one after the other.
+        video_skip: Write a video frame every this many steps.
+        camera_names: The cameras rendered side by side in the videos.
+        camera_height: Video frame height in pixels.
+        camera_width: Video frame width in pixels.
+        dataset_path: A robomimic HDF5 file of the rollouts (`demo_i` for rollout `i`).
+        dataset_obs: Also record the observations in `dataset_path`.
+        seed: The base seed: episode `i` runs with `derive_seed(seed, i)`; None draws one.
+        json_path: Where to write the stats and the per-episode table as JSON.
+        error_path: Where to write the traceback of a failed run.
+        hz: Measure the action-computation rate instead of running episodes, and warn
+            below `hz`.
+        dp_eval_steps: A diffusion policy's inference (denoising) steps.
+        workers: Processes that run episodes: this one and `workers - 1` spawned ones.
+        batch_size: Episodes each process steps in lockstep, with one policy call per
+            control step; None: 16 for a network, 1 for the expert, a replay and a robot.
+        device: The policy's torch device (`"auto"`, `"cpu"`, `"cuda"`, `"cuda:N"`); None:
+            a GPU when there is one.
+        fps: Frame rate of the videos.
+        per_episode_video: A directory for one MP4 per episode.
+        operator: Answers the prompts of real-robot episodes (`StdinOperator`,
+            `ScriptedOperator`); needed for those, unused in simulation.
+        trust_checkpoint: Open a checkpoint that needs pickled code (runs code from the
+            file: only for files you made).
+        robot: `"HOST:PORT"` of a `dexdash robot-agent` to run on; None: the simulator.
+        progress: Show a progress bar.
+        policy_obs_map: For a `ws://` agent: which observations are sent, under which
+            keys (`dexdash.policy.obs_map`), a dict or its JSON text.
+        policy_action_horizon: For a `ws://` agent: steps of each reply's action chunk to
+            execute; None: the server's `action_horizon`, else the chunk's length.
+
+    Returns:
+        The averaged stats (robomimic's keys, `Success_Rate_CI95`, latency), the
+        per-episode rows, the run plan and the paths written.
+
+    Raises:
+        SpecError: An option is invalid or conflicts with another (the message names the
+            flag and what is allowed); raised before any episode runs.
+        CheckpointError: The agent cannot be loaded safely, or does not fit the env (missing
+            keys, unsupported `algo_name`, observation keys the env lacks).
+        PolicyServerUnavailable: A `ws://` policy server stays away or refuses the token.
+        OperatorAbort: The operator refused a real-robot run's env mismatch.
+        DexdashError: A real-robot run without an `operator`.
+
+    Example:
+        ```python
+        import dexdash
+
+        result = dexdash.evaluate(agent="demo", n_rollouts=10, seed=0, video_path="demo.mp4")
+        print(result.stats["Success_Rate"], result.stats["Success_Rate_CI95"])
+        ```
     """
     # EvalSpec checks and converts each flag (paths, JSON text): the raw values go in.
     flags: dict[str, Any] = dict(
@@ -122,6 +186,8 @@ def evaluate(
         per_episode_video=per_episode_video,
         trust_checkpoint=trust_checkpoint,
         robot=robot,
+        policy_obs_map=policy_obs_map,
+        policy_action_horizon=policy_action_horizon,
     )
     try:
         spec = EvalSpec(**flags)
@@ -230,10 +296,14 @@ class _Evaluation:
 
     def _load_and_run(self) -> EvalResult:
         from dexdash.policy.loader import open_agent
+        from dexdash.policy.remote import RemoteOptions
 
         spec = self.spec
         opened = open_agent(
-            spec.agent, trust_checkpoint=spec.trust_checkpoint, progress=self.progress
+            spec.agent,
+            trust_checkpoint=spec.trust_checkpoint,
+            progress=self.progress,
+            remote=RemoteOptions.of(spec),
         )
         plan = plan_run(spec, opened.info)
         policy = opened.policy(device=plan.device, dp_eval_steps=plan.dp_eval_steps)

@@ -69,6 +69,8 @@ class RunPlan:
     record_obs: bool = False
     batch_size: int = 1  # episodes a worker runs in lockstep
     device: str | None = None  # the policy's torch device (None: a GPU when there is one)
+    policy_obs_map: dict[str, Any] | None = None  # a policy server's obs mapping (ObsMap)
+    policy_action_horizon: int | None = None  # steps of a policy server's chunk to execute
 
     def __post_init__(self) -> None:
         if not self.agent_name:
@@ -106,6 +108,8 @@ class RunPlan:
             "dataset_obs": self.record_obs,
             "batch_size": self.batch_size,
             "device": self.device,
+            "policy_obs_map": self.policy_obs_map,
+            "policy_action_horizon": self.policy_action_horizon,
         }
 
     @classmethod
@@ -145,6 +149,8 @@ class RunPlan:
             record_obs=bool(data.get("dataset_obs", False)),
             batch_size=int(data.get("batch_size") or 1),
             device=data.get("device"),
+            policy_obs_map=data.get("policy_obs_map"),
+            policy_action_horizon=data.get("policy_action_horizon"),
         )
 
 
@@ -263,6 +269,8 @@ def plan_run(
         record_obs=spec.dataset_obs and (spec.dataset_path is not None or episode_files),
         batch_size=_batch_size(spec, info, real),
         device=spec.device,
+        policy_obs_map=spec.policy_obs_map,
+        policy_action_horizon=spec.policy_action_horizon,
     )
 
 

@@ -126,8 +126,14 @@ def load_plan(plan: RunPlan, *, progress: bool = False) -> tuple[Env, Policy]:
 def load_plan_rows(plan: RunPlan, *, rows: int, progress: bool = False) -> tuple[list[Env], Policy]:
     """`load_plan` with `rows` envs (one per batch row of `run_planned_batch`)."""
     from dexdash.policy.loader import open_agent
+    from dexdash.policy.remote import RemoteOptions
 
-    opened = open_agent(plan.agent, trust_checkpoint=plan.trust_checkpoint, progress=progress)
+    opened = open_agent(
+        plan.agent,
+        trust_checkpoint=plan.trust_checkpoint,
+        progress=progress,
+        remote=RemoteOptions.of(plan),
+    )
     policy = opened.policy(device=plan.device, dp_eval_steps=plan.dp_eval_steps)
     torch = sys.modules.get("torch")
     if torch is not None:  # oversubscribed cores make torch many times slower

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from dexdash.errors import PolicyError
 from dexdash.io.hdf5 import EpisodeData
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort, SigintStop
@@ -203,6 +204,41 @@ def run_episode(
     label is the success. Ctrl-C during the episode stops it before the next step and the
     label is still asked; a second Ctrl-C ends the run (KeyboardInterrupt). `operator` is
     not used in simulated episodes, whose success the env judges.
+
+    Args:
+        env: The env to run in (`dexdash.env.make_env`, or `env_from_checkpoint`).
+        policy: The policy, bound to `env`.
+        horizon: The most steps the episode may take.
+        seed: The seed of the env's reset and of the policy's noise.
+        index: The episode's index (the operator's prompts name it).
+        operator: Confirms, stops and labels a real-robot episode.
+        sinks: Receive the env at frame times (a video writer, say).
+        video_skip: Steps between two frames given to `sinks`.
+        record_obs: Keep the observations in the trajectory.
+        rate_hz: Pace the loop to this many steps per second; None: as fast as it goes.
+        hooks: `EpisodeHook`s told of the reset, of each step and of the end.
+
+    Returns:
+        The episode's stats (`EpisodeStats`: success, return, steps, latency, the error of a
+        failed step) and its trajectory. A rollout exception (a type in
+        `env.rollout_exceptions`) ends the episode, counted, with its traceback in
+        `stats.error`; any other exception propagates.
+
+    Raises:
+        ValueError: A bad argument (`horizon` < 1, ...) or a real-robot env without an
+            `operator`.
+        OperatorAbort: The operator declined to start the episode.
+
+    Example:
+        ```python
+        from dexdash import env_from_checkpoint, policy_from_checkpoint, run_episode
+        from dexdash.policy import bind_policy
+
+        policy, info = policy_from_checkpoint("model.pth", device="cpu")
+        env, _ = env_from_checkpoint(ckpt_path="model.pth")
+        episode = run_episode(env, bind_policy(policy, env), horizon=200, seed=0)
+        print(episode.stats.success, len(episode.trajectory))
+        ```
     """
     _check_args(horizon, seed, index, video_skip, rate_hz)
     loop = _Loop(
@@ -360,13 +396,19 @@ class _Loop:
         try:
             for hook in self.hooks:
                 hook.after_reset(env)
-            for sink in self.sinks:
                 hook.after_observation(env, 0, obs)
+            for sink in self.sinks:
                 sink.on_frame(env, 0)
             return self._steps(obs, initial_state, should_stop, t_start)
         finally:
             for hook in self.hooks:
                 hook.after_episode(env)
+
+    @property
+    def _rollout_exceptions(self) -> tuple[type[Exception], ...]:
+        """What ends an episode as a rollout exception: the env's, and a policy's that could
+        not act (a policy server's bad reply, error or lost connection)."""
+        return (*self.env.rollout_exceptions, PolicyError)
 
     def _steps(
         self,
@@ -401,6 +443,7 @@ class _Loop:
                 n_done = step + 1
                 for hook in hooks:
                     hook.after_step(env, step, float(reward), info)
+                    hook.after_observation(env, n_done, next_obs)
                 if sinks and n_done % self.video_skip == 0:
                     for sink in sinks:
                         sink.on_frame(env, n_done)
@@ -408,7 +451,6 @@ class _Loop:
                     deadline += self.period_s
                     delay_s = deadline - perf_counter()
                     if delay_s > 0:
-                    hook.after_observation(env, n_done, next_obs)
                         time.sleep(delay_s)
                     else:
                         deadline = perf_counter()
@@ -417,7 +459,7 @@ class _Loop:
                 if done or success:
                     break
                 obs = next_obs
-        except tuple(env.rollout_exceptions):
+        except self._rollout_exceptions:
             error = traceback.format_exc()
         t_end = perf_counter()
         return recorder.finish(

@@ -47,25 +47,30 @@ def dexdash_process(*args: str, stdout: int = subprocess.PIPE) -> subprocess.Pop
 class AgentProcess:
     """`python -m dexdash robot-agent --driver sim ARGS`, started and listening."""
 
+    listening = _LISTENING  # the stderr line that says the port (its last group)
+    what = "the robot agent"
+
     def __init__(self, *args: str, port: int = 0) -> None:
-        self.proc = dexdash_process(
-            "robot-agent", "--driver", "sim", "--host", "127.0.0.1", "--port", str(port), *args,
-            stdout=subprocess.DEVNULL,
+        self._start(
+            "robot-agent", "--driver", "sim", "--host", "127.0.0.1", "--port", str(port), *args
         )  # fmt: skip
+
+    def _start(self, *command: str) -> None:
+        self.proc = dexdash_process(*command, stdout=subprocess.DEVNULL)
         self.lines: list[str] = []
         self._ready = threading.Event()
         self.port = 0
         threading.Thread(target=self._read, daemon=True).start()
         if not self._ready.wait(START_TIMEOUT_S) or not self.port:
             self.kill()
-            raise RuntimeError(f"the robot agent did not start:\n{self.log}")
+            raise RuntimeError(f"{self.what} did not start:\n{self.log}")
 
     def _read(self) -> None:
         for line in self.proc.stderr:  # drained to the end, so the pipe never fills
             self.lines.append(line)
-            match = _LISTENING.search(line)
+            match = self.listening.search(line)
             if match:
-                self.port = int(match.group(2))
+                self.port = int(match.group(match.lastindex or 0))
                 self._ready.set()
         self._ready.set()
 

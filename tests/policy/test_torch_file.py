@@ -123,5 +123,5 @@ def test_read_agent_info_checks_the_config(dp_path, bc_path):
         read_agent_info(dp_path, dp_eval_steps=21)
     with pytest.raises(CheckpointError, match="dp_eval_steps only applies to diffusion"):
         read_agent_info(bc_path, dp_eval_steps=2)
-    with pytest.raises(CheckpointError, match="policy servers"):
+    with pytest.raises(CheckpointError, match=r"policy server .* cannot be reached"):
         read_agent_info("ws://127.0.0.1:1")

@@ -73,7 +73,8 @@ class JobCreate(BaseModel):
     agent: str = Field(
         max_length=MAX_AGENT_LENGTH,
         description="a .pth checkpoint path on the server, 'demo', 'expert', "
-        "'replay:<dataset.hdf5>', an http(s) URL or hf://<owner>/<repo>/<file>",
+        "'replay:<dataset.hdf5>', an http(s) URL, hf://<owner>/<repo>/<file> or a policy "
+        "server ws://HOST:PORT (one the server allows: --allow_policy_servers)",
     )
     env: str | None = Field(
         None,
@@ -118,6 +119,16 @@ class JobCreate(BaseModel):
         description="HOST:PORT of a `dexdash robot-agent`: the job runs on that robot "
         "(a real-robot job: the operator confirms, stops and labels each episode)",
     )
+    policy_obs_map: dict[str, Any] | None = Field(
+        None,
+        description="policy server agents (ws://): dexdash obs key -> server key, or -> "
+        '{"key": K, "resize": [H, W]} / {"key": K, "const": V}; default: every key as it is',
+    )
+    policy_action_horizon: int | None = Field(
+        None,
+        description="policy server agents (ws://): actions of each chunk to execute "
+        "(default: the server's action_horizon, else the chunk's length)",
+    )
     priority: int = Field(
         0, ge=-1_000_000, le=1_000_000, description="higher runs first; equal: round-robin"
     )
@@ -152,6 +163,8 @@ class JobCreate(BaseModel):
             fps=self.fps,
             per_episode_video=Path("videos") if self.video else None,
             robot=self.robot,
+            policy_obs_map=self.policy_obs_map,
+            policy_action_horizon=self.policy_action_horizon,
         )
 
     @classmethod
@@ -165,8 +178,9 @@ class JobCreate(BaseModel):
             for name in cls.model_fields
             if flags.get(name) is not None and name not in ("agent", "video", "workers")
         }
-        if isinstance(body.get("env_kwargs"), str):
-            body["env_kwargs"] = json.loads(body["env_kwargs"])
+        for name in ("env_kwargs", "policy_obs_map"):
+            if isinstance(body.get(name), str):
+                body[name] = json.loads(body[name])
         if "camera_names" in body:
             body["camera_names"] = list(body["camera_names"])
         if flags.get("workers") not in (None, 1):
