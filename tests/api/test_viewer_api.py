@@ -36,7 +36,8 @@ def test_the_viewer_shows_a_running_episode_then_its_replay(client, hold_dataset
     browser = ViserTestClient(viewer["port"])  # a real websocket client gets the poses
     try:
         browser.wait_for(lambda c: len(c.pose_updates) > 5, 60)
-        assert f"job {job_id}" in browser.overlay().replace("`", "")
+        # The overlay is its own GUI message: it may follow the first poses by a frame.
+        browser.wait_for(lambda c: f"job {job_id}" in c.overlay().replace("`", ""), 30)
     finally:
         browser.close()
 
