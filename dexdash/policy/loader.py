@@ -259,7 +259,40 @@ def policy_from_checkpoint(
     dp_eval_steps: int | None = None,
     trust_checkpoint: bool = False,
 ) -> tuple[Policy, CheckpointInfo]:
-    """Load a local checkpoint safely and build its policy (robomimic's FileUtils analogue)."""
+    """Load a local checkpoint safely and build its policy (robomimic's FileUtils analogue).
+
+    The file is opened with `torch.load(..., weights_only=True)`: a checkpoint that would
+    need pickled code is refused, and nothing in it runs. robomimic's `bc` (MLP, Gaussian,
+    GMM, BC-RNN) and `diffusion_policy` checkpoints (0.3 to 0.5), image and point-cloud
+    ones, DexCap's and `dexdash train`'s are built as robomimic (or DexCap) builds them.
+
+    Args:
+        path: The `.pth` file (for URLs, `hf://`, `demo` and the other agent strings, use
+            `dexdash.policy.load_agent`).
+        device: The torch device (`"cpu"`, `"cuda"`, `"cuda:N"`, a `torch.device`); None:
+            a GPU when there is one.
+        dp_eval_steps: A diffusion policy's inference (denoising) steps, replacing the
+            enabled scheduler's.
+        trust_checkpoint: Allow pickled code in the file (it runs: only for files you made).
+
+    Returns:
+        The policy (call `policy.start_episode(...)`, then `policy(obs)` for each step, or
+        hand it to `run_episode`) and its `CheckpointInfo` (algo, observation keys, env
+        metadata, horizon).
+
+    Raises:
+        CheckpointError: The file cannot be read safely or is not a checkpoint dexdash runs;
+            the message names the file and says what is wrong (missing keys, unsupported
+            `algo_name`, an action size other than 46, `dp_eval_steps` for another algo).
+
+    Example:
+        ```python
+        import dexdash
+
+        policy, info = dexdash.policy_from_checkpoint("model.pth", device="cpu")
+        print(info.algo_name, info.obs_keys)
+        ```
+    """
     ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
     policy = build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
     return policy, ckpt.info()
@@ -275,6 +308,33 @@ def env_from_checkpoint(
 
     `env_name` replaces the checkpoint's task; `env_kwargs` update its `env_kwargs`. The env
     comes from `dexdash.env.make_env_from_args(env_metadata)`.
+
+    Args:
+        ckpt_dict: The checkpoint, as a dict or a loaded `Checkpoint`; None: read
+            `ckpt_path`.
+        ckpt_path: The `.pth` file, opened with the safe loader when `ckpt_dict` is None.
+        env_name: The task to build instead of the checkpoint's (`"lift_box"`,
+            `"pick_place"`); needed for a DexCap checkpoint, which names no env.
+        **env_kwargs: Updates to the checkpoint's env kwargs (`camera_names`,
+            `hand_convention`, `pointcloud`, `real`, ...).
+
+    Returns:
+        The env and the checkpoint's raw dict.
+
+    Raises:
+        ValueError: Neither `ckpt_dict` nor `ckpt_path` is given, or the env metadata is not
+            a dexdash env (the message lists the tasks).
+        TypeError: An env kwarg that the env does not take.
+        CheckpointError: The file cannot be loaded safely, or the checkpoint has no
+            `env_metadata` dict.
+
+    Example:
+        ```python
+        import dexdash
+
+        env, ckpt = dexdash.env_from_checkpoint(ckpt_path="model.pth")
+        obs = env.reset()
+        ```
     """
     if ckpt_dict is None:
         if ckpt_path is None:

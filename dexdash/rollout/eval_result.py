@@ -51,6 +51,33 @@ class EvalResult:
     when none was given), `horizon` the steps allowed per episode, `env_args` the env's
     `serialize()`. `ended_by_operator` is True when the
     operator declined an episode and the run ended before `n_rollouts`.
+
+    Attributes:
+        stats: The averaged stats: `Return`, `Horizon`, `Success_Rate`, `Exception_Rate`,
+            `time`, `Num_Success`, `Time_Episode`, `Num_Episode`, `Success_Rate_CI95`
+            ([lo, hi], Wilson), the policy latency and control rate, and the per-episode
+            table under `"episodes"` (or the rate figures, with `hz`).
+        episodes: One `EpisodeStats` per episode, in index order.
+        info: What the agent is (`CheckpointInfo`: algo, obs keys, env metadata).
+        spec: The options the run was asked for.
+        plan: The run as resolved (`RunPlan`: env, horizon, seed, batch size, ...).
+        seed: The base seed; episode `i` ran with `derive_seed(seed, i)`.
+        horizon: The steps allowed per episode.
+        env_args: The env's `serialize()`, to rebuild it with `make_env_from_args`.
+        video_path: The video of every episode, when one was asked for.
+        episode_videos: One video per episode (`per_episode_video`).
+        dataset_path: The HDF5 file of the rollouts, when one was asked for.
+        json_path: The stats JSON, when one was asked for.
+        rate: The action-rate measurement of an `hz` run.
+        timing: Where the wall time went (`EvalTiming`).
+        ended_by_operator: The operator declined an episode and the run ended early.
+
+    Example:
+        ```python
+        result = dexdash.evaluate(agent="demo", n_rollouts=10, seed=0)
+        lo, hi = result.stats["Success_Rate_CI95"]
+        failed = [e.index for e in result.episodes if not e.success]
+        ```
     """
 
     stats: dict[str, Any]

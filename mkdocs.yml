@@ -1,0 +1,86 @@
+# The documentation site: `mkdocs build --strict` (tests/test_docs.py runs it); `mkdocs serve`
+# to read it locally. Install with `pip install -e ".[docs]"`.
+site_name: dexdash
+site_description: Evaluation service for learned bimanual dexterous manipulation policies
+docs_dir: docs
+exclude_docs: |
+  /hooks/
+
+theme:
+  name: material
+  font: false # no Google Fonts: the site reads on an offline lab network
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+
+hooks:
+  - docs/hooks/openapi.py
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            members_order: source
+            heading_level: 2
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
+
+# Every link and anchor is checked offline; with --strict a warning fails the build.
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Concepts:
+      - The 46-dim action: concepts/action.md
+      - Observation keys: concepts/observations.md
+      - The environment: concepts/environment.md
+      - Hand conventions: concepts/hand-conventions.md
+      - Tasks: concepts/tasks.md
+      - The run plan: concepts/run-plan.md
+      - The bundled demo policies: concepts/demo-policies.md
+  - How-to guides:
+      - Record demos and train: how-to/collect-and-train.md
+      - Evaluate a robomimic or DexCap checkpoint: how-to/evaluate-checkpoint.md
+      - Vision policies: how-to/vision-policies.md
+      - Evaluate a policy served elsewhere: how-to/policy-servers.md
+      - Run the evaluation server: how-to/serve.md
+      - Run on Ray: how-to/ray.md
+      - Secure a server on a lab network: how-to/secure-server.md
+      - The real robot: how-to/real-robot.md
+      - Label real-robot episodes: how-to/label-episodes.md
+      - The dashboard: how-to/dashboard.md
+      - The live viewer: how-to/viewer.md
+  - Reference:
+      - HTTP API: reference/http-api.md
+      - Python API: reference/python-api.md
+      - robomimic compatibility: reference/parity.md
+      - Benchmarks: reference/benchmarks.md
+  - Development: development.md
