@@ -157,6 +157,7 @@ class EpisodeRow:
             stopped_early=bool(s["stopped_early"]),
             error=s["error"],
             policy_latencies_s=tuple(float(x) for x in s["policy_latencies_s"]),
+            policy_server_s=tuple(float(x) for x in s.get("policy_server_s", ())),
         )
 
 
@@ -228,6 +229,15 @@ def stats_to_json(stats: EpisodeStats) -> dict[str, Any]:
         "policy_latency_p95_s": float(stats.policy_latency_p95_s),
         "control_rate_hz": float(stats.control_rate_hz),
         "policy_latencies_s": [float(x) for x in stats.policy_latencies_s],
+        # A policy server's own time per reply: only for episodes whose server reports it.
+        **(
+            {
+                "policy_server_s": [float(x) for x in stats.policy_server_s],
+                "policy_server_mean_s": sum(stats.policy_server_s) / len(stats.policy_server_s),
+            }
+            if stats.policy_server_s
+            else {}
+        ),
     }
 
 

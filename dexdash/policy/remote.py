@@ -342,6 +342,14 @@ class RemotePolicy:
         """The server times (`server_timing.infer_ms`) of `row`'s replies so far."""
         return tuple(self._rows[check_row("RemotePolicy", len(self._rows), row)].server_s)
 
+    def take_server_seconds(self, row: int = 0) -> tuple[float, ...]:
+        """The server times of `row`'s replies since the last call (what the episode loop
+        records into the episode's stats; see `dexdash.rollout.runner.server_times`)."""
+        conn = self._rows[check_row("RemotePolicy", len(self._rows), row)]
+        taken = getattr(conn, "_server_taken", 0)
+        conn._server_taken = len(conn.server_s)  # type: ignore[attr-defined]
+        return tuple(conn.server_s[taken:])
+
     def close(self) -> None:
         """Close every connection."""
         _close_all(self._rows)

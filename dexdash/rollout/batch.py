@@ -43,6 +43,7 @@ from dexdash.rollout.runner import (
     EpisodeResult,
     FrameSink,
     episode_result,
+    server_times,
 )
 
 if TYPE_CHECKING:
@@ -193,7 +194,7 @@ def _lockstep(
             next_obs, reward, done, info = env.step(actions[i])
             recorder.record(
                 row.state, actions[i], reward, row.obs, next_obs, latency_s=latency_s,
-                sim_s=perf_counter() - t1,
+                sim_s=perf_counter() - t1, server_s=server_times(policy, i),
             )  # fmt: skip
             row.step += 1
             for hook in row.hooks:

@@ -95,6 +95,8 @@ class EpisodeStats:
     stopped_early: bool
     error: str | None
     policy_latencies_s: tuple[float, ...] = field(default=(), repr=False)
+    # A policy server's own time per reply (its `server_timing.infer_ms`), when it says.
+    policy_server_s: tuple[float, ...] = field(default=(), repr=False)
 
     def robomimic(self) -> dict[str, float]:
         """robomimic's per-episode rollout stats."""
@@ -160,6 +162,7 @@ class _Rollout:
     time_s: float
     loop_s: float
     sim_s: float
+    server_s: tuple[float, ...] = ()
 
 
 def _check_args(
@@ -274,6 +277,13 @@ def run_episode(
     return episode_result(run, index=index, seed=seed, success=success, label_source=label_source)
 
 
+def server_times(policy: Any, row: int) -> tuple[float, ...]:
+    """A policy server's times of row `row`'s replies since it was last asked; () for a
+    policy that is not a server's (or a server that sends no timing)."""
+    take = getattr(policy, "take_server_seconds", None)
+    return tuple(take(row)) if take is not None else ()
+
+
 def episode_result(
     run: _Rollout, *, index: int, seed: int, success: bool, label_source: str
 ) -> EpisodeResult:
@@ -295,6 +305,7 @@ def episode_result(
         stopped_early=run.stopped_early,
         error=run.error,
         policy_latencies_s=run.latencies_s,
+        policy_server_s=run.server_s,
     )
     return EpisodeResult(stats=stats, trajectory=run.trajectory, sim_s=run.sim_s)
 
@@ -313,6 +324,7 @@ class EpisodeRecorder:
         self.obs_seq: list[Observation] = []
         self.next_obs_seq: list[Observation] = []
         self.latencies: list[float] = []
+        self.server_s: list[float] = []
         self.sim_s = 0.0
 
     def record(
@@ -325,10 +337,13 @@ class EpisodeRecorder:
         *,
         latency_s: float,
         sim_s: float,
+        server_s: tuple[float, ...] = (),
     ) -> None:
-        """One completed step: the state before `action`, the reward after it."""
+        """One completed step: the state before `action`, the reward after it (and the
+        policy server's times of the replies it took, if any)."""
         self.sim_s += sim_s
         self.latencies.append(latency_s)
+        self.server_s.extend(server_s)
         self.states.append(state)
         self.actions.append(np.array(action, dtype=np.float64))
         self.rewards.append(float(reward))
@@ -370,6 +385,7 @@ class EpisodeRecorder:
             time_s=t_end - self.t_start,
             loop_s=loop_s,
             sim_s=self.sim_s,
+            server_s=tuple(self.server_s),
         )
 
 
@@ -393,6 +409,7 @@ class _Loop:
         obs = env.reset()
         initial_state = env.get_state()
         self.policy.start_episode(seeds=[seed])
+        server_times(self.policy, 0)  # a server's times before this episode are not its
         try:
             for hook in self.hooks:
                 hook.after_reset(env)
@@ -438,7 +455,7 @@ class _Loop:
                 next_obs, reward, done, info = env.step(action)
                 recorder.record(
                     state, action, reward, obs, next_obs, latency_s=t1 - t0,
-                    sim_s=perf_counter() - t1,
+                    sim_s=perf_counter() - t1, server_s=server_times(policy, 0),
                 )  # fmt: skip
                 n_done = step + 1
                 for hook in hooks:

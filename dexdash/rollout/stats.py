@@ -65,8 +65,10 @@ def aggregate(stats: Sequence[EpisodeStats]) -> dict[str, Any]:
     (averaged over episodes), `Num_Success`, `Time_Episode` (total minutes), `Num_Episode`.
     Added: `Success_Rate_CI95` ([lo, hi], Wilson), `Policy_Latency_Mean_s` and
     `Policy_Latency_P95_s` over every policy call of every episode (from the episodes'
-    `policy_latencies_s`; 0.0 when there are none), `Control_Rate_Hz` (all steps over all
-    loop time), and `episodes`, the per-episode rows in index order. Plain JSON values only.
+    `policy_latencies_s`; 0.0 when there are none), `Policy_Server_Time_Mean_s` and
+    `Policy_Server_Time_P95_s` (a policy server's own time per reply, when it reports one;
+    absent otherwise), `Control_Rate_Hz` (all steps over all loop time), and `episodes`, the
+    per-episode rows in index order. Plain JSON values only.
     """
     episodes = sorted(stats, key=lambda s: s.index)
     if not episodes:
@@ -92,6 +94,10 @@ def aggregate(stats: Sequence[EpisodeStats]) -> dict[str, Any]:
     )
     out["Policy_Latency_Mean_s"] = float(latencies.mean()) if latencies.size else 0.0
     out["Policy_Latency_P95_s"] = float(np.percentile(latencies, 95)) if latencies.size else 0.0
+    server = np.asarray([t for s in episodes for t in s.policy_server_s], dtype=np.float64)
+    if server.size:
+        out["Policy_Server_Time_Mean_s"] = float(server.mean())
+        out["Policy_Server_Time_P95_s"] = float(np.percentile(server, 95))
 
     timed = [s for s in episodes if s.horizon > 0 and s.control_rate_hz > 0]
     loop_s = sum(s.horizon / s.control_rate_hz for s in timed)

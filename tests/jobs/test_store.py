@@ -217,6 +217,31 @@ def test_stats_artifacts_and_episode_stats_round_trip(store: Store) -> None:
     relabelled = store.get_episode(job_id, 0).to_episode_stats()
     assert relabelled.success is True and relabelled.label_source == "operator"
     assert aggregate([relabelled])["Success_Rate"] == 1.0
+    assert "Policy_Server_Time_Mean_s" not in aggregate([relabelled])
+    assert "policy_server_s" not in done.stats  # only for a policy server's episodes
+
+
+def test_a_policy_servers_own_times_are_stored_and_averaged(store: Store) -> None:
+    from dexdash.rollout.runner import EpisodeStats
+    from dexdash.rollout.stats import aggregate
+
+    job_id = make_job(store, 1)
+    stats = EpisodeStats(
+        index=0, seed=1, return_=0.0, horizon=2, success=False, exception=False, time_s=0.1,
+        label_source="auto", policy_latency_mean_s=0.01, policy_latency_p95_s=0.012,
+        control_rate_hz=20.0, stopped_early=False, error=None,
+        policy_latencies_s=(0.008, 0.012), policy_server_s=(0.004, 0.006),
+    )  # fmt: skip
+    store.claim_next_episode("w1")
+    done = store.complete_episode(
+        job_id, 0, worker="w1", stats=stats_to_json(stats), success=False,
+        label_source="auto", artifacts={},
+    )  # fmt: skip
+    assert done.stats["policy_server_mean_s"] == pytest.approx(0.005)
+    assert done.to_episode_stats() == stats
+    summary = aggregate([done.to_episode_stats()])
+    assert summary["Policy_Server_Time_Mean_s"] == pytest.approx(0.005)
+    assert summary["Policy_Server_Time_P95_s"] == pytest.approx(0.0059)
 
 
 # --- claiming -----------------------------------------------------------------------------

@@ -52,6 +52,13 @@ def test_eval_through_serve_policy_matches_direct_eval(tmp_path):
     ):
         np.testing.assert_allclose(ws_actions, actions, atol=1e-5)
     assert served.stats["Exception_Rate"] == 0.0
+    # The server's own time per reply (its server_timing) is in the stats, within the
+    # round trip; a policy that is not a server's has none.
+    server_mean = served.stats["Policy_Server_Time_Mean_s"]
+    assert 0 < server_mean < served.stats["Policy_Latency_P95_s"]
+    assert served.stats["Policy_Server_Time_P95_s"] >= server_mean
+    assert "Policy_Server_Time_Mean_s" not in direct.stats
+    assert all(len(e.policy_server_s) == e.horizon for e in served.episodes)
 
 
 def test_batched_clients_are_served_in_one_forward(served_demo, tmp_path):
@@ -66,6 +73,8 @@ def test_batched_clients_are_served_in_one_forward(served_demo, tmp_path):
         np.testing.assert_allclose(a, b, atol=1e-4)
     sizes = served_demo.batcher.batch_sizes[before:]
     assert max(sizes) == 4  # the four rows' requests shared a call
+    # Each row records its own replies' server times: one a step.
+    assert all(len(e.policy_server_s) == e.horizon for e in served.episodes)
 
 
 def test_metadata_names_the_env_so_no_env_flag_is_needed(served_demo):

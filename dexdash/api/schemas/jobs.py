@@ -274,7 +274,11 @@ class EpisodePublic(BaseModel):
         public = cls.model_validate(episode, from_attributes=True)
         if episode.stats is None:
             return public
-        stats = {k: v for k, v in episode.stats.items() if k != "policy_latencies_s"}
+        stats = {
+            k: v
+            for k, v in episode.stats.items()
+            if k not in ("policy_latencies_s", "policy_server_s")
+        }
         if ROBOT_STATS_KEY in stats:  # its per-step samples are for the stats, not the row
             from dexdash.robot.episode_timing import EpisodeTiming
 
