@@ -174,6 +174,7 @@ class _Connection:
         self.step = 0
         self.seed: int | None = None  # sent with the episode's first request
         self.server_s: list[float] = []  # the replies' server_timing.infer_ms, in seconds
+        self.server_taken = 0  # how many of them `take_server_seconds` has handed out
 
     def _open(self) -> None:
         self.client = _connect(self.url, self.options)
@@ -346,8 +347,7 @@ class RemotePolicy:
         """The server times of `row`'s replies since the last call (what the episode loop
         records into the episode's stats; see `dexdash.rollout.runner.server_times`)."""
         conn = self._rows[check_row("RemotePolicy", len(self._rows), row)]
-        taken = getattr(conn, "_server_taken", 0)
-        conn._server_taken = len(conn.server_s)  # type: ignore[attr-defined]
+        taken, conn.server_taken = conn.server_taken, len(conn.server_s)
         return tuple(conn.server_s[taken:])
 
     def close(self) -> None:
