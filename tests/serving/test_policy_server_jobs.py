@@ -58,3 +58,35 @@ def test_cli_flags_become_the_jobs_body():
     )
     assert body["policy_obs_map"] == {"a": "b"} and body["policy_action_horizon"] == 3
     JobCreate(**body)
+
+
+def test_a_ws_job_runs_on_a_real_server_as_direct_evaluation_does(tmp_path):
+    """`dexdash serve` (a real uvicorn, its worker pool) runs a job whose agent is a real
+    `dexdash serve-policy`: the episodes are those of evaluating the demo directly, and the
+    server's own times are in the episode stats."""
+    import dexdash
+    from tests.helpers.policy_server import ServePolicyProcess
+    from tests.helpers.server import shared_settings, start_server, wait_for_job
+
+    policy_server = ServePolicyProcess("--agent", "demo", "--device", "cpu")
+    allowed = (f"127.0.0.1:{policy_server.port}",)
+    settings = shared_settings(tmp_path / "runs").model_copy(
+        update={"allow_policy_servers": allowed}
+    )
+    server = start_server(settings)
+    try:
+        with server.client() as client:
+            body = {"agent": policy_server.url, "n_rollouts": 2, "seed": 5, "horizon": 30}
+            created = client.post("/api/jobs", json=body)
+            assert created.status_code == 201, created.text
+            job = wait_for_job(client, created.json()["id"], timeout_s=120)
+            assert job["status"] == "completed", job
+            rows = client.get(f"/api/jobs/{job['id']}/episodes").json()["data"]
+    finally:
+        server.stop()
+        policy_server.stop()
+    direct = dexdash.evaluate("demo", n_rollouts=2, seed=5, horizon=30, progress=False)
+    assert [(r["seed"], r["success"], r["stats"]["steps"]) for r in rows] == [
+        (e.seed, e.success, e.horizon) for e in direct.episodes
+    ]
+    assert all(r["stats"]["policy_server_mean_s"] > 0 for r in rows)
