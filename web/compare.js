@@ -29,8 +29,17 @@ export async function showCompare() {
     "tr",
     {},
     el("td", { class: "mono", text: `${p.a} vs ${p.b}` }),
+    el("td", {}, ...testLabel(p)),
     el("td", { class: "num", text: p.p_value < 0.001 ? p.p_value.toExponential(1) : p.p_value.toFixed(3) }),
     el("td", { class: p.significant ? "yes" : "muted", text: p.significant ? "significant" : "not significant" }),
   )));
-  $("#compare-note").textContent = `Two-proportion z-test, two-sided; significant below ${data.alpha_bonferroni.toPrecision(2)}` + (data.pairs.length > 1 ? ` (${data.alpha} split over ${data.pairs.length} pairs, Bonferroni).` : ".");
+  $("#compare-note").textContent = "Exact two-sided tests: McNemar on the episodes two jobs ran from the same seeds (same task and base seed), else Fisher's; "
+    + `significant below ${data.alpha_bonferroni.toPrecision(2)}` + (data.pairs.length > 1 ? ` (${data.alpha} split over ${data.pairs.length} pairs, Bonferroni).` : ".");
+}
+
+// "paired (McNemar)" over "40 pairs, 7 vs 2 discordant", or "unpaired (Fisher)".
+function testLabel(p) {
+  if (p.test !== "mcnemar_exact") return ["unpaired (Fisher)"];
+  const [a, b] = p.discordant;
+  return ["paired (McNemar)", el("div", { class: "muted small", text: `${p.n_pairs} pairs, ${a} vs ${b} discordant` })];
 }

@@ -1,4 +1,6 @@
-"""Averaged rollout statistics (robomimic's keys and more), confidence intervals, p-values."""
+"""Averaged rollout statistics (robomimic's keys and more), confidence intervals, p-values:
+the pooled z-test (rough), Fisher's exact test (unpaired runs) and the exact McNemar test
+(runs on the same seeds, episode by episode)."""
 
 from __future__ import annotations
 
@@ -56,6 +58,47 @@ def two_proportion_p_value(k1: int, n1: int, k2: int, n2: int) -> float:
         return 1.0
     z = (k1 / n1 - k2 / n2) / se
     return float(min(1.0, math.erfc(abs(z) / math.sqrt(2.0))))
+
+
+def mcnemar_exact_p_value(only_a: int, only_b: int) -> float:
+    """Two-sided p-value of the exact McNemar test of paired episodes.
+
+    `only_a` pairs succeeded in run A only, `only_b` in run B only (the discordant pairs;
+    pairs that agree say nothing about which is better). Under equal rates each discordant
+    pair is A's with probability 1/2: the p-value is twice the binomial tail of the rarer
+    count, capped at 1 (1.0 with no discordant pair).
+    """
+    _check_counts(only_a, only_a + only_b, "_a")
+    _check_counts(only_b, only_a + only_b, "_b")
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1))
+    return float(min(1.0, 2 * tail / 2**n))
+
+
+def fisher_exact_p_value(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Two-sided p-value of Fisher's exact test of k1/n1 against k2/n2 (unpaired runs).
+
+    Given the margins, the number of A's successes is hypergeometric under equal rates; the
+    p-value sums the probabilities of every table no more likely than the observed one
+    (with a 1e-7 relative tolerance for ties, as R and SciPy do). 1.0 when either run has
+    no episodes.
+    """
+    _check_counts(k1, n1, "1")
+    _check_counts(k2, n2, "2")
+    if n1 == 0 or n2 == 0:
+        return 1.0
+    total, successes = n1 + n2, k1 + k2
+    denominator = math.comb(total, n1)
+
+    def weight(x: int) -> int:  # comb(successes, x) * comb(failures, n1 - x)
+        return math.comb(successes, x) * math.comb(total - successes, n1 - x)
+
+    observed = weight(k1)
+    lo, hi = max(0, successes - n2), min(successes, n1)
+    tail = sum(w for x in range(lo, hi + 1) if (w := weight(x)) <= observed * (1 + 1e-7))
+    return float(min(1.0, tail / denominator))
 
 
 def aggregate(stats: Sequence[EpisodeStats]) -> dict[str, Any]:

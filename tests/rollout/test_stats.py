@@ -149,3 +149,45 @@ def test_aggregate_of_real_episodes_of_a_hold_policy():
     assert out["Control_Rate_Hz"] > 0
     assert [row["seed"] for row in out["episodes"]] == [0, 1, 2]
     assert json.loads(json.dumps(out, allow_nan=False)) == out
+
+
+# Two-sided p-values of SciPy 1.17.1 (`scipy.stats.fisher_exact`, `binomtest(k, n, 0.5)`),
+# computed once for these tables: an independent implementation to agree with.
+FISHER_SCIPY = [
+    ((3, 10, 8, 10), 0.06977851869492736),
+    ((0, 5, 5, 5), 0.007936507936507938),
+    ((7, 20, 12, 25), 0.5445633064415389),
+    ((10, 10, 0, 10), 1.082508822446903e-05),
+    ((2, 3, 1, 4), 0.48571428571428565),
+    ((5, 50, 9, 50), 0.388062471578362),
+]
+MCNEMAR_SCIPY = [((0, 5), 0.0625), ((1, 6), 0.125), ((3, 3), 1.0), ((2, 9), 0.0654296875),
+                 ((10, 25), 0.016673847800120715)]  # fmt: skip
+
+
+@pytest.mark.parametrize(("counts", "expected"), FISHER_SCIPY)
+def test_fishers_exact_test_agrees_with_scipy(counts, expected):
+    from dexdash.rollout.stats import fisher_exact_p_value
+
+    assert fisher_exact_p_value(*counts) == pytest.approx(expected, rel=1e-12)
+    k1, n1, k2, n2 = counts  # symmetric in the two runs
+    assert fisher_exact_p_value(k2, n2, k1, n1) == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize(("counts", "expected"), MCNEMAR_SCIPY)
+def test_the_exact_mcnemar_test_agrees_with_scipy(counts, expected):
+    from dexdash.rollout.stats import mcnemar_exact_p_value
+
+    assert mcnemar_exact_p_value(*counts) == pytest.approx(expected, rel=1e-12)
+    assert mcnemar_exact_p_value(*reversed(counts)) == pytest.approx(expected, rel=1e-12)
+
+
+def test_exact_tests_without_evidence_are_one_and_bad_counts_are_refused():
+    from dexdash.rollout.stats import fisher_exact_p_value, mcnemar_exact_p_value
+
+    assert mcnemar_exact_p_value(0, 0) == 1.0
+    assert fisher_exact_p_value(0, 0, 3, 5) == 1.0
+    with pytest.raises(ValueError, match="exceeds"):
+        fisher_exact_p_value(6, 5, 1, 5)
+    with pytest.raises(ValueError, match="int >= 0"):
+        mcnemar_exact_p_value(-1, 2)

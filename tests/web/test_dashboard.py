@@ -197,6 +197,8 @@ def test_compare_two_jobs(new_page, api):
     pair = page.locator("#pairs-table tbody tr").first.text_content()
     assert f"{ids[0]} vs {ids[1]}" in pair and "significant" in pair
     assert "not significant" not in pair
+    # The same seeds and task: the episodes are compared pair by pair.
+    assert "paired (McNemar)" in pair and "6 pairs, 6 vs 0 discordant" in pair
     screenshot(page, "compare")
 
 

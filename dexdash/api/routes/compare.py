@@ -1,8 +1,17 @@
 """`/api/compare`: success rates of several jobs side by side, and whether they differ.
 
 Each job's rate is over its completed episodes (their verdicts: an operator's label counts
-over the env's judgement), with the Wilson 95% interval; every pair gets the two-sided
-p-value of the pooled two-proportion z-test (`dexdash.rollout.stats`). With more than two
+over the env's judgement), with the Wilson 95% interval. Every pair of jobs gets a
+two-sided exact test (`dexdash.rollout.stats`):
+
+- the exact McNemar test when the two jobs ran the same task from the same base seed:
+  episode i of one faced the same initial state as episode i of the other
+  (`derive_seed(seed, i)`), so the episodes completed in both are pairs, and only the
+  pairs where one succeeded and the other failed weigh (far more power than comparing
+  two rates when the same seeds are easy or hard for both);
+- Fisher's exact test otherwise (the runs are independent samples).
+
+`test` says which, with the number of pairs and the discordant counts. With more than two
 jobs the pairs are many tests: `alpha_bonferroni` is the per-pair threshold that keeps the
 family-wise error at 5%.
 """
@@ -17,7 +26,8 @@ from fastapi import APIRouter, Query
 from dexdash.api.deps import StoreDep
 from dexdash.api.schemas import ComparedJobPublic, ComparePairPublic, ComparePublic, ErrorPublic
 from dexdash.errors import SpecError
-from dexdash.rollout.stats import two_proportion_p_value, wilson_interval
+from dexdash.jobs.records import EpisodeRow, JobRow
+from dexdash.rollout.stats import fisher_exact_p_value, mcnemar_exact_p_value, wilson_interval
 
 router = APIRouter(tags=["jobs"])
 
@@ -33,13 +43,14 @@ def compare(
     store: StoreDep,
     job: Annotated[list[str], Query(description="two or more job ids (repeat the parameter)")],
 ) -> ComparePublic:
-    """Success rates with 95% intervals and pairwise two-proportion p-values."""
+    """Success rates with 95% intervals and pairwise exact tests (paired when they can be)."""
     ids = list(dict.fromkeys(job))
     if not 2 <= len(ids) <= MAX_JOBS:
         raise SpecError(f"job: give 2 to {MAX_JOBS} different job ids to compare; got {len(ids)}")
     jobs = []
+    rows: dict[str, JobRow] = {}
     for job_id in ids:
-        row = store.get_job(job_id)  # 404 for an unknown id
+        row = rows[job_id] = store.get_job(job_id)  # 404 for an unknown id
         progress = store.job_progress(row.id)
         n, k = progress.completed, progress.successes
         jobs.append(
@@ -58,11 +69,42 @@ def compare(
     n_pairs = len(jobs) * (len(jobs) - 1) // 2
     alpha = ALPHA / n_pairs
     pairs = []
+    verdicts: dict[str, dict[int, tuple[int, bool]]] = {}
     for a, b in combinations(jobs, 2):
-        p = two_proportion_p_value(a.successes, a.n, b.successes, b.n)
-        pairs.append(
-            ComparePairPublic(
-                a=a.id, b=b.id, p_value=p, significant=bool(a.n and b.n and p < alpha)
-            )
-        )
+        pairing = _pairable(rows[a.id], rows[b.id])
+        if pairing:
+            for job_id in (a.id, b.id):
+                if job_id not in verdicts:
+                    verdicts[job_id] = _verdicts(store.episodes(job_id, status="completed"))
+            va, vb = verdicts[a.id], verdicts[b.id]
+            # Pairs: the indices completed in both, with the same episode seed.
+            common = [i for i in va if i in vb and va[i][0] == vb[i][0]]
+            only_a = sum(1 for i in common if va[i][1] and not vb[i][1])
+            only_b = sum(1 for i in common if vb[i][1] and not va[i][1])
+            p = mcnemar_exact_p_value(only_a, only_b)
+            pair = ComparePairPublic(
+                a=a.id, b=b.id, test="mcnemar_exact", p_value=p,
+                significant=bool(common and p < alpha), n_pairs=len(common),
+                discordant=(only_a, only_b),
+            )  # fmt: skip
+        else:
+            p = fisher_exact_p_value(a.successes, a.n, b.successes, b.n)
+            pair = ComparePairPublic(
+                a=a.id, b=b.id, test="fisher_exact", p_value=p,
+                significant=bool(a.n and b.n and p < alpha),
+            )  # fmt: skip
+        pairs.append(pair)
     return ComparePublic(jobs=jobs, pairs=pairs, alpha=ALPHA, alpha_bonferroni=alpha)
+
+
+def _pairable(a: JobRow, b: JobRow) -> bool:
+    """Whether two jobs' episodes pair up: the same task from the same base seed."""
+    seed_a, seed_b = a.spec.get("seed"), b.spec.get("seed")
+    task_a = (a.spec.get("env_args") or {}).get("env_name")
+    task_b = (b.spec.get("env_args") or {}).get("env_name")
+    return seed_a is not None and seed_a == seed_b and task_a is not None and task_a == task_b
+
+
+def _verdicts(episodes: list[EpisodeRow]) -> dict[int, tuple[int, bool]]:
+    """Index -> (episode seed, verdict) of completed episodes with a verdict."""
+    return {e.index: (e.seed, bool(e.verdict)) for e in episodes if e.verdict is not None}

@@ -149,12 +149,19 @@ class ComparedJobPublic(BaseModel):
 
 class ComparePairPublic(BaseModel):
     """Two jobs' success rates tested against each other; `significant`: p below the
-    Bonferroni-corrected threshold (and both jobs have completed episodes)."""
+    Bonferroni-corrected threshold (and there is evidence: pairs, or episodes in both).
+
+    `test`: "mcnemar_exact" (same task and base seed: episodes paired by index; `n_pairs`
+    of them, `discordant` = (succeeded in a only, in b only)) or "fisher_exact" (unpaired).
+    """
 
     a: str
     b: str
+    test: str
     p_value: float
     significant: bool
+    n_pairs: int | None = None
+    discordant: tuple[int, int] | None = None
 
 
 class ComparePublic(BaseModel):
