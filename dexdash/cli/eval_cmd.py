@@ -10,7 +10,7 @@ import secrets
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from dexdash.cli.args import int_at_least, printed_warnings
 from dexdash.errors import DexdashError
@@ -100,12 +100,20 @@ def _run_remote_eval(args: argparse.Namespace) -> int:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    if args.server is not None:  # the server checks the flags, as for any job
-        return _run_remote_eval(args)
     from dexdash.errors import SpecError
     from dexdash.rollout.evaluate import evaluate_spec
+    from dexdash.rollout.sweep import expand_agents
     from dexdash.spec import EvalSpec
 
+    try:
+        agents = expand_agents(list(args.agent))
+    except SpecError as exc:
+        args.parser.error(str(exc))
+    if len(agents) > 1 and args.server is not None:
+        args.parser.error("--server with several agents: a sweep runs here; give one agent")
+    args.agent = agents[0]
+    if args.server is not None:  # the server checks the flags, as for any job
+        return _run_remote_eval(args)
     try:
         spec = EvalSpec(**{name: getattr(args, name) for name in _EVAL_SPEC_FLAGS})
     except SpecError as exc:
@@ -119,6 +127,8 @@ def _run_eval(args: argparse.Namespace) -> int:
         # robomimic leaves such a run unseeded; here it gets a fresh seed, said out loud.
         spec = spec.replace(seed=secrets.randbits(31))
         print(f"dexdash: seed {spec.seed} (pass --seed {spec.seed} to repeat)", file=sys.stderr)
+    if len(agents) > 1:
+        return _run_sweep(args, spec, agents)
     with printed_warnings():
         try:
             result = evaluate_spec(
@@ -131,6 +141,22 @@ def _run_eval(args: argparse.Namespace) -> int:
         return 0
     averaged = {k: v for k, v in result.stats.items() if k != "episodes"}
     print(json.dumps(averaged, indent=4))
+    return 0
+
+
+def _run_sweep(args: argparse.Namespace, spec: Any, agents: list[str]) -> int:
+    """Several agents: the sweep's table on stdout, its JSON to `--json_path`."""
+    from dexdash.errors import SpecError
+    from dexdash.rollout.sweep import run_sweep
+
+    with printed_warnings():
+        try:
+            sweep = run_sweep(spec, agents, progress=not args.no_progress)
+        except SpecError as exc:
+            args.parser.error(str(exc))
+    print(sweep.table())
+    if spec.json_path is not None:
+        Path(spec.json_path).write_text(json.dumps(sweep.to_json(), indent=4) + "\n")
     return 0
 
 
@@ -153,8 +179,13 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
     ev.add_argument(
         "--agent",
         required=True,
+        nargs="+",
+        metavar="AGENT",
         help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), 'expert', "
-        "'replay:<dataset.hdf5>' or a policy server ws://HOST:PORT (openpi's protocol)",
+        "'replay:<dataset.hdf5>' or a policy server ws://HOST:PORT (openpi's protocol); "
+        "several agents, a directory of checkpoints or a glob ('models/model_epoch_*.pth') "
+        "run a sweep: every agent on the same seeds, the best named and tested against "
+        "the runner-up",
     )
     ev.add_argument(
         "--n_rollouts",

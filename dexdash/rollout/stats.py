@@ -5,7 +5,7 @@ the pooled z-test (rough), Fisher's exact test (unpaired runs) and the exact McN
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from statistics import NormalDist
 from typing import Any
 
@@ -75,6 +75,18 @@ def mcnemar_exact_p_value(only_a: int, only_b: int) -> float:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1))
     return float(min(1.0, 2 * tail / 2**n))
+
+
+def discordant_pairs(
+    a: Mapping[int, tuple[int, bool]], b: Mapping[int, tuple[int, bool]]
+) -> tuple[int, int, int]:
+    """Two runs' episodes paired by index: `a` and `b` map an episode index to its (seed,
+    success); the pairs are the indices both ran with the same seed. Returns (pairs,
+    successes of `a` only, successes of `b` only): what `mcnemar_exact_p_value` weighs."""
+    common = [i for i in a if i in b and a[i][0] == b[i][0]]
+    only_a = sum(1 for i in common if a[i][1] and not b[i][1])
+    only_b = sum(1 for i in common if b[i][1] and not a[i][1])
+    return len(common), only_a, only_b
 
 
 def fisher_exact_p_value(k1: int, n1: int, k2: int, n2: int) -> float:

@@ -27,7 +27,12 @@ from dexdash.api.deps import StoreDep
 from dexdash.api.schemas import ComparedJobPublic, ComparePairPublic, ComparePublic, ErrorPublic
 from dexdash.errors import SpecError
 from dexdash.jobs.records import EpisodeRow, JobRow
-from dexdash.rollout.stats import fisher_exact_p_value, mcnemar_exact_p_value, wilson_interval
+from dexdash.rollout.stats import (
+    discordant_pairs,
+    fisher_exact_p_value,
+    mcnemar_exact_p_value,
+    wilson_interval,
+)
 
 router = APIRouter(tags=["jobs"])
 
@@ -76,15 +81,11 @@ def compare(
             for job_id in (a.id, b.id):
                 if job_id not in verdicts:
                     verdicts[job_id] = _verdicts(store.episodes(job_id, status="completed"))
-            va, vb = verdicts[a.id], verdicts[b.id]
-            # Pairs: the indices completed in both, with the same episode seed.
-            common = [i for i in va if i in vb and va[i][0] == vb[i][0]]
-            only_a = sum(1 for i in common if va[i][1] and not vb[i][1])
-            only_b = sum(1 for i in common if vb[i][1] and not va[i][1])
+            n_pairs, only_a, only_b = discordant_pairs(verdicts[a.id], verdicts[b.id])
             p = mcnemar_exact_p_value(only_a, only_b)
             pair = ComparePairPublic(
                 a=a.id, b=b.id, test="mcnemar_exact", p_value=p,
-                significant=bool(common and p < alpha), n_pairs=len(common),
+                significant=bool(n_pairs and p < alpha), n_pairs=n_pairs,
                 discordant=(only_a, only_b),
             )  # fmt: skip
         else:

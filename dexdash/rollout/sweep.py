@@ -1,0 +1,206 @@
+"""Checkpoint sweeps: one evaluation spec over several agents, on the same seeds.
+
+`expand_agents` turns what a user gives (paths, a directory of checkpoints, a glob such as
+`models/model_epoch_*.pth`) into agents; `run_sweep` evaluates each with the same spec
+(the same base seed, so episode i of every agent starts from the same state) and ranks
+them. The best is the highest success rate (ties: the higher lower bound of the Wilson
+interval, then the earlier epoch); whether it is distinguishable from the runner-up is an
+exact McNemar test on their paired episodes (`dexdash.rollout.stats`). Agents are ordered
+by training epoch when their checkpoints say it (robomimic 0.5's `variable_state`, or an
+`epoch<N>` in the file name), else as given.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dexdash.errors import SpecError
+from dexdash.rollout.eval_result import EvalResult
+from dexdash.rollout.stats import discordant_pairs, mcnemar_exact_p_value, wilson_interval
+from dexdash.spec import EvalSpec
+
+__all__ = ["SweepPoint", "SweepResult", "checkpoint_epoch", "expand_agents", "run_sweep"]
+
+ALPHA = 0.05
+_EPOCH_IN_NAME = re.compile(r"epoch[_-]?(\d+)", re.IGNORECASE)
+# Flags whose files one agent's run writes: several agents would write over each other.
+_PER_RUN_FILES = ("video_path", "dataset_path", "error_path", "per_episode_video")
+
+
+def expand_agents(agents: list[str]) -> list[str]:
+    """Paths, directories (their `*.pth` files) and globs, expanded, in the order given
+    (each directory's and glob's matches sorted); SpecError for one that matches nothing."""
+    out: list[str] = []
+    for agent in agents:
+        if os.path.isdir(agent):
+            found = sorted(str(p) for p in Path(agent).glob("*.pth"))
+            if not found:
+                raise SpecError(f"--agent {agent}: the directory holds no .pth checkpoint")
+        elif glob.has_magic(agent):
+            found = sorted(glob.glob(agent))
+            if not found:
+                raise SpecError(f"--agent {agent}: no file matches the pattern")
+        else:
+            found = [agent]
+        out += [a for a in found if a not in out]
+    return out
+
+
+def checkpoint_epoch(agent: str) -> int | None:
+    """The training epoch of a checkpoint file: its `variable_state["epoch"]` (robomimic
+    0.5), else an `epoch<N>` in its name; None when neither says (or it is no file)."""
+    path = Path(agent)
+    if not path.is_file():
+        return None
+    try:
+        from dexdash.policy.checkpoint import read_checkpoint
+
+        state = read_checkpoint(path).raw.get("variable_state")
+        if isinstance(state, dict) and isinstance(state.get("epoch"), int):
+            return int(state["epoch"])
+    except Exception:  # not a checkpoint dexdash reads: the evaluation will say why
+        pass
+    found = _EPOCH_IN_NAME.search(path.stem)
+    return int(found.group(1)) if found else None
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One agent of a sweep and how it did."""
+
+    agent: str
+    epoch: int | None
+    result: EvalResult
+
+    @property
+    def n(self) -> int:
+        return len(self.result.episodes)
+
+    @property
+    def successes(self) -> int:
+        return sum(bool(e.success) for e in self.result.episodes)
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.n if self.n else 0.0
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        return wilson_interval(self.successes, self.n)
+
+    def row(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent,
+            "epoch": self.epoch,
+            "n": self.n,
+            "successes": self.successes,
+            "success_rate": self.rate,
+            "ci95": list(self.ci95),
+        }
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """The points in evaluation order, the best and runner-up, and their paired test."""
+
+    seed: int
+    points: tuple[SweepPoint, ...]
+    best: SweepPoint
+    runner_up: SweepPoint | None
+    p_value: float | None  # exact McNemar, best against runner-up (paired by episode)
+    discordant: tuple[int, int] | None  # (best only, runner-up only)
+
+    @property
+    def distinguishable(self) -> bool:
+        return self.p_value is not None and self.p_value < ALPHA
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "agents": [p.row() for p in self.points],
+            "best": self.best.row(),
+            "runner_up": None if self.runner_up is None else self.runner_up.row(),
+            "paired_test": None
+            if self.runner_up is None
+            else {
+                "test": "mcnemar_exact",
+                "p_value": self.p_value,
+                "discordant": list(self.discordant or (0, 0)),
+                "alpha": ALPHA,
+                "distinguishable": self.distinguishable,
+            },
+        }
+
+    def table(self) -> str:
+        """The sweep as a text table, the best marked, and the verdict on the runner-up."""
+        lines = [f"{'agent':<48} {'epoch':>6} {'success':>9} {'95% interval':>15}"]
+        for p in self.points:
+            mark = "  <- best" if p is self.best else ""
+            lo, hi = p.ci95
+            name = p.agent if len(p.agent) <= 48 else "..." + p.agent[-45:]
+            lines.append(
+                f"{name:<48} {'' if p.epoch is None else p.epoch:>6} "
+                f"{p.successes:>4}/{p.n:<4} {f'{lo:.0%}-{hi:.0%}':>15}{mark}"
+            )
+        if self.runner_up is not None and self.discordant is not None:
+            verdict = "distinguishable" if self.distinguishable else "not distinguishable"
+            a, b = self.discordant
+            lines.append(
+                f"best vs runner-up ({self.runner_up.agent}): exact McNemar p = "
+                f"{self.p_value:.3g} over {self.best.n} paired episodes ({a} vs {b} "
+                f"discordant): {verdict} at {ALPHA}"
+            )
+        return "\n".join(lines)
+
+
+def _rank_key(point: SweepPoint) -> tuple[float, float, int]:
+    epoch = point.epoch if point.epoch is not None else 0
+    return (point.rate, point.ci95[0], -epoch)
+
+
+def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> SweepResult:
+    """Evaluate every agent with `spec` (its `agent` replaced) on the same seeds.
+
+    `spec.seed` must be set (every agent faces the same initial states); the per-run
+    files (`video_path`, `dataset_path`, `error_path`, `per_episode_video`) would be
+    written over by each agent and are refused; `json_path` is the sweep's (written by
+    the caller). SpecError names what is wrong.
+    """
+    from dexdash.rollout.evaluate import evaluate_spec
+
+    if len(agents) < 2:
+        raise SpecError(f"a sweep needs two or more agents; got {len(agents)}")
+    if spec.seed is None:
+        raise SpecError("a sweep needs --seed: every agent runs the same seeds")
+    given = [name for name in _PER_RUN_FILES if getattr(spec, name) is not None]
+    if given:
+        raise SpecError(
+            f"--{given[0]} with several agents: each agent's run would write over it; "
+            "evaluate the agents one at a time for their files"
+        )
+    epochs = {a: checkpoint_epoch(a) for a in agents}
+    if all(e is not None for e in epochs.values()):
+        agents = sorted(agents, key=lambda a: (epochs[a], agents.index(a)))
+    points = []
+    for agent in agents:
+        result = evaluate_spec(spec.replace(agent=agent, json_path=None), progress=progress)
+        points.append(SweepPoint(agent, epochs[agent], result))
+    ranked = sorted(points, key=_rank_key, reverse=True)
+    best, runner_up = ranked[0], ranked[1]
+    verdicts = {
+        p.agent: {e.index: (e.seed, bool(e.success)) for e in p.result.episodes} for p in points
+    }
+    _, only_best, only_runner = discordant_pairs(verdicts[best.agent], verdicts[runner_up.agent])
+    return SweepResult(
+        seed=int(spec.seed),
+        points=tuple(points),
+        best=best,
+        runner_up=runner_up,
+        p_value=mcnemar_exact_p_value(only_best, only_runner),
+        discordant=(only_best, only_runner),
+    )
