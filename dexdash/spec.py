@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import SpecError
+from dexdash.rollout.early_stop import EarlyStop
 from dexdash.sim.constants import CAMERAS
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 
@@ -192,7 +193,10 @@ class EvalSpec:
     `viser_port` (8080: where `render`'s live viewer starts looking for a free port).
     A policy server agent (`ws://`): `policy_obs_map` (what it is sent, a dict or its JSON
     text: `dexdash.policy.obs_map`), `policy_action_horizon` (steps of each reply's chunk to
-    execute; None: the server's, else the chunk's length).
+    execute; None: the server's, else the chunk's length). `early_stop` (None; an
+    `EarlyStop`, a mapping or its JSON text, `{"target": 0.8}`): stop once the success rate
+    is decided above or below the target (`dexdash.rollout.early_stop`), at most
+    `n_rollouts` episodes.
 
     Each field is checked and converted when the spec is built (paths become `Path`s, JSON
     text becomes a dict); the spec is frozen, and `replace(**changes)` makes a checked copy.
@@ -240,6 +244,7 @@ class EvalSpec:
     viser_port: int = DEFAULT_VISER_PORT
     policy_obs_map: dict[str, Any] | None = None
     policy_action_horizon: int | None = None
+    early_stop: EarlyStop | None = None
 
     def __post_init__(self) -> None:
         agent = self.agent
@@ -293,6 +298,7 @@ class EvalSpec:
                 maximum=MAX_COUNT,
                 optional=True,
             ),
+            "early_stop": None if self.early_stop is None else EarlyStop.parse(self.early_stop),
         }
         for name, value in values.items():
             object.__setattr__(self, name, value)

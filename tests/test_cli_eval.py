@@ -30,6 +30,7 @@ ROBOMIMIC_FLAGS = (
 )
 DEXCAP_FLAGS = ("--json_path", "--error_path", "--hz", "--dp_eval_steps")
 DEXDASH_FLAGS = (
+    "--early_stop",
     "--workers",
     "--fps",
     "--per_episode_video",
@@ -95,6 +96,7 @@ def test_help_lists_every_flag(capsys):
             "--dp_eval_steps only applies to diffusion_policy agents",
         ),
         (("--agent", "expert", "--n_rollouts", "1"), "does not say which env it acts in"),
+        (("--agent", "expert", "--early_stop", "high"), '--early_stop takes {"target": RATE}'),
         (
             ("--agent", "expert", "--dataset_path", "/no/such/dir/d.hdf5"),
             "parent directory /no/such/dir does not exist",
@@ -134,6 +136,17 @@ def test_eval_prints_the_averaged_stats_and_writes_files(capsys, tmp_path):
     assert [row["steps"] for row in written["episodes"]] == [12, 12]
     with h5py.File(dataset, "r") as f:
         assert sorted(f["data"]) == ["demo_0", "demo_1"]
+
+
+def test_early_stop_ends_the_run_once_decided(capsys):
+    code, out, err = run_main(
+        capsys, *SIM, "--n_rollouts", "30", "--seed", "1", "--early_stop", '{"target": 0.5}'
+    )
+    assert code == 0, err
+    printed = json.loads(out)
+    assert printed["Num_Episode"] == 8
+    assert printed["Early_Stop"]["decided"] == "above"
+    assert printed["Early_Stop"]["episodes_saved"] == 22
 
 
 def test_without_seed_a_fresh_one_is_reported(capsys):

@@ -24,7 +24,8 @@ function renderOperator(job) {
   const stop = data?.stop;
   attend(prompt || null);
   const real = job?.real || (data && (prompt || stop));
-  panel.hidden = !real || (job && FINAL.has(job.status) && !prompt);
+  // A job its early-stopping rule decided stays on screen: the operator is told why it ended.
+  panel.hidden = !real || (job && FINAL.has(job.status) && !prompt && !job.decision);
   if (panel.hidden) return;
   $("#operator-job").textContent = job ? job.id : "";
   const link = $("#operator-view-link");
@@ -47,6 +48,8 @@ function renderOperator(job) {
   } else if (stop) {
     message.textContent = stop.message.replace(": stop it?", "");
     buttons.append(el("button", { type: "button", class: "danger big", "data-key": "stop", text: "Stop episode", onclick: () => answer(stop, stop.choices[0]) }));
+  } else if (job?.decision) {
+    message.textContent = decisionText(job);
   } else if (job && job.status === "running") {
     message.textContent = "Episode running…";
   } else {
@@ -55,6 +58,18 @@ function renderOperator(job) {
   $("#operator-note").textContent = state.promptNote;
   const robot = job?.spec?.env_args?.env_kwargs?.robot;
   $("#estop-row").hidden = !robot || FINAL.has(job.status);
+}
+
+/** What a job's early-stopping rule decided, in words ("" when it has not). */
+export function decisionText(job) {
+  const d = job?.decision;
+  if (!d) return "";
+  const rule = job.spec?.early_stop || {};
+  const against = rule.versus ? `than job ${rule.versus}` : `${d.decided === "above" ? "above" : "below"} ${rule.target}`;
+  const what = rule.versus ? `${d.decided} ${against}` : against;
+  const unit = rule.versus ? "discordant pairs" : "episodes";
+  const end = FINAL.has(job.status) ? "The job is done." : "The running episode finishes; no more start.";
+  return `Decided: ${what} after ${d.decided_at} ${unit}; ${d.episodes_saved} episodes saved. ${end}`;
 }
 
 // Attention: an operator looking at the robot, not the screen, notices a new prompt: a short

@@ -154,12 +154,45 @@ def prepare_job(
             f"--workers {body.workers}: a real-robot job holds the one robot and runs one "
             "episode at a time; leave workers out (or 1)"
         )
+    request = body.model_dump(mode="json")
+    if spec.early_stop is not None:
+        request["early_stop"] = spec.early_stop.as_json()
     return PreparedJob(
-        spec={**body.model_dump(mode="json"), **plan.to_json()},
+        spec={**request, **plan.to_json()},
         plan=plan,
         priority=body.priority,
         workers=body.workers,
     )
+
+
+def _versus_job(store: Store, body: JobCreate) -> JobRow | None:
+    """The job an `early_stop: {"versus": ID}` rule compares with (a bad rule or an unknown
+    id is a SpecError naming early_stop)."""
+    if body.early_stop is None:
+        return None
+    from dexdash.jobs import UnknownJobError
+    from dexdash.rollout.early_stop import EarlyStop
+
+    rule = EarlyStop.parse(body.early_stop, flag="early_stop")
+    if rule.versus is None:
+        return None
+    try:
+        return store.get_job(rule.versus)
+    except UnknownJobError as exc:
+        raise SpecError(f"early_stop.versus: {exc}") from None
+
+
+def _check_pairs(versus: JobRow, job: PreparedJob) -> None:
+    """A versus rule pairs episode i of both jobs: the same task from the same base seed."""
+    theirs = (versus.spec.get("env_args", {}).get("env_name"), versus.spec.get("seed"))
+    mine = (job.plan.env_args.get("env_name"), job.plan.seed)
+    if theirs != mine:
+        raise SpecError(
+            f"early_stop.versus: job {versus.id!r} ran {theirs[0]} from base seed {theirs[1]}, "
+            f"this job runs {mine[0]} from base seed {mine[1]}; a versus rule pairs episode i "
+            "of both jobs, so both need the same task and seed (leave seed out to take the "
+            "other job's)"
+        )
 
 
 async def submit_job(
@@ -167,6 +200,9 @@ async def submit_job(
 ) -> JobRow:
     """Validate `body` as this server allows and store it as a queued job; downloads and
     the robot check run in `resolver`."""
+    versus = _versus_job(store, body)
+    if versus is not None and body.seed is None:  # the pairs need the other job's seeds
+        body = body.model_copy(update={"seed": versus.spec.get("seed")})
     ref = _parse(body.agent)
     if ref.kind in ("url", "hf"):
         settings.access.check_agent(ref)  # refused before a thread is taken
@@ -179,6 +215,8 @@ async def submit_job(
         access=settings.access,
         check_robot=False,
     )
+    if versus is not None:
+        _check_pairs(versus, job)
     robot = job.plan.env_args["env_kwargs"].get("robot")
     if robot is not None:
         await resolver.run(f"the robot agent at {robot}", lambda: _check_robot(robot))

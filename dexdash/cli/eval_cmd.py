@@ -51,6 +51,7 @@ _EVAL_SPEC_FLAGS = (
     "viser_port",
     "policy_obs_map",
     "policy_action_horizon",
+    "early_stop",
 )
 
 
@@ -329,6 +330,14 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         help="policy server agents (ws://): actions of each returned chunk to execute before "
         "the next request (default: the server metadata's action_horizon, else the chunk's "
         "length)",
+    )
+    ev.add_argument(
+        "--early_stop",
+        metavar="RULE",
+        help='stop once the answer is known: a target success rate (0.8, or {"target": 0.8, '
+        '"level": 0.05}: decided above or below it) or, with --server, {"versus": JOB_ID} '
+        "(decided better or worse than that job on the same seeds); the error rate holds "
+        "however early it stops (level, default 0.05); --n_rollouts is the most it runs",
     )
     ev.add_argument(
         "--server",

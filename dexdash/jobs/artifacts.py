@@ -70,7 +70,8 @@ def label_attrs(history: Sequence[LabelChange]) -> dict[str, Any]:
 def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
     """`dexdash.rollout.stats.aggregate` over the job's completed episodes (their verdicts),
     the format of `dexdash eval --json_path`, with a robot agent's timing figures when the
-    episodes ran on one; None while none has completed."""
+    episodes ran on one and the early-stopping rule's state (`Early_Stop`) when the job has
+    one; None while none has completed."""
     from dexdash.rollout.stats import aggregate
 
     completed = store.episodes(job_id, status="completed")
@@ -86,6 +87,9 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
         from dexdash.robot.episode_timing import EpisodeTiming, with_robot_stats
 
         stats = with_robot_stats(stats, {i: EpisodeTiming.from_json(t) for i, t in timings.items()})
+    early_stop = store.early_stop(job_id)
+    if early_stop is not None:
+        stats["Early_Stop"] = {k: v for k, v in early_stop.items() if k != "history"}
     return stats
 
 

@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["APPLICATION_ID", "SCHEMA_VERSION", "Database", "sql_list"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 # PRAGMA application_id of a dexdash store ("dexd"), so a foreign SQLite file is recognised.
 APPLICATION_ID = 0x64657864
 
@@ -57,7 +57,8 @@ SCHEMA = (
         started_at REAL,
         finished_at REAL,
         error TEXT,
-        last_served INTEGER NOT NULL DEFAULT 0
+        last_served INTEGER NOT NULL DEFAULT 0,
+        decision TEXT
     )""",
     "CREATE INDEX jobs_by_status ON jobs (status, priority)",
     f"""CREATE TABLE episodes (
@@ -93,7 +94,19 @@ SCHEMA = (
     )""",
     "CREATE INDEX prompts_pending ON prompts (job_id) "
     "WHERE answered_at IS NULL AND withdrawn_at IS NULL",
+    _SWEEPS := """CREATE TABLE sweeps (
+        seq INTEGER PRIMARY KEY,
+        id TEXT NOT NULL UNIQUE,
+        created_at REAL NOT NULL,
+        job_ids TEXT NOT NULL
+    )""",
 )
+# What brings a store of version v to v + 1, in the transaction that opens it: a store
+# written by an older dexdash is read as it is and gains what this one records.
+MIGRATIONS = {
+    # 2: an early-stopped job's decision (`jobs.decision`), and sweeps of several agents.
+    1: ("ALTER TABLE jobs ADD COLUMN decision TEXT", _SWEEPS),
+}
 
 
 _D = TypeVar("_D", bound="Database")
@@ -315,16 +328,22 @@ class Database:
                 c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
                 return
             self._check_schema(version, app_id, tables)
+            for old in range(version, SCHEMA_VERSION):
+                for statement in MIGRATIONS[old]:
+                    c.execute(statement)
+            c.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
 
     def _check_schema(self, version: int, app_id: int, tables: list[str]) -> None:
+        """A dexdash store of this version, or of an older one (migrated when opened for
+        writing, read as it is when opened read-only)."""
         if app_id != APPLICATION_ID:
             raise StoreError(
                 f"{self.path} is an SQLite database but not a dexdash store "
                 f"(application_id {app_id}, tables: {', '.join(tables) or 'none'})"
             )
-        if version != SCHEMA_VERSION:
+        if version != SCHEMA_VERSION and not (1 <= version < SCHEMA_VERSION):
             raise SchemaVersionError(
                 f"{self.path} has store schema version {version}; this dexdash reads "
-                f"version {SCHEMA_VERSION} only"
+                f"versions 1 to {SCHEMA_VERSION}"
                 + (" (it was written by a newer dexdash)" if version > SCHEMA_VERSION else "")
             )

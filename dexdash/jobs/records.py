@@ -77,6 +77,8 @@ class JobRow:
     started_at: float | None
     finished_at: float | None
     error: str | None
+    # What an early-stopping rule decided, when it did (`dexdash.jobs.early_stop`).
+    decision: dict[str, Any] | None = None
 
     @property
     def finished(self) -> bool:
@@ -342,7 +344,13 @@ def job_row(row: sqlite3.Row) -> JobRow:
         started_at=row["started_at"],
         finished_at=row["finished_at"],
         error=row["error"],
+        # A store of schema version 1 opened read-only has no decisions.
+        decision=json.loads(row["decision"]) if _has(row, "decision") else None,
     )
+
+
+def _has(row: sqlite3.Row, column: str) -> bool:
+    return column in row.keys() and row[column] is not None  # noqa: SIM118 (`in row`: values)
 
 
 def episode_row(row: sqlite3.Row) -> EpisodeRow:

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 from dexdash.jobs import rules
 from dexdash.jobs.db import Database
+from dexdash.jobs.early_stop import check_early_stop, job_early_stop
 from dexdash.jobs.errors import StateError, StoreError, UnknownJobError
 from dexdash.jobs.prompts import Prompts
 from dexdash.jobs.records import (
@@ -218,6 +219,12 @@ class Store(Database):
             rules.finish(conn, job.id, "cancelled", None, now)
             return rules.get_job(conn, job.id)
 
+    def early_stop(self, job_id: str) -> dict[str, Any] | None:
+        """The job's early-stopping rule on its episodes now, with its recorded decision
+        (`dexdash.jobs.early_stop.job_early_stop`); None for a job without one."""
+        with self.read() as conn:
+            return job_early_stop(conn, rules.get_job(conn, job_id))
+
     def is_cancelled(self, job_id: str) -> bool:
         """Whether running episodes of the job should stop: it was cancelled or has failed
         (any final status)."""
@@ -359,6 +366,7 @@ class Store(Database):
                 ),
             )
             rules.withdraw(conn, job_id, now, index)
+            check_early_stop(conn, job_id, now)
             rules.settle(conn, job_id, now)
             return rules.get_episode(conn, job_id, index)
 
@@ -398,6 +406,7 @@ class Store(Database):
                 (status, error, status, status, status, now, job_id, index),
             )
             rules.withdraw(conn, job_id, now, index)
+            check_early_stop(conn, job_id, now)
             rules.settle(conn, job_id, now)
             return rules.get_episode(conn, job_id, index)
 
@@ -481,4 +490,7 @@ class Store(Database):
                 "WHERE job_id = ? AND episode_index = ?",
                 (success, source, json.dumps(history), job_id, index),
             )
+            # A correction can decide a running job's rule (never undo a decision made).
+            check_early_stop(conn, job_id, now)
+            rules.settle(conn, job_id, now)
             return rules.get_episode(conn, job_id, index)

@@ -25,12 +25,13 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError, SpecError
 from dexdash.policy.base import Policy
+from dexdash.rollout.early_stop import EarlyStop, RunMonitor
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort
@@ -89,6 +90,7 @@ def evaluate(
     progress: bool = True,
     policy_obs_map: dict[str, Any] | str | None = None,
     policy_action_horizon: int | None = None,
+    early_stop: EarlyStop | Mapping[str, Any] | str | float | None = None,
 ) -> EvalResult:
     """Evaluate `agent` with the options of `dexdash eval` (see `dexdash.spec.EvalSpec`).
 
@@ -138,6 +140,10 @@ def evaluate(
             keys (`dexdash.policy.obs_map`), a dict or its JSON text.
         policy_action_horizon: For a `ws://` agent: steps of each reply's action chunk to
             execute; None: the server's `action_horizon`, else the chunk's length.
+        early_stop: Stop once the success rate is decided above or below a target
+            (`{"target": 0.8, "level": 0.05}`, or the rate alone; `dexdash.rollout.early_stop`):
+            episodes not started by then do not run, those running finish; the stats'
+            `Early_Stop` says what was decided, when, and the episodes saved.
 
     Returns:
         The averaged stats (robomimic's keys, `Success_Rate_CI95`, latency), the
@@ -188,6 +194,7 @@ def evaluate(
         robot=robot,
         policy_obs_map=policy_obs_map,
         policy_action_horizon=policy_action_horizon,
+        early_stop=early_stop,
     )
     try:
         spec = EvalSpec(**flags)
@@ -244,6 +251,10 @@ class _Evaluation:
         self.live: LiveView | None = None  # set by a `render` run
         self.feed: EpisodeFeed | None = None  # this process's viewer feed (`render`)
         self.pool: EpisodePool | None = None  # the workers of a `workers > 1` run
+        # The early-stopping rule, checked (a versus rule needs a server) before anything runs.
+        self.monitor = (
+            None if spec.early_stop is None else RunMonitor(spec.early_stop, spec.n_rollouts)
+        )
 
     def run(self) -> EvalResult:
         """The run; with `render`, a live viewer shows its episodes while they run and,
@@ -398,11 +409,15 @@ class _Evaluation:
         local_episodes = 0
         ended_by_operator = False
         bar = _progress_bar(spec, enabled=self.progress)
+        monitor = self.monitor
         try:
             if n_workers == 1:
-                outcomes = self._local(envs, policy, plan, outputs, iter(range(spec.n_rollouts)))
+                indices = iter(range(spec.n_rollouts)) if monitor is None else monitor.indices()
+                outcomes = self._local(envs, policy, plan, outputs, indices)
             else:
-                outcomes = self._in_pool(envs, policy, plan, outputs)
+                outcomes = self._in_pool(
+                    envs, policy, plan, outputs, stop=None if monitor is None else monitor.decided
+                )
             try:
                 for outcome in outcomes:
                     stats = outcome.result.stats
@@ -413,6 +428,8 @@ class _Evaluation:
                     policy_s += outcome.policy_s
                     local_episodes += outcome.worker_pid == os.getpid()
                     outputs.add(outcome)
+                    if monitor is not None:
+                        monitor.add(stats.index, stats.success)
                     n_success = sum(s.success for s in episodes)
                     bar.update(1)
                     bar.set_postfix(success=f"{n_success}/{len(episodes)}")
@@ -428,6 +445,8 @@ class _Evaluation:
             bar.close()
             outputs.close()
         aggregated = aggregate(episodes)
+        if monitor is not None:
+            aggregated["Early_Stop"] = monitor.summary()
         if robot_timings:
             from dexdash.robot.episode_timing import with_robot_stats
 
@@ -499,7 +518,13 @@ class _Evaluation:
         )
 
     def _in_pool(
-        self, envs: list[Env], policy: Policy, plan: RunPlan, outputs: EvalOutputs
+        self,
+        envs: list[Env],
+        policy: Policy,
+        plan: RunPlan,
+        outputs: EvalOutputs,
+        *,
+        stop: Callable[[], bool] | None = None,
     ) -> Iterator[EpisodeOutcome]:
         # This process runs episodes too: the pool has n_workers - 1 (see rollout/parallel.py),
         # started by _run. It is closed here, so that the run's wall time includes that.
@@ -516,6 +541,7 @@ class _Evaluation:
             yield from pool.run(
                 list(range(self.spec.n_rollouts)),
                 local=lambda indices: self._local(envs, policy, plan, outputs, indices),
+                stop=stop,
             )
 
 

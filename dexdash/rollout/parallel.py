@@ -230,6 +230,7 @@ class EpisodePool:
         indices: list[int],
         *,
         local: Callable[[Iterator[int]], Iterator[EpisodeOutcome]] | None = None,
+        stop: Callable[[], bool] | None = None,
     ) -> Iterator[EpisodeOutcome]:
         """Yield the outcome of every index as it finishes (any order).
 
@@ -238,6 +239,8 @@ class EpisodePool:
         row), from the start, while the workers are still loading, and the workers' results
         are collected between its own. It leaves at least one episode per worker, so that a
         run the caller could finish alone before the workers are up still ends in parallel.
+        Once `stop()` is true (checked after each outcome) the indices no process has taken
+        are dropped; those running finish and are yielded.
         A worker that raises or dies ends the run with a `WorkerError` holding its traceback.
         """
         if not self._started:
@@ -249,25 +252,51 @@ class EpisodePool:
         pending = set(indices)
         taken = 0
 
+        stopped = False
+
         def take() -> Iterator[int]:
             nonlocal taken
-            while len(indices) - taken > len(self._processes):
+            while not stopped and len(indices) - taken > len(self._processes):
                 index = self._take_job()
                 if index is None:
                     return
                 taken += 1
                 yield index
 
+        def received(outcomes: Iterator[EpisodeOutcome]) -> Iterator[EpisodeOutcome]:
+            nonlocal stopped
+            for outcome in outcomes:
+                yield outcome
+                if not stopped and stop is not None and stop():
+                    stopped = True
+                    self._drop_queued(pending)
+
         if local is not None:
-            for outcome in local(take()):
+            for outcome in received(local(take())):
                 pending.discard(outcome.result.stats.index)
                 yield outcome
                 while (message := self._next_message(block=False)) is not None:
-                    yield from self._receive(message, pending)
+                    yield from received(self._receive(message, pending))
         while pending:
             message = self._next_message(block=True)
             assert message is not None
-            yield from self._receive(message, pending)
+            yield from received(self._receive(message, pending))
+
+    def _drop_queued(self, pending: set[int]) -> None:
+        """Take the indices no process has taken out of the queue (and out of `pending`);
+        the workers' stop sentinels go back."""
+        sentinels = 0
+        while True:
+            try:
+                index = self._jobs.get(timeout=0.05)
+            except queue.Empty:
+                break
+            if index is None:
+                sentinels += 1
+            else:
+                pending.discard(index)
+        for _ in range(sentinels):
+            self._jobs.put(None)
 
     @staticmethod
     def _receive(message: tuple[Any, ...], pending: set[int]) -> Iterator[EpisodeOutcome]:

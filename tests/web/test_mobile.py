@@ -38,9 +38,9 @@ def device_page(new_page):
     return make
 
 
-def _real_job(api, n: int = 2) -> str:
+def _real_job(api, n: int = 2, **extra) -> str:
     body = {"agent": "expert", "env": "lift_box", "n_rollouts": n, "horizon": LONG_HORIZON,
-            "seed": 5, "env_kwargs": {"real": True}}  # fmt: skip
+            "seed": 5, "env_kwargs": {"real": True}, **extra}  # fmt: skip
     return api.post("/api/jobs", json=body).json()["id"]
 
 
@@ -96,6 +96,22 @@ def test_the_operator_view_drives_a_real_robot_job_by_taps_on_a_phone(device_pag
     assert [e["verdict"] for e in episodes] == [True, False]
     assert all(e["label_source"] == "operator" for e in episodes)
     assert not page.title().startswith("(!)")  # nothing waits any more
+
+
+def test_the_operator_is_told_when_the_early_stopping_rule_decides(device_page, api):
+    # At level 0.5 three successes in a row decide against 0.5 (M_3 = 2^3 / 4 = 2 = 1/level).
+    job_id = _real_job(api, n=6, early_stop={"target": 0.5, "level": 0.5})
+    page = device_page(f"/operator/{job_id}", **PHONE)
+    for episode in range(3):
+        _tap_through_episode(page, episode, "Yes")
+    message = page.locator("#operator-message")
+    message.locator("text=Decided: above 0.5 after 3 episodes").wait_for(timeout=60_000)
+    page.locator("#operator-message:has-text('The job is done.')").wait_for(timeout=30_000)
+    assert "3 episodes saved" in message.inner_text()
+    screenshot(page, "operator_view_phone_decided")
+    job = wait_for_job(api, job_id)
+    assert job["status"] == "completed" and job["progress"]["cancelled"] == 3
+    assert job["stats"]["Early_Stop"]["decided"] == "above"
 
 
 def test_a_new_prompt_sounds_unless_the_sound_is_off(device_page, api):

@@ -69,6 +69,7 @@ def _job_public(
         success_rate_ci95=ci95,
         stats=stats,
         waiting=waiting if progress.queued and not job.finished else None,
+        early_stop=store.early_stop(job.id) if with_stats else None,
     )
     if trusted:
         return public

@@ -12,6 +12,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dexdash.jobs.records import ROBOT_STATS_KEY
+from dexdash.rollout.early_stop import EarlyStop
 from dexdash.spec import (
     DEFAULT_CAMERA_NAMES,
     DEFAULT_CAMERA_SIZE,
@@ -129,6 +130,13 @@ class JobCreate(BaseModel):
         description="policy server agents (ws://): actions of each chunk to execute "
         "(default: the server's action_horizon, else the chunk's length)",
     )
+    early_stop: dict[str, Any] | None = Field(
+        None,
+        description='stop once decided: {"target": RATE} (the success rate above or below '
+        'RATE) or {"versus": JOB_ID} (better or worse than a job on the same task and seeds; '
+        'seed defaults to that job\'s), with "level" the error rate (0.05); at most '
+        "n_rollouts episodes",
+    )
     priority: int = Field(
         0, ge=-1_000_000, le=1_000_000, description="higher runs first; equal: round-robin"
     )
@@ -165,6 +173,9 @@ class JobCreate(BaseModel):
             robot=self.robot,
             policy_obs_map=self.policy_obs_map,
             policy_action_horizon=self.policy_action_horizon,
+            early_stop=None
+            if self.early_stop is None
+            else EarlyStop.parse(self.early_stop, flag="early_stop"),
         )
 
     @classmethod
@@ -181,6 +192,8 @@ class JobCreate(BaseModel):
         for name in ("env_kwargs", "policy_obs_map"):
             if isinstance(body.get(name), str):
                 body[name] = json.loads(body[name])
+        if body.get("early_stop") is not None:  # an EarlyStop, or its text: the server checks
+            body["early_stop"] = EarlyStop.parse(body["early_stop"]).as_json()
         if "camera_names" in body:
             body["camera_names"] = list(body["camera_names"])
         if flags.get("workers") not in (None, 1):
@@ -227,6 +240,10 @@ class JobPublic(BaseModel):
     stats: dict[str, Any] | None = None
     # Why its queued episodes do not start now (a full disk); null when they do.
     waiting: str | None = None
+    # What its early-stopping rule decided and when (null: no rule, or not decided yet),
+    # and (GET /api/jobs/{id} only) the rule on its episodes now: the interval, its history.
+    decision: dict[str, Any] | None = None
+    early_stop: dict[str, Any] | None = None
 
 
 class JobsPublic(BaseModel):
