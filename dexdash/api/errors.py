@@ -29,6 +29,7 @@ from dexdash.jobs import (
     UnknownEpisodeError,
     UnknownJobError,
     UnknownPromptError,
+    UnknownSweepError,
 )
 from dexdash.robot.errors import RobotConnectionError, RobotError
 
@@ -64,6 +65,7 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (UnknownJobError, 404),
     (UnknownEpisodeError, 404),
     (UnknownPromptError, 404),
+    (UnknownSweepError, 404),
     (UnknownArtifactError, 404),
     (ArtifactNameError, 400),
     (AccessRefused, 403),

@@ -36,7 +36,7 @@ from dexdash.jobs.store import Store
 from dexdash.policy.agent_ref import AgentRef
 from dexdash.rollout.plan import RunPlan, plan_run
 
-__all__ = ["PreparedJob", "fetch_agent", "prepare_job", "submit_job"]
+__all__ = ["PreparedJob", "fetch_agent", "prepare_job", "resolve_job", "submit_job"]
 
 ROBOT_CHECK_S = 3.0  # how long a submit waits for the robot agent to answer
 READ_TIMEOUT_S = 10.0  # a download's connect and each read, at most
@@ -55,6 +55,17 @@ class PreparedJob:
     @property
     def seeds(self) -> tuple[int, ...]:
         return tuple(self.plan.episode_seed(i) for i in range(self.plan.n_rollouts))
+
+    def store_fields(self) -> dict[str, Any]:
+        """`Store.create_job`'s arguments besides the spec."""
+        seeds = self.seeds
+        return {
+            "n_episodes": len(seeds),
+            "seeds": seeds,
+            "priority": self.priority,
+            "workers": self.workers,
+            "real": self.plan.real,
+        }
 
 
 def _check_robot(address: str) -> None:
@@ -195,11 +206,11 @@ def _check_pairs(versus: JobRow, job: PreparedJob) -> None:
         )
 
 
-async def submit_job(
+async def resolve_job(
     store: Store, body: JobCreate, *, settings: Settings, resolver: Resolver
-) -> JobRow:
-    """Validate `body` as this server allows and store it as a queued job; downloads and
-    the robot check run in `resolver`."""
+) -> PreparedJob:
+    """Validate and plan `body` as this server allows (downloads and the robot check in
+    `resolver`), without storing anything."""
     versus = _versus_job(store, body)
     if versus is not None and body.seed is None:  # the pairs need the other job's seeds
         body = body.model_copy(update={"seed": versus.spec.get("seed")})
@@ -220,13 +231,13 @@ async def submit_job(
     robot = job.plan.env_args["env_kwargs"].get("robot")
     if robot is not None:
         await resolver.run(f"the robot agent at {robot}", lambda: _check_robot(robot))
-    seeds = job.seeds
-    return await run_in_threadpool(
-        store.create_job,
-        job.spec,
-        n_episodes=len(seeds),
-        seeds=seeds,
-        priority=job.priority,
-        workers=job.workers,
-        real=job.plan.real,
-    )
+    return job
+
+
+async def submit_job(
+    store: Store, body: JobCreate, *, settings: Settings, resolver: Resolver
+) -> JobRow:
+    """Validate `body` as this server allows and store it as a queued job; downloads and
+    the robot check run in `resolver`."""
+    job = await resolve_job(store, body, settings=settings, resolver=resolver)
+    return await run_in_threadpool(store.create_job, job.spec, **job.store_fields())

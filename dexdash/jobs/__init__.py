@@ -13,6 +13,7 @@ from dexdash.jobs.errors import (
     UnknownEpisodeError,
     UnknownJobError,
     UnknownPromptError,
+    UnknownSweepError,
 )
 from dexdash.jobs.records import (
     BLOCKING_PROMPT_KINDS,
@@ -55,5 +56,6 @@ __all__ = [
     "UnknownEpisodeError",
     "UnknownJobError",
     "UnknownPromptError",
+    "UnknownSweepError",
     "stats_to_json",
 ]

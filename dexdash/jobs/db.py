@@ -98,7 +98,7 @@ SCHEMA = (
         seq INTEGER PRIMARY KEY,
         id TEXT NOT NULL UNIQUE,
         created_at REAL NOT NULL,
-        job_ids TEXT NOT NULL
+        points TEXT NOT NULL
     )""",
 )
 # What brings a store of version v to v + 1, in the transaction that opens it: a store

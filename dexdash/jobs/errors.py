@@ -20,6 +20,7 @@ __all__ = [
     "UnknownEpisodeError",
     "UnknownJobError",
     "UnknownPromptError",
+    "UnknownSweepError",
 ]
 
 
@@ -49,6 +50,12 @@ class UnknownEpisodeError(_NotFound):
         super().__init__(
             f"job {job_id!r} has no episode {index!r}; its episodes are 0..{n_episodes - 1}"
         )
+
+
+class UnknownSweepError(_NotFound):
+    def __init__(self, sweep_id: object) -> None:
+        self.sweep_id = sweep_id
+        super().__init__(f"unknown sweep {sweep_id!r}")
 
 
 class UnknownPromptError(_NotFound):

@@ -14,7 +14,7 @@ import operator
 import secrets
 import sqlite3
 import string
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import PurePosixPath, PureWindowsPath
 from typing import TYPE_CHECKING, Any
@@ -310,6 +310,53 @@ def artifacts_text(value: Mapping[str, str] | None) -> str:
                 f"got {rel!r}"
             )
     return to_json_text("artifacts", dict(value))
+
+
+@dataclass(frozen=True)
+class NewJob:
+    """A job checked and ready to insert (`new_job`; `dexdash.jobs.rules.insert_job`)."""
+
+    spec_json: str
+    n_episodes: int
+    seeds: tuple[int, ...]
+    priority: int
+    real: bool
+    workers: int | None
+
+
+def new_job(
+    spec: Mapping[str, Any],
+    *,
+    n_episodes: int,
+    seeds: Sequence[int],
+    priority: int = 0,
+    real: bool = False,
+    workers: int | None = None,
+) -> NewJob:
+    """Check a job's fields (`Store.create_job` says what they mean); ValueError names the
+    one at fault."""
+    from dexdash.sim.options import MAX_SEED
+
+    spec_json = json_object_text("spec", spec)
+    n_episodes = check_int("n_episodes", n_episodes, low=1)
+    if isinstance(seeds, str | bytes | Mapping) or not isinstance(seeds, Iterable):
+        raise ValueError(f"seeds must be a sequence of ints, one per episode; got {seeds!r}")
+    seed_list = [check_int(f"seeds[{i}]", s, low=0, high=MAX_SEED) for i, s in enumerate(seeds)]
+    if len(seed_list) != n_episodes:
+        raise ValueError(
+            f"seeds has {len(seed_list)} entries but n_episodes is {n_episodes}; "
+            "give one seed per episode"
+        )
+    priority = check_int("priority", priority)
+    real = bool(check_flag("real", real))
+    if workers is not None:
+        workers = check_int("workers", workers, low=1)
+        if real and workers != 1:
+            raise ValueError(
+                f"workers must be 1 or None for a real-robot job (it holds the robot and "
+                f"runs one episode at a time); got {workers}"
+            )
+    return NewJob(spec_json, n_episodes, tuple(seed_list), priority, real, workers)
 
 
 def new_job_id() -> str:

@@ -19,10 +19,12 @@ from dexdash.jobs.records import (
     EPISODE_STATUSES,
     EpisodeRow,
     JobRow,
+    NewJob,
     PromptRow,
     episode_row,
     job_row,
     last_line,
+    new_job_id,
     prompt_row,
 )
 
@@ -32,6 +34,7 @@ __all__ = [
     "get_episode",
     "get_job",
     "get_prompt",
+    "insert_job",
     "settle",
     "withdraw",
 ]
@@ -44,6 +47,24 @@ def get_job(conn: sqlite3.Connection, job_id: object) -> JobRow:
     if row is None:
         raise UnknownJobError(job_id)
     return job_row(row)
+
+
+def insert_job(conn: sqlite3.Connection, job: NewJob, now: float) -> JobRow:
+    """Insert a queued job and its queued episodes under a fresh id (drawn inside the
+    transaction, so no other writer can take it meanwhile)."""
+    job_id = new_job_id()
+    while conn.execute("SELECT 1 FROM jobs WHERE id = ?", (job_id,)).fetchone():
+        job_id = new_job_id()  # pragma: no cover (36 ** 9 ids)
+    conn.execute(
+        "INSERT INTO jobs (id, spec, status, priority, real, n_episodes, workers, created_at) "
+        "VALUES (?, ?, 'queued', ?, ?, ?, ?, ?)",
+        (job_id, job.spec_json, job.priority, int(job.real), job.n_episodes, job.workers, now),
+    )
+    conn.executemany(
+        "INSERT INTO episodes (job_id, episode_index, seed, status) VALUES (?, ?, ?, 'queued')",
+        [(job_id, i, seed) for i, seed in enumerate(job.seeds)],
+    )
+    return get_job(conn, job_id)
 
 
 def get_episode(conn: sqlite3.Connection, job_id: object, index: object) -> EpisodeRow:

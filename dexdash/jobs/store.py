@@ -20,14 +20,14 @@ import functools
 import json
 import sqlite3
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from dexdash.jobs import rules
 from dexdash.jobs.db import Database
 from dexdash.jobs.early_stop import check_early_stop, job_early_stop
-from dexdash.jobs.errors import StateError, StoreError, UnknownJobError
+from dexdash.jobs.errors import StateError, UnknownJobError
 from dexdash.jobs.prompts import Prompts
 from dexdash.jobs.records import (
     EPISODE_STATUSES,
@@ -47,10 +47,11 @@ from dexdash.jobs.records import (
     episode_row,
     job_row,
     json_object_text,
-    new_job_id,
+    new_job,
 )
+from dexdash.jobs.rules import insert_job
 from dexdash.jobs.scheduling import claim_next
-from dexdash.sim.options import MAX_SEED
+from dexdash.jobs.sweeps import Sweeps
 
 if TYPE_CHECKING:
     from dexdash.jobs.feed import ChangeFeed
@@ -69,6 +70,11 @@ class Store(Database):
     def prompts(self) -> Prompts:
         """The operator's prompts (`dexdash.jobs.prompts`)."""
         return Prompts(self)
+
+    @functools.cached_property
+    def sweeps(self) -> Sweeps:
+        """Sweeps of several agents (`dexdash.jobs.sweeps`)."""
+        return Sweeps(self)
 
     def changes(self) -> ChangeFeed:
         """A feed of what changes from now on (read-only, on its own connection)."""
@@ -92,45 +98,11 @@ class Store(Database):
         `seeds[i]`) in one transaction. Higher `priority` runs first. A `real` job holds the
         robot: its episodes run one at a time, in order. `workers` caps how many episodes of
         the job run at once (None: as many as the pool has; a real job runs one)."""
-        spec_json = json_object_text("spec", spec)
-        n_episodes = check_int("n_episodes", n_episodes, low=1)
-        if isinstance(seeds, str | bytes | Mapping) or not isinstance(seeds, Iterable):
-            raise ValueError(f"seeds must be a sequence of ints, one per episode; got {seeds!r}")
-        seed_list = [check_int(f"seeds[{i}]", s, low=0, high=MAX_SEED) for i, s in enumerate(seeds)]
-        if len(seed_list) != n_episodes:
-            raise ValueError(
-                f"seeds has {len(seed_list)} entries but n_episodes is {n_episodes}; "
-                "give one seed per episode"
-            )
-        priority = check_int("priority", priority)
-        real = bool(check_flag("real", real))
-        if workers is not None:
-            workers = check_int("workers", workers, low=1)
-            if real and workers != 1:
-                raise ValueError(
-                    f"workers must be 1 or None for a real-robot job (it holds the robot and "
-                    f"runs one episode at a time); got {workers}"
-                )
-        now = time.time()
-        for _ in range(8):
-            job_id = new_job_id()
-            try:
-                with self.write() as conn:
-                    conn.execute(
-                        "INSERT INTO jobs (id, spec, status, priority, real, n_episodes, "
-                        "workers, created_at) VALUES (?, ?, 'queued', ?, ?, ?, ?, ?)",
-                        (job_id, spec_json, priority, int(real), n_episodes, workers, now),
-                    )
-                    conn.executemany(
-                        "INSERT INTO episodes (job_id, episode_index, seed, status) "
-                        "VALUES (?, ?, ?, 'queued')",
-                        [(job_id, i, seed) for i, seed in enumerate(seed_list)],
-                    )
-                    return rules.get_job(conn, job_id)
-            except sqlite3.IntegrityError as exc:
-                if "jobs.id" not in str(exc):
-                    raise
-        raise StoreError("could not draw an unused job id in 8 tries")  # pragma: no cover
+        job = new_job(
+            spec, n_episodes=n_episodes, seeds=seeds, priority=priority, real=real, workers=workers
+        )
+        with self.write() as conn:
+            return insert_job(conn, job, time.time())
 
     def get_job(self, job_id: str) -> JobRow:
         with self.read() as conn:

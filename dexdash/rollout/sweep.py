@@ -15,6 +15,7 @@ from __future__ import annotations
 import glob
 import os
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,17 @@ from dexdash.rollout.eval_result import EvalResult
 from dexdash.rollout.stats import discordant_pairs, mcnemar_exact_p_value, wilson_interval
 from dexdash.spec import EvalSpec
 
-__all__ = ["SweepPoint", "SweepResult", "checkpoint_epoch", "expand_agents", "run_sweep"]
+__all__ = [
+    "Standing",
+    "SweepPoint",
+    "SweepResult",
+    "Verdict",
+    "checkpoint_epoch",
+    "epoch_order",
+    "expand_agents",
+    "judge",
+    "run_sweep",
+]
 
 ALPHA = 0.05
 _EPOCH_IN_NAME = re.compile(r"epoch[_-]?(\d+)", re.IGNORECASE)
@@ -70,20 +81,21 @@ def checkpoint_epoch(agent: str) -> int | None:
 
 
 @dataclass(frozen=True)
-class SweepPoint:
-    """One agent of a sweep and how it did."""
+class Standing:
+    """How one agent of a sweep did: its completed episodes' verdicts, index -> (seed,
+    success), which pair it with the other agents' episodes."""
 
     agent: str
     epoch: int | None
-    result: EvalResult
+    verdicts: Mapping[int, tuple[int, bool]]
 
     @property
     def n(self) -> int:
-        return len(self.result.episodes)
+        return len(self.verdicts)
 
     @property
     def successes(self) -> int:
-        return sum(bool(e.success) for e in self.result.episodes)
+        return sum(bool(won) for _, won in self.verdicts.values())
 
     @property
     def rate(self) -> float:
@@ -99,68 +111,132 @@ class SweepPoint:
             "epoch": self.epoch,
             "n": self.n,
             "successes": self.successes,
-            "success_rate": self.rate,
-            "ci95": list(self.ci95),
+            "success_rate": self.rate if self.n else None,
+            "ci95": list(self.ci95) if self.n else None,
         }
 
 
 @dataclass(frozen=True)
-class SweepResult:
-    """The points in evaluation order, the best and runner-up, and their paired test."""
+class Verdict:
+    """The best of a sweep, its runner-up, and the exact McNemar test of the two on their
+    paired episodes (None without a runner-up)."""
 
-    seed: int
-    points: tuple[SweepPoint, ...]
-    best: SweepPoint
-    runner_up: SweepPoint | None
-    p_value: float | None  # exact McNemar, best against runner-up (paired by episode)
+    best: Standing
+    runner_up: Standing | None
+    p_value: float | None
     discordant: tuple[int, int] | None  # (best only, runner-up only)
+    n_pairs: int = 0
 
     @property
     def distinguishable(self) -> bool:
         return self.p_value is not None and self.p_value < ALPHA
 
+    def comparison(self) -> dict[str, Any] | None:
+        if self.runner_up is None:
+            return None
+        return {
+            "test": "mcnemar_exact",
+            "p_value": self.p_value,
+            "n_pairs": self.n_pairs,
+            "discordant": list(self.discordant or (0, 0)),
+            "alpha": ALPHA,
+            "distinguishable": self.distinguishable,
+        }
+
+
+def _rank_key(point: Standing) -> tuple[float, float, int]:
+    epoch = point.epoch if point.epoch is not None else 0
+    return (point.rate, point.ci95[0], -epoch)
+
+
+def judge(standings: Sequence[Standing]) -> Verdict | None:
+    """The best of the agents that have episodes (the highest success rate; ties: the
+    higher lower bound of the Wilson interval, then the earlier epoch) against the
+    runner-up, paired episode by episode; None when no agent has an episode."""
+    ranked = sorted((s for s in standings if s.n), key=_rank_key, reverse=True)
+    if not ranked:
+        return None
+    best = ranked[0]
+    if len(ranked) == 1:
+        return Verdict(best=best, runner_up=None, p_value=None, discordant=None)
+    runner_up = ranked[1]
+    pairs, only_best, only_runner = discordant_pairs(best.verdicts, runner_up.verdicts)
+    return Verdict(
+        best=best,
+        runner_up=runner_up,
+        p_value=mcnemar_exact_p_value(only_best, only_runner),
+        discordant=(only_best, only_runner),
+        n_pairs=pairs,
+    )
+
+
+def epoch_order(agents: Sequence[str], epochs: Mapping[str, int | None]) -> list[str]:
+    """`agents` by training epoch when every one has an epoch, else as given."""
+    if all(epochs.get(a) is not None for a in agents):
+        return sorted(agents, key=lambda a: (epochs[a], agents.index(a)))
+    return list(agents)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One agent of a `run_sweep` and its run."""
+
+    agent: str
+    epoch: int | None
+    result: EvalResult
+
+    def standing(self) -> Standing:
+        verdicts = {e.index: (e.seed, bool(e.success)) for e in self.result.episodes}
+        return Standing(self.agent, self.epoch, verdicts)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """The points in evaluation order, and the best against the runner-up."""
+
+    seed: int
+    points: tuple[SweepPoint, ...]
+    verdict: Verdict
+
+    @property
+    def best(self) -> Standing:
+        return self.verdict.best
+
+    @property
+    def runner_up(self) -> Standing | None:
+        return self.verdict.runner_up
+
     def to_json(self) -> dict[str, Any]:
         return {
             "seed": self.seed,
-            "agents": [p.row() for p in self.points],
+            "agents": [p.standing().row() for p in self.points],
             "best": self.best.row(),
             "runner_up": None if self.runner_up is None else self.runner_up.row(),
-            "paired_test": None
-            if self.runner_up is None
-            else {
-                "test": "mcnemar_exact",
-                "p_value": self.p_value,
-                "discordant": list(self.discordant or (0, 0)),
-                "alpha": ALPHA,
-                "distinguishable": self.distinguishable,
-            },
+            "paired_test": self.verdict.comparison(),
         }
 
     def table(self) -> str:
         """The sweep as a text table, the best marked, and the verdict on the runner-up."""
         lines = [f"{'agent':<48} {'epoch':>6} {'success':>9} {'95% interval':>15}"]
-        for p in self.points:
-            mark = "  <- best" if p is self.best else ""
+        for point in self.points:
+            p = point.standing()
+            mark = "  <- best" if p.agent == self.best.agent else ""
             lo, hi = p.ci95
             name = p.agent if len(p.agent) <= 48 else "..." + p.agent[-45:]
             lines.append(
                 f"{name:<48} {'' if p.epoch is None else p.epoch:>6} "
                 f"{p.successes:>4}/{p.n:<4} {f'{lo:.0%}-{hi:.0%}':>15}{mark}"
             )
-        if self.runner_up is not None and self.discordant is not None:
-            verdict = "distinguishable" if self.distinguishable else "not distinguishable"
-            a, b = self.discordant
+        verdict = self.verdict
+        if verdict.runner_up is not None and verdict.discordant is not None:
+            said = "distinguishable" if verdict.distinguishable else "not distinguishable"
+            a, b = verdict.discordant
             lines.append(
-                f"best vs runner-up ({self.runner_up.agent}): exact McNemar p = "
-                f"{self.p_value:.3g} over {self.best.n} paired episodes ({a} vs {b} "
-                f"discordant): {verdict} at {ALPHA}"
+                f"best vs runner-up ({verdict.runner_up.agent}): exact McNemar p = "
+                f"{verdict.p_value:.3g} over {verdict.n_pairs} paired episodes ({a} vs {b} "
+                f"discordant): {said} at {ALPHA}"
             )
         return "\n".join(lines)
-
-
-def _rank_key(point: SweepPoint) -> tuple[float, float, int]:
-    epoch = point.epoch if point.epoch is not None else 0
-    return (point.rate, point.ci95[0], -epoch)
 
 
 def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> SweepResult:
@@ -184,23 +260,10 @@ def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> Sw
             "evaluate the agents one at a time for their files"
         )
     epochs = {a: checkpoint_epoch(a) for a in agents}
-    if all(e is not None for e in epochs.values()):
-        agents = sorted(agents, key=lambda a: (epochs[a], agents.index(a)))
     points = []
-    for agent in agents:
+    for agent in epoch_order(agents, epochs):
         result = evaluate_spec(spec.replace(agent=agent, json_path=None), progress=progress)
         points.append(SweepPoint(agent, epochs[agent], result))
-    ranked = sorted(points, key=_rank_key, reverse=True)
-    best, runner_up = ranked[0], ranked[1]
-    verdicts = {
-        p.agent: {e.index: (e.seed, bool(e.success)) for e in p.result.episodes} for p in points
-    }
-    _, only_best, only_runner = discordant_pairs(verdicts[best.agent], verdicts[runner_up.agent])
-    return SweepResult(
-        seed=int(spec.seed),
-        points=tuple(points),
-        best=best,
-        runner_up=runner_up,
-        p_value=mcnemar_exact_p_value(only_best, only_runner),
-        discordant=(only_best, only_runner),
-    )
+    verdict = judge([p.standing() for p in points])
+    assert verdict is not None  # every run has at least one episode
+    return SweepResult(seed=int(spec.seed), points=tuple(points), verdict=verdict)

@@ -52,8 +52,9 @@ def test_a_sweep_ranks_agents_on_the_same_seeds(hold_dataset):
     seeds = [[e.seed for e in p.result.episodes] for p in sweep.points]
     assert seeds[0] == seeds[1]
     # Four discordant pairs all one way: 2 / 2**4 = 0.125, not below 0.05.
-    assert sweep.discordant == (4, 0) and sweep.p_value == pytest.approx(0.125)
-    assert not sweep.distinguishable
+    assert sweep.verdict.discordant == (4, 0) and sweep.verdict.p_value == pytest.approx(0.125)
+    assert sweep.verdict.n_pairs == 4
+    assert not sweep.verdict.distinguishable
     table = sweep.table()
     assert "expert" in table.splitlines()[2] and "<- best" in table
     assert "not distinguishable at 0.05" in table

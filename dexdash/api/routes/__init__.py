@@ -10,6 +10,7 @@ from dexdash.api.routes import (
     observations,
     operator,
     robot,
+    sweeps,
     system,
     viewer,
 )
@@ -24,5 +25,6 @@ api_router.include_router(operator.router)
 api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
+api_router.include_router(sweeps.router)
 api_router.include_router(viewer.router)
 api_router.include_router(events.router)

@@ -80,7 +80,7 @@ def compare(
         if pairing:
             for job_id in (a.id, b.id):
                 if job_id not in verdicts:
-                    verdicts[job_id] = _verdicts(store.episodes(job_id, status="completed"))
+                    verdicts[job_id] = verdicts_of(store.episodes(job_id, status="completed"))
             n_pairs, only_a, only_b = discordant_pairs(verdicts[a.id], verdicts[b.id])
             p = mcnemar_exact_p_value(only_a, only_b)
             pair = ComparePairPublic(
@@ -106,6 +106,7 @@ def _pairable(a: JobRow, b: JobRow) -> bool:
     return seed_a is not None and seed_a == seed_b and task_a is not None and task_a == task_b
 
 
-def _verdicts(episodes: list[EpisodeRow]) -> dict[int, tuple[int, bool]]:
-    """Index -> (episode seed, verdict) of completed episodes with a verdict."""
+def verdicts_of(episodes: list[EpisodeRow]) -> dict[int, tuple[int, bool]]:
+    """Index -> (episode seed, verdict) of completed episodes with a verdict: what pairs
+    them with another run's (`dexdash.rollout.stats.discordant_pairs`)."""
     return {e.index: (e.seed, bool(e.verdict)) for e in episodes if e.verdict is not None}

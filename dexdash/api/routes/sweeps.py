@@ -1,0 +1,148 @@
+"""`/api/sweeps`: one spec over several agents, each a job on the same seeds, and the best.
+
+`POST /api/sweeps` checks every agent as a job (`dexdash.api.submit.resolve_job`) and stores
+all the jobs and the sweep in one transaction, or nothing. `GET /api/sweeps/{id}` reads the
+jobs as they are: each agent's rate over its completed episodes, the best and runner-up
+among those with episodes, and the exact McNemar test of the two on their paired episodes
+(`dexdash.rollout.sweep.judge`, the rule `dexdash eval --agent A B ...` uses).
+"""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import APIRouter, Query, status
+from starlette.concurrency import run_in_threadpool
+
+from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.redact import redact_text
+from dexdash.api.routes.compare import verdicts_of
+from dexdash.api.schemas import ErrorPublic
+from dexdash.api.schemas.rankings import (
+    SweepComparisonPublic,
+    SweepCreate,
+    SweepPointPublic,
+    SweepPublic,
+    SweepsPublic,
+)
+from dexdash.api.submit import resolve_job
+from dexdash.jobs.records import JOB_ACTIVE, new_job
+from dexdash.jobs.store import Store
+from dexdash.jobs.sweeps import SweepRow
+from dexdash.rollout.sweep import Standing, checkpoint_epoch, epoch_order, judge
+
+router = APIRouter(prefix="/sweeps", tags=["sweeps"])
+
+_ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
+
+
+def _status(statuses: list[str]) -> str:
+    """A sweep's status from its jobs': queued until one starts, running while any is
+    active, then failed or cancelled if any was, else completed."""
+    if all(s == "queued" for s in statuses):
+        return "queued"
+    if any(s in JOB_ACTIVE for s in statuses):
+        return "running"
+    for final in ("failed", "cancelled"):
+        if final in statuses:
+            return final
+    return "completed"
+
+
+def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
+    jobs = {m.job_id: store.get_job(m.job_id) for m in sweep.members}
+    name = (lambda agent: agent) if trusted else redact_text
+    standings = []
+    points = {}
+    for member in sweep.members:
+        verdicts = verdicts_of(store.episodes(member.job_id, status="completed"))
+        standing = Standing(member.agent, member.epoch, verdicts)
+        standings.append(standing)
+        row = standing.row()
+        points[member.agent] = SweepPointPublic(
+            job_id=member.job_id,
+            agent=name(member.agent),
+            epoch=member.epoch,
+            status=jobs[member.job_id].status,
+            n=row["n"],
+            successes=row["successes"],
+            success_rate=row["success_rate"],
+            ci95=row["ci95"],
+        )
+    verdict = judge(standings)
+    comparison = None if verdict is None else verdict.comparison()
+    seeds = {job.spec.get("seed") for job in jobs.values()}
+    return SweepPublic(
+        id=sweep.id,
+        created_at=sweep.created_at,
+        status=_status([job.status for job in jobs.values()]),
+        seed=seeds.pop() if len(seeds) == 1 else None,
+        job_ids=[m.job_id for m in sweep.members],
+        points=list(points.values()),
+        best=None if verdict is None else points[verdict.best.agent],
+        runner_up=None
+        if verdict is None or verdict.runner_up is None
+        else points[verdict.runner_up.agent],
+        comparison=None if comparison is None else SweepComparisonPublic(**comparison),
+    )
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    responses={
+        403: {"model": ErrorPublic, "description": "names what this server does not allow"},
+        422: {"model": ErrorPublic, "description": "a field or an agent is invalid"},
+        507: {"model": ErrorPublic, "description": "no space for new work (the disk)"},
+    },
+)
+async def create_sweep(body: SweepCreate, core: CoreDep, settings: SettingsDep) -> SweepPublic:
+    """Queue a sweep: one job per agent, the same spec and seeds. Every agent is checked
+    as a job first; one that fails is a 422 naming it, and nothing is stored."""
+    core.check_takes_work()
+    seed = body.seed if body.seed is not None else secrets.randbits(31)
+    prepared = []
+    for agent in body.agents:
+        job = await resolve_job(
+            core.store, body.job(agent, seed), settings=settings, resolver=core.resolver
+        )
+        prepared.append((agent, job))
+    epochs = {agent: checkpoint_epoch(job.plan.agent) for agent, job in prepared}
+    by_agent = dict(prepared)
+    rows = [
+        (new_job(by_agent[a].spec, **by_agent[a].store_fields()), a, epochs[a])
+        for a in epoch_order([a for a, _ in prepared], epochs)
+    ]
+    sweep = await run_in_threadpool(core.store.sweeps.create, rows)
+    return await run_in_threadpool(_public, core.store, sweep, trusted=True)
+
+
+@router.get("")
+def list_sweeps(
+    store: StoreDep,
+    trusted: TrustedDep,
+    limit: Annotated[int, Query(ge=1, le=200)] = 20,
+    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
+) -> SweepsPublic:
+    """Sweeps, newest first."""
+    sweeps = store.sweeps.list(limit=limit, offset=offset)
+    return SweepsPublic(
+        data=[_public(store, s, trusted=trusted) for s in sweeps], count=store.sweeps.count()
+    )
+
+
+@router.get("/{sweep_id}", responses=_ERRORS)
+def get_sweep(sweep_id: str, store: StoreDep, trusted: TrustedDep) -> SweepPublic:
+    """A sweep now: every agent's rate so far, the best, and the paired test."""
+    return _public(store, store.sweeps.get(sweep_id), trusted=trusted)
+
+
+@router.delete("/{sweep_id}", responses=_ERRORS)
+def cancel_sweep(sweep_id: str, store: StoreDep) -> SweepPublic:
+    """Cancel the sweep's unfinished jobs (what finished is kept)."""
+    sweep = store.sweeps.get(sweep_id)
+    for member in sweep.members:
+        if not store.get_job(member.job_id).finished:
+            store.cancel_job(member.job_id)
+    return _public(store, sweep, trusted=True)
