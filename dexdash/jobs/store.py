@@ -122,6 +122,27 @@ class Store(Database):
             )
             return [job_row(r) for r in rows]
 
+    def jobs_on_task(self, task: str, *, limit: int = 2000) -> list[JobRow]:
+        """The newest `limit` jobs that ran task `task`, oldest first."""
+        task = check_text("task", task)
+        limit = check_int("limit", limit, low=1)
+        with self.read() as conn:
+            rows = conn.execute(
+                "SELECT * FROM jobs WHERE json_extract(spec, '$.env_args.env_name') = ? "
+                "ORDER BY seq DESC LIMIT ?",
+                (task, limit),
+            ).fetchall()
+        return [job_row(r) for r in reversed(rows)]
+
+    def tasks(self) -> list[str]:
+        """The tasks that jobs ran, most used first."""
+        with self.read() as conn:
+            rows = conn.execute(
+                "SELECT json_extract(spec, '$.env_args.env_name') AS task, COUNT(*) AS n "
+                "FROM jobs WHERE task IS NOT NULL GROUP BY task ORDER BY n DESC, task"
+            )
+            return [r["task"] for r in rows]
+
     def count_jobs(self, status: str | None = None) -> int:
         where, params = self._status_filter(status)
         with self.read() as conn:

@@ -7,6 +7,7 @@ from dexdash.api.routes import (
     compare,
     events,
     jobs,
+    leaderboard,
     observations,
     operator,
     robot,
@@ -26,5 +27,6 @@ api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
 api_router.include_router(sweeps.router)
+api_router.include_router(leaderboard.router)
 api_router.include_router(viewer.router)
 api_router.include_router(events.router)

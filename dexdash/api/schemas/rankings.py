@@ -147,7 +147,11 @@ class PairCountPublic(BaseModel):
 
 
 class LeaderboardPublic(BaseModel):
-    task: str
+    """The leaderboard of `task` (null: no job ran any task yet); `tasks` lists every task
+    that jobs ran, most used first."""
+
+    task: str | None
+    tasks: list[str]
     agents: list[LeaderboardAgentPublic]
     n_pairs: int
     comparisons: list[PairCountPublic]
