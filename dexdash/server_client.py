@@ -22,7 +22,13 @@ from typing import Any
 
 from dexdash.errors import DexdashError
 
-__all__ = ["RemoteError", "ServerClient", "eval_on_server", "label_on_server"]
+__all__ = [
+    "RemoteError",
+    "ServerClient",
+    "eval_on_server",
+    "label_on_server",
+    "sweep_on_server",
+]
 
 TOKEN_ENV = "DEXDASH_TOKEN"
 FINAL_STATUSES = ("completed", "failed", "cancelled")
@@ -355,6 +361,48 @@ def eval_on_server(
             spec.error_path.write_text(message + "\n")
         raise RemoteError(message)
     return RemoteResult(job=job, stats=stats)
+
+
+def sweep_on_server(
+    flags: Mapping[str, Any],
+    agents: list[str],
+    *,
+    server: str,
+    token: str | None = None,
+    poll_s: float = 1.0,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run a sweep of `agents` with `flags` on the server (`POST /api/sweeps`: local
+    checkpoint files are uploaded first) and wait for it; returns `GET /api/sweeps/{id}`."""
+    from dexdash.api.schemas import JobCreate
+    from dexdash.rollout.sweep import PER_RUN_FILES
+
+    for flag, why in _NOT_WITH_SERVER.items():
+        if flags.get(flag):
+            raise RemoteError(why)
+    given = [name for name in PER_RUN_FILES if flags.get(name)]
+    if given:
+        raise RemoteError(
+            f"--{given[0]} with several agents: each agent's run would write over it; fetch "
+            "each job's files from the server (GET /api/jobs/{id}/artifacts)"
+        )
+    with ServerClient(server, token=token) as client:
+        names = [_agent_for_server(client, agent, log) for agent in agents]
+        body = {k: v for k, v in JobCreate.body_of(flags, agent="").items() if k != "agent"}
+        sweep = client.request("POST", "/api/sweeps", json={**body, "agents": names})
+        log(f"dexdash: sweep {sweep['id']} on {client.url} (seed {sweep['seed']}): jobs "
+            f"{', '.join(sweep['job_ids'])}")  # fmt: skip
+        done = -1
+        while sweep["status"] in ("queued", "running"):
+            finished = sum(p["status"] in FINAL_STATUSES for p in sweep["points"])
+            if finished != done:
+                log(f"dexdash: sweep {sweep['id']}: {finished} of {len(names)} agents done")
+                done = finished
+            time.sleep(poll_s)
+            sweep = client.request("GET", f"/api/sweeps/{sweep['id']}")
+    if sweep["status"] != "completed":
+        raise RemoteError(f"sweep {sweep['id']} {sweep['status']}: see its jobs on {server}")
+    return sweep
 
 
 def label_on_server(

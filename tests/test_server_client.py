@@ -136,3 +136,33 @@ def test_label_answers_a_prompt_and_corrects_a_past_label(client, server):
         f"cli:{os.environ.get('USER', 'unknown')}",
     ]
     wait_for(lambda: client.get(f"/api/jobs/{job_id}").json()["stats"]["Num_Success"] == 0)
+
+
+def test_several_agents_with_a_server_run_as_one_sweep_there(server, tmp_path):
+    import torch
+
+    from dexdash.policy.loader import demo_checkpoint_path
+
+    raw = torch.load(demo_checkpoint_path(), weights_only=True)
+    paths = []
+    for epoch in (20, 10):
+        raw["variable_state"] = {"epoch": epoch}
+        torch.save(raw, tmp_path / f"ckpt_{epoch}.pth")
+        paths.append(str(tmp_path / f"ckpt_{epoch}.pth"))
+    out = tmp_path / "sweep.json"
+    run = _dexdash(
+        "eval", "--server", server.url, "--agent", *paths, "--env", "lift_box",
+        "--n_rollouts", "2", "--horizon", "4", "--seed", "3", "--json_path", str(out),
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "uploaded" in run.stderr and "dexdash: sweep " in run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[0].split()[:2] == ["agent", "epoch"]
+    # Uploads are named by id; the epochs (from the checkpoints) order the table.
+    assert [line.split()[1] for line in lines[1:3]] == ["10", "20"]
+    assert "<- best" in lines[1] and "exact McNemar" in lines[-1]
+    sweep = json.loads(out.read_text())
+    assert sweep["status"] == "completed" and sweep["seed"] == 3
+    assert [p["epoch"] for p in sweep["points"]] == [10, 20]
+    refused = _dexdash("eval", "--server", server.url, "--agent", *paths, "--video_path", "v.mp4")
+    assert refused.returncode != 0 and "--video_path with several agents" in refused.stderr

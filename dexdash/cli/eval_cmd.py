@@ -100,6 +100,29 @@ def _run_remote_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_remote_sweep(args: argparse.Namespace, agents: list[str]) -> int:
+    """Several agents with --server: a sweep job of the server; its table on stdout."""
+    from dexdash.rollout.sweep import sweep_table
+    from dexdash.server_client import sweep_on_server
+
+    def log(message: str) -> None:
+        print(message, file=sys.stderr)
+
+    flags = {name: getattr(args, name) for name in _EVAL_SPEC_FLAGS if name != "json_path"}
+    sweep = sweep_on_server(flags, agents, server=args.server, log=log)
+    print(
+        sweep_table(
+            sweep["points"],
+            best=sweep["best"],
+            runner_up=sweep["runner_up"],
+            comparison=sweep["comparison"],
+        )
+    )
+    if args.json_path is not None:
+        Path(args.json_path).write_text(json.dumps(sweep, indent=4) + "\n")
+    return 0
+
+
 def _run_eval(args: argparse.Namespace) -> int:
     from dexdash.errors import SpecError
     from dexdash.rollout.evaluate import evaluate_spec
@@ -111,7 +134,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     except SpecError as exc:
         args.parser.error(str(exc))
     if len(agents) > 1 and args.server is not None:
-        args.parser.error("--server with several agents: a sweep runs here; give one agent")
+        return _run_remote_sweep(args, agents)
     args.agent = agents[0]
     if args.server is not None:  # the server checks the flags, as for any job
         return _run_remote_eval(args)

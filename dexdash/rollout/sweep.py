@@ -35,12 +35,13 @@ __all__ = [
     "expand_agents",
     "judge",
     "run_sweep",
+    "sweep_table",
 ]
 
 ALPHA = 0.05
 _EPOCH_IN_NAME = re.compile(r"epoch[_-]?(\d+)", re.IGNORECASE)
 # Flags whose files one agent's run writes: several agents would write over each other.
-_PER_RUN_FILES = ("video_path", "dataset_path", "error_path", "per_episode_video")
+PER_RUN_FILES = ("video_path", "dataset_path", "error_path", "per_episode_video")
 
 
 def expand_agents(agents: list[str]) -> list[str]:
@@ -217,26 +218,43 @@ class SweepResult:
 
     def table(self) -> str:
         """The sweep as a text table, the best marked, and the verdict on the runner-up."""
-        lines = [f"{'agent':<48} {'epoch':>6} {'success':>9} {'95% interval':>15}"]
-        for point in self.points:
-            p = point.standing()
-            mark = "  <- best" if p.agent == self.best.agent else ""
-            lo, hi = p.ci95
-            name = p.agent if len(p.agent) <= 48 else "..." + p.agent[-45:]
-            lines.append(
-                f"{name:<48} {'' if p.epoch is None else p.epoch:>6} "
-                f"{p.successes:>4}/{p.n:<4} {f'{lo:.0%}-{hi:.0%}':>15}{mark}"
-            )
-        verdict = self.verdict
-        if verdict.runner_up is not None and verdict.discordant is not None:
-            said = "distinguishable" if verdict.distinguishable else "not distinguishable"
-            a, b = verdict.discordant
-            lines.append(
-                f"best vs runner-up ({verdict.runner_up.agent}): exact McNemar p = "
-                f"{verdict.p_value:.3g} over {verdict.n_pairs} paired episodes ({a} vs {b} "
-                f"discordant): {said} at {ALPHA}"
-            )
-        return "\n".join(lines)
+        return sweep_table(
+            [p.standing().row() for p in self.points],
+            best=self.best.row(),
+            runner_up=None if self.runner_up is None else self.runner_up.row(),
+            comparison=self.verdict.comparison(),
+        )
+
+
+def sweep_table(
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    best: Mapping[str, Any] | None,
+    runner_up: Mapping[str, Any] | None,
+    comparison: Mapping[str, Any] | None,
+) -> str:
+    """A sweep as text: a line per agent (`Standing.row()`s, or a server sweep's points),
+    the best marked, and the paired test of the best against the runner-up."""
+    lines = [f"{'agent':<48} {'epoch':>6} {'success':>9} {'95% interval':>15}"]
+    for row in rows:
+        agent, epoch = str(row["agent"]), row["epoch"]
+        mark = "  <- best" if best is not None and agent == best["agent"] else ""
+        ci = row["ci95"]
+        interval = "-" if ci is None else f"{ci[0]:.0%}-{ci[1]:.0%}"
+        name = agent if len(agent) <= 48 else "..." + agent[-45:]
+        lines.append(
+            f"{name:<48} {'' if epoch is None else epoch:>6} "
+            f"{row['successes']:>4}/{row['n']:<4} {interval:>15}{mark}"
+        )
+    if runner_up is not None and comparison is not None:
+        said = "distinguishable" if comparison["distinguishable"] else "not distinguishable"
+        a, b = comparison["discordant"]
+        lines.append(
+            f"best vs runner-up ({runner_up['agent']}): exact McNemar p = "
+            f"{comparison['p_value']:.3g} over {comparison['n_pairs']} paired episodes ({a} vs "
+            f"{b} discordant): {said} at {comparison['alpha']}"
+        )
+    return "\n".join(lines)
 
 
 def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> SweepResult:
@@ -253,7 +271,7 @@ def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> Sw
         raise SpecError(f"a sweep needs two or more agents; got {len(agents)}")
     if spec.seed is None:
         raise SpecError("a sweep needs --seed: every agent runs the same seeds")
-    given = [name for name in _PER_RUN_FILES if getattr(spec, name) is not None]
+    given = [name for name in PER_RUN_FILES if getattr(spec, name) is not None]
     if given:
         raise SpecError(
             f"--{given[0]} with several agents: each agent's run would write over it; "
