@@ -14,6 +14,12 @@ and each forward serves the whole batch (a row started in between would make the
 a small forward on most steps). The row waits at most `action_horizon - 1` steps; other
 policies start it at once.
 
+With `sim_threads` > 1 the rows' env steps of a control step run on that many threads (a
+MuJoCo step releases the GIL, and every row has its own model and data), then each row's
+step is recorded, hooked and rendered in row order on the calling thread, as with one. A
+worker that has the machine's cores to itself (one worker, a GPU policy) so spreads the
+physics of its rows over them; the results are the same bit for bit, whatever the count.
+
 What holds against running the same episodes one at a time (`run_episode`): episode `i`
 gets its seed for the env and for the policy's noise whichever row it runs in, so its env
 seed, initial state and first observation are identical, and a deterministic policy (the
@@ -26,9 +32,11 @@ rows' steps. Simulated episodes only: a real robot runs one episode at a time.
 
 from __future__ import annotations
 
+import contextlib
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -50,7 +58,19 @@ if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
 
-__all__ = ["BatchEpisode", "run_batch"]
+__all__ = ["BatchEpisode", "run_batch", "sim_threads_for"]
+
+
+def sim_threads_for(processes: int) -> int:
+    """Threads for the env steps of a batch in each of `processes` processes that share
+    this machine's usable cores (at least one)."""
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores // max(1, processes))
 
 
 @dataclass(frozen=True)
@@ -88,11 +108,13 @@ def run_batch(
     horizon: int,
     video_skip: int = 5,
     record_obs: bool = False,
+    sim_threads: int = 1,
 ) -> Iterator[EpisodeResult]:
     """Run `episodes` over the rows of `envs` in lockstep (see the module docstring); yield
     each result as its episode ends. `policy` is bound to `envs` (one row each) and must be
-    a `RowRestartPolicy`. An exception from a hook (a cancel, a stop) ends the whole batch:
-    every running episode's `after_episode` hooks and `done` are told first."""
+    a `RowRestartPolicy`; `sim_threads` step the rows' envs. An exception from a hook (a
+    cancel, a stop) ends the whole batch: every running episode's `after_episode` hooks
+    and `done` are told first."""
     if not isinstance(policy, RowRestartPolicy):
         raise SpecError(
             f"{type(policy).__name__} cannot start a new episode in one row of a batch "
@@ -104,6 +126,26 @@ def run_batch(
         raise ValueError(f"horizon must be an int >= 1; got {horizon!r}")
     if isinstance(video_skip, bool) or not isinstance(video_skip, int) or video_skip < 1:
         raise ValueError(f"video_skip must be an int >= 1; got {video_skip!r}")
+    if isinstance(sim_threads, bool) or not isinstance(sim_threads, int) or sim_threads < 1:
+        raise ValueError(f"sim_threads must be an int >= 1; got {sim_threads!r}")
+    with contextlib.ExitStack() as stack:
+        threads = None
+        if sim_threads > 1 and len(envs) > 1:
+            threads = stack.enter_context(
+                ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim")
+            )
+        yield from _run(envs, policy, episodes, horizon, video_skip, record_obs, threads)
+
+
+def _run(
+    envs: Sequence[Env],
+    policy: Any,
+    episodes: Iterable[BatchEpisode],
+    horizon: int,
+    video_skip: int,
+    record_obs: bool,
+    threads: ThreadPoolExecutor | None,
+) -> Iterator[EpisodeResult]:
     queue = iter(episodes)
     first = [e for _, e in zip(envs, queue, strict=False)]
     if not first:
@@ -121,7 +163,7 @@ def run_batch(
                 waiting.clear()
             if not any(r.episode is not None for r in rows):
                 continue
-            for i, result in _lockstep(rows, policy, horizon, video_skip):
+            for i, result in _lockstep(rows, policy, horizon, video_skip, threads):
                 yield result
                 following = next(queue, None)
                 if following is not None:
@@ -159,8 +201,30 @@ def _start(row: _Row, i: int, episode: BatchEpisode, policy: Any, record_obs: bo
     row.t_loop = row.t_last = time.perf_counter()
 
 
+@dataclass(frozen=True)
+class _Stepped:
+    """One row's env step: what it returned, or the traceback of a rollout exception."""
+
+    returned: tuple[Any, float, bool, dict[str, Any]] | None
+    sim_s: float
+    error: str | None = None
+
+
+def _step(env: Env, action: Any) -> _Stepped:
+    t1 = time.perf_counter()
+    try:
+        returned = env.step(action)
+    except tuple(env.rollout_exceptions):
+        return _Stepped(None, time.perf_counter() - t1, traceback.format_exc())
+    return _Stepped(returned, time.perf_counter() - t1)
+
+
 def _lockstep(
-    rows: list[_Row], policy: Any, horizon: int, video_skip: int
+    rows: list[_Row],
+    policy: Any,
+    horizon: int,
+    video_skip: int,
+    threads: ThreadPoolExecutor | None = None,
 ) -> Iterator[tuple[int, EpisodeResult]]:
     """One control step of every running row; the rows whose episode ended, with results."""
     perf_counter = time.perf_counter
@@ -180,6 +244,17 @@ def _lockstep(
         failed = {i: f"dexdash.errors.PolicyError: {m}\n" for i, m in errors.items()}
         actions = exc.actions if exc.row_errors is not None else None
     latency_s = perf_counter() - t0
+    stepping = [i for i in active if i not in failed]
+    if threads is not None:
+        stepped = dict(
+            zip(
+                stepping,
+                threads.map(lambda i: _step(rows[i].env, actions[i]), stepping),
+                strict=True,
+            )
+        )
+    else:  # stepped one by one below, each just before it is recorded
+        stepped = {}
     for i in active:
         row = rows[i]
         if i in failed:
@@ -187,26 +262,27 @@ def _lockstep(
             continue
         env, recorder = row.env, row.recorder
         assert recorder is not None
-        error = None
+        result = stepped[i] if i in stepped else _step(env, actions[i])
+        error = result.error
         success = done = False
         try:
-            t1 = perf_counter()
-            next_obs, reward, done, info = env.step(actions[i])
-            recorder.record(
-                row.state, actions[i], reward, row.obs, next_obs, latency_s=latency_s,
-                sim_s=perf_counter() - t1, server_s=server_times(policy, i),
-            )  # fmt: skip
-            row.step += 1
-            for hook in row.hooks:
-                hook.after_step(env, row.step - 1, float(reward), info)
-                hook.after_observation(env, row.step, next_obs)
-            if row.sinks and row.step % video_skip == 0:
-                for sink in row.sinks:
-                    sink.on_frame(env, row.step)
-            row.t_last = perf_counter()
-            success = bool(env.is_success()["task"])
-            if not (done or success):
-                row.obs = next_obs
+            if result.returned is not None:
+                next_obs, reward, done, info = result.returned
+                recorder.record(
+                    row.state, actions[i], reward, row.obs, next_obs, latency_s=latency_s,
+                    sim_s=result.sim_s, server_s=server_times(policy, i),
+                )  # fmt: skip
+                row.step += 1
+                for hook in row.hooks:
+                    hook.after_step(env, row.step - 1, float(reward), info)
+                    hook.after_observation(env, row.step, next_obs)
+                if row.sinks and row.step % video_skip == 0:
+                    for sink in row.sinks:
+                        sink.on_frame(env, row.step)
+                row.t_last = perf_counter()
+                success = bool(env.is_success()["task"])
+                if not (done or success):
+                    row.obs = next_obs
         except tuple(env.rollout_exceptions):
             error = traceback.format_exc()
         if error is not None or done or success or row.step >= horizon:

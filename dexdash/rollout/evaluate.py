@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError, SpecError
 from dexdash.policy.base import Policy
+from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.early_stop import EarlyStop, RunMonitor
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
 from dexdash.rollout.hooks import EpisodeHook
@@ -515,7 +516,12 @@ class _Evaluation:
             ),
             video_dir=self.spec.per_episode_video,
             keep_frames=outputs.keep_frames,
+            sim_threads=self._sim_threads(),
         )
+
+    def _sim_threads(self) -> int:
+        """Each process's share of the cores for its batch's env steps."""
+        return sim_threads_for(min(self.spec.workers, self.spec.n_rollouts))
 
     def _in_pool(
         self,
@@ -537,6 +543,7 @@ class _Evaluation:
                 keep_frames=outputs.keep_frames,
                 live=self.live,
                 rows=len(envs),
+                sim_threads=self._sim_threads(),
             )
             yield from pool.run(
                 list(range(self.spec.n_rollouts)),

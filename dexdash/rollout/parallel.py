@@ -89,6 +89,7 @@ class _WorkerStart:
     keep_frames: bool  # frames travel back for the combined --video_path file
     live: LiveView | None
     rows: int = 1  # episodes it runs in lockstep (its batch's rows)
+    sim_threads: int = 1  # threads for its rows' env steps
 
 
 def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
@@ -134,6 +135,7 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
                 hooks=hooks,
                 video_dir=start.video_dir,
                 keep_frames=start.keep_frames,
+                sim_threads=start.sim_threads,
             )
             for outcome in outcomes:
                 results.put(("done", outcome.result.stats.index, pid, outcome))
@@ -204,10 +206,11 @@ class EpisodePool:
         keep_frames: bool = False,
         live: LiveView | None = None,
         rows: int = 1,
+        sim_threads: int = 1,
     ) -> None:
         """Give every worker `plan`: they load its env and policy, then take episodes, one
-        at a time or `rows` in lockstep. Episode videos go to `video_dir`; `keep_frames`
-        sends every frame back."""
+        at a time or `rows` in lockstep (their env steps on `sim_threads` threads). Episode
+        videos go to `video_dir`; `keep_frames` sends every frame back."""
         if self._started:
             raise RuntimeError("the pool's workers have their setup already (a plan)")
         if plan.agent != self._agent:
@@ -220,6 +223,7 @@ class EpisodePool:
             keep_frames=keep_frames,
             live=live,
             rows=rows,
+            sim_threads=sim_threads,
         )
         for _ in self._processes:
             self._setups.put(start)

@@ -235,8 +235,10 @@ def run_planned_batch(
     hooks: Callable[[Env, int, int], Sequence[EpisodeHook]] = lambda env, index, row: (),
     video_dir: str | os.PathLike[str] | None = None,
     keep_frames: bool = False,
+    sim_threads: int = 1,
 ) -> Iterator[EpisodeOutcome]:
-    """Episodes `indices` of `plan` in lockstep over `envs` (`dexdash.rollout.batch`), each
+    """Episodes `indices` of `plan` in lockstep over `envs` (`dexdash.rollout.batch`, its
+    env steps on `sim_threads` threads), each
     with seed `plan.episode_seed(index)`; outcomes as they end (in any order). `indices`
     is read lazily: a row takes the next index the moment it is free. `hooks(env, index,
     row)` watch an episode; videos go to `video_dir` per episode, frames are kept with
@@ -266,6 +268,7 @@ def run_planned_batch(
         horizon=plan.horizon,
         video_skip=plan.video_skip,
         record_obs=plan.record_obs,
+        sim_threads=sim_threads,
     )
     for result in results:
         video = videos.pop(result.stats.index, _EpisodeVideo())

@@ -4,6 +4,8 @@ and what the batch writes (HDF5 in index order, videos, stats)."""
 
 from __future__ import annotations
 
+import itertools
+
 import h5py
 import imageio
 import numpy as np
@@ -34,12 +36,12 @@ def _serial(agent: str, seeds: list[int]):
         env.close()
 
 
-def _batched(agent: str, seeds: list[int], rows: int, hooks=lambda env: ()):
+def _batched(agent: str, seeds: list[int], rows: int, hooks=lambda env: (), sim_threads=1):
     envs = [make_env("lift_box") for _ in range(rows)]
     policy = bind_policy(open_agent(agent).policy(), envs)
     episodes = [BatchEpisode(index=i, seed=s, hooks=hooks) for i, s in enumerate(seeds)]
     try:
-        results = list(run_batch(envs, policy, episodes, horizon=HORIZON))
+        results = list(run_batch(envs, policy, episodes, horizon=HORIZON, sim_threads=sim_threads))
     finally:
         for env in envs:
             env.close()
@@ -69,6 +71,33 @@ def test_a_diffusion_policy_batch_starts_alike_and_acts_within_float_tolerance()
             one.trajectory.actions[:8], many.trajectory.actions[:8], atol=1e-5
         )
     assert [r.stats.success for r in serial] == [r.stats.success for r in batched]
+
+
+def test_env_steps_on_threads_give_the_same_episodes_bit_for_bit():
+    seen: list[tuple[int, int]] = []
+
+    class Order(EpisodeHook):
+        def __init__(self, env):
+            self.env = env
+
+        def after_step(self, env, step, reward, info):
+            seen.append((id(env), step))
+
+    one = _batched("demo", SEEDS, rows=4)
+    threaded = _batched("demo", SEEDS, rows=4, hooks=lambda env: (Order(env),), sim_threads=3)
+    for a, b in zip(one, threaded, strict=True):
+        np.testing.assert_array_equal(a.trajectory.states, b.trajectory.states)
+        np.testing.assert_array_equal(a.trajectory.actions, b.trajectory.actions)
+        assert a.stats.success == b.stats.success and a.stats.horizon == b.stats.horizon
+    # Hooks still see each row's steps in order (a row's next episode starts at 0 again).
+    for env_id in {e for e, _ in seen}:
+        steps = [s for e, s in seen if e == env_id]
+        assert all(b in (a + 1, 0) for a, b in itertools.pairwise(steps)), steps
+    env = make_env("lift_box")
+    policy = bind_policy(open_agent("demo").policy(), [env])
+    with pytest.raises(ValueError, match="sim_threads must be an int >= 1"):
+        next(run_batch([env], policy, [], horizon=1, sim_threads=0))
+    env.close()
 
 
 def test_rows_are_refilled_the_moment_an_episode_ends():
