@@ -5,6 +5,9 @@
 import { api, setupTokenButton } from "./api.js";
 import { followHealth } from "./health.js";
 import { showCompare } from "./compare.js";
+import { showLeaderboard } from "./leaderboard.js";
+import { loadSweeps, showSweep, sweepJobChanged } from "./sweeps.js";
+import { showView } from "./views.js";
 import { $, debounce } from "./dom.js";
 import { createJob, loadForm, submitJob } from "./form.js";
 import { cancelJob, loadArtifacts, loadEpisodes, loadJobs, refreshJob, renderJobs, selectJob } from "./jobs.js";
@@ -27,7 +30,7 @@ function connectEvents() {
     status.className = "server-status live";
     // Anything missed while disconnected: read the present state again.
     await loadJobs();
-    if (state.selected) selectJob(state.selected);
+    if (state.selected && state.view === "job") selectJob(state.selected);
   };
   source.onerror = () => {
     status.textContent = "reconnecting…";
@@ -35,6 +38,7 @@ function connectEvents() {
   };
   source.addEventListener("job", (e) => {
     const data = JSON.parse(e.data);
+    sweepJobChanged(data.id);
     const job = state.jobs.get(data.id);
     if (!job) {
       refreshJob(data.id);
@@ -71,11 +75,13 @@ async function start() {
   $("#estop-button").addEventListener("click", () => robotOf(state.selected) && robotCall("estop", ""));
   $("#estop-release").addEventListener("click", () => robotOf(state.selected) && robotCall("estop/release", "e-stop released"));
   $("#compare-button").addEventListener("click", showCompare);
-  $("#compare-close").addEventListener("click", () => {
-    $("#compare-view").hidden = true;
-    if (state.selected) selectJob(state.selected);
-    else $("#placeholder").hidden = false;
-  });
+  const closeView = () => {
+    showView("job");
+    if (state.selected && state.view === "job") selectJob(state.selected);
+  };
+  for (const button of ["#compare-close", "#sweep-close", "#leaderboard-close"]) $(button).addEventListener("click", closeView);
+  $("#leaderboard-button").addEventListener("click", () => showLeaderboard());
+  $("#leaderboard-task").addEventListener("change", (e) => showLeaderboard(e.target.value));
   setupTokenButton();
   const [health, demo] = await Promise.all([api("GET", "/api/health"), api("GET", "/api/demo"), loadForm(), loadViewer()]);
   $("#server-status").textContent = `${health.workers.length} workers · ${health.backend}`;
@@ -84,9 +90,13 @@ async function start() {
     $("#demo-offer").hidden = false;
     $("#demo-run").onclick = () => createJob(demo.job);
   }
-  await loadJobs();
-  const wanted = new URLSearchParams(location.search).get("job");
+  await Promise.all([loadJobs(), loadSweeps()]);
+  // A link may name what to show: ?job=ID, ?sweep=ID or ?leaderboard=TASK.
+  const query = new URLSearchParams(location.search);
+  const wanted = query.get("job");
   if (wanted && state.jobs.has(wanted)) await selectJob(wanted);
+  else if (query.get("sweep")) await showSweep(query.get("sweep"));
+  else if (query.get("leaderboard")) await showLeaderboard(query.get("leaderboard"));
   connectEvents();
 }
 

@@ -1,27 +1,39 @@
-// Compare: the selected jobs' success rates side by side.
+// Compare: the selected jobs' success rates side by side, in a plot and a table.
 
 import { api } from "./api.js";
-import { $, el, interval, pct, rateBar } from "./dom.js";
+import { $, el, interval, pct, rateBar, shortAgent } from "./dom.js";
+import { intervalRows, percent } from "./plot.js";
 import { state } from "./state.js";
+import { showView } from "./views.js";
 
 export async function showCompare() {
   const ids = [...state.compare];
   const query = ids.map((id) => `job=${encodeURIComponent(id)}`).join("&");
   const data = await api("GET", `/api/compare?${query}`);
-  $("#compare-view").hidden = false;
-  $("#job-detail").hidden = true;
-  $("#placeholder").hidden = true;
-  $("#operator-panel").hidden = true;
+  showView("compare");
+  intervalRows($("#compare-plot"), {
+    label: `Success rates of ${data.jobs.length} jobs with their Wilson 95% intervals: `
+      + data.jobs.map((j) => `${j.id} ${pct(j.success_rate)}`).join(", "),
+    rows: data.jobs.map((j) => ({
+      name: `${j.id} · ${shortAgent(j.agent)}`,
+      value: j.success_rate,
+      lo: j.ci95?.[0] ?? null,
+      hi: j.ci95?.[1] ?? null,
+      tip: `job ${j.id} (${shortAgent(j.agent)}): ${j.successes}/${j.n}, ${pct(j.success_rate)} (95% interval ${interval(j.ci95)})`,
+    })),
+    xLabel: "success rate (Wilson 95% interval)",
+    format: percent,
+  });
   const body = $("#compare-table tbody");
   body.replaceChildren(...data.jobs.map((j) => el(
     "tr",
     {},
     el("td", { class: "mono", text: j.id }),
-    el("td", { class: "agent", text: j.agent.replace(/^upload:[0-9a-f]{12}_/, "") }),
+    el("td", { class: "agent", text: shortAgent(j.agent) }),
     el("td", { text: j.env_name || "" }),
     el("td", { class: "num", text: j.dp_eval_steps ?? "" }),
     el("td", { class: "num", text: `${j.successes}/${j.n}` }),
-    el("td", {}, `${pct(j.success_rate)} `, el("span", { class: "muted small", text: interval(j.ci95) })),
+    el("td", {}, `${pct(j.success_rate)} `, el("span", { class: "muted small ci", text: interval(j.ci95) })),
     el("td", {}, rateBar(j.success_rate, j.ci95)),
   )));
   const pairs = $("#pairs-table tbody");

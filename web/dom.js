@@ -27,6 +27,13 @@ export function agentName(job) {
   return name.startsWith("upload:") ? name.slice(7).replace(/^[0-9a-f]{12}_/, "") : name;
 }
 
+/** An agent's short name: an upload's file name, a path's last part (a "replay:" prefix kept). */
+export function shortAgent(agent) {
+  const name = agent.startsWith("upload:") ? agent.slice(7).replace(/^[0-9a-f]{12}_/, "") : agent;
+  const scheme = name.match(/^[a-z]+:(?!\/\/)/)?.[0] || "";
+  return name.includes("/") && !name.includes("://") ? scheme + name.split("/").pop() : name;
+}
+
 export function debounce(fn, ms) {
   let timer = null;
   return (...args) => {

@@ -6,6 +6,8 @@ import { loadPrompt } from "./operator.js";
 import { FINAL, state } from "./state.js";
 import { followRunning, showViewer, viewerShow } from "./viewer.js";
 import { followVision, jobHasVision, resetVision, showVision } from "./vision.js";
+import { renderJobPlots } from "./jobplots.js";
+import { showView } from "./views.js";
 
 export async function loadJobs() {
   const data = await api("GET", "/api/jobs?limit=200");
@@ -77,6 +79,7 @@ export function renderJobs() {
   }
   $("#jobs-empty").hidden = state.order.length > 0;
   $("#compare-button").disabled = state.compare.size < 2;
+  $("#leaderboard-button").disabled = !state.order.some((id) => state.jobs.get(id)?.spec.env_args?.env_name);
   renderBanner();
 }
 
@@ -118,7 +121,7 @@ export async function selectJob(id) {
   state.selected = id;
   state.shownVideo = null;
   state.promptNote = "";
-  $("#compare-view").hidden = true;
+  showView("job");
   $("#video-box").hidden = true;
   resetVision();
   renderJobs();
@@ -127,6 +130,7 @@ export async function selectJob(id) {
 }
 
 function renderDetail(job) {
+  if (state.view !== "job") return; // another view is open: selecting the job shows it again
   $("#placeholder").hidden = true;
   $("#job-detail").hidden = false;
   $("#detail-id").textContent = job.id;
@@ -155,6 +159,7 @@ function renderDetail(job) {
   const error = $("#detail-error");
   error.hidden = !job.error;
   error.textContent = job.error || "";
+  renderJobPlots(job, state.episodes);
 }
 
 export async function loadEpisodes() {

@@ -10,6 +10,9 @@ export const state = {
   promptNote: "",
   promptRequests: 0, // GET .../prompt requests sent: only the newest one's answer is shown
   compare: new Set(),
+  view: "job", // what the right column shows: job, compare, sweep or leaderboard (views.js)
+  sweeps: new Map(), // id -> sweep (as GET /api/sweeps returns it)
+  sweep: null, // the sweep shown
   tasks: null,
   viewer: null,
   shownVideo: null,

@@ -1,0 +1,166 @@
+"""The dashboard's plots (web/plot.js) in real headless Chromium against a real server: a
+job's success interval and histograms drawn from its real episodes, the compare view's
+intervals side by side, at desktop and phone width. Screenshots go to `test-artifacts/`."""
+
+from __future__ import annotations
+
+from itertools import pairwise
+
+import pytest
+
+from tests.helpers.server import wait_for_job
+from tests.helpers.web import screenshot
+
+PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
+
+# The bars of a histogram, and the marks of an interval plot, as the page drew them.
+BARS = """box => [...box.querySelectorAll('.bar')].map(b =>
+  [Number(b.dataset.lo), Number(b.dataset.hi), Number(b.dataset.count)])"""
+# The text a label shows (its <title>, the whole name on hover, left out).
+SHOWN = "[...t.childNodes].filter(n => n.nodeType === 3).map(n => n.data).join('')"
+MARKS = """box => [...box.querySelectorAll('.mark')].map(m => ({name: m.dataset.name,
+  value: Number(m.dataset.value), lo: Number(m.dataset.lo), hi: Number(m.dataset.hi)}))"""
+
+
+def _run(api, *, n: int, horizon: int, seed: int = 1) -> dict:
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": n, "horizon": horizon,
+            "seed": seed}  # fmt: skip
+    job_id = api.post("/api/jobs", json=body).json()["id"]
+    return wait_for_job(api, job_id, 120)
+
+
+def _assert_histogram_of(page, selector: str, values: list[float]) -> list:
+    """The histogram in `selector` holds each value in exactly one bar, the bars adjoin."""
+    bars = page.eval_on_selector(selector, BARS)
+    assert bars and sum(count for *_, count in bars) == len(values)
+    for lo, hi, count in bars:
+        assert count == sum(lo <= v < hi for v in values), (selector, lo, hi, values)
+    assert all(a[1] == b[0] for a, b in pairwise(bars)), bars
+    return bars
+
+
+def _axis_labels(page, selector: str) -> list[str]:
+    return page.eval_on_selector_all(f"{selector} .axis-label", "ts => ts.map(t => t.textContent)")
+
+
+def test_the_plot_primitives_in_the_browser(new_page):
+    page = new_page()
+    got = page.evaluate(
+        """async () => {
+          const p = await import('/plot.js');
+          return {
+            ticks: p.niceTicks(0, 1, 5),
+            ticks_small: p.niceTicks(0.0003, 0.0021, 4),
+            same: p.bins([60, 60, 60], { integer: true }),
+            spread: p.bins([0.12, 0.18, 0.35, 0.9]),
+            ints: p.bins([1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 200], { integer: true }).length,
+            format: p.tickFormat([0, 0.0005, 0.001]).call(null, 0.0005),
+            percent: p.percent(0.35),
+          };
+        }"""
+    )
+    assert got["ticks"] == [0, 0.2, 0.4, 0.6, 0.8, 1]
+    assert got["ticks_small"] == [0.0005, 0.001, 0.0015, 0.002]
+    assert got["same"] == [{"lo": 60, "hi": 61, "count": 3}]
+    assert got["spread"] == [
+        {"lo": 0, "hi": 0.5, "count": 3}, {"lo": 0.5, "hi": 1, "count": 1}
+    ]  # fmt: skip
+    assert got["ints"] == 5  # 200 wide in about five bins of width 50
+    assert got["format"] == "0.0005" and got["percent"] == "35%"
+
+
+def test_a_jobs_plots_are_drawn_from_its_episodes(new_page, api):
+    job = _run(api, n=6, horizon=200)
+    episodes = api.get(f"/api/jobs/{job['id']}/episodes").json()["data"]
+    done = [e for e in episodes if e["status"] == "completed"]
+    assert len(done) == 6
+    page = new_page(path=f"/?job={job['id']}")
+    page.locator("#plot-latency svg .bar").first.wait_for()
+
+    [mark] = page.eval_on_selector("#plot-success", MARKS)
+    assert mark["value"] == pytest.approx(job["success_rate"])
+    assert [mark["lo"], mark["hi"]] == pytest.approx(job["success_rate_ci95"])
+    assert mark["name"] == f"{job['progress']['successes']}/6"
+    ticks = page.eval_on_selector_all("#plot-success .tick", "ts => ts.map(t => t.textContent)")
+    assert ticks[0] == "0%" and ticks[-1] == "100%"
+
+    steps = [e["stats"]["steps"] for e in done]
+    _assert_histogram_of(page, "#plot-steps", steps)
+    _assert_histogram_of(page, "#plot-seconds", [e["stats"]["seconds"] for e in done])
+    latency_ms = [1000 * e["stats"]["policy_latency_mean_s"] for e in done]
+    bars = _assert_histogram_of(page, "#plot-latency", latency_ms)
+    assert bars[0][0] <= min(latency_ms) and bars[-1][1] > max(latency_ms)
+    assert _axis_labels(page, "#plot-steps") == ["episodes", "steps per episode"]
+    assert _axis_labels(page, "#plot-seconds") == ["episodes", "seconds per episode"]
+    latency_axes = ["episodes", "mean policy latency per episode (ms)"]
+    assert _axis_labels(page, "#plot-latency") == latency_axes
+
+    # Each chart is an image with a name that says what it shows, the same as its <title>.
+    charts = page.eval_on_selector_all(
+        "#job-plots svg",
+        "ss => ss.map(s => [s.getAttribute('role'), s.getAttribute('aria-label'),"
+        " s.querySelector(':scope > title').textContent])",
+    )
+    assert len(charts) == 4
+    for role, label, title in charts:
+        assert role == "img" and label == title
+    assert f"6 episodes, {min(steps)} to {max(steps)} steps" in charts[1][1]
+    assert "the mean of each of 6 episodes" in charts[3][1]
+    # As wide as its box.
+    widths = page.eval_on_selector_all(
+        "#job-plots .plot-box",
+        "bs => bs.filter(b => b.firstChild)"
+        ".map(b => [b.clientWidth, b.firstChild.width.baseVal.value])",
+    )
+    assert all(abs(box - drawn) <= 1 for box, drawn in widths), widths
+    page.locator("#job-plots").scroll_into_view_if_needed()
+    screenshot(page, "job_plots")
+
+    phone = new_page(path=f"/?job={job['id']}", **PHONE)
+    phone.locator("#plot-latency svg .bar").first.wait_for()
+    phone.wait_for_timeout(300)
+    scroll, inner = phone.evaluate("[document.documentElement.scrollWidth, innerWidth]")
+    assert scroll <= inner == 390
+    drawn = phone.eval_on_selector("#plot-steps svg", "s => s.width.baseVal.value")
+    assert drawn <= 390 - 20
+    phone.locator("#job-plots").scroll_into_view_if_needed()
+    screenshot(phone, "job_plots_390")
+
+
+def test_compare_plots_the_intervals_side_by_side(new_page, api):
+    jobs = [_run(api, n=4, horizon=horizon, seed=2) for horizon in (200, 3)]
+    page = new_page()
+    for job in jobs:
+        page.locator(f"#jobs-table tr[data-job='{job['id']}'] input.compare-box").check()
+    page.click("#compare-button")
+    page.locator("#compare-plot svg .mark").nth(1).wait_for()
+    marks = page.eval_on_selector("#compare-plot", MARKS)
+    assert [m["name"] for m in marks] == [f"{j['id']} · expert" for j in jobs]
+    for mark, job in zip(marks, jobs, strict=True):
+        assert mark["value"] == pytest.approx(job["success_rate"])
+        assert [mark["lo"], mark["hi"]] == pytest.approx(job["success_rate_ci95"])
+    assert marks[0]["value"] == 1 and marks[1]["value"] == 0  # within 200 steps, never in 3
+    label = page.get_attribute("#compare-plot svg", "aria-label")
+    assert f"{jobs[0]['id']} 100%" in label and f"{jobs[1]['id']} 0%" in label
+    assert _axis_labels(page, "#compare-plot") == ["success rate (Wilson 95% interval)"]
+    # One axis for both: the rows' whiskers share the same 0% and 100% positions.
+    ticks = page.eval_on_selector_all("#compare-plot .tick", "ts => ts.map(t => t.textContent)")
+    assert ticks[0] == "0%" and ticks[-1] == "100%"
+    assert page.locator("#compare-table tbody tr").count() == 2
+    screenshot(page, "compare_plot")
+
+    # On a small phone the job names go above their rows, whole.
+    phone = new_page(**{**PHONE, "viewport": {"width": 360, "height": 800}})
+    for job in jobs:
+        phone.locator(f"#jobs-table tr[data-job='{job['id']}'] input.compare-box").check()
+    phone.click("#compare-button")
+    phone.locator("#compare-plot svg .mark").nth(1).wait_for()
+    names = phone.eval_on_selector_all(
+        "#compare-plot .row-label",
+        f"ts => ts.map(t => [{SHOWN}, t.getAttribute('text-anchor')])",
+    )
+    assert names == [[f"{j['id']} · expert", "start"] for j in jobs]
+    phone.wait_for_timeout(300)
+    assert phone.evaluate("document.documentElement.scrollWidth") <= 360
+    phone.locator("#compare-view").scroll_into_view_if_needed()
+    screenshot(phone, "compare_plot_360")
