@@ -3,6 +3,7 @@
 // confidence sequence narrowing with the episodes until it decides.
 
 import { $, pct } from "./dom.js";
+import { decisionText } from "./operator.js";
 import { bandOverEpisodes, clearChart, histogram, intervalRows, percent } from "./plot.js";
 
 const BOXES = ["#plot-success", "#plot-steps", "#plot-seconds", "#plot-latency"];
@@ -52,17 +53,19 @@ export function renderJobPlots(job, episodes) {
   }
 }
 
-/** What an early-stopping rule decided, in words ("decided above 80% after 23 episodes; 27 episodes saved"). */
-export function earlyStopText(es) {
-  const what = es.rule === "target" ? pct(es.target) : `job ${es.versus}`;
-  const saved = es.episodes_saved ? `; ${es.episodes_saved} episode${es.episodes_saved === 1 ? "" : "s"} saved` : "";
-  if (es.decided) {
-    const relation = { above: "above", below: "below", better: "better than", worse: "worse than" }[es.decided] || es.decided;
-    return `Decided ${relation} ${what} after ${es.n} episodes${saved}.`;
-  }
+/**
+ * What a job's early-stopping rule says, in words: its decision as the operator is told it
+ * ("Decided: above 0.8 after 23 episodes; 27 episodes saved. …"), else why it goes on.
+ */
+export function earlyStopText(job) {
+  const es = job.early_stop;
+  if (job.decision) return decisionText(job);
   const [lo, hi] = es.interval;
-  const quantity = es.rule === "target" ? "the success rate" : `P(wins a discordant pair against job ${es.versus})`;
-  return `Not decided after ${es.n} episodes: ${quantity} is between ${pct(lo)} and ${pct(hi)}, which holds ${es.rule === "target" ? what : "50%"}.`;
+  const [unit, quantity, reference] = es.rule === "target"
+    ? ["episodes", "the success rate", `the target ${es.target}`]
+    : ["discordant pairs", `the chance of winning a discordant pair against job ${es.versus}`, "an even 0.5"];
+  return `Not decided after ${es.n} ${unit}: ${quantity} is between ${lo.toFixed(2)} and ${hi.toFixed(2)} `
+    + `(${pct(1 - es.level)} confidence sequence), which holds ${reference}.`;
 }
 
 function renderEarlyStop(job) {
@@ -73,17 +76,20 @@ function renderEarlyStop(job) {
     clearChart($("#plot-early-stop"));
     return;
   }
-  $("#early-stop-text").textContent = earlyStopText(es);
-  const reference = es.rule === "target" ? { value: es.target, label: `target ${pct(es.target)}` } : { value: 0.5, label: "even (50%)" };
-  const confidence = es.level < 0.5 ? 1 - es.level : es.level; // a level given as alpha or as coverage
-  const yLabel = es.rule === "target" ? "success rate" : `P(wins vs ${es.versus})`;
-  const decision = es.decided ? { n: es.n, label: `${es.decided} after ${es.n}` } : null;
+  const text = earlyStopText(job);
+  $("#early-stop-text").textContent = text;
+  // A target rule counts episodes, a versus rule the discordant pairs with the other job
+  // (how many there will be is not known: the axis ends at the last one).
+  const target = es.rule === "target";
+  const reference = target ? { value: es.target, label: `target ${es.target}` } : { value: 0.5, label: "even (0.5)" };
+  const decidedAt = es.decided_at ?? es.n;
   bandOverEpisodes($("#plot-early-stop"), {
-    label: `Always-valid ${pct(confidence)} confidence sequence of job ${job.id} over ${es.n} episodes, against ${reference.label}. ${earlyStopText(es)}`,
+    label: `The always-valid ${pct(1 - es.level)} confidence sequence of job ${job.id} over ${es.n} ${target ? "episodes" : "discordant pairs"}, against ${reference.label}. ${text}`,
     history: es.history,
-    nMax: Math.max(job.n_episodes, es.n, 1),
-    yLabel,
+    nMax: Math.max(target ? job.n_episodes : 0, es.n, decidedAt, 1),
+    xLabel: target ? "episodes" : `discordant pairs with job ${es.versus}`,
+    yLabel: target ? "success rate" : "P(this job wins a pair)",
     reference,
-    decision,
+    decision: es.decided ? { n: decidedAt, label: `${es.decided} after ${decidedAt}`, notRunFrom: target ? es.n : null } : null,
   });
 }

@@ -313,11 +313,12 @@ export function intervalSeries(box, { label, points, xLabel, yLabel, named = fal
 }
 
 /**
- * A band that changes with the number of episodes: `history` of [n, lo, hi], on 0..1 up the
- * side and 0..`nMax` along; `reference` {value, label} a dashed level line; `decision`
- * {n, label} a line where it was decided, the episodes after it shaded as not run.
+ * A band that changes with a count (of episodes): `history` of [n, lo, hi], on 0..1 up the
+ * side and 0..`nMax` along (`xLabel`); `reference` {value, label} a dashed level line;
+ * `decision` {n, label, notRunFrom} a line where it was decided; from `notRunFrom` on (the
+ * episodes that ran after it were already running), the rest shaded as not run.
  */
-export function bandOverEpisodes(box, { label, history, nMax, yLabel, reference, decision = null }) {
+export function bandOverEpisodes(box, { label, history, nMax, xLabel, yLabel, reference, decision = null }) {
   chart(box, {
     label,
     height: 210,
@@ -325,12 +326,13 @@ export function bandOverEpisodes(box, { label, history, nMax, yLabel, reference,
       const [left, right, top, bottom] = [54, width - 16, 14, height - 42];
       const x = linear([0, nMax], [left, right]);
       const y = linear([0, 1], [bottom, top]);
-      axisY(root, { y, ticks: niceTicks(0, 1, 4), format: percent, x: left, right, top, bottom, label: yLabel });
+      axisY(root, { y, ticks: niceTicks(0, 1, 5), format: (v) => v.toFixed(1), x: left, right, top, bottom, label: yLabel });
       const xTicks = niceTicks(0, nMax, Math.max(2, Math.floor((right - left) / 60)), 1);
-      axisX(root, { x, ticks: xTicks, format: tickFormat(xTicks), y: bottom, left, right, top, label: "episodes", grid: false });
-      if (decision && decision.n < nMax) {
-        root.append(svg("rect", { class: "not-run", x: x(decision.n), y: top, width: x(nMax) - x(decision.n), height: bottom - top },
-          svg("title", {}, `${nMax - decision.n} episodes not run`)));
+      axisX(root, { x, ticks: xTicks, format: tickFormat(xTicks), y: bottom, left, right, top, label: xLabel, grid: false });
+      const from = decision?.notRunFrom;
+      if (from !== undefined && from !== null && from < nMax) {
+        root.append(svg("rect", { class: "not-run", x: x(from), y: top, width: x(nMax) - x(from), height: bottom - top },
+          svg("title", {}, `${nMax - from} episodes not run`)));
       }
       if (history.length) {
         const upper = history.map(([n, , hi]) => `${x(n)},${y(hi)}`);

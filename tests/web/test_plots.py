@@ -164,3 +164,80 @@ def test_compare_plots_the_intervals_side_by_side(new_page, api):
     assert phone.evaluate("document.documentElement.scrollWidth") <= 360
     phone.locator("#compare-view").scroll_into_view_if_needed()
     screenshot(phone, "compare_plot_360")
+
+
+# The band of the confidence sequence: its points, and where its reference and decision are.
+BAND = """box => { const s = box.querySelector('svg');
+  const y = (sel) => s.querySelector(sel) && Number(s.querySelector(sel).getAttribute('y1'));
+  const x = (sel) => s.querySelector(sel) && Number(s.querySelector(sel).getAttribute('x1'));
+  return {points: Number(s.querySelector('.band').dataset.points), ref: y('.ref'),
+    decision: x('.decision'), notRun: !!s.querySelector('.not-run'),
+    label: s.getAttribute('aria-label'), ref_label: s.querySelector('.ref-label').textContent,
+    axes: [...s.querySelectorAll('.axis-label')].map(t => t.textContent),
+    ticks: [...s.querySelectorAll('.axis-y .tick')]
+      .map(t => [t.textContent, Number(t.getAttribute('y')) - 4])}; }"""
+
+
+def _early_stopped(api, body: dict) -> dict:
+    job_id = api.post("/api/jobs", json=body).json()["id"]
+    wait_for_job(api, job_id, 240)
+    return api.get(f"/api/jobs/{job_id}").json()
+
+
+def _y_of(ticks: list, value: float) -> float:
+    """Where `value` is on the vertical axis, from two of its ticks."""
+    (t0, y0), (t1, y1) = [(float(t), y) for t, y in (ticks[0], ticks[-1])]
+    return y0 + (value - t0) * (y1 - y0) / (t1 - t0)
+
+
+def test_an_early_stopped_job_shows_its_confidence_sequence_and_decision(new_page, api):
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": 14, "horizon": 200, "seed": 5,
+            "early_stop": {"target": 0.5}}  # fmt: skip
+    job = _early_stopped(api, body)
+    es = job["early_stop"]
+    assert es["decided"] == "above" and es["stopped_early"] and es["episodes_saved"] > 0
+    page = new_page(path=f"/?job={job['id']}")
+    page.locator("#plot-early-stop svg .decision").wait_for(state="attached")
+    text = page.text_content("#early-stop-text")
+    assert f"Decided: above 0.5 after {es['decided_at']} episodes" in text
+    assert f"{es['episodes_saved']} episodes saved" in text
+    band = page.eval_on_selector("#plot-early-stop", BAND)
+    assert band["points"] == len(es["history"]) == es["n"]
+    assert band["ref"] == pytest.approx(_y_of(band["ticks"], 0.5), abs=0.6)
+    assert band["ref_label"] == "target 0.5" and band["notRun"]
+    assert band["axes"] == ["success rate", "episodes"]
+    assert "95% confidence sequence" in band["label"] and text in band["label"]
+    # The decision is at its episode on an axis of all the job's episodes.
+    ticks_x = page.eval_on_selector_all(
+        "#plot-early-stop .axis-x .tick",
+        "ts => ts.map(t => [Number(t.textContent), Number(t.getAttribute('x'))])",
+    )
+    (n0, x0), (n1, x1) = ticks_x[0], ticks_x[-1]
+    assert band["decision"] == pytest.approx(
+        x0 + (es["decided_at"] - n0) * (x1 - x0) / (n1 - n0), abs=0.6
+    )
+    assert ticks_x[0][0] == 0 and ticks_x[-1][0] <= job["n_episodes"]
+    # Its success plot draws the target too.
+    assert page.locator("#plot-success .ref").count() == 1
+    page.locator("#job-plots").scroll_into_view_if_needed()
+    screenshot(page, "early_stop_target")
+
+
+def test_a_job_stopped_against_another_shows_the_pairs_it_won(new_page, api):
+    base = {"agent": "expert", "env": "lift_box", "n_rollouts": 12, "seed": 9}
+    good = _early_stopped(api, {**base, "horizon": 200})
+    bad = _early_stopped(api, {**base, "horizon": 3, "early_stop": {"versus": good["id"]}})
+    es = bad["early_stop"]
+    assert es["decided"] == "worse" and es["rule"] == "versus"
+    page = new_page(path=f"/?job={bad['id']}")
+    page.locator("#plot-early-stop svg .decision").wait_for(state="attached")
+    text = page.text_content("#early-stop-text")
+    assert f"Decided: worse than job {good['id']} after {es['decided_at']} discordant pairs" in text
+    band = page.eval_on_selector("#plot-early-stop", BAND)
+    assert band["points"] == len(es["history"])
+    assert band["ref"] == pytest.approx(_y_of(band["ticks"], 0.5), abs=0.6)
+    assert band["ref_label"] == "even (0.5)" and not band["notRun"]
+    assert band["axes"] == ["P(this job wins a pair)", f"discordant pairs with job {good['id']}"]
+    assert page.locator("#plot-success .ref").count() == 0
+    page.locator("#job-plots").scroll_into_view_if_needed()
+    screenshot(page, "early_stop_versus")
