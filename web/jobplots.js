@@ -11,7 +11,6 @@ const BOXES = ["#plot-success", "#plot-steps", "#plot-seconds", "#plot-latency"]
 /** Draw the plots of `job` from its `episodes` (GET /api/jobs/{id}/episodes). */
 export function renderJobPlots(job, episodes) {
   const done = episodes.filter((e) => e.job_id === job.id && e.status === "completed" && e.stats);
-  const section = $("#job-plots");
   renderEarlyStop(job);
   $("#plots-empty").hidden = done.length > 0;
   for (const selector of BOXES) $(selector).closest("figure").hidden = done.length === 0;
@@ -19,7 +18,6 @@ export function renderJobPlots(job, episodes) {
     for (const selector of BOXES) clearChart($(selector));
     return;
   }
-  section.hidden = false;
   const target = job.early_stop?.rule === "target" ? job.early_stop.target : null;
   const [lo, hi] = job.success_rate_ci95 || [null, null];
   intervalRows($("#plot-success"), {
