@@ -7,9 +7,11 @@ from dexdash.api.routes import (
     compare,
     events,
     jobs,
+    leaderboard,
     observations,
     operator,
     robot,
+    sweeps,
     system,
     viewer,
 )
@@ -24,5 +26,7 @@ api_router.include_router(operator.router)
 api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
+api_router.include_router(sweeps.router)
+api_router.include_router(leaderboard.router)
 api_router.include_router(viewer.router)
 api_router.include_router(events.router)
