@@ -8,27 +8,21 @@ import { intervalRows } from "./plot.js";
 import { state } from "./state.js";
 import { showView } from "./views.js";
 
-/** The tasks the jobs were run on, most jobs first. */
-export function jobTasks() {
-  const counts = new Map();
-  for (const job of state.jobs.values()) {
-    const task = job.spec.env_args?.env_name;
-    if (task) counts.set(task, (counts.get(task) || 0) + 1);
-  }
-  return [...counts.keys()].sort((a, b) => counts.get(b) - counts.get(a) || a.localeCompare(b));
-}
+let asked = 0; // leaderboards requested: only the newest one's answer is shown
 
-/** Show the leaderboard of `task` (default: the selected job's task, else the most used). */
+/**
+ * Show the leaderboard of `task` (default: the selected job's task, else the server's pick,
+ * the most used); the picker lists the tasks that jobs ran (the answer's `tasks`).
+ */
 export async function showLeaderboard(task) {
-  const tasks = jobTasks();
-  const selected = state.jobs.get(state.selected)?.spec.env_args?.env_name;
-  task = task || (tasks.includes(selected) ? selected : tasks[0]);
-  if (!task) return;
+  task = task || state.jobs.get(state.selected)?.spec.env_args?.env_name;
+  const request = ++asked;
+  const data = await api("GET", task ? `/api/leaderboard?task=${encodeURIComponent(task)}` : "/api/leaderboard");
+  if (request !== asked) return;
   const picker = $("#leaderboard-task");
-  picker.replaceChildren(...[...new Set([task, ...tasks])].map((t) => el("option", { value: t, text: t })));
-  picker.value = task;
-  const data = await api("GET", `/api/leaderboard?task=${encodeURIComponent(task)}`);
-  if (picker.value !== task) return; // another task was picked meanwhile
+  const tasks = data.task && !data.tasks.includes(data.task) ? [data.task, ...data.tasks] : data.tasks;
+  picker.replaceChildren(...tasks.map((t) => el("option", { value: t, text: t })));
+  picker.value = data.task ?? "";
   showView("leaderboard");
   renderLeaderboard(data);
 }
@@ -50,6 +44,7 @@ function renderLeaderboard(data) {
       })),
       xLabel: "Bradley-Terry log-strength (95% interval)",
       domain: null,
+      reference: 0, // the scores have mean zero over the ranked agents
     });
   }
   $("#leaderboard-table tbody").replaceChildren(...data.agents.map((a) => el(
@@ -64,8 +59,12 @@ function renderLeaderboard(data) {
     el("td", {}, `${pct(a.pooled.success_rate)} (${a.pooled.successes}/${a.pooled.n}) `, el("span", { class: "muted small ci", text: interval(a.pooled.ci95) })),
   )));
   const note = $("#leaderboard-note");
+  if (!data.agents.length) {
+    note.replaceChildren(data.task ? `No episode of ${data.task} has completed yet.` : "No job has run yet.");
+    return;
+  }
   note.replaceChildren(
-    `Scores are Bradley-Terry log-strengths fitted to ${data.n_pairs} paired episodes (jobs of ${data.task} run from the same seeds; a pair counts when one agent succeeded and the other failed). `
+    `Scores are Bradley-Terry log-strengths (the dashed line, 0, is the average agent) fitted to the ${data.n_pairs} pairs of episodes that agents ran on ${data.task} from the same seeds (a pair weighs when one succeeded and the other failed). `
       + `"All its episodes" pools every job of the agent on this task.`,
   );
   if (data.comparisons.length) {

@@ -272,7 +272,8 @@ export function intervalSeries(box, { label, points, xLabel, yLabel, named = fal
     height: 240,
     draw(root, width, height) {
       const [left, right, top, bottom] = [54, width - 16, 28, height - 42];
-      const y = linear([0, 1], [bottom, top]);
+      // 0% a little above the axis: a point there (and the ring of the best) stays clear of it.
+      const y = linear([0, 1], [bottom - 8, top]);
       const yTicks = niceTicks(0, 1, 5);
       axisY(root, { y, ticks: yTicks, format: percent, x: left, right, top, bottom, label: yLabel });
       let x;

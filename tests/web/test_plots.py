@@ -1,14 +1,18 @@
 """The dashboard's plots (web/plot.js) in real headless Chromium against a real server: a
-job's success interval and histograms drawn from its real episodes, the compare view's
-intervals side by side, at desktop and phone width. Screenshots go to `test-artifacts/`."""
+job's success interval and histograms drawn from its real episodes, the confidence
+sequence of an early-stopped job, the compare view's intervals side by side, a sweep's
+rate against epoch (or agent) with the best marked, and a task's leaderboard of
+Bradley-Terry scores; at desktop and phone width. Screenshots go to `test-artifacts/`."""
 
 from __future__ import annotations
 
 from itertools import pairwise
 
 import pytest
+from axe_playwright_python.sync_playwright import Axe
 
 from tests.helpers.server import wait_for_job
+from tests.helpers.waiting import wait_for
 from tests.helpers.web import screenshot
 
 PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
@@ -241,3 +245,145 @@ def test_a_job_stopped_against_another_shows_the_pairs_it_won(new_page, api):
     assert page.locator("#plot-success .ref").count() == 0
     page.locator("#job-plots").scroll_into_view_if_needed()
     screenshot(page, "early_stop_versus")
+
+
+def _sweep_done(api, body: dict) -> dict:
+    reply = api.post("/api/sweeps", json=body)
+    assert reply.status_code == 201, reply.text
+    sweep_id = reply.json()["id"]
+    for job_id in reply.json()["job_ids"]:
+        wait_for_job(api, job_id, 240)
+    return wait_for(
+        lambda: (s := api.get(f"/api/sweeps/{sweep_id}").json())["status"] == "completed" and s,
+        30,
+        f"sweep {sweep_id} to complete",
+    )
+
+
+def _serious(page) -> list[str]:
+    violations = Axe().run(page).response["violations"]
+    return [
+        f"{v['impact']} {v['id']}: {[(n['target'], n.get('failureSummary')) for n in v['nodes']]}"
+        for v in violations
+        if v["impact"] in ("serious", "critical")
+    ]
+
+
+def test_a_sweep_of_agents_without_epochs_plots_them_in_order_the_best_marked(
+    new_page, api, hold_dataset
+):
+    agents = [f"replay:{hold_dataset}", "expert"]
+    body = {"agents": agents, "env": "lift_box", "n_rollouts": 3, "horizon": 200, "seed": 4}
+    sweep = _sweep_done(api, body)
+    assert sweep["best"]["agent"] == "expert"
+    page = new_page()
+    page.locator(f"#sweeps-table tr[data-sweep='{sweep['id']}'] button").click()
+    page.locator("#sweep-plot svg .mark").nth(1).wait_for()
+    marks = page.eval_on_selector("#sweep-plot", MARKS)
+    assert [m["name"] for m in marks] == ["replay:hold.hdf5", "expert"]
+    for mark, point in zip(marks, sweep["points"], strict=True):
+        assert mark["value"] == pytest.approx(point["success_rate"])
+        assert [mark["lo"], mark["hi"]] == pytest.approx(point["ci95"])
+    # Named in order along the axis, the best ringed and labelled.
+    ticks = page.eval_on_selector_all("#sweep-plot .axis-x .tick", f"ts => ts.map(t => {SHOWN})")
+    assert ticks == ["replay:hold.hdf5", "expert"]
+    best = page.eval_on_selector_all("#sweep-plot .mark.best", "ms => ms.map(m => m.dataset.name)")
+    assert best == ["expert"]
+    assert page.text_content("#sweep-plot .best-label") == "best"
+    assert _axis_labels(page, "#sweep-plot") == ["success rate", "agent"]
+    summary = page.text_content("#sweep-summary")
+    assert summary.startswith("Best: expert, 100% (3/3")
+    assert "exact McNemar p = 0.250 over 3 paired episodes (3 vs 0 discordant)" in summary
+    assert "not distinguishable" in summary
+    assert page.locator("#sweep-table tbody tr").count() == 2
+    assert (
+        page.locator("#sweep-table tr.best-row").get_attribute("data-job")
+        == sweep["best"]["job_id"]
+    )
+    assert _serious(page) == []
+    screenshot(page, "sweep_named")
+
+
+def test_a_sweep_over_epochs_plots_the_rate_against_the_epoch(new_page, api, tmp_path):
+    import torch
+
+    from dexdash.policy.loader import demo_checkpoint_path
+
+    raw = torch.load(demo_checkpoint_path(), weights_only=True)
+    agents = []
+    for epoch in (30, 10, 20):
+        raw["variable_state"] = {"epoch": epoch}
+        torch.save(raw, tmp_path / f"model_{epoch}.pth")
+        agents.append(str(tmp_path / f"model_{epoch}.pth"))
+    body = {"agents": agents, "env": "lift_box", "n_rollouts": 2, "horizon": 4, "seed": 3}
+    sweep = _sweep_done(api, body)
+    assert [p["epoch"] for p in sweep["points"]] == [10, 20, 30]
+    page = new_page(path=f"/?sweep={sweep['id']}")
+    page.locator("#sweep-plot svg .mark").nth(2).wait_for()
+    xs = page.eval_on_selector_all(
+        "#sweep-plot .mark circle", "cs => cs.map(c => Number(c.getAttribute('cx')))"
+    )
+    # On a linear epoch axis: 10, 20 and 30 evenly spaced, left to right.
+    assert xs[0] < xs[1] < xs[2] and xs[2] - xs[1] == pytest.approx(xs[1] - xs[0])
+    ticks = page.eval_on_selector_all(
+        "#sweep-plot .axis-x .tick", "ts => ts.map(t => t.textContent)"
+    )
+    assert {"10", "20", "30"} <= set(ticks)
+    assert _axis_labels(page, "#sweep-plot") == ["success rate", "training epoch"]
+    # Four steps lift nothing: all at 0, the tie to the earliest epoch.
+    assert page.eval_on_selector("#sweep-plot .mark.best", "m => m.dataset.name") == "10"
+    assert page.text_content("#sweep-summary").startswith("Best: epoch 10 (model_10.pth), 0%")
+    label = page.get_attribute("#sweep-plot svg", "aria-label")
+    assert "against training epoch" in label and "3 points" in label
+    cells = page.eval_on_selector_all(
+        "#sweep-table tbody tr", "rs => rs.map(r => r.cells[0].textContent)"
+    )
+    assert cells == ["10", "20", "30"]
+    screenshot(page, "sweep_epochs")
+    phone = new_page(path=f"/?sweep={sweep['id']}", **PHONE)
+    phone.locator("#sweep-plot svg .mark").nth(2).wait_for()
+    phone.wait_for_timeout(300)
+    assert phone.evaluate("document.documentElement.scrollWidth") <= 390
+    screenshot(phone, "sweep_epochs_390")
+
+
+def test_the_leaderboard_plots_the_bradley_terry_scores_of_a_task(new_page, api, hold_dataset):
+    for body in (
+        {"agent": "expert", "horizon": 200},
+        {"agent": "expert", "horizon": 3},
+        {"agent": f"replay:{hold_dataset}", "horizon": 200},
+    ):
+        wait_for_job(api, api.post("/api/jobs", json={
+            "env": "lift_box", "n_rollouts": 3, "seed": 21, **body}).json()["id"], 120)  # fmt: skip
+    board = api.get("/api/leaderboard", params={"task": "lift_box"}).json()
+    ranked = [a for a in board["agents"] if a["bt"]]
+    assert len(ranked) >= 2
+    page = new_page()
+    page.click("#leaderboard-button")
+    page.locator("#leaderboard-plot svg .mark").nth(len(ranked) - 1).wait_for()
+    assert page.input_value("#leaderboard-task") == "lift_box"
+    options = page.eval_on_selector_all("#leaderboard-task option", "os => os.map(o => o.value)")
+    assert options == board["tasks"]
+    marks = page.eval_on_selector("#leaderboard-plot", MARKS)
+    assert len(marks) == len(ranked)
+    for mark, agent in zip(marks, ranked, strict=True):
+        assert mark["name"].startswith(f"{agent['bt']['rank']}. ")
+        assert mark["value"] == pytest.approx(agent["bt"]["score"])
+        assert [mark["lo"], mark["hi"]] == pytest.approx(agent["bt"]["ci95"])
+    # The scores have mean zero: the dashed line at 0 is the average agent.
+    assert page.locator("#leaderboard-plot .ref").count() == 1
+    rows = page.locator("#leaderboard-table tbody tr")
+    assert rows.count() == len(board["agents"])
+    top = board["agents"][0]
+    assert rows.first.get_attribute("data-agent") == top["agent"]
+    assert f"{top['best']['successes']}/{top['best']['n']}" in rows.first.text_content()
+    assert _axis_labels(page, "#leaderboard-plot") == ["Bradley-Terry log-strength (95% interval)"]
+    assert f"the {board['n_pairs']} pairs of episodes" in page.text_content("#leaderboard-note")
+    assert _serious(page) == []
+    screenshot(page, "leaderboard")
+    phone = new_page(path="/?leaderboard=lift_box", **PHONE)
+    phone.locator("#leaderboard-plot svg .mark").first.wait_for()
+    phone.wait_for_timeout(300)
+    assert phone.evaluate("document.documentElement.scrollWidth") <= 390
+    phone.locator("#leaderboard-view").scroll_into_view_if_needed()
+    screenshot(phone, "leaderboard_390")
