@@ -247,11 +247,14 @@ def test_a_job_stopped_against_another_shows_the_pairs_it_won(new_page, api):
     screenshot(page, "early_stop_versus")
 
 
-def _sweep_done(api, body: dict) -> dict:
-    reply = api.post("/api/sweeps", json=body)
-    assert reply.status_code == 201, reply.text
-    sweep_id = reply.json()["id"]
-    for job_id in reply.json()["job_ids"]:
+def _sweep_done(api, body: dict | None = None, *, sweep: dict | None = None) -> dict:
+    """The sweep of `body` (or the one posted, `sweep`) once completed."""
+    if sweep is None:
+        reply = api.post("/api/sweeps", json=body)
+        assert reply.status_code == 201, reply.text
+        sweep = reply.json()
+    sweep_id = sweep["id"]
+    for job_id in sweep["job_ids"]:
         wait_for_job(api, job_id, 240)
     return wait_for(
         lambda: (s := api.get(f"/api/sweeps/{sweep_id}").json())["status"] == "completed" and s,
@@ -272,13 +275,17 @@ def _serious(page) -> list[str]:
 def test_a_sweep_of_agents_without_epochs_plots_them_in_order_the_best_marked(
     new_page, api, hold_dataset
 ):
+    page = new_page()  # open before the sweep exists: it arrives over the event stream
     agents = [f"replay:{hold_dataset}", "expert"]
     body = {"agents": agents, "env": "lift_box", "n_rollouts": 3, "horizon": 200, "seed": 4}
-    sweep = _sweep_done(api, body)
-    assert sweep["best"]["agent"] == "expert"
-    page = new_page()
-    page.locator(f"#sweeps-table tr[data-sweep='{sweep['id']}'] button").click()
+    posted = api.post("/api/sweeps", json=body).json()
+    page.locator(f"#sweeps-table tr[data-sweep='{posted['id']}'] button").click()
     page.locator("#sweep-plot svg .mark").nth(1).wait_for()
+    sweep = _sweep_done(api, sweep=posted)
+    assert sweep["best"]["agent"] == "expert"
+    # The view follows the sweep's jobs until it is done.
+    page.locator("#sweep-status:text-is('completed')").wait_for(timeout=30_000)
+    page.locator("#sweep-table tr.best-row").wait_for()
     marks = page.eval_on_selector("#sweep-plot", MARKS)
     assert [m["name"] for m in marks] == ["replay:hold.hdf5", "expert"]
     for mark, point in zip(marks, sweep["points"], strict=True):
