@@ -227,6 +227,23 @@ def test_an_early_stopped_job_shows_its_confidence_sequence_and_decision(new_pag
     screenshot(page, "early_stop_target")
 
 
+def test_an_undecided_job_says_what_its_interval_still_holds(new_page, api):
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": 3, "horizon": 200, "seed": 5,
+            "early_stop": {"target": 0.5}}  # fmt: skip
+    job = _early_stopped(api, body)  # three successes do not decide at level 0.05
+    es = job["early_stop"]
+    assert es["decided"] is None and not es["stopped_early"] and es["n"] == 3
+    page = new_page(path=f"/?job={job['id']}")
+    page.locator("#plot-early-stop svg .band").wait_for(state="attached")
+    lo, hi = es["interval"]
+    assert page.text_content("#early-stop-text") == (
+        f"Not decided after 3 episodes: the success rate is between {lo:.2f} and {hi:.2f} "
+        "(95% confidence sequence), which holds the target 0.5."
+    )
+    band = page.eval_on_selector("#plot-early-stop", BAND)
+    assert band["points"] == 3 and band["decision"] is None and not band["notRun"]
+
+
 def test_a_job_stopped_against_another_shows_the_pairs_it_won(new_page, api):
     base = {"agent": "expert", "env": "lift_box", "n_rollouts": 12, "seed": 9}
     good = _early_stopped(api, {**base, "horizon": 200})
