@@ -11,8 +11,9 @@ const BOXES = ["#plot-success", "#plot-steps", "#plot-seconds", "#plot-latency"]
 /** Draw the plots of `job` from its `episodes` (GET /api/jobs/{id}/episodes). */
 export function renderJobPlots(job, episodes) {
   const done = episodes.filter((e) => e.job_id === job.id && e.status === "completed" && e.stats);
+  // Nothing to plot before an episode completes (unless a rule has a history to show).
+  $("#job-plots").hidden = done.length === 0 && !job.early_stop;
   renderEarlyStop(job);
-  $("#plots-empty").hidden = done.length > 0;
   for (const selector of BOXES) $(selector).closest("figure").hidden = done.length === 0;
   if (!done.length) {
     for (const selector of BOXES) clearChart($(selector));

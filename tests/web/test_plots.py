@@ -131,6 +131,17 @@ def test_a_jobs_plots_are_drawn_from_its_episodes(new_page, api):
     screenshot(phone, "job_plots_390")
 
 
+def test_a_job_without_a_completed_episode_shows_no_plots(new_page, api):
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 20_000,
+            "env_kwargs": {"real": True}}  # fmt: skip
+    job_id = api.post("/api/jobs", json=body).json()["id"]  # waits for its operator
+    page = new_page(path=f"/?job={job_id}")
+    page.locator("#operator-panel").wait_for()
+    assert page.text_content("#detail-id") == job_id
+    assert page.locator("#job-plots").is_hidden()
+    assert page.locator("#job-plots svg").count() == 0
+
+
 def test_compare_plots_the_intervals_side_by_side(new_page, api):
     jobs = [_run(api, n=4, horizon=horizon, seed=2) for horizon in (200, 3)]
     page = new_page()
