@@ -27,7 +27,7 @@ export async function loadSweeps() {
     el("td", { class: "mono" }, el("button", { type: "button", class: "link-button mono", text: s.id, "aria-label": `show sweep ${s.id}` })),
     el("td", { class: "num", text: s.points.length }),
     el("td", {}, el("span", { class: `badge ${s.status}`, text: s.status })),
-    el("td", { class: "agent", title: s.best?.agent || "" }, s.best ? `${pointName(s.best)} ${pct(s.best.success_rate)}` : "–"),
+    el("td", { class: "agent", title: s.best?.agent || "" }, s.best ? `${pointName(s.best)} · ${pct(s.best.success_rate)}` : "–"),
   )));
 }
 
