@@ -240,7 +240,8 @@ function renderEpisodes() {
       el("td", {}, sourceCell(e)),
       el("td", { class: "num", text: stats.steps ?? "" }),
       el("td", { class: "num", text: stats.seconds !== undefined ? stats.seconds.toFixed(1) : "" }),
-      el("td", { class: "error-cell", title: error || "", text: error ? error.trim().split("\n").pop() : "" }),
+      // A cancelled episode's note (e.g. not run: the job was decided early) is not a failure.
+      el("td", { class: e.status === "cancelled" ? "error-cell note" : "error-cell", title: error || "", text: error ? error.trim().split("\n").pop() : "" }),
       actions,
     ));
   }
