@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["replace_durably", "write_text_durably"]
+__all__ = ["replace_durably", "write_bytes_durably", "write_text_durably"]
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -28,11 +28,16 @@ def replace_durably(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -
 
 def write_text_durably(path: str | os.PathLike[str], text: str) -> None:
     """Write `text` to `path` (its directory created) atomically and durably."""
+    write_bytes_durably(path, text.encode())
+
+
+def write_bytes_durably(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write `data` to `path` (its directory created) atomically and durably."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
-        tmp.write_text(text)
+        tmp.write_bytes(data)
         replace_durably(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -4,10 +4,12 @@
 scheduler: priority, then fair round-robin between jobs), load the job's plan (the
 `RunPlan` stored with the job when it was validated) into an env and a policy (kept for the
 job's next episodes: the last `MAX_CACHED_JOBS` jobs stay loaded, so two interleaved jobs
-are not reloaded every episode), run the episode with
-`dexdash.rollout.planned.run_planned_episode` (seed `plan.episode_seed(index)`, the seed the
-episode row holds), write its files (`dexdash.jobs.artifacts.JobFiles`), then
-`complete_episode`.
+are not reloaded every episode), run the episode on the job's runner
+(`dexdash.jobs.episode_runner`: in this process with
+`dexdash.rollout.planned.run_planned_episode`, or on a Ray actor that sends the outcome back;
+seed `plan.episode_seed(index)`, the seed the episode row holds), write its files
+(`dexdash.jobs.artifacts.JobFiles`), then `complete_episode`. Only the process that runs a
+`Worker` opens the store and writes the job's files.
 
 What can go wrong, and where it ends up:
 
@@ -36,7 +38,9 @@ row and HDF5 attributes. With a viewer address, the worker publishes the poses o
 episode it runs to the live viewer (`dexdash.viz.EpisodeFeed`: non-blocking, capped at
 30 Hz).
 
-The spawned process around a `Worker` is `dexdash.jobs.local_pool`'s.
+The spawned process around a `Worker` is `dexdash.jobs.local_pool`'s; `dexdash.jobs.ray_pool`
+runs its workers as threads of the server, each driving one Ray actor. When that actor is
+lost (`WorkerLost`), its episodes stay claimed and the pool retries them.
 """
 
 from __future__ import annotations
@@ -53,21 +57,26 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
-from dexdash.errors import DexdashError
 from dexdash.io.disk import DiskFullError, DiskGuard, free_mb, is_disk_full
 from dexdash.jobs.artifacts import JobFiles
+from dexdash.jobs.episode_runner import (
+    EpisodeCancelled,
+    EpisodeInterrupted,
+    EpisodeRunner,
+    JobContext,
+    LoadRunner,
+    WorkerLost,
+    load_local,
+)
 from dexdash.jobs.errors import StateError
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats_to_json
 from dexdash.jobs.store import Store
 from dexdash.jobs.store_operator import StoreOperator
 from dexdash.robot.errors import RobotConnectionError
-from dexdash.rollout.hooks import BeforeStep, EpisodeHook
 from dexdash.rollout.operator import OperatorAbort
 from dexdash.rollout.plan import RunPlan
 
 if TYPE_CHECKING:
-    from dexdash.env import Env
-    from dexdash.policy.base import Policy
     from dexdash.rollout.planned import EpisodeOutcome
     from dexdash.viz.feed import EpisodeFeed
 
@@ -76,6 +85,7 @@ __all__ = [
     "EpisodeCancelled",
     "EpisodeInterrupted",
     "Worker",
+    "WorkerLost",
 ]
 
 MAX_CACHED_JOBS = 2
@@ -86,43 +96,28 @@ _MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a
 _T = TypeVar("_T")
 
 
-class EpisodeCancelled(DexdashError):
-    """The episode's job was cancelled (or failed) while the episode ran."""
-
-
-class EpisodeInterrupted(DexdashError):
-    """The worker is stopping (pool shutdown, parent gone): the episode is re-queued."""
-
-
 @dataclass(eq=False)
 class _LoadedJob:
-    """A job's plan, env and policy, as one worker keeps them between the job's episodes."""
+    """A job's plan and the runner of its episodes (its env and policy, here or in a Ray
+    actor), as one worker keeps them between the job's episodes."""
 
     plan: RunPlan
     files: JobFiles
-    envs: list[Env]  # one per batch row (`plan.batch_size`)
-    policy: Policy
-    stop_check: EpisodeHook
+    runner: EpisodeRunner
     operator: StoreOperator | None = None  # real-robot jobs
 
-    @property
-    def env(self) -> Env:
-        return self.envs[0]
-
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self.runner.close()
 
 
 def _load_job(
     plan: RunPlan,
     files: JobFiles,
-    stop_check: Callable[[], None],
+    context: JobContext,
+    load_runner: LoadRunner,
     make_operator: Callable[[], StoreOperator],
 ) -> _LoadedJob:
-    from dexdash.rollout.planned import load_plan_rows
-
-    envs, policy = load_plan_rows(plan, rows=plan.batch_size)
+    runner = load_runner(plan, context)
     try:
         operator = None
         if plan.real:
@@ -136,10 +131,9 @@ def _load_job(
                     f"{got!r}, not {expected!r}"
                 )
     except BaseException:
-        for each in envs:
-            each.close()
+        runner.close()
         raise
-    return _LoadedJob(plan, files, envs, policy, BeforeStep(stop_check), operator)
+    return _LoadedJob(plan, files, runner, operator)
 
 
 def _never() -> bool:
@@ -172,7 +166,8 @@ class Worker:
     which episode to re-queue if this worker dies. With a `disk` guard, nothing is claimed
     while the disk is below it; `device` is the torch device its policies run on;
     `pool_size` the number of workers in its pool (a batch takes at most its share of a
-    job's episodes).
+    job's episodes). `load_runner` says where a job's episodes run (default: in this
+    process; `dexdash.jobs.ray_runner` runs them on a Ray actor).
     """
 
     def __init__(
@@ -191,8 +186,10 @@ class Worker:
         disk: DiskGuard | None = None,
         device: str | None = None,
         pool_size: int = 1,
+        load_runner: LoadRunner = load_local,
     ) -> None:
         self.store = store
+        self._load_runner = load_runner
         self._device = device  # overrides the plans' device (the server's --device)
         self._pool_size = max(1, int(pool_size))  # workers in the pool, this one included
         self.runs_dir = Path(runs_dir)
@@ -323,8 +320,12 @@ class Worker:
         self._tell("claimed", episode)
         try:
             self._run(episode)
-        finally:
+        except WorkerLost:
+            raise  # still claimed: the pool retries it, as it does a dead process's
+        except BaseException:
             self._tell("released", episode)
+            raise
+        self._tell("released", episode)
 
     # -- one episode
 
@@ -356,10 +357,15 @@ class Worker:
         # get theirs (a 10-episode job on 2 workers: 5 rows each).
         share = -(-plan.n_rollouts // self._pool_size)
         plan = dataclasses.replace(plan, batch_size=max(1, min(plan.batch_size, share)))
+        files = JobFiles(self.runs_dir, job_id)
+        context = JobContext(
+            job_id, video_dir=lambda: files.video_dir, check_stop=self._check_stop, feed=self._feed
+        )
         loaded = _load_job(
             plan,
-            JobFiles(self.runs_dir, job_id),
-            self._check_stop,
+            files,
+            context,
+            self._load_runner,
             lambda: StoreOperator(self.store, job_id, check=self._check_stop),
         )
         self._loaded[job_id] = loaded
@@ -430,8 +436,6 @@ class Worker:
         that frees claims the job's next queued episode, and each episode is recorded the
         moment it ends. What stops the batch (a cancel, a stop, an error) ends every episode
         in it as it would end one."""
-        from dexdash.rollout.planned import run_planned_batch
-
         job_id, plan = first.job_id, loaded.plan
         in_flight: dict[int, EpisodeRow] = {}
 
@@ -452,25 +456,10 @@ class Worker:
                 if episode is not None:
                     self._tell("claimed", episode)
 
-        def hooks(env: Env, index: int, row: int) -> list[EpisodeHook]:
-            from dexdash.env import scene_of
-
-            watchers: list[EpisodeHook] = [loaded.stop_check]
-            if self._feed is not None and scene_of(env) is not None:
-                feed = self._feed.row(row)
-                watchers.append(feed.episode(env, job_id=job_id, episode_index=index))
-            return watchers
-
         self._running_job = job_id
+        lost = False
         try:
-            outcomes = run_planned_batch(
-                loaded.envs,
-                loaded.policy,
-                plan,
-                claims(),
-                hooks=hooks,
-                video_dir=None if plan.video is None else loaded.files.video_dir,
-            )
+            outcomes = loaded.runner.run_batch(claims())
             for outcome in outcomes:
                 episode = in_flight.pop(outcome.result.stats.index)
                 try:
@@ -484,6 +473,9 @@ class Worker:
         except EpisodeInterrupted:
             self.store.requeue_running(worker=self.name)
             raise
+        except WorkerLost:
+            lost = True  # its episodes stay claimed: the pool retries them
+            raise
         except Exception as exc:
             self._drop(job_id)  # the envs or policy may be in a bad state
             for episode in in_flight.values():
@@ -494,27 +486,11 @@ class Worker:
         finally:
             self._running_job = None
             for episode in in_flight.values():
-                if episode is not first:
+                if episode is not first and not lost:
                     self._tell("released", episode)
 
     def _episode(self, loaded: _LoadedJob, episode: EpisodeRow) -> EpisodeOutcome:
-        from dexdash.env import scene_of
-        from dexdash.rollout.planned import run_planned_episode
-
-        hooks: list[EpisodeHook] = [loaded.stop_check]
-        if self._feed is not None and scene_of(loaded.env) is not None:
-            hooks.append(
-                self._feed.episode(loaded.env, job_id=episode.job_id, episode_index=episode.index)
-            )
-        return run_planned_episode(
-            loaded.env,
-            loaded.policy,
-            loaded.plan,
-            episode.index,
-            operator=loaded.operator,
-            hooks=hooks,
-            video_dir=None if loaded.plan.video is None else loaded.files.video_dir,
-        )
+        return loaded.runner.run_episode(episode.index, operator=loaded.operator)
 
     def _record(self, loaded: _LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
         """Write the episode's files, then record it as completed (its verdict first in its
@@ -531,7 +507,7 @@ class Worker:
         )
         try:
             artifacts = loaded.files.write_episode(
-                outcome, env_args=loaded.env.serialize(), history=[verdict]
+                outcome, env_args=loaded.runner.env_args, history=[verdict]
             )
         except Exception as exc:
             if self._out_of_space(exc):
