@@ -35,7 +35,7 @@ from dexdash.errors import DexdashError
 from dexdash.io.disk import DiskFullError, is_disk_full
 from dexdash.jobs.errors import StoreError
 from dexdash.jobs.local_pool import LocalPool
-from dexdash.jobs.ray_pool import RayPool, import_ray
+from dexdash.jobs.ray_pool import RayPool, import_ray, parse_resources
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerPool
 
@@ -57,6 +57,7 @@ def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> Wo
             settings.runs_dir,
             settings.workers,
             address=settings.ray_address,
+            resources=parse_resources(settings.ray_resources),
             grace_s=settings.shutdown_grace_s,
             viewer_address=viewer_address,
             min_free_mb=settings.min_free_mb,
@@ -194,16 +195,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     if settings.backend == "ray":
         import_ray()  # refused now rather than in the lifespan, when Ray is missing
+        parse_resources(settings.ray_resources)  # a bad --ray_resources, likewise
         if settings.device is not None:
             raise DexdashError(
                 f"--device {settings.device} applies to the local backend's workers; Ray "
                 "places its workers itself (drop --device, or use --backend local)"
             )
-    elif settings.ray_address is not None:
-        raise DexdashError(
-            f"--ray_address {settings.ray_address!r} needs --backend ray; this server's "
-            f"backend is {settings.backend}"
-        )
+    else:
+        for flag, value in (
+            ("--ray_address", settings.ray_address),
+            ("--ray_resources", settings.ray_resources),
+        ):
+            if value is not None:
+                raise DexdashError(
+                    f"{flag} {value!r} needs --backend ray; this server's backend is "
+                    f"{settings.backend}"
+                )
     app = FastAPI(
         title="dexdash",
         default_response_class=AsciiJSONResponse,

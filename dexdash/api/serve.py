@@ -91,7 +91,13 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ray_address",
         help="with --backend ray: the Ray cluster to join (host:port, or auto: the one "
-        "`ray start` started; its nodes must share --runs_dir); default: a local Ray instance",
+        "`ray start` started); default: a local Ray instance",
+    )
+    parser.add_argument(
+        "--ray_resources",
+        metavar="JSON",
+        help="with --backend ray: what each worker actor asks of Ray, e.g. '{\"GPU\": 1}' or "
+        '\'{"CPU": 2, "my_node_kind": 1}\' (default: {"CPU": 1})',
     )
     parser.add_argument(
         "--viser_port",
@@ -158,6 +164,7 @@ def run_serve(args: argparse.Namespace) -> int:
         runs_dir=args.runs_dir,
         backend=args.backend,
         ray_address=args.ray_address,
+        ray_resources=args.ray_resources,
         viser_port=args.viser_port,
         viewer=args.viewer,
         checkpoint_dirs=args.checkpoint_dirs,

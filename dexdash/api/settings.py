@@ -46,6 +46,9 @@ class Settings(BaseSettings):
     backend: Literal["local", "ray"] = "local"
     # The Ray cluster of `backend="ray"` (host:port, or "auto"); None: a local Ray instance.
     ray_address: str | None = None
+    # What each Ray actor asks for: a JSON object of Ray resources ('{"GPU": 1}'); None:
+    # one CPU (`dexdash.jobs.ray_pool.parse_resources`).
+    ray_resources: str | None = None
     # The live 3D viewer (viser): on unless `viewer=False`; `viser_port` is where it starts
     # looking for a free port (0: any).
     viewer: bool = True
@@ -86,7 +89,7 @@ class Settings(BaseSettings):
     events_poll_s: float = Field(0.1, gt=0)
     events_heartbeat_s: float = Field(15.0, gt=0)
 
-    @field_validator("token", "ray_address", "device", mode="before")
+    @field_validator("token", "ray_address", "ray_resources", "device", mode="before")
     @classmethod
     def _empty_is_none(cls, value: object) -> object:
         return None if value == "" else value

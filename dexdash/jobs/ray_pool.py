@@ -1,45 +1,58 @@
-"""`RayPool`: the server's worker pool on Ray actors (`dexdash serve --backend ray`).
+"""`RayPool`: the server's worker pool on Ray actors (`dexdash serve --backend ray`), on one
+machine or a cluster whose nodes share no filesystem.
 
-The interface and the rules of `dexdash.jobs.local_pool.LocalPool`, with its slot bookkeeping
-(`dexdash.jobs.supervisor`):
-each of the N actors runs a `dexdash.jobs.worker.Worker` loop on its own `Store(store_path)`
-connection, and its `run()` streams the worker's claim reports back (a Ray streaming
-generator). The supervisor thread, in the server process, reads those streams: it learns of
-every claim, and of the actor's death (killed, crashed), which makes the stream raise. Then
-the episode the actor was running is failed with retry (`fail_episode(retry=True)`: queued
-again while it has had fewer than `max_attempts` attempts, else failed with "worker died:
-..."), a claim not reported yet is re-queued, and a new actor takes the slot under a new name
-(`host:pid:w<slot>.<generation>`). `close()` stops claiming, gives running episodes `grace_s`,
-then abandons them (back to the queue) and kills the actors.
+Only the server opens the job store and writes the runs directory. Each of the N slots is a
+server `dexdash.jobs.worker.Worker` in a thread of this process, driving one Ray actor
+(`dexdash.jobs.ray_actor.EpisodeActor`) through a `dexdash.jobs.ray_runner.RemoteRunner`:
+the worker claims an episode (or a batch), the actor gets the run plan and the indices and
+streams back the outcomes, and the worker records each one the moment it arrives, through
+the same code as a local worker (the store row, the HDF5 file, the video). So a SIGKILL of
+the server loses no recorded episode, and its next start re-queues the running ones.
+Checkpoints and replay datasets go to the actors' nodes through Ray's object store, once per
+job (`ray_wire.ShippedFile`); viewer frames come back through the actors' streams.
 
-The store is one SQLite file that every actor opens. On one machine that always holds; on a
-cluster the runs directory must be on a filesystem that every node mounts at the same path
-(and dexdash must be installed on every node): an actor that cannot find the store fails the
-pool's start with that message.
+The rules of `dexdash.jobs.local_pool.LocalPool`, with its slot bookkeeping
+(`dexdash.jobs.supervisor`): when an actor is lost (killed, crashed, or its node died), its
+thread's worker ends with `WorkerLost`; the episodes it was running are failed with retry
+(`fail_episode(retry=True)`: queued again while they have had fewer than `max_attempts`
+attempts, else failed with "worker died: ..."), and a new actor takes the slot under a new
+name (`host:pid:w<slot>.<generation>`). Ray places it on a node that has the resources it
+asks for; until one has (a lost node comes back, another joins) it waits, and its slot
+claims nothing. `close()` stops claiming, gives running episodes `grace_s`, then abandons
+them (back to the queue) and kills the actors.
 
-Ray is imported only when it is needed (`import_ray`; extra `dexdash[ray]`). With `address` the pool
-connects to that cluster (`host:port`, or "auto": the one `ray start` started); without one
-it starts a local instance with a CPU for each actor. A Ray already initialised in this
-process is used as it is. `close()` shuts down only a Ray that the pool initialised. The
-actors belong to this process: Ray ends them when it exits.
+`resources` is what each actor asks of Ray: {"CPU": 1} unless given; "GPU" for policies
+that need one (`--ray_resources '{"GPU": 1}'`), any custom resource of the nodes'
+(`ray start --resources`) to pick them. Every node needs dexdash (and what its policies
+import) installed; none needs the runs directory.
+
+Ray is imported only when it is needed (`import_ray`; extra `dexdash[ray]`). With `address`
+the pool connects to that cluster (`host:port`, or "auto": the one `ray start` started);
+without one it starts a local instance with a CPU for each actor. A Ray already initialised
+in this process is used as it is. `close()` shuts down only a Ray that the pool
+initialised. The actors belong to this process: Ray ends them when it exits.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import os
 import queue
-import socket
-import sqlite3
+import sys
 import threading
 import time
-from collections.abc import Iterator
+import traceback
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
 from dexdash.io.disk import DEFAULT_MIN_FREE_MB, DiskGuard
-from dexdash.jobs.errors import StoreError
+from dexdash.jobs.episode_runner import WorkerLost
+from dexdash.jobs.ray_actor import ACTOR_CONCURRENCY, EpisodeActor
+from dexdash.jobs.ray_runner import AgentShipper, FrameForwarder, RemoteJobs, describe_end
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import (
     ABANDON_S,
@@ -50,15 +63,14 @@ from dexdash.jobs.supervisor import (
 )
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
-__all__ = ["RAY_MISSING", "RayPool", "import_ray"]
+__all__ = ["DEFAULT_RESOURCES", "RAY_MISSING", "RayPool", "import_ray", "parse_resources"]
 
 RAY_MISSING = '--backend ray needs Ray: pip install "dexdash[ray]"'
-# How long every actor gets to be placed by Ray and open the store when the pool starts.
+DEFAULT_RESOURCES: Mapping[str, float] = {"CPU": 1.0}
+# How long every actor gets to be placed by Ray and start when the pool starts.
 _START_TIMEOUT_S = 120.0
-_SHARED_FS = (
-    "on a Ray cluster the runs directory must be on a filesystem that every node mounts at "
-    "the same path"
-)
+_READY_POLL_S = 0.5
+_JOIN_AFTER_KILL_S = 5.0
 
 
 def import_ray() -> Any:
@@ -72,118 +84,46 @@ def import_ray() -> Any:
     return ray
 
 
-# --- inside an actor ---------------------------------------------------------------------
-
-
-def _open_store(store_path: str) -> Store:
-    """The server's store as an actor opens it: never a new one (a missing file means this
-    node does not see the server's runs directory)."""
-    where = f"cannot open the job store {store_path} on {socket.gethostname()}"
-    if not Path(store_path).is_file():
-        raise DexdashError(f"{where}: no such file there; {_SHARED_FS}")
-    try:
-        return Store(store_path)
-    except (StoreError, sqlite3.Error, OSError) as exc:
-        raise DexdashError(f"{where}: {exc}; {_SHARED_FS}") from exc
-
-
-class _RayWorker:
-    """The body of one actor: a `Worker` in a thread of it, whose claim reports `run()`
-    streams to the pool. The actor runs two calls at once, so `stop()` reaches it while
-    `run()` streams."""
-
-    def __init__(
-        self,
-        store_path: str,
-        runs_dir: str,
-        name: str,
-        idle_poll_s: float,
-        viewer_address: tuple[str, int] | None = None,
-        min_free_mb: float = DEFAULT_MIN_FREE_MB,
-        pool_size: int = 1,
-    ) -> None:
-        self._store_path = store_path
-        self._min_free_mb = min_free_mb
-        self._pool_size = pool_size
-        self._viewer_address = viewer_address
-        self._runs_dir = runs_dir
-        self._name = name
-        self._idle_poll_s = idle_poll_s
-        self._stop_claiming = threading.Event()
-        self._abandon = threading.Event()
-
-    def stop(self, abandon: bool) -> None:
-        """No new claims; with `abandon`, the running episode stops too (re-queued)."""
-        self._stop_claiming.set()
-        if abandon:
-            self._abandon.set()
-
-    def run(self) -> Iterator[tuple[Any, ...]]:
-        """Yields ("started", pid) once the store is open, then the worker's
-        ("claimed" | "released", job_id, index) reports until it stops; raises what ended
-        its loop otherwise."""
-        store = _open_store(self._store_path)
-        reports: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
-        failure: list[BaseException] = []
-
-        def work() -> None:
-            try:
-                Worker(
-                    store,
-                    self._runs_dir,
-                    self._name,
-                    should_stop=self._stop_claiming.is_set,
-                    must_abandon=self._abandon.is_set,
-                    idle=self._stop_claiming.wait,  # a stop wakes an idle worker at once
-                    report=lambda *report: reports.put(report),
-                    idle_poll_s=self._idle_poll_s,
-                    viewer_address=self._viewer_address,
-                    disk=DiskGuard(
-                        [self._runs_dir, os.path.dirname(self._store_path)], self._min_free_mb
-                    ),
-                    pool_size=self._pool_size,
-                ).run()
-            except BaseException as exc:
-                failure.append(exc)
-            finally:
-                reports.put(None)
-
-        thread = threading.Thread(target=work, name=f"dexdash-worker-{self._name}", daemon=True)
-        yield ("started", os.getpid())
-        thread.start()
+def parse_resources(value: str | Mapping[str, Any] | None) -> dict[str, float]:
+    """What each actor asks of Ray, from a JSON object of resource names and amounts
+    (`{"GPU": 1}`, `{"CPU": 2, "dexdash_node": 1}`); "CPU" is 1 unless given."""
+    if value is None:
+        return dict(DEFAULT_RESOURCES)
+    form = 'a JSON object of Ray resources per worker, e.g. {"CPU": 1, "GPU": 1}'
+    if isinstance(value, str):
         try:
-            while (report := reports.get()) is not None:
-                yield report
-        finally:
-            self.stop(abandon=True)  # the stream was dropped: the worker must not go on
-            thread.join()
-            store.close()
-        if failure:
-            raise failure[0]
-
-
-# --- in the server -----------------------------------------------------------------------
-
-
-def _describe_end(ray: Any, exc: Exception) -> str:
-    """Why an actor's stream raised, in one line."""
-    if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(exc.cause, BaseException):
-        cause = exc.cause  # what the actor's run() raised
-        return str(cause) if isinstance(cause, DexdashError) else f"{type(cause).__name__}: {cause}"
-    # An ActorDiedError ends with why ("... it was killed by `ray.kill`.", "... its worker
-    # process has died. Worker exit type: ..."); Ray's advice after that is left out.
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    reason = lines[-1] if lines else type(exc).__name__
-    return reason.split(" Some common causes")[0].rstrip(".")
+            value = json.loads(value)
+        except json.JSONDecodeError as exc:
+            raise DexdashError(f"--ray_resources is {form}; got {value!r} ({exc})") from None
+    if not isinstance(value, Mapping):
+        raise DexdashError(f"--ray_resources is {form}; got {value!r}")
+    resources = dict(DEFAULT_RESOURCES)
+    for name, amount in value.items():
+        if (
+            not isinstance(name, str)
+            or not name
+            or isinstance(amount, bool)
+            or not isinstance(amount, int | float)
+            or not math.isfinite(amount)
+            or amount < 0
+        ):
+            raise DexdashError(
+                f"--ray_resources: each entry is a resource name and an amount >= 0; got "
+                f"{name!r}: {amount!r} ({form})"
+            )
+        resources[name] = float(amount)
+    return resources
 
 
 class _ActorSlot(Slot):
-    """A slot whose worker is a Ray actor streaming its claim reports."""
+    """A slot whose worker is a server thread driving a Ray actor."""
 
     def __init__(self, index: int) -> None:
         super().__init__(index)
         self.actor: Any = None
-        self.stream: Any = None  # the ObjectRefGenerator of `actor.run()`, until it ends
+        self.thread: threading.Thread | None = None
+        self.reports: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self.ended: str | None = None  # why its thread ended, once it has
         self.actor_pid: int | None = None  # once the actor has said it started
 
     @property
@@ -192,13 +132,13 @@ class _ActorSlot(Slot):
 
     @property
     def alive(self) -> bool:
-        return self.actor is not None and self.actor_pid is not None
+        return self.actor is not None and self.actor_pid is not None and self.ended is None
 
 
 class RayPool(SupervisedPool[_ActorSlot]):
-    """`n_workers` Ray actors running episodes from the store at `store_path`, writing
-    artifacts under `runs_dir/<job_id>/`, on the Ray cluster at `address` (default: a local
-    instance)."""
+    """`n_workers` Ray actors running the episodes of the store at `store_path`, whose files
+    this process writes under `runs_dir/<job_id>/`, on the Ray cluster at `address`
+    (default: a local instance); each actor asks Ray for `resources`."""
 
     def __init__(
         self,
@@ -207,13 +147,13 @@ class RayPool(SupervisedPool[_ActorSlot]):
         n_workers: int,
         *,
         address: str | None = None,
+        resources: Mapping[str, float] | None = None,
         max_attempts: int = DEFAULT_MAX_ATTEMPTS,
         grace_s: float = 10.0,
         idle_poll_s: float = IDLE_POLL_S,
         viewer_address: tuple[str, int] | None = None,
         min_free_mb: float = DEFAULT_MIN_FREE_MB,
     ) -> None:
-        # Absolute: an actor's working directory is not the server's.
         super().__init__(
             Path(store_path).absolute(),
             Path(runs_dir).absolute(),
@@ -226,15 +166,21 @@ class RayPool(SupervisedPool[_ActorSlot]):
             min_free_mb=min_free_mb,
         )
         self.address = address
+        self.resources = parse_resources(resources)
         self._ray: Any = None
         self._actor_class: Any = None
+        self._shipper: AgentShipper | None = None
+        self._frames: FrameForwarder | None = None
         self._owns_ray = False
+        self._stop_claiming = threading.Event()
+        self._abandon = threading.Event()
+        self._news = threading.Event()  # a slot has reported, or its thread ended
 
     # -- lifecycle
 
     def start(self) -> None:
-        """Join (or start) Ray, start the actors, wait until each has opened the store, and
-        start the supervisor thread."""
+        """Join (or start) Ray, start the actors, wait until each has started, and start the
+        supervisor thread."""
         self._check_not_started()
         ray = import_ray()
         self.runs_dir.mkdir(parents=True, exist_ok=True)
@@ -242,9 +188,18 @@ class RayPool(SupervisedPool[_ActorSlot]):
         try:
             self._ray = ray
             self._init_ray()
-            self._actor_class = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(
-                _RayWorker
+            resources = dict(self.resources)
+            self._actor_class = ray.remote(EpisodeActor).options(
+                num_cpus=resources.pop("CPU"),
+                num_gpus=resources.pop("GPU", 0),
+                resources=resources,
+                max_concurrency=ACTOR_CONCURRENCY,
+                max_restarts=0,
             )
+            self._shipper = AgentShipper(ray)
+            if self.viewer_address is not None:
+                host, port = self.viewer_address
+                self._frames = FrameForwarder((str(host), int(str(port))))
             with self._lock:
                 for slot in self._slots:
                     self._spawn(slot)
@@ -255,15 +210,18 @@ class RayPool(SupervisedPool[_ActorSlot]):
         self._start_supervisor()
 
     def _stop_workers(self, grace_s: float) -> None:
-        live = [s for s in self._slots if s.actor is not None]
-        for slot in live:
-            slot.actor.stop.remote(False)
-        if not self._await_ended(live, grace_s):
-            for slot in live:
-                if slot.stream is not None:
-                    slot.actor.stop.remote(True)
-            self._await_ended(live, ABANDON_S)
+        self._stop_claiming.set()  # idle workers wait on it: they wake at once
+        if not self._join(grace_s):
+            self._abandon.set()
+            self._join(ABANDON_S)
         self._end()
+
+    def _join(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        for slot in self._slots:
+            if slot.thread is not None:
+                slot.thread.join(max(0.0, deadline - time.monotonic()))
+        return not any(s.thread is not None and s.thread.is_alive() for s in self._slots)
 
     def _init_ray(self) -> None:
         ray = self._ray
@@ -274,7 +232,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
                 # "local": a new instance, never one that happens to run on this machine.
                 ray.init(
                     address="local",
-                    num_cpus=self.n_workers,
+                    num_cpus=math.ceil(self.n_workers * self.resources["CPU"]),
                     include_dashboard=False,
                     logging_level=logging.WARNING,
                 )
@@ -289,19 +247,25 @@ class RayPool(SupervisedPool[_ActorSlot]):
         self._owns_ray = True
 
     def _end(self) -> None:
-        """Kill every actor, re-queue what they left running, close the store, and shut
-        down a Ray this pool initialised."""
+        """Kill every actor, wait for the slots' threads, re-queue what they left running,
+        close the store, and shut down a Ray this pool initialised."""
         assert self._store is not None
+        self._abandon.set()
         with self._lock:
             for slot in self._slots:
                 self._kill(slot)
+        self._join(_JOIN_AFTER_KILL_S)  # a lost actor ends its thread's worker at once
+        with self._lock:
+            for slot in self._slots:
                 if slot.name:
-                    # Killed before it could re-queue its episode itself (one that ended
+                    # Killed before it could re-queue its episodes itself (one that ended
                     # cleanly left none running).
                     self._owed.append(requeue_owed(slot.name))
                 slot.claimed = set()
         self._pay_owed_at_close()
         self._store.close()
+        if self._frames is not None:
+            self._frames.close()
         if self._owns_ray:
             self._ray.shutdown()
             self._owns_ray = False
@@ -310,85 +274,130 @@ class RayPool(SupervisedPool[_ActorSlot]):
         deadline = time.monotonic() + _START_TIMEOUT_S
         for slot in self._slots:
             while slot.actor_pid is None:
-                remaining = max(0.0, deadline - time.monotonic())
-                ready, _ = self._ray.wait([slot.stream], timeout=remaining)
-                if not ready:
-                    cpus = self._ray.cluster_resources().get("CPU", 0)
-                    raise DexdashError(
-                        f"Ray did not start worker {slot.name} within {_START_TIMEOUT_S:.0f} s; "
-                        f"each worker is an actor of 1 CPU and the cluster has {cpus:g} CPUs "
-                        f"for {self.n_workers} workers"
-                    )
                 ended = self._drain(slot)
                 if ended is not None:
                     raise DexdashError(f"worker {slot.name} did not start: {ended}")
-
-    def _await_ended(self, slots: list[_ActorSlot], timeout_s: float) -> bool:
-        """Read the actors' reports until every stream ended or `timeout_s` passed; True if
-        all ended."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            with self._lock:
-                for slot in slots:
-                    if slot.stream is not None and self._drain(slot) is not None:
-                        slot.stream = None
-            pending = [s.stream for s in slots if s.stream is not None]
-            remaining = deadline - time.monotonic()
-            if not pending or remaining <= 0:
-                return not pending
-            self._ray.wait(pending, num_returns=1, timeout=remaining)
+                if slot.actor_pid is not None:
+                    break
+                if time.monotonic() > deadline:
+                    asks = ", ".join(f"{k} {v:g}" for k, v in self.resources.items())
+                    has = self._ray.cluster_resources()
+                    have = ", ".join(f"{k} {has.get(k, 0):g}" for k in self.resources)
+                    raise DexdashError(
+                        f"Ray did not start worker {slot.name} within "
+                        f"{_START_TIMEOUT_S:.0f} s; each worker is an actor of {asks} "
+                        f"(--ray_resources) and the cluster has {have} for "
+                        f"{self.n_workers} workers"
+                    )
+                self._news.wait(_READY_POLL_S)
+                self._news.clear()
 
     # -- supervision (the supervisor thread; `_lock` guards slot changes)
 
     def _spawn(self, slot: _ActorSlot) -> None:
         slot.begin(self._prefix)
         slot.actor_pid = None
-        slot.actor = self._actor_class.remote(
-            os.fspath(self.store_path),
-            os.fspath(self.runs_dir),
-            slot.name,
-            self.idle_poll_s,
-            self.viewer_address,
-            self.min_free_mb,
-            self.n_workers,
+        slot.ended = None
+        slot.reports = queue.SimpleQueue()
+        slot.actor = self._actor_class.remote(slot.name, self.viewer_address is not None)
+        slot.thread = threading.Thread(
+            target=self._slot_main,
+            args=(slot, slot.actor, slot.name, slot.reports),
+            name=f"dexdash-worker-{slot.name}",
+            daemon=True,
         )
-        slot.stream = slot.actor.run.remote()
+        slot.thread.start()
+
+    def _slot_main(
+        self, slot: _ActorSlot, actor: Any, name: str, reports: queue.SimpleQueue[Any]
+    ) -> None:
+        """The slot's thread: wait until Ray has placed the actor, then run a server worker
+        on it until the pool stops or the actor is lost."""
+        ended = "its worker loop ended"
+        pid: int | None = None
+        try:
+            ref = actor.ready.remote()
+            while not self._ray.wait([ref], timeout=_READY_POLL_S)[0]:
+                if self._stop_claiming.is_set() or self._abandon.is_set():
+                    return  # never placed: nothing to clean up
+            jobs = RemoteJobs(
+                self._ray, actor, shipper=self._shipper_of(), frames=self._frames, pid=lambda: pid
+            )
+            pid, _node = jobs.get(ref)
+
+            def report(kind: str, job_id: str, index: int) -> None:
+                reports.put((kind, job_id, index))
+                self._news.set()
+
+            reports.put(("started", pid))
+            self._news.set()
+            Worker(
+                self._store_of(),
+                self.runs_dir,
+                name,
+                should_stop=self._stop_claiming.is_set,
+                must_abandon=self._abandon.is_set,
+                idle=self._stop_claiming.wait,  # a stop wakes an idle worker at once
+                report=report,
+                idle_poll_s=self.idle_poll_s,
+                disk=DiskGuard([self.runs_dir, self.store_path.parent], self.min_free_mb),
+                pool_size=self.n_workers,
+                load_runner=jobs,
+            ).run()
+        except WorkerLost as exc:
+            ended = exc.cause
+        except BaseException as exc:  # a bug of the worker's: printed, as a process's is
+            ended = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            print(f"dexdash pool: worker {name} failed:", file=sys.stderr)
+            traceback.print_exception(exc, file=sys.stderr)
+        finally:
+            slot.ended = ended
+            self._news.set()
+
+    def _shipper_of(self) -> AgentShipper:
+        assert self._shipper is not None
+        return self._shipper
+
+    def _store_of(self) -> Store:
+        assert self._store is not None
+        return self._store
 
     def _wait(self, timeout_s: float) -> None:
-        streams = [s.stream for s in self._slots if s.stream is not None]
-        if streams:
-            self._ray.wait(streams, num_returns=1, timeout=timeout_s)
-        else:
-            time.sleep(timeout_s)
+        self._news.wait(timeout_s)
+        self._news.clear()
 
     def _poll(self, slot: _ActorSlot) -> tuple[str, int | None] | None:
         cause = self._drain(slot)
         if cause is None:
             return None
-        self._kill(slot)  # an actor whose loop ended is still up
+        self._kill(slot)  # an actor whose worker ended is still up, unless it was lost
         return cause, slot.actor_pid
 
     def _kill(self, slot: _ActorSlot) -> None:
         if slot.actor is not None:
-            self._ray.kill(slot.actor, no_restart=True)
+            try:
+                self._ray.kill(slot.actor, no_restart=True)
+            except Exception as exc:  # its node is gone: so is it
+                print(
+                    f"dexdash pool: worker {slot.name}: {describe_end(self._ray, exc)}",
+                    file=sys.stderr,
+                )
         slot.actor = None
-        slot.stream = None
 
     def _drain(self, slot: _ActorSlot) -> str | None:
-        """Read the actor's reports that have arrived; why its stream ended, if it did."""
-        ray = self._ray
-        while slot.stream is not None:
-            ready, _ = ray.wait([slot.stream], timeout=0)
-            if not ready:
-                return None
+        """Read the slot's reports; why its thread ended, if it did."""
+        done = slot.ended  # read first: reports made before the end are all queued
+        while True:
             try:
-                report = ray.get(next(slot.stream))
-            except StopIteration:
-                return "its worker loop ended"
-            except ray.exceptions.RayError as exc:
-                return _describe_end(ray, exc)
+                report = slot.reports.get_nowait()
+            except queue.Empty:
+                break
             if report[0] == "started":
                 slot.actor_pid = report[1]
             else:
                 slot.note(*report)
+        if done is not None and slot.thread is not None:
+            slot.thread.join()
+            slot.thread = None
+            return done
         return None

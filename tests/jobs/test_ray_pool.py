@@ -16,7 +16,7 @@ import pytest
 from dexdash.api import Settings, create_app
 from dexdash.errors import DexdashError
 from dexdash.jobs import EpisodeRow
-from dexdash.jobs.ray_pool import RAY_MISSING, RayPool, _open_store
+from dexdash.jobs.ray_pool import RAY_MISSING, RayPool
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerInfo
 from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
@@ -52,13 +52,6 @@ def test_without_ray_the_backend_is_refused_with_how_to_install_it(monkeypatch, 
         create_app(Settings(runs_dir=tmp_path, backend="ray"))
     with pytest.raises(DexdashError, match=re.escape(RAY_MISSING)):
         RayPool(tmp_path / "store.sqlite", tmp_path, 1).start()
-
-
-def test_an_actor_never_creates_a_store_it_cannot_see(tmp_path):
-    missing = tmp_path / "elsewhere" / "dexdash.sqlite"
-    with pytest.raises(DexdashError, match="filesystem that every node mounts"):
-        _open_store(os.fspath(missing))
-    assert not missing.exists()
 
 
 def test_a_job_runs_to_completion_on_ray_actors(ray_instance, tmp_path):

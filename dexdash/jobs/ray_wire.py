@@ -1,0 +1,155 @@
+"""What crosses between the server and its Ray actors (`--backend ray`), and nothing else.
+
+The server sends an actor a job's `RunPlan` (with the agent's file, when it names one, as a
+`ShippedFile`) and the episode indices to run; the actor's `run` stream sends back, in
+order of happening:
+
+- `Frames`: the viewer datagrams its episodes published (capped at the feed's rate; the
+  oldest are dropped when the server reads the stream slower than they come);
+- `NeedIndex`: a batch row is free; the server answers with the next index, or None;
+- `Ask`: an operator prompt of a real-robot episode (a `dexdash.rollout.operator.Operator`
+  method and its arguments); the server answers with what its operator said;
+- `Finished`: an episode's outcome (stats and trajectory arrays) and its video's bytes.
+
+A `ShippedFile` is a server file (a checkpoint, a replay dataset) put once per job into
+Ray's object store; a node keeps what it fetched in a cache named by the content's sha256
+(`fetch_shipped`), so a node fetches a file once whatever the number of actors and jobs on
+it.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from dexdash.errors import DexdashError
+from dexdash.io.durable import write_bytes_durably
+
+if TYPE_CHECKING:
+    from dexdash.rollout.planned import EpisodeOutcome
+
+__all__ = [
+    "Ask",
+    "Finished",
+    "Frames",
+    "Message",
+    "NeedIndex",
+    "ShippedFile",
+    "fetch_shipped",
+    "file_digest",
+    "node_cache_dir",
+    "shipped_agent",
+]
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Viewer datagrams (`dexdash.viz.channel` pose frames, observation frames) as the
+    actor's feed sent them, oldest first."""
+
+    datagrams: tuple[bytes, ...]
+
+
+@dataclass(frozen=True)
+class NeedIndex:
+    """A row of the actor's batch is free: the server answers with an index or None."""
+
+
+@dataclass(frozen=True)
+class Ask:
+    """An operator prompt: `Operator.<method>(*args)`, answered by the server's operator."""
+
+    method: str
+    args: tuple[Any, ...]
+
+
+@dataclass(frozen=True)
+class Finished:
+    """An episode ended: its outcome (`episode_video` is None: the bytes are in `video`)."""
+
+    outcome: EpisodeOutcome
+    video: bytes | None
+
+
+Message = Frames | NeedIndex | Ask | Finished
+
+
+@dataclass(frozen=True)
+class ShippedFile:
+    """A file of the server's that the actors' nodes need: its content's sha256, its
+    suffix (".pth", ".hdf5"), the prefix that makes the agent string of its local copy
+    ("replay:" or ""), and the Ray object that holds its bytes."""
+
+    digest: str
+    suffix: str
+    prefix: str
+    data: Any  # a ray.ObjectRef of the bytes: resolved only by a node that lacks them
+
+    def agent(self, path: Path) -> str:
+        """The agent string of the file's copy at `path`."""
+        return f"{self.prefix}{path}"
+
+
+def file_digest(path: Path) -> str:
+    """The sha256 of the file at `path`, in hex."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def shipped_agent(agent: str) -> tuple[str, Path] | None:
+    """The file on the server that the agent string `agent` names, with the prefix of its
+    agent string: a checkpoint ("", its path; a URL or `hf://` file as the server fetched
+    it), a replay dataset ("replay:", its path); None when the agent needs no file from the
+    server (the bundled demos ship with dexdash, the expert is code, a policy server is
+    reached over the network)."""
+    from dexdash.policy.agent_ref import AgentRef
+
+    ref = AgentRef.parse(agent)
+    if ref.kind == "checkpoint":
+        return "", Path(ref.target)
+    if ref.kind == "replay":
+        return "replay:", Path(ref.target)
+    if ref.kind in ("url", "hf"):
+        from dexdash.policy.loader import fetch_checkpoint
+
+        return "", fetch_checkpoint(ref)
+    return None
+
+
+def node_cache_dir() -> Path:
+    """Where this node keeps the files it was shipped (one directory per Unix user, as
+    the processes of several users may run actors on one machine)."""
+    return Path(tempfile.gettempdir()) / f"dexdash-shipped-{os.getuid()}"
+
+
+def fetch_shipped(shipped: ShippedFile, get: Callable[[Any], bytes]) -> Path:
+    """This node's copy of `shipped`, fetched with `get(shipped.data)` the first time any
+    actor of this node needs it (the others wait for that one, then read the copy). The
+    content is checked against its digest before it is kept."""
+    if len(shipped.digest) != 64 or any(c not in "0123456789abcdef" for c in shipped.digest):
+        raise DexdashError(f"a shipped file's digest is 64 hex digits; got {shipped.digest!r}")
+    directory = node_cache_dir()
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    path = directory / f"{shipped.digest}{shipped.suffix}"
+    with open(directory / f".{shipped.digest}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.is_file():
+            return path
+        data = get(shipped.data)
+        got = hashlib.sha256(data).hexdigest()
+        if got != shipped.digest:
+            raise DexdashError(
+                f"the file shipped as sha256 {shipped.digest} arrived with sha256 {got} "
+                f"({len(data)} bytes); it was not kept"
+            )
+        write_bytes_durably(path, data)
+    return path
