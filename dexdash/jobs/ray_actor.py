@@ -57,6 +57,31 @@ _REPLY_POLL_S = 0.1
 _INTERRUPTS = {"cancelled": EpisodeCancelled, "interrupted": EpisodeInterrupted}
 
 
+def _video_dir() -> Path:
+    """This actor's scratch directory for videos on its node, `<tmp>/dexdash-videos-<uid>/
+    <pid>`; those of actors no longer running (killed with a video half written) are
+    removed."""
+    root = Path(tempfile.gettempdir()) / f"dexdash-videos-{os.getuid()}"
+    root.mkdir(mode=0o700, parents=True, exist_ok=True)
+    for other in root.iterdir():
+        if other.name.isdigit() and not _running(int(other.name)):
+            shutil.rmtree(other, ignore_errors=True)
+    mine = root / str(os.getpid())
+    shutil.rmtree(mine, ignore_errors=True)  # an earlier process's with this pid
+    mine.mkdir(mode=0o700)
+    return mine
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's: running
+        return True
+    return True
+
+
 class _FrameRelay:
     """A loopback datagram socket that the actor's viewer feed publishes to, and the
     bounded buffer its thread fills (the oldest datagram dropped when it is full)."""
@@ -136,7 +161,7 @@ class EpisodeActor:
         # Held by the thread that runs a run's episodes: a run the server stopped reading
         # finishes its control step before the next run touches the same env.
         self._episodes = threading.Lock()
-        self._videos = Path(tempfile.mkdtemp(prefix="dexdash-actor-videos-"))
+        self._videos = _video_dir()
         self._relay: _FrameRelay | None = None
         self._feed: Any = None
         if viewer:

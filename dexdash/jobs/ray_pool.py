@@ -68,7 +68,7 @@ __all__ = ["DEFAULT_RESOURCES", "RAY_MISSING", "RayPool", "import_ray", "parse_r
 RAY_MISSING = '--backend ray needs Ray: pip install "dexdash[ray]"'
 DEFAULT_RESOURCES: Mapping[str, float] = {"CPU": 1.0}
 # How long every actor gets to be placed by Ray and start when the pool starts.
-_START_TIMEOUT_S = 120.0
+START_TIMEOUT_S = 120.0
 _READY_POLL_S = 0.5
 _JOIN_AFTER_KILL_S = 5.0
 
@@ -138,7 +138,8 @@ class _ActorSlot(Slot):
 class RayPool(SupervisedPool[_ActorSlot]):
     """`n_workers` Ray actors running the episodes of the store at `store_path`, whose files
     this process writes under `runs_dir/<job_id>/`, on the Ray cluster at `address`
-    (default: a local instance); each actor asks Ray for `resources`."""
+    (default: a local instance); each actor asks Ray for `resources`, and `start()` fails
+    when one has not started within `start_timeout_s`."""
 
     def __init__(
         self,
@@ -153,6 +154,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
         idle_poll_s: float = IDLE_POLL_S,
         viewer_address: tuple[str, int] | None = None,
         min_free_mb: float = DEFAULT_MIN_FREE_MB,
+        start_timeout_s: float = START_TIMEOUT_S,
     ) -> None:
         super().__init__(
             Path(store_path).absolute(),
@@ -167,6 +169,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
         )
         self.address = address
         self.resources = parse_resources(resources)
+        self.start_timeout_s = float(start_timeout_s)
         self._ray: Any = None
         self._actor_class: Any = None
         self._shipper: AgentShipper | None = None
@@ -271,7 +274,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
             self._owns_ray = False
 
     def _await_started(self) -> None:
-        deadline = time.monotonic() + _START_TIMEOUT_S
+        deadline = time.monotonic() + self.start_timeout_s
         for slot in self._slots:
             while slot.actor_pid is None:
                 ended = self._drain(slot)
@@ -285,7 +288,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
                     have = ", ".join(f"{k} {has.get(k, 0):g}" for k in self.resources)
                     raise DexdashError(
                         f"Ray did not start worker {slot.name} within "
-                        f"{_START_TIMEOUT_S:.0f} s; each worker is an actor of {asks} "
+                        f"{self.start_timeout_s:g} s; each worker is an actor of {asks} "
                         f"(--ray_resources) and the cluster has {have} for "
                         f"{self.n_workers} workers"
                     )

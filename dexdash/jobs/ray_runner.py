@@ -73,6 +73,8 @@ def describe_end(ray: Any, exc: BaseException) -> str:
     if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(exc.cause, BaseException):
         cause = exc.cause
         return str(cause) if isinstance(cause, DexdashError) else f"{type(cause).__name__}: {cause}"
+    if isinstance(exc, ray.exceptions.ActorUnavailableError):  # no answer: counted as lost
+        return f"its actor stopped answering (its node lost?): {str(exc).split('. ')[0]}"
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
     reason = lines[-1] if lines else type(exc).__name__
     return reason.split(" Some common causes")[0].rstrip(".")

@@ -11,14 +11,16 @@ import signal
 import socket
 import sys
 
+import h5py
 import pytest
 
 from dexdash.api import Settings, create_app
 from dexdash.errors import DexdashError
 from dexdash.jobs import EpisodeRow
-from dexdash.jobs.ray_pool import RAY_MISSING, RayPool
+from dexdash.jobs.ray_pool import RAY_MISSING, RayPool, parse_resources
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerInfo
+from dexdash.seeding import derive_seed
 from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
 from tests.helpers.server import start_server, wait_for_job
 from tests.helpers.waiting import wait_for
@@ -169,3 +171,102 @@ def test_the_server_runs_a_job_on_ray(ray_instance, tmp_path):
         episodes = store.episodes(job["id"])
         assert [(e.status, e.attempts) for e in episodes] == [("completed", 1)] * 2
     assert ray_instance.is_initialized()
+
+
+def test_a_cancelled_job_stops_its_episode_on_the_actor_within_a_step(
+    ray_instance, tmp_path, hold_dataset
+):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, f"replay:{hold_dataset}", 2, horizon=LONG_HORIZON)
+    with RayPool(store.path, tmp_path, 1) as pool:
+        episode = wait_for(lambda: running_episode(store, job_id), RAY_WAIT_S, "an episode")
+        wait_for(lambda: claimed_by_pool(pool, episode), what="the claim report")
+        store.cancel_job(job_id)
+        stopped = wait_for(
+            lambda: (e := store.get_episode(job_id, 0)).finished_at is not None and e,
+            RAY_WAIT_S,
+            "the running episode to stop",
+        )
+        # The same actor goes on: it was told to stop the episode, not lost.
+        wait_for(lambda: pool.workers()[0].episode_index is None, what="the actor to be idle")
+        (worker,) = pool.workers()
+        assert worker.alive and worker.restarts == 0
+    assert stopped.status == "cancelled" and stopped.attempts == 1
+    assert stopped.error.startswith("cancelled: job ")
+    assert "before its next control step" in stopped.error
+    assert store.get_episode(job_id, 1).status == "cancelled"
+    assert not (tmp_path / job_id / "episodes").exists()  # nothing was recorded for it
+    store.close()
+
+
+def test_an_actor_runs_a_batch_whose_rows_get_the_next_index_from_the_server(
+    ray_instance, tmp_path
+):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, "expert", 5, horizon=40, batch_size=2)
+    with RayPool(store.path, tmp_path, 1) as pool:
+        batch = wait_for(
+            lambda: (w := pool.workers()[0]).episodes == 2 and w, RAY_WAIT_S, "a batch of two"
+        )
+        assert batch.job_id == job_id
+        wait_for(lambda: store.get_job(job_id).finished, RAY_WAIT_S, "the job to finish")
+        (worker,) = pool.workers()
+    assert store.get_job(job_id).status == "completed"
+    episodes = store.episodes(job_id)
+    assert [(e.status, e.attempts, e.worker) for e in episodes] == [
+        ("completed", 1, worker.name)
+    ] * 5
+    for e in episodes:
+        with h5py.File(tmp_path / job_id / e.artifacts["hdf5"]) as f:
+            assert f[f"data/demo_{e.index}"].attrs["seed"] == e.seed == derive_seed(3, e.index)
+    assert json.loads((tmp_path / job_id / "stats.json").read_text())["Num_Episode"] == 5
+    store.close()
+
+
+def test_an_agent_the_actor_cannot_load_fails_the_job_with_its_traceback(ray_instance, tmp_path):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = add_job(store, f"replay:{tmp_path / 'missing.hdf5'}", 2, horizon=10)
+    with RayPool(store.path, tmp_path, 1) as pool:
+        wait_for(lambda: store.get_job(job_id).finished, RAY_WAIT_S, "the job to fail")
+        assert pool.workers()[0].restarts == 0
+    job = store.get_job(job_id)
+    assert job.status == "failed"
+    assert "could not be loaded" in job.error and "missing.hdf5" in job.error
+    assert [e.status for e in store.episodes(job_id)] == ["failed", "cancelled"]
+    assert (tmp_path / job_id / "errors" / "episode_0000.txt").is_file()
+    store.close()
+
+
+def test_ray_resources_are_a_json_object_of_amounts():
+    assert parse_resources(None) == {"CPU": 1.0}
+    assert parse_resources('{"GPU": 1}') == {"CPU": 1.0, "GPU": 1.0}
+    assert parse_resources({"CPU": 2, "dexdash_node": 0.5}) == {"CPU": 2.0, "dexdash_node": 0.5}
+    for bad, why in (
+        ("GPU=1", "a JSON object of Ray resources per worker"),
+        ("[1]", "a JSON object of Ray resources per worker"),
+        ('{"GPU": -1}', "an amount >= 0; got 'GPU': -1"),
+        ('{"GPU": "one"}', "an amount >= 0; got 'GPU': 'one'"),
+        ('{"GPU": true}', "an amount >= 0; got 'GPU': True"),
+    ):
+        with pytest.raises(DexdashError, match=re.escape(why)):
+            parse_resources(bad)
+
+
+def test_ray_resources_need_the_ray_backend_and_must_parse(tmp_path):
+    refused = """--ray_resources '{"GPU": 1}' needs --backend ray"""
+    with pytest.raises(DexdashError, match=re.escape(refused)):
+        create_app(Settings(runs_dir=tmp_path, ray_resources='{"GPU": 1}'))
+    with pytest.raises(DexdashError, match="--ray_resources is a JSON object"):
+        create_app(Settings(runs_dir=tmp_path, backend="ray", ray_resources="GPU"))
+
+
+def test_a_pool_whose_actors_no_node_can_place_says_what_they_ask_for(ray_instance, tmp_path):
+    pool = RayPool(
+        tmp_path / "store.sqlite", tmp_path, 1, resources={"gpu_node": 1}, start_timeout_s=2.0
+    )
+    with pytest.raises(DexdashError) as raised:
+        pool.start()
+    message = str(raised.value)
+    assert "did not start worker" in message and "within 2 s" in message
+    assert "an actor of CPU 1, gpu_node 1 (--ray_resources)" in message
+    assert "the cluster has CPU 2, gpu_node 0 for 1 workers" in message
