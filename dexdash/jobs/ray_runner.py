@@ -64,6 +64,9 @@ _POLL_S = 0.05  # how often the stop check runs while an actor works
 # control step is enough; a robot's step can take its timeout).
 _STOP_WAIT_S = 30.0
 _SHIPPED_JOBS = 8  # jobs whose shipped file stays in the object store
+# Messages of an actor's stream not yet read here: past them the actor waits (its viewer
+# datagrams meanwhile drop the oldest), so a server busy recording never piles them up.
+STREAM_BACKLOG = 16
 
 
 def describe_end(ray: Any, exc: BaseException) -> str:
@@ -229,7 +232,9 @@ class RemoteRunner:
     ) -> Iterator[EpisodeOutcome]:
         jobs, ray, actor = self._jobs, self._jobs._ray, self._jobs._actor
         run_id = jobs.next_run_id()
-        stream = actor.run.remote(run_id, self.context.job_id, index)
+        stream = actor.run.options(_generator_backpressure_num_objects=STREAM_BACKLOG).remote(
+            run_id, self.context.job_id, index
+        )
         stopping: BaseException | None = None  # why the actor was told to stop, once it was
         stop_by = 0.0
 

@@ -15,6 +15,7 @@ tests (`python -m tests.helpers.ray_cluster`).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pwd
 import secrets
@@ -146,10 +147,8 @@ class Node:
     @staticmethod
     def _signal(pids: list[int], signum: int) -> None:
         for pid in pids:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signum)
-            except ProcessLookupError:
-                pass
 
     def kill(self) -> None:
         """Lose the node at once: SIGKILL to every process of it (raylet, actors, agents)."""
@@ -161,10 +160,8 @@ class Node:
         left of it (found before: an orphan no longer shows whose it was)."""
         tree = self.pids()
         self._signal([self.process.pid], signal.SIGTERM)
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             self.process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            pass
         self._signal(sorted(set(tree) | set(self.pids())), signal.SIGKILL)
         if self.process.poll() is None:
             self.process.wait(timeout=30)
