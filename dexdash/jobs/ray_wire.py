@@ -131,13 +131,16 @@ def node_cache_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"dexdash-shipped-{os.getuid()}"
 
 
-def fetch_shipped(shipped: ShippedFile, get: Callable[[Any], bytes]) -> Path:
-    """This node's copy of `shipped`, fetched with `get(shipped.data)` the first time any
-    actor of this node needs it (the others wait for that one, then read the copy). The
-    content is checked against its digest before it is kept."""
+def fetch_shipped(
+    shipped: ShippedFile, get: Callable[[Any], bytes], *, cache_dir: Path | None = None
+) -> Path:
+    """This node's copy of `shipped` in `cache_dir` (default: `node_cache_dir()`), fetched
+    with `get(shipped.data)` the first time any actor of this node needs it (the others wait
+    for that one, then read the copy). The content is checked against its digest before it
+    is kept."""
     if len(shipped.digest) != 64 or any(c not in "0123456789abcdef" for c in shipped.digest):
         raise DexdashError(f"a shipped file's digest is 64 hex digits; got {shipped.digest!r}")
-    directory = node_cache_dir()
+    directory = node_cache_dir() if cache_dir is None else cache_dir
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
     path = directory / f"{shipped.digest}{shipped.suffix}"
     with open(directory / f".{shipped.digest}.lock", "a") as lock:

@@ -16,12 +16,13 @@ import pytest
 
 from dexdash.api import Settings, create_app
 from dexdash.errors import DexdashError
-from dexdash.jobs import EpisodeRow
+from dexdash.jobs import EpisodeRow, PromptRow
 from dexdash.jobs.ray_pool import RAY_MISSING, RayPool, parse_resources
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerInfo
+from dexdash.rollout.plan import RunPlan
 from dexdash.seeding import derive_seed
-from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
+from tests.helpers.jobs import ENV_ARGS, LONG_HORIZON, add_job, running_episode
 from tests.helpers.server import start_server, wait_for_job
 from tests.helpers.waiting import wait_for
 
@@ -270,3 +271,43 @@ def test_a_pool_whose_actors_no_node_can_place_says_what_they_ask_for(ray_instan
     assert "did not start worker" in message and "within 2 s" in message
     assert "an actor of CPU 1, gpu_node 1 (--ray_resources)" in message
     assert "the cluster has CPU 2, gpu_node 0 for 1 workers" in message
+
+
+def test_a_real_robot_episode_on_an_actor_asks_the_servers_operator(
+    ray_instance, tmp_path, hold_dataset
+):
+    store = Store(tmp_path / "store.sqlite")
+    plan = RunPlan(
+        agent=f"replay:{hold_dataset}", algo_name="replay", horizon=LONG_HORIZON, seed=3,
+        env_args={**ENV_ARGS, "env_kwargs": {"real": True}}, n_rollouts=2, real=True,
+    )  # fmt: skip
+    seeds = [plan.episode_seed(i) for i in range(2)]
+    job_id = store.create_job(plan.to_json(), n_episodes=2, seeds=seeds, real=True).id
+
+    def pending(kind: str, index: int | None) -> PromptRow:
+        return wait_for(
+            lambda: (p := store.prompts.pending(job_id, kind)) and p.episode_index == index and p,
+            RAY_WAIT_S,
+            f"a {kind} prompt for episode {index}",
+        )
+
+    with RayPool(store.path, tmp_path, 1) as pool:
+        store.prompts.answer(pending("ready", 0).id, True, by="op")
+        wait_for(lambda: running_episode(store, job_id), RAY_WAIT_S, "episode 0 to run")
+        store.prompts.answer(pending("stop", 0).id, True, by="op")  # asked before every step
+        store.prompts.answer(pending("label", 0).id, {"success": True}, by="op")
+        pending("ready", 1)
+        store.cancel_job(job_id)
+        wait_for(lambda: store.get_job(job_id).finished, RAY_WAIT_S, "the job to end")
+        assert pool.workers()[0].restarts == 0
+    first = store.get_episode(job_id, 0)
+    assert first.status == "completed" and first.stats["stopped_early"] is True
+    assert (first.success, first.label_source, first.label_history[-1].by) == (
+        True,
+        "operator",
+        "op",
+    )
+    with h5py.File(tmp_path / job_id / first.artifacts["hdf5"]) as f:
+        assert f["data/demo_0"].attrs["labelled_by"] == "op"
+    assert store.get_episode(job_id, 1).status == "cancelled"
+    store.close()
