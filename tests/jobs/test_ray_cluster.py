@@ -1,7 +1,8 @@
 """`RayPool` on a real multi-node Ray cluster on this machine (`tests.helpers.ray_cluster`):
 a head with no CPUs, and worker nodes whose processes run as another Unix user that cannot
 read the runs directory (0700, root's). Jobs run on those nodes' actors with every file
-written by the server; a node is lost mid-job and another takes over."""
+written by the server; a node is lost mid-job and another takes over; the server itself is
+killed mid-job and its restart finishes the job."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import json
 import logging
 import os
 import pwd
+import signal
 import subprocess
 from pathlib import Path
 
@@ -20,6 +22,7 @@ from dexdash.jobs.store import Store
 from dexdash.rollout.plan import RunPlan, VideoPlan
 from dexdash.viz.channel import PoseFrame, PoseReceiver
 from tests.helpers.jobs import ENV_ARGS, add_job, running_episode
+from tests.helpers.server import serve_process, wait_for_job
 from tests.helpers.waiting import wait_for
 
 ray = pytest.importorskip("ray")
@@ -156,3 +159,49 @@ def test_jobs_run_on_other_nodes_and_survive_losing_one(cluster, tmp_path, hold_
     cache = Path("/tmp") / f"dexdash-shipped-{pwd.getpwnam(NODE_USER).pw_uid}"
     assert (cache / f"{file_digest(dataset)}.hdf5").read_bytes() == dataset.read_bytes()
     store.close()
+
+
+def test_a_server_killed_mid_job_on_the_cluster_loses_no_finished_episode(
+    cluster, tmp_path, hold_dataset
+):
+    if not alive_nodes_with_cpus():
+        cluster.add_node("node-c")
+        wait_for(alive_nodes_with_cpus, WAIT_S, "node c to join")
+    runs = tmp_path / "runs"
+    runs.mkdir(mode=0o700)
+    dataset = runs / "hold.hdf5"
+    dataset.write_bytes(hold_dataset.read_bytes())
+    args = ("--backend", "ray", "--ray_address", cluster.address, "--ray_resources", '{"CPU": 1}')
+    env = {**os.environ, "RAY_AUTH_TOKEN": cluster.token, "RAY_USAGE_STATS_ENABLED": "0"}
+    body = {"agent": f"replay:{dataset}", "n_rollouts": 4, "horizon": 600}
+    with serve_process(runs, *args, workers=1, env=env) as (process, client):
+        job_id = client.post("/api/jobs", json=body).json()["id"]
+
+        def one_done_one_running() -> bool:
+            progress = client.get(f"/api/jobs/{job_id}").json()["progress"]
+            return progress["completed"] >= 1 and progress["running"] >= 1
+
+        wait_for(one_done_one_running, WAIT_S, "an episode completed and another running")
+        process.send_signal(signal.SIGKILL)
+        process.wait(30)
+    with Store(runs / "dexdash.sqlite") as store:
+        before = {e.index: e for e in store.episodes(job_id)}
+    done_before = {i for i, e in before.items() if e.status == "completed"}
+    cut_short = {i for i, e in before.items() if e.status == "running"}
+    assert done_before and cut_short
+
+    with serve_process(runs, *args, workers=1, env=env) as (process, client):
+        job = wait_for_job(client, job_id, WAIT_S)
+        assert job["status"] == "completed", job["error"]
+    with Store(runs / "dexdash.sqlite") as store:
+        after = {e.index: e for e in store.episodes(job_id)}
+    assert all(e.status == "completed" for e in after.values())
+    for i in done_before:  # recorded before the kill: never run again
+        assert (after[i].attempts, after[i].finished_at) == (1, before[i].finished_at)
+    for i in cut_short:  # run again from the start
+        assert after[i].attempts == before[i].attempts + 1
+    files = [p for p in (runs / job_id).rglob("*") if p.is_file()]
+    assert {p.name for p in files if p.suffix == ".hdf5"} == {
+        f"episode_{i:04d}.hdf5" for i in range(4)
+    }
+    assert {p.stat().st_uid for p in files} == {0}
