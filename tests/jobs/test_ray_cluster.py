@@ -38,23 +38,23 @@ WAIT_S = 240.0  # a bound on waits for Ray (nodes starting, actors placed) on a 
 
 
 @pytest.fixture(scope="module")
-def cluster(monkeypatch_module):
+def cluster():
     prepare_node_user()
-    with RayCluster() as cluster:
+    with pytest.MonkeyPatch.context() as patch, RayCluster() as cluster:
         cluster.start_head()
-        # This process is the server: it joins the cluster as its driver.
-        monkeypatch_module.setenv("RAY_AUTH_TOKEN", cluster.token)
+        # This process is the server: it joins the cluster as its driver, with its token.
+        patch.setenv("RAY_AUTH_TOKEN", cluster.token)
         ray.init(address=cluster.address, logging_level=logging.WARNING)
         try:
             yield cluster
         finally:
             ray.shutdown()
+            patch.undo()
+            # Ray keeps the token it read for the process: the next tests' local instance
+            # has its own.
+            from ray._raylet import AuthenticationTokenLoader
 
-
-@pytest.fixture(scope="module")
-def monkeypatch_module():
-    with pytest.MonkeyPatch.context() as patch:
-        yield patch
+            AuthenticationTokenLoader.instance().reset_cache()
 
 
 def alive_nodes_with_cpus() -> list[str]:
