@@ -33,7 +33,8 @@ import dexdash
 
 NODE_USER = "dexdash-node"
 REPO_ROOT = Path(dexdash.__file__).resolve().parents[1]
-RAY_BIN = Path(sys.executable).parent / "ray"
+# `ray` as this Python runs it (the `ray` script may be a shim the node's user cannot run).
+RAY = (sys.executable, "-m", "ray.scripts.scripts")
 _START_S = 120.0  # a bound on a node's start on a loaded machine (a hang guard)
 # Lost nodes are noticed within a few seconds (the defaults take about half a minute).
 _HEAD_ENV = {
@@ -204,7 +205,7 @@ class RayCluster:
     def start_head(self) -> Node:
         temp_dir = self._root / "head"
         command = [
-            str(RAY_BIN), "start", "--head", "--block", "--num-cpus", "0",
+            *RAY, "start", "--head", "--block", "--num-cpus", "0",
             "--port", str(self.port), "--temp-dir", str(temp_dir),
             "--include-dashboard", "false", "--disable-usage-stats", *_port_flags(),
         ]  # fmt: skip
@@ -227,7 +228,7 @@ class RayCluster:
         os.chown(temp_dir, uid, -1)
         command = [
             "runuser", "-u", self.user, "--", "env", *self._node_env(temp_dir),
-            str(RAY_BIN), "start", "--block", "--address", self.address,
+            *RAY, "start", "--block", "--address", self.address,
             "--num-cpus", str(cpus), "--temp-dir", str(temp_dir), "--disable-usage-stats",
             *_port_flags(),
         ]  # fmt: skip
