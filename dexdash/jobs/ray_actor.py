@@ -232,8 +232,6 @@ class EpisodeActor:
         runner = self._loaded.get(job_id)
         if runner is None:
             raise KeyError(f"job {job_id} is not loaded on actor {self._name}; load it first")
-        for old in [r for r in self._interrupts if r < run_id]:
-            del self._interrupts[old]
         out: queue.SimpleQueue[Any] = queue.SimpleQueue()
         operator = _RelayedOperator(self, out) if runner.plan.real else None
 
@@ -249,6 +247,10 @@ class EpisodeActor:
             self._current.run_id = run_id
             try:
                 self._episodes.acquire()
+                # The runs before this one have ended (they held the lock): their interrupts
+                # are done with.
+                for old in [r for r in self._interrupts if r < run_id]:
+                    del self._interrupts[old]
                 if index is not None:
                     out.put(self._finished(runner.run_episode(index, operator=operator)))
                 else:

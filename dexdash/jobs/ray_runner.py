@@ -116,7 +116,7 @@ class AgentShipper:
             )
         data = path.read_bytes()
         return ShippedFile(
-            digest=file_digest(path), suffix=path.suffix, prefix=prefix, data=self._ray.put(data)
+            digest=file_digest(path), name=path.name, prefix=prefix, data=self._ray.put(data)
         )
 
 

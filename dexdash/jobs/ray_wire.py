@@ -13,8 +13,8 @@ order of happening:
 
 A `ShippedFile` is a server file (a checkpoint, a replay dataset) put once per job into
 Ray's object store; a node keeps what it fetched in a cache named by the content's sha256
-(`fetch_shipped`), so a node fetches a file once whatever the number of actors and jobs on
-it.
+(`fetch_shipped`: `<digest>/<its name>`), so a node fetches a file once whatever the
+number of actors and jobs on it.
 """
 
 from __future__ import annotations
@@ -82,12 +82,13 @@ Message = Frames | NeedIndex | Ask | Finished
 
 @dataclass(frozen=True)
 class ShippedFile:
-    """A file of the server's that the actors' nodes need: its content's sha256, its
-    suffix (".pth", ".hdf5"), the prefix that makes the agent string of its local copy
-    ("replay:" or ""), and the Ray object that holds its bytes."""
+    """A file of the server's that the actors' nodes need: its content's sha256, its name
+    on the server ("model.pth": a node's copy has the same, so that errors name it), the
+    prefix that makes the agent string of its copy ("replay:" or ""), and the Ray object
+    that holds its bytes."""
 
     digest: str
-    suffix: str
+    name: str
     prefix: str
     data: Any  # a ray.ObjectRef of the bytes: resolved only by a node that lacks them
 
@@ -140,9 +141,11 @@ def fetch_shipped(
     is kept."""
     if len(shipped.digest) != 64 or any(c not in "0123456789abcdef" for c in shipped.digest):
         raise DexdashError(f"a shipped file's digest is 64 hex digits; got {shipped.digest!r}")
+    if Path(shipped.name).name != shipped.name or shipped.name in ("", ".", ".."):
+        raise DexdashError(f"a shipped file's name is a file name; got {shipped.name!r}")
     directory = node_cache_dir() if cache_dir is None else cache_dir
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
-    path = directory / f"{shipped.digest}{shipped.suffix}"
+    path = directory / shipped.digest / shipped.name
     with open(directory / f".{shipped.digest}.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if path.is_file():

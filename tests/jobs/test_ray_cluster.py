@@ -157,7 +157,7 @@ def test_jobs_run_on_other_nodes_and_survive_losing_one(cluster, tmp_path, hold_
     assert json.loads((runs / second / "stats.json").read_text())["Num_Episode"] == 2
     # The dataset reached the nodes through Ray, into their cache named by its content.
     cache = Path("/tmp") / f"dexdash-shipped-{pwd.getpwnam(NODE_USER).pw_uid}"
-    assert (cache / f"{file_digest(dataset)}.hdf5").read_bytes() == dataset.read_bytes()
+    assert (cache / file_digest(dataset) / "hold.hdf5").read_bytes() == dataset.read_bytes()
     store.close()
 
 

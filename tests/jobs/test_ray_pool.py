@@ -226,15 +226,25 @@ def test_an_actor_runs_a_batch_whose_rows_get_the_next_index_from_the_server(
 
 def test_an_agent_the_actor_cannot_load_fails_the_job_with_its_traceback(ray_instance, tmp_path):
     store = Store(tmp_path / "store.sqlite")
-    job_id = add_job(store, f"replay:{tmp_path / 'missing.hdf5'}", 2, horizon=10)
+    broken = tmp_path / "broken.hdf5"
+    broken.write_bytes(b"not an HDF5 file")
+    job_id = add_job(store, f"replay:{broken}", 2, horizon=10)
+    missing = add_job(store, f"replay:{tmp_path / 'missing.hdf5'}", 1, horizon=10)
     with RayPool(store.path, tmp_path, 1) as pool:
         wait_for(lambda: store.get_job(job_id).finished, RAY_WAIT_S, "the job to fail")
+        wait_for(lambda: store.get_job(missing).finished, RAY_WAIT_S, "the other job to fail")
         assert pool.workers()[0].restarts == 0
     job = store.get_job(job_id)
     assert job.status == "failed"
-    assert "could not be loaded" in job.error and "missing.hdf5" in job.error
+    assert "could not be loaded" in job.error and "broken.hdf5" in job.error
     assert [e.status for e in store.episodes(job_id)] == ["failed", "cancelled"]
-    assert (tmp_path / job_id / "errors" / "episode_0000.txt").is_file()
+    error = (tmp_path / job_id / "errors" / "episode_0000.txt").read_text()
+    assert error == store.get_episode(job_id, 0).error
+    assert "dexdash/jobs/ray_actor.py" in error  # the actor's own traceback, carried over
+    # A file the server does not have is refused before it reaches an actor.
+    assert store.get_job(missing).status == "failed"
+    assert "no such file" in store.get_job(missing).error
+    assert "on the server, which sends it to the actors' nodes" in store.get_job(missing).error
     store.close()
 
 
