@@ -219,9 +219,10 @@ class RayCluster:
                 raise RuntimeError(f"the Ray head did not start: {self.log('head')}")
             time.sleep(0.2)
 
-    def add_node(self, name: str, *, cpus: int = 1) -> Node:
-        """Start a worker node of `cpus` CPUs whose processes run as `self.user`; returns
-        once `ray start` has it running (the head sees it a moment later: `wait_alive`)."""
+    def add_node(self, name: str, *, cpus: int = 1, gpus: int = 0) -> Node:
+        """Start a worker node of `cpus` CPUs (and `gpus` GPUs, as Ray counts them: none
+        need be there) whose processes run as `self.user`; the head sees it a moment
+        after."""
         temp_dir = self._root / name
         temp_dir.mkdir()
         uid = pwd.getpwnam(self.user).pw_uid
@@ -229,7 +230,8 @@ class RayCluster:
         command = [
             "runuser", "-u", self.user, "--", "env", *self._node_env(temp_dir),
             *RAY, "start", "--block", "--address", self.address,
-            "--num-cpus", str(cpus), "--temp-dir", str(temp_dir), "--disable-usage-stats",
+            "--num-cpus", str(cpus), "--num-gpus", str(gpus), "--temp-dir", str(temp_dir),
+            "--disable-usage-stats",
             *_port_flags(),
         ]  # fmt: skip
         return self._start(name, command, dict(os.environ), temp_dir)

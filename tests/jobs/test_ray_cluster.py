@@ -205,3 +205,28 @@ def test_a_server_killed_mid_job_on_the_cluster_loses_no_finished_episode(
         f"episode_{i:04d}.hdf5" for i in range(4)
     }
     assert {p.stat().st_uid for p in files} == {0}
+
+
+def test_workers_go_to_the_nodes_that_have_what_they_ask_for(cluster, tmp_path):
+    if not alive_nodes_with_cpus():  # a node without GPUs beside the one with
+        cluster.add_node("node-d")
+    gpu_node = cluster.add_node("node-gpu", cpus=2, gpus=1)
+
+    def with_gpus() -> list[str]:
+        return [n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("GPU")]
+
+    wait_for(with_gpus, WAIT_S, "the GPU node to join")
+    wait_for(lambda: len(alive_nodes_with_cpus()) >= 2, WAIT_S, "both nodes")
+    runs = tmp_path / "runs"
+    runs.mkdir(mode=0o700)
+    store = Store(runs / "dexdash.sqlite")
+    job_id = add_job(store, "expert", 2, horizon=20)
+    with RayPool(store.path, runs, 1, address=cluster.address, resources={"GPU": 1}) as pool:
+        (worker,) = pool.workers()
+        assert worker.pid in gpu_node.pids()  # the one node with a GPU (as Ray counts)
+        wait_for(lambda: not ray.available_resources().get("GPU"), WAIT_S, "the GPU taken")
+        wait_for(lambda: store.get_job(job_id).finished, WAIT_S, "the job")
+    assert store.get_job(job_id).status == "completed"
+    assert {e.worker for e in store.episodes(job_id)} == {worker.name}
+    gpu_node.stop()
+    store.close()
