@@ -75,6 +75,7 @@ class JobContext:
     video_dir: Callable[[], Path]  # created on first use
     check_stop: Callable[[], None]
     feed: EpisodeFeed | None = None
+    sim_threads: int = 1  # threads for a batch's env steps where it runs in this process
 
 
 class EpisodeRunner(Protocol):
@@ -152,7 +153,13 @@ class LocalRunner:
             return watchers
 
         return run_planned_batch(
-            self.envs, self.policy, self.plan, indices, hooks=hooks, video_dir=self._video_dir()
+            self.envs,
+            self.policy,
+            self.plan,
+            indices,
+            hooks=hooks,
+            video_dir=self._video_dir(),
+            sim_threads=self.context.sim_threads,
         )
 
     def close(self) -> None:

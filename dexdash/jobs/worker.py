@@ -73,6 +73,7 @@ from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats
 from dexdash.jobs.store import Store
 from dexdash.jobs.store_operator import StoreOperator
 from dexdash.robot.errors import RobotConnectionError
+from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.operator import OperatorAbort
 from dexdash.rollout.plan import RunPlan
 
@@ -359,7 +360,12 @@ class Worker:
         plan = dataclasses.replace(plan, batch_size=max(1, min(plan.batch_size, share)))
         files = JobFiles(self.runs_dir, job_id)
         context = JobContext(
-            job_id, video_dir=lambda: files.video_dir, check_stop=self._check_stop, feed=self._feed
+            job_id,
+            video_dir=lambda: files.video_dir,
+            check_stop=self._check_stop,
+            feed=self._feed,
+            # The pool's workers share this machine's cores (a Ray actor ignores this).
+            sim_threads=sim_threads_for(self._pool_size),
         )
         loaded = _load_job(
             plan,
