@@ -29,6 +29,7 @@ from dexdash.api.schemas.rankings import (
     PairCountPublic,
     RatePublic,
 )
+from dexdash.errors import SpecError
 from dexdash.jobs.records import JobRow
 from dexdash.rollout.ranking import bradley_terry
 from dexdash.rollout.stats import discordant_pairs, wilson_interval
@@ -85,7 +86,11 @@ def leaderboard(
     trusted: TrustedDep,
     task: Annotated[
         str | None,
-        Query(max_length=MAX_NAME_LENGTH, description="the task (default: the most used)"),
+        Query(
+            min_length=1,
+            max_length=MAX_NAME_LENGTH,
+            description="the task (default: the most used)",
+        ),
     ] = None,
 ) -> LeaderboardPublic:
     """The agents evaluated on `task`, ranked (Bradley-Terry on paired episodes, then the
@@ -95,6 +100,8 @@ def leaderboard(
         if not tasks:
             return LeaderboardPublic(task=None, tasks=[], agents=[], n_pairs=0, comparisons=[])
         task = tasks[0]
+    if not task.strip():
+        raise SpecError(f"task: give a task's name; tasks with jobs: {', '.join(tasks) or 'none'}")
     entries = _entries(store.jobs_on_task(task))
     verdicts = {
         job.id: verdicts_of(store.episodes(job.id, status="completed"))
