@@ -58,14 +58,23 @@ if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
 
-__all__ = ["BatchEpisode", "run_batch", "sim_threads_for"]
+__all__ = ["SIM_THREADS_ENV", "BatchEpisode", "run_batch", "sim_threads_for"]
+
+
+SIM_THREADS_ENV = "DEXDASH_SIM_THREADS"
 
 
 def sim_threads_for(processes: int) -> int:
     """Threads for the env steps of a batch in each of `processes` processes that share
-    this machine's usable cores (at least one)."""
+    this machine's usable cores (at least one); `$DEXDASH_SIM_THREADS` sets the number
+    (as `OMP_NUM_THREADS` does for OpenMP), e.g. 1 to leave cores to other work."""
     import os
 
+    given = os.environ.get(SIM_THREADS_ENV, "").strip()
+    if given:
+        if not given.isdigit() or int(given) < 1:
+            raise SpecError(f"${SIM_THREADS_ENV} must be an integer >= 1; got {given!r}")
+        return int(given)
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux

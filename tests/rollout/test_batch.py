@@ -221,3 +221,18 @@ def test_the_ray_backend_refuses_a_device(tmp_path):
 
     with pytest.raises(DexdashError, match="--device cuda applies to the local backend"):
         create_app(Settings(runs_dir=tmp_path, backend="ray", device="cuda"))
+
+
+def test_each_process_gets_its_share_of_the_cores_unless_told(monkeypatch):
+    import os
+
+    from dexdash.rollout.batch import SIM_THREADS_ENV, sim_threads_for
+
+    monkeypatch.delenv(SIM_THREADS_ENV, raising=False)
+    cores = len(os.sched_getaffinity(0))
+    assert sim_threads_for(1) == cores and sim_threads_for(cores * 4) == 1
+    monkeypatch.setenv(SIM_THREADS_ENV, "3")
+    assert sim_threads_for(1) == 3
+    monkeypatch.setenv(SIM_THREADS_ENV, "many")
+    with pytest.raises(SpecError, match=r"\$DEXDASH_SIM_THREADS must be an integer >= 1"):
+        sim_threads_for(1)
