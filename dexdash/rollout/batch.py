@@ -15,7 +15,8 @@ a small forward on most steps). The row waits at most `action_horizon - 1` steps
 policies start it at once.
 
 With `sim_threads` > 1 the rows' env steps of a control step run on that many threads (a
-MuJoCo step releases the GIL, and every row has its own model and data), then each row's
+MuJoCo step releases the GIL, and every row has its own model and data; not for envs whose
+step renders observations, whose GL context is this thread's), then each row's
 step is recorded, hooked and rendered in row order on the calling thread, as with one. A
 worker that has the machine's cores to itself (one worker, a GPU policy) so spreads the
 physics of its rows over them; the results are the same bit for bit, whatever the count.
@@ -139,7 +140,10 @@ def run_batch(
         raise ValueError(f"sim_threads must be an int >= 1; got {sim_threads!r}")
     with contextlib.ExitStack() as stack:
         threads = None
-        if sim_threads > 1 and len(envs) > 1:
+        # An env whose step renders (images, a point cloud) is stepped on this thread: its
+        # GL context is current here. Any other env says so by lacking `renders_in_step`.
+        renders = any(getattr(env, "renders_in_step", True) for env in envs)
+        if sim_threads > 1 and len(envs) > 1 and not renders:
             threads = stack.enter_context(
                 ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim")
             )

@@ -269,6 +269,12 @@ class BimanualEnv:
             obs[OBS_POINTCLOUD] = self.render_pointcloud()
         return obs
 
+    @property
+    def renders_in_step(self) -> bool:
+        """Whether `step` renders (camera images, a point cloud): a GL context belongs to
+        the thread that made it current, so such steps stay on the env's own thread."""
+        return bool(self.camera_names) or bool(self.pointcloud)
+
     def render(
         self,
         mode: str = "rgb_array",
