@@ -14,7 +14,10 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY dexdash ./dexdash
 COPY web ./web
-RUN pip install --no-cache-dir .
+# Extras, e.g. docker build --build-arg EXTRAS="[ray]" . for the head and worker images of
+# a Ray cluster (KubeRay); pin Ray to the cluster's version if it differs.
+ARG EXTRAS=""
+RUN pip install --no-cache-dir ".${EXTRAS}"
 
 ENV MUJOCO_GL=egl
 # 8000: the HTTP API and the dashboard; 8080: the viser live 3D viewer.

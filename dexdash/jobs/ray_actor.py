@@ -40,7 +40,16 @@ from dexdash.jobs.episode_runner import (
     JobContext,
     LocalRunner,
 )
-from dexdash.jobs.ray_wire import Ask, Finished, Frames, Message, NeedIndex, ShippedFile
+from dexdash.jobs.ray_wire import (
+    Ask,
+    Finished,
+    Frames,
+    Message,
+    NeedIndex,
+    ShippedCopy,
+    ShippedFile,
+)
+from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.plan import RunPlan
 
 if TYPE_CHECKING:
@@ -147,12 +156,15 @@ class _Raised:
 
 class EpisodeActor:
     """One actor (`ray.remote(EpisodeActor)`): worker `name`'s episodes, with its viewer
-    frames relayed to the server when `viewer` is true."""
+    frames relayed to the server when `viewer` is true. A batch steps its rows' envs on as
+    many threads as the `cpus` the actor was placed with (`--ray_resources`)."""
 
-    def __init__(self, name: str, viewer: bool = False) -> None:
+    def __init__(self, name: str, viewer: bool = False, cpus: float = 1) -> None:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         self._name = name
+        self._sim_threads = sim_threads_for(1, cores=cpus)
         self._loaded: OrderedDict[str, LocalRunner] = OrderedDict()
+        self._copies: dict[str, ShippedCopy] = {}  # the shipped files loaded jobs hold
         # Calls of a threaded actor may arrive out of order: an interrupt or a reply names
         # the run it is for, and the thread of a run heeds only its own.
         self._interrupts: dict[int, tuple[str, str]] = {}
@@ -194,6 +206,9 @@ class EpisodeActor:
         runner = self._loaded.pop(job_id, None)
         if runner is not None:
             runner.close()
+        copy = self._copies.pop(job_id, None)
+        if copy is not None:  # the node's cache may prune it now
+            copy.release()
         shutil.rmtree(self._videos / job_id, ignore_errors=True)
 
     # -- a job and its episodes
@@ -208,16 +223,24 @@ class EpisodeActor:
 
                 from dexdash.jobs.ray_wire import fetch_shipped
 
-                local = fetch_shipped(shipped, ray.get)
-                plan = dataclasses.replace(plan, agent=shipped.agent(local))
+                copy = fetch_shipped(shipped, ray.get)
+                self._copies[job_id] = copy
+                plan = dataclasses.replace(plan, agent=shipped.agent(copy.path))
             video_dir = self._videos / job_id
 
             def videos() -> Path:
                 video_dir.mkdir(parents=True, exist_ok=True)
                 return video_dir
 
-            context = JobContext(job_id, video_dir=videos, check_stop=self._check, feed=self._feed)
-            runner = LocalRunner(plan, context)
+            context = JobContext(
+                job_id, video_dir=videos, check_stop=self._check, feed=self._feed,
+                sim_threads=self._sim_threads,
+            )  # fmt: skip
+            try:
+                runner = LocalRunner(plan, context)
+            except BaseException:
+                self.drop(job_id)  # lets go of its shipped file
+                raise
             self._loaded[job_id] = runner
             while len(self._loaded) > MAX_CACHED_JOBS:
                 self.drop(next(iter(self._loaded)))

@@ -302,7 +302,9 @@ class RayPool(SupervisedPool[_ActorSlot]):
         slot.actor_pid = None
         slot.ended = None
         slot.reports = queue.SimpleQueue()
-        slot.actor = self._actor_class.remote(slot.name, self.viewer_address is not None)
+        slot.actor = self._actor_class.remote(
+            slot.name, self.viewer_address is not None, self.resources["CPU"]
+        )
         slot.thread = threading.Thread(
             target=self._slot_main,
             args=(slot, slot.actor, slot.name, slot.reports),

@@ -14,7 +14,10 @@ order of happening:
 A `ShippedFile` is a server file (a checkpoint, a replay dataset) put once per job into
 Ray's object store; a node keeps what it fetched in a cache named by the content's sha256
 (`fetch_shipped`: `<digest>/<its name>`), so a node fetches a file once whatever the
-number of actors and jobs on it.
+number of actors and jobs on it. The cache is kept under `$DEXDASH_NODE_CACHE_GB`
+(default 20 GB): after each fetch the least recently used copies go first, never one that
+an actor's loaded job holds (`ShippedCopy`), so a long-lived cluster that evaluates many
+checkpoints does not fill its nodes' disks.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,17 +39,25 @@ if TYPE_CHECKING:
     from dexdash.rollout.planned import EpisodeOutcome
 
 __all__ = [
+    "NODE_CACHE_ENV",
     "Ask",
     "Finished",
     "Frames",
     "Message",
     "NeedIndex",
+    "ShippedCopy",
     "ShippedFile",
     "fetch_shipped",
     "file_digest",
+    "node_cache_budget",
     "node_cache_dir",
+    "prune_node_cache",
     "shipped_agent",
 ]
+
+NODE_CACHE_ENV = "DEXDASH_NODE_CACHE_GB"
+DEFAULT_NODE_CACHE_GB = 20.0
+_PRUNE_LOCK = ".prune.lock"
 
 
 @dataclass(frozen=True)
@@ -132,30 +144,112 @@ def node_cache_dir() -> Path:
     return Path(tempfile.gettempdir()) / f"dexdash-shipped-{os.getuid()}"
 
 
+class ShippedCopy:
+    """A node's copy of a shipped file, held while a job uses it: the cache never prunes a
+    held copy (a shared lock on its digest). `release()` when the job is dropped."""
+
+    def __init__(self, path: Path, lock: Any) -> None:
+        self.path = path
+        self._lock = lock
+
+    def release(self) -> None:
+        self._lock.close()
+
+    def __repr__(self) -> str:
+        held = "released" if self._lock.closed else "held"
+        return f"ShippedCopy({str(self.path)!r}, {held})"
+
+
+def node_cache_budget() -> int:
+    """The bytes a node's cache of shipped files may keep: `$DEXDASH_NODE_CACHE_GB` (a
+    number of gigabytes, default 20)."""
+    given = os.environ.get(NODE_CACHE_ENV, "").strip()
+    if not given:
+        return int(DEFAULT_NODE_CACHE_GB * 1e9)
+    try:
+        gigabytes = float(given)
+    except ValueError:
+        gigabytes = -1.0
+    if not gigabytes >= 0 or gigabytes == float("inf"):
+        raise DexdashError(
+            f"${NODE_CACHE_ENV} is the gigabytes a node may keep of shipped files, a number "
+            f">= 0; got {given!r}"
+        )
+    return int(gigabytes * 1e9)
+
+
 def fetch_shipped(
-    shipped: ShippedFile, get: Callable[[Any], bytes], *, cache_dir: Path | None = None
-) -> Path:
+    shipped: ShippedFile,
+    get: Callable[[Any], bytes],
+    *,
+    cache_dir: Path | None = None,
+    budget_bytes: int | None = None,
+) -> ShippedCopy:
     """This node's copy of `shipped` in `cache_dir` (default: `node_cache_dir()`), fetched
     with `get(shipped.data)` the first time any actor of this node needs it (the others wait
-    for that one, then read the copy). The content is checked against its digest before it
-    is kept."""
+    for that one, then read the copy), and held until `release()`. The content is checked
+    against its digest before it is kept. A fetch prunes the cache to `budget_bytes`
+    (default: `node_cache_budget()`)."""
     if len(shipped.digest) != 64 or any(c not in "0123456789abcdef" for c in shipped.digest):
         raise DexdashError(f"a shipped file's digest is 64 hex digits; got {shipped.digest!r}")
     if Path(shipped.name).name != shipped.name or shipped.name in ("", ".", ".."):
         raise DexdashError(f"a shipped file's name is a file name; got {shipped.name!r}")
+    budget = node_cache_budget() if budget_bytes is None else budget_bytes
     directory = node_cache_dir() if cache_dir is None else cache_dir
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
     path = directory / shipped.digest / shipped.name
-    with open(directory / f".{shipped.digest}.lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if path.is_file():
-            return path
-        data = get(shipped.data)
-        got = hashlib.sha256(data).hexdigest()
-        if got != shipped.digest:
-            raise DexdashError(
-                f"the file shipped as sha256 {shipped.digest} arrived with sha256 {got} "
-                f"({len(data)} bytes); it was not kept"
-            )
-        write_bytes_durably(path, data)
-    return path
+    fetched = False
+    # Shared while a copy is fetched and taken: a prune (exclusive) waits, so it never
+    # sees a copy between its exclusive lock and the shared one its user holds.
+    with open(directory / _PRUNE_LOCK, "a") as prune_lock:
+        fcntl.flock(prune_lock, fcntl.LOCK_SH)
+        lock = open(directory / f".{shipped.digest}.lock", "a")  # noqa: SIM115 (held on)
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not path.is_file():
+                data = get(shipped.data)
+                got = hashlib.sha256(data).hexdigest()
+                if got != shipped.digest:
+                    raise DexdashError(
+                        f"the file shipped as sha256 {shipped.digest} arrived with sha256 "
+                        f"{got} ({len(data)} bytes); it was not kept"
+                    )
+                write_bytes_durably(path, data)
+                fetched = True
+            os.utime(lock.fileno())  # its last use: the least recently used are pruned first
+            fcntl.flock(lock, fcntl.LOCK_SH)
+        except BaseException:
+            lock.close()
+            raise
+    if fetched:
+        prune_node_cache(directory, budget)
+    return ShippedCopy(path, lock)
+
+
+def prune_node_cache(directory: Path, budget_bytes: int) -> list[str]:
+    """Delete the least recently used copies in `directory` until it keeps at most
+    `budget_bytes`, skipping those held (`ShippedCopy`); the digests deleted."""
+    with open(directory / _PRUNE_LOCK, "a") as prune_lock:
+        fcntl.flock(prune_lock, fcntl.LOCK_EX)
+        entries = []
+        for entry in directory.iterdir():
+            if not entry.is_dir() or len(entry.name) != 64:
+                continue
+            size = sum(f.stat().st_size for f in entry.iterdir() if f.is_file())
+            lock_path = directory / f".{entry.name}.lock"
+            used = lock_path.stat().st_mtime if lock_path.exists() else 0.0
+            entries.append((used, entry, lock_path, size))
+        total = sum(size for *_, size in entries)
+        deleted = []
+        for _, entry, lock_path, size in sorted(entries, key=lambda e: e[0]):
+            if total <= budget_bytes:
+                break
+            with open(lock_path, "a") as lock:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    continue  # a loaded job holds it
+                shutil.rmtree(entry)
+            total -= size
+            deleted.append(entry.name)
+        return deleted

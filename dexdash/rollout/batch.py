@@ -65,10 +65,11 @@ __all__ = ["SIM_THREADS_ENV", "BatchEpisode", "run_batch", "sim_threads_for"]
 SIM_THREADS_ENV = "DEXDASH_SIM_THREADS"
 
 
-def sim_threads_for(processes: int) -> int:
+def sim_threads_for(processes: int, *, cores: float | None = None) -> int:
     """Threads for the env steps of a batch in each of `processes` processes that share
-    this machine's usable cores (at least one); `$DEXDASH_SIM_THREADS` sets the number
-    (as `OMP_NUM_THREADS` does for OpenMP), e.g. 1 to leave cores to other work."""
+    `cores` (default: this machine's usable cores; a Ray actor passes the CPUs it was
+    given), at least one; `$DEXDASH_SIM_THREADS` sets the number (as `OMP_NUM_THREADS` does
+    for OpenMP), e.g. 1 to leave cores to other work."""
     import os
 
     given = os.environ.get(SIM_THREADS_ENV, "").strip()
@@ -76,11 +77,12 @@ def sim_threads_for(processes: int) -> int:
         if not given.isdigit() or int(given) < 1:
             raise SpecError(f"${SIM_THREADS_ENV} must be an integer >= 1; got {given!r}")
         return int(given)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, cores // max(1, processes))
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+    return max(1, int(cores) // max(1, processes))
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,9 @@ once (`Node.kill`: SIGKILL of every process of it, as when its machine goes) or 
 directories and ports; `close()` ends every process it started and nothing else.
 
 `prepare_node_user()` needs root: it creates `NODE_USER` (a system user without a home) if
-missing, and lets it traverse (ACL `--x`, nothing more) the directories on the way to this
-Python and to the dexdash source, so that it can import them. `.ci/run` runs it before the
-tests (`python -m tests.helpers.ray_cluster`).
+missing, and lets it traverse (ACL `--x`, and read where others may) the directories on the
+way to this Python and to the dexdash source, so that it can import them. `.ci/run` runs it
+before the tests (`python -m tests.helpers.ray_cluster`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import secrets
 import shutil
 import signal
 import socket
+import stat
 import subprocess
 import sys
 import sysconfig
@@ -77,16 +78,19 @@ def prepare_node_user(user: str = NODE_USER) -> None:
         Path(sysconfig.get_paths()["platlib"]),
         REPO_ROOT,
     }
+    # Parents first: a directory below one the user cannot traverse looks blocked too until
+    # that one is opened, and a named ACL entry there would replace the read bit that
+    # others have (Python lists the stdlib's directory to import from it).
     directories = sorted({d for path in needed for d in path.parents} | {REPO_ROOT})
-    script = 'for d in "$@"; do test -x "$d" || echo "$d"; done'
-    blocked = _run("runuser", "-u", user, "--", "sh", "-c", script, "sh", *map(str, directories))
-    for directory in blocked.stdout.split():
-        if shutil.which("setfacl") is None:
-            raise RuntimeError(
-                f"user {user} cannot traverse {directory}, and setfacl is missing to let it "
-                "(apt-get install acl)"
-            )
-        _run("setfacl", "-m", f"u:{user}:x", directory)
+    for directory in directories:
+        if _run("runuser", "-u", user, "--", "test", "-x", str(directory), check=False).returncode:
+            if shutil.which("setfacl") is None:
+                raise RuntimeError(
+                    f"user {user} cannot traverse {directory}, and setfacl is missing to let it "
+                    "(apt-get install acl)"
+                )
+            others_read = directory.stat().st_mode & stat.S_IROTH
+            _run("setfacl", "-m", f"u:{user}:{'rx' if others_read else 'x'}", str(directory))
     result = _import_check(user)
     if result.returncode != 0 or Path(result.stdout.strip()).parents[2] != REPO_ROOT:
         raise RuntimeError(

@@ -4,12 +4,22 @@ shipped files (real files; `get` stands for Ray's object fetch)."""
 from __future__ import annotations
 
 import hashlib
+import os
 import re
+from pathlib import Path
 
 import pytest
 
 from dexdash.errors import DexdashError
-from dexdash.jobs.ray_wire import ShippedFile, fetch_shipped, file_digest, shipped_agent
+from dexdash.jobs.ray_wire import (
+    NODE_CACHE_ENV,
+    ShippedFile,
+    fetch_shipped,
+    file_digest,
+    node_cache_budget,
+    prune_node_cache,
+    shipped_agent,
+)
 
 
 def test_an_agent_ships_the_file_it_names_and_nothing_else(tmp_path):
@@ -31,13 +41,13 @@ def test_a_node_fetches_a_shipped_file_once_and_keeps_it_under_its_digest(tmp_pa
         fetched.append(ref)
         return data
 
-    path = fetch_shipped(shipped, get, cache_dir=tmp_path / "cache")
+    path = fetch_shipped(shipped, get, cache_dir=tmp_path / "cache").path
     assert path == tmp_path / "cache" / digest / "model.pth"
     assert path.read_bytes() == data and file_digest(path) == digest
     assert shipped.agent(path) == str(path)
     # Another actor of the node, another job with the same file: read from the cache.
     again = ShippedFile(digest=digest, name="model.pth", prefix="replay:", data="ref-2")
-    assert fetch_shipped(again, get, cache_dir=tmp_path / "cache") == path
+    assert fetch_shipped(again, get, cache_dir=tmp_path / "cache").path == path
     assert fetched == ["ref-1"]
     assert again.agent(path) == f"replay:{path}"
 
@@ -54,3 +64,50 @@ def test_a_shipped_file_that_arrives_changed_is_not_kept(tmp_path):
     escape = ShippedFile(digest=digest, name="../model.pth", prefix="", data=None)
     with pytest.raises(DexdashError, match=re.escape("name is a file name; got '../model.pth'")):
         fetch_shipped(escape, lambda ref: b"", cache_dir=tmp_path)
+
+
+def _shipped(content: bytes) -> ShippedFile:
+    return ShippedFile(hashlib.sha256(content).hexdigest(), "model.pth", "", content)
+
+
+def _fetch(cache: Path, content: bytes, budget: int):
+    return fetch_shipped(_shipped(content), lambda ref: ref, cache_dir=cache, budget_bytes=budget)
+
+
+def _kept(cache: Path) -> set[bytes]:
+    return {p.read_bytes() for p in cache.glob("*/model.pth")}
+
+
+def test_the_node_cache_prunes_the_least_recently_used_copies_no_job_holds(tmp_path):
+    cache = tmp_path / "cache"
+    a, b, c, d = (bytes([k]) * 1000 for k in range(4))  # 1,000 bytes each; budget 2,500
+    for content in (a, b):
+        _fetch(cache, content, 2_500).release()
+    os.utime(cache / f".{_shipped(a).digest}.lock", (1.0, 1.0))  # a: used long ago
+    held_b = _fetch(cache, b, 2_500)  # b again: from the cache, now the newest
+    assert _kept(cache) == {a, b}
+    held_c = _fetch(cache, c, 2_500)  # 3,000 bytes: the oldest (a) goes
+    assert _kept(cache) == {b, c}
+    # Over budget with every copy held: nothing is taken from a job that uses it.
+    held_d = _fetch(cache, d, 2_500)
+    assert _kept(cache) == {b, c, d}
+    for held in (held_b, held_c):
+        held.release()
+    assert sorted(prune_node_cache(cache, 2_500)) == [_shipped(b).digest]
+    assert _kept(cache) == {c, d}
+    held_d.release()
+    # A pruned file is fetched again when a job needs it.
+    again = _fetch(cache, a, 10_000)
+    assert again.path.read_bytes() == a
+    again.release()
+
+
+def test_the_node_cache_budget_is_gigabytes_from_the_environment(monkeypatch):
+    monkeypatch.delenv(NODE_CACHE_ENV, raising=False)
+    assert node_cache_budget() == 20_000_000_000
+    monkeypatch.setenv(NODE_CACHE_ENV, "0.5")
+    assert node_cache_budget() == 500_000_000
+    for bad in ("lots", "-1", "nan", "inf"):
+        monkeypatch.setenv(NODE_CACHE_ENV, bad)
+        with pytest.raises(DexdashError, match=r"\$DEXDASH_NODE_CACHE_GB is the gigabytes"):
+            node_cache_budget()
