@@ -9,7 +9,7 @@ import { showLeaderboard } from "./leaderboard.js";
 import { loadSweeps, showSweep, sweepJobChanged } from "./sweeps.js";
 import { showView } from "./views.js";
 import { $, debounce } from "./dom.js";
-import { createJob, loadForm, submitJob } from "./form.js";
+import { createJob, loadForm, setSweepMode, submitJob } from "./form.js";
 import { cancelJob, loadArtifacts, loadEpisodes, loadJobs, refreshJob, renderJobs, selectJob } from "./jobs.js";
 import { loadPrompt, robotCall, robotOf, setupSoundToggle } from "./operator.js";
 import { state } from "./state.js";
@@ -69,8 +69,9 @@ async function start() {
   setupVision();
   $("#job-form").addEventListener("submit", submitJob);
   $("#agent-select").addEventListener("change", (e) => {
-    $("#upload-row").hidden = e.target.value !== "__upload__";
+    $("#upload-row").hidden = e.target.multiple || e.target.value !== "__upload__";
   });
+  $("#sweep-mode").addEventListener("change", (e) => setSweepMode(e.target.checked));
   $("#detail-cancel").addEventListener("click", () => state.selected && cancelJob(state.selected));
   $("#estop-button").addEventListener("click", () => robotOf(state.selected) && robotCall("estop", ""));
   $("#estop-release").addEventListener("click", () => robotOf(state.selected) && robotCall("estop/release", "e-stop released"));

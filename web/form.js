@@ -3,6 +3,7 @@
 import { api } from "./api.js";
 import { $, $$, el } from "./dom.js";
 import { selectJob } from "./jobs.js";
+import { loadSweeps, showSweep } from "./sweeps.js";
 import { state } from "./state.js";
 
 export async function loadForm() {
@@ -15,10 +16,25 @@ export async function loadForm() {
     el("option", { value: "__upload__", text: "upload a checkpoint…" }),
   );
   if (current) agent.value = current;
+  setSweepMode($("#sweep-mode").checked);
   const task = $("#task-select");
   task.replaceChildren(el("option", { value: "", text: "the checkpoint's" }), ...tasks.tasks.map((t) => el("option", { value: t.name, text: t.name })));
   const boxes = $("#camera-boxes");
   boxes.replaceChildren(...tasks.cameras.map((cam, i) => el("label", { class: "check" }, el("input", { type: "checkbox", name: "camera", value: cam, checked: i === 0 }), cam)));
+}
+
+/** Sweep mode: the agent list takes several choices (no upload among them), and the
+ * form queues a sweep (POST /api/sweeps) in place of a job. */
+export function setSweepMode(on) {
+  const agent = $("#agent-select");
+  const upload = agent.querySelector('option[value="__upload__"]');
+  if (on && upload.selected) upload.selected = false;
+  upload.hidden = upload.disabled = on;
+  agent.multiple = on;
+  agent.size = on ? Math.min(8, agent.options.length - 1) : 0;
+  $("#upload-row").hidden = on || agent.value !== "__upload__";
+  $("#sweep-hint").hidden = !on;
+  $("#submit-job").textContent = on ? "Queue sweep" : "Queue job";
 }
 
 function clearErrors() {
@@ -26,7 +42,7 @@ function clearErrors() {
   for (const node of $$("#job-form .invalid")) node.classList.remove("invalid");
 }
 
-const FIELD_OF = { camera_width: "camera_height", workers: "_form", priority: "_form", fps: "_form", video_skip: "_form", real: "env_kwargs" };
+const FIELD_OF = { agents: "agent", camera_width: "camera_height", workers: "_form", priority: "_form", fps: "_form", video_skip: "_form", real: "env_kwargs" };
 
 function showError(field, message) {
   const name = FIELD_OF[field] || field;
@@ -97,6 +113,16 @@ function formBody(agent) {
 export async function submitJob(event) {
   event.preventDefault();
   clearErrors();
+  if ($("#sweep-mode").checked) {
+    const agents = [...$("#agent-select").selectedOptions].map((o) => o.value);
+    if (agents.length < 2) {
+      showError("agent", `a sweep runs two or more agents; ${agents.length} chosen`);
+      return;
+    }
+    const { agent: _, ...body } = formBody(agents[0]);
+    await createSweep({ ...body, agents });
+    return;
+  }
   let agent = $("#agent-select").value;
   if (agent === "__upload__") {
     agent = await uploadCheckpoint();
@@ -113,6 +139,19 @@ export async function createJob(body) {
     $("#demo-offer").hidden = true;
     await selectJob(job.id);
     return job;
+  } catch (err) {
+    showApiError(err);
+    return null;
+  }
+}
+
+async function createSweep(body) {
+  try {
+    const sweep = await api("POST", "/api/sweeps", { json: body });
+    $("#demo-offer").hidden = true;
+    await loadSweeps();
+    await showSweep(sweep.id);
+    return sweep;
   } catch (err) {
     showApiError(err);
     return null;

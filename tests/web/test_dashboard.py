@@ -282,3 +282,45 @@ def test_the_estop_button_holds_a_robot_agent(new_page, api, tmp_path):
         assert episode["status"] == "completed" and row["stats"]["robot"]["estopped"]
     finally:
         agent.kill()
+
+
+def test_a_sweep_is_queued_from_the_form_with_several_agents(new_page, api):
+    page = new_page()
+    _fill_form(page, episodes=2, horizon=40, seed=11)
+    page.check("#sweep-mode")
+    assert page.text_content("#submit-job") == "Queue sweep"
+    assert page.locator("#sweep-hint").is_visible()
+    assert page.eval_on_selector(
+        "#agent-select option[value='__upload__']", "o => o.hidden && o.disabled"
+    )
+    # One agent is not a sweep: said beside the field, nothing is stored.
+    before = api.get("/api/sweeps").json()["count"]
+    page.select_option("#agent-select", ["expert"])
+    page.click("#submit-job")
+    error = page.locator(".field-error[data-for=agent]")
+    error.wait_for()
+    assert error.text_content() == "a sweep runs two or more agents; 1 chosen"
+    assert api.get("/api/sweeps").json()["count"] == before
+
+    page.select_option("#agent-select", ["demo", "expert"])
+    page.click("#submit-job")
+    page.locator("#sweep-view").wait_for()
+    sweep = api.get("/api/sweeps", params={"limit": 1}).json()["data"][0]
+    assert page.text_content("#sweep-id") == sweep["id"]
+    jobs = [api.get(f"/api/jobs/{job_id}").json() for job_id in sweep["job_ids"]]
+    assert sorted(job["spec"]["agent"] for job in jobs) == ["demo", "expert"]
+    # The form's fields are every job's: the same episodes, on the same seeds.
+    for job in jobs:
+        assert (job["spec"]["seed"], job["n_episodes"], job["spec"]["horizon"]) == (11, 2, 40)
+        assert job["spec"]["env"] == "lift_box"
+    for job_id in sweep["job_ids"]:
+        wait_for_job(api, job_id, 240)
+    page.locator("#sweep-status:text-is('completed')").wait_for(timeout=30_000)
+    assert page.locator("#sweep-table tbody tr").count() == 2
+    screenshot(page, "sweep_from_form")
+
+    # Back to one agent: a job again, the upload offered again.
+    page.uncheck("#sweep-mode")
+    assert page.text_content("#submit-job") == "Queue job"
+    assert not page.eval_on_selector("#agent-select", "s => s.multiple")
+    assert not page.eval_on_selector("#agent-select option[value='__upload__']", "o => o.hidden")
