@@ -258,7 +258,9 @@ def test_the_embedded_viewer_follows_the_selected_job_and_replays(new_page, api)
 def test_the_estop_button_holds_a_robot_agent(new_page, api, tmp_path):
     from tests.helpers.robot import AgentProcess, write_demos
 
-    demos = write_demos(tmp_path / "demos.hdf5", n_demos=1, n_steps=400)
+    # 100 s of actions at the agent's 20 Hz: the e-stop, not the replay's end, ends the
+    # episode even when a loaded machine is slow to show the page's buttons.
+    demos = write_demos(tmp_path / "demos.hdf5", n_demos=1, n_steps=2_000, dx_m=0.0004)
     agent = AgentProcess()
     try:
         body = {"agent": f"replay:{demos}", "robot": agent.address, "n_rollouts": 1, "seed": 0}
