@@ -36,16 +36,20 @@ def test_the_real_env_keeps_the_sim_contract(env):
     )
     sim.seed(11)
     sim_obs = sim.reset()
+    # Everything slow before the real env's reset: an action whose observation is older
+    # than the agent's deadline (a few control periods) on arrival is dropped.
+    sim_state, sim_xml, sim_hold = sim.get_state(), sim.model_xml, sim.hold_action()
     env.seed(11)
     obs = env.reset()
+    state, hold = env.get_state(), env.hold_action()  # no round trip: the last observation's
+    obs_after, reward, done, info = env.step(hold)
     assert sorted(obs) == sorted(sim_obs)
     for key, value in sim_obs.items():  # the stand-in is the simulator: same scene, same obs
         np.testing.assert_allclose(obs[key], value, atol=1e-12, err_msg=key)
-    state = env.get_state()
-    assert state["states"].shape == sim.get_state()["states"].shape
-    assert state["model"] == sim.model_xml
-    np.testing.assert_allclose(env.hold_action(), sim.hold_action(), atol=1e-12)
-    obs, reward, done, info = env.step(env.hold_action())
+    assert state["states"].shape == sim_state["states"].shape
+    assert state["model"] == sim_xml
+    np.testing.assert_allclose(hold, sim_hold, atol=1e-12)
+    assert sorted(obs_after) == sorted(sim_obs)
     assert (reward, done, info["success"], info["dropped"]) == (0.0, False, False, False)
     assert env.is_success() == {"task": False}
     assert env.episode_timing().steps == 1

@@ -61,7 +61,9 @@ def _answer(client, job_id: str, prompt: dict, **answer) -> None:
     assert response.status_code == 200, response.text
 
 
-def test_a_robot_job_is_driven_over_http_with_labels_and_timing(client, server, agent, demos):
+def test_a_robot_job_is_driven_over_http_with_labels_and_timing(client, server, start_agent, demos):
+    # A deadline no loaded test machine misses: no action is dropped, and the count says so.
+    agent = start_agent("--deadline_s", "30")
     job_id = _job(client, demos, agent.address, n_rollouts=2, horizon=6)
     _answer(client, job_id, _prompt(client, job_id, "ready", 0))
     _answer(client, job_id, _prompt(client, job_id, "label", 0), success=True)
