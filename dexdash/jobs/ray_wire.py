@@ -199,13 +199,15 @@ def fetch_shipped(
     directory.mkdir(mode=0o700, parents=True, exist_ok=True)
     path = directory / shipped.digest / shipped.name
     fetched = False
-    # Shared while a copy is fetched and taken: a prune (exclusive) waits, so it never
-    # sees a copy between its exclusive lock and the shared one its user holds.
+    # Three locks: the cache's (shared by fetches, exclusive for a prune, so a prune never
+    # runs between a fetch and its hold), a fetch lock per digest (one actor fetches, the
+    # others wait and read its copy), and a hold lock per digest (shared by every loaded
+    # job that uses the copy; a prune deletes only what it can lock exclusively). A hold
+    # never waits: only a prune takes that lock exclusively, and none runs meanwhile.
     with open(directory / _PRUNE_LOCK, "a") as prune_lock:
         fcntl.flock(prune_lock, fcntl.LOCK_SH)
-        lock = open(directory / f".{shipped.digest}.lock", "a")  # noqa: SIM115 (held on)
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        with open(directory / f".{shipped.digest}.fetch", "a") as fetch_lock:
+            fcntl.flock(fetch_lock, fcntl.LOCK_EX)
             if not path.is_file():
                 data = get(shipped.data)
                 got = hashlib.sha256(data).hexdigest()
@@ -216,14 +218,16 @@ def fetch_shipped(
                     )
                 write_bytes_durably(path, data)
                 fetched = True
-            os.utime(lock.fileno())  # its last use: the least recently used are pruned first
-            fcntl.flock(lock, fcntl.LOCK_SH)
+        hold = open(directory / f".{shipped.digest}.lock", "a")  # noqa: SIM115 (held on)
+        try:
+            fcntl.flock(hold, fcntl.LOCK_SH)
+            os.utime(hold.fileno())  # its last use: the least recently used are pruned first
         except BaseException:
-            lock.close()
+            hold.close()
             raise
     if fetched:
         prune_node_cache(directory, budget)
-    return ShippedCopy(path, lock)
+    return ShippedCopy(path, hold)
 
 
 def prune_node_cache(directory: Path, budget_bytes: int) -> list[str]:

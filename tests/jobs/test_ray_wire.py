@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import threading
 from pathlib import Path
 
 import pytest
@@ -111,3 +112,25 @@ def test_the_node_cache_budget_is_gigabytes_from_the_environment(monkeypatch):
         monkeypatch.setenv(NODE_CACHE_ENV, bad)
         with pytest.raises(DexdashError, match=r"\$DEXDASH_NODE_CACHE_GB is the gigabytes"):
             node_cache_budget()
+
+
+def test_a_copy_a_job_holds_is_taken_again_by_another_job_at_once(tmp_path):
+    cache = tmp_path / "cache"
+    content = b"the same checkpoint, evaluated twice"
+    first = _fetch(cache, content, 10_000)
+    taken: list[object] = []
+    # Another job of this actor (or another actor of the node) with the same file: its
+    # fetch must not wait for the first job to be dropped.
+    second = threading.Thread(
+        target=lambda: taken.append(_fetch(cache, content, 10_000)), daemon=True
+    )
+    second.start()
+    second.join(30)
+    assert not second.is_alive(), "the second fetch waited for the first job's hold"
+    (again,) = taken
+    assert again.path == first.path and again.path.read_bytes() == content
+    # Held twice: released once, still held.
+    first.release()
+    assert prune_node_cache(cache, 0) == []
+    again.release()
+    assert prune_node_cache(cache, 0) == [_shipped(content).digest]
