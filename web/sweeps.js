@@ -89,8 +89,9 @@ function renderSweep(sweep) {
 export function summary(sweep) {
   const best = sweep.best;
   if (!best) return "No agent has a completed episode yet.";
-  const parts = [`Best: ${pointName(best)}${best.epoch !== null && best.epoch !== undefined ? ` (${shortAgent(best.agent)})` : ""}, ${pct(best.success_rate)} (${best.successes}/${best.n}, 95% interval ${interval(best.ci95)}).`];
   const c = sweep.comparison;
+  const tied = Boolean(sweep.runner_up && c?.tied);
+  const parts = [`${tied ? "Tied on success rate; first by the tie-break (the higher interval bound, then the earlier epoch)" : "Best"}: ${pointName(best)}${best.epoch !== null && best.epoch !== undefined ? ` (${shortAgent(best.agent)})` : ""}, ${pct(best.success_rate)} (${best.successes}/${best.n}, 95% interval ${interval(best.ci95)}).`];
   if (sweep.runner_up && c) {
     const p = c.p_value < 0.001 ? c.p_value.toExponential(1) : c.p_value.toFixed(3);
     parts.push(`Against the runner-up, ${pointName(sweep.runner_up)}: exact McNemar p = ${p} over ${c.n_pairs} paired episodes (${c.discordant[0]} vs ${c.discordant[1]} discordant), `

@@ -132,6 +132,12 @@ class Verdict:
     def distinguishable(self) -> bool:
         return self.p_value is not None and self.p_value < ALPHA
 
+    @property
+    def tied(self) -> bool:
+        """Whether the runner-up has the best's success rate (the best is then the
+        tie-break's: the higher interval bound, then the earlier epoch)."""
+        return self.runner_up is not None and self.runner_up.rate == self.best.rate
+
     def comparison(self) -> dict[str, Any] | None:
         if self.runner_up is None:
             return None
@@ -142,6 +148,7 @@ class Verdict:
             "discordant": list(self.discordant or (0, 0)),
             "alpha": ALPHA,
             "distinguishable": self.distinguishable,
+            "tied": self.tied,
         }
 
 
@@ -254,6 +261,11 @@ def sweep_table(
             f"{comparison['p_value']:.3g} over {comparison['n_pairs']} paired episodes ({a} vs "
             f"{b} discordant): {said} at {comparison['alpha']}"
         )
+        if comparison.get("tied"):
+            lines.append(
+                "tied on success rate: the best is the one with the higher interval bound, "
+                "then the earlier epoch"
+            )
     return "\n".join(lines)
 
 

@@ -55,6 +55,7 @@ def test_a_sweep_runs_every_agent_on_the_same_seeds_in_epoch_order(client, epoch
     assert sweep["comparison"]["discordant"] == [0, 0]
     assert sweep["comparison"]["p_value"] == 1.0
     assert not sweep["comparison"]["distinguishable"]
+    assert sweep["comparison"]["tied"] is True
     listed = client.get("/api/sweeps").json()
     assert listed["count"] >= 1 and listed["data"][0]["id"] == sweep["id"]
 
@@ -75,6 +76,7 @@ def test_the_best_is_named_and_tested_against_the_runner_up(client, hold_dataset
     assert comparison["discordant"] == [4, 0]
     assert comparison["p_value"] == pytest.approx(2 / 16)  # four pairs: not yet distinguishable
     assert comparison["distinguishable"] is False
+    assert comparison["tied"] is False
 
 
 def test_a_bad_agent_refuses_the_whole_sweep(client, epochs):

@@ -58,7 +58,33 @@ def test_a_sweep_ranks_agents_on_the_same_seeds(hold_dataset):
     table = sweep.table()
     assert "expert" in table.splitlines()[2] and "<- best" in table
     assert "not distinguishable at 0.05" in table
+    assert not sweep.verdict.tied and "tied" not in table
     assert json.loads(json.dumps(sweep.to_json()))["best"]["agent"] == "expert"
+
+
+def test_a_tie_on_success_rate_is_said():
+    from dexdash.rollout.sweep import Standing, judge, sweep_table
+
+    later = Standing("model_epoch_20.pth", 20, {0: (5, False), 1: (6, True)})
+    earlier = Standing("model_epoch_10.pth", 10, {0: (5, True), 1: (6, False)})
+    fewer = Standing("model_epoch_30.pth", 30, {0: (5, True)})
+    verdict = judge([later, earlier, fewer])
+    assert verdict is not None
+    # 1/1 beats 1/2 on rate; then 1/2 and 1/2 tie, and the earlier epoch is the runner-up.
+    assert (verdict.best, verdict.runner_up, verdict.tied) == (fewer, earlier, False)
+    tie = judge([later, earlier])
+    assert tie is not None and (tie.best, tie.runner_up, tie.tied) == (earlier, later, True)
+    comparison = tie.comparison()
+    assert comparison is not None and comparison["tied"] is True
+    assert comparison["discordant"] == [1, 1] and comparison["p_value"] == 1.0
+    table = sweep_table(
+        [earlier.row(), later.row()], best=earlier.row(), runner_up=later.row(),
+        comparison=comparison,
+    )  # fmt: skip
+    assert table.splitlines()[-1] == (
+        "tied on success rate: the best is the one with the higher interval bound, then the "
+        "earlier epoch"
+    )
 
 
 def test_a_sweep_refuses_what_it_cannot_do(hold_dataset, tmp_path):

@@ -367,7 +367,10 @@ def test_a_sweep_over_epochs_plots_the_rate_against_the_epoch(new_page, api, tmp
     assert _axis_labels(page, "#sweep-plot") == ["success rate", "training epoch"]
     # Four steps lift nothing: all at 0, the tie to the earliest epoch.
     assert page.eval_on_selector("#sweep-plot .mark.best", "m => m.dataset.name") == "10"
-    assert page.text_content("#sweep-summary").startswith("Best: epoch 10 (model_10.pth), 0%")
+    assert page.text_content("#sweep-summary").startswith(
+        "Tied on success rate; first by the tie-break (the higher interval bound, then the "
+        "earlier epoch): epoch 10 (model_10.pth), 0%"
+    )
     label = page.get_attribute("#sweep-plot svg", "aria-label")
     assert "against training epoch" in label and "3 points" in label
     cells = page.eval_on_selector_all(

@@ -88,6 +88,10 @@ class SweepComparisonPublic(BaseModel):
     discordant: tuple[int, int]
     alpha: float
     distinguishable: bool
+    tied: bool = Field(
+        description="the runner-up has the best's success rate: the best is the tie-break's "
+        "(the higher interval bound, then the earlier epoch)"
+    )
 
 
 class SweepPublic(BaseModel):
