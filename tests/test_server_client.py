@@ -160,7 +160,9 @@ def test_several_agents_with_a_server_run_as_one_sweep_there(server, tmp_path):
     assert lines[0].split()[:2] == ["agent", "epoch"]
     # Uploads are named by id; the epochs (from the checkpoints) order the table.
     assert [line.split()[1] for line in lines[1:3]] == ["10", "20"]
-    assert "<- best" in lines[1] and "exact McNemar" in lines[-1]
+    assert "<- best" in lines[1] and "exact McNemar" in lines[-2]
+    # Four steps lift nothing: both at 0/2, the best by the tie-break, and the table says so.
+    assert lines[-1].startswith("tied on success rate")
     sweep = json.loads(out.read_text())
     assert sweep["status"] == "completed" and sweep["seed"] == 3
     assert [p["epoch"] for p in sweep["points"]] == [10, 20]
