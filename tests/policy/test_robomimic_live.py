@@ -4,8 +4,8 @@ robomimic trains BC and BC-RNN with its own `train.py` on a `dexdash collect` da
 acts on the dataset's observations; dexdash loads those checkpoints and must act the same.
 dexdash trains BC in robomimic 0.3's form; robomimic's `policy_from_checkpoint` loads it and
 must act as dexdash does. `.ci/run` installs robomimic (`pip install --no-deps
-robomimic==0.3.0 termcolor psutil matplotlib`) and sets DEXDASH_REQUIRE_ROBOMIMIC, so there
-these tests cannot be skipped.
+robomimic==0.3.0`, then the imports it needs that dexdash does not: `termcolor psutil
+matplotlib six`) and sets DEXDASH_REQUIRE_ROBOMIMIC, so there these tests cannot be skipped.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ if VERSION is None and os.environ.get("DEXDASH_REQUIRE_ROBOMIMIC"):
 pytestmark = pytest.mark.skipif(
     VERSION is None,
     reason="robomimic 0.3.0 is not installed "
-    "(pip install --no-deps robomimic==0.3.0 termcolor psutil matplotlib)",
+    "(pip install --no-deps robomimic==0.3.0 && pip install termcolor psutil matplotlib six)",
 )
 
 
