@@ -21,9 +21,9 @@ import time
 import mujoco
 import numpy as np
 
+from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, RIGHT_POS_SLICE, RIGHT_QUAT_SLICE
 from dexdash.env import make_env
 from dexdash.sim.bimanual_env import BimanualEnv
-from dexdash.sim.constants import LEFT_POS_SLICE, LEFT_QUAT_SLICE, RIGHT_POS_SLICE, RIGHT_QUAT_SLICE
 
 SLICES = {"right": (RIGHT_POS_SLICE, RIGHT_QUAT_SLICE), "left": (LEFT_POS_SLICE, LEFT_QUAT_SLICE)}
 

@@ -70,13 +70,7 @@ import machine
 import numpy as np
 import torch
 
-from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
-from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
-from dexdash.policy.diffusion_config import config_unet_sizes
-from dexdash.policy.loader import load_agent
-from dexdash.sim.constants import (
+from dexdash.contract import (
     ACTION_DIM,
     DEXDASH_ENV_TYPE,
     OBS_EEF_HAND,
@@ -85,6 +79,12 @@ from dexdash.sim.constants import (
     OBS_OBJECT_POS,
     OBS_OBJECT_QUAT,
 )
+from dexdash.errors import CheckpointError
+from dexdash.policy import config as cfg
+from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
+from dexdash.policy.diffusion_config import config_unet_sizes
+from dexdash.policy.loader import load_agent
 
 OBS_DIMS = {
     OBS_EEF_POS: 6,

@@ -42,10 +42,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_env import command_line, machine_lines
 from machine import load_average, section, table
 
+from dexdash.contract import DEXDASH_ENV_TYPE
 from dexdash.jobs.ray_actor import ACTOR_CONCURRENCY, EpisodeActor
 from dexdash.jobs.ray_wire import Finished, Frames
 from dexdash.rollout.plan import RunPlan, VideoPlan
-from dexdash.sim.constants import DEXDASH_ENV_TYPE
 
 ENV_ARGS = {"env_name": "lift_box", "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
 CONFIGS: dict[str, dict[str, Any]] = {

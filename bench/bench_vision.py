@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from bench_policy import command_line, machine_lines
 
+from dexdash.contract import ACTION_DIM, LOW_DIM_OBS_KEYS
 from dexdash.policy import config as cfg
 from dexdash.policy.checkpoint import Checkpoint
 from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
@@ -44,7 +45,6 @@ from dexdash.policy.robomimic_form import shape_metadata
 from dexdash.policy.step_inputs import StepInputs
 from dexdash.policy.train import _rgb_encoder
 from dexdash.sim import BimanualEnv
-from dexdash.sim.constants import ACTION_DIM, LOW_DIM_OBS_KEYS
 
 ENV_CASES = {
     "low-dim": {},

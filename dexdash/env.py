@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from dexdash.contract import DEXDASH_ENV_TYPE
 from dexdash.errors import SpecError, UnknownNameError
-from dexdash.sim.constants import DEXDASH_ENV_TYPE
 
 if TYPE_CHECKING:
     import mujoco

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from dexdash.contract import CAMERAS
 from dexdash.errors import SpecError
 from dexdash.rollout.early_stop import EarlyStop
-from dexdash.sim.constants import CAMERAS
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 
 __all__ = ["DEFAULT_CAMERA_SIZE", "DEFAULT_N_ROLLOUTS", "EvalSpec"]

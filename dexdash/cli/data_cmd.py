@@ -7,9 +7,9 @@ import argparse
 from pathlib import Path
 
 from dexdash.cli.args import count_type, json_object, positive_float, printed_warnings, seed_type
+from dexdash.contract import CAMERAS
 from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
 from dexdash.policy.robomimic_form import DEFAULT_VERSION
-from dexdash.sim.constants import CAMERAS
 
 __all__ = ["TRAIN_ALGOS", "add_data_parsers"]
 

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dexdash.cli.args import int_at_least, printed_warnings
+from dexdash.contract import CAMERAS
 from dexdash.errors import DexdashError
-from dexdash.sim.constants import CAMERAS
 
 if TYPE_CHECKING:
     from dexdash.rollout.operator import Operator

@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import CheckpointError
-from dexdash.sim.constants import ACTION_DIM
 
 if TYPE_CHECKING:
     from dexdash.policy.checkpoint import Checkpoint

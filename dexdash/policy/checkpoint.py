@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import CheckpointError
 from dexdash.policy import config as cfg
 from dexdash.policy.base import CheckpointInfo
 from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
 from dexdash.policy.torch_file import LEGACY_MAGIC, ZIP_MAGIC, UnsafePickleError, read_torch_file
-from dexdash.sim.constants import ACTION_DIM
 
 REQUIRED_KEYS = ("model", "config", "algo_name", "env_metadata", "shape_metadata")
 SUPPORTED_ALGOS = (cfg.BC, cfg.DIFFUSION_POLICY)

@@ -6,8 +6,8 @@ import copy
 from collections.abc import Mapping
 from typing import Any
 
+from dexdash.contract import LOW_DIM_OBS_KEYS
 from dexdash.errors import UnknownNameError
-from dexdash.sim.constants import LOW_DIM_OBS_KEYS
 
 DIFFUSION_POLICY = "diffusion_policy"
 BC = "bc"

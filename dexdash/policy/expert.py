@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import ActionError, DexdashError
 from dexdash.policy.agent_ref import EXPERT
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
-from dexdash.sim.constants import ACTION_DIM
 
 
 def _unbound() -> DexdashError:

@@ -399,7 +399,7 @@ def env_kwargs_for_obs(
     cameras at the images' size (`<camera>_image` keys), the point cloud with the number of
     points it was trained on, no camera and no cloud for a low-dim policy. CheckpointError
     for a camera the env does not have (naming those it has) or images of several sizes."""
-    from dexdash.sim.constants import CAMERAS, OBS_POINTCLOUD, image_obs_key
+    from dexdash.contract import CAMERAS, OBS_POINTCLOUD, image_obs_key
 
     modalities = cfg.get(config, "observation.modalities.obs", None) or {}
     shapes = shape_metadata.get("all_shapes") or {}

@@ -33,10 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import PolicyError, PolicyServerUnavailable, SpecError
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
 from dexdash.policy.obs_map import SEED_KEY, ObsMap
-from dexdash.sim.constants import ACTION_DIM
 
 __all__ = [
     "POLICY_SERVER_ALGO",

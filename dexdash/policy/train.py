@@ -34,6 +34,7 @@ from torch import nn
 from tqdm import tqdm
 
 from dexdash import __version__
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import DexdashError, TrainingError, UnknownNameError
 from dexdash.policy import config as cfg
 from dexdash.policy import normalize
@@ -44,7 +45,6 @@ from dexdash.policy.lr_schedule import LRSchedule, lr_schedule
 from dexdash.policy.normalize import ActionNormalizer
 from dexdash.policy.obs_spec import ObsSpec
 from dexdash.policy.train_data import SequenceData, read_demos, sequence_index
-from dexdash.sim.constants import ACTION_DIM
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,9 @@ from typing import Any
 import h5py
 import numpy as np
 
+from dexdash.contract import ACTION_DIM, LOW_DIM_OBS_KEYS
 from dexdash.errors import DatasetError
 from dexdash.io.hdf5 import DatasetReader
-from dexdash.sim.constants import ACTION_DIM, LOW_DIM_OBS_KEYS
 
 __all__ = ["SequenceData", "read_demos", "sequence_index"]
 

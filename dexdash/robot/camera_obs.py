@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import OBS_POINTCLOUD, image_obs_key
 from dexdash.robot.cameras import CameraFrame, CameraSource
 from dexdash.robot.errors import CameraError
 from dexdash.robot.protocol import require
-from dexdash.sim.constants import OBS_POINTCLOUD, image_obs_key
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_POINTCLOUD_POINTS
 from dexdash.vision.pointcloud import WorkspaceBox, colored_pointcloud
 

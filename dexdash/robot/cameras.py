@@ -241,7 +241,7 @@ def open_cameras(
     `CAMERA_SOURCES`): `sim` renders the sim driver's scene (`names`: which of its cameras;
     default all), `realsense` opens one RealSense served as `names[0]` (default
     "agentview") posed by the `extrinsics` JSON file, `none` gives no camera."""
-    from dexdash.sim.constants import CAMERAS
+    from dexdash.contract import CAMERAS
 
     if kind not in CAMERA_SOURCES:
         raise UnknownNameError("camera source", kind, CAMERA_SOURCES)

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import OBS_EEF_HAND, SIDES
 from dexdash.errors import ActionError
 from dexdash.robot.camera_obs import CameraRig, CapturePlan, ObsConfig, cloud_rng
 from dexdash.robot.cameras import CameraFrame
@@ -34,7 +35,6 @@ from dexdash.robot.protocol import error_reply, require
 from dexdash.robot.safety import HAND_SLICES, Clamps, SafetyFilter, SafetyLimits
 from dexdash.robot.timing import DEFAULT_DEADLINE_PERIODS, DEFAULT_HZ, ActionDeadline, RateLimiter
 from dexdash.sim import hand
-from dexdash.sim.constants import OBS_EEF_HAND, SIDES
 
 DEFAULT_HEARTBEAT_TIMEOUT_S = 1.0
 

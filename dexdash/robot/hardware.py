@@ -20,8 +20,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from dexdash.contract import ARM_DOF, PANDA_HOME_QPOS, SIDES
 from dexdash.sim import hand
-from dexdash.sim.constants import ARM_DOF, PANDA_HOME_QPOS, SIDES
 
 # FrankaInterface.control reads the last action entry as the gripper command; with the LEAP
 # hand mounted there is no gripper (has_gripper=False) and the value is never sent.

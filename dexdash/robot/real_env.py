@@ -27,15 +27,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field
 
-from dexdash.errors import UnknownNameError
-from dexdash.robot.address import parse_address
-from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
-from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
-from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotEStopped
-from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
-from dexdash.sim import hand, scene
-from dexdash.sim.bimanual_env import check_action
-from dexdash.sim.constants import (
+from dexdash.contract import (
     ACTION_DIM,
     CAMERAS,
     DEXDASH_ENV_TYPE,
@@ -47,6 +39,14 @@ from dexdash.sim.constants import (
     SIDES,
     image_obs_key,
 )
+from dexdash.errors import UnknownNameError
+from dexdash.robot.address import parse_address
+from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
+from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
+from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotEStopped
+from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
+from dexdash.sim import hand, scene
+from dexdash.sim.bimanual_env import check_action
 from dexdash.sim.options import SimEnvOptions
 
 DEFAULT_STEP_TIMEOUT_S = 10.0

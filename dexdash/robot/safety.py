@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dexdash.sim.constants import (
+from dexdash.contract import (
     ACTION_DIM,
     HAND_DOF,
     LEFT_HAND_SLICE,

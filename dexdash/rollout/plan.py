@@ -158,7 +158,7 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
     """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task,
     `--env_kwargs` updating its kwargs and `--robot` adding the robot agent's address (a
     SpecError when no task is known)."""
-    from dexdash.sim.constants import DEXDASH_ENV_TYPE
+    from dexdash.contract import DEXDASH_ENV_TYPE
     from dexdash.sim.scene import TASKS
 
     meta = info.env_metadata

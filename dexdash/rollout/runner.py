@@ -20,11 +20,11 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import PolicyError
 from dexdash.io.hdf5 import EpisodeData
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort, SigintStop
-from dexdash.sim.constants import ACTION_DIM
 
 if TYPE_CHECKING:
     from dexdash.env import Env, Observation

@@ -40,12 +40,12 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import CheckpointError, DexdashError
 from dexdash.policy.agent_ref import CHECKPOINT_KINDS, AgentRef
 from dexdash.policy.base import CheckpointInfo, validate_for_env
 from dexdash.policy.obs_map import SEED_KEY
 from dexdash.serving.batcher import RowBatcher, ServablePolicy
-from dexdash.sim.constants import ACTION_DIM
 
 __all__ = ["PolicyServer", "ServerOptions", "load_served_agent"]
 

@@ -1,6 +1,6 @@
 """The MuJoCo bimanual LEAP environment: `BimanualEnv`, its tasks, robot model and experts.
 
-Names are imported on first use, so `dexdash.sim.constants` stays light (no MuJoCo). Envs are
+Names are imported on first use, so `import dexdash.sim` stays light (no MuJoCo). Envs are
 built with `dexdash.env.make_env` / `make_env_from_args`, which also build the real robot's.
 """
 

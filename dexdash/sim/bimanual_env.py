@@ -8,9 +8,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from dexdash.errors import ActionError, SimulationError, UnknownNameError
-from dexdash.sim import hand, robot, scene
-from dexdash.sim.constants import (
+from dexdash.contract import (
     ACTION_DIM,
     ACTION_SLICES,
     CAMERAS,
@@ -25,14 +23,15 @@ from dexdash.sim.constants import (
     OBS_EEF_QUAT,
     OBS_POINTCLOUD,
     PANDA_HOME_QPOS,
-    PHYSICS_DT_S,
     RIGHT_HAND_SLICE,
     RIGHT_POS_SLICE,
     RIGHT_QUAT_SLICE,
     SIDES,
-    SUBSTEPS,
     image_obs_key,
 )
+from dexdash.errors import ActionError, SimulationError, UnknownNameError
+from dexdash.sim import hand, robot, scene
+from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
 from dexdash.sim.ik import DifferentialIK
 from dexdash.sim.options import SimEnvOptions
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dexdash.contract import DEXCAP_HAND_SCALE, HAND_CONVENTIONS
 from dexdash.errors import UnknownNameError
-from dexdash.sim.constants import DEXCAP_HAND_SCALE, HAND_CONVENTIONS
 
 
 def check_convention(convention: str) -> str:

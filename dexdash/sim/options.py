@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
-from dexdash.sim.constants import CAMERAS, HAND_CONVENTIONS
+from dexdash.contract import CAMERAS, HAND_CONVENTIONS
 
 __all__ = [
     "MAX_CAMERA_SIZE",

@@ -19,7 +19,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from dexdash.sim.constants import ARM_DOF, HAND_DOF, PANDA_HOME_QPOS
+from dexdash.contract import ARM_DOF, HAND_DOF, PANDA_HOME_QPOS
 
 # Collision filtering: robot geoms collide with the world and objects but not with each other
 # (an arm never needs to push its own links apart; it keeps the contact count small).

@@ -13,9 +13,9 @@ from typing import Any, ClassVar, Protocol
 import mujoco
 import numpy as np
 
+from dexdash.contract import OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.errors import UnknownNameError
 from dexdash.sim import robot
-from dexdash.sim.constants import OBS_OBJECT_POS, OBS_OBJECT_QUAT
 
 TABLE_TOP_Z_M = 0.75
 TABLE_HALF_SIZE_M = (0.55, 0.75, 0.025)

@@ -13,10 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dexdash.errors import UnknownNameError
-from dexdash.sim import hand, scene
-from dexdash.sim.bimanual_env import BimanualEnv
-from dexdash.sim.constants import (
+from dexdash.contract import (
     ACTION_DIM,
     LEFT_HAND_SLICE,
     LEFT_POS_SLICE,
@@ -29,6 +26,9 @@ from dexdash.sim.constants import (
     RIGHT_POS_SLICE,
     RIGHT_QUAT_SLICE,
 )
+from dexdash.errors import UnknownNameError
+from dexdash.sim import hand, scene
+from dexdash.sim.bimanual_env import BimanualEnv
 
 
 def mat_to_quat(mat: np.ndarray) -> np.ndarray:

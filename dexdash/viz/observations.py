@@ -50,8 +50,8 @@ __all__ = [
 DEFAULT_OBS_HZ = 2.0  # observations per second per episode: enough to see, cheap to send
 MAX_CLOUD_POINTS = 2000  # a display cloud: 18 kB in one datagram
 OBS_MAGIC = b"DXO1"
-IMAGE_SUFFIX = "_image"  # `<camera>_image` (dexdash.sim.constants.image_obs_key)
-POINTCLOUD_KEY = "pointcloud"  # dexdash.sim.constants.OBS_POINTCLOUD
+IMAGE_SUFFIX = "_image"  # `<camera>_image` (dexdash.contract.image_obs_key)
+POINTCLOUD_KEY = "pointcloud"  # dexdash.contract.OBS_POINTCLOUD
 _MIN_SIDE = 8  # an image is not downscaled below this to fit a datagram: it is skipped
 
 _HEAD = struct.Struct("<4sHHBxxxII")

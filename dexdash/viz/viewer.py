@@ -134,7 +134,7 @@ class Viewer:
         """Bind the channel, start viser and the receive and draw threads."""
         if self._server is not None or self._stopped:
             raise RuntimeError("a viewer starts once; make a new Viewer to start again")
-        from dexdash.sim.constants import CONTROL_DT_S
+        from dexdash.contract import CONTROL_DT_S
 
         self._states_per_s = 1.0 / CONTROL_DT_S
         self._receiver = PoseReceiver(self._channel_host, self._channel_port)

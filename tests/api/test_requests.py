@@ -10,7 +10,7 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from dexdash.sim.constants import ACTION_DIM, CAMERAS
+from dexdash.contract import ACTION_DIM, CAMERAS
 from tests.helpers.server import EventReader, no_new_jobs, wait_for_job
 from tests.helpers.waiting import wait_for
 

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from dexdash.contract import DEXDASH_ENV_TYPE
 from dexdash.jobs import EpisodeRow
 from dexdash.jobs.store import Store
 from dexdash.rollout.plan import RunPlan
-from dexdash.sim.constants import DEXDASH_ENV_TYPE
 
 ENV_ARGS = {"env_name": "lift_box", "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
 # Steps of an episode that holds still (about 2 ms each): long enough to act on mid-episode.

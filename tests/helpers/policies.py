@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from dexdash.contract import ACTION_DIM, DEXDASH_ENV_TYPE, LOW_DIM_OBS_KEYS
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
 from dexdash.policy import config as cfg
 from dexdash.policy.checkpoint import save_checkpoint
-from dexdash.sim.constants import ACTION_DIM, DEXDASH_ENV_TYPE, LOW_DIM_OBS_KEYS
 
 OBS_DIMS = {
     "robot0_eef_pos": 6,

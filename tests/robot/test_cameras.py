@@ -9,11 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from dexdash.contract import LOW_DIM_OBS_KEYS
 from dexdash.robot.cameras import CameraFrame, sim_cameras
 from dexdash.robot.errors import ProtocolError
 from dexdash.robot.real_env import RealBimanualEnv
 from dexdash.sim import BimanualEnv
-from dexdash.sim.constants import LOW_DIM_OBS_KEYS
 from dexdash.vision.pointcloud import WorkspaceBox, backproject, colored_pointcloud
 
 CAMERA_KWARGS = {

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from dexdash.contract import PANDA_HOME_QPOS
 from dexdash.robot.drivers import DRIVERS, make_driver
 from dexdash.robot.drivers.deoxys_leap import DeoxysLeapConfig
 from dexdash.robot.errors import DriverUnavailable
@@ -20,7 +21,6 @@ from dexdash.robot.hardware import (
     rotation_vector,
 )
 from dexdash.sim import BimanualEnv, hand
-from dexdash.sim.constants import PANDA_HOME_QPOS
 
 PI = math.pi
 

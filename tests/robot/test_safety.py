@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from dexdash.contract import HAND_DOF
 from dexdash.robot.safety import (
     HAND_SLICES,
     POS_SLICES,
@@ -16,7 +17,6 @@ from dexdash.robot.safety import (
     SafetyLimits,
     limit_rotation,
 )
-from dexdash.sim.constants import HAND_DOF
 
 PERIOD_S = 0.05
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])

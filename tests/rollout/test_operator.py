@@ -9,6 +9,7 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.contract import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 from dexdash.env import make_env
 from dexdash.errors import DexdashError
 from dexdash.rollout import (
@@ -22,7 +23,6 @@ from dexdash.rollout import (
     StdinOperator,
     run_episode,
 )
-from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 
 
 class HoldPolicy:

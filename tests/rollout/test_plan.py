@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import pytest
 
+from dexdash.contract import DEXDASH_ENV_TYPE
 from dexdash.env import check_env_args
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
 from dexdash.rollout.plan import RunPlan, VideoPlan, plan_run
 from dexdash.seeding import derive_seed
-from dexdash.sim.constants import DEXDASH_ENV_TYPE
 from dexdash.sim.scene import TASK_TYPES
 from dexdash.spec import EvalSpec
 

@@ -9,10 +9,10 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.contract import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 from dexdash.env import make_env
 from dexdash.policy import bind_policy, load_agent
 from dexdash.rollout import RateResult, SlowPolicyWarning, measure_action_rate
-from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 
 
 class SleepyHold:

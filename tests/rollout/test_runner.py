@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.contract import ACTION_DIM, OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 from dexdash.env import make_env
 from dexdash.errors import ActionError, SimulationError
 from dexdash.io.hdf5 import DatasetReader, DatasetWriter
@@ -15,7 +16,6 @@ from dexdash.rollout import EpisodeResult, FrameSink, ScriptedOperator, run_epis
 from dexdash.seeding import derive_seed
 from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.collect import collect_demos
-from dexdash.sim.constants import ACTION_DIM, OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 
 
 class HoldPolicy:

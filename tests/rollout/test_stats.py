@@ -9,10 +9,10 @@ from collections.abc import Sequence
 import numpy as np
 import pytest
 
+from dexdash.contract import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 from dexdash.env import make_env
 from dexdash.rollout import EpisodeStats, aggregate, run_episode
 from dexdash.rollout.stats import two_proportion_p_value, wilson_interval
-from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_EEF_QUAT
 
 
 def episode(index: int, *, success: bool, steps: int, time_s: float, **kwargs) -> EpisodeStats:

@@ -4,10 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from dexdash.env import make_env, make_env_from_args
-from dexdash.errors import ActionError, UnknownNameError
-from dexdash.sim import TASKS
-from dexdash.sim.constants import (
+from dexdash.contract import (
     ACTION_DIM,
     LEFT_HAND_SLICE,
     LEFT_POS_SLICE,
@@ -19,6 +16,9 @@ from dexdash.sim.constants import (
     RIGHT_POS_SLICE,
     RIGHT_QUAT_SLICE,
 )
+from dexdash.env import make_env, make_env_from_args
+from dexdash.errors import ActionError, UnknownNameError
+from dexdash.sim import TASKS
 from dexdash.sim.scene import TABLE_TOP_Z_M
 from dexdash.sim.scripted_expert import make_expert, mat_to_quat
 

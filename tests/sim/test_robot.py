@@ -4,8 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from dexdash.contract import ACTION_DIM, HAND_DOF, SIDES
 from dexdash.sim import robot, scene
-from dexdash.sim.constants import ACTION_DIM, HAND_DOF, SIDES
 
 # Fingertip sites of the reference LEAP model (right hand, palm_lower frame, all joints at 0),
 # from forward kinematics of shared/reference/leap_hand/right_hand.xml.

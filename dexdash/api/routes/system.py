@@ -65,13 +65,7 @@ def health(core: CoreDep, settings: SettingsDep, trusted: TrustedDep) -> HealthP
 @router.get("/tasks")
 def tasks() -> TasksPublic:
     """The tasks, cameras and the 46-dim action layout jobs can use."""
-    from dexdash.sim.constants import (
-        ACTION_DIM,
-        ACTION_SLICES,
-        CAMERAS,
-        CONTROL_HZ,
-        HAND_CONVENTIONS,
-    )
+    from dexdash.contract import ACTION_DIM, ACTION_SLICES, CAMERAS, CONTROL_HZ, HAND_CONVENTIONS
     from dexdash.sim.scene import TASK_TYPES
 
     return TasksPublic(

@@ -45,6 +45,15 @@ from typing import Any
 
 import numpy as np
 
+from dexdash.contract import (
+    ACTION_DIM,
+    HAND_DOF,
+    OBS_EEF_HAND,
+    OBS_EEF_POS,
+    OBS_EEF_QUAT,
+    PANDA_HOME_QPOS,
+    SIDES,
+)
 from dexdash.robot.drivers.base import DriverObservation
 from dexdash.robot.errors import DriverUnavailable, RobotDriverError
 from dexdash.robot.hardware import (
@@ -55,15 +64,6 @@ from dexdash.robot.hardware import (
     osc_delta_action,
 )
 from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
-from dexdash.sim.constants import (
-    ACTION_DIM,
-    HAND_DOF,
-    OBS_EEF_HAND,
-    OBS_EEF_POS,
-    OBS_EEF_QUAT,
-    PANDA_HOME_QPOS,
-    SIDES,
-)
 
 CONTROLLERS = {"osc": "OSC_POSE", "joint_impedance": "JOINT_IMPEDANCE"}
 # FrankaInterface.control sleeps to keep its own control_freq; the agent keeps the rate, so

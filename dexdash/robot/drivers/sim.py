@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dexdash.contract import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
 from dexdash.robot.drivers.base import DriverObservation
-from dexdash.sim.constants import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
 
 if TYPE_CHECKING:
     import mujoco
