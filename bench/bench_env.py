@@ -75,10 +75,9 @@ import numpy as np
 import dexdash.sim
 from dexdash.env import make_env
 from dexdash.seeding import derive_seed
-from dexdash.sim import TASKS
 from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.constants import SUBSTEPS
-from dexdash.sim.scripted_expert import make_expert
+from dexdash.sim.tasks import make_expert, task_names
 
 BASE_SEED = 0
 RATIO_TARGET = 1.3  # env.step / bare physics, at most
@@ -410,7 +409,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--frames", type=int, default=None, help="frames per size and repeat (default 4)"
     )
     parser.add_argument(
-        "--tasks", nargs="+", default=list(TASKS), choices=TASKS, help="tasks to measure"
+        "--tasks",
+        nargs="+",
+        default=list(task_names()),
+        choices=task_names(),
+        help="tasks to measure",
     )
     parser.add_argument(
         "--profile", action="store_true", help="also print a cProfile of env.step per task"

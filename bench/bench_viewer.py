@@ -67,8 +67,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from dexdash.api import Settings
 from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
-from dexdash.sim import TASKS
-from dexdash.sim.scripted_expert import make_expert
+from dexdash.sim.tasks import make_expert, task_names
 from dexdash.viz import EpisodeFeed, FrameMeta, PosePublisher, PoseReceiver, Viewer
 from dexdash.viz.channel import frame_bytes, model_id
 from tests.helpers.server import start_server
@@ -344,7 +343,7 @@ def bench_delivery(*, repeats: int, seconds: float) -> list[list[str]]:
 
 def datagram_rows() -> list[list[str]]:
     rows = []
-    for task in TASKS:
+    for task in task_names():
         env = make_env(task)
         meta = _meta(env)
         nbytes = frame_bytes(env.model.nbody, len(meta.encode()))

@@ -148,15 +148,15 @@ def _env_class(env_kwargs: Mapping[str, Any]) -> type:
 
 
 def make_env(task: str, **env_kwargs: Any) -> Env:
-    """Build the environment of `task` (one of `dexdash.sim.TASKS`); kwargs as `BimanualEnv`.
+    """Build the environment of `task` (one of `dexdash.sim.task_names()`); kwargs as `BimanualEnv`.
 
     With `robot="HOST:PORT"` in the kwargs it is the real robot served by that agent
     (`dexdash.robot.RealBimanualEnv`, same contract and observation keys).
     """
-    from dexdash.sim.scene import TASKS
+    from dexdash.sim.tasks import task_names
 
-    if task not in TASKS:
-        raise UnknownNameError("task", task, TASKS)
+    if task not in task_names():
+        raise UnknownNameError("task", task, task_names())
     env_class = _env_class(env_kwargs)
     if env_kwargs.get("robot") is None:
         env_kwargs.pop("robot", None)
@@ -165,7 +165,7 @@ def make_env(task: str, **env_kwargs: Any) -> Env:
 
 
 def _check_type(env_args: Mapping[str, Any]) -> None:
-    from dexdash.sim.scene import TASKS
+    from dexdash.sim.tasks import task_names
 
     missing = [k for k in ("env_name", "env_kwargs") if k not in env_args]
     if missing:
@@ -174,7 +174,7 @@ def _check_type(env_args: Mapping[str, Any]) -> None:
     if env_type != DEXDASH_ENV_TYPE:
         raise ValueError(
             f"env_args type {env_type!r} is not a dexdash env (type {DEXDASH_ENV_TYPE}); "
-            f"dexdash evaluates its own tasks: {', '.join(TASKS)}"
+            f"dexdash evaluates its own tasks: {', '.join(task_names())}"
         )
 
 

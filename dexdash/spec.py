@@ -163,10 +163,10 @@ def _robot(value: Any) -> str | None:
 def _env_name(value: Any) -> str | None:
     if value is None:
         return None
-    from dexdash.sim.scene import TASKS
+    from dexdash.sim.tasks import task_names
 
-    if value not in TASKS:
-        raise SpecError(f"--env: unknown env {value!r}; valid: {', '.join(TASKS)}")
+    if value not in task_names():
+        raise SpecError(f"--env: unknown env {value!r}; valid: {', '.join(task_names())}")
     return value
 
 

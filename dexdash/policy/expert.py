@@ -26,7 +26,7 @@ def _unbound() -> DexdashError:
 
 
 class ExpertPolicy:
-    """One `dexdash.sim.scripted_expert` demonstrator per batch row."""
+    """One scripted expert (`dexdash.sim.tasks.make_expert`) per batch row."""
 
     def __init__(self, experts: Sequence[Any]) -> None:
         if not experts:
@@ -71,7 +71,7 @@ class ExpertAgent:
     """The unbound expert: `bind(env)` makes the policy; acting before that raises."""
 
     def bind(self, env: Any) -> ExpertPolicy:
-        from dexdash.sim.scripted_expert import make_expert
+        from dexdash.sim.tasks import make_expert
 
         envs = list(env) if isinstance(env, list | tuple) else [env]
         return ExpertPolicy([make_expert(e) for e in envs])

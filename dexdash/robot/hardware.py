@@ -84,11 +84,11 @@ class BimanualKinematics:
     """The simulator's arm model: base frames, flange-to-palm transforms, FK and IK."""
 
     def __init__(self) -> None:
-        from dexdash.sim import robot, scene
+        from dexdash.sim import robot, workcell
         from dexdash.sim.ik import DifferentialIK
 
         spec = robot.new_spec("dexdash_arms")
-        robot.add_bimanual_robot(spec, base_z_m=scene.TABLE_TOP_Z_M)
+        robot.add_bimanual_robot(spec, base_z_m=workcell.TABLE_TOP_Z_M)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self._ik = {

@@ -45,9 +45,10 @@ from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
 from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
 from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotEStopped
 from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
-from dexdash.sim import hand, scene
+from dexdash.sim import hand
 from dexdash.sim.bimanual_env import check_action
 from dexdash.sim.options import SimEnvOptions
+from dexdash.sim.tasks import make_task
 
 DEFAULT_STEP_TIMEOUT_S = 10.0
 # Homing a real arm takes seconds; the sim stand-in is instant.
@@ -105,7 +106,7 @@ class RealBimanualEnv:
             if cam not in CAMERAS:
                 raise UnknownNameError("camera", cam, CAMERAS)
         self.robot = robot
-        self.task = scene.make_task(task)
+        self.task = make_task(task)
         self.hand_convention = hand.check_convention(hand_convention)
         self.connect_timeout_s = float(connect_timeout_s)
         self.step_timeout_s = float(step_timeout_s)

@@ -169,7 +169,7 @@ def limit_rotation(
 ) -> tuple[np.ndarray, bool]:
     """`q_to`, or the rotation `max_angle_rad` from `q_from` towards it when it is further;
     also whether it was limited. Unit wxyz quaternions."""
-    from dexdash.sim.scripted_expert import slerp
+    from dexdash.sim.rotations import slerp
 
     dot = abs(float(np.dot(q_from, q_to)))
     angle = 2.0 * math.acos(min(1.0, dot))

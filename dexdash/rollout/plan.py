@@ -159,14 +159,14 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
     `--env_kwargs` updating its kwargs and `--robot` adding the robot agent's address (a
     SpecError when no task is known)."""
     from dexdash.contract import DEXDASH_ENV_TYPE
-    from dexdash.sim.scene import TASKS
+    from dexdash.sim.tasks import task_names
 
     meta = info.env_metadata
     if not meta or not meta.get("env_name"):  # None, or {} as DexCap's fork saves it
         if spec.env is None:
             raise SpecError(
                 f"--env: agent {info.source!r} does not say which env it acts in; give --env "
-                f"(valid: {', '.join(TASKS)})"
+                f"(valid: {', '.join(task_names())})"
             )
         meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
     needs = _obs_env_kwargs(info)
@@ -178,10 +178,10 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
     _check_obs_env_kwargs(needs, env_args["env_kwargs"])
     if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)
         env_args["env_kwargs"].update(robot=spec.robot, real=True)
-    if env_args["env_name"] not in TASKS:
+    if env_args["env_name"] not in task_names():
         raise SpecError(
             f"--env: the agent's env {env_args['env_name']!r} is not a dexdash task; "
-            f"valid: {', '.join(TASKS)}"
+            f"valid: {', '.join(task_names())}"
         )
     return env_args
 
@@ -232,7 +232,7 @@ def plan_run(
     layout), so `--dataset_obs` records observations without a `--dataset_path`.
     """
     from dexdash.env import check_env_args
-    from dexdash.sim.scene import TASK_TYPES
+    from dexdash.sim.tasks import task_type
 
     spec.check_agent(info)
     env_args = resolve_env_args(spec, info)
@@ -243,7 +243,7 @@ def plan_run(
     mismatch = None
     if real and spec.env is not None and trained is not None and trained != spec.env:
         mismatch = (spec.env, str(trained))
-    horizon = spec.horizon or info.horizon or TASK_TYPES[env_args["env_name"]].default_horizon
+    horizon = spec.horizon or info.horizon or task_type(env_args["env_name"]).default_horizon
     video = None
     if spec.writes_video:
         video = VideoPlan(

@@ -1,4 +1,5 @@
-"""The MuJoCo bimanual LEAP environment: `BimanualEnv`, its tasks, robot model and experts.
+"""The MuJoCo bimanual LEAP environment: `BimanualEnv`, the robot model, the workcell, and the
+tasks with their scripted experts (`dexdash.sim.tasks`, one module a task).
 
 Names are imported on first use, so `import dexdash.sim` stays light (no MuJoCo). Envs are
 built with `dexdash.env.make_env` / `make_env_from_args`, which also build the real robot's.
@@ -18,11 +19,11 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
 
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
-    from dexdash.sim.scene import TASKS
+    from dexdash.sim.tasks import task_names
 
-__all__ = ["TASKS", "BimanualEnv"]
+__all__ = ["BimanualEnv", "task_names"]
 
-_HOMES = {"BimanualEnv": "dexdash.sim.bimanual_env", "TASKS": "dexdash.sim.scene"}
+_HOMES = {"BimanualEnv": "dexdash.sim.bimanual_env", "task_names": "dexdash.sim.tasks"}
 
 
 def __getattr__(name: str) -> Any:

@@ -30,15 +30,16 @@ from dexdash.contract import (
     image_obs_key,
 )
 from dexdash.errors import ActionError, SimulationError, UnknownNameError
-from dexdash.sim import hand, robot, scene
+from dexdash.sim import hand, robot, workcell
 from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
 from dexdash.sim.ik import DifferentialIK
 from dexdash.sim.options import SimEnvOptions
+from dexdash.sim.tasks import make_task
 
 # Where a commanded palm position may be, per axis, in the world frame (metres). The table
-# top is at scene.TABLE_TOP_Z_M; the arm bases stand on its back edge at x = 0.
-WORKSPACE_LO_M = np.array([0.05, -0.8, scene.TABLE_TOP_Z_M + 0.0])
-WORKSPACE_HI_M = np.array([1.0, 0.8, scene.TABLE_TOP_Z_M + 0.85])
+# top is at workcell.TABLE_TOP_Z_M; the arm bases stand on its back edge at x = 0.
+WORKSPACE_LO_M = np.array([0.05, -0.8, workcell.TABLE_TOP_Z_M + 0.0])
+WORKSPACE_HI_M = np.array([1.0, 0.8, workcell.TABLE_TOP_Z_M + 0.85])
 
 _POS_SLICES = {"right": RIGHT_POS_SLICE, "left": LEFT_POS_SLICE}
 _QUAT_SLICES = {"right": RIGHT_QUAT_SLICE, "left": LEFT_QUAT_SLICE}
@@ -80,7 +81,7 @@ class BimanualEnv:
         real: bool = False,
         seed: int | None = None,
     ) -> None:
-        self.task = scene.make_task(task)
+        self.task = make_task(task)
         self.hand_convention = hand.check_convention(hand_convention)
         for cam in (*camera_names, pointcloud_camera):
             if cam not in CAMERAS:
@@ -106,7 +107,7 @@ class BimanualEnv:
             "pointcloud_points": self.pointcloud_points,
             "real": self.real,
         }
-        self._spec, model = scene.build_model(self.task)
+        self._spec, model = workcell.build_model(self.task)
         self._xml: str | None = None
         self._load_model(model)
         self._renderers: dict[tuple[int, int], Any] = {}

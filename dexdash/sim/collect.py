@@ -12,7 +12,7 @@ from tqdm import tqdm
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
 from dexdash.seeding import derive_seed
 from dexdash.sim.bimanual_env import BimanualEnv
-from dexdash.sim.scripted_expert import make_expert
+from dexdash.sim.tasks import make_expert
 
 # Steps recorded after the first success, so a learned policy also sees the hold.
 HOLD_STEPS_AFTER_SUCCESS = 10

@@ -5,21 +5,21 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from dexdash.sim import scene
+from dexdash.sim import workcell
 from dexdash.vision.pointcloud import WorkspaceBox, colored_pointcloud, intrinsics_from_fovy
 
 # The points a point-cloud policy sees: the table top (1 cm below it, so its surface is in)
 # and 60 cm above it, as DexCap crops its chest camera's cloud to the workspace.
 TABLE_WORKSPACE = WorkspaceBox(
     lo=(
-        scene.TABLE_CENTRE_X_M - scene.TABLE_HALF_SIZE_M[0],
-        -scene.TABLE_HALF_SIZE_M[1],
-        scene.TABLE_TOP_Z_M - 0.01,
+        workcell.TABLE_CENTRE_X_M - workcell.TABLE_HALF_SIZE_M[0],
+        -workcell.TABLE_HALF_SIZE_M[1],
+        workcell.TABLE_TOP_Z_M - 0.01,
     ),
     hi=(
-        scene.TABLE_CENTRE_X_M + scene.TABLE_HALF_SIZE_M[0],
-        scene.TABLE_HALF_SIZE_M[1],
-        scene.TABLE_TOP_Z_M + 0.6,
+        workcell.TABLE_CENTRE_X_M + workcell.TABLE_HALF_SIZE_M[0],
+        workcell.TABLE_HALF_SIZE_M[1],
+        workcell.TABLE_TOP_Z_M + 0.6,
     ),
 )
 # MuJoCo's camera frame looks along -z with y up; OpenCV's looks along +z with y down.

@@ -14,7 +14,7 @@ from dexdash.io.hdf5 import DatasetWriter
 from dexdash.policy import bind_policy
 from dexdash.policy.expert import ExpertAgent
 from dexdash.rollout.runner import run_episode
-from dexdash.sim.scripted_expert import make_expert
+from dexdash.sim.tasks import make_expert
 from dexdash.viz import EpisodeFeed
 
 # float32 on the wire: positions within a few micrometres of the float64 simulator's.

@@ -11,7 +11,7 @@ from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
 from dexdash.rollout.plan import RunPlan, VideoPlan, plan_run
 from dexdash.seeding import derive_seed
-from dexdash.sim.scene import TASK_TYPES
+from dexdash.sim.tasks import task_type
 from dexdash.spec import EvalSpec
 
 ENV_META = {
@@ -50,7 +50,7 @@ def test_the_checkpoint_env_with_the_flags_applied():
 def test_the_horizon_comes_from_the_flag_then_the_checkpoint_then_the_task():
     assert plan_run(EvalSpec(agent="m.pth", horizon=7), _info(horizon=50)).horizon == 7
     assert plan_run(EvalSpec(agent="m.pth"), _info(horizon=50)).horizon == 50
-    default = TASK_TYPES["lift_box"].default_horizon
+    default = task_type("lift_box").default_horizon
     assert plan_run(EvalSpec(agent="m.pth"), _info()).horizon == default
 
 

@@ -18,9 +18,9 @@ from dexdash.contract import (
 )
 from dexdash.env import make_env, make_env_from_args
 from dexdash.errors import ActionError, UnknownNameError
-from dexdash.sim import TASKS
-from dexdash.sim.scene import TABLE_TOP_Z_M
-from dexdash.sim.scripted_expert import make_expert, mat_to_quat
+from dexdash.sim.rotations import mat_to_quat
+from dexdash.sim.tasks import make_expert, task_names
+from dexdash.sim.workcell import TABLE_TOP_Z_M
 
 
 @pytest.fixture
@@ -35,7 +35,7 @@ def quat_angle_deg(q1: np.ndarray, q2: np.ndarray) -> float:
 
 
 def test_tasks_are_listed():
-    assert set(TASKS) >= {"lift_box", "pick_place"}
+    assert set(task_names()) >= {"lift_box", "pick_place"}
 
 
 @pytest.mark.parametrize(

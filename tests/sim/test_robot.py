@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from dexdash.contract import ACTION_DIM, HAND_DOF, SIDES
-from dexdash.sim import robot, scene
+from dexdash.sim import robot, workcell
+from dexdash.sim.tasks import make_task
 
 # Fingertip sites of the reference LEAP model (right hand, palm_lower frame, all joints at 0),
 # from forward kinematics of shared/reference/leap_hand/right_hand.xml.
@@ -31,7 +32,7 @@ REFERENCE_LEFT_THUMB_RANGES = {12: (-2.094, 0.349), 13: (-2.443, 0.47)}
 
 @pytest.fixture(scope="module")
 def model() -> mujoco.MjModel:
-    _, m = scene.build_model(scene.make_task("lift_box"))
+    _, m = workcell.build_model(make_task("lift_box"))
     return m
 
 

@@ -66,11 +66,11 @@ def health(core: CoreDep, settings: SettingsDep, trusted: TrustedDep) -> HealthP
 def tasks() -> TasksPublic:
     """The tasks, cameras and the 46-dim action layout jobs can use."""
     from dexdash.contract import ACTION_DIM, ACTION_SLICES, CAMERAS, CONTROL_HZ, HAND_CONVENTIONS
-    from dexdash.sim.scene import TASK_TYPES
+    from dexdash.sim.tasks import task_types
 
     return TasksPublic(
         tasks=[
-            TaskPublic(name=n, default_horizon=t.default_horizon) for n, t in TASK_TYPES.items()
+            TaskPublic(name=n, default_horizon=t.default_horizon) for n, t in task_types().items()
         ],
         cameras=list(CAMERAS),
         action_dim=ACTION_DIM,

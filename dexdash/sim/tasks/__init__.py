@@ -1,0 +1,77 @@
+"""The tasks, one module each: `lift_box.py` holds the `LiftBox` task and its scripted
+expert, `pick_place.py` holds `PickPlace` and its expert.
+
+The package is the registry: every concrete `Task` subclass a module here defines is a task,
+found by its `name`, so adding a task is adding a file (see docs/concepts/tasks.md). The
+modules are imported when the tasks are first listed or looked up, not before: importing
+this package costs numpy only, and listing the tasks builds no model.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+from dexdash.errors import DexdashError, UnknownNameError
+from dexdash.sim.tasks.base import Expert, Task
+
+if TYPE_CHECKING:
+    from dexdash.sim.bimanual_env import BimanualEnv
+
+__all__ = ["Expert", "Task", "make_expert", "make_task", "task_names", "task_type", "task_types"]
+
+
+def task_types() -> Mapping[str, type[Task]]:
+    """Every task, by name in alphabetical order: the concrete `Task` subclasses that the
+    modules of this package define (a DexdashError where two share a name)."""
+    found: dict[str, type[Task]] = {}
+    for module_info in pkgutil.iter_modules(__path__):
+        module = importlib.import_module(f"{__name__}.{module_info.name}")
+        for cls in vars(module).values():
+            if not _is_task_of(cls, module.__name__):
+                continue
+            other = found.setdefault(cls.name, cls)
+            if other is not cls:
+                raise DexdashError(
+                    f"task name {cls.name!r} is taken twice: by {other.__module__}."
+                    f"{other.__qualname__} and by {cls.__module__}.{cls.__qualname__}"
+                )
+    return dict(sorted(found.items()))
+
+
+def _is_task_of(obj: object, module: str) -> bool:
+    return (
+        isinstance(obj, type)
+        and issubclass(obj, Task)
+        and obj.__module__ == module
+        and not inspect.isabstract(obj)
+    )
+
+
+def task_names() -> tuple[str, ...]:
+    """The names of the tasks, in alphabetical order."""
+    return tuple(task_types())
+
+
+def task_type(name: str) -> type[Task]:
+    """The task class called `name` (an UnknownNameError listing the tasks otherwise)."""
+    types = task_types()
+    if name not in types:
+        raise UnknownNameError("task", name, types)
+    return types[name]
+
+
+def make_task(name: str) -> Task:
+    """A new task `name`, with its default parameters."""
+    return task_type(name)()
+
+
+def make_expert(env: BimanualEnv) -> Expert:
+    """The scripted expert of `env`'s task; call `start_episode()` after each `reset()`."""
+    if not type(env.task).has_expert():
+        with_expert = [name for name, cls in task_types().items() if cls.has_expert()]
+        raise UnknownNameError("task with a scripted expert", env.task.name, with_expert)
+    return env.task.expert(env)

@@ -1,0 +1,99 @@
+"""What a task is: the `Task` base class, the `Expert` it may provide, and `FreeBody`, a
+task object on a free joint (the box, the can)."""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar, Protocol
+
+import numpy as np
+
+from dexdash.contract import OBS_OBJECT_POS, OBS_OBJECT_QUAT
+from dexdash.sim.rotations import yaw_quat
+
+if TYPE_CHECKING:
+    import mujoco
+
+    from dexdash.sim.bimanual_env import BimanualEnv
+
+
+class Expert(Protocol):
+    """A scripted demonstrator of one env: `start_episode()` after each `env.reset()`, then
+    one action (46,) per observation."""
+
+    def start_episode(self) -> None: ...
+    def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray: ...
+
+
+class Task(abc.ABC):
+    """A task set in the workcell: it adds its objects to the spec, samples their initial
+    poses from the env's seeded generator, reports its object observations and judges
+    success from the simulator state alone.
+
+    Every concrete subclass defined in a module of `dexdash.sim.tasks` is a task, found by
+    its `name`; the env builds it with no arguments.
+    """
+
+    name: ClassVar[str]
+    default_horizon: ClassVar[int]  # control steps
+    extra_obs_keys: ClassVar[tuple[str, ...]] = ()  # beyond object_pos and object_quat
+
+    @abc.abstractmethod
+    def add_objects(self, spec: mujoco.MjSpec) -> None:
+        """Add the task's bodies to the spec of the robot in the workcell."""
+
+    @abc.abstractmethod
+    def bind(self, model: mujoco.MjModel) -> None:
+        """Look up the compiled model's addresses of the task's bodies."""
+
+    @abc.abstractmethod
+    def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Set the initial poses of the task's objects, drawn from `rng`."""
+
+    @abc.abstractmethod
+    def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """The task's observations: `object_pos`, `object_quat` and its `extra_obs_keys`."""
+
+    @abc.abstractmethod
+    def is_success(self, data: mujoco.MjData) -> bool:
+        """Whether the present state solves the task."""
+
+    def expert(self, env: BimanualEnv) -> Expert:
+        """The scripted expert that solves this task in `env` (a task without one leaves
+        this as it is: `dexdash.sim.tasks.make_expert` then says which tasks have one)."""
+        raise NotImplementedError(f"task {self.name!r} has no scripted expert")
+
+    @classmethod
+    def has_expert(cls) -> bool:
+        """Whether the task defines `expert`."""
+        return cls.expert is not Task.expert
+
+
+@dataclass(frozen=True)
+class FreeBody:
+    """A task object on a free joint, by the address of its joint's 7 qpos values
+    (position, then wxyz quaternion)."""
+
+    qpos_adr: int
+
+    @classmethod
+    def bind(cls, model: mujoco.MjModel, joint: str) -> FreeBody:
+        return cls(int(model.joint(joint).qposadr[0]))
+
+    def place(self, data: mujoco.MjData, pos: Sequence[float], *, yaw_rad: float) -> None:
+        """Put the body at `pos` (world, metres), turned by `yaw_rad` about the world z."""
+        data.qpos[self.qpos_adr : self.qpos_adr + 3] = pos
+        data.qpos[self.qpos_adr + 3 : self.qpos_adr + 7] = yaw_quat(yaw_rad)
+
+    def pos(self, data: mujoco.MjData) -> np.ndarray:
+        """The body's position (world, metres): a view into `data.qpos`."""
+        return data.qpos[self.qpos_adr : self.qpos_adr + 3]
+
+    def obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """`object_pos` and `object_quat`, copies."""
+        return {
+            OBS_OBJECT_POS: data.qpos[self.qpos_adr : self.qpos_adr + 3].copy(),
+            OBS_OBJECT_QUAT: data.qpos[self.qpos_adr + 3 : self.qpos_adr + 7].copy(),
+        }

@@ -1,0 +1,156 @@
+"""`pick_place`: the right hand picks a can and puts it into a bowl."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar
+
+import mujoco
+import numpy as np
+
+from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBS_OBJECT_POS
+from dexdash.sim.rotations import mat_to_quat, yaw_quat
+from dexdash.sim.tasks.base import FreeBody, Task
+from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
+from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
+
+if TYPE_CHECKING:
+    from dexdash.sim.bimanual_env import BimanualEnv
+
+OBS_BOWL_POS = "bowl_pos"
+
+
+@dataclass
+class PickPlace(Task):
+    """The right hand moves a can into a bowl: success once the can rests inside it."""
+
+    name: ClassVar[str] = "pick_place"
+    default_horizon: ClassVar[int] = 300
+    extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BOWL_POS,)
+    can_radius_m: float = 0.028
+    can_half_height_m: float = 0.05
+    can_mass_kg: float = 0.12
+    bowl_radius_m: float = 0.095
+    bowl_wall_height_m: float = 0.045
+    can_x_range_m: tuple[float, float] = (0.47, 0.57)
+    can_y_range_m: tuple[float, float] = (-0.22, -0.12)
+    bowl_x_range_m: tuple[float, float] = (0.45, 0.55)
+    bowl_y_range_m: tuple[float, float] = (0.02, 0.10)
+
+    @property
+    def can_rest_z_m(self) -> float:
+        return TABLE_TOP_Z_M + self.can_half_height_m
+
+    def add_objects(self, spec: mujoco.MjSpec) -> None:
+        can = spec.worldbody.add_body(name="can", pos=[0.5, -0.15, self.can_rest_z_m])
+        can.add_freejoint(name="can_joint")
+        can.add_geom(
+            name="can_geom",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[self.can_radius_m, self.can_half_height_m, 0],
+            mass=self.can_mass_kg,
+            friction=[1.5, 0.02, 0.002],
+            condim=4,
+            **world_geom_kw([0.85, 0.2, 0.55, 1]),
+        )
+        bowl = spec.worldbody.add_body(name="bowl", pos=[0.5, 0.06, TABLE_TOP_Z_M], mocap=True)
+        colour = [0.35, 0.75, 0.55, 1]
+        bowl.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            pos=[0, 0, 0.004],
+            size=[self.bowl_radius_m, 0.004, 0],
+            **world_geom_kw(colour),
+        )
+        n_walls = 16
+        wall_half_len = self.bowl_radius_m * np.tan(np.pi / n_walls) * 1.05
+        for k in range(n_walls):
+            angle = 2 * np.pi * k / n_walls
+            bowl.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[
+                    self.bowl_radius_m * np.cos(angle),
+                    self.bowl_radius_m * np.sin(angle),
+                    self.bowl_wall_height_m / 2,
+                ],
+                quat=list(yaw_quat(angle)),
+                size=[0.006, wall_half_len, self.bowl_wall_height_m / 2],
+                **world_geom_kw(colour),
+            )
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self._can = FreeBody.bind(model, "can_joint")
+        self._mocap = int(model.body("bowl").mocapid[0])
+
+    def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        x = rng.uniform(*self.can_x_range_m)
+        y = rng.uniform(*self.can_y_range_m)
+        self._can.place(data, (x, y, self.can_rest_z_m), yaw_rad=rng.uniform(-np.pi, np.pi))
+        data.mocap_pos[self._mocap] = (
+            rng.uniform(*self.bowl_x_range_m),
+            rng.uniform(*self.bowl_y_range_m),
+            TABLE_TOP_Z_M,
+        )
+
+    def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        return {**self._can.obs(data), OBS_BOWL_POS: data.mocap_pos[self._mocap].copy()}
+
+    def is_success(self, data: mujoco.MjData) -> bool:
+        can = self._can.pos(data)
+        bowl = data.mocap_pos[self._mocap]
+        inside = np.linalg.norm(can[:2] - bowl[:2]) < self.bowl_radius_m - self.can_radius_m
+        low = can[2] < TABLE_TOP_Z_M + self.can_half_height_m + 0.03
+        return bool(inside and low)
+
+    def expert(self, env: BimanualEnv) -> PickPlaceExpert:
+        return PickPlaceExpert(env, self)
+
+
+class PickPlaceExpert(PhaseExpert):
+    """The right hand comes down over the can, palm down and fingers pointing at the bowl,
+    cages it between the curled fingers and the thumb, carries it over the bowl, lets go."""
+
+    # Finger curl (MCP, PIP, DIP) and thumb joints 12-15 of the grip, radians.
+    grip = (1.0, 1.2, 1.2, (1.8, 0.0, 0.8, 0.8))
+    # The palm site relative to the centre of the can's top: the curled fingers hook round
+    # the can's far side and the thumb closes its near side.
+    grasp_offset_m = np.array([0.0, -0.03, 0.0])
+    lift_m = 0.14
+
+    def __init__(self, env: BimanualEnv, task: PickPlace) -> None:
+        super().__init__(env)
+        self.task = task
+
+    def plan(self) -> list[Phase]:
+        task = self.task
+        obs = task.object_obs(self.env.data)
+        can, bowl = obs[OBS_OBJECT_POS], obs[OBS_BOWL_POS]
+        y = np.array([0.0, 1.0, 0.0])
+        z = np.array([0.0, 0.0, 1.0])
+        # Palm frame: fingers along +y (towards the bowl), palm face down.
+        right_q = mat_to_quat(np.column_stack([y, np.cross(-z, y), -z]))
+        park = self.env.hold_action()
+        left = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
+
+        def right_at(point: np.ndarray) -> Callable[[], tuple[Pose, Pose]]:
+            return lambda: (Pose(point, right_q), left)
+
+        can_top = can + z * task.can_half_height_m
+        grasp = can_top + self.grasp_offset_m
+        above = grasp + z * 0.10
+        lifted = grasp + z * self.lift_m
+        bowl_top = bowl + z * (2 * task.can_half_height_m + 0.03)
+        over_bowl = bowl_top + self.grasp_offset_m + z * (self.lift_m - 0.02)
+        place = bowl_top + self.grasp_offset_m
+        mcp, pip, dip, thumb = self.grip
+        grip = curled_hand(mcp, pip, dip, thumb)
+        return [
+            Phase(30, right_at(above), OPEN_HAND, OPEN_HAND),
+            Phase(20, right_at(grasp), OPEN_HAND, OPEN_HAND),
+            Phase(15, right_at(grasp), grip, OPEN_HAND),
+            Phase(25, right_at(lifted), grip, OPEN_HAND),
+            Phase(35, right_at(over_bowl), grip, OPEN_HAND),
+            Phase(20, right_at(place), grip, OPEN_HAND),
+            Phase(15, right_at(place), OPEN_HAND, OPEN_HAND),
+            Phase(1000, right_at(place + z * 0.12), OPEN_HAND, OPEN_HAND),
+        ]
