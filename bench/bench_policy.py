@@ -80,11 +80,16 @@ from dexdash.contract import (
     OBS_OBJECT_QUAT,
 )
 from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
-from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
-from dexdash.policy.diffusion_config import config_unet_sizes
-from dexdash.policy.loader import load_agent
+from dexdash.policy.agents.loader import load_agent
+from dexdash.policy.algos import DIFFUSION_POLICY, default_config
+from dexdash.policy.algos.diffusion_policy.config import config_unet_sizes
+from dexdash.policy.algos.diffusion_policy.policy import (
+    DiffusionPolicy,
+    build_nets,
+    diffusion_settings,
+)
+from dexdash.policy.checkpoint import config as cfg
+from dexdash.policy.checkpoint.file import Checkpoint, load_checkpoint, save_checkpoint
 
 OBS_DIMS = {
     OBS_EEF_POS: 6,
@@ -159,7 +164,7 @@ def _shape_metadata() -> dict[str, Any]:
 def random_model(name: str, unet: dict[str, Any], origin: str, *, seed: int = 0) -> Model:
     """A randomly initialised diffusion policy of `unet` size, with plausible stats."""
     config = cfg.merge(
-        cfg.default_config(cfg.DIFFUSION_POLICY),
+        default_config(DIFFUSION_POLICY),
         {"algo": {"unet": unet, "horizon": HORIZON}},
     )
     config["observation"]["modalities"]["obs"]["low_dim"] = list(OBS_DIMS)
@@ -199,7 +204,7 @@ def random_model(name: str, unet: dict[str, Any], origin: str, *, seed: int = 0)
 
 
 def _from_checkpoint(name: str, ckpt: Checkpoint, origin: str) -> Model:
-    if ckpt.algo_name != cfg.DIFFUSION_POLICY:
+    if ckpt.algo_name != DIFFUSION_POLICY:
         raise CheckpointError(ckpt.path, f"is a {ckpt.algo_name} checkpoint, not diffusion_policy")
     return Model(
         name=name,
@@ -243,7 +248,7 @@ def write_variant(model: Model, scheduler: str, steps: int, directory: Path) -> 
     algo[scheduler]["num_inference_timesteps"] = steps
     return save_checkpoint(
         directory / f"{model.name}_{scheduler}{steps}.pth",
-        algo_name=cfg.DIFFUSION_POLICY,
+        algo_name=DIFFUSION_POLICY,
         config=config,
         model=model.model,
         env_metadata=model.env_metadata,

@@ -35,15 +35,19 @@ import torch
 from bench_policy import command_line, machine_lines
 
 from dexdash.contract import ACTION_DIM, LOW_DIM_OBS_KEYS
-from dexdash.policy import config as cfg
-from dexdash.policy.checkpoint import Checkpoint
-from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
-from dexdash.policy.diffusion_config import config_unet_sizes
-from dexdash.policy.obs_encoder import ObservationGroupEncoder
-from dexdash.policy.obs_spec import obs_spec
-from dexdash.policy.robomimic_form import shape_metadata
-from dexdash.policy.step_inputs import StepInputs
-from dexdash.policy.train import _rgb_encoder
+from dexdash.policy.algos import DIFFUSION_POLICY, default_config
+from dexdash.policy.algos.diffusion_policy.config import config_unet_sizes
+from dexdash.policy.algos.diffusion_policy.policy import (
+    DiffusionPolicy,
+    build_nets,
+    diffusion_settings,
+)
+from dexdash.policy.algos.step_inputs import StepInputs
+from dexdash.policy.checkpoint.file import Checkpoint
+from dexdash.policy.checkpoint.obs_spec import obs_spec
+from dexdash.policy.checkpoint.robomimic_form import shape_metadata
+from dexdash.policy.nn.obs_encoder import ObservationGroupEncoder
+from dexdash.policy.train.observations import rgb_encoder
 from dexdash.sim import BimanualEnv
 
 ENV_CASES = {
@@ -97,10 +101,10 @@ def env_rates(steps: int, repeats: int) -> None:
 
 
 def image_policy(device: str) -> DiffusionPolicy:
-    config = cfg.default_config(cfg.DIFFUSION_POLICY)
+    config = default_config(DIFFUSION_POLICY)
     config["observation"]["modalities"]["obs"]["low_dim"] = list(LOW_DIM_OBS_KEYS)
     config["observation"]["modalities"]["obs"]["rgb"] = ["agentview_image"]
-    config["observation"]["encoder"]["rgb"] = _rgb_encoder(84, 84)
+    config["observation"]["encoder"]["rgb"] = rgb_encoder(84, 84)
     config["algo"]["ddim"]["enabled"] = True
     config["algo"]["ddpm"]["enabled"] = False
     config["algo"]["unet"].update(
@@ -110,7 +114,7 @@ def image_policy(device: str) -> DiffusionPolicy:
     shapes.update({"robot0_eef_hand": [32], "object_pos": [3], "object_quat": [4]})
     draft = Checkpoint(
         path=Path("(bench)"),
-        algo_name=cfg.DIFFUSION_POLICY,
+        algo_name=DIFFUSION_POLICY,
         config=config,
         model={},
         env_metadata={"env_name": "lift_box"},

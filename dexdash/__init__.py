@@ -22,8 +22,8 @@ _EXPORTS = {
     "EvalResult": "dexdash.rollout.eval_result",
     "EvalSpec": "dexdash.spec",
     "run_episode": "dexdash.rollout.runner",
-    "policy_from_checkpoint": "dexdash.policy.loader",
-    "env_from_checkpoint": "dexdash.policy.loader",
+    "policy_from_checkpoint": "dexdash.policy.agents.loader",
+    "env_from_checkpoint": "dexdash.policy.agents.loader",
 }
 
 __all__ = [
@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from dexdash.policy.loader import env_from_checkpoint, policy_from_checkpoint
+    from dexdash.policy.agents.loader import env_from_checkpoint, policy_from_checkpoint
     from dexdash.rollout.eval_result import EvalResult
     from dexdash.rollout.evaluate import evaluate
     from dexdash.rollout.runner import run_episode

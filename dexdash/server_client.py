@@ -198,7 +198,7 @@ class RemoteResult:
 
 def _agent_for_server(client: ServerClient, agent: str, log: Callable[[str], None]) -> str:
     """A checkpoint file on this machine is uploaded; names, URLs and `upload:` ids pass."""
-    from dexdash.policy.agent_ref import AgentRef
+    from dexdash.policy.agents.ref import AgentRef
 
     ref = AgentRef.parse(agent)
     if ref.kind == "replay":

@@ -171,7 +171,7 @@ def _env_name(value: Any) -> str | None:
 
 
 def _policy_obs_map(value: Any) -> dict[str, Any] | None:
-    from dexdash.policy.obs_map import ObsMap
+    from dexdash.policy.agents.obs_map import ObsMap
 
     return ObsMap.parse(value).to_json()
 
@@ -192,7 +192,7 @@ class EvalSpec:
     simulator; "HOST:PORT": the real robot served by `dexdash robot-agent` there),
     `viser_port` (8080: where `render`'s live viewer starts looking for a free port).
     A policy server agent (`ws://`): `policy_obs_map` (what it is sent, a dict or its JSON
-    text: `dexdash.policy.obs_map`), `policy_action_horizon` (steps of each reply's chunk to
+    text: `dexdash.policy.agents.obs_map`), `policy_action_horizon` (steps of each reply's chunk to
     execute; None: the server's, else the chunk's length). `early_stop` (None; an
     `EarlyStop`, a mapping or its JSON text, `{"target": 0.8}`): stop once the success rate
     is decided above or below the target (`dexdash.rollout.early_stop`), at most
@@ -376,7 +376,7 @@ class EvalSpec:
                 f"--dp_eval_steps only applies to {DIFFUSION_POLICY} agents; "
                 f"{info.source!r} is {info.algo_name}"
             )
-        from dexdash.policy.diffusion_config import diffusion_settings
+        from dexdash.policy.algos.diffusion_policy.config import diffusion_settings
 
         try:
             diffusion_settings(info.config, dp_eval_steps=self.dp_eval_steps)
@@ -395,7 +395,7 @@ class EvalSpec:
                 raise SpecError(
                     f"{_flag(name)} {path}: parent directory {path.parent} does not exist"
                 )
-        from dexdash.policy.agent_ref import AgentRef
+        from dexdash.policy.agents.ref import AgentRef
 
         ref = AgentRef.parse(self.agent)
         if (

@@ -97,7 +97,7 @@ def test_eval_on_a_server_refuses_local_only_flags_and_reports_refusals(server, 
 
 
 def test_a_local_checkpoint_is_uploaded_and_run(server, tmp_path):
-    from dexdash.policy.loader import demo_checkpoint_path
+    from dexdash.policy.agents.files import demo_checkpoint_path
 
     ran = _dexdash(
         "eval", "--agent", str(demo_checkpoint_path()), "--n_rollouts", "1", "--horizon", "5",
@@ -141,7 +141,7 @@ def test_label_answers_a_prompt_and_corrects_a_past_label(client, server):
 def test_several_agents_with_a_server_run_as_one_sweep_there(server, tmp_path):
     import torch
 
-    from dexdash.policy.loader import demo_checkpoint_path
+    from dexdash.policy.agents.files import demo_checkpoint_path
 
     raw = torch.load(demo_checkpoint_path(), weights_only=True)
     paths = []

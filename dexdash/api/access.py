@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
-from dexdash.policy.agent_ref import AgentRef
+from dexdash.policy.agents.ref import AgentRef
 
 __all__ = ["AccessRefused", "ServerAccess", "hf_endpoint"]
 

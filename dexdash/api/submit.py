@@ -33,7 +33,7 @@ from dexdash.api.uploads import resolve_upload
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
 from dexdash.jobs import JobRow
 from dexdash.jobs.store import Store
-from dexdash.policy.agent_ref import AgentRef
+from dexdash.policy.agents.ref import AgentRef
 from dexdash.rollout.plan import RunPlan, plan_run
 
 __all__ = ["PreparedJob", "fetch_agent", "prepare_job", "resolve_job", "submit_job"]
@@ -89,8 +89,8 @@ def fetch_agent(ref: AgentRef, settings: Settings) -> None:
     """Bring a URL or `hf://` agent into the download cache as this server allows: only from
     allowed addresses, at most `max_download_bytes`, within `resolve_timeout_s`, and cached
     only once it reads as a checkpoint. Other agents need no fetching."""
-    from dexdash.policy import download
-    from dexdash.policy.checkpoint import read_checkpoint
+    from dexdash.policy.agents import download
+    from dexdash.policy.checkpoint.file import read_checkpoint
 
     access = settings.access
     access.check_agent(ref)
@@ -131,7 +131,7 @@ def prepare_job(
     fault, or `AccessRefused` for what `access` does not allow). An agent `upload:<id>` is the
     checkpoint uploaded to `checkpoints_dir` under that id. `check_robot`: ask a robot job's
     agent whether it is up (a server does that in its resolver, `submit_job`)."""
-    from dexdash.policy.loader import read_agent_info
+    from dexdash.policy.agents.loader import read_agent_info
 
     ref = _parse(body.agent)
     if access is not None:

@@ -23,7 +23,7 @@ from typing import Any
 
 from dexdash.errors import CheckpointError, DexdashError, SpecError
 from dexdash.io.durable import replace_durably, write_text_durably
-from dexdash.policy.agent_ref import UPLOAD_PREFIX, AgentRef
+from dexdash.policy.agents.ref import UPLOAD_PREFIX, AgentRef
 from dexdash.policy.base import CheckpointInfo
 
 __all__ = [
@@ -76,7 +76,7 @@ def _check_name(name: str) -> str:
 def _validate(path: Path, name: str) -> CheckpointInfo:
     """What the checkpoint is, read safely without torch (its config and metadata checked;
     the weights load in a worker); a `CheckpointError` says what is wrong."""
-    from dexdash.policy.loader import read_agent_info
+    from dexdash.policy.agents.loader import read_agent_info
 
     try:
         info = read_agent_info(str(path))

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from dexdash.cli.args import count_type, json_object, positive_float, printed_warnings, seed_type
 from dexdash.contract import CAMERAS
-from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
-from dexdash.policy.robomimic_form import DEFAULT_VERSION
+from dexdash.policy.checkpoint.normalize import ROBOMIMIC_VERSIONS
+from dexdash.policy.checkpoint.robomimic_form import DEFAULT_VERSION
 
 __all__ = ["TRAIN_ALGOS", "add_data_parsers"]
 

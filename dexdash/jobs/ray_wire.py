@@ -124,7 +124,7 @@ def shipped_agent(agent: str) -> tuple[str, Path] | None:
     it), a replay dataset ("replay:", its path); None when the agent needs no file from the
     server (the bundled demos ship with dexdash, the expert is code, a policy server is
     reached over the network)."""
-    from dexdash.policy.agent_ref import AgentRef
+    from dexdash.policy.agents.ref import AgentRef
 
     ref = AgentRef.parse(agent)
     if ref.kind == "checkpoint":
@@ -132,7 +132,7 @@ def shipped_agent(agent: str) -> tuple[str, Path] | None:
     if ref.kind == "replay":
         return "replay:", Path(ref.target)
     if ref.kind in ("url", "hf"):
-        from dexdash.policy.loader import fetch_checkpoint
+        from dexdash.policy.agents.files import fetch_checkpoint
 
         return "", fetch_checkpoint(ref)
     return None

@@ -30,7 +30,7 @@ from dexdash.contract import ACTION_DIM
 from dexdash.errors import CheckpointError
 
 if TYPE_CHECKING:
-    from dexdash.policy.checkpoint import Checkpoint
+    from dexdash.policy.checkpoint.file import Checkpoint
 
 Observation = Mapping[str, np.ndarray]
 

@@ -138,7 +138,7 @@ def evaluate(
         robot: `"HOST:PORT"` of a `dexdash robot-agent` to run on; None: the simulator.
         progress: Show a progress bar.
         policy_obs_map: For a `ws://` agent: which observations are sent, under which
-            keys (`dexdash.policy.obs_map`), a dict or its JSON text.
+            keys (`dexdash.policy.agents.obs_map`), a dict or its JSON text.
         policy_action_horizon: For a `ws://` agent: steps of each reply's action chunk to
             execute; None: the server's `action_horizon`, else the chunk's length.
         early_stop: Stop once the success rate is decided above or below a target
@@ -307,8 +307,8 @@ class _Evaluation:
         return EpisodePool(n_workers - 1, agent=spec.agent)
 
     def _load_and_run(self) -> EvalResult:
-        from dexdash.policy.loader import open_agent
-        from dexdash.policy.remote import RemoteOptions
+        from dexdash.policy.agents.loader import open_agent
+        from dexdash.policy.agents.remote import RemoteOptions
 
         spec = self.spec
         opened = open_agent(

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError
-from dexdash.policy.agent_ref import AgentRef
+from dexdash.policy.agents.ref import AgentRef
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import (
@@ -106,7 +106,7 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
         if AgentRef.parse(agent).needs_torch:
             import torch  # noqa: F401  (most of a start-up)
 
-            import dexdash.policy.loader  # noqa: F401
+            import dexdash.policy.agents.loader  # noqa: F401
         start = setups.get()
         if start is None:
             return

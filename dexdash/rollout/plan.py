@@ -190,7 +190,7 @@ def _obs_env_kwargs(info: CheckpointInfo) -> dict[str, Any]:
     """What the env must render for the policy (its cameras, its cloud; nothing for a
     low-dim one); nothing is asked for an agent without a config (the expert, a replay)."""
     from dexdash.errors import CheckpointError
-    from dexdash.policy.obs_spec import env_kwargs_for_obs
+    from dexdash.policy.checkpoint.obs_spec import env_kwargs_for_obs
 
     if not info.config:
         return {}

@@ -70,7 +70,7 @@ def checkpoint_epoch(agent: str) -> int | None:
     if not path.is_file():
         return None
     try:
-        from dexdash.policy.checkpoint import read_checkpoint
+        from dexdash.policy.checkpoint.file import read_checkpoint
 
         state = read_checkpoint(path).raw.get("variable_state")
         if isinstance(state, dict) and isinstance(state.get("epoch"), int):

@@ -42,9 +42,9 @@ import numpy as np
 
 from dexdash.contract import ACTION_DIM
 from dexdash.errors import CheckpointError, DexdashError
-from dexdash.policy.agent_ref import CHECKPOINT_KINDS, AgentRef
+from dexdash.policy.agents.obs_map import SEED_KEY
+from dexdash.policy.agents.ref import CHECKPOINT_KINDS, AgentRef
 from dexdash.policy.base import CheckpointInfo, validate_for_env
-from dexdash.policy.obs_map import SEED_KEY
 from dexdash.serving.batcher import RowBatcher, ServablePolicy
 
 __all__ = ["PolicyServer", "ServerOptions", "load_served_agent"]
@@ -92,7 +92,7 @@ def load_served_agent(
 ) -> tuple[ServablePolicy, CheckpointInfo]:
     """The agent's policy and info, for serving: checkpoints only (a path, `demo`, a URL,
     `hf://`), opened with the safe loader."""
-    from dexdash.policy.loader import open_agent
+    from dexdash.policy.agents.loader import open_agent
 
     ref = AgentRef.parse(agent)
     if ref.kind not in CHECKPOINT_KINDS or ref.kind == "upload":
@@ -109,7 +109,7 @@ def load_served_agent(
 
 
 def _metadata(info: CheckpointInfo, *, max_clients: int) -> dict[str, Any]:
-    from dexdash.policy.obs_spec import env_kwargs_for_obs
+    from dexdash.policy.checkpoint.obs_spec import env_kwargs_for_obs
 
     env_metadata = None
     if info.env_metadata is not None:

@@ -14,8 +14,8 @@ import pytest
 from dexdash.api.access import AccessRefused, ServerAccess
 from dexdash.api.settings import Settings
 from dexdash.errors import CheckpointError
-from dexdash.policy.agent_ref import AgentRef
-from dexdash.policy.download import cached_path, download
+from dexdash.policy.agents.download import cached_path, download
+from dexdash.policy.agents.ref import AgentRef
 from tests.helpers.policies import write_bc_checkpoint
 
 

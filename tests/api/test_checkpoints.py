@@ -9,7 +9,7 @@ import torch
 
 from dexdash.api import Settings
 from dexdash.api.uploads import CHECKPOINTS_DIRNAME
-from dexdash.policy.loader import demo_checkpoint_path
+from dexdash.policy.agents.files import demo_checkpoint_path
 from tests.helpers.server import start_server, wait_for_job
 
 DEMO_BYTES = demo_checkpoint_path().read_bytes()

@@ -8,7 +8,7 @@ import time
 import pytest
 import torch
 
-from dexdash.policy.loader import demo_checkpoint_path
+from dexdash.policy.agents.files import demo_checkpoint_path
 from tests.helpers.server import wait_for_job
 
 

@@ -11,8 +11,9 @@ import torch
 
 from dexdash.contract import ACTION_DIM, DEXDASH_ENV_TYPE, LOW_DIM_OBS_KEYS
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
-from dexdash.policy import config as cfg
-from dexdash.policy.checkpoint import save_checkpoint
+from dexdash.policy.algos import BC, DIFFUSION_POLICY, default_config
+from dexdash.policy.checkpoint import config as cfg
+from dexdash.policy.checkpoint.file import save_checkpoint
 
 OBS_DIMS = {
     "robot0_eef_pos": 6,
@@ -41,7 +42,7 @@ def make_obs(seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def dp_config(scheduler: str = "ddpm", ema: bool = True) -> dict[str, Any]:
-    config = cfg.merge(cfg.default_config(cfg.DIFFUSION_POLICY), SMALL_DP)
+    config = cfg.merge(default_config(DIFFUSION_POLICY), SMALL_DP)
     config["algo"]["ddpm"]["enabled"] = scheduler == "ddpm"
     config["algo"]["ddim"]["enabled"] = scheduler == "ddim"
     config["algo"]["ema"]["enabled"] = ema
@@ -75,8 +76,8 @@ def stats(seed: int = 0) -> tuple[dict, dict]:
 
 def dp_checkpoint_dict(scheduler: str = "ddpm", *, ema: bool = True, seed: int = 0) -> dict:
     """The keyword arguments of `save_checkpoint` for a random tiny diffusion policy."""
-    from dexdash.policy.diffusion import build_nets, diffusion_settings
-    from dexdash.policy.diffusion_config import config_unet_sizes
+    from dexdash.policy.algos.diffusion_policy.config import config_unet_sizes
+    from dexdash.policy.algos.diffusion_policy.policy import build_nets, diffusion_settings
 
     config = dp_config(scheduler, ema)
     torch.manual_seed(seed)
@@ -91,7 +92,7 @@ def dp_checkpoint_dict(scheduler: str = "ddpm", *, ema: bool = True, seed: int =
         ema_state = averaged.state_dict()
     obs_stats, action_stats = stats(seed)
     return {
-        "algo_name": cfg.DIFFUSION_POLICY,
+        "algo_name": DIFFUSION_POLICY,
         "config": config,
         "model": {"nets": nets.state_dict(), "ema": ema_state},
         "env_metadata": ENV_ARGS,
@@ -106,15 +107,15 @@ def write_dp_checkpoint(path: Path, scheduler: str = "ddpm", **kwargs: Any) -> P
 
 
 def write_bc_checkpoint(path: Path, seed: int = 0, overrides: dict | None = None) -> Path:
-    from dexdash.policy.bc import build_nets
+    from dexdash.policy.algos.bc.policy import build_nets
 
-    config = cfg.merge(cfg.merge(cfg.default_config(cfg.BC), SMALL_BC), overrides or {})
+    config = cfg.merge(cfg.merge(default_config(BC), SMALL_BC), overrides or {})
     torch.manual_seed(seed)
     nets = build_nets(config, obs_dim=OBS_DIM, action_dim=ACTION_DIM)
     obs_stats, action_stats = stats(seed)
     return save_checkpoint(
         path,
-        algo_name=cfg.BC,
+        algo_name=BC,
         config=config,
         model=nets.state_dict(),
         env_metadata=ENV_ARGS,

@@ -10,7 +10,7 @@ import numpy as np
 from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetWriter
 from dexdash.policy import bind_policy
-from dexdash.policy.expert import ExpertAgent
+from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.rollout.runner import run_episode
 from dexdash.seeding import derive_seed
 

@@ -13,7 +13,7 @@ from dexdash.jobs.artifacts import JobFiles, episode_artifact_names, label_attrs
 from dexdash.jobs.records import LabelChange
 from dexdash.jobs.store import Store
 from dexdash.policy import bind_policy
-from dexdash.policy.expert import ExpertAgent
+from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import run_planned_episode
 from tests.helpers.jobs import ENV_ARGS

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from dexdash.errors import CheckpointError
-from dexdash.policy.agent_ref import AGENT_FORMS, CHECKPOINT_KINDS, KINDS, AgentRef
+from dexdash.policy.agents.ref import AGENT_FORMS, CHECKPOINT_KINDS, KINDS, AgentRef
 
 
 @pytest.mark.parametrize(

@@ -8,9 +8,9 @@ import pytest
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy import load_agent
-from dexdash.policy.bc import BCPolicy
-from dexdash.policy.checkpoint import load_checkpoint
-from dexdash.policy.replay import ReplayPolicy
+from dexdash.policy.agents.replay import ReplayPolicy
+from dexdash.policy.algos.bc.policy import BCPolicy
+from dexdash.policy.checkpoint.file import load_checkpoint
 from tests.helpers.policies import ENV_ARGS, make_obs, write_dataset
 
 

@@ -14,12 +14,8 @@ import torch
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import load_agent, policy_from_checkpoint, validate_for_env
-from dexdash.policy.checkpoint import (
-    REQUIRED_KEYS,
-    SUPPORTED_ALGOS,
-    load_checkpoint,
-    save_checkpoint,
-)
+from dexdash.policy.algos import SUPPORTED_ALGOS
+from dexdash.policy.checkpoint.file import REQUIRED_KEYS, load_checkpoint, save_checkpoint
 from tests.helpers.policies import ENV_ARGS, OBS_DIMS, dp_checkpoint_dict, write_dp_checkpoint
 
 

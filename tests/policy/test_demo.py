@@ -51,7 +51,7 @@ def test_demo_lifts_the_box():
 
 def test_the_vision_demo_reads_a_point_cloud_and_no_object_pose():
     import dexdash
-    from dexdash.policy.checkpoint import load_checkpoint
+    from dexdash.policy.checkpoint.file import load_checkpoint
 
     path = demo_checkpoint_path("demo_vision")
     assert path.stat().st_size <= 12 * 1000 * 1000

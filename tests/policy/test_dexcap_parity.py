@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from dexdash.policy import load_agent, read_agent_info
-from dexdash.policy.diffusion import DiffusionPolicy
-from dexdash.policy.step_inputs import StepInputs
+from dexdash.policy.algos.diffusion_policy.policy import DiffusionPolicy
+from dexdash.policy.algos.step_inputs import StepInputs
 from tests.helpers.robomimic import dexdash_actions, load_fixture
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "dexcap"
@@ -85,7 +85,7 @@ def test_dexdash_subsample_is_seeded_per_episode():
 
 def test_a_dexcap_checkpoint_names_the_env_it_needs():
     info = read_agent_info(MODEL)
-    from dexdash.policy.obs_spec import env_kwargs_for_obs
+    from dexdash.policy.checkpoint.obs_spec import env_kwargs_for_obs
 
     kwargs = env_kwargs_for_obs(info.config, info.shape_metadata)
     assert kwargs == {"camera_names": [], "pointcloud": True, "pointcloud_points": 1000}
@@ -94,7 +94,7 @@ def test_a_dexcap_checkpoint_names_the_env_it_needs():
 @pytest.mark.parametrize("ta", [3, 2])
 def test_a_dexcap_window_needs_four_actions(tmp_path, ta):
     from dexdash.errors import CheckpointError
-    from dexdash.policy.checkpoint import load_checkpoint
+    from dexdash.policy.checkpoint.file import load_checkpoint
 
     ckpt = load_checkpoint(MODEL)
     config = json.loads(json.dumps(ckpt.config))

@@ -8,11 +8,15 @@ import torch
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import load_agent, policy_from_checkpoint
+from dexdash.policy.algos.diffusion_policy.config import config_unet_sizes
+from dexdash.policy.algos.diffusion_policy.policy import (
+    DiffusionPolicy,
+    build_nets,
+    diffusion_settings,
+)
 from dexdash.policy.base import Policy
-from dexdash.policy.checkpoint import load_checkpoint
-from dexdash.policy.diffusion import DiffusionPolicy, build_nets, diffusion_settings
-from dexdash.policy.diffusion_config import config_unet_sizes
-from dexdash.policy.unet import ConditionalUnet1D
+from dexdash.policy.checkpoint.file import load_checkpoint
+from dexdash.policy.nn.unet import ConditionalUnet1D
 from tests.helpers.policies import OBS_DIM, dp_checkpoint_dict, make_obs, write_dp_checkpoint
 
 TO, TA, TP = 2, 4, 8

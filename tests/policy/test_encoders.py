@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from dexdash.policy.encoders import (
+from dexdash.policy.nn.encoders import (
     CropRandomizer,
     PointNet,
     ResNet18,

@@ -22,8 +22,8 @@ from dexdash.policy import (
     load_agent,
     validate_for_env,
 )
-from dexdash.policy.diffusion import DiffusionPolicy
-from dexdash.policy.download import CACHE_ENV, cached_path
+from dexdash.policy.agents.download import CACHE_ENV, cached_path
+from dexdash.policy.algos.diffusion_policy.policy import DiffusionPolicy
 from tests.helpers.policies import ENV_ARGS, make_obs, write_dp_checkpoint
 
 

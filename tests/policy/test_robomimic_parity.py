@@ -16,8 +16,8 @@ import torch
 
 from dexdash.errors import CheckpointError
 from dexdash.policy import load_agent, read_agent_info
-from dexdash.policy.bc import BCPolicy
-from dexdash.policy.diffusion import DiffusionPolicy
+from dexdash.policy.algos.bc.policy import BCPolicy
+from dexdash.policy.algos.diffusion_policy.policy import DiffusionPolicy
 from tests.helpers.robomimic import FIXTURES, dexdash_actions, load_fixture
 
 CASES = sorted(p.parent.name for p in FIXTURES.glob("*/model.pth"))

@@ -17,8 +17,8 @@ import pytest
 import torch
 
 from dexdash.policy import load_agent
-from dexdash.policy.diffusion import DiffusionPolicy
-from dexdash.policy.step_inputs import batch_inputs, stack_inputs, step_inputs
+from dexdash.policy.algos.diffusion_policy.policy import DiffusionPolicy
+from dexdash.policy.algos.step_inputs import batch_inputs, stack_inputs, step_inputs
 from tests.helpers.robomimic import dexdash_actions, load_fixture
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "robomimic_vision"

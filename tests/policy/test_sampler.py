@@ -12,7 +12,12 @@ import pytest
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
-from dexdash.policy.sampler import BETA_SCHEDULES, DDIMSampler, DDPMSampler, betas
+from dexdash.policy.algos.diffusion_policy.sampler import (
+    BETA_SCHEDULES,
+    DDIMSampler,
+    DDPMSampler,
+    betas,
+)
 
 SHAPE = (3, 8, 5)  # batch, prediction horizon, action dims
 
@@ -110,7 +115,7 @@ def test_bad_settings_are_refused_with_what_is_allowed():
 
 def test_loading_the_demo_policy_does_not_import_diffusers():
     code = (
-        "import sys; from dexdash.policy.loader import load_agent; "
+        "import sys; from dexdash.policy.agents.loader import load_agent; "
         "policy, info = load_agent('demo'); "
         "print(info.algo_name, 'diffusers' in sys.modules)"
     )

@@ -13,9 +13,10 @@ import pytest
 import torch
 
 from dexdash.errors import CheckpointError
-from dexdash.policy.checkpoint import read_checkpoint
-from dexdash.policy.loader import demo_checkpoint_path, read_agent_info
-from dexdash.policy.torch_file import TensorStub, UnsafePickleError, read_torch_file
+from dexdash.policy.agents.files import demo_checkpoint_path
+from dexdash.policy.agents.loader import read_agent_info
+from dexdash.policy.checkpoint.file import read_checkpoint
+from dexdash.policy.checkpoint.torch_file import TensorStub, UnsafePickleError, read_torch_file
 
 
 def _same(stubbed, loaded, path="") -> None:
@@ -105,7 +106,7 @@ def test_not_a_torch_file(tmp_path):
 
 def test_a_checkpoint_is_checked_without_importing_torch():
     code = (
-        "import sys; from dexdash.policy.loader import read_agent_info; "
+        "import sys; from dexdash.policy.agents.loader import read_agent_info; "
         "info = read_agent_info('demo'); "
         "print(info.algo_name, info.env_metadata['env_name'], 'torch' in sys.modules)"
     )

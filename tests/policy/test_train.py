@@ -12,9 +12,9 @@ import torch
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy import load_agent
-from dexdash.policy.lr_schedule import lr_schedule
 from dexdash.policy.train import TrainResult, train
-from dexdash.policy.train_data import sequence_index
+from dexdash.policy.train.data import sequence_index
+from dexdash.policy.train.lr_schedule import lr_schedule
 from tests.helpers.policies import ENV_ARGS, OBS_DIMS, SMALL_BC, SMALL_DP, make_obs, write_dataset
 
 

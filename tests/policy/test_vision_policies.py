@@ -15,7 +15,7 @@ import dexdash
 from dexdash.errors import SpecError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy import load_agent, read_agent_info
-from dexdash.policy.checkpoint import load_checkpoint
+from dexdash.policy.checkpoint.file import load_checkpoint
 from dexdash.policy.train import train
 from dexdash.rollout.plan import plan_run
 from dexdash.sim.collect import collect_demos

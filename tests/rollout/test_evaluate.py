@@ -277,7 +277,7 @@ def _eval_workers() -> list[mp.process.BaseProcess]:
 
 
 def test_workers_start_while_the_caller_loads_its_agent(monkeypatch):
-    import dexdash.policy.loader as loader_module
+    import dexdash.policy.agents.loader as loader_module
 
     alive_at_load = []
     load = loader_module.open_agent

@@ -8,7 +8,7 @@ import pytest
 from dexdash.env import make_env, scene_of, timing_of
 from dexdash.errors import SimulationError
 from dexdash.policy import bind_policy
-from dexdash.policy.expert import ExpertAgent
+from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.rollout import BeforeStep, EpisodeHook, run_episode
 
 

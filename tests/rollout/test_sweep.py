@@ -31,7 +31,7 @@ def test_agents_expand_from_directories_and_globs(tmp_path):
 
 
 def test_the_epoch_comes_from_the_checkpoint_else_its_name(tmp_path):
-    from dexdash.policy.loader import demo_checkpoint_path
+    from dexdash.policy.agents.files import demo_checkpoint_path
 
     raw = torch.load(demo_checkpoint_path(), weights_only=True)
     raw["variable_state"] = {"epoch": 7}

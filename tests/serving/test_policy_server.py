@@ -10,8 +10,8 @@ pytest.importorskip("openpi_client")
 
 from dexdash.errors import CheckpointError, PolicyServerUnavailable, SpecError
 from dexdash.io.hdf5 import DatasetReader
-from dexdash.policy.obs_map import SEED_KEY
-from dexdash.policy.remote import RemoteOptions, RemotePolicy
+from dexdash.policy.agents.obs_map import SEED_KEY
+from dexdash.policy.agents.remote import RemoteOptions, RemotePolicy
 from dexdash.rollout.evaluate import evaluate
 from dexdash.serving.policy_server import PolicyServer, ServerOptions, load_served_agent
 from tests.helpers.policy_server import BadServer, ServePolicyProcess

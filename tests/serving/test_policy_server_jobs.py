@@ -13,7 +13,7 @@ from dexdash.api.access import AccessRefused, ServerAccess
 from dexdash.api.limits import JobLimits
 from dexdash.api.schemas import JobCreate
 from dexdash.api.submit import prepare_job
-from dexdash.policy.agent_ref import AgentRef
+from dexdash.policy.agents.ref import AgentRef
 from dexdash.rollout.plan import RunPlan
 from tests.helpers.policy_server import BadServer
 

@@ -12,7 +12,7 @@ import numpy as np
 import dexdash
 from dexdash.env import make_env
 from dexdash.policy import bind_policy
-from dexdash.policy.expert import ExpertAgent
+from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.rollout.runner import run_episode
 from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.viz import EpisodeFeed, PoseReceiver

@@ -14,7 +14,7 @@ from PIL import Image
 from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetWriter
 from dexdash.policy import bind_policy
-from dexdash.policy.expert import ExpertAgent
+from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.runner import run_episode
 from dexdash.viz import EpisodeFeed, FrameError, FrameMeta, PoseReceiver

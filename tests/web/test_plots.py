@@ -342,7 +342,7 @@ def test_a_sweep_of_agents_without_epochs_plots_them_in_order_the_best_marked(
 def test_a_sweep_over_epochs_plots_the_rate_against_the_epoch(new_page, api, tmp_path):
     import torch
 
-    from dexdash.policy.loader import demo_checkpoint_path
+    from dexdash.policy.agents.files import demo_checkpoint_path
 
     raw = torch.load(demo_checkpoint_path(), weights_only=True)
     agents = []

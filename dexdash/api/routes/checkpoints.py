@@ -10,7 +10,7 @@ from dexdash.api.deps import CoreDep, SettingsDep
 from dexdash.api.errors import PayloadTooLarge
 from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, ErrorPublic
 from dexdash.api.uploads import list_checkpoints, save_upload
-from dexdash.policy.agent_ref import DEMO, DEMO_VISION, EXPERT
+from dexdash.policy.agents.ref import DEMO, DEMO_VISION, EXPERT
 
 router = APIRouter(prefix="/checkpoints", tags=["checkpoints"])
 

@@ -35,8 +35,8 @@ import numpy as np
 
 from dexdash.contract import ACTION_DIM
 from dexdash.errors import PolicyError, PolicyServerUnavailable, SpecError
+from dexdash.policy.agents.obs_map import SEED_KEY, ObsMap
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
-from dexdash.policy.obs_map import SEED_KEY, ObsMap
 
 __all__ = [
     "POLICY_SERVER_ALGO",

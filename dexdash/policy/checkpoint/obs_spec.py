@@ -2,7 +2,7 @@
 normalised and encoded, and what the env must render for them.
 
 Low-dim keys are normalised and concatenated as they are. Vision keys go through the
-encoders of `dexdash.policy.encoders` (a torch module, `dexdash.policy.obs_encoder`):
+encoders of `dexdash.policy.nn.encoders` (a torch module, `dexdash.policy.nn.obs_encoder`):
 
 - `rgb` keys (`<camera>_image`, uint8 H x W x 3 in the env and the dataset): robomimic's
   `VisualCore`, with the config's `observation.encoder.rgb` settings;
@@ -24,9 +24,15 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
-from dexdash.policy.checkpoint import OBS_MODALITIES, Checkpoint
-from dexdash.policy.normalize import ActionNormalizer, ObsNormalizer, flat_obs, obs_normalizer
+from dexdash.policy.algos import ALGOS
+from dexdash.policy.checkpoint import config as cfg
+from dexdash.policy.checkpoint.file import OBS_MODALITIES, Checkpoint
+from dexdash.policy.checkpoint.normalize import (
+    ActionNormalizer,
+    ObsNormalizer,
+    flat_obs,
+    obs_normalizer,
+)
 
 if TYPE_CHECKING:
     from torch import nn
@@ -264,7 +270,7 @@ def rgb_settings(ckpt: Checkpoint, shape: tuple[int, ...]) -> RgbSettings:
         temperature=float(pool_kwargs.get("temperature", 1.0)),
         learnable_temperature=bool(pool_kwargs.get("learnable_temperature", False)),
         feature_dimension=core.get("feature_dimension", 64),
-        group_norm=ckpt.algo_name == cfg.DIFFUSION_POLICY,
+        group_norm=ALGOS[ckpt.algo_name].group_norm,
     )
 
 

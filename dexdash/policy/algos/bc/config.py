@@ -14,11 +14,29 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dexdash.policy import config as cfg
+from dexdash.errors import CheckpointError
+from dexdash.policy.checkpoint import config as cfg
 
-__all__ = ["HEADS", "RNN_TYPES", "BCSettings", "RNNSettings", "bc_settings"]
+if TYPE_CHECKING:
+    from dexdash.policy.checkpoint.file import Checkpoint
+
+__all__ = [
+    "HEADS",
+    "NAME",
+    "RNN_TYPES",
+    "BCSettings",
+    "RNNSettings",
+    "algo_config",
+    "bc_settings",
+    "check_checkpoint",
+    "layer_dims",
+    "sample_horizons",
+    "train_config",
+]
+
+NAME = "bc"
 
 HEADS = ("deterministic", "gaussian", "gmm")
 RNN_TYPES = ("LSTM", "GRU")
@@ -106,3 +124,63 @@ def bc_settings(config: Mapping[str, Any]) -> BCSettings:
             f"policy stacked frames, which dexdash does not run; supported: {_SUPPORTED}"
         )
     return BCSettings(head=head, num_modes=num_modes, rnn=rnn)
+
+
+def check_checkpoint(ckpt: Checkpoint, obs_dim: int, dp_eval_steps: int | None) -> None:
+    """CheckpointError unless dexdash runs this bc checkpoint's config (`bc_settings`)."""
+    try:
+        bc_settings(ckpt.config)
+    except ValueError as exc:
+        raise CheckpointError(ckpt.path, str(exc)) from None
+
+
+def algo_config() -> dict[str, Any]:
+    """robomimic's default `algo` block of bc, with dexdash's defaults."""
+    low_noise = {"std_activation": "softplus", "low_noise_eval": True}
+    return {
+        "optim_params": cfg.optim_params(
+            "adam", {"epoch_schedule": [], "scheduler_type": "multistep"}, l2=0.0
+        ),
+        "loss": {"l2_weight": 1.0, "l1_weight": 0.0, "cos_weight": 0.0},
+        "actor_layer_dims": [1024, 1024],
+        "gaussian": {
+            "enabled": False,
+            "fixed_std": False,
+            "init_std": 0.1,
+            "min_std": 0.01,
+            **low_noise,
+        },
+        "gmm": {"enabled": False, "num_modes": 5, "min_std": 0.0001, **low_noise},
+        "vae": {"enabled": False},
+        "rnn": {
+            "enabled": False,
+            "horizon": 10,
+            "hidden_dim": 400,
+            "rnn_type": "LSTM",
+            "num_layers": 2,
+            "open_loop": False,
+            "kwargs": {"bidirectional": False},
+        },
+        "transformer": {"enabled": False},
+    }
+
+
+def layer_dims(config: Mapping[str, Any], *, allow_empty: bool = False) -> list[int]:
+    """`algo.actor_layer_dims` of a bc config (robomimic's default when missing); ValueError
+    when empty, unless `allow_empty` (BC-RNN: the RNN's output feeds the head directly)."""
+    default = algo_config()["actor_layer_dims"]
+    dims = [int(d) for d in cfg.get(config, "algo.actor_layer_dims", default)]
+    if not dims and not allow_empty:
+        raise ValueError("algo.actor_layer_dims is empty; give at least one hidden width")
+    return dims
+
+
+def train_config(config: dict[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The config bc trains with: as given (it derives nothing)."""
+    return config
+
+
+def sample_horizons(config: dict[str, Any]) -> tuple[int, int]:
+    """One observation frame and one action per training sample (more frames need an RNN,
+    which dexdash does not train); the config is left as it is."""
+    return 1, 1

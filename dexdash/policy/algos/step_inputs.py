@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dexdash.policy.obs_spec import ObsSpec
+from dexdash.policy.checkpoint.obs_spec import ObsSpec
 
 __all__ = ["StepInputs", "batch_inputs", "cloud_generators", "stack_inputs", "step_inputs"]
 
@@ -34,6 +34,11 @@ class StepInputs:
         lowdim = torch.as_tensor(self.lowdim, dtype=torch.float32, device=device)
         vision = {k: torch.as_tensor(v, device=device) for k, v in self.vision.items()}
         return lowdim, vision
+
+
+def seeded_generators(seeds: Sequence[int]) -> list[torch.Generator]:
+    """One torch generator per row, seeded with its episode's seed (on the CPU)."""
+    return [torch.Generator(device="cpu").manual_seed(int(s)) for s in seeds]
 
 
 def cloud_generators(

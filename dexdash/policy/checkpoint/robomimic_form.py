@@ -23,8 +23,10 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from dexdash.policy import config as cfg
-from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
+from dexdash.policy.algos import ALGOS
+from dexdash.policy.algos import algo as algo_named
+from dexdash.policy.checkpoint import config as cfg
+from dexdash.policy.checkpoint.normalize import ROBOMIMIC_VERSIONS
 
 __all__ = [
     "DEFAULT_VERSION",
@@ -51,10 +53,13 @@ def check_version(version: str, algo: str) -> str:
     saying what is allowed."""
     if version not in ROBOMIMIC_VERSIONS:
         raise ValueError(f"robomimic version {version!r}; allowed: {', '.join(ROBOMIMIC_VERSIONS)}")
-    if algo == cfg.DIFFUSION_POLICY and version != "0.5":
+    index = ROBOMIMIC_VERSIONS.index
+    since = algo_named(algo).robomimic_since
+    if index(version) < index(since):
+        older = [a.name for a in ALGOS.values() if index(a.robomimic_since) <= index(version)]
         raise ValueError(
-            f"robomimic {version} has no diffusion_policy (added in 0.5); write it as "
-            "robomimic 0.5, or train bc for an older robomimic"
+            f"robomimic {version} has no {algo} (added in {since}); write it as "
+            f"robomimic {since}, or train {' or '.join(older)} for an older robomimic"
         )
     return version
 
@@ -105,16 +110,16 @@ def model_entry(
     nets: Mapping[str, Any],
     *,
     version: str,
-    diffusion: bool = False,
+    with_ema: bool = False,
     ema: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The checkpoint's `model`: the state dict bare (0.3, 0.4), or wrapped with (empty)
-    optimizer and scheduler states and, for a diffusion policy, its `ema` weights (None when
-    EMA is off) (0.5)."""
+    optimizer and scheduler states and, `with_ema` (an algorithm that keeps them, e.g. a
+    diffusion policy), its `ema` weights (None when EMA is off) (0.5)."""
     if version != "0.5":
         return dict(nets)
     entry: dict[str, Any] = {"nets": dict(nets), "optimizers": {}, "lr_schedulers": {}}
-    if diffusion:
+    if with_ema:
         entry["ema"] = None if ema is None else dict(ema)
     return entry
 

@@ -14,7 +14,7 @@ An agent string names what acts in the episodes:
 | `ws://` / `wss://HOST:PORT` | `policy_server` | a policy served over the openpi protocol |
 
 Parsing reads nothing and imports nothing heavy; whether the file exists, and what it holds,
-is the loader's business (`dexdash.policy.loader`).
+is the loader's business (`dexdash.policy.agents.loader`).
 """
 
 from __future__ import annotations

@@ -18,16 +18,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
+from dexdash.policy.checkpoint import config as cfg
 
 if TYPE_CHECKING:
-    from dexdash.policy.checkpoint import Checkpoint
+    from dexdash.policy.checkpoint.file import Checkpoint
 
+NAME = "diffusion_policy"
 ROBOMIMIC_N_GROUPS = 8
 
 __all__ = [
     "DEXCAP_WINDOW",
     "FLAVORS",
+    "NAME",
     "PREDICTION_TYPES",
     "ROBOMIMIC_N_GROUPS",
     "ROBOMIMIC_UNET",
@@ -35,12 +37,16 @@ __all__ = [
     "CheckedNetwork",
     "DiffusionSettings",
     "UnetSizes",
+    "algo_config",
+    "check_checkpoint",
     "check_unet",
     "checked_network",
     "config_unet_sizes",
     "diffusion_settings",
     "inference_weights",
     "robomimic_builds",
+    "sample_horizons",
+    "train_config",
     "unet_sizes_of",
     "written_n_groups",
 ]
@@ -118,7 +124,7 @@ def diffusion_settings(
         kind = "ddim"
     else:
         raise ValueError("neither algo.ddpm.enabled nor algo.ddim.enabled is true; enable one")
-    algo = cfg.merge(cfg.default_config(cfg.DIFFUSION_POLICY), config)["algo"]
+    algo = cfg.merge({"algo": algo_config()}, config)["algo"]
     sched = algo[kind]
     horizon = algo["horizon"]
     to = _positive_int("algo.horizon.observation_horizon", horizon["observation_horizon"])
@@ -330,3 +336,76 @@ def checked_network(
     except ValueError as exc:
         raise CheckpointError(ckpt.path, f"{what}: {exc}") from None
     return CheckedNetwork(settings, weights, what, sizes)
+
+
+def check_checkpoint(ckpt: Checkpoint, obs_dim: int, dp_eval_steps: int | None) -> None:
+    """CheckpointError unless the checkpoint's settings and weights fit (`checked_network`)."""
+    checked_network(ckpt, obs_dim=obs_dim, dp_eval_steps=dp_eval_steps)
+
+
+def algo_config() -> dict[str, Any]:
+    """robomimic's default `algo` block of diffusion_policy, with dexdash's defaults."""
+    schedule = {"beta_schedule": "squaredcos_cap_v2", "clip_sample": True}
+    return {
+        # A constant rate (multistep without milestones); robomimic's template decays it on
+        # a cosine ("scheduler_type": "cosine", 500 warmup steps).
+        "optim_params": cfg.optim_params(
+            "adamw",
+            {
+                "step_every_batch": True,
+                "scheduler_type": "multistep",
+                "num_cycles": 0.5,
+                "warmup_steps": 0,
+                "epoch_schedule": [],
+            },
+            l2=1e-6,
+        ),
+        "horizon": {"observation_horizon": 2, "action_horizon": 8, "prediction_horizon": 16},
+        "unet": {
+            "enabled": True,
+            "diffusion_step_embed_dim": 256,
+            "down_dims": [256, 512, 1024],
+            "kernel_size": 5,
+            "n_groups": 8,
+        },
+        "ema": {"enabled": True, "power": 0.75},
+        "ddpm": {
+            "enabled": True,
+            "num_train_timesteps": 100,
+            "num_inference_timesteps": 100,
+            "prediction_type": "epsilon",
+            **schedule,
+        },
+        "ddim": {
+            "enabled": False,
+            "num_train_timesteps": 100,
+            "num_inference_timesteps": 10,
+            "set_alpha_to_one": True,
+            "steps_offset": 0,
+            "prediction_type": "epsilon",
+            **schedule,
+        },
+    }
+
+
+def train_config(config: dict[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The config a diffusion policy trains with: a sample stacks `observation_horizon`
+    frames and `prediction_horizon` actions, and enabling DDIM alone turns DDPM off."""
+    ddim_on = cfg.get(overrides or {}, "algo.ddim.enabled", None)
+    ddpm_given = cfg.get(overrides or {}, "algo.ddpm.enabled", None)
+    if ddim_on and ddpm_given is None:
+        config["algo"]["ddpm"]["enabled"] = False
+    horizon = config["algo"]["horizon"]
+    config["train"]["frame_stack"] = horizon["observation_horizon"]
+    config["train"]["seq_length"] = horizon["prediction_horizon"]
+    return config
+
+
+def sample_horizons(config: dict[str, Any]) -> tuple[int, int]:
+    """The observation frames and action steps of one training sample, recorded as the
+    config's `train.frame_stack` and `train.seq_length` (ValueError for a config that does
+    not check)."""
+    settings = diffusion_settings(config)
+    to, tp = settings.observation_horizon, settings.prediction_horizon
+    config["train"].update(frame_stack=to, seq_length=tp)
+    return to, tp

@@ -4,8 +4,8 @@ Files are always opened with `torch.load(path, map_location="cpu", weights_only=
 file that holds pickled Python objects other than tensors and plain containers is refused,
 and nothing in it runs. `trust_checkpoint=True` lifts that for files the user vouches for.
 `read_checkpoint(path)` reads the same dict without torch, weights as shape-and-dtype stubs
-(`dexdash.policy.torch_file`): what a server checks before it queues a job. torch is imported
-only when a file is loaded or saved.
+(`dexdash.policy.checkpoint.torch_file`): what a server checks before it queues a job. torch
+is imported only when a file is loaded or saved.
 """
 
 from __future__ import annotations
@@ -26,13 +26,18 @@ import numpy as np
 
 from dexdash.contract import ACTION_DIM
 from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
+from dexdash.policy.algos import ALGOS, SUPPORTED_ALGOS
 from dexdash.policy.base import CheckpointInfo
-from dexdash.policy.normalize import ROBOMIMIC_VERSIONS
-from dexdash.policy.torch_file import LEGACY_MAGIC, ZIP_MAGIC, UnsafePickleError, read_torch_file
+from dexdash.policy.checkpoint import config as cfg
+from dexdash.policy.checkpoint.normalize import ROBOMIMIC_VERSIONS
+from dexdash.policy.checkpoint.torch_file import (
+    LEGACY_MAGIC,
+    ZIP_MAGIC,
+    UnsafePickleError,
+    read_torch_file,
+)
 
 REQUIRED_KEYS = ("model", "config", "algo_name", "env_metadata", "shape_metadata")
-SUPPORTED_ALGOS = (cfg.BC, cfg.DIFFUSION_POLICY)
 OBS_MODALITIES = ("low_dim", "rgb", "depth", "scan")
 # The top-level key under which dexdash's training records what robomimic's keys cannot (its
 # version, the robomimic form it wrote, GroupNorm groups); robomimic ignores unknown keys.
@@ -100,10 +105,11 @@ class Checkpoint:
     def flavor(self) -> str:
         """Whose code wrote the file: "dexcap" for DexCap's robomimic fork (its diffusion
         policy executes another window of each chunk), else "robomimic" (robomimic or
-        dexdash). The fork's files are told by what they lack: an `env_metadata` (it saves
-        {}), `variable_state`, optimizer state and dexdash's record."""
+        dexdash). The fork's files (of an algorithm it writes) are told by what they lack:
+        an `env_metadata` (it saves {}), `variable_state`, optimizer state and dexdash's
+        record."""
         if (
-            self.algo_name == cfg.DIFFUSION_POLICY
+            ALGOS[self.algo_name].dexcap
             and not self.env_metadata
             and "variable_state" not in self.raw
             and "optimizers" not in self.model

@@ -22,8 +22,8 @@ from typing import cast
 import torch
 from torch import nn
 
-from dexdash.policy.encoders import CropRandomizer, PointNet, VisualCore, replace_bn_with_gn
-from dexdash.policy.obs_spec import ObsSpec, PointCloudSettings, RgbSettings, VisionKey
+from dexdash.policy.checkpoint.obs_spec import ObsSpec, PointCloudSettings, RgbSettings, VisionKey
+from dexdash.policy.nn.encoders import CropRandomizer, PointNet, VisualCore, replace_bn_with_gn
 
 __all__ = ["ObservationEncoder", "ObservationGroupEncoder", "process_images"]
 
@@ -122,3 +122,9 @@ class ObservationGroupEncoder(nn.Module):
 
     def forward(self, lowdim: torch.Tensor, vision: Mapping[str, torch.Tensor]) -> torch.Tensor:
         return self.nets["obs"](lowdim, vision)
+
+
+def vision_encoder(spec: ObsSpec) -> ObservationGroupEncoder | None:
+    """The encoder of `spec`'s vision keys; None for a low-dim policy (robomimic's low-dim
+    encoder has no parameters)."""
+    return ObservationGroupEncoder(spec) if spec.vision else None

@@ -271,7 +271,7 @@ class PointNet(nn.Module):
     then `fc_layers.0`, a Linear. DexCap builds it with C = 6 (xyz + rgb), layers 32, 64,
     128, 256 and 64 outputs. Where DexCap keeps a random 1000 of more points inside the
     forward pass (an unseeded `randperm`), dexdash's policies subsample before it, from a
-    generator seeded per episode (`dexdash.policy.obs_spec.ObsSpec.vision_inputs`); the
+    generator seeded per episode (`dexdash.policy.checkpoint.obs_spec.ObsSpec.vision_inputs`); the
     network is pointwise up to the max pool, so which order the points come in is immaterial.
     """
 

@@ -1,7 +1,7 @@
 """robomimic's Diffusion Policy (UNet): networks, noise schedulers and the rollout policy.
 
 Low-dim observations condition the UNet as they are; images and point clouds go through the
-obs encoder first (`dexdash.policy.obs_encoder`: robomimic's `VisualCore` with GroupNorm,
+obs encoder first (`dexdash.policy.nn.obs_encoder`: robomimic's `VisualCore` with GroupNorm,
 DexCap's `PointNet`), one frame at a time.
 
 Inference follows robomimic: the last `To` observations (the first one repeated at episode
@@ -19,19 +19,26 @@ import numpy as np
 import torch
 from torch import nn
 
-from dexdash.policy.base import Observation, check_batch, check_row, check_rows, check_seeds
-from dexdash.policy.checkpoint import Checkpoint
-from dexdash.policy.device import resolve_device
-from dexdash.policy.diffusion_config import (
+from dexdash.policy.algos.diffusion_policy.config import (
     DiffusionSettings,
     UnetSizes,
     checked_network,
     diffusion_settings,
 )
-from dexdash.policy.obs_spec import ObsSpec, load_weights, obs_spec
-from dexdash.policy.sampler import DDIMSampler, DDPMSampler
-from dexdash.policy.step_inputs import StepInputs, cloud_generators, stack_inputs, step_inputs
-from dexdash.policy.unet import ConditionalUnet1D
+from dexdash.policy.algos.diffusion_policy.sampler import DDIMSampler, DDPMSampler
+from dexdash.policy.algos.step_inputs import (
+    StepInputs,
+    cloud_generators,
+    seeded_generators,
+    stack_inputs,
+    step_inputs,
+)
+from dexdash.policy.base import Observation, check_batch, check_row, check_rows, check_seeds
+from dexdash.policy.checkpoint.file import Checkpoint
+from dexdash.policy.checkpoint.obs_spec import ObsSpec, load_weights, obs_spec
+from dexdash.policy.device import resolve_device
+from dexdash.policy.nn.obs_encoder import vision_encoder
+from dexdash.policy.nn.unet import ConditionalUnet1D
 
 __all__ = [
     "ConditionalUnet1D",
@@ -54,39 +61,35 @@ def _scheduler_kwargs(settings: DiffusionSettings) -> dict[str, Any]:
     }
 
 
+def _with_timesteps(settings: DiffusionSettings, ddpm: Any, ddim: Any) -> Any:
+    """`ddpm` or `ddim` (a scheduler class) built from `settings`, its inference timesteps
+    already set."""
+    common = _scheduler_kwargs(settings)
+    if settings.scheduler == "ddpm":
+        built = ddpm(**common)
+    else:
+        built = ddim(
+            **common,
+            set_alpha_to_one=settings.set_alpha_to_one,
+            steps_offset=settings.steps_offset,
+        )
+    built.set_timesteps(settings.num_inference_timesteps)
+    return built
+
+
 def make_noise_scheduler(settings: DiffusionSettings) -> Any:
     """The diffusers scheduler of `settings` (training adds noise with it), its inference
     timesteps already set. (diffusers' schedulers are typed as Any: their methods are not
     declared on the classes.)"""
     from diffusers import DDIMScheduler, DDPMScheduler
 
-    common = _scheduler_kwargs(settings)
-    scheduler: Any
-    if settings.scheduler == "ddpm":
-        scheduler = DDPMScheduler(**common)
-    else:
-        scheduler = DDIMScheduler(
-            **common,
-            set_alpha_to_one=settings.set_alpha_to_one,
-            steps_offset=settings.steps_offset,
-        )
-    scheduler.set_timesteps(settings.num_inference_timesteps)
-    return scheduler
+    return _with_timesteps(settings, DDPMScheduler, DDIMScheduler)
 
 
 def make_sampler(settings: DiffusionSettings) -> DDPMSampler | DDIMSampler:
-    """The inference-time sampler of `settings` (`dexdash.policy.sampler`: diffusers'
-    steps without its import), its inference timesteps already set."""
-    common = _scheduler_kwargs(settings)
-    if settings.scheduler == "ddpm":
-        sampler: DDPMSampler | DDIMSampler = DDPMSampler(**common)
-    else:
-        sampler = DDIMSampler(
-            **common,
-            set_alpha_to_one=settings.set_alpha_to_one,
-            steps_offset=settings.steps_offset,
-        )
-    sampler.set_timesteps(settings.num_inference_timesteps)
+    """The inference-time sampler of `settings` (`sampler`: diffusers' steps without its
+    import), its inference timesteps already set."""
+    sampler: DDPMSampler | DDIMSampler = _with_timesteps(settings, DDPMSampler, DDIMSampler)
     return sampler
 
 
@@ -120,10 +123,6 @@ def build_nets(
     obs_encoder = LowDimObsEncoder(obs_dim) if encoder is None else encoder
     policy = nn.ModuleDict({"obs_encoder": obs_encoder, "noise_pred_net": unet})
     return nn.ModuleDict({"policy": policy}).float()
-
-
-def _generators(seeds: Sequence[int]) -> list[torch.Generator]:
-    return [torch.Generator(device="cpu").manual_seed(int(s)) for s in seeds]
 
 
 class DiffusionPolicy:
@@ -164,12 +163,7 @@ class DiffusionPolicy:
         config enables EMA, else the trained ones (what robomimic acts with)."""
         spec = obs_spec(ckpt)
         net = checked_network(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
-        encoder = None
-        if spec.vision:
-            from dexdash.policy.obs_encoder import ObservationGroupEncoder
-
-            encoder = ObservationGroupEncoder(spec)
-        nets = build_nets(net.sizes, obs_dim=spec.obs_dim, encoder=encoder)
+        nets = build_nets(net.sizes, obs_dim=spec.obs_dim, encoder=vision_encoder(spec))
         load_weights(ckpt, nets, net.weights, net.weights_name)
         return cls(nets, net.settings, spec, device=device)
 
@@ -189,7 +183,7 @@ class DiffusionPolicy:
         """Start `n` episodes: empty observation histories and action queues."""
         seeds = check_seeds(n, seeds)
         self._n = n
-        self._generators = None if seeds is None else _generators(seeds)
+        self._generators = None if seeds is None else seeded_generators(seeds)
         self._obs_history: list[deque[StepInputs]] = [
             deque(maxlen=self.settings.observation_horizon) for _ in range(n)
         ]
@@ -202,7 +196,7 @@ class DiffusionPolicy:
         self._obs_history[row] = deque(maxlen=self.settings.observation_horizon)
         self._action_queue[row] = deque()
         if self._generators is not None:
-            self._generators[row] = _generators([seed])[0]
+            self._generators[row] = seeded_generators([seed])[0]
         fresh = cloud_generators(self.spec, [seed], 1)
         if self._cloud_rngs is not None and fresh is not None:
             self._cloud_rngs[row] = fresh[0]

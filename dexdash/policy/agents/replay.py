@@ -18,7 +18,7 @@ import numpy as np
 from dexdash.contract import ACTION_DIM
 from dexdash.errors import DatasetError, UnknownNameError
 from dexdash.io.hdf5 import DatasetReader
-from dexdash.policy.agent_ref import REPLAY_PREFIX
+from dexdash.policy.agents.ref import REPLAY_PREFIX
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
 
 ON_END = ("hold", "error")

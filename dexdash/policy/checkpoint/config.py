@@ -1,4 +1,5 @@
-"""robomimic-shaped training configs: defaults per algorithm, merging and dotted look-ups."""
+"""robomimic-shaped configs: the blocks every algorithm shares, merging and dotted look-ups
+(each algorithm's `algo` block is in `dexdash.policy.algos.<name>.config`)."""
 
 from __future__ import annotations
 
@@ -7,18 +8,13 @@ from collections.abc import Mapping
 from typing import Any
 
 from dexdash.contract import LOW_DIM_OBS_KEYS
-from dexdash.errors import UnknownNameError
-
-DIFFUSION_POLICY = "diffusion_policy"
-BC = "bc"
-TRAINABLE_ALGOS = (BC, DIFFUSION_POLICY)
 
 ACTION_KEY = "actions"  # robomimic's `train.action_keys` default: the dataset's `actions`
 
 _MISSING = object()
 
 
-def _common(algo_name: str) -> dict[str, Any]:
+def common_config(algo_name: str) -> dict[str, Any]:
     """Every block robomimic 0.5's `train.py` writes besides `algo` (its `config.dump()`), with
     dexdash's defaults where they differ from robomimic's (obs normalisation on, min_max
     actions, 400-step rollouts)."""
@@ -113,107 +109,16 @@ def _encoder(core_class: str | None) -> dict[str, Any]:
     }
 
 
-def _diffusion_algo() -> dict[str, Any]:
-    schedule = {"beta_schedule": "squaredcos_cap_v2", "clip_sample": True}
+def optim_params(optimizer_type: str, schedule: Mapping[str, Any], *, l2: float) -> dict[str, Any]:
+    """An `algo.optim_params` block: the policy's optimizer, its learning rate (1e-4, decay
+    factor 0.1, then `schedule`'s settings) and its L2 regularisation."""
     return {
-        "optim_params": {
-            "policy": {
-                "optimizer_type": "adamw",
-                # A constant rate (multistep without milestones); robomimic's template
-                # decays it on a cosine ("scheduler_type": "cosine", 500 warmup steps).
-                "learning_rate": {
-                    "initial": 1e-4,
-                    "decay_factor": 0.1,
-                    "step_every_batch": True,
-                    "scheduler_type": "multistep",
-                    "num_cycles": 0.5,
-                    "warmup_steps": 0,
-                    "epoch_schedule": [],
-                },
-                "regularization": {"L2": 1e-6},
-            }
-        },
-        "horizon": {"observation_horizon": 2, "action_horizon": 8, "prediction_horizon": 16},
-        "unet": {
-            "enabled": True,
-            "diffusion_step_embed_dim": 256,
-            "down_dims": [256, 512, 1024],
-            "kernel_size": 5,
-            "n_groups": 8,
-        },
-        "ema": {"enabled": True, "power": 0.75},
-        "ddpm": {
-            "enabled": True,
-            "num_train_timesteps": 100,
-            "num_inference_timesteps": 100,
-            "prediction_type": "epsilon",
-            **schedule,
-        },
-        "ddim": {
-            "enabled": False,
-            "num_train_timesteps": 100,
-            "num_inference_timesteps": 10,
-            "set_alpha_to_one": True,
-            "steps_offset": 0,
-            "prediction_type": "epsilon",
-            **schedule,
-        },
+        "policy": {
+            "optimizer_type": optimizer_type,
+            "learning_rate": {"initial": 1e-4, "decay_factor": 0.1, **schedule},
+            "regularization": {"L2": l2},
+        }
     }
-
-
-def _bc_algo() -> dict[str, Any]:
-    low_noise = {"std_activation": "softplus", "low_noise_eval": True}
-    return {
-        "optim_params": {
-            "policy": {
-                "optimizer_type": "adam",
-                "learning_rate": {
-                    "initial": 1e-4,
-                    "decay_factor": 0.1,
-                    "epoch_schedule": [],
-                    "scheduler_type": "multistep",
-                },
-                "regularization": {"L2": 0.0},
-            }
-        },
-        "loss": {"l2_weight": 1.0, "l1_weight": 0.0, "cos_weight": 0.0},
-        "actor_layer_dims": [1024, 1024],
-        "gaussian": {
-            "enabled": False,
-            "fixed_std": False,
-            "init_std": 0.1,
-            "min_std": 0.01,
-            **low_noise,
-        },
-        "gmm": {"enabled": False, "num_modes": 5, "min_std": 0.0001, **low_noise},
-        "vae": {"enabled": False},
-        "rnn": {
-            "enabled": False,
-            "horizon": 10,
-            "hidden_dim": 400,
-            "rnn_type": "LSTM",
-            "num_layers": 2,
-            "open_loop": False,
-            "kwargs": {"bidirectional": False},
-        },
-        "transformer": {"enabled": False},
-    }
-
-
-def default_config(algo_name: str) -> dict[str, Any]:
-    """The full default config of a trainable algorithm (`bc` or `diffusion_policy`)."""
-    if algo_name == DIFFUSION_POLICY:
-        config = _common(algo_name)
-        config["algo"] = _diffusion_algo()
-        horizon = config["algo"]["horizon"]
-        config["train"]["frame_stack"] = horizon["observation_horizon"]
-        config["train"]["seq_length"] = horizon["prediction_horizon"]
-        return config
-    if algo_name == BC:
-        config = _common(algo_name)
-        config["algo"] = _bc_algo()
-        return config
-    raise UnknownNameError("algorithm", algo_name, TRAINABLE_ALGOS)
 
 
 def merge(base: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -237,13 +142,3 @@ def get(config: Mapping[str, Any], dotted: str, default: Any = _MISSING) -> Any:
             return default
         node = node[part]
     return node
-
-
-def bc_layer_dims(config: Mapping[str, Any], *, allow_empty: bool = False) -> list[int]:
-    """`algo.actor_layer_dims` of a bc config (robomimic's default when missing); ValueError
-    when empty, unless `allow_empty` (BC-RNN: the RNN's output feeds the head directly)."""
-    default = default_config(BC)["algo"]["actor_layer_dims"]
-    dims = [int(d) for d in get(config, "algo.actor_layer_dims", default)]
-    if not dims and not allow_empty:
-        raise ValueError("algo.actor_layer_dims is empty; give at least one hidden width")
-    return dims

@@ -4,11 +4,11 @@ The networks carry robomimic's parameter names (`policy.nets.mlp._model.*`,
 `policy.nets.decoder.nets.<output>.*`, `policy.nets.rnn.nets.*` for the RNN and its
 `per_step_net`), so robomimic's checkpoints load unchanged; their sizes are read from the
 state dict, which is the truth of what was trained. What is computed is what robomimic's
-`RolloutPolicy` computes (see `dexdash.policy.bc_config` for the variants):
+`RolloutPolicy` computes (see `dexdash.policy.algos.bc.config` for the variants):
 
-- features: the normalised low-dim observations (`dexdash.policy.obs_spec`), float32,
+- features: the normalised low-dim observations (`dexdash.policy.checkpoint.obs_spec`), float32,
   with the encoded images and point clouds in robomimic's key order when the policy reads
-  them (`policy.nets.encoder`, `dexdash.policy.obs_encoder`);
+  them (`policy.nets.encoder`, `dexdash.policy.nn.obs_encoder`);
 - MLP: Linear + ReLU for every hidden layer, the last one included, then one Linear per
   output; the action is `tanh` of the `action` output;
 - Gaussian head (low-noise evaluation): `tanh(clamp(mean, -9, 9))`, nothing drawn;
@@ -35,13 +35,18 @@ import torch
 from torch import nn
 
 from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
+from dexdash.policy.algos.bc.config import BCSettings, RNNSettings, bc_settings, layer_dims
+from dexdash.policy.algos.step_inputs import (
+    batch_inputs,
+    cloud_generators,
+    seeded_generators,
+    step_inputs,
+)
 from dexdash.policy.base import Observation, check_batch, check_row, check_rows, check_seeds
-from dexdash.policy.bc_config import BCSettings, RNNSettings, bc_settings
-from dexdash.policy.checkpoint import Checkpoint
+from dexdash.policy.checkpoint.file import Checkpoint
+from dexdash.policy.checkpoint.obs_spec import ObsSpec, load_weights, obs_spec
 from dexdash.policy.device import resolve_device
-from dexdash.policy.obs_spec import ObsSpec, load_weights, obs_spec
-from dexdash.policy.step_inputs import batch_inputs, cloud_generators, step_inputs
+from dexdash.policy.nn.obs_encoder import vision_encoder
 
 __all__ = ["BCPolicy", "build_nets", "head_outputs"]
 
@@ -188,7 +193,7 @@ def build_nets(
     `obs_dim` features; a low-dim policy needs none (robomimic's has no parameters)."""
     settings = bc_settings(config)
     if state is not None:
-        layer_dims = _layer_dims(state)
+        hidden = _layer_dims(state)
         if settings.rnn is not None:
             settings = BCSettings(
                 settings.head, settings.num_modes, _rnn_sizes(state, settings.rnn)
@@ -198,15 +203,11 @@ def build_nets(
             if logits is not None:
                 settings = BCSettings("gmm", int(logits.shape[0]), settings.rnn)
     else:
-        layer_dims = cfg.bc_layer_dims(config, allow_empty=settings.rnn is not None)
-    actor = _Actor(settings, obs_dim=obs_dim, action_dim=action_dim, layer_dims=layer_dims)
+        hidden = layer_dims(config, allow_empty=settings.rnn is not None)
+    actor = _Actor(settings, obs_dim=obs_dim, action_dim=action_dim, layer_dims=hidden)
     if encoder is not None:
         actor.nets["encoder"] = encoder
     return nn.ModuleDict({"policy": actor}).float()
-
-
-def _generators(seeds: Sequence[int]) -> list[torch.Generator]:
-    return [torch.Generator().manual_seed(int(s)) for s in seeds]
 
 
 class BCPolicy:
@@ -231,18 +232,13 @@ class BCPolicy:
         state = ckpt.model.get("nets", ckpt.model)
         if not isinstance(state, Mapping):
             raise CheckpointError(ckpt.path, f"model['nets'] is a {type(state).__name__}")
-        encoder = None
-        if spec.vision:
-            from dexdash.policy.obs_encoder import ObservationGroupEncoder
-
-            encoder = ObservationGroupEncoder(spec)
         try:
             nets = build_nets(
                 ckpt.config,
                 obs_dim=spec.obs_dim,
                 action_dim=ckpt.action_dim,
                 state=state,
-                encoder=encoder,
+                encoder=vision_encoder(spec),
             )
         except ValueError as exc:
             raise CheckpointError(ckpt.path, str(exc)) from None
@@ -254,7 +250,7 @@ class BCPolicy:
         seeds = check_seeds(n, seeds)
         self._n = n
         self._generators: list[torch.Generator] | None = (
-            None if seeds is None else _generators(seeds)
+            None if seeds is None else seeded_generators(seeds)
         )
         self._steps = [0] * n
         self._rnn_state: Any = None
@@ -266,7 +262,7 @@ class BCPolicy:
         row = check_row("BCPolicy", self._n, row)
         self._steps[row] = 0
         if self._generators is not None:
-            self._generators[row] = _generators([seed])[0]
+            self._generators[row] = seeded_generators([seed])[0]
         fresh = cloud_generators(self.spec, [seed], 1)
         if self._cloud_rngs is not None and fresh is not None:
             self._cloud_rngs[row] = fresh[0]

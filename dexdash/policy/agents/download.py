@@ -23,7 +23,7 @@ from typing import IO
 from tqdm import tqdm
 
 from dexdash.errors import CheckpointError, DexdashError
-from dexdash.policy.agent_ref import HF_PREFIX
+from dexdash.policy.agents.ref import HF_PREFIX
 
 CACHE_ENV = "DEXDASH_CACHE"
 _CHUNK = 1 << 20

@@ -14,7 +14,7 @@ import numpy as np
 
 from dexdash.contract import ACTION_DIM
 from dexdash.errors import ActionError, DexdashError
-from dexdash.policy.agent_ref import EXPERT
+from dexdash.policy.agents.ref import EXPERT
 from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
 
 

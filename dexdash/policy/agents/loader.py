@@ -1,138 +1,49 @@
 """From an agent string (`AgentRef`) to its policy, or to what it is without loading it.
 
 - `open_agent(agent)` opens the agent once (a checkpoint file, the demo, the expert, a
-  replay dataset): `.info` says what it is, `.policy(dp_eval_steps=..., device=...)` builds
-  its policy. `load_agent(agent)` is both at once.
+  replay dataset, a policy server): `.info` says what it is, `.policy(dp_eval_steps=...,
+  device=...)` builds its policy. `load_agent(agent)` is both at once.
 - `read_agent_info(agent)` says what the agent is and checks that dexdash can run it,
   without torch and without building a network (the checkpoint's metadata and config are
   read, its weights are not): what the server does before it queues a job.
 - `policy_from_checkpoint` / `env_from_checkpoint` are robomimic's FileUtils helpers.
 
-torch is imported only to build a checkpoint's policy, so an expert or replay run, and the
-HTTP server, never import it.
+Each agent kind has its `Resolver` (`RESOLVERS`); a checkpoint's algorithm is looked up in
+`dexdash.policy.algos.ALGOS`. torch is imported only to build a checkpoint's policy, so an
+expert or replay run, and the HTTP server, never import it.
 """
 
 from __future__ import annotations
 
 import copy
-import importlib.resources
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 from dexdash.errors import CheckpointError
-from dexdash.policy import config as cfg
-from dexdash.policy.agent_ref import AGENT_FORMS, DEMO, DEMO_FILES, AgentRef
+from dexdash.policy.agents.files import fetch_checkpoint
+from dexdash.policy.agents.ref import CHECKPOINT_KINDS, AgentRef
+from dexdash.policy.algos import algo, no_eval_steps
 from dexdash.policy.base import CheckpointInfo, Policy
-from dexdash.policy.checkpoint import Checkpoint, load_checkpoint, read_checkpoint
+from dexdash.policy.checkpoint.file import Checkpoint, load_checkpoint, read_checkpoint
 
 if TYPE_CHECKING:
     import torch
 
     from dexdash.env import Env
-    from dexdash.policy.remote import RemoteOptions
+    from dexdash.policy.agents.remote import RemoteOptions
 
 __all__ = [
+    "RESOLVERS",
     "OpenedAgent",
-    "build_policy",
-    "check_policy",
-    "demo_checkpoint_path",
+    "Resolver",
     "env_from_checkpoint",
-    "fetch_checkpoint",
     "load_agent",
     "open_agent",
     "policy_from_checkpoint",
     "read_agent_info",
 ]
-
-
-def _no_eval_steps(source: str, algo_name: str) -> CheckpointError:
-    return CheckpointError(
-        source,
-        f"dp_eval_steps only applies to diffusion_policy agents; this agent is {algo_name}",
-    )
-
-
-def demo_checkpoint_path(name: str = DEMO) -> Path:
-    """The checkpoint of a bundled demo (`demo`, `demo_vision`) inside the installed package."""
-    if name not in DEMO_FILES:
-        raise CheckpointError(name, f"not a bundled demo; the demos are {', '.join(DEMO_FILES)}")
-    path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_FILES[name]))
-    if not path.is_file():
-        raise CheckpointError(path, f"the bundled {name} checkpoint is missing from this install")
-    return path
-
-
-def fetch_checkpoint(
-    ref: AgentRef, *, cache_dir: str | os.PathLike | None = None, progress: bool = False
-) -> Path:
-    """The local file of a checkpoint agent: the bundled demo, a path, or a download (URLs
-    and `hf://` files, cached)."""
-    if ref.kind == "demo":
-        return demo_checkpoint_path(ref.target)
-    if ref.kind == "url":
-        from dexdash.policy.download import download
-
-        return download(ref.target, cache_dir=cache_dir, progress=progress)
-    if ref.kind == "hf":
-        from dexdash.policy.download import hf_download
-
-        return hf_download(ref.target, cache_dir=cache_dir)
-    if ref.kind == "upload":
-        raise CheckpointError(
-            ref.text,
-            "names a checkpoint uploaded to a dexdash server; only that server runs it "
-            "(submit the job there, or give the checkpoint's file)",
-        )
-    if ref.kind == "checkpoint":
-        path = Path(ref.target)
-        if not path.exists():
-            raise CheckpointError(
-                ref.text, f"no such file; an agent is one of: {', '.join(AGENT_FORMS)}"
-            )
-        return path
-    raise ValueError(f"{ref.text!r} is a {ref.kind} agent, not a checkpoint")
-
-
-def check_policy(ckpt: Checkpoint, *, dp_eval_steps: int | None = None) -> None:
-    """Raise CheckpointError unless dexdash can build `ckpt`'s policy (with `dp_eval_steps`),
-    judged from its config and metadata alone (no torch; the weights load in a worker)."""
-    from dexdash.policy.obs_spec import obs_spec
-
-    spec = obs_spec(ckpt)  # obs keys, sizes and normalisation stats
-    if ckpt.algo_name == cfg.DIFFUSION_POLICY:
-        from dexdash.policy.diffusion_config import checked_network
-
-        checked_network(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
-        return
-    if dp_eval_steps is not None:
-        raise _no_eval_steps(str(ckpt.path), ckpt.algo_name)
-    from dexdash.policy.bc_config import bc_settings
-
-    try:
-        bc_settings(ckpt.config)
-    except ValueError as exc:
-        raise CheckpointError(ckpt.path, str(exc)) from None
-
-
-def build_policy(
-    ckpt: Checkpoint,
-    *,
-    device: str | torch.device | None = None,
-    dp_eval_steps: int | None = None,
-) -> Policy:
-    """The rollout policy of a loaded checkpoint."""
-    if ckpt.algo_name == cfg.DIFFUSION_POLICY:
-        from dexdash.policy.diffusion import DiffusionPolicy
-
-        return DiffusionPolicy.from_checkpoint(ckpt, device=device, dp_eval_steps=dp_eval_steps)
-    if dp_eval_steps is not None:
-        raise _no_eval_steps(str(ckpt.path), ckpt.algo_name)
-    from dexdash.policy.bc import BCPolicy
-
-    return BCPolicy.from_checkpoint(ckpt, device=device)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,19 +61,118 @@ class OpenedAgent:
         return self._build(device, dp_eval_steps)
 
 
+@dataclass(frozen=True)
+class OpenOptions:
+    """How agents are opened: pickled code allowed, the download cache and its progress
+    bar, a policy server's connection options."""
+
+    trust_checkpoint: bool = False
+    cache_dir: str | os.PathLike | None = None
+    progress: bool = True
+    remote: RemoteOptions | None = None
+
+
+@dataclass(frozen=True)
+class Resolver:
+    """How one kind of agent is opened (`open`), and what it is without building its
+    policy (`read_info`: torch-free, `dp_eval_steps` checked)."""
+
+    open: Callable[[AgentRef, OpenOptions], OpenedAgent]
+    read_info: Callable[[AgentRef, OpenOptions, int | None], CheckpointInfo]
+
+
 def _fixed(ref: AgentRef, policy: Policy, info: CheckpointInfo) -> OpenedAgent:
+    """An agent whose policy is made when it is opened and takes no build options."""
+
     def build(device: Any, dp_eval_steps: int | None) -> Policy:
         if dp_eval_steps is not None:
-            raise _no_eval_steps(ref.text, info.algo_name)
+            raise no_eval_steps(ref.text, info.algo_name)
         return policy
 
     return OpenedAgent(ref, info, build)
 
 
-def _replay_policy(ref: AgentRef) -> Any:
-    from dexdash.policy.replay import ReplayPolicy
+def _opened_info(ref: AgentRef, options: OpenOptions, dp_eval_steps: int | None) -> CheckpointInfo:
+    info = RESOLVERS[ref.kind].open(ref, options).info
+    if dp_eval_steps is not None:
+        raise no_eval_steps(ref.text, info.algo_name)
+    return info
 
-    return ReplayPolicy(ref.target)
+
+def _open_expert(ref: AgentRef, options: OpenOptions) -> OpenedAgent:
+    from dexdash.policy.agents.expert import ExpertAgent
+
+    expert = ExpertAgent()
+    return _fixed(ref, cast(Policy, expert), expert.info())  # bound to its env later
+
+
+def _open_replay(ref: AgentRef, options: OpenOptions) -> OpenedAgent:
+    from dexdash.policy.agents.replay import ReplayPolicy
+
+    replay = ReplayPolicy(ref.target)
+    return _fixed(ref, cast(Policy, replay), replay.info())
+
+
+def _open_server(ref: AgentRef, options: OpenOptions) -> OpenedAgent:
+    from dexdash.policy.agents.remote import RemotePolicy, server_info
+
+    served = RemotePolicy(ref.target, options.remote)
+    return _fixed(ref, served, server_info(ref.target, served.metadata))
+
+
+def _server_info(ref: AgentRef, options: OpenOptions, dp_eval_steps: int | None) -> CheckpointInfo:
+    """Its metadata, from one connection."""
+    from dexdash.errors import PolicyServerUnavailable
+    from dexdash.policy.agents.remote import read_server_info
+
+    try:
+        info = read_server_info(ref.target)
+    except PolicyServerUnavailable as exc:
+        raise CheckpointError(ref.text, str(exc)) from None
+    if dp_eval_steps is not None:
+        raise no_eval_steps(ref.text, info.algo_name)
+    return info
+
+
+def _open_checkpoint(ref: AgentRef, options: OpenOptions) -> OpenedAgent:
+    path = fetch_checkpoint(ref, cache_dir=options.cache_dir, progress=options.progress)
+    ckpt = load_checkpoint(path, trust_checkpoint=options.trust_checkpoint)
+
+    def build(device: Any, dp_eval_steps: int | None) -> Policy:
+        return algo(ckpt.algo_name).build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
+
+    return OpenedAgent(ref, ckpt.info(ref.text), build)
+
+
+def _checkpoint_info(
+    ref: AgentRef, options: OpenOptions, dp_eval_steps: int | None
+) -> CheckpointInfo:
+    """The checkpoint's metadata and config, checked; its weights as shapes only."""
+    path = fetch_checkpoint(ref, cache_dir=options.cache_dir, progress=options.progress)
+    ckpt = read_checkpoint(path)
+    check_policy(ckpt, dp_eval_steps=dp_eval_steps)
+    return ckpt.info(ref.text)
+
+
+RESOLVERS: dict[str, Resolver] = {
+    "expert": Resolver(_open_expert, _opened_info),
+    "replay": Resolver(_open_replay, _opened_info),
+    "policy_server": Resolver(_open_server, _server_info),
+    **{kind: Resolver(_open_checkpoint, _checkpoint_info) for kind in CHECKPOINT_KINDS},
+}
+
+
+def check_policy(ckpt: Checkpoint, *, dp_eval_steps: int | None = None) -> None:
+    """Raise CheckpointError unless dexdash can build `ckpt`'s policy (with `dp_eval_steps`),
+    judged from its config and metadata alone (no torch; the weights load in a worker)."""
+    from dexdash.policy.checkpoint.obs_spec import obs_spec
+
+    spec = obs_spec(ckpt)  # obs keys, sizes and normalisation stats
+    algo(ckpt.algo_name).check_checkpoint(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
+
+
+def _ref(agent: str | os.PathLike | AgentRef) -> AgentRef:
+    return agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
 
 
 def open_agent(
@@ -175,28 +185,9 @@ def open_agent(
 ) -> OpenedAgent:
     """Open the agent (see `AgentRef`): its file is read once, its policy built on demand.
     A policy server (`ws://`) is connected to here, with `remote`'s options."""
-    ref = agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
-    if ref.kind == "expert":
-        from dexdash.policy.expert import ExpertAgent
-
-        expert = ExpertAgent()
-        return _fixed(ref, cast(Policy, expert), expert.info())  # bound to its env later
-    if ref.kind == "replay":
-        replay = _replay_policy(ref)
-        return _fixed(ref, replay, replay.info())
-    if ref.kind == "policy_server":
-        from dexdash.policy.remote import RemotePolicy, server_info
-
-        served = RemotePolicy(ref.target, remote)
-        return _fixed(ref, served, server_info(ref.target, served.metadata))
-    path = fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress)
-    ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
-    info = ckpt.info(ref.text)
-
-    def build(device: Any, dp_eval_steps: int | None) -> Policy:
-        return build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
-
-    return OpenedAgent(ref, info, build)
+    ref = _ref(agent)
+    options = OpenOptions(trust_checkpoint, cache_dir, progress, remote)
+    return RESOLVERS[ref.kind].open(ref, options)
 
 
 def load_agent(
@@ -224,32 +215,15 @@ def read_agent_info(
 ) -> CheckpointInfo:
     """What the agent is, checked as far as its metadata allows, without torch: a bad or
     unsafe checkpoint, or a `dp_eval_steps` it cannot take, is a CheckpointError."""
-    ref = agent if isinstance(agent, AgentRef) else AgentRef.parse(agent)
+    ref = _ref(agent)
+    options = OpenOptions(cache_dir=cache_dir, progress=progress)
     try:
-        if ref.kind in ("expert", "replay"):
-            info = open_agent(ref).info
-            if dp_eval_steps is not None:
-                raise _no_eval_steps(ref.text, info.algo_name)
-            return info
-        if ref.kind == "policy_server":  # its metadata, from one connection
-            from dexdash.errors import PolicyServerUnavailable
-            from dexdash.policy.remote import read_server_info
-
-            try:
-                info = read_server_info(ref.target)
-            except PolicyServerUnavailable as exc:
-                raise CheckpointError(ref.text, str(exc)) from None
-            if dp_eval_steps is not None:
-                raise _no_eval_steps(ref.text, info.algo_name)
-            return info
-        ckpt = read_checkpoint(fetch_checkpoint(ref, cache_dir=cache_dir, progress=progress))
+        return RESOLVERS[ref.kind].read_info(ref, options, dp_eval_steps)
     except OSError as exc:  # a name too long, a permission, an I/O error: said, not raised
         reason = exc.strerror or type(exc).__name__
         raise CheckpointError(ref.text, f"cannot be read: {reason}") from None
     except UnicodeError:
         raise CheckpointError(ref.text, "is not a path this system can encode") from None
-    check_policy(ckpt, dp_eval_steps=dp_eval_steps)
-    return ckpt.info(ref.text)
 
 
 def policy_from_checkpoint(
@@ -294,7 +268,7 @@ def policy_from_checkpoint(
         ```
     """
     ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
-    policy = build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
+    policy = algo(ckpt.algo_name).build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
     return policy, ckpt.info()
 
 

@@ -1,0 +1,1 @@
+"""robomimic's `diffusion_policy` (and DexCap's): a conditional UNet denoising action chunks."""
