@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import CheckpointError, UnknownNameError
@@ -105,27 +106,32 @@ class Algo:
         return _attribute(self.trainer)(config, spec, device, total_steps=total_steps)
 
 
+def _folder(config: ModuleType, policy_class: str, trainer: str, **traits: Any) -> Algo:
+    """The `Algo` of the folder `algos/<config.NAME>/`: its `config.py` (the module given:
+    `algo_config`, `check_checkpoint`, `train_config`, `sample_horizons`), the class
+    `policy_class` in its `policy.py` and the function `trainer` in its `train.py`."""
+    home = f"dexdash.policy.algos.{config.NAME}"
+    return Algo(
+        name=config.NAME,
+        algo_config=config.algo_config,
+        check=config.check_checkpoint,
+        policy=f"{home}.policy:{policy_class}",
+        trainer=f"{home}.train:{trainer}",
+        train_config=config.train_config,
+        sample_horizons=config.sample_horizons,
+        **traits,
+    )
+
+
 BC = bc_config.NAME
 DIFFUSION_POLICY = dp_config.NAME
 
 ALGOS: dict[str, Algo] = {
-    BC: Algo(
-        name=BC,
-        algo_config=bc_config.algo_config,
-        check=bc_config.check_checkpoint,
-        policy="dexdash.policy.algos.bc.policy:BCPolicy",
-        trainer="dexdash.policy.algos.bc.train:bc_trainer",
-        train_config=bc_config.train_config,
-        sample_horizons=bc_config.sample_horizons,
-    ),
-    DIFFUSION_POLICY: Algo(
-        name=DIFFUSION_POLICY,
-        algo_config=dp_config.algo_config,
-        check=dp_config.check_checkpoint,
-        policy="dexdash.policy.algos.diffusion_policy.policy:DiffusionPolicy",
-        trainer="dexdash.policy.algos.diffusion_policy.train:diffusion_trainer",
-        train_config=dp_config.train_config,
-        sample_horizons=dp_config.sample_horizons,
+    BC: _folder(bc_config, "BCPolicy", "bc_trainer"),
+    DIFFUSION_POLICY: _folder(
+        dp_config,
+        "DiffusionPolicy",
+        "diffusion_trainer",
         eval_steps=True,
         group_norm=True,
         ema=True,
