@@ -17,6 +17,7 @@ theme:
 
 hooks:
   - docs/hooks/openapi.py
+  - docs/hooks/options.py
 
 plugins:
   - search

@@ -1,28 +1,39 @@
-"""`EvalSpec`: the flags of robomimic's `run_trained_agent.py` (and dexdash's) as one object.
+"""`EvalSpec`: the run's options, declared once.
 
-Every field is typed and checked when the spec is built; a bad value raises `SpecError`
-naming the option (by its command-line flag), what was wrong and what is allowed. Checks
-that need the loaded agent (`--dp_eval_steps` only for diffusion policy) are
+The flags of robomimic's `run_trained_agent.py`, DexCap's and dexdash's own, each a field
+declared with `dexdash.options.option`: its `--flag` help, its check, whether a server job
+takes it. From these declarations come the flags of `dexdash eval`
+(`dexdash.options.cli`), the keywords of `dexdash.evaluate`, the server's job request
+(`dexdash.api.schemas.JobCreate`) and the web form's bounds. Every field is checked when the
+spec is built; a bad value raises `SpecError` naming the option (by its command-line flag),
+what was wrong and what is allowed. Checks between fields are `EvalSpec._check_together`;
+checks that need the loaded agent (`--dp_eval_steps` only for diffusion policy) are
 `spec.check_agent(info)`; checks of the output paths are `spec.check_outputs()`.
 """
 
 from __future__ import annotations
 
-import json
-import math
-import numbers
-import os
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dexdash.contract import CAMERAS
 from dexdash.errors import SpecError
-from dexdash.rollout.early_stop import EarlyStop
+from dexdash.options import values
+from dexdash.options.option import Count, FilePath, Rate, Server, Switch, option, options_of
+from dexdash.options.values import json_object, parse_device
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 
-__all__ = ["DEFAULT_CAMERA_SIZE", "DEFAULT_N_ROLLOUTS", "EvalSpec"]
+if TYPE_CHECKING:
+    from dexdash.rollout.early_stop import EarlyStop
+
+__all__ = [
+    "DEFAULT_CAMERA_SIZE",
+    "DEFAULT_N_ROLLOUTS",
+    "EvalSpec",
+    "json_object",
+    "parse_device",
+]
 
 DEFAULT_N_ROLLOUTS = 27
 DEFAULT_VIDEO_SKIP = 5
@@ -41,165 +52,21 @@ MAX_BATCH_SIZE = 1024
 # evaluation"); the expert, a replay and a real robot run one at a time.
 DEFAULT_POLICY_BATCH_SIZE = 16
 MAX_FPS = 1000.0
+MAX_AGENT_LENGTH = 4096  # a path or URL, in a job's request
+MAX_NAME_LENGTH = 100  # a task or camera name, in a job's request
+
+_VIDEOS = "the server writes one video per episode under runs/<job_id>/videos/"
 
 
-def _flag(name: str) -> str:
-    return f"--{name}"
-
-
-def _int(
-    name: str, value: Any, *, minimum: int, maximum: int, optional: bool = False
-) -> int | None:
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        allowed = f"an integer >= {minimum}" + (" or None" if optional else "")
-        raise SpecError(f"{_flag(name)} must be {allowed}; got {value!r}")
-    number = int(value)
-    if number < minimum:
-        raise SpecError(f"{_flag(name)} must be >= {minimum}; got {number}")
-    if number > maximum:
-        raise SpecError(f"{_flag(name)} must be <= {maximum}; got {number}")
-    return number
-
-
-def _positive_float(
-    name: str, value: Any, *, maximum: float = math.inf, optional: bool = False
-) -> float | None:
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise SpecError(f"{_flag(name)} must be a number > 0; got {value!r}")
-    number = float(value)
-    if not math.isfinite(number) or number <= 0:
-        raise SpecError(f"{_flag(name)} must be a finite number > 0; got {value!r}")
-    if number > maximum:
-        raise SpecError(f"{_flag(name)} must be <= {maximum:g}; got {value!r}")
-    return number
-
-
-def _path(name: str, value: Any) -> Path | None:
-    if value is None:
-        return None
-    if not isinstance(value, str | os.PathLike) or not os.fspath(value):
-        raise SpecError(f"{_flag(name)} must be a non-empty path; got {value!r}")
-    return Path(value)
-
-
-def _bool(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise SpecError(f"{_flag(name)} is a switch (True or False); got {value!r}")
-    return value
-
-
-def json_object(flag: str, value: Any, *, example: str) -> Mapping[Any, Any]:
-    """A flag's JSON object: a mapping as it is, or JSON text parsed (SpecError naming
-    `flag`, with `example`, for anything else)."""
-    if isinstance(value, str | bytes):
-        try:
-            value = json.loads(value)
-        except ValueError as exc:
-            raise SpecError(
-                f"{flag} must be a JSON object, e.g. '{example}'; got {value!r} ({exc})"
-            ) from None
-    if not isinstance(value, Mapping):
-        raise SpecError(
-            f"{flag} must be a JSON object, e.g. '{example}'; got a {type(value).__name__}: "
-            f"{value!r}"
-        )
-    return value
-
-
-def _env_kwargs(value: Any) -> dict[str, Any]:
-    if value is None:
-        return {}
-    value = json_object("--env_kwargs", value, example='{"real": true}')
-    bad = [k for k in value if not isinstance(k, str)]
-    if bad:
-        raise SpecError(f"--env_kwargs keys must be str; got {bad!r}")
-    return dict(value)
-
-
-def _cameras(value: Any) -> tuple[str, ...]:
-    if isinstance(value, str):
-        value = (value,)
-    if not isinstance(value, Iterable):
-        raise SpecError(f"--camera_names must be camera names; got {value!r}")
-    names = tuple(value)
-    if not names:
-        raise SpecError(f"--camera_names needs at least one camera; valid: {', '.join(CAMERAS)}")
-    unknown = [n for n in names if n not in CAMERAS]
-    if unknown:
-        raise SpecError(
-            f"--camera_names: unknown camera(s) {', '.join(map(repr, unknown))}; "
-            f"valid: {', '.join(CAMERAS)}"
-        )
-    return names
-
-
-def parse_device(value: Any) -> str | None:
-    """`--device`: None / "auto" (a GPU when there is one), "cpu", "cuda" or "cuda:N"."""
-    if value is None or value == "auto":
-        return None
-    if isinstance(value, str) and (
-        value in ("cpu", "cuda") or (value.startswith("cuda:") and value[5:].isdigit())
-    ):
-        return value
-    raise SpecError(f"--device must be auto, cpu, cuda or cuda:N; got {value!r}")
-
-
-def _robot(value: Any) -> str | None:
-    if value is None:
-        return None
-    from dexdash.robot.address import parse_address
-
-    try:
-        host, port = parse_address(value)
-    except ValueError as exc:
-        raise SpecError(f"--robot: {exc} (the address `dexdash robot-agent` listens on)") from None
-    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
-
-
-def _env_name(value: Any) -> str | None:
-    if value is None:
-        return None
-    from dexdash.sim.tasks import task_names
-
-    if value not in task_names():
-        raise SpecError(f"--env: unknown env {value!r}; valid: {', '.join(task_names())}")
-    return value
-
-
-def _policy_obs_map(value: Any) -> dict[str, Any] | None:
-    from dexdash.policy.obs_map import ObsMap
-
-    return ObsMap.parse(value).to_json()
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class EvalSpec:
-    """One evaluation run: the `run_trained_agent.py` flags plus dexdash's own.
+    """One evaluation run: the `run_trained_agent.py` flags plus DexCap's and dexdash's.
 
-    robomimic's flags: `agent` (required), `n_rollouts` (27), `horizon` (None: the
-    checkpoint's `experiment.rollout.horizon`, else the task's), `env` (None: the
-    checkpoint's env), `render`, `video_path`, `video_skip` (5), `camera_names`
-    (agentview), `dataset_path`, `dataset_obs`, `seed` (None: a fresh seed is drawn and
-    reported). DexCap's: `json_path`, `error_path`, `hz`, `dp_eval_steps`. dexdash's:
-    `workers` (1), `batch_size` (None: 16 for a network, 1 for the expert, a replay and a
-    real robot; episodes each worker runs in lockstep), `device` (None: a GPU when there is
-    one), `fps` (20), `per_episode_video`, `env_kwargs` (a dict, or its JSON
-    text), `trust_checkpoint`, `camera_height` / `camera_width` (512), `robot` (None: the
-    simulator; "HOST:PORT": the real robot served by `dexdash robot-agent` there),
-    `viser_port` (8080: where `render`'s live viewer starts looking for a free port).
-    A policy server agent (`ws://`): `policy_obs_map` (what it is sent, a dict or its JSON
-    text: `dexdash.policy.obs_map`), `policy_action_horizon` (steps of each reply's chunk to
-    execute; None: the server's, else the chunk's length). `early_stop` (None; an
-    `EarlyStop`, a mapping or its JSON text, `{"target": 0.8}`): stop once the success rate
-    is decided above or below the target (`dexdash.rollout.early_stop`), at most
-    `n_rollouts` episodes.
-
-    Each field is checked and converted when the spec is built (paths become `Path`s, JSON
-    text becomes a dict); the spec is frozen, and `replace(**changes)` makes a checked copy.
+    Each field is an option of `dexdash eval` (`--<field>`, its help in `dexdash eval
+    --help`) and a keyword of `dexdash.evaluate`; a server job takes those its declaration
+    says (the others say why not). Each field is checked and converted when the spec is
+    built (paths become `Path`s, JSON text becomes a dict); the spec is frozen, and
+    `replace(**changes)` makes a checked copy.
 
     Raises:
         SpecError: A field is invalid or conflicts with another; the message names the
@@ -216,102 +83,251 @@ class EvalSpec:
         ```
     """
 
-    agent: str
-    n_rollouts: int = DEFAULT_N_ROLLOUTS
-    horizon: int | None = None
-    env: str | None = None
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    render: bool = False
-    video_path: Path | None = None
-    video_skip: int = DEFAULT_VIDEO_SKIP
-    camera_names: tuple[str, ...] = DEFAULT_CAMERA_NAMES
-    camera_height: int = DEFAULT_CAMERA_SIZE
-    camera_width: int = DEFAULT_CAMERA_SIZE
-    dataset_path: Path | None = None
-    dataset_obs: bool = False
-    seed: int | None = None
-    json_path: Path | None = None
-    error_path: Path | None = None
-    hz: float | None = None
-    dp_eval_steps: int | None = None
-    workers: int = 1
-    batch_size: int | None = None
-    device: str | None = None
-    fps: float = DEFAULT_FPS
-    per_episode_video: Path | None = None
-    trust_checkpoint: bool = False
-    robot: str | None = None
-    viser_port: int = DEFAULT_VISER_PORT
-    policy_obs_map: dict[str, Any] | None = None
-    policy_action_horizon: int | None = None
-    early_stop: EarlyStop | None = None
+    agent: str = option(
+        help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), 'expert', "
+        "'replay:<dataset.hdf5>' or a policy server ws://HOST:PORT (openpi's protocol); "
+        "several agents, a directory of checkpoints or a glob ('models/model_epoch_*.pth') "
+        "run a sweep: every agent on the same seeds, the best named and tested against "
+        "the runner-up",
+        check=values.agent,
+        server=Server(
+            json_type=str,
+            help="a .pth checkpoint path on the server, 'demo', 'expert', "
+            "'replay:<dataset.hdf5>', an http(s) URL, hf://<owner>/<repo>/<file> or a policy "
+            "server ws://HOST:PORT (one the server allows: --allow_policy_servers)",
+            limits={"max_length": MAX_AGENT_LENGTH},
+        ),
+        metavar="AGENT",
+        nargs="+",
+    )
+    n_rollouts: int = option(
+        DEFAULT_N_ROLLOUTS,
+        help=f"number of rollouts (default: {DEFAULT_N_ROLLOUTS})",
+        check=Count(1, MAX_COUNT),
+    )
+    horizon: int | None = option(
+        None,
+        help="maximum steps per rollout (default: the checkpoint's experiment.rollout.horizon, "
+        "else the task's)",
+        check=Count(1, MAX_COUNT, optional=True),
+    )
+    env: str | None = option(
+        None,
+        help="env name overriding the checkpoint's (lift_box, pick_place)",
+        check=values.env_name,
+        server=Server(json_type=str | None, limits={"max_length": MAX_NAME_LENGTH}),
+    )
+    env_kwargs: dict[str, Any] = option(
+        default_factory=dict,
+        help="JSON object updating the checkpoint env's kwargs, e.g. '{\"real\": true}' for "
+        "the real-robot stand-in",
+        check=values.env_kwargs,
+        server=Server(json_type=dict[str, Any]),
+        metavar="JSON",
+    )
+    render: bool = option(
+        False,
+        help="show the rollouts live in the browser: prints the URL of a 3D viewer (viser) "
+        "that follows the running episode and, with --dataset_path, replays finished ones",
+        check=Switch(),
+        server="every job's running episode is shown by the server's live viewer "
+        "(GET /api/viewer; POST /api/viewer/show to pick one)",
+    )
+    viser_port: int = option(
+        DEFAULT_VISER_PORT,
+        help=f"with --render: the viewer's port (default: {DEFAULT_VISER_PORT}, or the next "
+        "free one; 0: any)",
+        check=Count(0, 65535),
+        server="the server's live viewer listens on the port `dexdash serve` gives it",
+    )
+    video_path: Path | None = option(
+        None,
+        help="write an MP4 of all rollouts, in rollout order",
+        check=FilePath(),
+        server=f"{_VIDEOS} (pass video: true; fetch them from /api/jobs/{{id}}/artifacts)",
+    )
+    video_skip: int = option(
+        DEFAULT_VIDEO_SKIP,
+        help=f"render every N steps (default: {DEFAULT_VIDEO_SKIP})",
+        check=Count(1, MAX_COUNT),
+    )
+    camera_names: tuple[str, ...] = option(
+        DEFAULT_CAMERA_NAMES,
+        help=f"cameras of the video, side by side ({', '.join(CAMERAS)}; default: "
+        f"{' '.join(DEFAULT_CAMERA_NAMES)})",
+        check=values.cameras,
+        server=Server(
+            json_type=list[str], limits={"max_length": 16, "item_max_length": MAX_NAME_LENGTH}
+        ),
+        metavar="CAM",
+        nargs="+",
+    )
+    camera_height: int = option(
+        DEFAULT_CAMERA_SIZE,
+        help=f"video height of each camera in pixels (default: {DEFAULT_CAMERA_SIZE})",
+        check=Count(2, MAX_CAMERA_SIZE),
+    )
+    camera_width: int = option(
+        DEFAULT_CAMERA_SIZE,
+        help=f"video width of each camera in pixels (default: {DEFAULT_CAMERA_SIZE})",
+        check=Count(2, MAX_CAMERA_SIZE),
+    )
+    dataset_path: Path | None = option(
+        None,
+        help="write the rollouts as a robomimic HDF5 file",
+        check=FilePath(),
+        server="the server writes each episode's HDF5 under runs/<job_id>/episodes/ "
+        "(fetch them from /api/jobs/{id}/artifacts)",
+    )
+    dataset_obs: bool = option(
+        False,
+        help="also write obs/next_obs to --dataset_path",
+        check=Switch(),
+        server=Server(help="also write obs/next_obs to the episode HDF5"),
+    )
+    seed: int | None = option(
+        None,
+        help="base seed; rollout i uses a seed derived from it and i (default: a fresh seed, "
+        "printed so the run can be repeated)",
+        check=Count(0, MAX_SEED, optional=True),
+        server=Server(help="base seed (episode i: derived from it and i); default: drawn"),
+        evaluate_default=0,  # a notebook's call is reproducible
+    )
+    json_path: Path | None = option(
+        None,
+        help="write the averaged stats (and per-rollout table) as JSON",
+        check=FilePath(),
+        server="the server writes the job's stats to runs/<job_id>/stats.json and returns "
+        "them from GET /api/jobs/{id}",
+    )
+    error_path: Path | None = option(
+        None,
+        help="if the run fails, write the traceback there",
+        check=FilePath(),
+        server="a failed episode's traceback is in GET /api/jobs/{id}/episodes and in its "
+        "errors/ artifact",
+    )
+    hz: float | None = option(
+        None,
+        help="do not roll out: measure the action-computation rate, warn when below HZ",
+        check=Rate(optional=True),
+        server="measuring the action rate (--hz) is done by `dexdash eval`, not the server",
+    )
+    dp_eval_steps: int | None = option(
+        None,
+        help="diffusion policy only: number of denoising steps at inference (DDPM or DDIM)",
+        check=Count(1, MAX_COUNT, optional=True),
+    )
+    workers: int = option(
+        1,
+        help="rollouts run N at a time, in this process and N-1 spawned ones (default: 1; "
+        "real robot: always 1)",
+        check=Count(1, MAX_WORKERS),
+        server=Server(
+            json_type=int | None,
+            default=None,
+            help="most episodes of this job at once (default: as many as free)",
+        ),
+    )
+    batch_size: int | None = option(
+        None,
+        help="episodes each worker steps in lockstep, with one policy call per step for all "
+        "of them (default: 16 for a network, 1 for the expert, a replay and a real robot)",
+        check=Count(1, MAX_BATCH_SIZE, optional=True),
+        metavar="B",
+    )
+    device: str | None = option(
+        None,
+        help="the policy's torch device: auto (a GPU when there is one; the default), cpu, "
+        "cuda or cuda:N",
+        check=values.device,
+        server="the server's workers run on the server's --device",
+    )
+    fps: float = option(
+        DEFAULT_FPS,
+        help=f"frame rate of the videos (default: {DEFAULT_FPS:g})",
+        check=Rate(MAX_FPS),
+    )
+    per_episode_video: Path | None = option(
+        None,
+        help="also write one MP4 per rollout, DIR/episode_0000.mp4, ...",
+        check=FilePath(),
+        server=f"{_VIDEOS} (pass video: true)",
+        metavar="DIR",
+    )
+    trust_checkpoint: bool = option(
+        False,
+        help="allow a checkpoint that needs unsafe unpickling (it can run code: only for "
+        "files you trust)",
+        check=Switch(),
+        server="never taken over HTTP: the server loads checkpoints only with the safe loader",
+        flags=("--trust-checkpoint",),
+    )
+    robot: str | None = option(
+        None,
+        help="run on the real robot served by `dexdash robot-agent` at HOST:PORT (the "
+        "operator answers on the terminal or from --operator_answers)",
+        check=values.robot,
+        server=Server(
+            json_type=str | None,
+            help="HOST:PORT of a `dexdash robot-agent`: the job runs on that robot "
+            "(a real-robot job: the operator confirms, stops and labels each episode)",
+            limits={"max_length": 300},
+        ),
+        metavar="HOST:PORT",
+    )
+    policy_obs_map: dict[str, Any] | None = option(
+        None,
+        help="policy server agents (ws://): what the server is sent, a JSON object of "
+        'dexdash obs key -> server key, or -> {"key": K, "resize": [H, W]} for an image, or '
+        '{"key": K, "const": V} for a constant such as a prompt (default: every obs key as '
+        "it is)",
+        check=values.policy_obs_map,
+        server=Server(json_type=dict[str, Any] | None),
+        metavar="JSON",
+    )
+    policy_action_horizon: int | None = option(
+        None,
+        help="policy server agents (ws://): actions of each returned chunk to execute before "
+        "the next request (default: the server metadata's action_horizon, else the chunk's "
+        "length)",
+        check=Count(1, MAX_COUNT, optional=True),
+        metavar="TA",
+    )
+    early_stop: EarlyStop | None = option(
+        None,
+        help='stop once the answer is known: a target success rate (0.8, or {"target": 0.8, '
+        '"level": 0.05}: decided above or below it) or, with --server, {"versus": JOB_ID} '
+        "(decided better or worse than that job on the same seeds); the error rate holds "
+        "however early it stops (level, default 0.05); --n_rollouts is the most it runs",
+        check=values.early_stop,
+        server=Server(
+            json_type=dict[str, Any] | None,
+            help='stop once decided: {"target": RATE} (the success rate above or below '
+            'RATE) or {"versus": JOB_ID} (better or worse than a job on the same task and '
+            'seeds; seed defaults to that job\'s), with "level" the error rate (0.05); at '
+            "most n_rollouts episodes",
+        ),
+        metavar="RULE",
+    )
 
     def __post_init__(self) -> None:
-        agent = self.agent
-        if isinstance(agent, os.PathLike):
-            agent = os.fspath(agent)
-        if not isinstance(agent, str) or not agent:
-            raise SpecError(
-                f"--agent must be a checkpoint path, URL, hf://..., replay:<file> or "
-                f"'expert'; got {self.agent!r}"
-            )
-        values: dict[str, Any] = {
-            "agent": agent,
-            "n_rollouts": _int("n_rollouts", self.n_rollouts, minimum=1, maximum=MAX_COUNT),
-            "horizon": _int("horizon", self.horizon, minimum=1, maximum=MAX_COUNT, optional=True),
-            "env": _env_name(self.env),
-            "env_kwargs": _env_kwargs(self.env_kwargs),
-            "render": _bool("render", self.render),
-            "video_path": _path("video_path", self.video_path),
-            "video_skip": _int("video_skip", self.video_skip, minimum=1, maximum=MAX_COUNT),
-            "camera_names": _cameras(self.camera_names),
-            "camera_height": _int(
-                "camera_height", self.camera_height, minimum=2, maximum=MAX_CAMERA_SIZE
-            ),
-            "camera_width": _int(
-                "camera_width", self.camera_width, minimum=2, maximum=MAX_CAMERA_SIZE
-            ),
-            "dataset_path": _path("dataset_path", self.dataset_path),
-            "dataset_obs": _bool("dataset_obs", self.dataset_obs),
-            "seed": _int("seed", self.seed, minimum=0, maximum=MAX_SEED, optional=True),
-            "json_path": _path("json_path", self.json_path),
-            "error_path": _path("error_path", self.error_path),
-            "hz": _positive_float("hz", self.hz, optional=True),
-            "dp_eval_steps": _int(
-                "dp_eval_steps", self.dp_eval_steps, minimum=1, maximum=MAX_COUNT, optional=True
-            ),
-            "workers": _int("workers", self.workers, minimum=1, maximum=MAX_WORKERS),
-            "batch_size": _int(
-                "batch_size", self.batch_size, minimum=1, maximum=MAX_BATCH_SIZE, optional=True
-            ),
-            "device": parse_device(self.device),
-            "fps": _positive_float("fps", self.fps, maximum=MAX_FPS),
-            "per_episode_video": _path("per_episode_video", self.per_episode_video),
-            "trust_checkpoint": _bool("trust_checkpoint", self.trust_checkpoint),
-            "robot": _robot(self.robot),
-            "viser_port": _int("viser_port", self.viser_port, minimum=0, maximum=65535),
-            "policy_obs_map": _policy_obs_map(self.policy_obs_map),
-            "policy_action_horizon": _int(
-                "policy_action_horizon",
-                self.policy_action_horizon,
-                minimum=1,
-                maximum=MAX_COUNT,
-                optional=True,
-            ),
-            "early_stop": None if self.early_stop is None else EarlyStop.parse(self.early_stop),
-        }
-        for name, value in values.items():
-            object.__setattr__(self, name, value)
+        for each, declared in options_of(type(self)):
+            value = declared.check(f"--{each.name}", getattr(self, each.name))
+            object.__setattr__(self, each.name, value)
+        self._check_together()
 
+    def _check_together(self) -> None:
+        """The rules between options (each option's own are its check)."""
         served = [
-            _flag(n)
+            f"--{n}"
             for n in ("policy_obs_map", "policy_action_horizon")
             if getattr(self, n) is not None
         ]
-        if served and not agent.startswith(("ws://", "wss://")):
+        if served and not self.agent.startswith(("ws://", "wss://")):
             raise SpecError(
                 f"{' and '.join(served)} only apply to a policy server agent (ws://HOST:PORT, "
-                f"wss://...); --agent is {agent!r}"
+                f"wss://...); --agent is {self.agent!r}"
             )
         if self.render and self.video_path is not None:
             raise SpecError(
@@ -340,7 +356,7 @@ class EvalSpec:
                 )
         if self.hz is not None:
             unused = [
-                _flag(n)
+                f"--{n}"
                 for n in ("video_path", "per_episode_video", "dataset_path")
                 if getattr(self, n)
             ]
@@ -363,9 +379,9 @@ class EvalSpec:
 
     def replace(self, **changes: Any) -> EvalSpec:
         """A copy with `changes` applied (validated again)."""
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        values.update(changes)
-        return EvalSpec(**values)
+        current = {f.name: getattr(self, f.name) for f in fields(self)}
+        current.update(changes)
+        return EvalSpec(**current)
 
     def check_agent(self, info: Any) -> None:
         """Raise SpecError for flags the agent (its `CheckpointInfo`) cannot take."""
@@ -390,11 +406,9 @@ class EvalSpec:
             if path is None:
                 continue
             if path.is_dir():
-                raise SpecError(f"{_flag(name)} {path} is a directory; expected a file path")
+                raise SpecError(f"--{name} {path} is a directory; expected a file path")
             if not path.parent.is_dir():
-                raise SpecError(
-                    f"{_flag(name)} {path}: parent directory {path.parent} does not exist"
-                )
+                raise SpecError(f"--{name} {path}: parent directory {path.parent} does not exist")
         from dexdash.policy.agent_ref import AgentRef
 
         ref = AgentRef.parse(self.agent)

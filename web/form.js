@@ -6,8 +6,26 @@ import { selectJob } from "./jobs.js";
 import { loadSweeps, showSweep } from "./sweeps.js";
 import { state } from "./state.js";
 
+// The form's number fields and the job request's fields whose bounds they take.
+const BOUNDED = { n_rollouts: "n_rollouts", horizon: "horizon", seed: "seed", dp_eval_steps: "dp_eval_steps", camera_size: "camera_height" };
+
+/** The bounds of the number fields, from the server's schema of a job request (the
+ * options' declarations, `dexdash.spec.EvalSpec`); read once. The camera size keeps its
+ * own floor (16 px) and step (even sizes, for H.264). */
+async function loadBounds() {
+  if (state.jobFields) return;
+  const schema = await api("GET", "/openapi.json");
+  state.jobFields = schema.components.schemas.JobCreate.properties;
+  const form = $("#job-form");
+  for (const [input, name] of Object.entries(BOUNDED)) {
+    const field = state.jobFields[name] || {};
+    if (field.minimum !== undefined && input !== "camera_size") form.elements[input].min = field.minimum;
+    if (field.maximum !== undefined) form.elements[input].max = field.maximum;
+  }
+}
+
 export async function loadForm() {
-  const [tasks, checkpoints] = await Promise.all([api("GET", "/api/tasks"), api("GET", "/api/checkpoints")]);
+  const [tasks, checkpoints] = await Promise.all([api("GET", "/api/tasks"), api("GET", "/api/checkpoints"), loadBounds()]);
   state.tasks = tasks;
   const agent = $("#agent-select");
   const current = agent.value;

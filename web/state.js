@@ -14,6 +14,7 @@ export const state = {
   sweeps: new Map(), // id -> sweep (as GET /api/sweeps returns it)
   sweep: null, // the sweep shown
   tasks: null,
+  jobFields: null, // the job request's fields (OpenAPI): the form's bounds
   viewer: null,
   shownVideo: null,
   visionPinned: false, // the episode whose images are shown was chosen (not the running one)

@@ -97,7 +97,7 @@ class Settings(BaseSettings):
     @field_validator("device")
     @classmethod
     def _device(cls, value: str | None) -> str | None:
-        from dexdash.spec import parse_device
+        from dexdash.options.values import parse_device
 
         return parse_device(value)
 

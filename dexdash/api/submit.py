@@ -165,11 +165,8 @@ def prepare_job(
             f"--workers {body.workers}: a real-robot job holds the one robot and runs one "
             "episode at a time; leave workers out (or 1)"
         )
-    request = body.model_dump(mode="json")
-    if spec.early_stop is not None:
-        request["early_stop"] = spec.early_stop.as_json()
     return PreparedJob(
-        spec={**request, **plan.to_json()},
+        spec={**body.model_dump(mode="json"), **plan.to_json()},
         plan=plan,
         priority=body.priority,
         workers=body.workers,
@@ -195,8 +192,8 @@ def _versus_job(store: Store, body: JobCreate) -> JobRow | None:
 
 def _check_pairs(versus: JobRow, job: PreparedJob) -> None:
     """A versus rule pairs episode i of both jobs: the same task from the same base seed."""
-    theirs = (versus.spec.get("env_args", {}).get("env_name"), versus.spec.get("seed"))
-    mine = (job.plan.env_args.get("env_name"), job.plan.seed)
+    theirs = (versus.plan.task, versus.plan.seed)
+    mine = (job.plan.task, job.plan.seed)
     if theirs != mine:
         raise SpecError(
             f"early_stop.versus: job {versus.id!r} ran {theirs[0]} from base seed {theirs[1]}, "
@@ -213,7 +210,7 @@ async def resolve_job(
     `resolver`), without storing anything."""
     versus = _versus_job(store, body)
     if versus is not None and body.seed is None:  # the pairs need the other job's seeds
-        body = body.model_copy(update={"seed": versus.spec.get("seed")})
+        body = body.model_copy(update={"seed": versus.plan.seed})
     ref = _parse(body.agent)
     if ref.kind in ("url", "hf"):
         settings.access.check_agent(ref)  # refused before a thread is taken
@@ -228,7 +225,7 @@ async def resolve_job(
     )
     if versus is not None:
         _check_pairs(versus, job)
-    robot = job.plan.env_args["env_kwargs"].get("robot")
+    robot = job.plan.robot
     if robot is not None:
         await resolver.run(f"the robot agent at {robot}", lambda: _check_robot(robot))
     return job

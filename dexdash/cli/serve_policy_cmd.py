@@ -15,13 +15,13 @@ __all__ = ["add_serve_policy_parser"]
 
 
 def _run(args: argparse.Namespace) -> int:
+    from dexdash.options.values import parse_device
     from dexdash.serving.policy_server import (
         PolicyServer,
         ServerOptions,
         describe,
         load_served_agent,
     )
-    from dexdash.spec import parse_device
 
     options = ServerOptions(
         host=args.host,

@@ -1,7 +1,7 @@
 """A job's early-stopping rule in the store: decided inside the transaction that records an
 episode, and the job's queued episodes cancelled the moment it is.
 
-The rule (`spec["early_stop"]`, `dexdash.rollout.early_stop.EarlyStop`) is weighed on the
+The rule (the plan's `early_stop`, `dexdash.rollout.early_stop.EarlyStop`) is weighed on the
 job's completed episodes in index order up to the first queued or running one; a `versus`
 rule on the discordant pairs with the other job (so a completion in either job may decide
 it). The first decision is recorded in `jobs.decision` with the time and the episodes it
@@ -32,9 +32,8 @@ _NOT_RUN = "not run: the job's early-stopping rule decided it ({decided} after {
 
 
 def rule_of(job: JobRow) -> EarlyStop | None:
-    """The job's early-stopping rule, if its spec has one."""
-    value = job.spec.get("early_stop")
-    return None if value is None else EarlyStop.parse(value, flag="early_stop")
+    """The job's early-stopping rule, if its plan has one."""
+    return job.plan.early_stop
 
 
 def _verdicts(

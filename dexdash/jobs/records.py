@@ -16,12 +16,14 @@ import sqlite3
 import string
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import PurePosixPath, PureWindowsPath
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import UnknownNameError
 
 if TYPE_CHECKING:
+    from dexdash.rollout.plan import RunPlan
     from dexdash.rollout.runner import EpisodeStats
 
 JOB_STATUSES = ("queued", "running", "awaiting_operator", "completed", "failed", "cancelled")
@@ -83,6 +85,14 @@ class JobRow:
     @property
     def finished(self) -> bool:
         return self.status in JOB_FINAL
+
+    @cached_property
+    def plan(self) -> RunPlan:
+        """The job's spec as the plan its workers run, read once (a `SpecError` when the
+        spec is not a plan, `RunPlan.from_json`)."""
+        from dexdash.rollout.plan import RunPlan
+
+        return RunPlan.from_json(self.spec)
 
 
 @dataclass(frozen=True)

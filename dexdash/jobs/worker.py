@@ -351,7 +351,7 @@ class Worker:
             return loaded
         for other in [j for j in self._loaded if self.store.get_job(j).finished]:
             self._drop(other)
-        plan = RunPlan.from_json(self.store.get_job(job_id).spec)
+        plan = self.store.get_job(job_id).plan
         if self._device is not None:
             plan = dataclasses.replace(plan, device=self._device)
         # A batch no larger than this worker's share of the job, so that the other workers

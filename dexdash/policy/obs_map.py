@@ -90,7 +90,7 @@ class ObsMap:
             return cls()
         if isinstance(value, ObsMap):
             return value
-        from dexdash.spec import json_object
+        from dexdash.options.values import json_object
 
         value = json_object(
             "--policy_obs_map", value, example='{"agentview_image": "observation/image"}'

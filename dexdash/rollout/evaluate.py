@@ -25,14 +25,15 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from dexdash.errors import DexdashError, SpecError
+from dexdash.options.keywords import evaluate_defaults, options_doc
 from dexdash.policy.base import Policy
 from dexdash.rollout.batch import sim_threads_for
-from dexdash.rollout.early_stop import EarlyStop, RunMonitor
+from dexdash.rollout.early_stop import RunMonitor
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort
@@ -49,7 +50,7 @@ from dexdash.rollout.planned import (
 )
 from dexdash.rollout.runner import EpisodeStats
 from dexdash.rollout.stats import aggregate
-from dexdash.spec import DEFAULT_CAMERA_NAMES, DEFAULT_CAMERA_SIZE, DEFAULT_N_ROLLOUTS, EvalSpec
+from dexdash.spec import EvalSpec
 
 if TYPE_CHECKING:
     from dexdash.env import Env
@@ -64,36 +65,12 @@ RATE_STEPS = 200
 def evaluate(
     agent: str | os.PathLike,
     *,
-    n_rollouts: int = DEFAULT_N_ROLLOUTS,
-    horizon: int | None = None,
-    env: str | None = None,
-    env_kwargs: dict[str, Any] | str | None = None,
-    video_path: str | os.PathLike | None = None,
-    video_skip: int = 5,
-    camera_names: tuple[str, ...] | list[str] = DEFAULT_CAMERA_NAMES,
-    camera_height: int = DEFAULT_CAMERA_SIZE,
-    camera_width: int = DEFAULT_CAMERA_SIZE,
-    dataset_path: str | os.PathLike | None = None,
-    dataset_obs: bool = False,
-    seed: int | None = 0,
-    json_path: str | os.PathLike | None = None,
-    error_path: str | os.PathLike | None = None,
-    hz: float | None = None,
-    dp_eval_steps: int | None = None,
-    workers: int = 1,
-    batch_size: int | None = None,
-    device: str | None = None,
-    fps: float = 20.0,
-    per_episode_video: str | os.PathLike | None = None,
     operator: Operator | None = None,
-    trust_checkpoint: bool = False,
-    robot: str | None = None,
     progress: bool = True,
-    policy_obs_map: dict[str, Any] | str | None = None,
-    policy_action_horizon: int | None = None,
-    early_stop: EarlyStop | Mapping[str, Any] | str | float | None = None,
+    **options: Any,
 ) -> EvalResult:
-    """Evaluate `agent` with the options of `dexdash eval` (see `dexdash.spec.EvalSpec`).
+    """Evaluate `agent` with the options of `dexdash eval`: each keyword is a field of
+    `dexdash.spec.EvalSpec`, with the meaning and checks of its `--flag` (listed below).
 
     `seed` defaults to 0 here, so a notebook call is reproducible; robomimic's (and the
     CLI's) default is None, for which a fresh base seed is drawn and reported in
@@ -105,52 +82,19 @@ def evaluate(
         agent: What to evaluate: a robomimic or DexCap checkpoint path, `"demo"`,
             `"demo_vision"`, `"expert"`, `"replay:<file.hdf5>"`, an `https://` or `hf://`
             URL, or a `ws://` / `wss://` policy server.
-        n_rollouts: Episodes to run (robomimic's default, 27).
-        horizon: Steps allowed per episode; None: the checkpoint's
-            `experiment.rollout.horizon`, else the task's.
-        env: The task to run in (`"lift_box"`, `"pick_place"`); None: the checkpoint's.
-        env_kwargs: Updates to the env's kwargs (`dexdash.sim.options`), a dict or its JSON
-            text, e.g. `{"real": True}` for the real-robot stand-in.
-        video_path: One MP4 of every episode, one after the other.
-        video_skip: Write a video frame every this many steps.
-        camera_names: The cameras rendered side by side in the videos.
-        camera_height: Video frame height in pixels.
-        camera_width: Video frame width in pixels.
-        dataset_path: A robomimic HDF5 file of the rollouts (`demo_i` for rollout `i`).
-        dataset_obs: Also record the observations in `dataset_path`.
-        seed: The base seed: episode `i` runs with `derive_seed(seed, i)`; None draws one.
-        json_path: Where to write the stats and the per-episode table as JSON.
-        error_path: Where to write the traceback of a failed run.
-        hz: Measure the action-computation rate instead of running episodes, and warn
-            below `hz`.
-        dp_eval_steps: A diffusion policy's inference (denoising) steps.
-        workers: Processes that run episodes: this one and `workers - 1` spawned ones.
-        batch_size: Episodes each process steps in lockstep, with one policy call per
-            control step; None: 16 for a network, 1 for the expert, a replay and a robot.
-        device: The policy's torch device (`"auto"`, `"cpu"`, `"cuda"`, `"cuda:N"`); None:
-            a GPU when there is one.
-        fps: Frame rate of the videos.
-        per_episode_video: A directory for one MP4 per episode.
         operator: Answers the prompts of real-robot episodes (`StdinOperator`,
             `ScriptedOperator`); needed for those, unused in simulation.
-        trust_checkpoint: Open a checkpoint that needs pickled code (runs code from the
-            file: only for files you made).
-        robot: `"HOST:PORT"` of a `dexdash robot-agent` to run on; None: the simulator.
         progress: Show a progress bar.
-        policy_obs_map: For a `ws://` agent: which observations are sent, under which
-            keys (`dexdash.policy.obs_map`), a dict or its JSON text.
-        policy_action_horizon: For a `ws://` agent: steps of each reply's action chunk to
-            execute; None: the server's `action_horizon`, else the chunk's length.
-        early_stop: Stop once the success rate is decided above or below a target
-            (`{"target": 0.8, "level": 0.05}`, or the rate alone; `dexdash.rollout.early_stop`):
-            episodes not started by then do not run, those running finish; the stats'
-            `Early_Stop` says what was decided, when, and the episodes saved.
+        **options: The run's options by field name (`n_rollouts=10`, `video_path="x.mp4"`,
+            `env_kwargs={"real": True}` or its JSON text, `early_stop=0.8`, ...): every
+            field of `EvalSpec` but `agent`, each listed with its help under "Options".
 
     Returns:
         The averaged stats (robomimic's keys, `Success_Rate_CI95`, latency), the
         per-episode rows, the run plan and the paths written.
 
     Raises:
+        TypeError: A keyword that is no option (the message lists the options).
         SpecError: An option is invalid or conflicts with another (the message names the
             flag and what is allowed); raised before any episode runs.
         CheckpointError: The agent cannot be loaded safely, or does not fit the env (missing
@@ -167,43 +111,27 @@ def evaluate(
         print(result.stats["Success_Rate"], result.stats["Success_Rate_CI95"])
         ```
     """
-    # EvalSpec checks and converts each flag (paths, JSON text): the raw values go in.
-    flags: dict[str, Any] = dict(
-        agent=agent,
-        n_rollouts=n_rollouts,
-        horizon=horizon,
-        env=env,
-        env_kwargs=env_kwargs,
-        video_path=video_path,
-        video_skip=video_skip,
-        camera_names=tuple(camera_names),
-        camera_height=camera_height,
-        camera_width=camera_width,
-        dataset_path=dataset_path,
-        dataset_obs=dataset_obs,
-        seed=seed,
-        json_path=json_path,
-        error_path=error_path,
-        hz=hz,
-        dp_eval_steps=dp_eval_steps,
-        workers=workers,
-        batch_size=batch_size,
-        device=device,
-        fps=fps,
-        per_episode_video=per_episode_video,
-        trust_checkpoint=trust_checkpoint,
-        robot=robot,
-        policy_obs_map=policy_obs_map,
-        policy_action_horizon=policy_action_horizon,
-        early_stop=early_stop,
-    )
+    unknown = sorted(set(options) - set(EVALUATE_DEFAULTS))
+    if unknown:
+        raise TypeError(
+            f"evaluate() got unknown option(s) {', '.join(unknown)}; the options are "
+            f"{', '.join(EVALUATE_DEFAULTS)} (and operator, progress)"
+        )
+    # EvalSpec checks and converts each option (paths, JSON text): the raw values go in.
+    values: dict[str, Any] = {"agent": agent, **EVALUATE_DEFAULTS, **options}
     try:
-        spec = EvalSpec(**flags)
+        spec = EvalSpec(**values)
     except SpecError:
+        error_path = values["error_path"]
         if isinstance(error_path, str | os.PathLike) and os.fspath(error_path):
             write_traceback(Path(error_path))
         raise
     return evaluate_spec(spec, operator=operator, progress=progress)
+
+
+# `evaluate`'s options: every field of EvalSpec but the agent, with its default there.
+EVALUATE_DEFAULTS = evaluate_defaults(EvalSpec)
+evaluate.__doc__ = f"{evaluate.__doc__}{options_doc(EvalSpec)}"
 
 
 def evaluate_spec(

@@ -22,16 +22,17 @@ worker runs `RunPlan.from_json(spec)`: exactly what was validated.
 from __future__ import annotations
 
 import secrets
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
+from dexdash.rollout.early_stop import EarlyStop
 from dexdash.seeding import derive_seed
 from dexdash.spec import EvalSpec
 
-__all__ = ["RunPlan", "VideoPlan", "plan_run", "resolve_env_args"]
+__all__ = ["JsonForm", "RunPlan", "VideoPlan", "plan_run", "resolve_env_args"]
 
 
 @dataclass(frozen=True)
@@ -45,12 +46,60 @@ class VideoPlan:
 
 
 @dataclass(frozen=True)
+class JsonForm:
+    """How a field of the plan reads in its JSON (a job's spec) when not as it is:
+    `dump` gives the keys it writes from its value, `load` its value from those keys."""
+
+    dump: Callable[[Any], dict[str, Any]]
+    load: Callable[[Mapping[str, Any]], Any]
+
+
+def _video_json(video: VideoPlan | None) -> dict[str, Any]:
+    # A job's spec names the frames as the flags do (`camera_height`, ...), beside `video`.
+    return {
+        "video": video is not None,
+        "camera_names": None if video is None else list(video.camera_names),
+        "camera_height": None if video is None else video.height,
+        "camera_width": None if video is None else video.width,
+        "fps": None if video is None else video.fps,
+    }
+
+
+def _video_of(data: Mapping[str, Any]) -> VideoPlan | None:
+    if not data.get("video"):
+        return None
+    return VideoPlan(
+        camera_names=tuple(data["camera_names"]),
+        height=int(data["camera_height"]),
+        width=int(data["camera_width"]),
+        fps=float(data["fps"]),
+    )
+
+
+def _renamed(key: str) -> JsonForm:
+    """A field written under its flag's name `key` (where the plan's name says what the flag
+    does)."""
+    return JsonForm(dump=lambda value: {key: value}, load=lambda data: data.get(key, MISSING))
+
+
+def _mismatch_of(data: Mapping[str, Any]) -> tuple[str, str] | None:
+    mismatch = data.get("env_mismatch")
+    return None if mismatch is None else (str(mismatch[0]), str(mismatch[1]))
+
+
+def _early_stop_of(data: Mapping[str, Any]) -> EarlyStop | None:
+    rule = data.get("early_stop")
+    return None if rule is None else EarlyStop.parse(rule, flag="early_stop")
+
+
+@dataclass(frozen=True)
 class RunPlan:
     """A validated run (see the module docstring).
 
     `agent` is what the workers load (an uploaded checkpoint resolved to its file);
     `agent_name` is the agent as it was asked for. `env_mismatch` is (the env asked for,
-    the env the checkpoint was trained for) when a real-robot run's differ.
+    the env the checkpoint was trained for) when a real-robot run's differ. `early_stop`
+    is the rule that ends the run once its answer is known.
     """
 
     agent: str
@@ -63,14 +112,33 @@ class RunPlan:
     dp_eval_steps: int | None = None
     trust_checkpoint: bool = False
     real: bool = False
-    env_mismatch: tuple[str, str] | None = None
+    env_mismatch: tuple[str, str] | None = field(
+        default=None,
+        metadata={
+            "json": JsonForm(
+                dump=lambda m: {"env_mismatch": None if m is None else list(m)},
+                load=_mismatch_of,
+            )
+        },
+    )
     video_skip: int = 5
-    video: VideoPlan | None = None
-    record_obs: bool = False
+    video: VideoPlan | None = field(
+        default=None, metadata={"json": JsonForm(dump=_video_json, load=_video_of)}
+    )
+    record_obs: bool = field(default=False, metadata={"json": _renamed("dataset_obs")})
     batch_size: int = 1  # episodes a worker runs in lockstep
     device: str | None = None  # the policy's torch device (None: a GPU when there is one)
     policy_obs_map: dict[str, Any] | None = None  # a policy server's obs mapping (ObsMap)
     policy_action_horizon: int | None = None  # steps of a policy server's chunk to execute
+    early_stop: EarlyStop | None = field(
+        default=None,
+        metadata={
+            "json": JsonForm(
+                dump=lambda rule: {"early_stop": None if rule is None else rule.as_json()},
+                load=_early_stop_of,
+            )
+        },
+    )
 
     def __post_init__(self) -> None:
         if not self.agent_name:
@@ -80,78 +148,44 @@ class RunPlan:
     def task(self) -> str:
         return str(self.env_args["env_name"])
 
+    @property
+    def robot(self) -> str | None:
+        """The address of the robot agent the run drives, if any."""
+        robot = self.env_args.get("env_kwargs", {}).get("robot")
+        return None if robot is None else str(robot)
+
     def episode_seed(self, index: int) -> int:
         """The seed of episode `index` (the same whichever process runs it)."""
         return derive_seed(self.seed, index)
 
     def to_json(self) -> dict[str, Any]:
-        """The plan as JSON: the keys of a server job's spec that the workers run."""
-        video = self.video
-        return {
-            "agent": self.agent,
-            "agent_name": self.agent_name,
-            "algo_name": self.algo_name,
-            "env_args": self.env_args,
-            "horizon": self.horizon,
-            "seed": self.seed,
-            "n_rollouts": self.n_rollouts,
-            "dp_eval_steps": self.dp_eval_steps,
-            "trust_checkpoint": self.trust_checkpoint,
-            "real": self.real,
-            "env_mismatch": None if self.env_mismatch is None else list(self.env_mismatch),
-            "video_skip": self.video_skip,
-            "video": video is not None,
-            "camera_names": None if video is None else list(video.camera_names),
-            "camera_height": None if video is None else video.height,
-            "camera_width": None if video is None else video.width,
-            "fps": None if video is None else video.fps,
-            "dataset_obs": self.record_obs,
-            "batch_size": self.batch_size,
-            "device": self.device,
-            "policy_obs_map": self.policy_obs_map,
-            "policy_action_horizon": self.policy_action_horizon,
-        }
+        """The plan as JSON: the keys of a server job's spec that the workers run (each
+        field under its name, or as its `JsonForm` writes it)."""
+        data: dict[str, Any] = {}
+        for each in fields(self):
+            value = getattr(self, each.name)
+            form = each.metadata.get("json")
+            data.update({each.name: value} if form is None else form.dump(value))
+        return data
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunPlan:
-        """The plan of `to_json()` (other keys, e.g. a job request's own, are ignored)."""
-        missing = [
-            k for k in ("agent", "algo_name", "env_args", "horizon", "seed") if k not in data
-        ]
+        """The plan of `to_json()` (other keys, e.g. a job request's own, are ignored; a
+        field left out takes its default)."""
+        required = [each.name for each in fields(cls) if each.default is MISSING]
+        missing = [name for name in required if name not in data]
         if missing:
             raise SpecError(
                 f"the job's spec lacks {', '.join(missing)}; it was not written by this "
                 "server's POST /api/jobs"
             )
-        video = None
-        if data.get("video"):
-            video = VideoPlan(
-                camera_names=tuple(data["camera_names"]),
-                height=int(data["camera_height"]),
-                width=int(data["camera_width"]),
-                fps=float(data["fps"]),
-            )
-        mismatch = data.get("env_mismatch")
-        return cls(
-            agent=str(data["agent"]),
-            agent_name=str(data.get("agent_name") or data["agent"]),
-            algo_name=str(data["algo_name"]),
-            env_args=dict(data["env_args"]),
-            horizon=int(data["horizon"]),
-            seed=int(data["seed"]),
-            n_rollouts=int(data.get("n_rollouts", 1)),
-            dp_eval_steps=data.get("dp_eval_steps"),
-            trust_checkpoint=bool(data.get("trust_checkpoint", False)),
-            real=bool(data.get("real", False)),
-            env_mismatch=None if mismatch is None else (str(mismatch[0]), str(mismatch[1])),
-            video_skip=int(data.get("video_skip", 5)),
-            video=video,
-            record_obs=bool(data.get("dataset_obs", False)),
-            batch_size=int(data.get("batch_size") or 1),
-            device=data.get("device"),
-            policy_obs_map=data.get("policy_obs_map"),
-            policy_action_horizon=data.get("policy_action_horizon"),
-        )
+        values: dict[str, Any] = {}
+        for each in fields(cls):
+            form = each.metadata.get("json")
+            value = data.get(each.name, MISSING) if form is None else form.load(data)
+            if value is not MISSING:
+                values[each.name] = value
+        return cls(**values)
 
 
 def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
@@ -271,6 +305,7 @@ def plan_run(
         device=spec.device,
         policy_obs_map=spec.policy_obs_map,
         policy_action_horizon=spec.policy_action_horizon,
+        early_stop=spec.early_stop,
     )
 
 

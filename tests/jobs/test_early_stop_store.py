@@ -11,7 +11,14 @@ import pytest
 from dexdash.jobs import SCHEMA_VERSION
 from dexdash.jobs.store import Store
 
-SPEC = {"agent": "demo", "n_rollouts": 30, "seed": 7, "env_args": {"env_name": "lift_box"}}
+SPEC = {
+    "agent": "demo",
+    "algo_name": "bc",
+    "n_rollouts": 30,
+    "horizon": 10,
+    "seed": 7,
+    "env_args": {"env_name": "lift_box"},
+}
 
 
 @pytest.fixture

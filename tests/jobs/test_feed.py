@@ -6,9 +6,19 @@ from __future__ import annotations
 from dexdash.jobs import Store
 from dexdash.jobs.feed import EpisodeChange, JobChange, PromptChange
 
+# A job's spec is its plan: the expert on lift_box.
+EXPERT_PLAN = {
+    "agent": "expert",
+    "algo_name": "expert",
+    "env_args": {"env_name": "lift_box"},
+    "horizon": 10,
+    "seed": 0,
+    "n_rollouts": 4,
+}
+
 
 def _job(store: Store, n: int) -> str:
-    return store.create_job({"agent": "expert"}, n_episodes=n, seeds=list(range(n))).id
+    return store.create_job(EXPERT_PLAN, n_episodes=n, seeds=list(range(n))).id
 
 
 def _complete(store: Store, job_id: str, index: int, success: bool) -> None:

@@ -30,7 +30,16 @@ from dexdash.jobs import (
 from dexdash.jobs.store import Store
 from tests.helpers.waiting import wait_for
 
-SPEC = {"agent": "demo", "n_rollouts": 3, "env_kwargs": {"task": "lift_box", "noise": [0.1, 2]}}
+# A job's spec is its plan (`RunPlan.to_json()`) beside the request's fields.
+SPEC = {
+    "agent": "demo",
+    "algo_name": "bc",
+    "env_args": {"env_name": "lift_box"},
+    "horizon": 10,
+    "seed": 100,
+    "n_rollouts": 3,
+    "env_kwargs": {"task": "lift_box", "noise": [0.1, 2]},
+}
 
 
 @pytest.fixture

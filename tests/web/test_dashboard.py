@@ -326,3 +326,14 @@ def test_a_sweep_is_queued_from_the_form_with_several_agents(new_page, api):
     assert page.text_content("#submit-job") == "Queue job"
     assert not page.eval_on_selector("#agent-select", "s => s.multiple")
     assert not page.eval_on_selector("#agent-select option[value='__upload__']", "o => o.hidden")
+
+
+def test_the_forms_bounds_come_from_the_servers_job_schema(new_page, api):
+    page = new_page()
+    page.wait_for_function("document.querySelector('input[name=n_rollouts]').max !== ''")
+    fields = api.get("/openapi.json").json()["components"]["schemas"]["JobCreate"]["properties"]
+    for name in ("n_rollouts", "horizon", "dp_eval_steps"):
+        assert page.get_attribute(f"input[name={name}]", "min") == str(fields[name]["minimum"])
+        assert page.get_attribute(f"input[name={name}]", "max") == str(fields[name]["maximum"])
+    assert page.get_attribute("input[name=seed]", "min") == "0"
+    assert page.get_attribute("input[name=camera_size]", "min") == "16"  # the form's own floor

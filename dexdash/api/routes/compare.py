@@ -62,9 +62,9 @@ def compare(
             ComparedJobPublic(
                 id=row.id,
                 status=row.status,
-                agent=str(row.spec.get("agent_name", row.spec.get("agent"))),
-                env_name=row.spec.get("env_args", {}).get("env_name"),
-                dp_eval_steps=row.spec.get("dp_eval_steps"),
+                agent=row.plan.agent_name,
+                env_name=row.plan.task,
+                dp_eval_steps=row.plan.dp_eval_steps,
                 n=n,
                 successes=k,
                 success_rate=k / n if n else None,
@@ -100,10 +100,7 @@ def compare(
 
 def _pairable(a: JobRow, b: JobRow) -> bool:
     """Whether two jobs' episodes pair up: the same task from the same base seed."""
-    seed_a, seed_b = a.spec.get("seed"), b.spec.get("seed")
-    task_a = (a.spec.get("env_args") or {}).get("env_name")
-    task_b = (b.spec.get("env_args") or {}).get("env_name")
-    return seed_a is not None and seed_a == seed_b and task_a is not None and task_a == task_b
+    return a.plan.seed == b.plan.seed and a.plan.task == b.plan.task
 
 
 def verdicts_of(episodes: list[EpisodeRow]) -> dict[int, tuple[int, bool]]:

@@ -21,7 +21,6 @@ from fastapi import APIRouter, Query
 from dexdash.api.deps import StoreDep, TrustedDep
 from dexdash.api.redact import redact_text
 from dexdash.api.routes.compare import verdicts_of
-from dexdash.api.schemas.jobs import MAX_NAME_LENGTH
 from dexdash.api.schemas.rankings import (
     BradleyTerryPublic,
     LeaderboardAgentPublic,
@@ -33,6 +32,7 @@ from dexdash.errors import SpecError
 from dexdash.jobs.records import JobRow
 from dexdash.rollout.ranking import bradley_terry
 from dexdash.rollout.stats import discordant_pairs, wilson_interval
+from dexdash.spec import MAX_NAME_LENGTH
 
 router = APIRouter(tags=["jobs"])
 
@@ -41,11 +41,11 @@ _SETTINGS = {"horizon": "horizon", "dp_eval_steps": "dp_eval_steps", "env_kwargs
 
 
 def _settings(job: JobRow) -> tuple[Any, ...]:
-    env_kwargs = (job.spec.get("env_args") or {}).get("env_kwargs") or {}
+    plan = job.plan
     return (
-        job.spec.get("horizon"),
-        job.spec.get("dp_eval_steps"),
-        json.dumps(env_kwargs, sort_keys=True),
+        plan.horizon,
+        plan.dp_eval_steps,
+        json.dumps(plan.env_args.get("env_kwargs") or {}, sort_keys=True),
     )
 
 
@@ -54,7 +54,7 @@ def _entries(jobs: list[JobRow]) -> dict[str, list[JobRow]]:
     agent's runs when they do."""
     by_agent: dict[str, dict[tuple[Any, ...], list[JobRow]]] = {}
     for job in jobs:
-        name = str(job.spec.get("agent_name") or job.spec.get("agent"))
+        name = job.plan.agent_name
         by_agent.setdefault(name, {}).setdefault(_settings(job), []).append(job)
     out: dict[str, list[JobRow]] = {}
     for name, runs in by_agent.items():
@@ -115,7 +115,7 @@ def leaderboard(
         wins_a = wins_b = pairs_ab = 0
         for job_a in entries[a]:
             for job_b in entries[b]:
-                if job_a.spec.get("seed") != job_b.spec.get("seed"):
+                if job_a.plan.seed != job_b.plan.seed:
                     continue
                 pairs, only_a, only_b = discordant_pairs(verdicts[job_a.id], verdicts[job_b.id])
                 pairs_ab, wins_a, wins_b = pairs_ab + pairs, wins_a + only_a, wins_b + only_b

@@ -61,7 +61,7 @@ def _message(prompt: PromptRow, job: JobRow) -> str:
         return f"Episode {k} is running: stop it?"
     if prompt.kind == "label":
         return f"Episode {k} has ended: success?"
-    expected, got = job.spec.get("env_mismatch") or ("?", "?")
+    expected, got = job.plan.env_mismatch or ("?", "?")
     return f"The checkpoint was trained for env {got!r}, not {expected!r}: continue?"
 
 

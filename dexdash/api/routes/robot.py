@@ -56,7 +56,7 @@ class RobotPublic(BaseModel):
 
 def _address(store: Store, job_id: str) -> str:
     job = store.get_job(job_id)
-    address = job.spec.get("env_args", {}).get("env_kwargs", {}).get("robot")
+    address = job.plan.robot
     if not address:
         raise StateError(
             f"job {job.id} runs on no robot agent (its spec has no robot); a simulated "

@@ -72,7 +72,7 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
         )
     verdict = judge(standings)
     comparison = None if verdict is None else verdict.comparison()
-    seeds = {job.spec.get("seed") for job in jobs.values()}
+    seeds = {job.plan.seed for job in jobs.values()}
     return SweepPublic(
         id=sweep.id,
         created_at=sweep.created_at,

@@ -1,26 +1,23 @@
-"""The jobs API's models: a job's request (`JobCreate`, the `dexdash eval` flags a job
-takes; their rules are `dexdash.spec.EvalSpec`'s, applied when the job is submitted), and
+"""The jobs API's models: a job's request (`JobCreate`, the `dexdash eval` options a job
+takes, made from their declarations in `dexdash.spec.EvalSpec`, whose rules apply when the
+job is submitted), and
 jobs, episodes, artifacts and the event stream's payloads as the API returns them."""
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from dataclasses import MISSING
+from dataclasses import Field as DataclassField
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from dexdash.jobs.records import ROBOT_STATS_KEY
+from dexdash.options.option import UNSET, Option, Server, default_of, options_of
 from dexdash.rollout.early_stop import EarlyStop
-from dexdash.spec import (
-    DEFAULT_CAMERA_NAMES,
-    DEFAULT_CAMERA_SIZE,
-    DEFAULT_FPS,
-    DEFAULT_N_ROLLOUTS,
-    DEFAULT_VIDEO_SKIP,
-    EvalSpec,
-)
+from dexdash.spec import EvalSpec
 
 __all__ = [
     "MAX_INTEGER",
@@ -41,102 +38,69 @@ __all__ = [
 
 # The largest integer a field may hold: what the store keeps (SQLite's INTEGER, 8 bytes).
 MAX_INTEGER = 2**63 - 1
-MAX_AGENT_LENGTH = 4096  # a path or URL
-MAX_NAME_LENGTH = 100  # a task or camera name
 
-# `dexdash eval` flags a server job does not take, and why.
+# `dexdash eval` options a server job does not take, and why (their declarations say).
 _NOT_TAKEN = {
-    "video_path": "the server writes one video per episode under runs/<job_id>/videos/ "
-    "(pass video: true; fetch them from /api/jobs/{id}/artifacts)",
-    "per_episode_video": "the server writes one video per episode under runs/<job_id>/videos/ "
-    "(pass video: true)",
-    "dataset_path": "the server writes each episode's HDF5 under runs/<job_id>/episodes/ "
-    "(fetch them from /api/jobs/{id}/artifacts)",
-    "json_path": "the server writes the job's stats to runs/<job_id>/stats.json and returns "
-    "them from GET /api/jobs/{id}",
-    "error_path": "a failed episode's traceback is in GET /api/jobs/{id}/episodes and in its "
-    "errors/ artifact",
-    "render": "every job's running episode is shown by the server's live viewer "
-    "(GET /api/viewer; POST /api/viewer/show to pick one)",
-    "hz": "measuring the action rate (--hz) is done by `dexdash eval`, not the server",
-    "trust_checkpoint": "never taken over HTTP: the server loads checkpoints only with the "
-    "safe loader",
-    "device": "the server's workers run on the server's --device",
+    each.name: declared.server
+    for each, declared in options_of(EvalSpec)
+    if isinstance(declared.server, str)
 }
 
 
-class JobCreate(BaseModel):
-    """A job: the `dexdash eval` flags (same names and meaning), plus `workers` and
-    `priority`. Checked when submitted: a bad value is a 422 naming the field."""
+def _job_field(each: DataclassField[Any], declared: Option) -> tuple[Any, Any]:
+    """An option as a field of the job request: its JSON type, default, description and
+    limits from its declaration. Its bounds are published in the schema (`minimum`,
+    `maximum`) and checked by `EvalSpec` when the job is submitted, so that a bad value
+    reads as it does on the command line."""
+    server = declared.server
+    assert isinstance(server, Server)
+    check: Any = declared.check
+    json_type = check.json_type() if server.json_type is None else server.json_type
+    kwargs: dict[str, Any] = {"description": server.help or declared.help, **server.limits}
+    item_length = kwargs.pop("item_max_length", None)
+    if item_length is not None:  # a list of names, each at most this long
+        json_type = list[Annotated[str, Field(max_length=item_length)]]
+    bounds = check.bounds() if hasattr(check, "bounds") else {}
+    if bounds:
+        kwargs["json_schema_extra"] = bounds
+    default = default_of(each) if server.default is UNSET else server.default
+    if isinstance(default, tuple | list):
+        kwargs["default_factory"] = lambda: list(default)
+    elif isinstance(default, dict):
+        kwargs["default_factory"] = lambda: dict(default)
+    elif default is not MISSING:
+        kwargs["default"] = default
+    return json_type, Field(**kwargs)
 
-    model_config = ConfigDict(extra="forbid", strict=True)
 
-    agent: str = Field(
-        max_length=MAX_AGENT_LENGTH,
-        description="a .pth checkpoint path on the server, 'demo', 'expert', "
-        "'replay:<dataset.hdf5>', an http(s) URL, hf://<owner>/<repo>/<file> or a policy "
-        "server ws://HOST:PORT (one the server allows: --allow_policy_servers)",
+def _job_fields() -> dict[str, Any]:
+    return {
+        each.name: _job_field(each, declared)
+        for each, declared in options_of(EvalSpec)
+        if declared.taken_by_server
+    }
+
+
+if TYPE_CHECKING:
+
+    class _JobOptions(BaseModel):
+        """The fields are made from the declarations when the module is imported."""
+
+        def __getattr__(self, name: str) -> Any: ...
+
+else:
+    # The request's fields made from the options a server job takes.
+    _JobOptions = create_model(
+        "JobOptions", __config__=ConfigDict(extra="forbid", strict=True), **_job_fields()
     )
-    env: str | None = Field(
-        None,
-        max_length=MAX_NAME_LENGTH,
-        description="task (lift_box, pick_place); default: the checkpoint's",
-    )
-    n_rollouts: int = Field(DEFAULT_N_ROLLOUTS, description="number of episodes")
-    horizon: int | None = Field(
-        None, description="steps per episode; default: the checkpoint's, else the task's"
-    )
-    seed: int | None = Field(
-        None, description="base seed (episode i: derived from it and i); default: drawn"
-    )
-    env_kwargs: dict[str, Any] = Field(
-        default_factory=dict, description="kwargs updating the checkpoint env's"
-    )
-    camera_names: list[Annotated[str, Field(max_length=MAX_NAME_LENGTH)]] = Field(
-        default_factory=lambda: list(DEFAULT_CAMERA_NAMES),
-        max_length=16,
-        description="cameras of the video",
-    )
-    camera_height: int = Field(DEFAULT_CAMERA_SIZE, description="video height per camera (px)")
-    camera_width: int = Field(DEFAULT_CAMERA_SIZE, description="video width per camera (px)")
+
+
+class JobCreate(_JobOptions):
+    """A job: the `dexdash eval` options a server takes (same names and meaning; their
+    declarations in `dexdash.spec.EvalSpec`), plus `video` and `priority`. Checked when
+    submitted: a bad value is a 422 naming the field."""
+
     video: bool = Field(False, description="write an MP4 per episode (videos/episode_NNNN.mp4)")
-    video_skip: int = Field(DEFAULT_VIDEO_SKIP, description="render every N steps")
-    fps: float = Field(DEFAULT_FPS, description="video frame rate")
-    dataset_obs: bool = Field(False, description="also write obs/next_obs to the episode HDF5")
-    dp_eval_steps: int | None = Field(
-        None, description="diffusion policy only: denoising steps at inference"
-    )
-    workers: int | None = Field(
-        None, description="most episodes of this job at once (default: as many as free)"
-    )
-    batch_size: int | None = Field(
-        None,
-        description="episodes a worker runs in lockstep, one policy call per step for all "
-        "(default: 16 for a network, 1 for the expert, a replay and a real robot)",
-    )
-    robot: str | None = Field(
-        None,
-        max_length=300,
-        description="HOST:PORT of a `dexdash robot-agent`: the job runs on that robot "
-        "(a real-robot job: the operator confirms, stops and labels each episode)",
-    )
-    policy_obs_map: dict[str, Any] | None = Field(
-        None,
-        description="policy server agents (ws://): dexdash obs key -> server key, or -> "
-        '{"key": K, "resize": [H, W]} / {"key": K, "const": V}; default: every key as it is',
-    )
-    policy_action_horizon: int | None = Field(
-        None,
-        description="policy server agents (ws://): actions of each chunk to execute "
-        "(default: the server's action_horizon, else the chunk's length)",
-    )
-    early_stop: dict[str, Any] | None = Field(
-        None,
-        description='stop once decided: {"target": RATE} (the success rate above or below '
-        'RATE) or {"versus": JOB_ID} (better or worse than a job on the same task and seeds; '
-        'seed defaults to that job\'s), with "level" the error rate (0.05); at most '
-        "n_rollouts episodes",
-    )
     priority: int = Field(
         0, ge=-1_000_000, le=1_000_000, description="higher runs first; equal: round-robin"
     )
@@ -151,31 +115,19 @@ class JobCreate(BaseModel):
         return data
 
     def eval_spec(self, agent: str) -> EvalSpec:
-        """The job as `dexdash eval` flags, `agent` as the workers load it (an upload's
+        """The job as `dexdash eval` options, `agent` as the workers load it (an upload's
         file). The server writes one video per episode (`videos/` in the job's folder)."""
+        taken = {name: getattr(self, name) for name in _JobOptions.model_fields}
         return EvalSpec(
-            agent=agent,
-            n_rollouts=self.n_rollouts,
-            horizon=self.horizon,
-            env=self.env,
-            env_kwargs=self.env_kwargs,
-            video_skip=self.video_skip,
-            camera_names=tuple(self.camera_names),
-            camera_height=self.camera_height,
-            camera_width=self.camera_width,
-            dataset_obs=self.dataset_obs,
-            seed=self.seed,
-            dp_eval_steps=self.dp_eval_steps,
-            workers=1 if self.workers is None else self.workers,
-            batch_size=self.batch_size,
-            fps=self.fps,
-            per_episode_video=Path("videos") if self.video else None,
-            robot=self.robot,
-            policy_obs_map=self.policy_obs_map,
-            policy_action_horizon=self.policy_action_horizon,
-            early_stop=None
-            if self.early_stop is None
-            else EarlyStop.parse(self.early_stop, flag="early_stop"),
+            **{
+                **taken,
+                "agent": agent,
+                "workers": 1 if self.workers is None else self.workers,
+                "per_episode_video": Path("videos") if self.video else None,
+                "early_stop": None
+                if self.early_stop is None
+                else EarlyStop.parse(self.early_stop, flag="early_stop"),
+            }
         )
 
     @classmethod

@@ -7,7 +7,8 @@ from typing import Annotated, Any
 from pydantic import BaseModel, Field, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
-from dexdash.api.schemas.jobs import MAX_AGENT_LENGTH, JobCreate
+from dexdash.api.schemas.jobs import JobCreate
+from dexdash.spec import MAX_AGENT_LENGTH
 
 __all__ = [
     "MAX_SWEEP_AGENTS",
