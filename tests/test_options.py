@@ -25,9 +25,7 @@ JOB_OWN = {"video", "priority"}  # the server's video layout, the queue's order
 
 
 def _eval_flags() -> dict[str, argparse.Action]:
-    commands = next(
-        a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)
-    )
+    commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     parser = commands.choices["eval"]
     return {a.dest: a for a in parser._actions if a.dest != "help"}
 
@@ -67,7 +65,7 @@ def test_every_option_is_a_keyword_of_evaluate_with_its_default():
 
 
 def test_evaluate_refuses_a_keyword_that_is_no_option():
-    with pytest.raises(TypeError, match="unknown option.*n_rollout\\b.*n_rollouts"):
+    with pytest.raises(TypeError, match=r"unknown option.*n_rollout\b.*n_rollouts"):
         evaluate("demo", n_rollout=3)
 
 

@@ -145,7 +145,9 @@ class Server:
     json_type: Any = None
     help: str | None = None
     default: Any = UNSET
-    limits: dict[str, Any] = field(default_factory=dict)  # pydantic Field constraints
+    # The request field's constraints (pydantic's `Field`: `max_length`, ...), and for a
+    # list of names `item_max_length`, the longest name.
+    limits: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -87,7 +87,8 @@ def evaluate(
         progress: Show a progress bar.
         **options: The run's options by field name (`n_rollouts=10`, `video_path="x.mp4"`,
             `env_kwargs={"real": True}` or its JSON text, `early_stop=0.8`, ...): every
-            field of `EvalSpec` but `agent`, each listed with its help under "Options".
+            field of `EvalSpec` but `agent`, each listed with its help under "Options"
+            (`help(dexdash.evaluate)`) and in the options table of the Python API page.
 
     Returns:
         The averaged stats (robomimic's keys, `Success_Rate_CI95`, latency), the
