@@ -333,7 +333,7 @@ def test_the_forms_bounds_come_from_the_servers_job_schema(new_page, api):
     page.wait_for_function("document.querySelector('input[name=n_rollouts]').max !== ''")
     fields = api.get("/openapi.json").json()["components"]["schemas"]["JobCreate"]["properties"]
     for name in ("n_rollouts", "horizon", "dp_eval_steps"):
-        assert page.get_attribute(f"input[name={name}]", "min") == str(fields[name]["minimum"])
-        assert page.get_attribute(f"input[name={name}]", "max") == str(fields[name]["maximum"])
+        assert float(page.get_attribute(f"input[name={name}]", "min")) == fields[name]["minimum"]
+        assert float(page.get_attribute(f"input[name={name}]", "max")) == fields[name]["maximum"]
     assert page.get_attribute("input[name=seed]", "min") == "0"
     assert page.get_attribute("input[name=camera_size]", "min") == "16"  # the form's own floor
