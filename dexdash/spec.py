@@ -25,7 +25,7 @@ from dexdash.options.values import json_object, parse_device
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 
 if TYPE_CHECKING:
-    from dexdash.rollout.early_stop import EarlyStop
+    from dexdash.stats.early_stop import EarlyStop
 
 __all__ = [
     "DEFAULT_CAMERA_SIZE",

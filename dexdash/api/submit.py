@@ -179,7 +179,7 @@ def _versus_job(store: Store, body: JobCreate) -> JobRow | None:
     if body.early_stop is None:
         return None
     from dexdash.jobs import UnknownJobError
-    from dexdash.rollout.early_stop import EarlyStop
+    from dexdash.stats.early_stop import EarlyStop
 
     rule = EarlyStop.parse(body.early_stop, flag="early_stop")
     if rule.versus is None:

@@ -68,11 +68,11 @@ def label_attrs(history: Sequence[LabelChange]) -> dict[str, Any]:
 
 
 def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
-    """`dexdash.rollout.stats.aggregate` over the job's completed episodes (their verdicts),
+    """`dexdash.rollout.averages.aggregate` over the job's completed episodes (their verdicts),
     the format of `dexdash eval --json_path`, with a robot agent's timing figures when the
     episodes ran on one and the early-stopping rule's state (`Early_Stop`) when the job has
     one; None while none has completed."""
-    from dexdash.rollout.stats import aggregate
+    from dexdash.rollout.averages import aggregate
 
     completed = store.episodes(job_id, status="completed")
     if not completed:

@@ -1,7 +1,7 @@
 """A job's early-stopping rule in the store: decided inside the transaction that records an
 episode, and the job's queued episodes cancelled the moment it is.
 
-The rule (the plan's `early_stop`, `dexdash.rollout.early_stop.EarlyStop`) is weighed on the
+The rule (the plan's `early_stop`, `dexdash.stats.early_stop.EarlyStop`) is weighed on the
 job's completed episodes in index order up to the first queued or running one; a `versus`
 rule on the discordant pairs with the other job (so a completion in either job may decide
 it). The first decision is recorded in `jobs.decision` with the time and the episodes it
@@ -18,13 +18,8 @@ from typing import Any
 
 from dexdash.jobs import rules
 from dexdash.jobs.records import VERDICT_SQL, JobRow
-from dexdash.rollout.early_stop import (
-    Decision,
-    EarlyStop,
-    decide,
-    paired_stream,
-    verdict_prefix,
-)
+from dexdash.stats.early_stop import Decision, EarlyStop, decide, verdict_prefix
+from dexdash.stats.pairing import paired_stream
 
 __all__ = ["check_early_stop", "job_early_stop", "rule_of"]
 

@@ -139,7 +139,7 @@ class EpisodeRow:
 
     def to_episode_stats(self) -> EpisodeStats:
         """The stored stats (written by `stats_to_json`) as `EpisodeStats`, with the verdict
-        as `success`, ready for `dexdash.rollout.stats.aggregate`."""
+        as `success`, ready for `dexdash.rollout.averages.aggregate`."""
         from dexdash.rollout.runner import EpisodeStats
 
         if self.stats is None or self.verdict is None:
@@ -171,6 +171,12 @@ class EpisodeRow:
             policy_latencies_s=tuple(float(x) for x in s["policy_latencies_s"]),
             policy_server_s=tuple(float(x) for x in s.get("policy_server_s", ())),
         )
+
+
+def verdicts_of(episodes: Sequence[EpisodeRow]) -> dict[int, tuple[int, bool]]:
+    """Index -> (episode seed, verdict) of the completed episodes with a verdict: what pairs
+    them with another run's (`dexdash.stats.pairing`)."""
+    return {e.index: (e.seed, bool(e.verdict)) for e in episodes if e.verdict is not None}
 
 
 @dataclass(frozen=True)

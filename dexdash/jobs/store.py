@@ -48,10 +48,13 @@ from dexdash.jobs.records import (
     job_row,
     json_object_text,
     new_job,
+    verdicts_of,
 )
 from dexdash.jobs.rules import insert_job
 from dexdash.jobs.scheduling import claim_next
 from dexdash.jobs.sweeps import Sweeps
+from dexdash.stats.pairing import Run
+from dexdash.stats.rates import Rate
 
 if TYPE_CHECKING:
     from dexdash.jobs.feed import ChangeFeed
@@ -242,6 +245,21 @@ class Store(Database):
         with self.read() as conn:
             rules.get_job(conn, job_id)
             return [episode_row(r) for r in conn.execute(sql + " ORDER BY episode_index", params)]
+
+    def verdicts(self, job_id: str) -> dict[int, tuple[int, bool]]:
+        """Index -> (seed, verdict) of the job's completed episodes with a verdict."""
+        return verdicts_of(self.episodes(job_id, status="completed"))
+
+    def run(self, job: JobRow, *, completed: Rate | None = None) -> Run:
+        """The job as the statistics see it (`dexdash.stats.Run`): its task, base seed and
+        verdicts, and `completed` (its rate over every completed episode) when given."""
+        return Run(
+            id=job.id,
+            task=job.plan.task,
+            seed=job.plan.seed,
+            verdicts=self.verdicts(job.id),
+            completed=completed,
+        )
 
     def get_episode(self, job_id: str, index: int) -> EpisodeRow:
         with self.read() as conn:

@@ -14,7 +14,7 @@ from dexdash.contract import CAMERAS
 from dexdash.errors import SpecError
 
 if TYPE_CHECKING:
-    from dexdash.rollout.early_stop import EarlyStop
+    from dexdash.stats.early_stop import EarlyStop
 
 __all__ = [
     "agent",
@@ -129,6 +129,6 @@ def policy_obs_map(flag: str, value: Any) -> dict[str, Any] | None:
 
 
 def early_stop(flag: str, value: Any) -> EarlyStop | None:
-    from dexdash.rollout.early_stop import EarlyStop
+    from dexdash.stats.early_stop import EarlyStop
 
     return None if value is None else EarlyStop.parse(value, flag=flag)

@@ -1,5 +1,7 @@
-"""Rollouts: one episode (`run_episode`), its statistics, operators, and the action rate."""
+"""Rollouts: one episode (`run_episode`), a run's averaged statistics, operators, and the
+action rate (`wilson_interval` and `two_proportion_p_value` are `dexdash.stats`')."""
 
+from dexdash.rollout.averages import aggregate
 from dexdash.rollout.hooks import BeforeStep, EpisodeHook
 from dexdash.rollout.operator import (
     CONTINUE_PROMPT,
@@ -19,7 +21,8 @@ from dexdash.rollout.runner import (
     Trajectory,
     run_episode,
 )
-from dexdash.rollout.stats import aggregate, two_proportion_p_value, wilson_interval
+from dexdash.stats.rates import wilson_interval
+from dexdash.stats.significance import two_proportion_p_value
 
 __all__ = [
     "CONTINUE_PROMPT",

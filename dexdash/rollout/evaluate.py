@@ -32,8 +32,8 @@ from typing import TYPE_CHECKING, Any
 from dexdash.errors import DexdashError, SpecError
 from dexdash.options.keywords import evaluate_defaults, options_doc
 from dexdash.policy.base import Policy
+from dexdash.rollout.averages import aggregate
 from dexdash.rollout.batch import sim_threads_for
-from dexdash.rollout.early_stop import RunMonitor
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort
@@ -49,8 +49,8 @@ from dexdash.rollout.planned import (
     torch_threads,
 )
 from dexdash.rollout.runner import EpisodeStats
-from dexdash.rollout.stats import aggregate
 from dexdash.spec import EvalSpec
+from dexdash.stats.early_stop import RunMonitor
 
 if TYPE_CHECKING:
     from dexdash.env import Env

@@ -28,9 +28,9 @@ from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
-from dexdash.rollout.early_stop import EarlyStop
 from dexdash.seeding import derive_seed
 from dexdash.spec import EvalSpec
+from dexdash.stats.early_stop import EarlyStop
 
 __all__ = ["JsonForm", "RunPlan", "VideoPlan", "plan_run", "resolve_env_args"]
 

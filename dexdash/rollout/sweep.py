@@ -5,7 +5,7 @@
 (the same base seed, so episode i of every agent starts from the same state) and ranks
 them. The best is the highest success rate (ties: the higher lower bound of the Wilson
 interval, then the earlier epoch); whether it is distinguishable from the runner-up is an
-exact McNemar test on their paired episodes (`dexdash.rollout.stats`). Agents are ordered
+exact McNemar test on their paired episodes (`dexdash.stats.sweep.judge`). Agents are ordered
 by training epoch when their checkpoints say it (robomimic 0.5's `variable_state`, or an
 `epoch<N>` in the file name), else as given.
 """
@@ -22,8 +22,8 @@ from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.rollout.eval_result import EvalResult
-from dexdash.rollout.stats import discordant_pairs, mcnemar_exact_p_value, wilson_interval
 from dexdash.spec import EvalSpec
+from dexdash.stats.sweep import Standing, Verdict, judge
 
 __all__ = [
     "Standing",
@@ -38,7 +38,6 @@ __all__ = [
     "sweep_table",
 ]
 
-ALPHA = 0.05
 _EPOCH_IN_NAME = re.compile(r"epoch[_-]?(\d+)", re.IGNORECASE)
 # Flags whose files one agent's run writes: several agents would write over each other.
 PER_RUN_FILES = ("video_path", "dataset_path", "error_path", "per_episode_video")
@@ -79,103 +78,6 @@ def checkpoint_epoch(agent: str) -> int | None:
         pass
     found = _EPOCH_IN_NAME.search(path.stem)
     return int(found.group(1)) if found else None
-
-
-@dataclass(frozen=True)
-class Standing:
-    """How one agent of a sweep did: its completed episodes' verdicts, index -> (seed,
-    success), which pair it with the other agents' episodes."""
-
-    agent: str
-    epoch: int | None
-    verdicts: Mapping[int, tuple[int, bool]]
-
-    @property
-    def n(self) -> int:
-        return len(self.verdicts)
-
-    @property
-    def successes(self) -> int:
-        return sum(bool(won) for _, won in self.verdicts.values())
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.n if self.n else 0.0
-
-    @property
-    def ci95(self) -> tuple[float, float]:
-        return wilson_interval(self.successes, self.n)
-
-    def row(self) -> dict[str, Any]:
-        return {
-            "agent": self.agent,
-            "epoch": self.epoch,
-            "n": self.n,
-            "successes": self.successes,
-            "success_rate": self.rate if self.n else None,
-            "ci95": list(self.ci95) if self.n else None,
-        }
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """The best of a sweep, its runner-up, and the exact McNemar test of the two on their
-    paired episodes (None without a runner-up)."""
-
-    best: Standing
-    runner_up: Standing | None
-    p_value: float | None
-    discordant: tuple[int, int] | None  # (best only, runner-up only)
-    n_pairs: int = 0
-
-    @property
-    def distinguishable(self) -> bool:
-        return self.p_value is not None and self.p_value < ALPHA
-
-    @property
-    def tied(self) -> bool:
-        """Whether the runner-up has the best's success rate (the best is then the
-        tie-break's: the higher interval bound, then the earlier epoch)."""
-        return self.runner_up is not None and self.runner_up.rate == self.best.rate
-
-    def comparison(self) -> dict[str, Any] | None:
-        if self.runner_up is None:
-            return None
-        return {
-            "test": "mcnemar_exact",
-            "p_value": self.p_value,
-            "n_pairs": self.n_pairs,
-            "discordant": list(self.discordant or (0, 0)),
-            "alpha": ALPHA,
-            "distinguishable": self.distinguishable,
-            "tied": self.tied,
-        }
-
-
-def _rank_key(point: Standing) -> tuple[float, float, int]:
-    epoch = point.epoch if point.epoch is not None else 0
-    return (point.rate, point.ci95[0], -epoch)
-
-
-def judge(standings: Sequence[Standing]) -> Verdict | None:
-    """The best of the agents that have episodes (the highest success rate; ties: the
-    higher lower bound of the Wilson interval, then the earlier epoch) against the
-    runner-up, paired episode by episode; None when no agent has an episode."""
-    ranked = sorted((s for s in standings if s.n), key=_rank_key, reverse=True)
-    if not ranked:
-        return None
-    best = ranked[0]
-    if len(ranked) == 1:
-        return Verdict(best=best, runner_up=None, p_value=None, discordant=None)
-    runner_up = ranked[1]
-    pairs, only_best, only_runner = discordant_pairs(best.verdicts, runner_up.verdicts)
-    return Verdict(
-        best=best,
-        runner_up=runner_up,
-        p_value=mcnemar_exact_p_value(only_best, only_runner),
-        discordant=(only_best, only_runner),
-        n_pairs=pairs,
-    )
 
 
 def epoch_order(agents: Sequence[str], epochs: Mapping[str, int | None]) -> list[str]:

@@ -186,8 +186,8 @@ def test_list_jobs_newest_first_filtered_and_paged(store: Store) -> None:
 
 def test_stats_artifacts_and_episode_stats_round_trip(store: Store) -> None:
     from dexdash.jobs import LABEL_SOURCES
+    from dexdash.rollout.averages import aggregate
     from dexdash.rollout.runner import LABEL_AUTO, LABEL_OPERATOR, EpisodeStats
-    from dexdash.rollout.stats import aggregate
 
     assert (LABEL_AUTO, LABEL_OPERATOR) == LABEL_SOURCES
     job_id = make_job(store, 1)
@@ -231,8 +231,8 @@ def test_stats_artifacts_and_episode_stats_round_trip(store: Store) -> None:
 
 
 def test_a_policy_servers_own_times_are_stored_and_averaged(store: Store) -> None:
+    from dexdash.rollout.averages import aggregate
     from dexdash.rollout.runner import EpisodeStats
-    from dexdash.rollout.stats import aggregate
 
     job_id = make_job(store, 1)
     stats = EpisodeStats(

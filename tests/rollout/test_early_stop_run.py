@@ -8,7 +8,7 @@ import pytest
 
 import dexdash
 from dexdash.errors import SpecError
-from dexdash.rollout.early_stop import log_mixture_ratio
+from dexdash.stats.early_stop import log_mixture_ratio
 
 
 def test_a_decided_run_stops_and_says_so(tmp_path):

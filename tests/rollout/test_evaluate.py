@@ -26,9 +26,9 @@ from dexdash.rollout import OperatorAbort, ScriptedOperator, SlowPolicyWarning, 
 from dexdash.rollout.parallel import EpisodePool, WorkerError
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import EPISODE_TORCH_THREADS, torch_threads
-from dexdash.rollout.stats import wilson_interval
 from dexdash.seeding import derive_seed
 from dexdash.sim.collect import collect_demos
+from dexdash.stats.rates import wilson_interval
 
 ROBOMIMIC_KEYS = ("Return", "Horizon", "Success_Rate", "Exception_Rate", "time")
 DEXDASH_KEYS = ("Num_Success", "Time_Episode", "Num_Episode", "Success_Rate_CI95", "episodes")

@@ -63,7 +63,8 @@ def test_a_sweep_ranks_agents_on_the_same_seeds(hold_dataset):
 
 
 def test_a_tie_on_success_rate_is_said():
-    from dexdash.rollout.sweep import Standing, judge, sweep_table
+    from dexdash.rollout.sweep import sweep_table
+    from dexdash.stats import Standing, judge
 
     later = Standing("model_epoch_20.pth", 20, {0: (5, False), 1: (6, True)})
     earlier = Standing("model_epoch_10.pth", 10, {0: (5, True), 1: (6, False)})

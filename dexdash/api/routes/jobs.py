@@ -31,7 +31,7 @@ from dexdash.api.submit import submit_job
 from dexdash.jobs import JobProgress, JobRow
 from dexdash.jobs.artifacts import ERRORS_DIR, job_stats
 from dexdash.jobs.store import Store
-from dexdash.rollout.stats import wilson_interval
+from dexdash.stats.rates import wilson_interval
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 

@@ -1,26 +1,27 @@
 """`/api/leaderboard`: every agent evaluated on a task, its best interval, and a
-Bradley-Terry ranking from the episodes agents ran on the same seeds.
+Bradley-Terry ranking from the episodes agents ran on the same seeds (the statistics are
+`dexdash.stats.leaderboard`'s).
 
 An entry is an agent as its jobs named it; jobs of one agent with other settings (the
 horizon, diffusion steps, env kwargs) are separate entries, labelled by what differs. Each
 entry shows its best job (the highest lower bound of the Wilson 95% interval) and all its
 completed episodes pooled. Two entries meet wherever a job of each ran the same seed at the
 same episode index (`derive_seed(seed, i)`: the same initial state); the episodes where one
-succeeded and the other failed are its wins, and `dexdash.rollout.ranking.bradley_terry`
-ranks the largest group of entries linked by them.
+succeeded and the other failed are its wins, and `dexdash.stats.ranking.bradley_terry`
+ranks the largest group of entries linked by them. This module groups the jobs into
+entries.
 """
 
 from __future__ import annotations
 
 import json
-from itertools import combinations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
 
+from dexdash import stats
 from dexdash.api.deps import StoreDep, TrustedDep
 from dexdash.api.redact import redact_text
-from dexdash.api.routes.compare import verdicts_of
 from dexdash.api.schemas.rankings import (
     BradleyTerryPublic,
     LeaderboardAgentPublic,
@@ -30,8 +31,6 @@ from dexdash.api.schemas.rankings import (
 )
 from dexdash.errors import SpecError
 from dexdash.jobs.records import JobRow
-from dexdash.rollout.ranking import bradley_terry
-from dexdash.rollout.stats import discordant_pairs, wilson_interval
 from dexdash.spec import MAX_NAME_LENGTH
 
 router = APIRouter(tags=["jobs"])
@@ -68,15 +67,13 @@ def _entries(jobs: list[JobRow]) -> dict[str, list[JobRow]]:
     return out
 
 
-def _rate(job_id: str | None, outcomes: list[bool]) -> RatePublic:
-    n = len(outcomes)
-    k = sum(outcomes)
+def _rate(job_id: str | None, rate: stats.Rate) -> RatePublic:
     return RatePublic(
         job_id=job_id,
-        n=n,
-        successes=k,
-        success_rate=k / n if n else 0.0,
-        ci95=wilson_interval(k, n),
+        n=rate.n,
+        successes=rate.successes,
+        success_rate=rate.success_rate,
+        ci95=rate.ci95,
     )
 
 
@@ -103,58 +100,30 @@ def leaderboard(
     if not task.strip():
         raise SpecError(f"task: give a task's name; tasks with jobs: {', '.join(tasks) or 'none'}")
     entries = _entries(store.jobs_on_task(task))
-    verdicts = {
-        job.id: verdicts_of(store.episodes(job.id, status="completed"))
-        for group in entries.values()
-        for job in group
-    }
-    wins: dict[tuple[str, str], int] = {}
-    total_pairs = 0
-    comparisons = []
-    for a, b in combinations(entries, 2):
-        wins_a = wins_b = pairs_ab = 0
-        for job_a in entries[a]:
-            for job_b in entries[b]:
-                if job_a.plan.seed != job_b.plan.seed:
-                    continue
-                pairs, only_a, only_b = discordant_pairs(verdicts[job_a.id], verdicts[job_b.id])
-                pairs_ab, wins_a, wins_b = pairs_ab + pairs, wins_a + only_a, wins_b + only_b
-        total_pairs += pairs_ab
-        if pairs_ab:
-            wins[(a, b)], wins[(b, a)] = wins_a, wins_b
-            comparisons.append((a, b, wins_a, wins_b))
-    strengths = bradley_terry(list(entries), wins)
+    board = stats.leaderboard(
+        {label: [store.run(job) for job in group] for label, group in entries.items()}
+    )
     name = (lambda label: label) if trusted else redact_text
-    agents = []
-    for label, group in entries.items():
-        outcomes = {job.id: [won for _, won in verdicts[job.id].values()] for job in group}
-        pooled = [won for job in group for won in outcomes[job.id]]
-        rated = [(_rate(job.id, outcomes[job.id]), job) for job in group if outcomes[job.id]]
-        best = max(rated, key=lambda r: r[0].ci95[0], default=None)
-        if best is None:
-            continue  # no completed episode yet
-        strength = strengths.get(label)
-        agents.append(
-            LeaderboardAgentPublic(
-                agent=name(label),
-                jobs=[job.id for job in group],
-                best=best[0],
-                pooled=_rate(None, pooled),
-                bt=None
-                if strength is None
-                else BradleyTerryPublic(
-                    score=strength.score, ci95=strength.ci95, rank=strength.rank
-                ),
-            )
-        )
-    agents.sort(key=lambda e: (e.bt is None, e.bt.rank if e.bt else 0, -e.pooled.success_rate))
     return LeaderboardPublic(
         task=task,
         tasks=tasks,
-        agents=agents,
-        n_pairs=total_pairs,
+        agents=[
+            LeaderboardAgentPublic(
+                agent=name(entry.label),
+                jobs=list(entry.jobs),
+                best=_rate(entry.best_job, entry.best),
+                pooled=_rate(None, entry.pooled),
+                bt=None
+                if entry.strength is None
+                else BradleyTerryPublic(
+                    score=entry.strength.score, ci95=entry.strength.ci95, rank=entry.strength.rank
+                ),
+            )
+            for entry in board.entries
+        ],
+        n_pairs=board.n_pairs,
         comparisons=[
-            PairCountPublic(a=name(a), b=name(b), wins_a=wa, wins_b=wb)
-            for a, b, wa, wb in comparisons
+            PairCountPublic(a=name(c.a), b=name(c.b), wins_a=c.wins_a, wins_b=c.wins_b)
+            for c in board.comparisons
         ],
     )

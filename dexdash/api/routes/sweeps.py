@@ -4,7 +4,7 @@
 all the jobs and the sweep in one transaction, or nothing. `GET /api/sweeps/{id}` reads the
 jobs as they are: each agent's rate over its completed episodes, the best and runner-up
 among those with episodes, and the exact McNemar test of the two on their paired episodes
-(`dexdash.rollout.sweep.judge`, the rule `dexdash eval --agent A B ...` uses).
+(`dexdash.stats.sweep.judge`, the rule `dexdash eval --agent A B ...` uses).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
 from dexdash.api.redact import redact_text
-from dexdash.api.routes.compare import verdicts_of
 from dexdash.api.schemas import ErrorPublic
 from dexdash.api.schemas.rankings import (
     SweepComparisonPublic,
@@ -30,7 +29,8 @@ from dexdash.api.submit import resolve_job
 from dexdash.jobs.records import JOB_ACTIVE, new_job
 from dexdash.jobs.store import Store
 from dexdash.jobs.sweeps import SweepRow
-from dexdash.rollout.sweep import Standing, checkpoint_epoch, epoch_order, judge
+from dexdash.rollout.sweep import checkpoint_epoch, epoch_order
+from dexdash.stats import Standing, judge
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 
@@ -56,7 +56,7 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
     standings = []
     points = {}
     for member in sweep.members:
-        verdicts = verdicts_of(store.episodes(member.job_id, status="completed"))
+        verdicts = store.verdicts(member.job_id)
         standing = Standing(member.agent, member.epoch, verdicts)
         standings.append(standing)
         row = standing.row()

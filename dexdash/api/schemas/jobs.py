@@ -16,8 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from dexdash.jobs.records import ROBOT_STATS_KEY
 from dexdash.options.option import UNSET, Option, Server, default_of, options_of
-from dexdash.rollout.early_stop import EarlyStop
 from dexdash.spec import EvalSpec
+from dexdash.stats.early_stop import EarlyStop
 
 __all__ = [
     "MAX_INTEGER",

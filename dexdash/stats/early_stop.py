@@ -2,7 +2,7 @@
 
 A rule (`EarlyStop`) is checked after every episode, for as long as the run lasts, and may
 stop it at any of them; a fixed-n interval looked at after every episode would make its
-error far larger than its level (`tests/rollout/test_early_stop.py` shows both). The rule
+error far larger than its level (`tests/stats/test_early_stop.py` shows both). The rule
 here is a confidence sequence: a sequence of intervals that hold the true rate at every
 episode count at once with probability at least 1 - `level`.
 
@@ -45,7 +45,7 @@ import functools
 import json
 import math
 import numbers
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,7 +59,6 @@ __all__ = [
     "confidence_interval",
     "decide",
     "log_mixture_ratio",
-    "paired_stream",
     "verdict_prefix",
 ]
 
@@ -270,28 +269,6 @@ def verdict_prefix(verdicts: Mapping[int, bool | None], pending: Iterable[int]) 
         for index, verdict in sorted(verdicts.items())
         if (stop is None or index < stop) and verdict is not None
     ]
-
-
-def paired_stream(
-    mine: Mapping[int, tuple[int, bool | None]],
-    theirs: Mapping[int, tuple[int, bool | None]],
-    *,
-    pending: Sequence[int],
-) -> list[bool]:
-    """The discordant pairs of two runs in index order ("mine won" for each): indices both
-    finished with a verdict and the same seed, up to the first index `pending` in either."""
-    stop = min(pending, default=None)
-    out = []
-    for index in sorted(mine):
-        if stop is not None and index >= stop:
-            break
-        if index not in theirs:
-            continue
-        (seed_a, won_a), (seed_b, won_b) = mine[index], theirs[index]
-        if seed_a != seed_b or won_a is None or won_b is None or won_a == won_b:
-            continue
-        out.append(bool(won_a))
-    return out
 
 
 class RunMonitor:

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from dexdash.errors import SpecError
-from dexdash.rollout.early_stop import (
+from dexdash.stats.early_stop import (
     EarlyStop,
     confidence_interval,
     decide,
     log_mixture_ratio,
-    paired_stream,
     verdict_prefix,
 )
-from dexdash.rollout.stats import wilson_interval
+from dexdash.stats.pairing import paired_stream
+from dexdash.stats.rates import wilson_interval
 
 STREAMS = 2000
 MAX_N = 200

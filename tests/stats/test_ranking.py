@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from dexdash.rollout.ranking import bradley_terry, connected_group
+from dexdash.stats.ranking import bradley_terry, connected_group
 
 
 def test_two_agents_differ_by_the_log_odds_of_their_wins():
