@@ -17,16 +17,13 @@ they, the errors and the input checks live in `dexdash.jobs.records` and
 from __future__ import annotations
 
 import functools
-import json
-import sqlite3
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict
 from typing import TYPE_CHECKING, Any
 
 from dexdash.jobs import rules
-from dexdash.jobs.db import Database
-from dexdash.jobs.early_stop import check_early_stop, job_early_stop
+from dexdash.jobs.early_stop import job_early_stop
+from dexdash.jobs.episode_writes import EpisodeWrites
 from dexdash.jobs.errors import StateError, UnknownJobError
 from dexdash.jobs.prompts import Prompts
 from dexdash.jobs.records import (
@@ -34,24 +31,19 @@ from dexdash.jobs.records import (
     JOB_FINAL,
     JOB_STATUSES,
     JOB_TRANSITIONS,
-    LABEL_SOURCES,
     VERDICT_SQL,
     EpisodeRow,
     JobProgress,
     JobRow,
-    artifacts_text,
     check_choice,
-    check_flag,
     check_int,
     check_text,
     episode_row,
     job_row,
-    json_object_text,
     new_job,
     verdicts_of,
 )
 from dexdash.jobs.rules import insert_job
-from dexdash.jobs.scheduling import claim_next
 from dexdash.jobs.sweeps import Sweeps
 from dexdash.stats.pairing import Run
 from dexdash.stats.rates import Rate
@@ -62,8 +54,10 @@ if TYPE_CHECKING:
 __all__ = ["Store"]
 
 
-class Store(Database):
-    """Jobs, episodes and prompts in the SQLite file at `path` (created if missing).
+class Store(EpisodeWrites):
+    """Jobs, episodes and prompts in the SQLite file at `path` (created if missing); the
+    writes of an episode's life (claim, complete, fail, requeue, label) are
+    `dexdash.jobs.episode_writes.EpisodeWrites`'.
 
     Safe to share between the threads of a process and to open from several processes at
     once (see `dexdash.jobs.db.Database`).
@@ -301,207 +295,3 @@ class Store(Database):
             job_id: JobProgress(n_episodes=n, successes=successes[job_id], **counts[job_id])
             for job_id, n in sizes.items()
         }
-
-    def claim_next_episode(self, worker: str, *, job_id: str | None = None) -> EpisodeRow | None:
-        """Atomically take the next episode to run for `worker` (None when nothing is
-        runnable); it comes back `running` with `attempts` + 1. Which one is
-        `dexdash.jobs.scheduling`'s rule (priority, then round-robin between jobs, a job's
-        `workers` cap, one real-robot job at a time)."""
-        worker = check_text("worker", worker)
-        with self.write() as conn:
-            return claim_next(conn, worker, job_id, time.time())
-
-    def _running(
-        self, conn: sqlite3.Connection, job_id: str, index: int, worker: str | None, what: str
-    ) -> EpisodeRow:
-        episode = rules.get_episode(conn, job_id, index)
-        if episode.status != "running":
-            raise StateError(
-                f"episode {index} of job {job_id!r} is {episode.status}; only a running "
-                f"episode can be {what}"
-            )
-        if worker is not None and episode.worker != worker:
-            raise StateError(
-                f"episode {index} of job {job_id!r} is running on worker {episode.worker!r}, "
-                f"not {worker!r} (a stale claim: it was re-queued and claimed again)"
-            )
-        return episode
-
-    def complete_episode(
-        self,
-        job_id: str,
-        index: int,
-        *,
-        worker: str,
-        stats: Mapping[str, Any],
-        success: bool | None,
-        label_source: str,
-        artifacts: Mapping[str, str] | None = None,
-        labelled_by: str | None = None,
-        labelled_at: float | None = None,
-    ) -> EpisodeRow:
-        """Record a finished episode claimed by `worker`: its `stats` (see `stats_to_json`),
-        `success` as judged by `label_source` ("auto": the env; "operator": the operator's
-        label, by `labelled_by`, default the worker, at `labelled_at`, default now) and its
-        artifact paths. The verdict opens the label history. The job finishes when this was
-        its last episode."""
-        worker = check_text("worker", worker)
-        stats_json = json_object_text("stats", stats)
-        success = check_flag("success", success, optional=True)
-        label_source = check_choice("label source", label_source, LABEL_SOURCES)
-        if label_source == "operator" and success is None:
-            raise ValueError("success must be True or False when the operator labelled it")
-        artifacts_json = artifacts_text(artifacts)
-        by = worker if labelled_by is None else check_text("labelled_by", labelled_by)
-        now = time.time()
-        at = now if labelled_at is None else float(labelled_at)
-        history = []
-        if success is not None:
-            history.append({"label": success, "source": label_source, "by": by, "at": at})
-        with self.write() as conn:
-            self._running(conn, job_id, index, worker, "completed")
-            conn.execute(
-                "UPDATE episodes SET status = 'completed', stats = ?, success = ?, label = ?, "
-                "label_source = ?, label_history = ?, artifacts = ?, error = NULL, "
-                "finished_at = ? WHERE job_id = ? AND episode_index = ?",
-                (
-                    stats_json,
-                    success,
-                    success if label_source == "operator" else None,
-                    None if success is None else label_source,
-                    json.dumps(history),
-                    artifacts_json,
-                    now,
-                    job_id,
-                    index,
-                ),
-            )
-            rules.withdraw(conn, job_id, now, index)
-            check_early_stop(conn, job_id, now)
-            rules.settle(conn, job_id, now)
-            return rules.get_episode(conn, job_id, index)
-
-    def fail_episode(
-        self,
-        job_id: str,
-        index: int,
-        *,
-        error: str,
-        retry: bool,
-        max_attempts: int = 3,
-        worker: str | None = None,
-    ) -> EpisodeRow:
-        """Record that a running episode did not finish, with `error` (a traceback, or why
-        the worker died). With `retry` and fewer than `max_attempts` attempts it is queued
-        again (keeping the error); otherwise it is failed. An episode of a cancelled or failed
-        job becomes cancelled. `worker`, when given, must be the one that claimed it."""
-        error = check_text("error", error)
-        retry = bool(check_flag("retry", retry))
-        max_attempts = check_int("max_attempts", max_attempts, low=1)
-        worker = None if worker is None else check_text("worker", worker)
-        now = time.time()
-        with self.write() as conn:
-            episode = self._running(conn, job_id, index, worker, "failed")
-            if rules.get_job(conn, job_id).finished:
-                status = "cancelled"
-            elif retry and episode.attempts < max_attempts:
-                status = "queued"
-            else:
-                status = "failed"
-            conn.execute(
-                "UPDATE episodes SET status = ?, error = ?, "
-                "worker = CASE WHEN ? = 'queued' THEN NULL ELSE worker END, "
-                "started_at = CASE WHEN ? = 'queued' THEN NULL ELSE started_at END, "
-                "finished_at = CASE WHEN ? = 'queued' THEN NULL ELSE ? END "
-                "WHERE job_id = ? AND episode_index = ?",
-                (status, error, status, status, status, now, job_id, index),
-            )
-            rules.withdraw(conn, job_id, now, index)
-            check_early_stop(conn, job_id, now)
-            rules.settle(conn, job_id, now)
-            return rules.get_episode(conn, job_id, index)
-
-    def requeue_episode(self, job_id: str, index: int, *, worker: str, reason: str) -> EpisodeRow:
-        """Put a running episode of `worker` back in the queue because of `reason` (the disk
-        was full): the attempt does not count against its `max_attempts`, and `reason` is
-        its error until it runs again. An episode of a finished job is cancelled instead."""
-        worker = check_text("worker", worker)
-        reason = check_text("reason", reason)
-        now = time.time()
-        with self.write() as conn:
-            self._running(conn, job_id, index, worker, "queued again")
-            final = rules.get_job(conn, job_id).finished
-            conn.execute(
-                "UPDATE episodes SET status = ?, error = ?, worker = NULL, "
-                "attempts = CASE WHEN ? THEN attempts ELSE MAX(attempts - 1, 0) END, "
-                "started_at = CASE WHEN ? THEN started_at END, finished_at = ? "
-                "WHERE job_id = ? AND episode_index = ?",
-                ("cancelled" if final else "queued", reason, final, final,
-                 now if final else None, job_id, index),
-            )  # fmt: skip
-            rules.withdraw(conn, job_id, now, index)
-            rules.settle(conn, job_id, now)
-            return rules.get_episode(conn, job_id, index)
-
-    def requeue_running(self, worker: str | None = None) -> list[EpisodeRow]:
-        """Put every running episode (only `worker`'s when given) back in the queue, after a
-        crash or restart; completed episodes are untouched. Episodes of finished jobs become
-        cancelled instead. The attempt that was cut short still counts in `attempts`.
-        Returns the episodes changed."""
-        worker = None if worker is None else check_text("worker", worker)
-        now = time.time()
-        with self.write() as conn:
-            rows = conn.execute(
-                "SELECT e.job_id, e.episode_index, e.worker, j.status AS job_status "
-                "FROM episodes e JOIN jobs j ON j.id = e.job_id "
-                "WHERE e.status = 'running' AND (? IS NULL OR e.worker = ?) "
-                "ORDER BY j.seq, e.episode_index",
-                (worker, worker),
-            ).fetchall()
-            for r in rows:
-                final = r["job_status"] in JOB_FINAL
-                conn.execute(
-                    "UPDATE episodes SET status = ?, error = ?, worker = NULL, "
-                    "started_at = CASE WHEN ? THEN started_at END, finished_at = ? "
-                    "WHERE job_id = ? AND episode_index = ?",
-                    (
-                        "cancelled" if final else "queued",
-                        f"interrupted: worker {r['worker']!r} stopped before the episode ended",
-                        final,
-                        now if final else None,
-                        r["job_id"],
-                        r["episode_index"],
-                    ),
-                )
-                rules.withdraw(conn, r["job_id"], now, r["episode_index"])
-            for job_id in dict.fromkeys(r["job_id"] for r in rows):
-                rules.settle(conn, job_id, now)
-            return [rules.get_episode(conn, r["job_id"], r["episode_index"]) for r in rows]
-
-    def set_label(
-        self, job_id: str, index: int, success: bool, *, by: str, source: str = "operator"
-    ) -> EpisodeRow:
-        """Label (or relabel) a completed episode's success; the change is appended to its
-        label history with `by` and the time, and `success` keeps the episode's own verdict."""
-        success = bool(check_flag("success", success))
-        by = check_text("by", by)
-        source = check_choice("label source", source, LABEL_SOURCES)
-        now = time.time()
-        with self.write() as conn:
-            episode = rules.get_episode(conn, job_id, index)
-            if episode.status != "completed":
-                raise StateError(
-                    f"episode {index} of job {job_id!r} is {episode.status}; only completed "
-                    "episodes can be labelled"
-                )
-            history = [asdict(c) for c in episode.label_history]
-            history.append({"label": success, "source": source, "by": by, "at": now})
-            conn.execute(
-                "UPDATE episodes SET label = ?, label_source = ?, label_history = ? "
-                "WHERE job_id = ? AND episode_index = ?",
-                (success, source, json.dumps(history), job_id, index),
-            )
-            # A correction can decide a running job's rule (never undo a decision made).
-            check_early_stop(conn, job_id, now)
-            rules.settle(conn, job_id, now)
-            return rules.get_episode(conn, job_id, index)
