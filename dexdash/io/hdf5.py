@@ -7,6 +7,8 @@ Layout (see FORMATS.md)::
         actions (N, A)  states (N, S)  rewards (N,)  dones (N,)
         obs/<key> (N, ...)  next_obs/<key> (N, ...)
     mask/<filter_key>      demo names as bytes
+
+An episode's arrays are an `EpisodeData` (`dexdash.io.episode_data`, checked there).
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ import json
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,12 +24,11 @@ import h5py
 import numpy as np
 
 from dexdash.errors import DatasetError
+from dexdash.io.episode_data import RESERVED_ATTRS, EpisodeData, attr_value
 
 __all__ = ["DatasetReader", "DatasetWriter", "EpisodeData", "read_env_args", "update_demo_attrs"]
 
 _DEMO_RE = re.compile(r"demo_(\d+)")
-_RESERVED_ATTRS = ("num_samples", "model_file")
-_NUMERIC_KINDS = "biuf"
 _IMAGE_GZIP_LEVEL = 4
 _MAX_LISTED = 20
 
@@ -41,108 +41,6 @@ def _listing(names: Sequence[str]) -> str:
     if len(names) > _MAX_LISTED:
         shown += f", ... ({len(names)} in all)"
     return shown
-
-
-def _attr_value(key: str, value: Any) -> str | int | float | bool:
-    """A per-demo attribute as a plain Python str/int/float/bool."""
-    if isinstance(value, bytes | np.bytes_):
-        return bytes(value).decode()
-    if isinstance(value, np.generic) and value.ndim == 0:
-        value = value.item()
-    if isinstance(value, str | int | float | bool):
-        return value
-    raise DatasetError(
-        f"episode attr {key!r} has type {type(value).__name__}; allowed: str, int, float, bool"
-    )
-
-
-def _numeric(name: str, value: Any, ndim: int | None = None, dtype: Any = None) -> np.ndarray:
-    array = np.asarray(value) if dtype is None else np.asarray(value, dtype=dtype)
-    if array.dtype.kind not in _NUMERIC_KINDS:
-        raise DatasetError(f"{name} has dtype {array.dtype}; allowed: bool, integer or float")
-    if ndim is not None and array.ndim != ndim:
-        raise DatasetError(f"{name} must be {ndim}-D; got shape {array.shape}")
-    if ndim is None and array.ndim < 1:
-        raise DatasetError(f"{name} must have a step dimension (N, ...); got a scalar")
-    return array
-
-
-def _check_obs_key(group: str, key: object) -> None:
-    if not isinstance(key, str) or not key or "/" in key:
-        raise DatasetError(
-            f"{group} key {key!r} is not allowed; keys are non-empty str without '/'"
-        )
-
-
-@dataclass(frozen=True, eq=False)
-class EpisodeData:
-    """One demo or rollout: N steps of actions, states, rewards, dones and observations."""
-
-    actions: np.ndarray
-    states: np.ndarray
-    rewards: np.ndarray
-    dones: np.ndarray
-    obs: dict[str, np.ndarray] = field(default_factory=dict)
-    next_obs: dict[str, np.ndarray] = field(default_factory=dict)
-    model_file: str | None = None
-    attrs: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        actions = _numeric("actions", self.actions, ndim=2)
-        if actions.dtype.kind == "b":
-            raise DatasetError("actions has dtype bool; allowed: integer or float")
-        states = _numeric("states", self.states, ndim=2, dtype=np.float64)
-        rewards = _numeric("rewards", self.rewards, ndim=1, dtype=np.float64)
-        dones = _numeric("dones", self.dones, ndim=1)
-        if dones.dtype.kind == "f" and not np.all(np.isin(dones, (0.0, 1.0))):
-            raise DatasetError("dones holds values other than 0 and 1; allowed: 0/1 or bool")
-        dones = dones.astype(np.int64)
-        obs: dict[str, np.ndarray] = {}
-        next_obs: dict[str, np.ndarray] = {}
-        for group, source, target in (
-            ("obs", self.obs, obs),
-            ("next_obs", self.next_obs, next_obs),
-        ):
-            for key, value in source.items():
-                _check_obs_key(group, key)
-                target[key] = _numeric(f"{group}[{key!r}]", value)
-        if self.model_file is not None and not isinstance(self.model_file, str):
-            raise DatasetError(
-                f"model_file has type {type(self.model_file).__name__}; allowed: str or None"
-            )
-        attrs = {}
-        for key, value in self.attrs.items():
-            if not isinstance(key, str) or key in _RESERVED_ATTRS:
-                raise DatasetError(
-                    f"episode attr name {key!r} is not allowed; names are str other than "
-                    f"{', '.join(_RESERVED_ATTRS)}"
-                )
-            attrs[key] = _attr_value(key, value)
-
-        n = actions.shape[0]
-        arrays = {"actions": actions, "states": states, "rewards": rewards, "dones": dones}
-        arrays.update({f"obs[{k!r}]": v for k, v in obs.items()})
-        arrays.update({f"next_obs[{k!r}]": v for k, v in next_obs.items()})
-        for name, array in arrays.items():
-            if array.shape[0] != n:
-                raise DatasetError(
-                    f"{name} has shape {array.shape} but actions has shape {actions.shape}; "
-                    f"every array's first dimension must be the number of steps N={n}"
-                )
-        checked: tuple[tuple[str, Any], ...] = (
-            ("actions", actions),
-            ("states", states),
-            ("rewards", rewards),
-            ("dones", dones),
-            ("obs", obs),
-            ("next_obs", next_obs),
-            ("attrs", attrs),
-        )
-        for name, value in checked:
-            object.__setattr__(self, name, value)
-
-    def __len__(self) -> int:
-        return int(self.actions.shape[0])
 
 
 def _is_scalar_attr(value: Any) -> bool:
@@ -397,7 +295,7 @@ class DatasetReader:
         if isinstance(model_file, bytes | np.bytes_):
             model_file = bytes(model_file).decode()
         attrs = {
-            k: v for k, v in group.attrs.items() if k not in _RESERVED_ATTRS and _is_scalar_attr(v)
+            k: v for k, v in group.attrs.items() if k not in RESERVED_ATTRS and _is_scalar_attr(v)
         }
         try:
             return EpisodeData(
@@ -442,7 +340,7 @@ def update_demo_attrs(path: str | os.PathLike, demo: str | int, attrs: dict[str,
     """Set per-demo attributes of an existing file in place (e.g. a corrected success label);
     the rest of the file is untouched."""
     name = demo if isinstance(demo, str) else f"demo_{int(demo)}"
-    values = {key: _attr_value(key, value) for key, value in attrs.items()}
+    values = {key: attr_value(key, value) for key, value in attrs.items()}
     try:
         with h5py.File(path, "r+") as f:
             data = f.get("data")
