@@ -40,6 +40,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_MAX_HZ",
     "MAX_DATAGRAM_BYTES",
+    "DatagramSender",
     "EpisodeKey",
     "FrameError",
     "FrameMeta",
@@ -200,11 +201,7 @@ def decode_frame(datagram: bytes, *, meta_cache: dict[bytes, FrameMeta] | None =
         )
     start = _HEAD.size
     meta_raw = datagram[start : start + meta_len]
-    meta = None if meta_cache is None else meta_cache.get(meta_raw)
-    if meta is None:
-        meta = decode_meta(meta_raw)
-        if meta_cache is not None:
-            meta_cache[meta_raw] = meta
+    meta = decode_meta(meta_raw, cache=meta_cache)
     start += meta_len
     seq, step, reward, return_, success, ended, sim_time_s = _STEP.unpack_from(datagram, start)
     start += _STEP.size
@@ -223,8 +220,18 @@ def decode_frame(datagram: bytes, *, meta_cache: dict[bytes, FrameMeta] | None =
     )
 
 
-def decode_meta(raw: bytes) -> FrameMeta:
-    """The `FrameMeta` of its `encode()`d bytes, or a FrameError."""
+def decode_meta(raw: bytes, *, cache: dict[bytes, FrameMeta] | None = None) -> FrameMeta:
+    """The `FrameMeta` of its `encode()`d bytes, or a FrameError; with `cache`, each
+    distinct meta is decoded once (an episode sends the same meta with every frame)."""
+    meta = None if cache is None else cache.get(raw)
+    if meta is None:
+        meta = _decode_meta(raw)
+        if cache is not None:
+            cache[raw] = meta
+    return meta
+
+
+def _decode_meta(raw: bytes) -> FrameMeta:
     try:
         obj = json.loads(raw)
         return FrameMeta(
@@ -238,17 +245,18 @@ def decode_meta(raw: bytes) -> FrameMeta:
         raise FrameError(f"frame meta is not valid: {exc!r}") from None
 
 
-class PosePublisher:
-    """Sends pose frames to `address`, at most `max_hz` per second, never waiting.
+class DatagramSender:
+    """A non-blocking datagram socket to `address` with a rate cap of `max_hz` sends a
+    second: what the pose and the observation publishers share.
 
-    `publish()` returns at once: too soon after the last frame it does nothing; otherwise it
-    packs the poses and does one non-blocking `sendto`. A full socket buffer or an
-    unreachable viewer drops the frame (counted in `dropped`); nothing is raised.
+    A send never waits: a full socket buffer or an unreachable viewer drops the datagram
+    (counted in `dropped`); nothing is raised. `seq` numbers what was packed, `sent` what
+    left the socket.
     """
 
-    def __init__(self, address: tuple[str, int], *, max_hz: float = DEFAULT_MAX_HZ) -> None:
+    def __init__(self, address: tuple[str, int], *, max_hz: float, what: str) -> None:
         if not (max_hz > 0):
-            raise ValueError(f"max_hz must be frames per second > 0 (inf: no cap); got {max_hz}")
+            raise ValueError(f"max_hz must be {what} per second > 0 (inf: no cap); got {max_hz}")
         host, port = address
         family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
         self.address = sockaddr
@@ -261,11 +269,41 @@ class PosePublisher:
         self.seq = 0
         self.sent = 0
         self.dropped = 0
-        self.skipped = 0
 
     def due(self) -> bool:
         """Whether a frame published now would be sent (the rate cap allows it)."""
         return time.monotonic() - self._last_sent_s >= self.min_interval_s
+
+    def _meta_of(self, meta: FrameMeta) -> bytes:
+        """`meta.encode()`, encoded once for as long as the same meta is published."""
+        if meta is not self._meta:
+            self._meta = meta
+            self._meta_bytes = meta.encode()
+        return self._meta_bytes
+
+    def _send(self, datagram: bytes) -> bool:
+        try:
+            self._sock.sendto(datagram, self.address)
+        except OSError:  # EAGAIN, ENOBUFS, unreachable: the datagram is dropped, by design
+            self.dropped += 1
+            return False
+        return True
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class PosePublisher(DatagramSender):
+    """Sends pose frames to `address`, at most `max_hz` per second, never waiting.
+
+    `publish()` returns at once: too soon after the last frame it does nothing; otherwise it
+    packs the poses and does one non-blocking `sendto`. A full socket buffer or an
+    unreachable viewer drops the frame (counted in `dropped`); nothing is raised.
+    """
+
+    def __init__(self, address: tuple[str, int], *, max_hz: float = DEFAULT_MAX_HZ) -> None:
+        super().__init__(address, max_hz=max_hz, what="frames")
+        self.skipped = 0
 
     def publish(
         self,
@@ -285,11 +323,8 @@ class PosePublisher:
         if not force and now - self._last_sent_s < self.min_interval_s:
             self.skipped += 1
             return False
-        if meta is not self._meta:
-            self._meta = meta
-            self._meta_bytes = meta.encode()
         datagram = encode_frame(
-            self._meta_bytes,
+            self._meta_of(meta),
             data.xpos,
             data.xquat,
             seq=self.seq,
@@ -302,16 +337,10 @@ class PosePublisher:
         )
         self.seq += 1
         self._last_sent_s = now
-        try:
-            self._sock.sendto(datagram, self.address)
-        except OSError:  # EAGAIN, ENOBUFS, unreachable: the frame is dropped, by design
-            self.dropped += 1
+        if not self._send(datagram):
             return False
         self.sent += 1
         return True
-
-    def close(self) -> None:
-        self._sock.close()
 
     def __enter__(self) -> PosePublisher:
         return self

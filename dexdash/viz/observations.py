@@ -19,8 +19,6 @@ Wire format (little-endian), version 1::
 from __future__ import annotations
 
 import io
-import math
-import socket
 import struct
 import time
 from collections.abc import Mapping
@@ -29,7 +27,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from dexdash.viz.channel import MAX_DATAGRAM_BYTES, FrameError, FrameMeta, decode_meta
+from dexdash.viz.channel import (
+    MAX_DATAGRAM_BYTES,
+    DatagramSender,
+    FrameError,
+    FrameMeta,
+    decode_meta,
+)
 
 __all__ = [
     "DEFAULT_OBS_HZ",
@@ -197,11 +201,7 @@ def decode_obs_frame(
             f"({meta_len} bytes) and key ({key_len} bytes)"
         )
     meta_raw = datagram[start : start + meta_len]
-    meta = None if meta_cache is None else meta_cache.get(meta_raw)
-    if meta is None:
-        meta = decode_meta(meta_raw)
-        if meta_cache is not None:
-            meta_cache[meta_raw] = meta
+    meta = decode_meta(meta_raw, cache=meta_cache)
     start += meta_len
     try:
         key = datagram[start : start + key_len].decode()
@@ -240,7 +240,7 @@ def decode_obs_frame(
     raise FrameError(f"observation frame kind {kind}; valid: 1 (image), 2 (pointcloud)")
 
 
-class ObsPublisher:
+class ObsPublisher(DatagramSender):
     """Sends the vision observations of episodes to `address`, at most `max_hz` per episode
     step (all of its keys at once), never waiting: see `dexdash.viz.channel.PosePublisher`.
 
@@ -249,24 +249,8 @@ class ObsPublisher:
     A key that cannot fit a datagram is counted in `too_large` and not sent."""
 
     def __init__(self, address: tuple[str, int], *, max_hz: float = DEFAULT_OBS_HZ) -> None:
-        if not (max_hz > 0):
-            raise ValueError(f"max_hz must be observations per second > 0; got {max_hz}")
-        host, port = address
-        family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-        self.address = sockaddr
-        self.min_interval_s = 0.0 if math.isinf(max_hz) else 1.0 / max_hz
-        self._sock = socket.socket(family, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
-        self._last_sent_s = -math.inf
-        self._meta: FrameMeta | None = None
-        self._meta_bytes = b""
-        self.seq = 0
-        self.sent = 0
-        self.dropped = 0
+        super().__init__(address, max_hz=max_hz, what="observations")
         self.too_large = 0
-
-    def due(self) -> bool:
-        return time.monotonic() - self._last_sent_s >= self.min_interval_s
 
     def publish(
         self, meta: FrameMeta, obs: Mapping[str, Any], *, step: int, force: bool = False
@@ -280,25 +264,15 @@ class ObsPublisher:
         if not keys:
             return 0
         self._last_sent_s = now
-        if meta is not self._meta:
-            self._meta = meta
-            self._meta_bytes = meta.encode()
+        meta_bytes = self._meta_of(meta)
         sent = 0
         for key, kind in keys.items():
             encode = encode_image_frame if kind == "image" else encode_cloud_frame
-            datagram = encode(self._meta_bytes, key, obs[key], seq=self.seq, step=step)
+            datagram = encode(meta_bytes, key, obs[key], seq=self.seq, step=step)
             self.seq += 1
             if datagram is None:
                 self.too_large += 1
                 continue
-            try:
-                self._sock.sendto(datagram, self.address)
-            except OSError:  # a full buffer or no viewer: dropped, by design
-                self.dropped += 1
-                continue
-            sent += 1
+            sent += self._send(datagram)
         self.sent += sent
         return sent
-
-    def close(self) -> None:
-        self._sock.close()
