@@ -6,6 +6,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from statistics import NormalDist
+from typing import Any
 
 import numpy as np
 
@@ -63,3 +64,13 @@ class Rate:
     @property
     def ci95(self) -> tuple[float, float]:
         return wilson_interval(self.successes, self.n)
+
+    def as_json(self) -> dict[str, Any]:
+        """`n`, `successes`, `success_rate` and `ci95`, as the API and the stats files say
+        a rate."""
+        return {
+            "n": self.n,
+            "successes": self.successes,
+            "success_rate": self.success_rate,
+            "ci95": self.ci95,
+        }

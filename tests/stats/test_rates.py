@@ -38,6 +38,7 @@ def test_a_rate_counts_its_verdicts():
     rate = Rate.of([True, False, True, True])
     assert (rate.n, rate.successes, rate.success_rate) == (4, 3, 0.75)
     assert rate.ci95 == wilson_interval(3, 4)
+    assert rate.as_json() == {"n": 4, "successes": 3, "success_rate": 0.75, "ci95": rate.ci95}
     assert Rate.of([]).success_rate == 0.0
     with pytest.raises(ValueError, match="exceeds"):
         Rate(n=2, successes=3)

@@ -67,16 +67,6 @@ def _entries(jobs: list[JobRow]) -> dict[str, list[JobRow]]:
     return out
 
 
-def _rate(job_id: str | None, rate: stats.Rate) -> RatePublic:
-    return RatePublic(
-        job_id=job_id,
-        n=rate.n,
-        successes=rate.successes,
-        success_rate=rate.success_rate,
-        ci95=rate.ci95,
-    )
-
-
 @router.get("/leaderboard")
 def leaderboard(
     store: StoreDep,
@@ -111,8 +101,8 @@ def leaderboard(
             LeaderboardAgentPublic(
                 agent=name(entry.label),
                 jobs=list(entry.jobs),
-                best=_rate(entry.best_job, entry.best),
-                pooled=_rate(None, entry.pooled),
+                best=RatePublic(job_id=entry.best_job, **entry.best.as_json()),
+                pooled=RatePublic(**entry.pooled.as_json()),
                 bt=None
                 if entry.strength is None
                 else BradleyTerryPublic(
