@@ -9,6 +9,7 @@ what was wrong and what is allowed. A prompt answered (or withdrawn) before this
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict
 from typing import Any
 
@@ -113,10 +114,23 @@ async def _dexdash_error(request: Request, exc: Exception) -> JSONResponse:
     return AsciiJSONResponse(status_code=http_status(exc), content=content)
 
 
+def _json_safe(value: Any) -> Any:
+    """`value` with every number JSON cannot carry (NaN, an infinity: Python's JSON reader
+    takes `NaN`, `Infinity` and `1e400`) spelt as text, so that a 422 can echo it."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(item) for item in value]
+    return value
+
+
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     """FastAPI's 422 for a malformed request, encoded safely (see AsciiJSONResponse)."""
     assert isinstance(exc, RequestValidationError)
-    return AsciiJSONResponse(status_code=422, content={"detail": jsonable_encoder(exc.errors())})
+    detail = _json_safe(jsonable_encoder(exc.errors()))
+    return AsciiJSONResponse(status_code=422, content={"detail": detail})
 
 
 async def _os_error(request: Request, exc: Exception) -> JSONResponse:

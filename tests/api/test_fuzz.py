@@ -69,3 +69,39 @@ def test_no_input_gets_a_server_error(case, fuzzed):
 def test_the_fuzzed_server_is_still_healthy(fuzzed):
     with httpx.Client(base_url=fuzzed.url, timeout=10) as client:
         assert client.get("/api/health").json()["status"] == "ok"
+
+
+# Python's JSON reader takes these (JSON itself has no such numbers): a server that echoes
+# them back in its 422 must spell them, not fail on them.
+NON_FINITE = ("NaN", "Infinity", "-Infinity", "1e400", "-1e400")
+
+
+def _json_bodies(openapi: dict) -> Iterator[tuple[str, str, list[str]]]:
+    """(method, path, property names) of every operation that takes a JSON object."""
+    for path, operations in openapi["paths"].items():
+        for method, operation in operations.items():
+            content = operation.get("requestBody", {}).get("content", {})
+            if "application/json" not in content:
+                continue
+            body_schema = content["application/json"]["schema"]
+            if "$ref" in body_schema:
+                body_schema = openapi["components"]["schemas"][body_schema["$ref"].split("/")[-1]]
+            yield method, path, sorted(body_schema.get("properties", {}))
+
+
+def test_non_finite_numbers_in_any_field_get_no_server_error(fuzzed):
+    with httpx.Client(base_url=fuzzed.url, timeout=30) as client:
+        openapi = client.get("/openapi.json").json()
+        bodies = list(_json_bodies(openapi))
+        assert len(bodies) >= 4
+        for method, path, names in bodies:
+            url = path.replace("{job_id}", "0" * 12)
+            for name in names:
+                for number in NON_FINITE:
+                    body = f'{{"agent": "expert", "env": "lift_box", "{name}": {number}}}'
+                    for headers in ({"Authorization": f"Bearer {TOKEN}"}, {}):
+                        response = client.request(
+                            method, url, content=body,
+                            headers={**headers, "Content-Type": "application/json"},
+                        )  # fmt: skip
+                        assert response.status_code < 500, (method, path, name, response.text)

@@ -198,18 +198,20 @@ def get_artifact(
     `videos/episode_0000.mp4`, `errors/episode_0000.txt` (tracebacks: with the token, when
     the server has one). The name must stay inside the job's folder."""
     job_dir = _job_dir(settings, store, job_id)
-    if not trusted and name.split("/", 1)[0] == ERRORS_DIR:
-        raise HTTPException(
-            status_code=status.HTTP_401_UNAUTHORIZED,
-            detail="a job's error files (tracebacks) need 'Authorization: Bearer <token>'",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
     if "\x00" in name or "\\" in name:
         raise ArtifactNameError(f"artifact name {name!r} holds a NUL or a backslash")
     path = (job_dir / name).resolve()
     if not path.is_relative_to(job_dir) or path == job_dir:
         raise ArtifactNameError(
             f"artifact name {name!r} leaves the job's folder; names are relative to it"
+        )
+    # The gate is decided on the resolved name, so `./errors/..`, `x/../errors/..` or a
+    # link into errors/ need the token as `errors/..` does.
+    if not trusted and path.relative_to(job_dir).parts[0] == ERRORS_DIR:
+        raise HTTPException(
+            status_code=status.HTTP_401_UNAUTHORIZED,
+            detail="a job's error files (tracebacks) need 'Authorization: Bearer <token>'",
+            headers={"WWW-Authenticate": "Bearer"},
         )
     if not path.is_file():
         raise UnknownArtifactError(
