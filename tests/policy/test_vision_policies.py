@@ -173,3 +173,36 @@ def test_images_and_a_cloud_train_together(vision_data):
         obs = reader.episode(0).obs
     policy.start_episode(1, seeds=[0])
     assert np.isfinite(policy({k: v[0] for k, v in obs.items()})).all()
+
+
+@pytest.mark.parametrize(
+    ("algo", "how"), [("bc", "obs_keys"), ("bc", "config"), ("diffusion_policy", "obs_keys")]
+)
+def test_an_image_only_policy_trains_and_acts(vision_data, algo, how):
+    """A policy that reads a camera alone (no low-dim part), chosen by `obs_keys` or by a
+    config whose modalities list only rgb, as robomimic trains it."""
+    kwargs: dict = {"config_overrides": SMALL_UNET} if algo == "diffusion_policy" else {}
+    if how == "obs_keys":
+        kwargs["obs_keys"] = ["agentview_image"]
+    else:
+        rgb_only = {"low_dim": [], "rgb": ["agentview_image"]}
+        kwargs["config_overrides"] = {"observation": {"modalities": {"obs": rgb_only}}}
+    result = train(
+        dataset=vision_data, algo=algo, out=vision_data.with_name(f"{algo}_image_{how}.pth"),
+        epochs=1, batch_size=32, progress=False, **kwargs,
+    )  # fmt: skip
+    modalities = load_checkpoint(result.path).config["observation"]["modalities"]["obs"]
+    assert modalities["rgb"] == ["agentview_image"] and modalities["low_dim"] == []
+    policy, _ = load_agent(result.path, device="cpu")
+    assert policy.spec.obs_keys == () and policy.spec.order == ("agentview_image",)
+    with DatasetReader(vision_data) as reader:
+        obs = reader.episode(0).obs
+    policy.start_episode(1, seeds=[0])
+    action = policy({k: v[0] for k, v in obs.items()})
+    assert action.shape == (46,) and np.isfinite(action).all()
+    assert (
+        dexdash.evaluate(
+            result.path, n_rollouts=2, horizon=3, seed=0, batch_size=2, progress=False
+        ).stats["Num_Episode"]
+        == 2
+    )

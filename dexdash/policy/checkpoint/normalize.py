@@ -89,7 +89,11 @@ class ObsNormalizer:
 
     @classmethod
     def concat(cls, parts: Sequence[ObsNormalizer], *, float64_first: bool) -> ObsNormalizer:
+        """One map of the parts side by side; no parts (a policy that reads images only)
+        is the map of no features."""
         dtype = np.float64 if float64_first else np.float32
+        if not parts:
+            return cls.identity(0, float64_first=float64_first)
         return cls(
             np.concatenate([p.offset for p in parts]).astype(dtype),
             np.concatenate([p.scale for p in parts]).astype(dtype),
@@ -224,4 +228,4 @@ def flat_obs(
                 f"observation {key!r} has {value.shape[0]} values; the policy expects {dims[key]}"
             )
         parts.append(value)
-    return np.concatenate(parts)
+    return np.concatenate(parts) if parts else np.zeros(0)  # images only: no flat part
