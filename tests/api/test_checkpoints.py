@@ -10,7 +10,8 @@ import torch
 from dexdash.api import Settings
 from dexdash.api.uploads import CHECKPOINTS_DIRNAME
 from dexdash.policy.agents.files import demo_checkpoint_path
-from tests.helpers.server import start_server, wait_for_job
+from tests.helpers.policies import claim_member_size, write_bc_checkpoint
+from tests.helpers.server import no_new_jobs, start_server, wait_for_job
 
 DEMO_BYTES = demo_checkpoint_path().read_bytes()
 
@@ -118,3 +119,19 @@ def test_an_upload_past_the_size_limit_is_refused(tmp_path):
         assert _stored(small) == []
     finally:
         small.stop()
+
+
+def test_a_zip_bomb_is_refused_unread_uploaded_or_named_by_path(client, server, tmp_path):
+    """A checkpoint whose members claim gigabytes is a 422 naming the bound, as an upload
+    and as a file under the server's checkpoint directories; nothing is stored or queued."""
+    bomb = claim_member_size(write_bc_checkpoint(tmp_path / "bomb.pth"), "/data/0", 4 * 10**9)
+    before = _stored(server)
+    response = _upload(client, bomb.read_bytes(), "bomb.pth")
+    assert response.status_code == 422, response.text
+    assert "refused unread" in response.json()["detail"]
+    assert "20 times its stored bytes" in response.json()["detail"]
+    assert _stored(server) == before
+    with no_new_jobs(client):
+        body = {"agent": str(bomb), "env": "lift_box", "n_rollouts": 1}
+        response = client.post("/api/jobs", json=body)
+    assert response.status_code == 422 and "refused unread" in response.json()["detail"]

@@ -166,3 +166,27 @@ def write_dataset(
 
 
 assert tuple(OBS_DIMS) == LOW_DIM_OBS_KEYS
+
+
+def claim_member_size(path: Path, suffix: str, claimed_bytes: int) -> Path:
+    """Rewrite the zip archive at `path` so that its member ending in `suffix` claims to
+    expand to `claimed_bytes` (in its local header and in the central directory) while its
+    stored bytes stay as they are: a zip bomb's headers, without the bomb. Reading the
+    member would fail its checks; refusing it from the headers reads nothing."""
+    import struct
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        (member,) = [m for m in archive.infolist() if m.filename.endswith(suffix)]
+        central = archive.start_dir  # type: ignore[attr-defined]
+    data = bytearray(path.read_bytes())
+    struct.pack_into("<I", data, member.header_offset + 22, claimed_bytes)  # local header
+    offset = central
+    while data[offset : offset + 4] == b"PK\x01\x02":
+        name_len, extra_len, comment_len = struct.unpack_from("<HHH", data, offset + 28)
+        (header_offset,) = struct.unpack_from("<I", data, offset + 42)
+        if header_offset == member.header_offset:
+            struct.pack_into("<I", data, offset + 24, claimed_bytes)
+        offset += 46 + name_len + extra_len + comment_len
+    path.write_bytes(bytes(data))
+    return path

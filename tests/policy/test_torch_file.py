@@ -4,8 +4,10 @@ tensors as their shape and dtype; anything outside the allow-list is refused unr
 from __future__ import annotations
 
 import collections
+import pickle
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +17,15 @@ import torch
 from dexdash.errors import CheckpointError
 from dexdash.policy.agents.files import demo_checkpoint_path
 from dexdash.policy.agents.loader import read_agent_info
-from dexdash.policy.checkpoint.file import read_checkpoint
-from dexdash.policy.checkpoint.torch_file import TensorStub, UnsafePickleError, read_torch_file
+from dexdash.policy.checkpoint.file import load_checkpoint, read_checkpoint
+from dexdash.policy.checkpoint.torch_file import (
+    ArchiveTooLarge,
+    TensorStub,
+    UnsafePickleError,
+    check_archive,
+    read_torch_file,
+)
+from tests.helpers.policies import claim_member_size, write_bc_checkpoint
 
 
 def _same(stubbed, loaded, path="") -> None:
@@ -126,3 +135,35 @@ def test_read_agent_info_checks_the_config(dp_path, bc_path):
         read_agent_info(bc_path, dp_eval_steps=2)
     with pytest.raises(CheckpointError, match=r"policy server .* cannot be reached"):
         read_agent_info("ws://127.0.0.1:1")
+
+
+@pytest.mark.parametrize(
+    ("suffix", "named"),
+    [("/data.pkl", "its pickle .* the bound is 268435456 bytes"), ("/data/0", "20 times")],
+)
+def test_a_zip_bomb_is_refused_from_its_central_directory_unread(tmp_path, suffix, named):
+    """Members that claim to expand to gigabytes are refused by their headers: the error is
+    the bound's, not the failure reading such a member would give."""
+    path = claim_member_size(write_bc_checkpoint(tmp_path / "bomb.pth"), suffix, 4 * 10**9)
+    for read in (read_checkpoint, load_checkpoint):
+        with pytest.raises(CheckpointError, match=f"refused unread: .*{named}"):
+            read(path)
+    with pytest.raises(ArchiveTooLarge, match=named):
+        read_torch_file(path)
+
+
+def test_a_deflated_bomb_is_refused(tmp_path):
+    path = tmp_path / "deflated.pth"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("archive/data.pkl", pickle.dumps({"config": "{}"}))
+        archive.writestr("archive/data/0", bytes(64 * 2**20))  # 64 MB of zeros: 64 kB stored
+    with pytest.raises(CheckpointError, match="member 'archive/data/0' expands to 67108864"):
+        read_checkpoint(path)
+
+
+def test_real_checkpoints_are_within_the_bounds(tmp_path):
+    path = write_bc_checkpoint(tmp_path / "bc.pth")
+    with zipfile.ZipFile(path) as archive:
+        check_archive(archive)
+    with zipfile.ZipFile(demo_checkpoint_path()) as archive:
+        check_archive(archive)

@@ -33,7 +33,9 @@ from dexdash.policy.checkpoint.normalize import ROBOMIMIC_VERSIONS
 from dexdash.policy.checkpoint.torch_file import (
     LEGACY_MAGIC,
     ZIP_MAGIC,
+    ArchiveTooLarge,
     UnsafePickleError,
+    check_archive,
     read_torch_file,
 )
 
@@ -188,6 +190,14 @@ def _check_file(path: Path) -> None:
             "not a torch checkpoint file (neither a torch.save zip archive nor a legacy "
             "torch.save file)",
         )
+    if head.startswith(ZIP_MAGIC):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                check_archive(archive)  # before torch (or anything) expands a member
+        except ArchiveTooLarge as exc:
+            raise CheckpointError(path, f"refused unread: {exc}") from None
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise CheckpointError(path, f"not a torch checkpoint file ({exc})") from None
 
 
 def _torch_load(path: Path, *, trust_checkpoint: bool) -> Any:

@@ -9,7 +9,9 @@ is, without reading the tensor bytes. The HTTP server checks a checkpoint this w
 importing torch or building its network; a worker then loads the weights with torch.
 
 Both torch formats are read: the zip archive (`<name>/data.pkl`, torch >= 1.6) and the
-legacy sequence of pickles.
+legacy sequence of pickles. An archive is bounded by what its central directory says before
+any member is read (`check_archive`): torch stores its members uncompressed, so a member that
+expands far beyond its stored bytes, or a pickle larger than any config, is a zip bomb.
 """
 
 from __future__ import annotations
@@ -17,20 +19,37 @@ from __future__ import annotations
 import _compat_pickle
 import codecs
 import collections
-import io
 import pickle
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["LEGACY_MAGIC", "ZIP_MAGIC", "TensorStub", "UnsafePickleError", "read_torch_file"]
+__all__ = [
+    "LEGACY_MAGIC",
+    "MAX_EXPANSION",
+    "MAX_PICKLE_BYTES",
+    "ZIP_MAGIC",
+    "ArchiveTooLarge",
+    "TensorStub",
+    "UnsafePickleError",
+    "check_archive",
+    "read_torch_file",
+]
 
 ZIP_MAGIC = b"PK\x03\x04"
 # torch.serialization.MAGIC_NUMBER, the first pickle of a legacy (non-zip) torch.save file:
 # what such a file starts with is pickle.dumps(MAGIC_NUMBER, protocol=2) without its STOP.
 _MAGIC_NUMBER = 0x1950A86A20F9469CFC6C
 LEGACY_MAGIC = pickle.dumps(_MAGIC_NUMBER, protocol=2)[:-1]
+# The bounds of an archive, read from its central directory before any member is: the pickle
+# (a config, metadata and stats; the weights are members of their own) at most
+# MAX_PICKLE_BYTES; each member, and all of them together, at most MAX_EXPANSION times its
+# stored bytes (plus _SLACK_BYTES for tiny members). torch.save stores members uncompressed
+# (ratio 1) and float weights barely deflate, while zeros deflate about 1000 to 1.
+MAX_PICKLE_BYTES = 256 * 2**20
+MAX_EXPANSION = 20
+_SLACK_BYTES = 2**20
 
 # The element type of each of torch's storage classes (torch.FloatStorage, ...).
 _STORAGE_DTYPES = {
@@ -60,6 +79,10 @@ class UnsafePickleError(ValueError):
     def __init__(self, name: str) -> None:
         self.name = name
         super().__init__(f"it references {name}")
+
+
+class ArchiveTooLarge(ValueError):
+    """An archive whose members would expand past a bound (a zip bomb); nothing was read."""
 
 
 @dataclass(frozen=True)
@@ -153,10 +176,40 @@ def _unpickle(data: IO[bytes]) -> Any:
     return _Unpickler(data).load()
 
 
+def _expansion_bound(stored_bytes: int) -> int:
+    return stored_bytes * MAX_EXPANSION + _SLACK_BYTES
+
+
+def check_archive(archive: zipfile.ZipFile) -> None:
+    """Raise `ArchiveTooLarge` unless every member and their total stay within the bounds
+    (see MAX_PICKLE_BYTES, MAX_EXPANSION); only the central directory is read."""
+    members = archive.infolist()
+    for member in members:
+        if member.filename.endswith("/data.pkl") and member.file_size > MAX_PICKLE_BYTES:
+            raise ArchiveTooLarge(
+                f"its pickle {member.filename!r} expands to {member.file_size} bytes; the "
+                f"bound is {MAX_PICKLE_BYTES} bytes (the weights are members of their own)"
+            )
+        if member.file_size > _expansion_bound(member.compress_size):
+            raise ArchiveTooLarge(
+                f"member {member.filename!r} expands to {member.file_size} bytes from "
+                f"{member.compress_size}; the bound is {MAX_EXPANSION} times its stored bytes "
+                "(torch.save stores members uncompressed): a zip bomb"
+            )
+    expanded = sum(m.file_size for m in members)
+    stored = sum(m.compress_size for m in members)
+    if expanded > _expansion_bound(stored):
+        raise ArchiveTooLarge(
+            f"its members expand to {expanded} bytes from {stored}; the bound is "
+            f"{MAX_EXPANSION} times the stored bytes (torch.save stores members uncompressed)"
+        )
+
+
 def read_torch_file(path: str | Path) -> Any:
     """The object `torch.save` wrote to `path`, with `TensorStub`s for its tensors.
 
     Raises `UnsafePickleError` for a global outside the allow-list (nothing was called),
+    `ArchiveTooLarge` for an archive past the bounds (nothing was read),
     `pickle.UnpicklingError`, `zipfile.BadZipFile`, `EOFError` or `ValueError` for a file
     that is not a torch.save file, and `OSError` when it cannot be read.
     """
@@ -166,11 +219,12 @@ def read_torch_file(path: str | Path) -> Any:
         f.seek(0)
         if head.startswith(ZIP_MAGIC):
             with zipfile.ZipFile(f) as archive:
+                check_archive(archive)
                 names = [n for n in archive.namelist() if n.endswith("/data.pkl")]
                 if len(names) != 1:
                     raise ValueError(f"expected one */data.pkl in the archive; found {names}")
                 with archive.open(names[0]) as pkl:
-                    return _unpickle(io.BytesIO(pkl.read()))
+                    return _unpickle(pkl)  # streamed: the pickle is never held whole
         if head == LEGACY_MAGIC:
             for _ in range(3):  # magic number, protocol version, system info
                 _unpickle(f)
