@@ -12,7 +12,9 @@ reads, fetches and connects only where its operator allowed (`dexdash serve` fla
   loopback, link-local, private or otherwise non-public address is allowed only when the
   host or the address (or a network holding it, `10.0.0.0/8`) is listed explicitly. The
   check is made on the resolved addresses, the connection goes to an address that passed,
-  and every redirect is checked again; no proxy is used;
+  and every redirect is checked again; no proxy is used. `hf://` files are fetched the same
+  way, as their Hub URL (`$HF_ENDPOINT`, `dexdash.policy.agents.download.hf_url`), never through
+  huggingface_hub's own client;
 - robot agents: the `HOST:PORT` entries of `--robot_agents` (`HOST:*`: any port there);
 - policy servers (`ws://`, `wss://` agents): the `HOST:PORT` entries of
   `--allow_policy_servers` (`HOST:*`: any port there).
@@ -35,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.errors import DexdashError
+from dexdash.policy.agents.download import hf_endpoint, hf_url
 from dexdash.policy.agents.ref import AgentRef
 
 __all__ = ["AccessRefused", "ServerAccess", "hf_endpoint"]
@@ -125,7 +128,7 @@ class ServerAccess:
         elif ref.kind == "url":
             self.check_url(ref.target)
         elif ref.kind == "hf":
-            self.check_url(hf_endpoint(), flag="--agent (hf://, via the Hub's host)")
+            self.check_url(hf_url(ref.target), flag="--agent (hf://, via the Hub's host)")
         elif ref.kind == "policy_server":
             self.check_policy_server(ref.target)
 
@@ -223,7 +226,10 @@ class ServerAccess:
                 self, req: Any, fp: Any, code: int, msg: str, headers: Any, newurl: str
             ) -> urllib.request.Request | None:
                 access.check_url(newurl, flag="--agent (a redirect)")
-                return super().redirect_request(req, fp, code, msg, headers, newurl)
+                new = super().redirect_request(req, fp, code, msg, headers, newurl)
+                if new is not None and new.host != req.host:  # a token stays with its host
+                    new.remove_header("Authorization")
+                return new
 
         return urllib.request.build_opener(
             urllib.request.ProxyHandler({}), HttpHandler, HttpsHandler, Redirects
@@ -267,6 +273,3 @@ def _robot_key(address: str) -> str:
     return f"{host.strip('[]').lower()}:{port}"
 
 
-def hf_endpoint() -> str:
-    """The Hugging Face Hub URL `hf://` agents are fetched from (`$HF_ENDPOINT` or the Hub)."""
-    return os.environ.get("HF_ENDPOINT") or "https://huggingface.co"

@@ -17,7 +17,6 @@ request thread pool, and no request waits on another's download.
 
 from __future__ import annotations
 
-import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -86,37 +85,35 @@ def _parse(agent: str) -> AgentRef:
 
 
 def fetch_agent(ref: AgentRef, settings: Settings) -> None:
-    """Bring a URL or `hf://` agent into the download cache as this server allows: only from
-    allowed addresses, at most `max_download_bytes`, within `resolve_timeout_s`, and cached
-    only once it reads as a checkpoint. Other agents need no fetching."""
+    """Bring a URL or `hf://` agent (as its Hub URL) into the download cache as this server
+    allows: only from allowed addresses, redirects checked again, at most
+    `max_download_bytes`, within `resolve_timeout_s`, and cached only once it reads as a
+    checkpoint. Workers read that copy. Other agents need no fetching."""
     from dexdash.policy.agents import download
     from dexdash.policy.checkpoint.file import read_checkpoint
 
     access = settings.access
     access.check_agent(ref)
-    if ref.kind == "url":
+    if ref.kind not in ("url", "hf"):
+        return
+    url = ref.target if ref.kind == "url" else download.hf_url(ref.target)
 
-        def validate(path: Path) -> None:
-            try:
-                read_checkpoint(path)
-            except CheckpointError as exc:  # named by its URL, not the cache's temp file
-                raise CheckpointError(ref.target, exc.message) from None
+    def validate(path: Path) -> None:
+        try:
+            read_checkpoint(path)
+        except CheckpointError as exc:  # named by the agent, not the cache's temp file
+            raise CheckpointError(ref.target, exc.message) from None
 
-        download.download(
-            ref.target,
-            progress=False,
-            timeout_s=min(READ_TIMEOUT_S, settings.resolve_timeout_s),
-            deadline_s=settings.resolve_timeout_s,
-            max_bytes=settings.max_download_bytes,
-            opener=access.opener(),
-            validate=validate,
-        )
-    elif ref.kind == "hf":
-        from dexdash.api.access import hf_endpoint
-
-        endpoint = urllib.parse.urlsplit(hf_endpoint())
-        access.resolve(endpoint.hostname or "", endpoint.port or 443)
-        download.hf_download(ref.target, max_bytes=settings.max_download_bytes)
+    download.download(
+        url,
+        progress=False,
+        timeout_s=min(READ_TIMEOUT_S, settings.resolve_timeout_s),
+        deadline_s=settings.resolve_timeout_s,
+        max_bytes=settings.max_download_bytes,
+        opener=access.opener(),
+        validate=validate,
+        headers=download.hf_headers() if ref.kind == "hf" else None,
+    )
 
 
 def prepare_job(

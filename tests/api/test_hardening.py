@@ -6,6 +6,7 @@ from __future__ import annotations
 import select
 import socket
 import threading
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,7 +14,10 @@ import httpx
 import pytest
 
 from dexdash.api import Settings
-from tests.helpers.policies import write_bc_checkpoint
+from dexdash.api.access import ServerAccess
+from dexdash.policy.agents.download import hf_headers
+from tests.helpers.hub import Answer, LoopbackHub
+from tests.helpers.policies import claim_member_size, write_bc_checkpoint
 from tests.helpers.server import RunningServer, no_new_jobs, start_server
 
 RESOLVE_TIMEOUT_S = 5.0
@@ -134,3 +138,67 @@ def test_a_download_that_never_answers_holds_up_nothing_else(api, silent):
             response.status_code == 422 and "timed out" in detail
         ), response.text
     assert any(r.status_code == 504 for r in results)  # the queued ones never ran
+
+
+@pytest.fixture
+def hub(monkeypatch, tmp_path) -> Iterator[LoopbackHub]:
+    """A Hub on 127.0.0.1 (the one host the strict server fetches from) as $HF_ENDPOINT,
+    the download cache in the test's folder."""
+    monkeypatch.setenv("DEXDASH_CACHE", str(tmp_path / "cache"))
+    with LoopbackHub("127.0.0.1") as running:
+        monkeypatch.setenv("HF_ENDPOINT", running.url)
+        yield running
+
+
+def test_hf_downloads_keep_the_url_rules(api, hub, tmp_path):
+    """An `hf://` file is fetched as its Hub URL with the server's own checks: a redirect to
+    an address it does not fetch from (::1) is refused before connecting there; one to an
+    allowed host is followed, and the file is checked before it is cached."""
+    good = write_bc_checkpoint(tmp_path / "bc.pth").read_bytes()
+    with LoopbackHub("::1") as elsewhere:
+        elsewhere.routes["/bc.pth"] = Answer(body=good)
+        hub.routes["/owner/repo/resolve/main/away.pth"] = Answer(
+            302, {"Location": f"{elsewhere.url}/bc.pth"}
+        )
+        hub.routes["/owner/repo/resolve/v1/bc.pth"] = Answer(
+            302, {"Location": f"{hub.url}/cdn/bc.pth"}
+        )
+        hub.routes["/cdn/bc.pth"] = Answer(body=good)
+        with no_new_jobs(api):
+            response = api.post("/api/jobs", json=_job("hf://owner/repo/away.pth"))
+        assert response.status_code == 403, response.text
+        assert "(a redirect)" in response.json()["detail"]
+        assert elsewhere.requests == []  # never connected
+    response = api.post("/api/jobs", json=_job("hf://owner/repo@v1/bc.pth"))
+    assert response.status_code == 201, response.text
+    api.delete(f"/api/jobs/{response.json()['id']}")
+    assert hub.paths()[-2:] == ["/owner/repo/resolve/v1/bc.pth", "/cdn/bc.pth"]
+    cached = list((tmp_path / "cache" / "downloads").iterdir())
+    assert [p.read_bytes() for p in cached] == [good]
+
+
+def test_a_downloaded_zip_bomb_is_refused_unread_and_not_cached(api, hub, tmp_path):
+    bomb = claim_member_size(write_bc_checkpoint(tmp_path / "bomb.pth"), "/data/0", 4 * 10**9)
+    hub.routes["/bomb.pth"] = Answer(body=bomb.read_bytes())
+    hub.routes["/owner/repo/resolve/main/bomb.pth"] = Answer(body=bomb.read_bytes())
+    with no_new_jobs(api):
+        for agent in (f"{hub.url}/bomb.pth", "hf://owner/repo/bomb.pth"):
+            response = api.post("/api/jobs", json=_job(agent))
+            assert response.status_code == 422, response.text
+            assert "refused unread" in response.json()["detail"]
+    assert list((tmp_path / "cache" / "downloads").iterdir()) == []
+
+
+def test_a_token_is_not_sent_on_to_another_host(monkeypatch, tmp_path):
+    """The Hub's token goes to the Hub's host, never with a redirect to another."""
+    monkeypatch.setenv("HF_TOKEN", "hub-secret")
+    access = ServerAccess.build(runs_dir=tmp_path, allow_agent_urls=("127.0.0.1", "::1"))
+    with LoopbackHub("127.0.0.1") as first, LoopbackHub("::1") as second:
+        second.routes["/file"] = Answer(body=b"the file")
+        first.routes["/start"] = Answer(302, {"Location": f"{second.url}/file"})
+        with access.opener().open(
+            urllib.request.Request(f"{first.url}/start", headers=hf_headers()), timeout=10
+        ) as response:
+            assert response.read() == b"the file"
+    assert first.requests[0][1]["Authorization"] == "Bearer hub-secret"
+    assert "Authorization" not in second.requests[0][1]

@@ -3,7 +3,9 @@
 The cache directory is the `cache_dir` argument, else `$DEXDASH_CACHE`, else
 `~/.cache/dexdash`. URLs land in `<cache>/downloads/`, written to a temporary file and renamed
 when complete, so a cached file is never partial; a cached URL is not fetched again. `hf://`
-files go through `huggingface_hub.hf_hub_download` into `<cache>/hf/`.
+files go through `huggingface_hub.hf_hub_download` into `<cache>/hf/`, unless the file is
+cached already as its Hub URL (`hf_url`): a server fetches `hf://` files that way, as plain
+URLs through its guarded opener, so that its workers read that copy and nothing else fetches.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from dexdash.errors import CheckpointError, DexdashError
 from dexdash.policy.agents.ref import HF_PREFIX
 
 CACHE_ENV = "DEXDASH_CACHE"
+HF_ENDPOINT_ENV = "HF_ENDPOINT"
+HF_TOKEN_ENV = "HF_TOKEN"
 _CHUNK = 1 << 20
 
 
@@ -55,13 +59,14 @@ def download(
     deadline_s: float | None = None,
     opener: urllib.request.OpenerDirector | None = None,
     validate: Callable[[Path], None] | None = None,
+    headers: dict[str, str] | None = None,
 ) -> Path:
     """The cached file of `url`, downloading it first (with a progress bar) if not cached.
 
     `timeout_s` bounds each connect and read, `deadline_s` the whole download, `max_bytes`
     its size (announced or received); `opener` opens the URL (a server's guarded opener,
     `dexdash.api.access`); `validate(file)` must accept the complete file before it is
-    cached. Whatever fails, nothing is left in the cache.
+    cached; `headers` go with the request. Whatever fails, nothing is left in the cache.
     """
     target = cached_path(url, cache_dir)
     if target.is_file():
@@ -73,6 +78,7 @@ def download(
             _fetch(
                 url, out, progress=progress, timeout_s=timeout_s, max_bytes=max_bytes,
                 deadline_s=deadline_s, opener=opener, name=target.name.split("-", 1)[-1],
+                headers=headers or {},
             )  # fmt: skip
         if validate is not None:
             validate(Path(tmp))
@@ -99,12 +105,13 @@ def _fetch(
     deadline_s: float | None,
     opener: urllib.request.OpenerDirector | None,
     name: str,
+    headers: dict[str, str],
 ) -> int:
     """Write the body of `url` to `out`; the number of bytes."""
     open_url = urllib.request.urlopen if opener is None else opener.open
     start = time.monotonic()
     try:
-        response = open_url(url, timeout=timeout_s)
+        response = open_url(urllib.request.Request(url, headers=headers), timeout=timeout_s)
     except urllib.error.HTTPError as exc:
         raise CheckpointError(url, f"download failed: HTTP {exc.code} {exc.reason}") from None
     except (urllib.error.URLError, OSError) as exc:
@@ -151,12 +158,37 @@ def parse_hf(spec: str) -> tuple[str, str, str | None]:
     return f"{parts[0]}/{repo}", "/".join(parts[2:]), revision
 
 
+def hf_endpoint() -> str:
+    """The Hugging Face Hub URL `hf://` agents are fetched from (`$HF_ENDPOINT` or the Hub)."""
+    return (os.environ.get(HF_ENDPOINT_ENV) or "https://huggingface.co").rstrip("/")
+
+
+def hf_url(spec: str) -> str:
+    """The Hub's download URL of `hf://<owner>/<repo>[@<revision>]/<file>`
+    (`<endpoint>/<repo_id>/resolve/<revision>/<file>`, revision `main` by default)."""
+    repo_id, filename, revision = parse_hf(spec)
+    quoted = "/".join(urllib.parse.quote(part, safe="") for part in filename.split("/"))
+    revision = urllib.parse.quote(revision or "main", safe="")
+    return f"{hf_endpoint()}/{repo_id}/resolve/{revision}/{quoted}"
+
+
+def hf_headers() -> dict[str, str]:
+    """The request headers of a Hub download: `$HF_TOKEN` as a bearer token when set (an
+    opener that follows a redirect to another host drops it, `dexdash.api.access`)."""
+    token = os.environ.get(HF_TOKEN_ENV)
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
 def hf_download(
     spec: str, *, cache_dir: str | os.PathLike | None = None, max_bytes: int | None = None
 ) -> Path:
-    """The local file of `hf://<owner>/<repo>/<file>`, via `huggingface_hub.hf_hub_download`
+    """The local file of `hf://<owner>/<repo>/<file>`: the copy fetched as its Hub URL when
+    there is one (a server's checked download), else via `huggingface_hub.hf_hub_download`
     (`max_bytes`: refused first when the Hub says the file is larger)."""
     repo_id, filename, revision = parse_hf(spec)
+    fetched = cached_path(hf_url(spec), cache_dir)
+    if fetched.is_file():
+        return fetched
     try:
         import huggingface_hub
     except ImportError:
