@@ -120,10 +120,11 @@ def file_digest(path: Path) -> str:
 
 def shipped_agent(agent: str) -> tuple[str, Path] | None:
     """The file on the server that the agent string `agent` names, with the prefix of its
-    agent string: a checkpoint ("", its path; a URL or `hf://` file as the server fetched
-    it), a replay dataset ("replay:", its path); None when the agent needs no file from the
-    server (the bundled demos ship with dexdash, the expert is code, a policy server is
-    reached over the network)."""
+    agent string: a checkpoint ("", its path; a URL or `hf://` file: the copy the server
+    fetched, with its checks, when the job was submitted; it is never fetched here), a
+    replay dataset ("replay:", its path); None when the agent needs no file from the server
+    (the bundled demos ship with dexdash, the expert is code, a policy server is reached
+    over the network)."""
     from dexdash.policy.agents.ref import AgentRef
 
     ref = AgentRef.parse(agent)
@@ -132,9 +133,9 @@ def shipped_agent(agent: str) -> tuple[str, Path] | None:
     if ref.kind == "replay":
         return "replay:", Path(ref.target)
     if ref.kind in ("url", "hf"):
-        from dexdash.policy.agents.files import fetch_checkpoint
+        from dexdash.policy.agents.download import cached_path, hf_url
 
-        return "", fetch_checkpoint(ref)
+        return "", cached_path(ref.target if ref.kind == "url" else hf_url(ref.target))
     return None
 
 

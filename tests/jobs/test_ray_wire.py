@@ -21,6 +21,8 @@ from dexdash.jobs.ray_wire import (
     prune_node_cache,
     shipped_agent,
 )
+from dexdash.policy.agents.download import CACHE_ENV, cached_path
+from tests.helpers.hub import Answer, LoopbackHub
 
 
 def test_an_agent_ships_the_file_it_names_and_nothing_else(tmp_path):
@@ -30,6 +32,23 @@ def test_an_agent_ships_the_file_it_names_and_nothing_else(tmp_path):
     assert shipped_agent(f"replay:{demos}") == ("replay:", demos)
     for agent in ("expert", "demo", "demo_vision", "ws://10.0.0.5:8000"):
         assert shipped_agent(agent) is None
+
+
+def test_a_url_agent_ships_the_servers_checked_copy_and_is_never_fetched_here(
+    tmp_path, monkeypatch
+):
+    """The server fetched a URL or `hf://` agent with its access checks at submit; shipping
+    it reads that copy (or finds none) and never downloads without those checks."""
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
+    with LoopbackHub("127.0.0.1") as hub:
+        hub.routes["/m.pth"] = Answer(body=b"weights")
+        monkeypatch.setenv("HF_ENDPOINT", hub.url)
+        hub.routes["/o/r/resolve/main/m.pth"] = Answer(body=b"weights")
+        for agent, url in ((f"{hub.url}/m.pth", f"{hub.url}/m.pth"),
+                           ("hf://o/r/m.pth", f"{hub.url}/o/r/resolve/main/m.pth")):  # fmt: skip
+            prefix, path = shipped_agent(agent)
+            assert (prefix, path) == ("", cached_path(url)) and not path.exists()
+        assert hub.requests == []
 
 
 def test_a_node_fetches_a_shipped_file_once_and_keeps_it_under_its_digest(tmp_path):
