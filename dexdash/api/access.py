@@ -271,5 +271,3 @@ def _robot_key(address: str) -> str:
     """`HOST:PORT` (or `HOST:*`) with the host lower-cased and IPv6 brackets dropped."""
     host, _, port = address.strip().rpartition(":")
     return f"{host.strip('[]').lower()}:{port}"
-
-

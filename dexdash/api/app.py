@@ -175,9 +175,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         if read_only is not None:
             task = asyncio.create_task(_take_work_when_space(core, settings, stack, viewer_address))
             stack.callback(task.cancel)
-        url = f"http://{settings.host}:{settings.port}/"
-        print(f"dexdash: dashboard at {url} (API docs at {url}docs)", file=sys.stderr)
-        if store.count_jobs() == 0:
+        if store.count_jobs() == 0:  # the dashboard's URL follows once the port is bound
             print("dexdash: no jobs yet: press 'Run the demo' in the dashboard", file=sys.stderr)
         if viewer is not None:
             print(f"dexdash: live 3D viewer at {viewer.url}", file=sys.stderr)

@@ -48,9 +48,27 @@ def serve(**options: Any) -> None:
         # Every dashboard refresh is a request: a line each would bury what matters.
         access_log=False,
     )
+
+    class Server(uvicorn.Server):
+        async def startup(self, sockets: Any = None) -> None:
+            await super().startup(sockets)
+            url = dashboard_url(self)
+            if url is not None:  # the port bound: --port 0 (DEXDASH_PORT=0) is any free one
+                print(f"dexdash: dashboard at {url} (API docs at {url}docs)", file=sys.stderr)
+
     # uvicorn re-raises Ctrl-C once it has shut down cleanly: no traceback for that.
     with contextlib.suppress(KeyboardInterrupt):
-        uvicorn.Server(config).run()
+        Server(config).run()
+
+
+def dashboard_url(server: Any) -> str | None:
+    """The dashboard's URL at the first address a `uvicorn.Server` listens on (None while it
+    listens on none)."""
+    for listener in server.servers:
+        for sock in listener.sockets:
+            host, port = sock.getsockname()[:2]
+            return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
+    return None
 
 
 def _positive(text: str) -> int:

@@ -4,9 +4,14 @@ finishes with every episode exactly once; SIGTERM stops it cleanly."""
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
+import httpx
 import pytest
 
 from dexdash.jobs.store import Store
@@ -106,3 +111,27 @@ def test_sigterm_stops_taking_work_and_shuts_down_cleanly(tmp_path, hold_dataset
     assert {e.status for e in episodes} <= {"completed", "queued"}
     assert [e for e in episodes if e.status == "queued"]
     wait_for(lambda: not _alive(workers), 10, "the workers to end with the server")
+
+
+def test_serve_prints_the_dashboard_url_with_the_port_it_bound(tmp_path):
+    """`DEXDASH_PORT=0` binds any free port: the printed URL has that port, and answers."""
+    env = {**os.environ, "MUJOCO_GL": "egl", "DEXDASH_PORT": "0"}
+    env.pop("DEXDASH_TOKEN", None)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "dexdash", "serve", "--workers", "1", "--no_viewer",
+         "--runs_dir", str(tmp_path / "runs"), "--min_free_mb", "1"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert process.stderr is not None
+        lines: list[str] = []
+        while not any("dashboard at" in line for line in lines):
+            line = process.stderr.readline()
+            assert line, f"the server exited: {''.join(lines)}"
+            lines.append(line)
+        url = re.search(r"dashboard at (http://\S+/) ", lines[-1]).group(1)
+        assert not url.endswith(":0/") and not url.endswith(":8000/")
+        assert httpx.get(f"{url}api/health", timeout=30).json()["status"] == "ok"
+    finally:
+        process.kill()
+        process.wait(30)

@@ -8,7 +8,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.responses import FileResponse
 from starlette.concurrency import run_in_threadpool
 
@@ -93,7 +93,9 @@ def _job_public(
         507: {"model": ErrorPublic, "description": "no space for new work (the disk)"},
     },
 )
-async def create_job(body: JobCreate, core: CoreDep, settings: SettingsDep) -> JobPublic:
+async def create_job(
+    body: JobCreate, request: Request, core: CoreDep, settings: SettingsDep
+) -> JobPublic:
     """Queue a job. The agent is read (safely) and every field checked first: a bad one
     is a 422 naming it, a file, URL or robot agent this server does not allow a 403, a
     download or robot agent that does not answer in time a 504, a disk below the server's
@@ -101,7 +103,7 @@ async def create_job(body: JobCreate, core: CoreDep, settings: SettingsDep) -> J
     core.check_takes_work()
     job = await submit_job(core.store, body, settings=settings, resolver=core.resolver)
     if job.real:
-        url = f"http://{settings.host}:{settings.port}/operator/{job.id}"
+        url = f"{request.base_url}operator/{job.id}"  # the address the server answers at
         print(f"dexdash: job {job.id} runs on a real robot; its operator: {url}", file=sys.stderr)
     return await run_in_threadpool(_job_public, core.store, job)
 
