@@ -2,8 +2,10 @@
 
 A frame is every camera in `camera_names` rendered at `height` x `width` and concatenated
 horizontally (robomimic's layout), so it is `height` x `width * len(camera_names)` x 3.
-`VideoWriter` appends such frames to one file; `VideoSink` is the rollout's `FrameSink`
-that renders them from the env, hands them to writers and, if asked, keeps them.
+`VideoWriter` appends such frames to one file, written under a hidden temporary name and
+renamed when closed, so that a process killed mid-episode leaves no truncated MP4 under the
+video's name; `VideoSink` is the rollout's `FrameSink` that renders them from the env, hands
+them to writers and, if asked, keeps them.
 """
 
 from __future__ import annotations
@@ -50,20 +52,28 @@ def render_frame(env: Env, camera_names: Sequence[str], *, height: int, width: i
     return np.concatenate(images, axis=1)
 
 
+def partial_video_path(path: Path) -> Path:
+    """Where the video `path` is written until it is complete: `.NAME.part.mp4` beside it
+    (hidden, so never listed as a job's file; ffmpeg picks the container by the suffix)."""
+    return path.with_name(f".{path.name}.part{path.suffix}")
+
+
 class VideoWriter:
-    """Appends RGB frames (all the same size) to an MP4 file at `fps`."""
+    """Appends RGB frames (all the same size) to an MP4 file at `fps`; the file appears
+    under `path` complete, when the writer is closed."""
 
     def __init__(self, path: str | os.PathLike, *, fps: float) -> None:
         import imageio
 
         self.path = Path(path)
+        self._partial = partial_video_path(self.path)
         self.fps = float(fps)
         self.n_frames = 0
         self._shape: tuple[int, ...] | None = None
         self._writer: Any = None  # imageio's FFMPEG writer, None once closed
         try:
             self._writer = imageio.get_writer(
-                self.path,
+                self._partial,
                 format="FFMPEG",
                 mode="I",
                 fps=self.fps,
@@ -103,10 +113,13 @@ class VideoWriter:
             self.append(frame)
 
     def close(self) -> None:
-        """Finish the file; safe to call more than once."""
+        """Finish the file and give it its name; safe to call more than once."""
         writer, self._writer = self._writer, None
         if writer is not None:
             writer.close()
+            # A rename is enough against a killed process; no fsync, which can hold a
+            # worker for seconds on a busy disk (episode files are flushed, videos not).
+            os.replace(self._partial, self.path)
 
 
 class VideoSink:

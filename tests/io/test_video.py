@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import imageio
 import numpy as np
 import pytest
@@ -70,3 +73,21 @@ def test_writer_refuses_frames_it_cannot_encode(tmp_path):
 
 def test_episode_video_names(tmp_path):
     assert episode_video_path(tmp_path, 7) == tmp_path / "episode_0007.mp4"
+
+
+def test_a_writer_killed_mid_video_leaves_nothing_under_its_name(tmp_path):
+    """The video is written under a hidden name and renamed once complete: a process killed
+    before it closed its writer leaves no truncated MP4 where the video belongs."""
+    path = tmp_path / "episode_0000.mp4"
+    code = (
+        "import os, sys, numpy as np; from dexdash.io.video import VideoWriter; "
+        "w = VideoWriter(sys.argv[1], fps=10); "
+        "[w.append(np.zeros((16, 16, 3), np.uint8)) for _ in range(30)]; os._exit(0)"
+    )
+    subprocess.run([sys.executable, "-c", code, str(path)], check=True, timeout=120)
+    assert not path.exists()
+    with VideoWriter(path, fps=10) as writer:  # the rerun of the episode
+        writer.append(np.zeros((16, 16, 3), np.uint8))
+        assert not path.exists()
+    assert len(decode(path)) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_0000.mp4"]
