@@ -1,4 +1,7 @@
-// The JSON API: every request carries the token (asked for once, when a request needs it).
+// The JSON API: every request carries the token (asked for once, when a request needs it:
+// a change, or any request on a private server). The token is kept in localStorage, and in
+// a same-site cookie for what the browser fetches without these headers (the event stream,
+// videos, file links); the server takes the cookie for reads only.
 
 import { $, el } from "./dom.js";
 import { state } from "./state.js";
@@ -12,6 +15,15 @@ class ApiError extends Error {
 }
 
 let tokenAsk = null;
+const TOKEN_COOKIE = "dexdash_token";
+
+function keepToken(token) {
+  state.token = token;
+  localStorage.setItem("dexdash-token", token);
+  document.cookie = `${TOKEN_COOKIE}=${encodeURIComponent(token)}; path=/; SameSite=Strict`;
+}
+
+if (state.token) keepToken(state.token); // a token kept before: the cookie again
 
 function tokenDialog() {
   // The dialog that asks for the token, made the first time it is needed.
@@ -19,7 +31,7 @@ function tokenDialog() {
   if (dialog) return dialog;
   dialog = el("dialog", { id: "token-dialog" },
     el("form", { method: "dialog", id: "token-form" },
-      el("p", {}, "This server needs its access token (", el("code", { text: "DEXDASH_TOKEN" }), ") for changes."),
+      el("p", {}, "This server needs its access token (", el("code", { text: "DEXDASH_TOKEN" }), ")."),
       el("label", {}, "Token ", el("input", { type: "password", id: "token-input", autocomplete: "off" })),
       el("div", { class: "row" },
         el("button", { value: "cancel", type: "button", id: "token-cancel", text: "Cancel" }),
@@ -34,10 +46,7 @@ export function setupTokenButton() {
   button.hidden = !state.token;
   button.addEventListener("click", async () => {
     const token = await askToken();
-    if (token !== null) {
-      state.token = token;
-      localStorage.setItem("dexdash-token", token);
-    }
+    if (token !== null) keepToken(token);
   });
 }
 
@@ -74,11 +83,10 @@ export async function api(method, path, { json, body, headers = {} } = {}) {
       payload = JSON.stringify(json);
     }
     const response = await fetch(path, { method, headers: h, body: payload });
-    if (response.status === 401 && method !== "GET") {
+    if (response.status === 401) { // a change, or any request of a private server
       const token = await askToken();
-      if (!token) throw new ApiError(401, { detail: "a token is needed for changes" });
-      state.token = token;
-      localStorage.setItem("dexdash-token", token);
+      if (!token) throw new ApiError(401, { detail: "this needs the server's token" });
+      keepToken(token);
       $("#token-button").hidden = false;
       continue;
     }

@@ -13,9 +13,13 @@ export async function loadViewer() {
   }
 }
 
+const LOOPBACK = new Set(["localhost", "127.0.0.1", "[::1]"]);
+
 function viewerUrl() {
-  // The viewer listens on its own port of the host this page came from.
+  // The viewer listens on its own port of the host this page came from; a private
+  // server's on its loopback only (reached from elsewhere through an SSH tunnel).
   if (!state.viewer) return null;
+  if (state.viewer.loopback_only && !LOOPBACK.has(location.hostname)) return null;
   return `${location.protocol}//${location.hostname}:${state.viewer.port}/`;
 }
 

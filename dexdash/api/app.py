@@ -116,7 +116,9 @@ async def _take_work_when_space(
         pool = _make_pool(settings, viewer_address)
         await asyncio.to_thread(pool.start)
         stack.push_async_callback(asyncio.to_thread, pool.close)
-        events = EventHub(store, poll_s=settings.events_poll_s, redacted=settings.token is not None)
+        # A private server's stream reaches token holders only: it is not cut for strangers.
+        redacted = settings.token is not None and not settings.private
+        events = EventHub(store, poll_s=settings.events_poll_s, redacted=redacted)
         await events.start()  # stopped at the end as `core.events`
         old_events = core.events
         core.store, core.pool, core.events, core.read_only = store, pool, events, None
@@ -156,7 +158,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
             from dexdash.viz import Viewer
 
             viewer = Viewer(
-                host=settings.host, port=settings.viser_port, runs_dir=settings.runs_dir
+                host=settings.viewer_host, port=settings.viser_port, runs_dir=settings.runs_dir
             )
             await asyncio.to_thread(viewer.start)
             stack.callback(viewer.stop)  # after the pool: workers publish until they stop
@@ -185,6 +187,11 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The FastAPI app of the job server (`Settings()` from the environment by default)."""
     settings = Settings() if settings is None else settings
+    if settings.private and settings.token is None:
+        raise DexdashError(
+            "--private (DEXDASH_PRIVATE) makes every read need the token, and this server "
+            "has none: set DEXDASH_TOKEN"
+        )
     if settings.token is None and settings.listens_beyond_loopback and not settings.insecure:
         raise DexdashError(
             f"--host {settings.host} makes the server reachable from other machines, and "

@@ -140,6 +140,8 @@ class EventHub:
             self._next_id += 1
             if self.redacted and event.kind == "job":
                 event = Event(event.kind, {**event.data, "error": redact(event.data["error"])})
+            elif self.redacted and event.kind == "episode":
+                event = Event(event.kind, {**event.data, "worker": redact(event.data["worker"])})
             text = event.encode(self._next_id)
             for queue in list(self._subscribers):
                 try:

@@ -165,6 +165,13 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         help="allow listening beyond loopback (--host) without a token (DEXDASH_TOKEN)",
     )
     parser.add_argument(
+        "--private",
+        action="store_const",
+        const=True,
+        help="every read needs the token too (the API, the event stream, files; the live "
+        "viewer listens on loopback only); needs DEXDASH_TOKEN (DEXDASH_PRIVATE=1)",
+    )
+    parser.add_argument(
         "--no_viewer",
         dest="viewer",
         action="store_const",
@@ -190,6 +197,7 @@ def run_serve(args: argparse.Namespace) -> int:
         robot_agents=args.robot_agents,
         allow_policy_servers=args.allow_policy_servers,
         insecure=args.insecure,
+        private=args.private,
         min_free_mb=args.min_free_mb,
         device=args.device,
     )

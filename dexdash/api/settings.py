@@ -35,7 +35,7 @@ def default_workers() -> int:
 
 class Settings(BaseSettings):
     """How the server runs. `token`: with one set, every mutating request needs
-    `Authorization: Bearer <token>`."""
+    `Authorization: Bearer <token>`; with `private` as well, every request under `/api`."""
 
     model_config = SettingsConfigDict(env_prefix="DEXDASH_", extra="ignore", frozen=True)
 
@@ -56,6 +56,9 @@ class Settings(BaseSettings):
     token: SecretStr | None = None
     # Without a token, a server that listens beyond loopback is refused unless `insecure`.
     insecure: bool = False
+    # Every read needs the token too (`dexdash.api.deps.require_token`), and the live viewer
+    # listens on loopback only (viser has no token check of its own); needs `token`.
+    private: bool = False
     # What a job may name (`dexdash.api.access`): server directories its agent and replay
     # files may lie in (besides uploads and the runs directory), hosts its agents may be
     # fetched from, robot agents it may drive. Comma-separated in `DEXDASH_*` variables.
@@ -157,6 +160,12 @@ class Settings(BaseSettings):
             return not ipaddress.ip_address(self.host).is_loopback
         except ValueError:
             return True  # a host name: assume it resolves beyond this machine
+
+    @property
+    def viewer_host(self) -> str:
+        """Where the live viewer listens: `host`, but loopback on a private server (viser
+        checks no token; a browser elsewhere reaches it through an SSH tunnel)."""
+        return "127.0.0.1" if self.private else self.host
 
     @property
     def store_path(self) -> Path:

@@ -3,6 +3,8 @@ no process ids; the token reads everything."""
 
 from __future__ import annotations
 
+import re
+
 import torch
 
 from tests.helpers.policies import write_bc_checkpoint
@@ -54,3 +56,10 @@ def test_readers_without_the_token_get_no_paths_tracebacks_or_pids(server, clien
     assert told["spec"]["agent"] == "broken.pth" and "broken.pth" in told["error"]
     assert told_episode["error"] and "CheckpointError" in told_episode["error"]
     assert workers and all(w["pid"] is None for w in workers)
+    # Worker names say which slot, not which host and server process.
+    assert all(re.fullmatch(r"w\d+\.\d+", w["name"]) for w in workers), workers
+    assert re.fullmatch(r"w\d+\.\d+", told_episode["worker"]), told_episode
+    assert all(":" not in h["by"] for h in told_episode["label_history"])
+    episode_events = events.of("episode", job_id=job_id)
+    assert episode_events and all(":" not in (e["worker"] or "") for e in episode_events)
+    assert ":" in episodes[0]["worker"]  # the token reads the whole name

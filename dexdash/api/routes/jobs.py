@@ -162,8 +162,18 @@ def list_episodes(
     without the token, when the server has one)."""
     episodes = [EpisodePublic.of(e) for e in store.episodes(job_id, status=status)]
     if not trusted:
-        episodes = [e.model_copy(update={"error": redact(e.error)}) for e in episodes]
+        episodes = [_episode_for_stranger(e) for e in episodes]
     return EpisodesPublic(data=episodes, count=len(episodes))
+
+
+def _episode_for_stranger(episode: EpisodePublic) -> EpisodePublic:
+    """The episode without the server's details: its traceback, the host and PID in its
+    worker's name and in the label history's `by` (`dexdash.api.redact`)."""
+    history = [h.model_copy(update={"by": redact(h.by)}) for h in episode.label_history]
+    return episode.model_copy(
+        update={"error": redact(episode.error), "worker": redact(episode.worker),
+                "label_history": history}
+    )  # fmt: skip
 
 
 def _job_dir(settings: SettingsDep, store: Store, job_id: str) -> Path:

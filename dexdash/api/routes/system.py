@@ -33,7 +33,7 @@ def health(core: CoreDep, settings: SettingsDep, trusted: TrustedDep) -> HealthP
     left out."""
     workers = [WorkerPublic(**vars(w)) for w in core.pool.workers()]
     if not trusted:
-        workers = [w.model_copy(update={"pid": None}) for w in workers]
+        workers = [w.model_copy(update={"pid": None, "name": redact(w.name)}) for w in workers]
     jobs = {status: core.store.count_jobs(status) for status in JOB_STATUSES}
     disk = core.disk_state()
     supervisor = core.pool.supervisor()

@@ -12,7 +12,9 @@ from typing import Any
 
 from fastapi import APIRouter, Request
 
+from dexdash.api.deps import SettingsDep, TrustedDep
 from dexdash.api.errors import ViewerDisabled
+from dexdash.api.redact import redact
 from dexdash.api.schemas import ErrorPublic, ViewerPublic, ViewerShow, ViewerTargetPublic
 
 router = APIRouter(prefix="/viewer", tags=["viewer"])
@@ -37,15 +39,17 @@ def _target(target: Any) -> ViewerTargetPublic | None:
 
 
 @router.get("")
-def get_viewer(request: Request) -> ViewerPublic:
+def get_viewer(request: Request, trusted: TrustedDep, settings: SettingsDep) -> ViewerPublic:
     """The viewer's URL and port, how many browsers watch, the running episodes it has
-    frames of, and what browsers following the dashboard show (`null`: the newest)."""
+    frames of, and what browsers following the dashboard show (`null`: the newest).
+    `loopback_only`: it listens on the server's loopback alone (a private server)."""
     viewer = request.state.core.viewer
     if viewer is None:
         return ViewerPublic(enabled=False)
     status = viewer.status()
     return ViewerPublic(
         enabled=True,
+        loopback_only=settings.private,
         url=status.url,
         port=viewer.port,
         clients=status.clients,
@@ -53,7 +57,7 @@ def get_viewer(request: Request) -> ViewerPublic:
             {
                 "job_id": e.job_id,
                 "episode_index": e.episode_index,
-                "worker": e.worker,
+                "worker": e.worker if trusted else redact(e.worker),
                 "task": e.task,
                 "step": e.step,
                 "return": e.return_,
@@ -81,7 +85,7 @@ def show(body: ViewerShow, request: Request) -> ViewerTargetPublic:
 
 
 @router.post("/follow", responses={409: {"model": ErrorPublic}})
-def follow(request: Request) -> ViewerPublic:
+def follow(request: Request, settings: SettingsDep) -> ViewerPublic:
     """Go back to following the newest running episode."""
     _viewer(request).follow_live()
-    return get_viewer(request)
+    return get_viewer(request, trusted=True, settings=settings)  # a change: with the token

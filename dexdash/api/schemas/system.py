@@ -190,6 +190,7 @@ class ViewerTargetPublic(BaseModel):
 
 class ViewerPublic(BaseModel):
     enabled: bool
+    loopback_only: bool = False
     url: str | None = None
     port: int | None = None
     clients: int = 0
