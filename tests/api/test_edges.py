@@ -8,7 +8,7 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from tests.helpers.server import TOKEN, wait_for_job
+from tests.helpers.server import TOKEN, finished_expert_job
 
 # Python's JSON reader takes these; none is a number a response may echo (JSON has no NaN).
 NON_FINITE = ("NaN", "Infinity", "-Infinity", "1e400", "-1e400")
@@ -36,11 +36,7 @@ def raw_get(url: str, target: str, *, token: str | None = None) -> int:
 
 @pytest.fixture(scope="module")
 def finished_job(server) -> str:
-    with server.client() as client:
-        body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 3, "seed": 0}
-        job_id = client.post("/api/jobs", json=body).json()["id"]
-        wait_for_job(client, job_id, timeout_s=120)
-    return job_id
+    return finished_expert_job(server)
 
 
 @pytest.mark.parametrize("number", NON_FINITE)

@@ -13,23 +13,19 @@ import pytest
 from dexdash.api import Settings, create_app
 from dexdash.api.deps import TOKEN_COOKIE
 from dexdash.errors import DexdashError
-from tests.helpers.server import TOKEN, RunningServer, start_server, wait_for_job
+from tests.helpers.server import (
+    TOKEN,
+    RunningServer,
+    finished_expert_job,
+    private_settings,
+    start_server,
+)
 
 
 @pytest.fixture(scope="module")
 def private(tmp_path_factory) -> Iterator[RunningServer]:
-    settings = Settings(
-        runs_dir=tmp_path_factory.mktemp("private-runs"),
-        host="0.0.0.0",  # what the server would listen on: the viewer still keeps to loopback
-        workers=1,
-        token=TOKEN,
-        private=True,
-        shutdown_grace_s=0.0,
-        events_poll_s=0.05,
-        events_heartbeat_s=0.5,
-        viser_port=0,
-        min_free_mb=1.0,
-    )
+    # What the server would listen on, 0.0.0.0: the viewer still keeps to loopback.
+    settings = private_settings(tmp_path_factory.mktemp("private-runs"), host="0.0.0.0")
     running = start_server(settings)
     yield running
     running.stop()
@@ -37,11 +33,7 @@ def private(tmp_path_factory) -> Iterator[RunningServer]:
 
 @pytest.fixture(scope="module")
 def finished_job(private) -> str:
-    with private.client() as client:
-        body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 3, "seed": 0}
-        job_id = client.post("/api/jobs", json=body).json()["id"]
-        wait_for_job(client, job_id, timeout_s=120)
-    return job_id
+    return finished_expert_job(private)
 
 
 def _get_paths(client: httpx.Client, job_id: str) -> list[str]:

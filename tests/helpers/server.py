@@ -62,6 +62,21 @@ def shared_settings(runs_dir: Path) -> Settings:
     )
 
 
+def private_settings(runs_dir: Path, **changes: Any) -> Settings:
+    """`shared_settings` of a private server (`--private`: every read needs the token) with
+    one worker, and `changes`."""
+    return shared_settings(runs_dir).model_copy(update={"private": True, "workers": 1, **changes})
+
+
+def finished_expert_job(server: RunningServer, horizon: int = 3) -> str:
+    """The id of a one-episode expert job run to its end on `server` (with the token)."""
+    with server.client() as client:
+        body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": horizon}
+        job_id = client.post("/api/jobs", json=body).json()["id"]
+        wait_for_job(client, job_id, timeout_s=120)
+    return job_id
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -7,26 +7,20 @@ from collections.abc import Iterator
 
 import pytest
 
-from dexdash.api import Settings
 from dexdash.api.deps import TOKEN_COOKIE
-from tests.helpers.server import TOKEN, RunningServer, start_server, wait_for_job
+from tests.helpers.server import (
+    TOKEN,
+    RunningServer,
+    private_settings,
+    start_server,
+    wait_for_job,
+)
 from tests.helpers.web import screenshot
 
 
 @pytest.fixture(scope="module")
 def private(tmp_path_factory) -> Iterator[RunningServer]:
-    settings = Settings(
-        runs_dir=tmp_path_factory.mktemp("private-web-runs"),
-        workers=1,
-        token=TOKEN,
-        private=True,
-        shutdown_grace_s=0.0,
-        events_poll_s=0.05,
-        events_heartbeat_s=0.5,
-        viser_port=0,
-        min_free_mb=1.0,
-    )
-    running = start_server(settings)
+    running = start_server(private_settings(tmp_path_factory.mktemp("private-web-runs")))
     yield running
     running.stop()
 
