@@ -6,13 +6,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from dexdash.io.hdf5 import DatasetWriter, EpisodeData
 from dexdash.seeding import derive_seed
 from dexdash.sim.bimanual_env import BimanualEnv
-from dexdash.sim.tasks import make_expert
 
 # Steps recorded after the first success, so a learned policy also sees the hold.
 HOLD_STEPS_AFTER_SUCCESS = 10
@@ -29,47 +27,21 @@ class CollectResult:
 def record_expert_episode(
     env: BimanualEnv, *, seed: int, horizon: int, record_obs: bool = True
 ) -> tuple[EpisodeData, bool]:
-    """One expert episode from `reset()` with `seed`, as robomimic demo arrays."""
-    env.seed(seed)
-    obs = env.reset()
-    expert = make_expert(env)
-    expert.start_episode()
-    states, actions, rewards = [], [], []
-    obs_seq: list[dict[str, np.ndarray]] = []
-    next_obs_seq: list[dict[str, np.ndarray]] = []
-    success_step: int | None = None
-    for t in range(horizon):
-        action = expert(obs)
-        states.append(env.get_state()["states"])
-        next_obs, reward, _, _ = env.step(action)
-        actions.append(action)
-        rewards.append(reward)
-        if record_obs:
-            obs_seq.append(obs)
-            next_obs_seq.append(next_obs)
-        obs = next_obs
-        if success_step is None and reward > 0:
-            success_step = t
-        if success_step is not None and t >= success_step + HOLD_STEPS_AFTER_SUCCESS:
-            break
-    n = len(actions)
-    dones = np.zeros(n, dtype=np.int64)
-    dones[-1] = 1
+    """One expert episode from `reset()` with `seed`, as robomimic demo arrays: it goes on
+    `HOLD_STEPS_AFTER_SUCCESS` steps past the first success (or to the horizon)."""
+    # The episode loop is the rollout layer's; the simulator does not import it at load.
+    from dexdash.policy.expert import ExpertAgent
+    from dexdash.rollout.episode import BatchEpisode, EpisodeEnd, Loop, run_rows
 
-    def stack(seq: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-        return {k: np.stack([o[k] for o in seq]) for k in seq[0]} if seq else {}
-
-    episode = EpisodeData(
-        actions=np.asarray(actions),
-        states=np.asarray(states),
-        rewards=np.asarray(rewards),
-        dones=dones,
-        obs=stack(obs_seq),
-        next_obs=stack(next_obs_seq),
-        model_file=env.model_xml,
-        attrs={"seed": seed, "success": success_step is not None},
+    loop = Loop(
+        horizon=horizon,
+        record_obs=record_obs,
+        end=EpisodeEnd(hold_steps=HOLD_STEPS_AFTER_SUCCESS, on_done=False),
     )
-    return episode, success_step is not None
+    (result,) = run_rows([env], ExpertAgent().bind(env), [BatchEpisode(0, seed)], loop)
+    success = result.stats.success
+    episode = result.trajectory.to_episode_data({"seed": seed, "success": success})
+    return episode, success
 
 
 def collect_demos(
