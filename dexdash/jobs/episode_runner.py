@@ -86,13 +86,13 @@ class EpisodeRunner(Protocol):
         """The env's `serialize()` (the HDF5 file's `env_args`)."""
         ...
 
-    def run_episode(self, index: int, *, operator: Operator | None) -> EpisodeOutcome:
-        """Run episode `index` (seed `plan.episode_seed(index)`); its video is in the
-        context's `video_dir` when the plan has one."""
-        ...
-
-    def run_batch(self, indices: Iterable[int]) -> Iterator[EpisodeOutcome]:
-        """Episodes `indices` (read lazily) in lockstep; outcomes as they end."""
+    def run(
+        self, indices: Iterable[int], *, operator: Operator | None = None
+    ) -> Iterator[EpisodeOutcome]:
+        """Episodes `indices` (read lazily; seed `plan.episode_seed(index)`) in lockstep over
+        the plan's `batch_size` rows, outcomes as they end (`dexdash.rollout.planned.run_plan`);
+        a real robot's with `operator`. Videos are in the context's `video_dir` when the plan
+        has one."""
         ...
 
     def close(self) -> None: ...
@@ -121,42 +121,27 @@ class LocalRunner:
     def _video_dir(self) -> Path | None:
         return None if self.plan.video is None else self.context.video_dir()
 
-    def run_episode(self, index: int, *, operator: Operator | None) -> EpisodeOutcome:
+    def run(
+        self, indices: Iterable[int], *, operator: Operator | None = None
+    ) -> Iterator[EpisodeOutcome]:
         from dexdash.env import scene_of
-        from dexdash.rollout.planned import run_planned_episode
+        from dexdash.rollout.planned import run_plan
 
-        env, feed = self.envs[0], self.context.feed
-        hooks: list[EpisodeHook] = [self._stop_check]
-        if feed is not None and scene_of(env) is not None:
-            hooks.append(feed.episode(env, job_id=self.context.job_id, episode_index=index))
-        return run_planned_episode(
-            env,
-            self.policy,
-            self.plan,
-            index,
-            operator=operator,
-            hooks=hooks,
-            video_dir=self._video_dir(),
-        )
-
-    def run_batch(self, indices: Iterable[int]) -> Iterator[EpisodeOutcome]:
-        from dexdash.rollout.planned import run_planned_batch
-
-        def hooks(env: Env, index: int, row: int) -> list[EpisodeHook]:
-            from dexdash.env import scene_of
-
+        def hooks(env: Env, index: int, row: int | None) -> list[EpisodeHook]:
             watchers: list[EpisodeHook] = [self._stop_check]
             feed = self.context.feed
             if feed is not None and scene_of(env) is not None:
+                row_feed = feed if row is None else feed.row(row)
                 job_id = self.context.job_id
-                watchers.append(feed.row(row).episode(env, job_id=job_id, episode_index=index))
+                watchers.append(row_feed.episode(env, job_id=job_id, episode_index=index))
             return watchers
 
-        return run_planned_batch(
+        return run_plan(
             self.envs,
             self.policy,
             self.plan,
             indices,
+            operator=operator,
             hooks=hooks,
             video_dir=self._video_dir(),
             sim_threads=self.context.sim_threads,

@@ -274,11 +274,9 @@ class EpisodeActor:
                 # are done with.
                 for old in [r for r in self._interrupts if r < run_id]:
                     del self._interrupts[old]
-                if index is not None:
-                    out.put(self._finished(runner.run_episode(index, operator=operator)))
-                else:
-                    for outcome in runner.run_batch(indices()):
-                        out.put(self._finished(outcome))
+                given = indices() if index is None else iter([index])
+                for outcome in runner.run(given, operator=operator):
+                    out.put(self._finished(outcome))
             except BaseException as exc:
                 out.put(_Raised(exc))
             else:

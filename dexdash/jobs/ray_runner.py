@@ -211,29 +211,20 @@ class RemoteRunner:
     def env_args(self) -> dict[str, Any]:
         return self._env_args
 
-    def run_episode(self, index: int, *, operator: Operator | None) -> EpisodeOutcome:
-        outcomes = list(self._drive(index, None, operator))
-        if len(outcomes) != 1:
-            raise DexdashError(
-                f"the actor ran episode {index} of job {self.context.job_id} and sent "
-                f"{len(outcomes)} outcomes; one was expected"
-            )
-        return outcomes[0]
-
-    def run_batch(self, indices: Iterable[int]) -> Iterator[EpisodeOutcome]:
-        return self._drive(None, iter(indices), None)
+    def run(
+        self, indices: Iterable[int], *, operator: Operator | None = None
+    ) -> Iterator[EpisodeOutcome]:
+        return self._drive(iter(indices), operator)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # a lost actor has nothing left to close
             self._jobs._actor.drop.remote(self.context.job_id)
 
-    def _drive(
-        self, index: int | None, indices: Iterator[int] | None, operator: Operator | None
-    ) -> Iterator[EpisodeOutcome]:
+    def _drive(self, indices: Iterator[int], operator: Operator | None) -> Iterator[EpisodeOutcome]:
         jobs, ray, actor = self._jobs, self._jobs._ray, self._jobs._actor
         run_id = jobs.next_run_id()
         stream = actor.run.options(_generator_backpressure_num_objects=STREAM_BACKLOG).remote(
-            run_id, self.context.job_id, index
+            run_id, self.context.job_id, None
         )
         stopping: BaseException | None = None  # why the actor was told to stop, once it was
         stop_by = 0.0
@@ -270,7 +261,7 @@ class RemoteRunner:
                     if jobs._frames is not None:
                         jobs._frames.forward(message.datagrams)
                 elif isinstance(message, NeedIndex):
-                    given = None if stopping is not None or indices is None else next(indices, None)
+                    given = None if stopping is not None else next(indices, None)
                     actor.reply.remote(run_id, given)
                 elif isinstance(message, Ask):
                     if stopping is None:

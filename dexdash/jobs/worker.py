@@ -6,7 +6,7 @@ scheduler: priority, then fair round-robin between jobs), load the job's plan (t
 job's next episodes: the last `MAX_CACHED_JOBS` jobs stay loaded, so two interleaved jobs
 are not reloaded every episode), run the episode on the job's runner
 (`dexdash.jobs.episode_runner`: in this process with
-`dexdash.rollout.planned.run_planned_episode`, or on a Ray actor that sends the outcome back;
+`dexdash.rollout.planned.run_plan`, or on a Ray actor that sends the outcome back;
 seed `plan.episode_seed(index)`, the seed the episode row holds), write its files
 (`dexdash.jobs.artifacts.JobFiles`), then `complete_episode`. Only the process that runs a
 `Worker` opens the store and writes the job's files.
@@ -465,7 +465,7 @@ class Worker:
         self._running_job = job_id
         lost = False
         try:
-            outcomes = loaded.runner.run_batch(claims())
+            outcomes = loaded.runner.run(claims())
             for outcome in outcomes:
                 episode = in_flight.pop(outcome.result.stats.index)
                 try:
@@ -496,7 +496,8 @@ class Worker:
                     self._tell("released", episode)
 
     def _episode(self, loaded: _LoadedJob, episode: EpisodeRow) -> EpisodeOutcome:
-        return loaded.runner.run_episode(episode.index, operator=loaded.operator)
+        (outcome,) = loaded.runner.run([episode.index], operator=loaded.operator)
+        return outcome
 
     def _record(self, loaded: _LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
         """Write the episode's files, then record it as completed (its verdict first in its

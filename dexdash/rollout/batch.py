@@ -20,14 +20,12 @@ rows' steps. Simulated episodes only: a real robot runs one episode at a time.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Iterable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import RowRestartPolicy
-from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
+from dexdash.rollout.episode import BatchEpisode, Loop, run_rows, step_threads
 from dexdash.rollout.results import EpisodeResult
 
 if TYPE_CHECKING:
@@ -88,14 +86,6 @@ def run_batch(
         raise ValueError(f"video_skip must be an int >= 1; got {video_skip!r}")
     if isinstance(sim_threads, bool) or not isinstance(sim_threads, int) or sim_threads < 1:
         raise ValueError(f"sim_threads must be an int >= 1; got {sim_threads!r}")
-    with contextlib.ExitStack() as stack:
-        threads = None
-        # An env whose step renders (images, a point cloud) is stepped on this thread: its
-        # GL context is current here. Any other env says so by lacking `renders_in_step`.
-        renders = any(getattr(env, "renders_in_step", True) for env in envs)
-        if sim_threads > 1 and len(envs) > 1 and not renders:
-            threads = stack.enter_context(
-                ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim")
-            )
-        loop = Loop(horizon=horizon, video_skip=video_skip, record_obs=record_obs)
+    loop = Loop(horizon=horizon, video_skip=video_skip, record_obs=record_obs)
+    with step_threads(envs, sim_threads) as threads:
         yield from run_rows(envs, policy, episodes, loop, threads=threads)

@@ -30,6 +30,7 @@ bit for bit, whatever the count.
 
 from __future__ import annotations
 
+import contextlib
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -56,7 +57,7 @@ if TYPE_CHECKING:
     from dexdash.rollout.hooks import EpisodeHook
     from dexdash.transforms import Transform
 
-__all__ = ["BatchEpisode", "EpisodeEnd", "Loop", "run_rows"]
+__all__ = ["BatchEpisode", "EpisodeEnd", "Loop", "run_rows", "step_threads"]
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,22 @@ def run_rows(
         for row in rows:
             if row.episode is not None:  # the batch was cut short
                 _end_watchers(row)
+
+
+@contextlib.contextmanager
+def step_threads(envs: Sequence[Env], sim_threads: int) -> Iterator[ThreadPoolExecutor | None]:
+    """The threads that step the rows' envs (None: this thread steps them): `sim_threads`
+    at most, one per env, none for one env or for envs whose step renders."""
+    if sim_threads <= 1 or len(envs) <= 1:
+        yield None
+        return
+    # An env whose step renders (images, a point cloud) is stepped on this thread: its GL
+    # context is current here. Any other env says so by lacking `renders_in_step`.
+    if any(getattr(env, "renders_in_step", True) for env in envs):
+        yield None
+        return
+    with ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim") as pool:
+        yield pool
 
 
 def _stopped(loop: Loop) -> bool:

@@ -35,7 +35,6 @@ from dexdash.policy.base import Policy
 from dexdash.rollout.averages import aggregate
 from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
-from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort
 from dexdash.rollout.outputs import EvalOutputs, write_json, write_traceback
 from dexdash.rollout.parallel import EpisodePool, LiveView
@@ -44,8 +43,7 @@ from dexdash.rollout.planned import (
     EPISODE_TORCH_THREADS,
     EpisodeOutcome,
     bind_to_envs,
-    run_planned_batch,
-    run_planned_episode,
+    run_plan,
     torch_threads,
 )
 from dexdash.rollout.runner import EpisodeStats
@@ -402,25 +400,6 @@ class _Evaluation:
             **base,
         )
 
-    def _episode(
-        self, env: Env, policy: Policy, plan: RunPlan, index: int, outputs: EvalOutputs
-    ) -> EpisodeOutcome:
-        """Episode `index` in this process."""
-        hooks: tuple[EpisodeHook, ...] = ()
-        if self.live is not None and self.feed is not None:
-            hooks = self.live.hooks(self.feed, env, index)
-        return run_planned_episode(
-            env,
-            policy,
-            plan,
-            index,
-            operator=self.operator,
-            hooks=hooks,
-            writers=outputs.video_writers(),
-            video_dir=self.spec.per_episode_video,
-            keep_frames=outputs.keep_frames,
-        )
-
     def _local(
         self,
         envs: list[Env],
@@ -429,20 +408,18 @@ class _Evaluation:
         outputs: EvalOutputs,
         indices: Iterator[int],
     ) -> Iterator[EpisodeOutcome]:
-        """The episodes `indices` in this process: one at a time, or in lockstep batches."""
-        if len(envs) == 1:
-            for index in indices:
-                yield self._episode(envs[0], policy, plan, index, outputs)
-            return
+        """The episodes `indices` in this process (`run_plan`: in lockstep over `envs`)."""
         live, feed = self.live, self.feed
-        yield from run_planned_batch(
+        yield from run_plan(
             envs,
             policy,
             plan,
             indices,
+            operator=self.operator,
             hooks=lambda env, index, row: (
                 () if live is None or feed is None else live.hooks(feed, env, index, row)
             ),
+            writers=outputs.video_writers() if len(envs) == 1 else (),
             video_dir=self.spec.per_episode_video,
             keep_frames=outputs.keep_frames,
             sim_threads=self._sim_threads(),

@@ -12,7 +12,7 @@ meanwhile (`EpisodePool(n, agent=...)`) and get their plan once the caller knows
 (`start(plan)`), so a fresh `dexdash eval --workers 2` spends its start-up once, not twice
 in a row. The calling process runs its share of the episodes from the first one, so no core
 idles while a worker loads. Episode `i` always runs with `plan.episode_seed(i)`
-(`dexdash.rollout.planned.run_planned_episode`), so the worker that runs it and the order do
+(`dexdash.rollout.planned.run_plan`), so the worker that runs it and the order do
 not change its result.
 """
 
@@ -34,8 +34,7 @@ from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import (
     EpisodeOutcome,
     load_plan_rows,
-    run_planned_batch,
-    run_planned_episode,
+    run_plan,
 )
 
 if TYPE_CHECKING:
@@ -123,35 +122,29 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
     def hooks(env: Env, index: int, row: int | None = None) -> tuple[EpisodeHook, ...]:
         return () if feed is None else start.live.hooks(feed, env, index, row)
 
-    index: int | None = None
+    taken: list[int] = []
+
+    def indices() -> Iterator[int]:
+        while (index := jobs.get()) is not None:
+            taken.append(index)
+            yield index
+
     try:
-        if start.rows > 1:
-            index = _IN_BATCH
-            outcomes = run_planned_batch(
-                envs,
-                policy,
-                start.plan,
-                iter(jobs.get, None),
-                hooks=hooks,
-                video_dir=start.video_dir,
-                keep_frames=start.keep_frames,
-                sim_threads=start.sim_threads,
-            )
-            for outcome in outcomes:
-                results.put(("done", outcome.result.stats.index, pid, outcome))
-        else:
-            while (index := jobs.get()) is not None:
-                outcome = run_planned_episode(
-                    envs[0],
-                    policy,
-                    start.plan,
-                    index,
-                    hooks=hooks(envs[0], index),
-                    video_dir=start.video_dir,
-                    keep_frames=start.keep_frames,
-                )
-                results.put(("done", index, pid, outcome))
+        outcomes = run_plan(
+            envs,
+            policy,
+            start.plan,
+            indices(),
+            hooks=hooks,
+            video_dir=start.video_dir,
+            keep_frames=start.keep_frames,
+            sim_threads=start.sim_threads,
+        )
+        for outcome in outcomes:
+            results.put(("done", outcome.result.stats.index, pid, outcome))
     except BaseException:
+        # One row runs the last index it took; a batch's failure is all of its rows'.
+        index = taken[-1] if start.rows == 1 and taken else _IN_BATCH
         results.put(("failed", index, pid, traceback.format_exc()))
         return
     for env in envs:

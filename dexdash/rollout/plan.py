@@ -31,6 +31,7 @@ from dexdash.policy.base import CheckpointInfo
 from dexdash.seeding import derive_seed
 from dexdash.spec import EvalSpec
 from dexdash.stats.early_stop import EarlyStop
+from dexdash.transforms import Transform, transform_to_json, transforms_from_json
 
 __all__ = ["JsonForm", "RunPlan", "VideoPlan", "plan_run", "resolve_env_args"]
 
@@ -92,6 +93,14 @@ def _early_stop_of(data: Mapping[str, Any]) -> EarlyStop | None:
     return None if rule is None else EarlyStop.parse(rule, flag="early_stop")
 
 
+def _transforms_json(transforms: tuple[Transform, ...]) -> dict[str, Any]:
+    return {"transforms": [transform_to_json(t) for t in transforms]}
+
+
+def _transforms_of(data: Mapping[str, Any]) -> tuple[Transform, ...]:
+    return transforms_from_json(data.get("transforms"))
+
+
 @dataclass(frozen=True)
 class RunPlan:
     """A validated run (see the module docstring).
@@ -138,6 +147,10 @@ class RunPlan:
                 load=_early_stop_of,
             )
         },
+    )
+    # Observation / action transforms and env perturbations the episode loop applies.
+    transforms: tuple[Transform, ...] = field(
+        default=(), metadata={"json": JsonForm(dump=_transforms_json, load=_transforms_of)}
     )
 
     def __post_init__(self) -> None:

@@ -3,9 +3,10 @@
 `load_plan(plan)` builds the plan's env and its agent's policy (bound to the env, checked
 against its observations), as a worker does; `bind_to_env(plan, info, policy)` does the env
 half for a process that has loaded the policy already (`dexdash eval`).
-`run_planned_episode(env, policy, plan, index)` runs episode `index` with seed
-`plan.episode_seed(index)`, whichever process runs it and in whatever order: the one code
-path of an episode in `dexdash eval`, its worker processes and the server's workers.
+`run_plan(envs, policy, plan, indices)` runs episodes `indices` in lockstep over the envs,
+episode `i` with seed `plan.episode_seed(i)` whichever process or row runs it and in
+whatever order: the one entry of `dexdash eval`, its worker processes and the server's
+workers (local and Ray).
 """
 
 from __future__ import annotations
@@ -22,10 +23,12 @@ import numpy as np
 from dexdash.env import make_env_from_args, timing_of
 from dexdash.io.video import VideoSink, VideoWriter, episode_video_path
 from dexdash.policy.base import CheckpointInfo, IndexedPolicy, Policy, bind_policy
+from dexdash.rollout.episode import BatchEpisode, Loop, run_rows, step_threads
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator
 from dexdash.rollout.plan import RunPlan
-from dexdash.rollout.runner import EpisodeResult, FrameSink, run_episode
+from dexdash.rollout.results import EpisodeResult, FrameSink
+from dexdash.rollout.runner import run_episode
 
 if TYPE_CHECKING:
     from dexdash.env import Env
@@ -38,8 +41,7 @@ __all__ = [
     "bind_to_envs",
     "load_plan",
     "load_plan_rows",
-    "run_planned_batch",
-    "run_planned_episode",
+    "run_plan",
     "torch_threads",
 ]
 
@@ -185,26 +187,88 @@ def _episode_video(
     return out
 
 
-def run_planned_episode(
+def _no_hooks(env: Env, index: int, row: int | None) -> Sequence[EpisodeHook]:
+    return ()
+
+
+def run_plan(
+    envs: Sequence[Env],
+    policy: Policy,
+    plan: RunPlan,
+    indices: Iterable[int],
+    *,
+    operator: Operator | None = None,
+    hooks: Callable[[Env, int, int | None], Sequence[EpisodeHook]] = _no_hooks,
+    writers: Sequence[VideoWriter] = (),
+    video_dir: str | os.PathLike[str] | None = None,
+    keep_frames: bool = False,
+    sim_threads: int = 1,
+) -> Iterator[EpisodeOutcome]:
+    """Episodes `indices` of `plan` (read lazily), each with seed `plan.episode_seed(index)`,
+    over the rows of `envs` in lockstep (`dexdash.rollout.episode`; a row takes the next
+    index the moment it is free); outcomes as they end. The one entry every executor calls.
+
+    One env runs its episodes in order: a real robot's, one at a time with `operator`
+    (`run_episode`), and its video frames go to `writers` (the caller's open files) as they
+    are rendered. `hooks(env, index, row)` watch an episode (`row` is None with one env);
+    with a video in the plan, each episode's file goes to `video_dir` when given and its
+    frames are kept in the outcome with `keep_frames`. With several envs their env steps run
+    on `sim_threads` threads.
+    """
+    if len(envs) == 1 and envs[0].real:
+        for index in indices:
+            yield _operated_episode(
+                envs[0], policy, plan, index, operator=operator, hooks=hooks(envs[0], index, None),
+                writers=writers, video_dir=video_dir, keep_frames=keep_frames,
+            )  # fmt: skip
+        return
+    videos: dict[int, _EpisodeVideo] = {}
+    row_of = {id(env): row for row, env in enumerate(envs)} if len(envs) > 1 else {}
+    shared = tuple(writers) if len(envs) == 1 else ()  # in index order: one row only
+
+    def episode(index: int) -> BatchEpisode:
+        def sinks(env: Env) -> Sequence[FrameSink]:
+            video = videos[index] = _episode_video(plan, index, shared, video_dir, keep_frames)
+            return () if video.sink is None else (video.sink,)
+
+        return BatchEpisode(
+            index=index,
+            seed=plan.episode_seed(index),
+            hooks=lambda env: hooks(env, index, row_of.get(id(env))),
+            sinks=sinks,
+            done=lambda: videos[index].close() if index in videos else None,
+        )
+
+    loop = Loop(
+        horizon=plan.horizon,
+        video_skip=plan.video_skip,
+        record_obs=plan.record_obs,
+        transforms=plan.transforms,
+    )
+    timing = timing_of(envs[0]) if len(envs) == 1 else None
+    with step_threads(envs, sim_threads) as threads:
+        for result in run_rows(envs, policy, (episode(i) for i in indices), loop, threads=threads):
+            video = videos.pop(result.stats.index, _EpisodeVideo())
+            yield EpisodeOutcome(
+                result=result, frames=video.frames, episode_video=video.path, timing=timing
+            )
+
+
+def _operated_episode(
     env: Env,
     policy: Policy,
     plan: RunPlan,
     index: int,
     *,
-    operator: Operator | None = None,
-    hooks: Sequence[EpisodeHook] = (),
-    writers: Sequence[VideoWriter] = (),
-    video_dir: str | os.PathLike[str] | None = None,
-    keep_frames: bool = False,
+    operator: Operator | None,
+    hooks: Sequence[EpisodeHook],
+    writers: Sequence[VideoWriter],
+    video_dir: str | os.PathLike[str] | None,
+    keep_frames: bool,
 ) -> EpisodeOutcome:
-    """Run episode `index` of `plan` (seed `plan.episode_seed(index)`).
-
-    With a video in the plan, frames go to `writers` (the caller's open files), to this
-    episode's own file in `video_dir` when given, and are kept in the outcome with
-    `keep_frames` (for a combined video another process writes).
-    """
+    """Real-robot episode `index`: the operator confirms, may stop and labels it."""
     if isinstance(policy, IndexedPolicy):
-        policy.seek_episode(index)  # a replay plays demo `index` in episode `index`
+        policy.seek_episode(index)
     video = _episode_video(plan, index, writers, video_dir, keep_frames)
     try:
         result = run_episode(
@@ -218,58 +282,10 @@ def run_planned_episode(
             video_skip=plan.video_skip,
             record_obs=plan.record_obs,
             hooks=hooks,
+            transforms=plan.transforms,
         )
     finally:
         video.close()
     return EpisodeOutcome(
         result=result, frames=video.frames, episode_video=video.path, timing=timing_of(env)
     )
-
-
-def run_planned_batch(
-    envs: Sequence[Env],
-    policy: Policy,
-    plan: RunPlan,
-    indices: Iterable[int],
-    *,
-    hooks: Callable[[Env, int, int], Sequence[EpisodeHook]] = lambda env, index, row: (),
-    video_dir: str | os.PathLike[str] | None = None,
-    keep_frames: bool = False,
-    sim_threads: int = 1,
-) -> Iterator[EpisodeOutcome]:
-    """Episodes `indices` of `plan` in lockstep over `envs` (`dexdash.rollout.batch`, its
-    env steps on `sim_threads` threads), each
-    with seed `plan.episode_seed(index)`; outcomes as they end (in any order). `indices`
-    is read lazily: a row takes the next index the moment it is free. `hooks(env, index,
-    row)` watch an episode; videos go to `video_dir` per episode, frames are kept with
-    `keep_frames` (the combined video is written in index order by the caller)."""
-    from dexdash.rollout.batch import BatchEpisode, run_batch
-
-    videos: dict[int, _EpisodeVideo] = {}
-    row_of = {id(env): row for row, env in enumerate(envs)}
-
-    def episode(index: int) -> BatchEpisode:
-        def sinks(env: Env) -> Sequence[FrameSink]:
-            video = videos[index] = _episode_video(plan, index, (), video_dir, keep_frames)
-            return () if video.sink is None else (video.sink,)
-
-        return BatchEpisode(
-            index=index,
-            seed=plan.episode_seed(index),
-            hooks=lambda env: hooks(env, index, row_of[id(env)]),
-            sinks=sinks,
-            done=lambda: videos[index].close() if index in videos else None,
-        )
-
-    results = run_batch(
-        envs,
-        policy,
-        (episode(i) for i in indices),
-        horizon=plan.horizon,
-        video_skip=plan.video_skip,
-        record_obs=plan.record_obs,
-        sim_threads=sim_threads,
-    )
-    for result in results:
-        video = videos.pop(result.stats.index, _EpisodeVideo())
-        yield EpisodeOutcome(result=result, frames=video.frames, episode_video=video.path)

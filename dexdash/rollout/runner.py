@@ -34,6 +34,7 @@ from dexdash.rollout.results import (
 if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
+    from dexdash.transforms import Transform
 
 __all__ = [
     "LABEL_AUTO",
@@ -74,6 +75,7 @@ def run_episode(
     record_obs: bool = False,
     rate_hz: float | None = None,
     hooks: Sequence[EpisodeHook] = (),
+    transforms: Sequence[Transform] = (),
 ) -> EpisodeResult:
     """Run episode `index` with `seed` for at most `horizon` steps.
 
@@ -101,6 +103,8 @@ def run_episode(
         record_obs: Keep the observations in the trajectory.
         rate_hz: Pace the loop to this many steps per second; None: as fast as it goes.
         hooks: `EpisodeHook`s told of the reset, of each step and of the end.
+        transforms: Observation / action transforms and env perturbations
+            (`dexdash.transforms`), applied in this order.
 
     Returns:
         The episode's stats (`EpisodeStats`: success, return, steps, latency, the error of a
@@ -130,6 +134,7 @@ def run_episode(
         video_skip=video_skip,
         record_obs=record_obs,
         period_s=None if rate_hz is None else 1.0 / rate_hz,
+        transforms=tuple(transforms),
     )
     episode = BatchEpisode(index, seed, hooks=lambda env: hooks, sinks=lambda env: sinks)
     if not env.real:

@@ -15,7 +15,7 @@ from dexdash.jobs.store import Store
 from dexdash.policy import bind_policy
 from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.rollout.plan import RunPlan
-from dexdash.rollout.planned import run_planned_episode
+from dexdash.rollout.planned import run_plan
 from tests.helpers.jobs import ENV_ARGS
 
 
@@ -25,7 +25,7 @@ def test_an_episode_file_carries_its_label_history_and_a_relabel_rewrites_it(tmp
                    n_rollouts=1)  # fmt: skip
     job = store.create_job(plan.to_json(), n_episodes=1, seeds=[plan.episode_seed(0)])
     env = make_env("lift_box")
-    outcome = run_planned_episode(env, bind_policy(ExpertAgent(), env), plan, 0)
+    (outcome,) = run_plan([env], bind_policy(ExpertAgent(), env), plan, [0])
     files = JobFiles(tmp_path, job.id)
     first = LabelChange(label=bool(outcome.result.stats.success), source="auto", by="w0", at=1.5)
     artifacts = files.write_episode(outcome, env_args=env.serialize(), history=[first])
