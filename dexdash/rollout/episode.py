@@ -135,7 +135,8 @@ class _Row:
     t_last: float = 0.0
     deadline: float = 0.0
     state: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    rng: np.random.Generator | None = None
+    # The plan's transforms draw from it; seeded by each episode's seed when it starts.
+    rng: np.random.Generator = field(default_factory=np.random.default_rng)
 
 
 def run_rows(

@@ -30,7 +30,7 @@ def record_expert_episode(
     """One expert episode from `reset()` with `seed`, as robomimic demo arrays: it goes on
     `HOLD_STEPS_AFTER_SUCCESS` steps past the first success (or to the horizon)."""
     # The episode loop is the rollout layer's; the simulator does not import it at load.
-    from dexdash.policy.expert import ExpertAgent
+    from dexdash.policy.agents.expert import ExpertAgent
     from dexdash.rollout.episode import BatchEpisode, EpisodeEnd, Loop, run_rows
 
     loop = Loop(

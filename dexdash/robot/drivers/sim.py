@@ -4,7 +4,9 @@ It runs the simulator in the agent process, so the whole network path (protocol,
 safety, e-stop, lost connections) is exercised for real without a robot. `latency_s` delays
 every observation after it is captured (a slow camera or bus: the observation the client
 gets is that much older); `obs_noise` adds Gaussian noise of that standard deviation to the
-positions and hand joints it reports (quaternions stay exact), drawn from the episode's seed.
+positions and hand joints it reports (quaternions stay exact), drawn from the episode's seed:
+the plan transform `dexdash.transforms.ObservationNoise`, applied here, in the agent, so
+that the observation leaves it noisy as a real sensor's would.
 Simulated time advances only with commands: while the agent holds, the scene stands still.
 Its readings are low-dim; the agent's `sim` camera source renders its scene (`scene()`).
 """
@@ -17,14 +19,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dexdash.contract import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
 from dexdash.robot.drivers.base import DriverObservation
+from dexdash.transforms import ObservationNoise
 
 if TYPE_CHECKING:
     import mujoco
-
-_NOISY_KEYS = (OBS_EEF_POS, OBS_EEF_HAND, OBS_OBJECT_POS)
-
 
 class SimDriver:
     """A `BimanualEnv` of `task`, commanded in the radians hand convention."""
@@ -40,6 +39,7 @@ class SimDriver:
         self.task = task
         self.latency_s = float(latency_s)
         self.obs_noise = float(obs_noise)
+        self._noise = ObservationNoise(std=self.obs_noise)
         from dexdash.sim import BimanualEnv
 
         self._env = BimanualEnv(task, hand_convention="radians", real=True)
@@ -73,12 +73,7 @@ class SimDriver:
     def observe(self) -> DriverObservation:
         captured = time.monotonic()
         values = {k: np.array(v, copy=True) for k, v in self._obs.items()}
-        if self.obs_noise > 0:
-            for key in _NOISY_KEYS:
-                if key in values:
-                    values[key] = values[key] + self._rng.normal(
-                        0.0, self.obs_noise, values[key].shape
-                    )
+        values = dict(self._noise.observation(values, self._rng))
         state = np.asarray(self._env.get_state()["states"], dtype=np.float64)
         if self.latency_s > 0:
             time.sleep(self.latency_s)
