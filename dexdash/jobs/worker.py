@@ -18,11 +18,10 @@ What can go wrong, and where it ends up:
 - the job's env or policy cannot be loaded (a bad checkpoint, obs keys the env lacks): the
   episode fails with the traceback and the job fails with the reason (no reload per episode);
 - any other exception: that episode fails with its traceback (no retry), the job goes on;
-- the job is cancelled: a check installed on `env.step` (the way `rollout.pool.StepClock`
-  times it) asks `store.is_cancelled` before every control step and raises
-  `EpisodeCancelled`, so the episode stops within one step; it is recorded as cancelled.
-  The check sits on the env rather than the policy so that its ~20 us do not count as
-  policy latency and a `ReplayPolicy` is still found (and positioned) by the runner;
+- the job is cancelled: a `before_step` hook (`dexdash.rollout.hooks.BeforeStep`) asks
+  `store.is_cancelled` before every control step and raises `EpisodeCancelled`, so the
+  episode stops within one step; it is recorded as cancelled. The check is a hook, not a
+  wrapper of the policy, so that its ~20 us do not count as policy latency;
 - the worker must stop (`must_abandon`: the pool shuts down, or its parent died): the same
   check raises `EpisodeInterrupted` and the episode goes back to the queue;
 - the disk is full (`dexdash.io.disk`): below the guard's `min_free_mb` the worker does not
@@ -46,29 +45,28 @@ lost (`WorkerLost`), its episodes stay claimed and the pool retries them.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import os
 import sys
 import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
-from dexdash.io.disk import DiskFullError, DiskGuard, free_mb, is_disk_full
+from dexdash.io.disk import DiskFullError, DiskGuard, is_disk_full
 from dexdash.jobs.artifacts import JobFiles
+from dexdash.jobs.disk_space import DiskSpace
 from dexdash.jobs.episode_runner import (
     EpisodeCancelled,
     EpisodeInterrupted,
-    EpisodeRunner,
     JobContext,
     LoadRunner,
     WorkerLost,
     load_local,
 )
 from dexdash.jobs.errors import StateError
+from dexdash.jobs.loaded_job import LoadedJob, load_job, worker_plan
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats_to_json
 from dexdash.jobs.store import Store
 from dexdash.jobs.store_operator import StoreOperator
@@ -95,46 +93,6 @@ DISK_POLL_S = 1.0  # how often a worker looks again at a disk below its guard
 _MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a full disk
 
 _T = TypeVar("_T")
-
-
-@dataclass(eq=False)
-class _LoadedJob:
-    """A job's plan and the runner of its episodes (its env and policy, here or in a Ray
-    actor), as one worker keeps them between the job's episodes."""
-
-    plan: RunPlan
-    files: JobFiles
-    runner: EpisodeRunner
-    operator: StoreOperator | None = None  # real-robot jobs
-
-    def close(self) -> None:
-        self.runner.close()
-
-
-def _load_job(
-    plan: RunPlan,
-    files: JobFiles,
-    context: JobContext,
-    load_runner: LoadRunner,
-    make_operator: Callable[[], StoreOperator],
-) -> _LoadedJob:
-    runner = load_runner(plan, context)
-    try:
-        operator = None
-        if plan.real:
-            operator = make_operator()
-            if plan.env_mismatch is not None and not operator.confirm_env_mismatch(
-                *plan.env_mismatch
-            ):
-                expected, got = plan.env_mismatch
-                raise OperatorAbort(
-                    f"the operator stopped the job: the checkpoint was trained for env "
-                    f"{got!r}, not {expected!r}"
-                )
-    except BaseException:
-        runner.close()
-        raise
-    return _LoadedJob(plan, files, runner, operator)
 
 
 def _never() -> bool:
@@ -201,11 +159,11 @@ class Worker:
         self._report = report
         self._idle_poll_s = idle_poll_s
         self._max_cached_jobs = max(1, int(max_cached_jobs))
-        self._loaded: OrderedDict[str, _LoadedJob] = OrderedDict()
+        self._loaded: OrderedDict[str, LoadedJob] = OrderedDict()
         self._running_job: str | None = None
-        self._disk = disk
-        self._disk_reason: str | None = None  # why it is not claiming, while it is not
-        self._stale_stats: set[str] = set()  # jobs whose stats.json found no space
+        self._space = DiskSpace(
+            store, self.runs_dir, name, disk, idle=idle, must_abandon=must_abandon
+        )
         self._feed: EpisodeFeed | None = None
         if viewer_address is not None:
             from dexdash.viz.feed import EpisodeFeed
@@ -219,13 +177,13 @@ class Worker:
         """Claim and run episodes until `should_stop()` (or `must_abandon()`)."""
         try:
             while not (self._should_stop() or self._must_abandon()):
-                if not self._disk_ok():
+                if not self._space.ok():
                     self._idle(DISK_POLL_S)
                     continue
                 try:
                     episode = self.store.claim_next_episode(self.name)
                 except DiskFullError as exc:
-                    self._waiting_for_disk(str(exc))
+                    self._space.waiting(str(exc))
                     self._idle(DISK_POLL_S)
                     continue
                 if episode is None:
@@ -236,75 +194,6 @@ class Worker:
             pass
         finally:
             self.close()
-
-    # -- the disk
-
-    def _disk_ok(self) -> bool:
-        """Whether there is space to claim (the guard's bound); once there is again, the
-        `stats.json` files that found none are rewritten."""
-        if self._disk is not None:
-            state = self._disk.state()
-            if not state.ok:
-                self._waiting_for_disk(state.reason() or "the disk is full")
-                return False
-        if self._disk_reason is not None:
-            print(f"dexdash worker {self.name}: claiming again: there is space", file=sys.stderr)
-            self._disk_reason = None
-        for job_id in sorted(self._stale_stats):
-            try:
-                JobFiles(self.runs_dir, job_id).write_stats(self.store)
-            except Exception as exc:
-                if not is_disk_full(exc):
-                    raise
-                self._waiting_for_disk(str(exc))
-                return False
-            self._stale_stats.discard(job_id)
-        return True
-
-    def _waiting_for_disk(self, reason: str) -> None:
-        if self._disk_reason is None:  # said once, when it starts waiting
-            print(f"dexdash worker {self.name}: not claiming: {reason}", file=sys.stderr)
-        self._disk_reason = reason
-
-    def _out_of_space(self, exc: BaseException) -> bool:
-        """Whether `exc` came from a full disk: it says so, or it came while the disk is
-        below the guard (a video encoder that lost its output says only "broken pipe")."""
-        if is_disk_full(exc):
-            return True
-        return self._disk is not None and not self._disk.state().ok
-
-    def _until_recorded(self, write: Callable[[], _T]) -> _T:
-        """The store write `write`, tried again with backoff while the disk is full; raises
-        `EpisodeInterrupted` if the worker must stop meanwhile (the pool re-queues)."""
-        delay = 0.25
-        while True:
-            try:
-                return write()
-            except DiskFullError as exc:
-                if self._must_abandon():
-                    raise EpisodeInterrupted(f"worker {self.name} is stopping") from exc
-                self._waiting_for_disk(str(exc))
-                self._idle(delay)
-                delay = min(_MAX_STORE_RETRY_S, delay * 2)
-
-    def _requeue_for_disk(self, episode: EpisodeRow, exc: BaseException) -> None:
-        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        reason = (
-            f"no space left in RUNS_DIR {self.runs_dir}: {free_mb(self.runs_dir):.0f} MB free "
-            f"({type(exc).__name__}: {detail}); the episode is queued again and runs once "
-            "there is space"
-        )
-        self._waiting_for_disk(reason)
-        print(
-            f"dexdash worker {self.name}: episode {episode.index} of job {episode.job_id} "
-            f"queued again: {reason}",
-            file=sys.stderr,
-        )
-        self._until_recorded(
-            lambda: self.store.requeue_episode(
-                episode.job_id, episode.index, worker=self.name, reason=reason
-            )
-        )
 
     def close(self) -> None:
         """Close every loaded env (and the viewer feed)."""
@@ -344,20 +233,18 @@ class Worker:
                 "it stopped before its next control step"
             )
 
-    def _job(self, job_id: str) -> _LoadedJob:
+    def _job(self, job_id: str) -> LoadedJob:
         loaded = self._loaded.get(job_id)
         if loaded is not None:
             self._loaded.move_to_end(job_id)
             return loaded
         for other in [j for j in self._loaded if self.store.get_job(j).finished]:
             self._drop(other)
-        plan = self.store.get_job(job_id).plan
-        if self._device is not None:
-            plan = dataclasses.replace(plan, device=self._device)
-        # A batch no larger than this worker's share of the job, so that the other workers
-        # get theirs (a 10-episode job on 2 workers: 5 rows each).
-        share = -(-plan.n_rollouts // self._pool_size)
-        plan = dataclasses.replace(plan, batch_size=max(1, min(plan.batch_size, share)))
+        plan = worker_plan(
+            self.store.get_job(job_id).plan,
+            device=self._device,
+            pool_size=self._pool_size,
+        )
         files = JobFiles(self.runs_dir, job_id)
         context = JobContext(
             job_id,
@@ -367,7 +254,7 @@ class Worker:
             # The pool's workers share this machine's cores (a Ray actor ignores this).
             sim_threads=sim_threads_for(self._pool_size),
         )
-        loaded = _load_job(
+        loaded = load_job(
             plan,
             files,
             context,
@@ -399,49 +286,21 @@ class Worker:
             self.store.requeue_running(worker=self.name)
             raise
         except Exception as exc:
-            if self._out_of_space(exc):
-                self._requeue_for_disk(episode, exc)
+            if self._space.out_of_space(exc):
+                self._space.requeue(episode, exc)
             else:
                 self._setup_failed(episode, traceback.format_exc())
             return
         finally:
             self._running_job = None
-        plan = loaded.plan
-        if episode.seed != plan.episode_seed(episode.index):
-            self._fail(episode, _seed_mismatch(episode, plan))
-            return
-        if plan.batch_size > 1:
-            self._run_batch(loaded, episode)
-            return
-        self._running_job = episode.job_id
-        try:
-            outcome = self._episode(loaded, episode)
-        except EpisodeCancelled as exc:
-            self._fail(episode, str(exc), error_file=False)
-            return
-        except EpisodeInterrupted:
-            self.store.requeue_running(worker=self.name)
-            raise
-        except RobotConnectionError as exc:  # the agent is gone for good: so is the job
-            self._drop(episode.job_id)
-            self._setup_failed(episode, traceback.format_exc(), reason=str(exc))
-            return
-        except Exception as exc:
-            self._drop(episode.job_id)  # the env or policy may be in a bad state
-            if self._out_of_space(exc):  # its video found no space
-                self._requeue_for_disk(episode, exc)
-            else:
-                self._fail(episode, traceback.format_exc())
-            return
-        finally:
-            self._running_job = None
-        self._record(loaded, episode, outcome)
+        self._run_episodes(loaded, episode)
 
-    def _run_batch(self, loaded: _LoadedJob, first: EpisodeRow) -> None:
-        """Episode `first` and more of its job in lockstep (`plan.batch_size` rows): a row
-        that frees claims the job's next queued episode, and each episode is recorded the
-        moment it ends. What stops the batch (a cancel, a stop, an error) ends every episode
-        in it as it would end one."""
+    def _run_episodes(self, loaded: LoadedJob, first: EpisodeRow) -> None:
+        """Episode `first` and, with `plan.batch_size` > 1 rows, more of its job in lockstep
+        (the runner's `run`: `dexdash.rollout.planned.run_plan`): a row that frees claims
+        the job's next queued episode, and each episode is recorded the moment it ends.
+        What stops the batch (a cancel, a stop, an error) ends every episode in it as it
+        would end one; a robot agent that is gone for good fails the job."""
         job_id, plan = first.job_id, loaded.plan
         in_flight: dict[int, EpisodeRow] = {}
 
@@ -453,7 +312,9 @@ class Worker:
                 else:
                     in_flight[episode.index] = episode
                     yield episode.index
-                if self._should_stop() or self._must_abandon() or not self._disk_ok():
+                if plan.batch_size == 1 or self._should_stop() or self._must_abandon():
+                    return
+                if not self._space.ok():
                     return
                 try:
                     episode = self.store.claim_next_episode(self.name, job_id=job_id)
@@ -465,7 +326,7 @@ class Worker:
         self._running_job = job_id
         lost = False
         try:
-            outcomes = loaded.runner.run(claims())
+            outcomes = loaded.runner.run(claims(), operator=loaded.operator)
             for outcome in outcomes:
                 episode = in_flight.pop(outcome.result.stats.index)
                 try:
@@ -482,11 +343,15 @@ class Worker:
         except WorkerLost:
             lost = True  # its episodes stay claimed: the pool retries them
             raise
+        except RobotConnectionError as exc:  # the agent is gone for good: so is the job
+            self._drop(job_id)
+            for episode in in_flight.values():
+                self._setup_failed(episode, traceback.format_exc(), reason=str(exc))
         except Exception as exc:
             self._drop(job_id)  # the envs or policy may be in a bad state
             for episode in in_flight.values():
-                if self._out_of_space(exc):
-                    self._requeue_for_disk(episode, exc)
+                if self._space.out_of_space(exc):
+                    self._space.requeue(episode, exc)
                 else:
                     self._fail(episode, traceback.format_exc())
         finally:
@@ -495,11 +360,7 @@ class Worker:
                 if episode is not first and not lost:
                     self._tell("released", episode)
 
-    def _episode(self, loaded: _LoadedJob, episode: EpisodeRow) -> EpisodeOutcome:
-        (outcome,) = loaded.runner.run([episode.index], operator=loaded.operator)
-        return outcome
-
-    def _record(self, loaded: _LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
+    def _record(self, loaded: LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
         """Write the episode's files, then record it as completed (its verdict first in its
         label history, the same entry in the file and the store)."""
         stats = outcome.result.stats
@@ -517,8 +378,8 @@ class Worker:
                 outcome, env_args=loaded.runner.env_args, history=[verdict]
             )
         except Exception as exc:
-            if self._out_of_space(exc):
-                self._requeue_for_disk(episode, exc)
+            if self._space.out_of_space(exc):
+                self._space.requeue(episode, exc)
             else:
                 self._fail(episode, traceback.format_exc())
             return
@@ -541,15 +402,15 @@ class Worker:
             print(f"dexdash worker {self.name}: result dropped: {exc}", file=sys.stderr)
             return
         except DiskFullError as exc:  # the files are written; the row found no space
-            self._requeue_for_disk(episode, exc)
+            self._space.requeue(episode, exc)
             return
         try:
             loaded.files.write_stats(self.store)
         except Exception as exc:
             if not is_disk_full(exc):
                 raise
-            self._stale_stats.add(episode.job_id)
-            self._waiting_for_disk(str(exc))
+            self._space.stale_stats.add(episode.job_id)
+            self._space.waiting(str(exc))
 
     def _fail(self, episode: EpisodeRow, error: str, *, error_file: bool = True) -> None:
         """Record the episode as failed (cancelled, if its job has ended) with `error`; the
@@ -558,7 +419,7 @@ class Worker:
             with contextlib.suppress(OSError):
                 JobFiles(self.runs_dir, episode.job_id).write_error(episode.index, error)
         try:
-            self._until_recorded(
+            self._space.until_recorded(
                 lambda: self.store.fail_episode(
                     episode.job_id, episode.index, error=error, retry=False, worker=self.name
                 )
@@ -571,6 +432,6 @@ class Worker:
         if reason is None:
             reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
         with contextlib.suppress(StateError):  # already final (the episode was its last)
-            self._until_recorded(
+            self._space.until_recorded(
                 lambda: self.store.set_job_status(episode.job_id, "failed", error=reason)
             )

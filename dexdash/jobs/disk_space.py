@@ -1,0 +1,114 @@
+"""A worker's view of the disk its job files go to (`dexdash.io.disk`): whether it may claim,
+whether a failure came from a full disk, store writes retried while it is full, and an
+episode that found no space put back in the queue (the attempt does not count)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
+
+from dexdash.io.disk import DiskFullError, DiskGuard, free_mb, is_disk_full
+from dexdash.jobs.artifacts import JobFiles
+from dexdash.jobs.episode_runner import EpisodeInterrupted
+
+if TYPE_CHECKING:
+    from dexdash.jobs.records import EpisodeRow
+    from dexdash.jobs.store import Store
+
+__all__ = ["DiskSpace"]
+
+_MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a full disk
+
+_T = TypeVar("_T")
+
+
+class DiskSpace:
+    """The disk of worker `name`'s `runs_dir`, against its `guard` (None: no bound)."""
+
+    def __init__(
+        self,
+        store: Store,
+        runs_dir: Path,
+        name: str,
+        guard: DiskGuard | None,
+        *,
+        idle: Callable[[float], object],
+        must_abandon: Callable[[], bool],
+    ) -> None:
+        self.store = store
+        self.runs_dir = runs_dir
+        self.name = name
+        self._disk = guard
+        self._idle = idle
+        self._must_abandon = must_abandon
+        self.reason: str | None = None  # why it is not claiming, while it is not
+        self.stale_stats: set[str] = set()  # jobs whose stats.json found no space
+
+    def ok(self) -> bool:
+        """Whether there is space to claim (the guard's bound); once there is again, the
+        `stats.json` files that found none are rewritten."""
+        if self._disk is not None:
+            state = self._disk.state()
+            if not state.ok:
+                self.waiting(state.reason() or "the disk is full")
+                return False
+        if self.reason is not None:
+            print(f"dexdash worker {self.name}: claiming again: there is space", file=sys.stderr)
+            self.reason = None
+        for job_id in sorted(self.stale_stats):
+            try:
+                JobFiles(self.runs_dir, job_id).write_stats(self.store)
+            except Exception as exc:
+                if not is_disk_full(exc):
+                    raise
+                self.waiting(str(exc))
+                return False
+            self.stale_stats.discard(job_id)
+        return True
+
+    def waiting(self, reason: str) -> None:
+        if self.reason is None:  # said once, when it starts waiting
+            print(f"dexdash worker {self.name}: not claiming: {reason}", file=sys.stderr)
+        self.reason = reason
+
+    def out_of_space(self, exc: BaseException) -> bool:
+        """Whether `exc` came from a full disk: it says so, or it came while the disk is
+        below the guard (a video encoder that lost its output says only "broken pipe")."""
+        if is_disk_full(exc):
+            return True
+        return self._disk is not None and not self._disk.state().ok
+
+    def until_recorded(self, write: Callable[[], _T]) -> _T:
+        """The store write `write`, tried again with backoff while the disk is full; raises
+        `EpisodeInterrupted` if the worker must stop meanwhile (the pool re-queues)."""
+        delay = 0.25
+        while True:
+            try:
+                return write()
+            except DiskFullError as exc:
+                if self._must_abandon():
+                    raise EpisodeInterrupted(f"worker {self.name} is stopping") from exc
+                self.waiting(str(exc))
+                self._idle(delay)
+                delay = min(_MAX_STORE_RETRY_S, delay * 2)
+
+    def requeue(self, episode: EpisodeRow, exc: BaseException) -> None:
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = (
+            f"no space left in RUNS_DIR {self.runs_dir}: {free_mb(self.runs_dir):.0f} MB free "
+            f"({type(exc).__name__}: {detail}); the episode is queued again and runs once "
+            "there is space"
+        )
+        self.waiting(reason)
+        print(
+            f"dexdash worker {self.name}: episode {episode.index} of job {episode.job_id} "
+            f"queued again: {reason}",
+            file=sys.stderr,
+        )
+        self.until_recorded(
+            lambda: self.store.requeue_episode(
+                episode.job_id, episode.index, worker=self.name, reason=reason
+            )
+        )
