@@ -159,6 +159,7 @@ def run_rows(
     if len(rows) == 1 and isinstance(policy, IndexedPolicy):
         policy.seek_episode(first[0].index)  # a replay plays demo `index` in episode `index`
     policy.start_episode(len(rows), seeds=[e.seed for e in first])
+    act = policy.act_batch if len(rows) > 1 else _one_row(policy)
     try:
         for i, episode in enumerate(first):
             _start(rows[i], i, episode, policy, loop, restart=False)
@@ -170,7 +171,7 @@ def run_rows(
                 waiting.clear()
             if not any(r.episode is not None for r in rows):
                 continue
-            for i, result in _lockstep(rows, policy, loop, threads):
+            for i, result in _lockstep(rows, policy, act, loop, threads):
                 yield result
                 following = next(queue, None)
                 if following is not None:
@@ -195,6 +196,16 @@ def step_threads(envs: Sequence[Env], sim_threads: int) -> Iterator[ThreadPoolEx
         return
     with ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim") as pool:
         yield pool
+
+
+def _one_row(policy: Policy) -> Callable[[Sequence[Any]], Any]:
+    """`act_batch` of a batch of one through `policy(obs)` (which a policy of one env may
+    be all it has; every dexdash policy's is its `act_batch([obs])[0]`)."""
+
+    def act(obs_list: Sequence[Any]) -> Any:
+        return np.asarray(policy(obs_list[0]))[None]
+
+    return act
 
 
 def _stopped(loop: Loop) -> bool:
@@ -270,7 +281,11 @@ def _env_action(row: _Row, action: Any, loop: Loop) -> Any:
 
 
 def _lockstep(
-    rows: list[_Row], policy: Any, loop: Loop, threads: ThreadPoolExecutor | None
+    rows: list[_Row],
+    policy: Any,
+    act: Callable[[Sequence[Any]], Any],
+    loop: Loop,
+    threads: ThreadPoolExecutor | None,
 ) -> Iterator[tuple[int, EpisodeResult]]:
     """One control step of every running row; the rows whose episode ended, with results."""
     perf_counter = time.perf_counter
@@ -294,9 +309,9 @@ def _lockstep(
     actions: Any = None
     try:
         if transforms:
-            actions = policy.act_batch([_policy_input(r, loop) for r in rows])
+            actions = act([_policy_input(r, loop) for r in rows])
         else:
-            actions = policy.act_batch([r.obs for r in rows])
+            actions = act([r.obs for r in rows])
     except PolicyError as exc:  # a policy server's fault: the rows it names end, the rest go on
         failed = failed or {}
         if exc.row_errors is not None:
