@@ -1,9 +1,11 @@
-"""Where a server worker's episodes run: `EpisodeRunner`, and `LocalRunner` (this process).
+"""How a server worker's episodes end, and where they run (`LoadRunner`).
 
 A `dexdash.jobs.worker.Worker` claims episodes and records their outcomes; the episodes
-themselves run on the runner it loaded for their job (`LoadRunner(plan, context)`):
+themselves run on the runner it loaded for their job (`LoadRunner(plan, context)`, an
+`dexdash.rollout.local_runner.EpisodeRunner`):
 
-- `LocalRunner`: the job's env(s) and policy in this process (the local pool's workers);
+- `dexdash.rollout.local_runner.LocalRunner`: the job's env(s) and policy in this process
+  (the local pool's workers, and `dexdash eval`'s processes);
 - `dexdash.jobs.ray_runner.RemoteRunner`: a Ray actor on any node of a cluster, which gets
   the plan and the episode indices and sends back the outcomes (`--backend ray`).
 
@@ -15,29 +17,16 @@ episode is re-queued), `WorkerLost` (the process that ran it is gone: the pool r
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from collections.abc import Callable
 
 from dexdash.errors import DexdashError
-from dexdash.rollout.hooks import BeforeStep, EpisodeHook
-from dexdash.rollout.operator import Operator
+from dexdash.rollout.local_runner import EpisodeRunner, LocalRunner, RunContext
 from dexdash.rollout.plan import RunPlan
-
-if TYPE_CHECKING:
-    from dexdash.env import Env
-    from dexdash.policy.base import Policy
-    from dexdash.rollout.planned import EpisodeOutcome
-    from dexdash.viz.feed import EpisodeFeed
 
 __all__ = [
     "EpisodeCancelled",
     "EpisodeInterrupted",
-    "EpisodeRunner",
-    "JobContext",
     "LoadRunner",
-    "LocalRunner",
     "WorkerLost",
     "load_local",
 ]
@@ -65,93 +54,10 @@ class WorkerLost(BaseException):
         self.pid = pid
 
 
-@dataclass(frozen=True)
-class JobContext:
-    """What a runner gets from the worker, besides the plan: the job, where its videos end
-    up, the check to run before every control step (raises `EpisodeCancelled` or
-    `EpisodeInterrupted`), and the viewer feed, if any."""
-
-    job_id: str
-    video_dir: Callable[[], Path]  # created on first use
-    check_stop: Callable[[], None]
-    feed: EpisodeFeed | None = None
-    sim_threads: int = 1  # threads for a batch's env steps where it runs in this process
+# How a worker gets the runner of a job's episodes: in its process, or on a Ray actor.
+LoadRunner = Callable[[RunPlan, RunContext], EpisodeRunner]
 
 
-class EpisodeRunner(Protocol):
-    """A job's loaded env(s) and policy, wherever they are."""
-
-    @property
-    def env_args(self) -> dict[str, Any]:
-        """The env's `serialize()` (the HDF5 file's `env_args`)."""
-        ...
-
-    def run(
-        self, indices: Iterable[int], *, operator: Operator | None = None
-    ) -> Iterator[EpisodeOutcome]:
-        """Episodes `indices` (read lazily; seed `plan.episode_seed(index)`) in lockstep over
-        the plan's `batch_size` rows, outcomes as they end (`dexdash.rollout.planned.run_plan`);
-        a real robot's with `operator`. Videos are in the context's `video_dir` when the plan
-        has one."""
-        ...
-
-    def close(self) -> None: ...
-
-
-LoadRunner = Callable[[RunPlan, JobContext], EpisodeRunner]
-
-
-class LocalRunner:
-    """The job's env(s) and policy in this process (`plan.batch_size` envs)."""
-
-    def __init__(self, plan: RunPlan, context: JobContext) -> None:
-        from dexdash.rollout.planned import load_plan_rows
-
-        self.plan = plan
-        self.context = context
-        self.envs: list[Env]
-        self.policy: Policy
-        self.envs, self.policy = load_plan_rows(plan, rows=plan.batch_size)
-        self._stop_check: EpisodeHook = BeforeStep(context.check_stop)
-
-    @property
-    def env_args(self) -> dict[str, Any]:
-        return dict(self.envs[0].serialize())
-
-    def _video_dir(self) -> Path | None:
-        return None if self.plan.video is None else self.context.video_dir()
-
-    def run(
-        self, indices: Iterable[int], *, operator: Operator | None = None
-    ) -> Iterator[EpisodeOutcome]:
-        from dexdash.env import scene_of
-        from dexdash.rollout.planned import run_plan
-
-        def hooks(env: Env, index: int, row: int | None) -> list[EpisodeHook]:
-            watchers: list[EpisodeHook] = [self._stop_check]
-            feed = self.context.feed
-            if feed is not None and scene_of(env) is not None:
-                row_feed = feed if row is None else feed.row(row)
-                job_id = self.context.job_id
-                watchers.append(row_feed.episode(env, job_id=job_id, episode_index=index))
-            return watchers
-
-        return run_plan(
-            self.envs,
-            self.policy,
-            self.plan,
-            indices,
-            operator=operator,
-            hooks=hooks,
-            video_dir=self._video_dir(),
-            sim_threads=self.context.sim_threads,
-        )
-
-    def close(self) -> None:
-        for env in self.envs:
-            env.close()
-
-
-def load_local(plan: RunPlan, context: JobContext) -> EpisodeRunner:
+def load_local(plan: RunPlan, context: RunContext) -> EpisodeRunner:
     """`LoadRunner` of a worker whose episodes run in its own process."""
     return LocalRunner(plan, context)

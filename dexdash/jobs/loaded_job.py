@@ -8,8 +8,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from dexdash.jobs.artifacts import JobFiles
-from dexdash.jobs.episode_runner import EpisodeRunner, JobContext, LoadRunner
+from dexdash.jobs.episode_runner import LoadRunner
 from dexdash.jobs.store_operator import StoreOperator
+from dexdash.rollout.local_runner import EpisodeRunner, RunContext
 from dexdash.rollout.operator import OperatorAbort
 from dexdash.rollout.plan import RunPlan
 
@@ -43,7 +44,7 @@ class LoadedJob:
 def load_job(
     plan: RunPlan,
     files: JobFiles,
-    context: JobContext,
+    context: RunContext,
     load_runner: LoadRunner,
     make_operator: Callable[[], StoreOperator],
 ) -> LoadedJob:

@@ -2,7 +2,7 @@
 
 It never opens the job store and never writes the server's runs directory: it gets a job's
 `RunPlan` (`load`), runs the episodes it is given (`run`, a Ray streaming generator) on a
-`dexdash.jobs.episode_runner.LocalRunner`, and streams back what happened
+`dexdash.rollout.local_runner.LocalRunner`, and streams back what happened
 (`dexdash.jobs.ray_wire`). The server's `dexdash.jobs.ray_runner.RemoteRunner` reads that
 stream and records every outcome as a local worker would.
 
@@ -34,12 +34,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dexdash.jobs.episode_runner import (
-    EpisodeCancelled,
-    EpisodeInterrupted,
-    JobContext,
-    LocalRunner,
-)
+from dexdash.jobs.episode_runner import EpisodeCancelled, EpisodeInterrupted
 from dexdash.jobs.ray_wire import (
     Ask,
     Finished,
@@ -50,6 +45,7 @@ from dexdash.jobs.ray_wire import (
     ShippedFile,
 )
 from dexdash.rollout.batch import sim_threads_for
+from dexdash.rollout.local_runner import LocalRunner, RunContext
 from dexdash.rollout.plan import RunPlan
 
 if TYPE_CHECKING:
@@ -232,7 +228,7 @@ class EpisodeActor:
                 video_dir.mkdir(parents=True, exist_ok=True)
                 return video_dir
 
-            context = JobContext(
+            context = RunContext(
                 job_id, video_dir=videos, check_stop=self._check, feed=self._feed,
                 sim_threads=self._sim_threads,
             )  # fmt: skip

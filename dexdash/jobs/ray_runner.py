@@ -35,13 +35,7 @@ from typing import TYPE_CHECKING, Any
 from dexdash.errors import DexdashError
 from dexdash.io.durable import write_bytes_durably
 from dexdash.io.video import episode_video_path
-from dexdash.jobs.episode_runner import (
-    EpisodeCancelled,
-    EpisodeInterrupted,
-    EpisodeRunner,
-    JobContext,
-    WorkerLost,
-)
+from dexdash.jobs.episode_runner import EpisodeCancelled, EpisodeInterrupted, WorkerLost
 from dexdash.jobs.ray_wire import (
     Ask,
     Finished,
@@ -51,6 +45,7 @@ from dexdash.jobs.ray_wire import (
     file_digest,
     shipped_agent,
 )
+from dexdash.rollout.local_runner import EpisodeRunner, RunContext
 from dexdash.rollout.operator import Operator
 from dexdash.rollout.plan import RunPlan
 
@@ -165,10 +160,10 @@ class RemoteJobs:
         self._pid = pid
         self._run_ids = iter(range(1 << 62))
 
-    def __call__(self, plan: RunPlan, context: JobContext) -> EpisodeRunner:
-        shipped = self._shipper.ship(context.job_id, plan.agent)
+    def __call__(self, plan: RunPlan, context: RunContext) -> EpisodeRunner:
+        shipped = self._shipper.ship(context.run_name, plan.agent)
         env_args = self.wait(
-            self._actor.load.remote(context.job_id, plan, shipped), context.check_stop
+            self._actor.load.remote(context.run_name, plan, shipped), _check_of(context)
         )
         return RemoteRunner(self, plan, context, env_args)
 
@@ -196,11 +191,16 @@ class RemoteJobs:
             raise WorkerLost(describe_end(ray, exc), pid=self._pid()) from exc
 
 
+def _check_of(context: RunContext) -> Callable[[], None]:
+    """The context's stop check, or one that never stops."""
+    return context.check_stop or (lambda: None)
+
+
 class RemoteRunner:
     """A job loaded on an actor (see the module docstring)."""
 
     def __init__(
-        self, jobs: RemoteJobs, plan: RunPlan, context: JobContext, env_args: dict[str, Any]
+        self, jobs: RemoteJobs, plan: RunPlan, context: RunContext, env_args: dict[str, Any]
     ) -> None:
         self._jobs = jobs
         self.plan = plan
@@ -218,13 +218,13 @@ class RemoteRunner:
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # a lost actor has nothing left to close
-            self._jobs._actor.drop.remote(self.context.job_id)
+            self._jobs._actor.drop.remote(self.context.run_name)
 
     def _drive(self, indices: Iterator[int], operator: Operator | None) -> Iterator[EpisodeOutcome]:
         jobs, ray, actor = self._jobs, self._jobs._ray, self._jobs._actor
         run_id = jobs.next_run_id()
         stream = actor.run.options(_generator_backpressure_num_objects=STREAM_BACKLOG).remote(
-            run_id, self.context.job_id, None
+            run_id, self.context.run_name, None
         )
         stopping: BaseException | None = None  # why the actor was told to stop, once it was
         stop_by = 0.0
@@ -235,11 +235,12 @@ class RemoteRunner:
             kind = "cancelled" if isinstance(exc, EpisodeCancelled) else "interrupted"
             actor.interrupt.remote(run_id, kind, str(exc))
 
+        check_stop = _check_of(self.context)
         try:
             while True:
                 if stopping is None:
                     try:
-                        self.context.check_stop()
+                        check_stop()
                     except (EpisodeCancelled, EpisodeInterrupted) as exc:
                         stop(exc)
                 elif time.monotonic() > stop_by:
@@ -293,6 +294,8 @@ class RemoteRunner:
         outcome = finished.outcome
         if finished.video is None:
             return outcome
-        path: Path = episode_video_path(self.context.video_dir(), outcome.result.stats.index)
+        video_dir = self.context.video_dir()
+        assert video_dir is not None  # a server job's videos go to its files
+        path: Path = episode_video_path(video_dir, outcome.result.stats.index)
         write_bytes_durably(path, finished.video)
         return dataclasses.replace(outcome, episode_video=os.fspath(path))

@@ -60,7 +60,6 @@ from dexdash.jobs.disk_space import DiskSpace
 from dexdash.jobs.episode_runner import (
     EpisodeCancelled,
     EpisodeInterrupted,
-    JobContext,
     LoadRunner,
     WorkerLost,
     load_local,
@@ -72,6 +71,7 @@ from dexdash.jobs.store import Store
 from dexdash.jobs.store_operator import StoreOperator
 from dexdash.robot.errors import RobotConnectionError
 from dexdash.rollout.batch import sim_threads_for
+from dexdash.rollout.local_runner import RunContext
 from dexdash.rollout.operator import OperatorAbort
 from dexdash.rollout.plan import RunPlan
 
@@ -246,7 +246,7 @@ class Worker:
             pool_size=self._pool_size,
         )
         files = JobFiles(self.runs_dir, job_id)
-        context = JobContext(
+        context = RunContext(
             job_id,
             video_dir=lambda: files.video_dir,
             check_stop=self._check_stop,

@@ -18,15 +18,15 @@ from dexdash.policy.base import Policy
 from dexdash.rollout.averages import aggregate
 from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
+from dexdash.rollout.local_runner import LocalRunner, RunContext
 from dexdash.rollout.operator import Operator, OperatorAbort
 from dexdash.rollout.outputs import EvalOutputs, write_json
-from dexdash.rollout.parallel import EpisodePool, LiveView
+from dexdash.rollout.parallel import RUN_NAME, EpisodePool, LiveView
 from dexdash.rollout.plan import RunPlan, plan_run
 from dexdash.rollout.planned import (
     EPISODE_TORCH_THREADS,
     EpisodeOutcome,
     bind_to_envs,
-    run_plan,
     torch_threads,
 )
 from dexdash.rollout.results import EpisodeStats
@@ -39,9 +39,6 @@ if TYPE_CHECKING:
 
 # `hz`: the number of policy calls timed, at most (fewer when the horizon is shorter).
 RATE_STEPS = 200
-
-# What a `render` run's episodes are called in the viewer (episode i of "eval").
-RENDER_RUN_NAME = "eval"
 
 
 class _Evaluation:
@@ -78,14 +75,14 @@ class _Evaluation:
         self.spec.check_outputs()
         viewer = Viewer(port=self.spec.viser_port).start()
         print(f"dexdash: live viewer at {viewer.url}", file=sys.stderr)
-        self.live = LiveView(viewer.channel_address, run_name=RENDER_RUN_NAME)
+        self.live = LiveView(viewer.channel_address, run_name=RUN_NAME)
         self.feed = EpisodeFeed(viewer.channel_address, worker=f"pid {os.getpid()}")
         try:
             result = self._run()
             if result.dataset_path is not None:
                 for stats in result.episodes:
                     viewer.add_recording(
-                        RENDER_RUN_NAME,
+                        RUN_NAME,
                         stats.index,
                         result.dataset_path,
                         demo=f"demo_{stats.index}",
@@ -292,22 +289,19 @@ class _Evaluation:
         outputs: EvalOutputs,
         indices: Iterator[int],
     ) -> Iterator[EpisodeOutcome]:
-        """The episodes `indices` in this process (`run_plan`: in lockstep over `envs`)."""
-        live, feed = self.live, self.feed
-        yield from run_plan(
-            envs,
-            policy,
-            plan,
-            indices,
-            operator=self.operator,
-            hooks=lambda env, index, row: (
-                () if live is None or feed is None else live.hooks(feed, env, index, row)
-            ),
-            writers=outputs.video_writers() if len(envs) == 1 else (),
-            video_dir=self.spec.per_episode_video,
-            keep_frames=outputs.keep_frames,
+        """The episodes `indices` in this process, on the runner of the server's local
+        workers (`LocalRunner`: `run_plan`, in lockstep over `envs`)."""
+        per_episode = self.spec.per_episode_video
+        context = RunContext(
+            RUN_NAME,
+            video_dir=lambda: per_episode,
+            feed=self.feed,
             sim_threads=self._sim_threads(),
+            keep_frames=outputs.keep_frames,
+            writers=outputs.video_writers(),
         )
+        runner = LocalRunner(plan, context, loaded=(envs, policy))  # the envs are ours to close
+        yield from runner.run(indices, operator=self.operator)
 
     def _sim_threads(self) -> int:
         """Each process's share of the cores for its batch's env steps."""

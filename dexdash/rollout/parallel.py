@@ -18,6 +18,7 @@ not change its result.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import os
 import queue
@@ -25,23 +26,18 @@ import signal
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from dexdash.errors import DexdashError
 from dexdash.policy.agents.ref import AgentRef
-from dexdash.rollout.hooks import EpisodeHook
+from dexdash.rollout.local_runner import LocalRunner, RunContext
 from dexdash.rollout.plan import RunPlan
-from dexdash.rollout.planned import (
-    EpisodeOutcome,
-    load_plan_rows,
-    run_plan,
-)
+from dexdash.rollout.planned import EpisodeOutcome
 
-if TYPE_CHECKING:
-    from dexdash.env import Env
-    from dexdash.viz.feed import EpisodeFeed
+__all__ = ["RUN_NAME", "EpisodePool", "LiveView", "WorkerError"]
 
-__all__ = ["EpisodePool", "LiveView", "WorkerError"]
+# What `dexdash eval`'s episodes are called in the viewer (episode i of "eval").
+RUN_NAME = "eval"
 
 # How often the parent checks that its workers are alive while it waits for a result.
 _POLL_S = 0.5
@@ -64,19 +60,6 @@ class LiveView:
 
     address: tuple[str, int]
     run_name: str
-
-    def hooks(
-        self, feed: EpisodeFeed, env: Env, index: int, row: int | None = None
-    ) -> tuple[EpisodeHook, ...]:
-        """The hook that shows episode `index` of `env` through `feed` (an `EpisodeFeed`;
-        batch row `row`'s own), when the env has a scene to show."""
-        from dexdash.env import scene_of
-
-        if scene_of(env) is None:
-            return ()
-        if row is not None:
-            feed = feed.row(row)
-        return (feed.episode(env, job_id=self.run_name, episode_index=index),)
 
 
 @dataclass(frozen=True)
@@ -109,19 +92,25 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
         start = setups.get()
         if start is None:
             return
-        envs, policy = load_plan_rows(start.plan, rows=start.rows)
         if start.live is not None:
             from dexdash.viz.feed import EpisodeFeed
 
             feed = EpisodeFeed(start.live.address, worker=f"pid {pid}")
+        # The runner of the server's local workers, with this pool's rows, videos and feed.
+        runner = LocalRunner(
+            dataclasses.replace(start.plan, batch_size=start.rows),
+            RunContext(
+                RUN_NAME if start.live is None else start.live.run_name,
+                video_dir=lambda: start.video_dir,
+                feed=feed,
+                sim_threads=start.sim_threads,
+                keep_frames=start.keep_frames,
+            ),
+        )
     except BaseException:
         results.put(("failed", None, pid, traceback.format_exc()))
         return
     results.put(("ready", None, pid, None))
-
-    def hooks(env: Env, index: int, row: int | None = None) -> tuple[EpisodeHook, ...]:
-        return () if feed is None else start.live.hooks(feed, env, index, row)
-
     taken: list[int] = []
 
     def indices() -> Iterator[int]:
@@ -130,25 +119,14 @@ def _worker_main(agent: str, setups: Any, jobs: Any, results: Any) -> None:
             yield index
 
     try:
-        outcomes = run_plan(
-            envs,
-            policy,
-            start.plan,
-            indices(),
-            hooks=hooks,
-            video_dir=start.video_dir,
-            keep_frames=start.keep_frames,
-            sim_threads=start.sim_threads,
-        )
-        for outcome in outcomes:
+        for outcome in runner.run(indices()):
             results.put(("done", outcome.result.stats.index, pid, outcome))
     except BaseException:
         # One row runs the last index it took; a batch's failure is all of its rows'.
         index = taken[-1] if start.rows == 1 and taken else _IN_BATCH
         results.put(("failed", index, pid, traceback.format_exc()))
         return
-    for env in envs:
-        env.close()
+    runner.close()
 
 
 class EpisodePool:
