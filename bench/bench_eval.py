@@ -16,9 +16,9 @@ the two worker counts alternating from pair to pair. Figures are medians (min-ma
 - Overhead ratio (target <= 1.25, no video, `workers=1`): the wall time of the whole
   `evaluate()` call (agent loading, env building, every episode, output writing) divided
   by the time spent inside physics and policy. The inside time is measured where the
-  episodes run: the runner (`dexdash.rollout.runner.run_episode`) puts one `perf_counter`
+  episodes run: the episode loop (`dexdash.rollout.episode`) puts one `perf_counter`
   pair around every `env.step` call (physics, IK, observation) and one around every
-  `policy(obs)` call; both sums come back with each episode (`EvalResult.timing`). What is
+  policy call; both sums come back with each episode (`EvalResult.timing`). What is
   outside: resets, `get_state` per step, success checks, trajectory building, the
   progress bar and, with video, rendering and encoding.
 - Speed-up (target >= 1.7x on 2 cores): wall time with `workers=1` over wall time with
