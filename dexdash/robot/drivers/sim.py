@@ -25,6 +25,7 @@ from dexdash.transforms import ObservationNoise
 if TYPE_CHECKING:
     import mujoco
 
+
 class SimDriver:
     """A `BimanualEnv` of `task`, commanded in the radians hand convention."""
 
