@@ -245,12 +245,14 @@ def run_plan(
         record_obs=plan.record_obs,
         transforms=plan.transforms,
     )
-    timing = timing_of(envs[0]) if len(envs) == 1 else None
     with step_threads(envs, sim_threads) as threads:
         for result in run_rows(envs, policy, (episode(i) for i in indices), loop, threads=threads):
             video = videos.pop(result.stats.index, _EpisodeVideo())
             yield EpisodeOutcome(
-                result=result, frames=video.frames, episode_video=video.path, timing=timing
+                result=result,
+                frames=video.frames,
+                episode_video=video.path,
+                timing=timing_of(envs[0]) if len(envs) == 1 else None,  # its last episode's
             )
 
 
