@@ -5,7 +5,7 @@ name, `env_kwargs` the kwargs), check the policy's observation keys against the 
 run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`) in `workers`
 processes (this one and `workers - 1` spawned ones, `dexdash.rollout.parallel`), each
 stepping `batch_size` episodes in lockstep with one policy call per step for all of them
-(`dexdash.rollout.batch`), and write what was asked for:
+(`dexdash.rollout.episode`; the run is `dexdash.rollout.evaluation`), and write what was asked for:
 
 - `video_path`: one MP4 of every episode in index order; `per_episode_video`: one per
   episode (`episode_{i:04d}.mp4`);

@@ -126,7 +126,7 @@ def load_plan(plan: RunPlan, *, progress: bool = False) -> tuple[Env, Policy]:
 
 
 def load_plan_rows(plan: RunPlan, *, rows: int, progress: bool = False) -> tuple[list[Env], Policy]:
-    """`load_plan` with `rows` envs (one per batch row of `run_planned_batch`)."""
+    """`load_plan` with `rows` envs (one per batch row of `run_plan`)."""
     from dexdash.policy.agents.loader import open_agent
     from dexdash.policy.agents.remote import RemoteOptions
 
