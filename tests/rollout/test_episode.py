@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.policy.base import bind_policy
-from dexdash.policy.expert import ExpertAgent
 from dexdash.rollout.episode import BatchEpisode, EpisodeEnd, Loop, run_rows
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import run_plan

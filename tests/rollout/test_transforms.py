@@ -10,8 +10,8 @@ import pytest
 
 from dexdash.contract import OBS_EEF_POS, OBS_OBJECT_QUAT
 from dexdash.errors import SpecError
-from dexdash.policy.base import bind_policy
 from dexdash.policy.agents.expert import ExpertAgent
+from dexdash.policy.base import bind_policy
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import run_plan
 from dexdash.rollout.runner import run_episode
