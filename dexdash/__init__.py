@@ -8,9 +8,10 @@ imported on first use, so `import dexdash` stays light (no torch, no MuJoCo).
 
 from __future__ import annotations
 
-import importlib
 from importlib.metadata import PackageNotFoundError, version
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from dexdash._lazy import lazy_exports
 
 try:
     __version__ = version("dexdash")
@@ -42,15 +43,4 @@ if TYPE_CHECKING:
     from dexdash.rollout.runner import run_episode
     from dexdash.spec import EvalSpec
 
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dexdash' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -11,8 +11,9 @@ subpackage's name).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from dexdash._lazy import lazy_exports
 
 _EXPORTS = {
     "Policy": "dexdash.policy.base",
@@ -89,15 +90,4 @@ if TYPE_CHECKING:
     from dexdash.policy.checkpoint.file import Checkpoint, load_checkpoint, save_checkpoint
     from dexdash.policy.train import TrainResult
 
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dexdash.policy' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

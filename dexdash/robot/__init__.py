@@ -16,8 +16,7 @@ Names are imported on first use, so `import dexdash.robot` stays cheap (the CLI 
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from dexdash._lazy import lazy_exports
 
 __all__ = [
     "AgentStatus",
@@ -45,8 +44,4 @@ _HOMES = {
     "RobotError": "dexdash.robot.errors",
 }
 
-
-def __getattr__(name: str) -> Any:
-    if name not in _HOMES:
-        raise AttributeError(f"module 'dexdash.robot' has no attribute {name!r}")
-    return getattr(importlib.import_module(_HOMES[name]), name)
+__getattr__, __dir__ = lazy_exports(__name__, _HOMES)

@@ -7,9 +7,10 @@ built with `dexdash.env.make_env` / `make_env_from_args`, which also build the r
 
 from __future__ import annotations
 
-import importlib
 import os
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from dexdash._lazy import lazy_exports
 
 # MuJoCo chooses its OpenGL backend when it is first imported. Without a display, GLFW cannot
 # open a context, so headless machines get EGL unless the user chose a backend. (The one
@@ -25,8 +26,4 @@ __all__ = ["BimanualEnv", "task_names"]
 
 _HOMES = {"BimanualEnv": "dexdash.sim.bimanual_env", "task_names": "dexdash.sim.tasks"}
 
-
-def __getattr__(name: str) -> Any:
-    if name not in _HOMES:
-        raise AttributeError(f"module 'dexdash.sim' has no attribute {name!r}")
-    return getattr(importlib.import_module(_HOMES[name]), name)
+__getattr__, __dir__ = lazy_exports(__name__, _HOMES)

@@ -11,9 +11,9 @@ worker importing `dexdash.viz` for its feed does not pay for them.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from dexdash._lazy import lazy_exports
 from dexdash.viz.channel import (
     DEFAULT_MAX_HZ,
     EpisodeKey,
@@ -61,9 +61,4 @@ __all__ = [
     "ViewerStatus",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    module = _SERVER_SIDE.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dexdash.viz' has no attribute {name!r}")
-    return getattr(import_module(module), name)
+__getattr__, __dir__ = lazy_exports(__name__, _SERVER_SIDE)
