@@ -110,7 +110,8 @@ class _Sampler:
         self.betas = betas(beta_schedule, self.num_train_timesteps)
         self.alphas = 1.0 - self.betas
         self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)
-        self.one = torch.tensor(1.0)
+        # The cumulative alpha before the first step (DDIM may take the schedule's first).
+        self.final_alpha_cumprod = torch.tensor(1.0)
         self.num_inference_steps: int | None = None
         self.timesteps = torch.from_numpy(np.arange(0, self.num_train_timesteps)[::-1].copy())
 
@@ -131,6 +132,20 @@ class _Sampler:
     def _previous(self, timestep: int) -> int:
         assert self.num_inference_steps is not None, "call set_timesteps first"
         return timestep - self.num_train_timesteps // self.num_inference_steps
+
+    def _alphas(self, t: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cumulative alphas at step `t` and at the step before it."""
+        prev_t = self._previous(t)
+        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else self.final_alpha_cumprod
+        return self.alphas_cumprod[t], alpha_prod_t_prev
+
+    def _x0(
+        self, model_output: torch.Tensor, sample: torch.Tensor, alpha_prod_t: torch.Tensor
+    ) -> torch.Tensor:
+        """The clean sample the model predicts (before clipping)."""
+        if self.prediction_type == "epsilon":
+            return (sample - (1 - alpha_prod_t) ** (0.5) * model_output) / alpha_prod_t ** (0.5)
+        return model_output
 
     def _clip(self, x0: torch.Tensor) -> torch.Tensor:
         if self.clip_sample:
@@ -161,9 +176,6 @@ class DDPMSampler(_Sampler):
     def _previous(self, timestep: int) -> int:
         return timestep - 1 if self.rule == "robomimic" else super()._previous(timestep)
 
-    def _prev_alpha(self, prev_t: int) -> torch.Tensor:
-        return self.alphas_cumprod[prev_t] if prev_t >= 0 else self.one
-
     def _beta_alpha(self, t: int, alpha_prod_t_prev: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The step's beta and alpha: the schedule's (robomimic) or from the cumulative
         alphas (diffusers)."""
@@ -181,17 +193,11 @@ class DDPMSampler(_Sampler):
     ) -> torch.Tensor:
         """The sample one denoising step earlier (`prev_sample` of diffusers' output)."""
         t = int(timestep)
-        prev_t = self._previous(t)
-        alpha_prod_t = self.alphas_cumprod[t]
-        alpha_prod_t_prev = self._prev_alpha(prev_t)
+        alpha_prod_t, alpha_prod_t_prev = self._alphas(t)
         beta_prod_t = 1 - alpha_prod_t
         beta_prod_t_prev = 1 - alpha_prod_t_prev
         current_beta_t, current_alpha_t = self._beta_alpha(t, alpha_prod_t_prev)
-        if self.prediction_type == "epsilon":
-            x0 = (sample - beta_prod_t ** (0.5) * model_output) / alpha_prod_t ** (0.5)
-        else:
-            x0 = model_output
-        x0 = self._clip(x0)
+        x0 = self._clip(self._x0(model_output, sample, alpha_prod_t))
         x0_coeff = (alpha_prod_t_prev ** (0.5) * current_beta_t) / beta_prod_t
         sample_coeff = current_alpha_t ** (0.5) * beta_prod_t_prev / beta_prod_t
         prev_sample = x0_coeff * x0 + sample_coeff * sample
@@ -201,8 +207,7 @@ class DDPMSampler(_Sampler):
         return prev_sample
 
     def _variance(self, t: int) -> torch.Tensor:
-        alpha_prod_t = self.alphas_cumprod[t]
-        alpha_prod_t_prev = self._prev_alpha(self._previous(t))
+        alpha_prod_t, alpha_prod_t_prev = self._alphas(t)
         current_beta_t, _ = self._beta_alpha(t, alpha_prod_t_prev)
         variance = (1 - alpha_prod_t_prev) / (1 - alpha_prod_t) * current_beta_t
         return torch.clamp(variance, min=1e-20)
@@ -225,16 +230,12 @@ class DDIMSampler(_Sampler):
         """The sample one denoising step earlier; `generator` is unused (eta 0 adds no
         noise) and taken for the same call as the DDPM sampler."""
         t = int(timestep)
-        prev_t = self._previous(t)
-        alpha_prod_t = self.alphas_cumprod[t]
-        alpha_prod_t_prev = self.alphas_cumprod[prev_t] if prev_t >= 0 else self.final_alpha_cumprod
-        beta_prod_t = 1 - alpha_prod_t
+        alpha_prod_t, alpha_prod_t_prev = self._alphas(t)
+        x0 = self._x0(model_output, sample, alpha_prod_t)
         if self.prediction_type == "epsilon":
-            x0 = (sample - beta_prod_t ** (0.5) * model_output) / alpha_prod_t ** (0.5)
             epsilon = model_output
         else:
-            x0 = model_output
-            epsilon = (sample - alpha_prod_t ** (0.5) * x0) / beta_prod_t ** (0.5)
+            epsilon = (sample - alpha_prod_t ** (0.5) * x0) / (1 - alpha_prod_t) ** (0.5)
         x0 = self._clip(x0)
         # diffusers computes the eta-scaled deviation even at eta 0; it is 0.0 here.
         std_dev_t = 0.0
