@@ -13,7 +13,7 @@ from pydantic import ValidationError
 
 from dexdash.api.schemas import JobCreate
 from dexdash.cli import build_parser
-from dexdash.options import Server, default_of, options_of
+from dexdash.options.option import Server, default_of, options_of
 from dexdash.rollout.evaluate import EVALUATE_DEFAULTS, evaluate
 from dexdash.spec import EvalSpec
 

@@ -2,27 +2,3 @@
 (its help, its check, whether a server job takes it: `dexdash.options.option`), the checks
 of its values (`dexdash.options.values`), and the command-line flags made from the
 declarations (`dexdash.options.cli`)."""
-
-from dexdash.options.option import (
-    Count,
-    FilePath,
-    Option,
-    Rate,
-    Server,
-    Switch,
-    default_of,
-    option,
-    options_of,
-)
-
-__all__ = [
-    "Count",
-    "FilePath",
-    "Option",
-    "Rate",
-    "Server",
-    "Switch",
-    "default_of",
-    "option",
-    "options_of",
-]

@@ -21,8 +21,8 @@ def _cell(text: object) -> str:
 
 
 def render() -> str:
-    from dexdash.options import Server, options_of
     from dexdash.options.keywords import evaluate_defaults
+    from dexdash.options.option import Server, options_of
     from dexdash.spec import EvalSpec
 
     defaults = evaluate_defaults(EvalSpec)
