@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from dexdash.contract import DEXDASH_ENV_TYPE
+from dexdash.contract import CAMERAS, DEXDASH_ENV_TYPE
 from dexdash.errors import SpecError, UnknownNameError
 
 if TYPE_CHECKING:
@@ -38,7 +38,9 @@ __all__ = [
     "HasTiming",
     "MujocoScene",
     "Observation",
+    "check_cameras",
     "check_env_args",
+    "check_render_args",
     "env_options",
     "make_env",
     "make_env_from_args",
@@ -96,6 +98,20 @@ class Env(Protocol):
     def serialize(self) -> dict[str, Any]: ...
 
     def close(self) -> None: ...
+
+
+def check_cameras(*names: str) -> None:
+    """UnknownNameError for the first of `names` that is not one of the env's cameras."""
+    for name in names:
+        if name not in CAMERAS:
+            raise UnknownNameError("camera", name, CAMERAS)
+
+
+def check_render_args(mode: str, camera_name: str) -> None:
+    """What `Env.render` takes: mode `rgb_array` and one of the env's cameras."""
+    if mode != "rgb_array":
+        raise ValueError(f"render mode {mode!r} is not supported; valid: rgb_array")
+    check_cameras(camera_name)
 
 
 class MujocoScene(Protocol):

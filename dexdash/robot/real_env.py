@@ -29,7 +29,6 @@ from pydantic import Field
 
 from dexdash.contract import (
     ACTION_DIM,
-    CAMERAS,
     DEXDASH_ENV_TYPE,
     HAND_DOF,
     OBS_EEF_HAND,
@@ -39,7 +38,7 @@ from dexdash.contract import (
     SIDES,
     image_obs_key,
 )
-from dexdash.errors import UnknownNameError
+from dexdash.env import check_cameras, check_render_args
 from dexdash.robot.address import parse_address
 from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
 from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
@@ -102,9 +101,7 @@ class RealBimanualEnv:
                 f"robot={robot!r} drives a real robot, so real must be true; drop real=false "
                 "(or drop robot to run the simulator)"
             )
-        for cam in (*camera_names, pointcloud_camera):
-            if cam not in CAMERAS:
-                raise UnknownNameError("camera", cam, CAMERAS)
+        check_cameras(*camera_names, pointcloud_camera)
         self.robot = robot
         self.task = make_task(task)
         self.hand_convention = hand.check_convention(hand_convention)
@@ -258,10 +255,7 @@ class RealBimanualEnv:
         width: int = 256,
         camera_name: str = "agentview",
     ) -> np.ndarray:
-        if mode != "rgb_array":
-            raise ValueError(f"render mode {mode!r} is not supported; valid: rgb_array")
-        if camera_name not in CAMERAS:
-            raise UnknownNameError("camera", camera_name, CAMERAS)
+        check_render_args(mode, camera_name)
         message = {
             "type": "render",
             "camera": camera_name,

@@ -11,7 +11,6 @@ import numpy as np
 from dexdash.contract import (
     ACTION_DIM,
     ACTION_SLICES,
-    CAMERAS,
     CONTROL_DT_S,
     DEXDASH_ENV_TYPE,
     HAND_DOF,
@@ -29,7 +28,8 @@ from dexdash.contract import (
     SIDES,
     image_obs_key,
 )
-from dexdash.errors import ActionError, SimulationError, UnknownNameError
+from dexdash.env import check_cameras, check_render_args
+from dexdash.errors import ActionError, SimulationError
 from dexdash.sim import hand, robot, workcell
 from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
 from dexdash.sim.ik import DifferentialIK
@@ -83,9 +83,7 @@ class BimanualEnv:
     ) -> None:
         self.task = make_task(task)
         self.hand_convention = hand.check_convention(hand_convention)
-        for cam in (*camera_names, pointcloud_camera):
-            if cam not in CAMERAS:
-                raise UnknownNameError("camera", cam, CAMERAS)
+        check_cameras(*camera_names, pointcloud_camera)
         if camera_height <= 0 or camera_width <= 0:
             raise ValueError(f"camera size must be positive, got {camera_height}x{camera_width}")
         if pointcloud_points <= 0:
@@ -283,10 +281,7 @@ class BimanualEnv:
         camera_name: str = "agentview",
     ) -> np.ndarray:
         """An RGB frame (uint8, height x width x 3) from one of the env's cameras."""
-        if mode != "rgb_array":
-            raise ValueError(f"render mode {mode!r} is not supported; valid: rgb_array")
-        if camera_name not in CAMERAS:
-            raise UnknownNameError("camera", camera_name, CAMERAS)
+        check_render_args(mode, camera_name)
         renderer = self._renderer(height, width)
         renderer.update_scene(self.data, camera=camera_name)
         return renderer.render()
