@@ -113,13 +113,14 @@ class JobFiles:
         env_args: Mapping[str, Any],
         history: Sequence[LabelChange],
     ) -> dict[str, str]:
-        """Write a finished episode's HDF5 file (its verdict from `history`, a robot agent's
-        timing figures as `robot_*`) and error file; the artifact names to record."""
+        """Write a finished episode's HDF5 file (its verdict from `history`, none when it is
+        empty: an unlabelled episode; a robot agent's timing figures as `robot_*`) and error
+        file; the artifact names to record."""
         from dexdash.io.hdf5 import DatasetWriter
 
         stats = outcome.result.stats
         names = episode_artifact_names(stats.index)
-        attrs = {**stats.hdf5_attrs(), **label_attrs(history)}
+        attrs = {**stats.hdf5_attrs(), **(label_attrs(history) if history else {})}
         if outcome.timing is not None:
             timing = outcome.timing.row()
             attrs.update({f"robot_{k}": v for k, v in timing.items() if v is not None})

@@ -127,15 +127,22 @@ class EpisodeWrites(Database):
         retry: bool,
         max_attempts: int = 3,
         worker: str | None = None,
+        stats: Mapping[str, Any] | None = None,
+        artifacts: Mapping[str, str] | None = None,
     ) -> EpisodeRow:
         """Record that a running episode did not finish, with `error` (a traceback, or why
         the worker died). With `retry` and fewer than `max_attempts` attempts it is queued
         again (keeping the error); otherwise it is failed. An episode of a cancelled or failed
-        job becomes cancelled. `worker`, when given, must be the one that claimed it."""
+        job becomes cancelled. `worker`, when given, must be the one that claimed it.
+        `stats` and `artifacts`, when given, are what the episode left all the same (a
+        real-robot episode that ran but got no label: its files are kept, with no verdict).
+        """
         error = check_text("error", error)
         retry = bool(check_flag("retry", retry))
         max_attempts = check_int("max_attempts", max_attempts, low=1)
         worker = None if worker is None else check_text("worker", worker)
+        stats_json = None if stats is None else json_object_text("stats", stats)
+        artifacts_json = None if artifacts is None else artifacts_text(artifacts)
         now = time.time()
         with self.write() as conn:
             episode = self._running(conn, job_id, index, worker, "failed")
@@ -147,16 +154,39 @@ class EpisodeWrites(Database):
                 status = "failed"
             conn.execute(
                 "UPDATE episodes SET status = ?, error = ?, "
+                "stats = COALESCE(?, stats), artifacts = COALESCE(?, artifacts), "
                 "worker = CASE WHEN ? = 'queued' THEN NULL ELSE worker END, "
                 "started_at = CASE WHEN ? = 'queued' THEN NULL ELSE started_at END, "
                 "finished_at = CASE WHEN ? = 'queued' THEN NULL ELSE ? END "
                 "WHERE job_id = ? AND episode_index = ?",
-                (status, error, status, status, status, now, job_id, index),
-            )
+                (status, error, stats_json, artifacts_json, status, status, status, now,
+                 job_id, index),
+            )  # fmt: skip
             rules.withdraw(conn, job_id, now, index)
             check_early_stop(conn, job_id, now)
             rules.settle(conn, job_id, now)
             return rules.get_episode(conn, job_id, index)
+
+    def keep_unlabelled(
+        self,
+        job_id: str,
+        index: int,
+        worker: str,
+        stats: Mapping[str, Any],
+        artifacts: Mapping[str, str],
+    ) -> EpisodeRow:
+        """Record a running real-robot episode of `worker` that ran to its end but got no
+        label, its job having ended while the operator was asked: cancelled with its `stats`
+        and `artifacts` (the trajectory is kept) and no verdict, so that it counts in no
+        rate. `set_label` labels completed episodes only, so it stays unlabelled here; its
+        HDF5 file can be labelled where it is read."""
+        error = (
+            f"cancelled: job {job_id} ended while episode {index} awaited its label; its "
+            "trajectory is kept, unlabelled"
+        )
+        return self.fail_episode(
+            job_id, index, error=error, retry=False, worker=worker, stats=stats, artifacts=artifacts
+        )
 
     def requeue_episode(self, job_id: str, index: int, *, worker: str, reason: str) -> EpisodeRow:
         """Put a running episode of `worker` back in the queue because of `reason` (the disk

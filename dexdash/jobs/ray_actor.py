@@ -135,8 +135,9 @@ class _RelayedOperator:
     def should_stop(self) -> bool:
         return bool(self._ask("should_stop"))
 
-    def label_success(self, index: int) -> bool:
-        return bool(self._ask("label_success", index))
+    def label_success(self, index: int) -> bool | None:
+        label = self._ask("label_success", index)
+        return None if label is None else bool(label)
 
     def confirm_env_mismatch(self, expected: str, got: str) -> bool:
         return bool(self._ask("confirm_env_mismatch", expected, got))

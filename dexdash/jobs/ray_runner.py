@@ -14,7 +14,8 @@ records them exactly as a local worker does; only where the episodes run differs
   `videos/` before the outcome is handed to the worker to record;
 - stopping: the worker's stop check runs here, between reads of the stream; when it raises
   (the job was cancelled, the pool stops) the actor is told to stop before its next control
-  step, and once its stream has ended the same exception is raised to the worker;
+  step, and once its stream has ended the same exception is raised to the worker (an
+  episode that ended first is still handed over to be recorded);
 - the actor is gone (killed, crashed, its node lost): `WorkerLost`, whose episodes the pool
   retries elsewhere.
 """
@@ -270,9 +271,8 @@ class RemoteRunner:
                             actor.reply.remote(run_id, self._answer(message, operator))
                         except Exception as exc:  # the prompt was withdrawn, the job cancelled
                             stop(exc)
-                elif isinstance(message, Finished):
-                    if stopping is None:
-                        yield self._outcome(message)
+                elif isinstance(message, Finished):  # recorded even once told to stop: it
+                    yield self._outcome(message)  # ended first (or awaited its label)
                 else:
                     stop(DexdashError(f"an actor sent {type(message).__name__}, not a message"))
         except GeneratorExit:  # the worker stopped reading (it could not record): stop too

@@ -10,11 +10,12 @@ cancelled job or a stopping server never leaves a worker stuck on a question.
   offered for the episode's whole run;
 - `should_stop()`: whether that `stop` prompt has been answered (one indexed read per step);
 - `label_success(k)`: the `stop` offer is withdrawn, a `label` prompt asks for the verdict
-  (answer `{"success": bool}`);
+  (answer `{"success": bool}`); when the job is cancelled meanwhile, no label comes (None):
+  the episode is kept, unlabelled;
 - `confirm_env_mismatch(expected, got)`: a job-wide `confirm` prompt (answer
   `{"proceed": bool}`).
 
-A prompt the worker stops waiting for (cancel, shutdown) stays as it is: a pending prompt is
+A prompt the worker stops waiting for at a shutdown stays as it is: a pending prompt is
 taken up again by the worker that re-runs the episode, so an answer given meanwhile counts.
 """
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from dexdash.jobs.episode_runner import EpisodeCancelled
 from dexdash.jobs.records import PromptRow
 from dexdash.jobs.store import Store
 
@@ -86,12 +88,15 @@ class StoreOperator:
             return False
         return self.store.prompts.get(self._stop_prompt).answered_at is not None
 
-    def label_success(self, index: int) -> bool:
+    def label_success(self, index: int) -> bool | None:
         if self._stop_prompt is not None:
             self.store.prompts.withdraw(self._stop_prompt)
             self._stop_prompt = None
         self.labelled_by = None
-        prompt = self._ask("label", index)
+        try:
+            prompt = self._ask("label", index)
+        except EpisodeCancelled:  # the episode has run: its trajectory is kept, unlabelled
+            return None
         self.labelled_by = prompt.answered_by
         return answer_value(prompt)
 

@@ -20,8 +20,9 @@ What can go wrong, and where it ends up:
 - any other exception: that episode fails with its traceback (no retry), the job goes on;
 - the job is cancelled: a `before_step` hook (`dexdash.rollout.hooks.BeforeStep`) asks
   `store.is_cancelled` before every control step and raises `EpisodeCancelled`, so the
-  episode stops within one step; it is recorded as cancelled. The check is a hook, not a
-  wrapper of the policy, so that its ~20 us do not count as policy latency;
+  episode stops within one step; it is recorded as cancelled (one that awaits its label is
+  kept, unlabelled). The check is a hook, not a wrapper of the policy, so that its ~20 us do
+  not count as policy latency;
 - the worker must stop (`must_abandon`: the pool shuts down, or its parent died): the same
   check raises `EpisodeInterrupted` and the episode goes back to the queue;
 - the disk is full (`dexdash.io.disk`): below the guard's `min_free_mb` the worker does not
@@ -362,7 +363,7 @@ class Worker:
 
     def _record(self, loaded: LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
         """Write the episode's files, then record it as completed (its verdict first in its
-        label history, the same entry in the file and the store)."""
+        label history, the same entry in the file and the store), or as kept unlabelled."""
         stats = outcome.result.stats
         labelled_by = None
         if loaded.operator is not None and stats.label_source == "operator":
@@ -374,8 +375,9 @@ class Worker:
             at=time.time(),
         )
         try:
+            history = [] if stats.unlabelled else [verdict]
             artifacts = loaded.files.write_episode(
-                outcome, env_args=loaded.runner.env_args, history=[verdict]
+                outcome, env_args=loaded.runner.env_args, history=history
             )
         except Exception as exc:
             if self._space.out_of_space(exc):
@@ -386,6 +388,14 @@ class Worker:
         stored = stats_to_json(stats)
         if outcome.timing is not None:  # a robot agent's latency, drops, clamps
             stored[ROBOT_STATS_KEY] = outcome.timing.to_json()
+        if stats.unlabelled:  # its job ended while the operator was asked for the label
+            with contextlib.suppress(StateError):  # re-queued meanwhile: the new claim counts
+                self._space.until_recorded(
+                    lambda: self.store.keep_unlabelled(
+                        episode.job_id, episode.index, self.name, stored, artifacts
+                    )
+                )
+            return
         try:
             self.store.complete_episode(
                 episode.job_id,

@@ -48,8 +48,9 @@ class Operator(Protocol):
         """Polled once before every step of a real-robot episode; True stops it there."""
         ...
 
-    def label_success(self, index: int) -> bool:
-        """`success? (y/n)` once episode `index` has ended."""
+    def label_success(self, index: int) -> bool | None:
+        """`success? (y/n)` once episode `index` has ended; None when no label will come
+        (the run was cancelled while asking): the episode is kept, unlabelled."""
         ...
 
     def confirm_env_mismatch(self, expected: str, got: str) -> bool:

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "LABEL_AUTO",
+    "LABEL_NONE",
     "LABEL_OPERATOR",
     "EpisodeRecorder",
     "EpisodeResult",
@@ -30,6 +31,7 @@ __all__ = [
 
 LABEL_AUTO = "auto"
 LABEL_OPERATOR = "operator"
+LABEL_NONE = "unlabelled"  # a real-robot episode whose label was never given
 
 
 @dataclass(frozen=True)
@@ -73,7 +75,9 @@ class EpisodeStats:
 
     `horizon` counts the steps taken; `time_s` is the wall time from reset to the end of the
     last step (operator prompts excluded). `success` is the env's judgement after the last
-    step (`label_source="auto"`) or the operator's label (`"operator"`). Policy latency is
+    step (`label_source="auto"`) or the operator's label (`"operator"`); an episode the
+    operator gave no label (`"unlabelled"`: the run was cancelled while it was asked) has no
+    success, and `success` is then False and means nothing. Policy latency is
     the time of each `policy(obs)` call; `policy_latencies_s` keeps every sample so that
     percentiles over several episodes are exact. `control_rate_hz` is steps per second of
     the loop (0.0 when no step was taken, as are the latency figures).
@@ -96,6 +100,11 @@ class EpisodeStats:
     # A policy server's own time per reply (its `server_timing.infer_ms`), when it says.
     policy_server_s: tuple[float, ...] = field(default=(), repr=False)
 
+    @property
+    def unlabelled(self) -> bool:
+        """Whether the episode has no verdict (`label_source="unlabelled"`)."""
+        return self.label_source == LABEL_NONE
+
     def robomimic(self) -> dict[str, float]:
         """robomimic's per-episode rollout stats."""
         return {
@@ -107,21 +116,25 @@ class EpisodeStats:
         }
 
     def hdf5_attrs(self) -> dict[str, Any]:
-        """The per-demo attributes an episode's HDF5 group carries."""
-        return {
+        """The per-demo attributes an episode's HDF5 group carries (no `success` when it
+        is unlabelled)."""
+        attrs: dict[str, Any] = {
             "seed": int(self.seed),
             "success": bool(self.success),
             "label_source": self.label_source,
             "exception": bool(self.exception),
             "stopped_early": bool(self.stopped_early),
         }
+        if self.unlabelled:
+            del attrs["success"]
+        return attrs
 
     def row(self) -> dict[str, Any]:
         """The episode's row of the per-episode table (JSON-serialisable)."""
         return {
             "index": int(self.index),
             "seed": int(self.seed),
-            "success": bool(self.success),
+            "success": None if self.unlabelled else bool(self.success),
             "label_source": self.label_source,
             "steps": int(self.horizon),
             "seconds": float(self.time_s),

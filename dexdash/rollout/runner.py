@@ -24,6 +24,7 @@ from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator, OperatorAbort, SigintStop
 from dexdash.rollout.results import (
     LABEL_AUTO,
+    LABEL_NONE,
     LABEL_OPERATOR,
     EpisodeResult,
     EpisodeStats,
@@ -38,6 +39,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "LABEL_AUTO",
+    "LABEL_NONE",
     "LABEL_OPERATOR",
     "EpisodeResult",
     "EpisodeStats",
@@ -88,8 +90,10 @@ def run_episode(
     Real-robot episodes (`env.real`) need `operator`: it confirms the episode first (a
     refusal raises `OperatorAbort`), `should_stop()` is polled before every step, and its
     label is the success. Ctrl-C during the episode stops it before the next step and the
-    label is still asked; a second Ctrl-C ends the run (KeyboardInterrupt). `operator` is
-    not used in simulated episodes, whose success the env judges.
+    label is still asked; a second Ctrl-C ends the run (KeyboardInterrupt). An operator that
+    gives no label (None: the run was cancelled while it asked) leaves the episode
+    unlabelled (`label_source="unlabelled"`), its trajectory kept. `operator` is not used in
+    simulated episodes, whose success the env judges.
 
     Args:
         env: The env to run in (`dexdash.env.make_env`, or `env_from_checkpoint`).
@@ -153,9 +157,9 @@ def run_episode(
             return ctrl_c.pressed or bool(operator.should_stop())
 
         result = _one(env, policy, episode, dataclasses.replace(loop, should_stop=should_stop))
-    stats = dataclasses.replace(
-        result.stats, success=bool(operator.label_success(index)), label_source=LABEL_OPERATOR
-    )
+    label = operator.label_success(index)
+    source = LABEL_NONE if label is None else LABEL_OPERATOR
+    stats = dataclasses.replace(result.stats, success=bool(label), label_source=source)
     return dataclasses.replace(result, stats=stats)
 
 

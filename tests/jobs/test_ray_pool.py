@@ -283,23 +283,32 @@ def test_a_pool_whose_actors_no_node_can_place_says_what_they_ask_for(ray_instan
     assert "the cluster has CPU 2, gpu_node 0 for 1 workers" in message
 
 
+def _real_robot_job(store: Store, dataset, n: int) -> str:
+    """A job of `n` real-robot stand-in episodes replaying `dataset`; its id."""
+    plan = RunPlan(
+        agent=f"replay:{dataset}", algo_name="replay", horizon=LONG_HORIZON, seed=3,
+        env_args={**ENV_ARGS, "env_kwargs": {"real": True}}, n_rollouts=n, real=True,
+    )  # fmt: skip
+    seeds = [plan.episode_seed(i) for i in range(n)]
+    return store.create_job(plan.to_json(), n_episodes=n, seeds=seeds, real=True).id
+
+
+def _pending(store: Store, job_id: str, kind: str, index: int | None) -> PromptRow:
+    return wait_for(
+        lambda: (p := store.prompts.pending(job_id, kind)) and p.episode_index == index and p,
+        RAY_WAIT_S,
+        f"a {kind} prompt for episode {index}",
+    )
+
+
 def test_a_real_robot_episode_on_an_actor_asks_the_servers_operator(
     ray_instance, tmp_path, hold_dataset
 ):
     store = Store(tmp_path / "store.sqlite")
-    plan = RunPlan(
-        agent=f"replay:{hold_dataset}", algo_name="replay", horizon=LONG_HORIZON, seed=3,
-        env_args={**ENV_ARGS, "env_kwargs": {"real": True}}, n_rollouts=2, real=True,
-    )  # fmt: skip
-    seeds = [plan.episode_seed(i) for i in range(2)]
-    job_id = store.create_job(plan.to_json(), n_episodes=2, seeds=seeds, real=True).id
+    job_id = _real_robot_job(store, hold_dataset, 2)
 
     def pending(kind: str, index: int | None) -> PromptRow:
-        return wait_for(
-            lambda: (p := store.prompts.pending(job_id, kind)) and p.episode_index == index and p,
-            RAY_WAIT_S,
-            f"a {kind} prompt for episode {index}",
-        )
+        return _pending(store, job_id, kind, index)
 
     with RayPool(store.path, tmp_path, 1) as pool:
         store.prompts.answer(pending("ready", 0).id, True, by="op")
@@ -320,4 +329,30 @@ def test_a_real_robot_episode_on_an_actor_asks_the_servers_operator(
     with h5py.File(tmp_path / job_id / first.artifacts["hdf5"]) as f:
         assert f["data/demo_0"].attrs["labelled_by"] == "op"
     assert store.get_episode(job_id, 1).status == "cancelled"
+    store.close()
+
+
+def test_a_real_robot_episode_cancelled_at_its_label_on_an_actor_is_kept_unlabelled(
+    ray_instance, tmp_path, hold_dataset
+):
+    store = Store(tmp_path / "store.sqlite")
+    job_id = _real_robot_job(store, hold_dataset, 1)
+    with RayPool(store.path, tmp_path, 1):
+        store.prompts.answer(_pending(store, job_id, "ready", 0).id, True, by="op")
+        wait_for(lambda: running_episode(store, job_id), RAY_WAIT_S, "episode 0 to run")
+        store.prompts.answer(_pending(store, job_id, "stop", 0).id, True, by="op")
+        _pending(store, job_id, "label", 0)  # nobody labels it
+        store.cancel_job(job_id)
+        kept = wait_for(
+            lambda: (e := store.get_episode(job_id, 0)).status != "running" and e,
+            RAY_WAIT_S,
+            "episode 0 recorded",
+        )
+    assert kept.status == "cancelled" and "kept, unlabelled" in (kept.error or "")
+    assert kept.verdict is None and kept.stats is not None
+    assert kept.stats["label_source"] == "unlabelled"
+    with h5py.File(tmp_path / job_id / kept.artifacts["hdf5"]) as f:
+        demo = f["data/demo_0"]
+        assert demo["actions"].shape[0] == kept.stats["steps"]
+        assert demo.attrs["label_source"] == "unlabelled" and "success" not in demo.attrs
     store.close()

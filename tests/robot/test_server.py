@@ -88,6 +88,38 @@ def test_a_robot_job_is_driven_over_http_with_labels_and_timing(client, server, 
             assert attrs["robot_late_actions_dropped"] == 0
 
 
+def test_a_job_cancelled_while_a_label_is_asked_keeps_that_episode_unlabelled(
+    client, server, start_agent, demos
+):
+    agent = start_agent("--deadline_s", "30")
+    job_id = _job(client, demos, agent.address, n_rollouts=3, horizon=6)
+    _answer(client, job_id, _prompt(client, job_id, "ready", 0))
+    _answer(client, job_id, _prompt(client, job_id, "label", 0), success=True)
+    _answer(client, job_id, _prompt(client, job_id, "ready", 1))
+    _prompt(client, job_id, "label", 1)  # episode 1 has run; nobody labels it
+    assert client.delete(f"/api/jobs/{job_id}").status_code == 200
+
+    def recorded() -> list[dict] | None:
+        episodes = client.get(f"/api/jobs/{job_id}/episodes").json()["data"]
+        return None if episodes[1]["status"] == "running" else episodes
+
+    labelled, kept, never_run = wait_for(recorded, 60, "episode 1 recorded")
+    assert (labelled["status"], labelled["verdict"]) == ("completed", True)
+    assert kept["status"] == "cancelled" and "kept, unlabelled" in kept["error"]
+    assert kept["verdict"] is None and kept["label_source"] is None
+    assert kept["stats"]["label_source"] == "unlabelled" and kept["stats"]["success"] is None
+    assert kept["stats"]["steps"] == 6 and kept["stats"]["robot"]["steps"] == 6
+    assert never_run["status"] == "cancelled" and not never_run["artifacts"]
+    with h5py.File(server.settings.runs_dir / job_id / kept["artifacts"]["hdf5"], "r") as f:
+        demo = f["data"]["demo_1"]
+        assert demo["actions"].shape[0] == 6 and demo.attrs["num_samples"] == 6
+        assert demo.attrs["label_source"] == "unlabelled" and "success" not in demo.attrs
+    job = client.get(f"/api/jobs/{job_id}").json()
+    assert job["status"] == "cancelled"
+    assert job["stats"]["Num_Episode"] == 1 and job["stats"]["Num_Success"] == 1
+    assert job["progress"]["completed"] == 1 and job["progress"]["successes"] == 1
+
+
 def test_injected_latency_makes_late_actions_dropped_in_the_job_stats(client, start_agent, demos):
     slow = start_agent("--latency_s", "0.3", "--deadline_s", "0.05")
     job_id = _job(client, demos, slow.address, n_rollouts=1, horizon=4)

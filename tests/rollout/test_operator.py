@@ -87,6 +87,20 @@ def test_real_episode_runs_to_the_horizon_and_takes_a_no(real_env):
     assert not r.stats.success and r.stats.label_source == "operator"
 
 
+class NoLabel(ScriptedOperator):
+    """Confirms the episode, then gives no label (the run was cancelled while it asked)."""
+
+    def label_success(self, index: int) -> bool | None:
+        return None
+
+
+def test_an_episode_that_gets_no_label_is_kept_unlabelled(real_env):
+    r = run_episode(real_env, HoldPolicy(), horizon=5, seed=0, operator=NoLabel([True]))
+    assert len(r.trajectory) == 5 and r.stats.horizon == 5
+    assert r.stats.unlabelled and r.stats.label_source == "unlabelled"
+    assert r.stats.row()["success"] is None and "success" not in r.stats.hdf5_attrs()
+
+
 def test_several_episodes_from_one_script(real_env):
     operator = ScriptedOperator(["", "stop", "n", "y", "stop after 2", "yes", "", "y"])
     steps = [
