@@ -4,6 +4,7 @@ episode that found no space put back in the queue (the attempt does not count)."
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +23,14 @@ __all__ = ["DiskSpace"]
 _MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a full disk
 
 _T = TypeVar("_T")
+
+
+def _say(text: str) -> None:
+    """Tell the server's log, unless the log is on the full disk too: a line it cannot take
+    must not keep an episode from going back to the queue (left running, its attempt would
+    count when it is re-queued at the worker's end)."""
+    with contextlib.suppress(OSError):
+        print(text, file=sys.stderr)
 
 
 class DiskSpace:
@@ -55,7 +64,7 @@ class DiskSpace:
                 self.waiting(state.reason() or "the disk is full")
                 return False
         if self.reason is not None:
-            print(f"dexdash worker {self.name}: claiming again: there is space", file=sys.stderr)
+            _say(f"dexdash worker {self.name}: claiming again: there is space")
             self.reason = None
         for job_id in sorted(self.stale_stats):
             try:
@@ -70,7 +79,7 @@ class DiskSpace:
 
     def waiting(self, reason: str) -> None:
         if self.reason is None:  # said once, when it starts waiting
-            print(f"dexdash worker {self.name}: not claiming: {reason}", file=sys.stderr)
+            _say(f"dexdash worker {self.name}: not claiming: {reason}")
         self.reason = reason
 
     def out_of_space(self, exc: BaseException) -> bool:
@@ -102,10 +111,9 @@ class DiskSpace:
             "there is space"
         )
         self.waiting(reason)
-        print(
+        _say(
             f"dexdash worker {self.name}: episode {episode.index} of job {episode.job_id} "
-            f"queued again: {reason}",
-            file=sys.stderr,
+            f"queued again: {reason}"
         )
         self.until_recorded(
             lambda: self.store.requeue_episode(

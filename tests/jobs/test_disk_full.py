@@ -3,6 +3,7 @@ failures injected at the artifact writer and the store commit (`dexdash.io.fault
 
 from __future__ import annotations
 
+import errno
 import json
 
 import h5py
@@ -110,3 +111,28 @@ def test_stats_that_find_no_space_are_written_once_there_is(store, tmp_path):
     worker._should_stop = lambda: next(stops)
     worker.run()  # the next look at the disk finds space: the stale stats are written
     assert json.loads(stats_path.read_text())["Num_Episode"] == 1
+
+
+class FullStderr:
+    """A log on the full disk: every write fails with ENOSPC."""
+
+    def write(self, text: str) -> int:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def flush(self) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_log_on_the_full_disk_does_not_keep_the_episode_from_going_back(
+    store, tmp_path, monkeypatch
+):
+    job_id = add_job(store, "expert", 1, horizon=HORIZON)
+    worker, _ = _worker(store, tmp_path)
+    monkeypatch.setattr("sys.stderr", FullStderr())
+    with faults.injected("artifacts", times=1):
+        episode = _run_next(worker, store)
+    assert episode.status == "queued" and episode.attempts == 0  # not left running
+    monkeypatch.undo()
+    again = _run_next(worker, store)
+    assert again.status == "completed" and again.attempts == 1
+    assert store.get_job(job_id).status == "completed"
