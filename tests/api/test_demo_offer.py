@@ -23,7 +23,8 @@ def test_an_empty_store_offers_the_demo_job_until_a_job_exists(tmp_path):
             assert client.get("/api/demo").json()["offer"] is False
             # This server runs without the viewer: it says so, and cannot be asked to show.
             assert client.get("/api/viewer").json() == {
-                "enabled": False, "url": None, "port": None, "clients": 0, "running": [],
+                "enabled": False, "loopback_only": False, "url": None, "port": None,
+                "clients": 0, "running": [],
                 "showing": None, "frames_received": 0,
             }  # fmt: skip
             response = client.post(

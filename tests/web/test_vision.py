@@ -59,11 +59,13 @@ def test_the_episode_page_shows_what_the_policy_sees(new_page, api, browser):
     assert page.locator("#vision-step-row").is_hidden()
     img = page.locator("#vision-images img")
     assert img.get_attribute("alt").startswith("agentview camera: the image the policy saw at step")
-    # The element gets its alt text at once; its pixels arrive when the image has loaded.
-    page.wait_for_function(
-        "document.querySelector('#vision-images img').naturalWidth > 0", timeout=30_000
+    # The element gets its alt text at once; its pixels arrive when the image has loaded. A
+    # live image is replaced by the next frame's, which has no pixels until it loads: the
+    # width is read in the same check that saw it loaded.
+    loaded_width = page.wait_for_function(
+        "document.querySelector('#vision-images img').naturalWidth || null", timeout=30_000
     )
-    assert page.evaluate("document.querySelector('#vision-images img').naturalWidth") == 96
+    assert loaded_width.json_value() == 96
     assert "point cloud (1024 points)" in page.text_content("#vision-note")
     page.wait_for_timeout(3000)  # the scene in the frame, for the screenshot
     screenshot(page, "vision_live")
