@@ -36,6 +36,7 @@ from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 @dataclass
 class Ball(Task):
     name: ClassVar[str] = "{name}"
+    description: ClassVar[str] = "A ball rests on the table."
     default_horizon: ClassVar[int] = 7
     radius_m: float = 0.03
 
@@ -100,6 +101,14 @@ def test_the_tasks_of_the_package_are_found_without_building_a_model():
     assert {"lift_box", "pick_place"} <= set(task_names())
     assert task_type("lift_box").default_horizon == 200
     assert all(cls.name == name for name, cls in task_types().items())
+    assert all(cls.description.endswith(".") for cls in task_types().values())
+
+
+def test_a_task_without_a_description_is_refused(task_dir):
+    described = '    description: ClassVar[str] = "A ball rests on the table."\n'
+    write_task(task_dir, "mute", BALL_TASK.format(name="mute").replace(described, ""))
+    with pytest.raises(DexdashError, match="has no `description`"):
+        task_types()
 
 
 def test_a_task_file_added_to_the_package_is_a_task_that_runs(task_dir, monkeypatch):

@@ -70,7 +70,8 @@ def tasks() -> TasksPublic:
 
     return TasksPublic(
         tasks=[
-            TaskPublic(name=n, default_horizon=t.default_horizon) for n, t in task_types().items()
+            TaskPublic(name=n, description=t.description, default_horizon=t.default_horizon)
+            for n, t in task_types().items()
         ],
         cameras=list(CAMERAS),
         action_dim=ACTION_DIM,

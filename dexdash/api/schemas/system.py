@@ -30,6 +30,7 @@ __all__ = [
 
 class TaskPublic(BaseModel):
     name: str
+    description: str
     default_horizon: int
 
 

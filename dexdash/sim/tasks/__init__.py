@@ -33,6 +33,11 @@ def task_types() -> Mapping[str, type[Task]]:
         for cls in vars(module).values():
             if not _is_task_of(cls, module.__name__):
                 continue
+            if not getattr(cls, "description", ""):
+                raise DexdashError(
+                    f"task {cls.__module__}.{cls.__qualname__} has no `description`: give it "
+                    "one sentence, shown in the dashboard's task picker"
+                )
             other = found.setdefault(cls.name, cls)
             if other is not cls:
                 raise DexdashError(

@@ -37,6 +37,7 @@ class Task(abc.ABC):
     """
 
     name: ClassVar[str]
+    description: ClassVar[str]  # one sentence, shown in the dashboard's task picker
     default_horizon: ClassVar[int]  # control steps
     extra_obs_keys: ClassVar[tuple[str, ...]] = ()  # beyond object_pos and object_quat
 

@@ -25,6 +25,7 @@ class LiftBox(Task):
     """Bimanual lift of a box too wide for one hand: success once it is 10 cm up."""
 
     name: ClassVar[str] = "lift_box"
+    description: ClassVar[str] = "Both palms squeeze a wide box and lift it 10 cm together."
     default_horizon: ClassVar[int] = 200
     half_size_m: tuple[float, float, float] = (0.07, 0.16, 0.11)
     mass_kg: float = 0.4

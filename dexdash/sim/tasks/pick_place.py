@@ -26,6 +26,7 @@ class PickPlace(Task):
     """The right hand moves a can into a bowl: success once the can rests inside it."""
 
     name: ClassVar[str] = "pick_place"
+    description: ClassVar[str] = "The right hand picks up a can and puts it into a bowl."
     default_horizon: ClassVar[int] = 300
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BOWL_POS,)
     can_radius_m: float = 0.028
