@@ -1,12 +1,12 @@
 """What a task is: the `Task` base class, the `Expert` it may provide, and `FreeBody`, a
-task object on a free joint (the box, the can)."""
+task object on a free joint (the box, the can), added to a spec by `add_free_body`."""
 
 from __future__ import annotations
 
 import abc
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -70,6 +70,18 @@ class Task(abc.ABC):
     def has_expert(cls) -> bool:
         """Whether the task defines `expert`."""
         return cls.expert is not Task.expert
+
+
+def add_free_body(
+    spec: mujoco.MjSpec, name: str, *, pos: Sequence[float], **geom: Any
+) -> mujoco.MjsBody:
+    """Add a task object on a free joint to the spec: body `name` at `pos`, its joint
+    `<name>_joint` (which `FreeBody.bind` finds) and its geom `<name>_geom`, made of the
+    keyword arguments `geom`. Returns the body, for more geoms."""
+    body = spec.worldbody.add_body(name=name, pos=list(pos))
+    body.add_freejoint(name=f"{name}_joint")
+    body.add_geom(name=f"{name}_geom", **geom)
+    return body
 
 
 @dataclass(frozen=True)

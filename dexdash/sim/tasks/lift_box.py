@@ -12,7 +12,7 @@ import numpy as np
 from dexdash.contract import ACTION_DIM, OBS_EEF_POS, OBS_EEF_QUAT, OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim import hand
 from dexdash.sim.rotations import angle_between, mat_to_quat, slerp, yaw_of
-from dexdash.sim.tasks.base import FreeBody, Task
+from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
 from dexdash.sim.tasks.phases import HAND_SLICES, PALM_SLICES, curled_hand
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
@@ -39,10 +39,10 @@ class LiftBox(Task):
         return TABLE_TOP_Z_M + self.half_size_m[2]
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        body = spec.worldbody.add_body(name="box", pos=[0.5, 0, self.rest_z_m])
-        body.add_freejoint(name="box_joint")
-        body.add_geom(
-            name="box_geom",
+        add_free_body(
+            spec,
+            "box",
+            pos=[0.5, 0, self.rest_z_m],
             type=mujoco.mjtGeom.mjGEOM_BOX,
             size=list(self.half_size_m),
             mass=self.mass_kg,

@@ -18,7 +18,7 @@ import numpy as np
 
 from dexdash import contract
 from dexdash.sim import hand
-from dexdash.sim.rotations import slerp
+from dexdash.sim.rotations import mat_to_quat, slerp
 
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
@@ -41,6 +41,19 @@ def curled_hand(
         q[base + 1], q[base + 2], q[base + 3] = mcp, pip, dip
     q[12:16] = thumb
     return q
+
+
+# Fingers and thumb curled round an object of 5-7 cm under the palm: it is caged between the
+# curled fingers and the thumb (radians: MCP, PIP, DIP of each finger, then thumb 12-15).
+CAGE_GRIP = curled_hand(1.0, 1.2, 1.2, (1.8, 0.0, 0.8, 0.8))
+
+
+def palm_down_quat(fingers_yaw_rad: float) -> np.ndarray:
+    """The palm orientation (wxyz) with the face down and the fingers pointing along the
+    horizontal direction at `fingers_yaw_rad` about the world z (0: along +x)."""
+    fingers = np.array([np.cos(fingers_yaw_rad), np.sin(fingers_yaw_rad), 0.0])
+    down = np.array([0.0, 0.0, -1.0])
+    return mat_to_quat(np.column_stack([fingers, np.cross(down, fingers), down]))
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import numpy as np
 
 from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBS_OBJECT_POS
 from dexdash.sim.rotations import mat_to_quat, yaw_quat
-from dexdash.sim.tasks.base import FreeBody, Task
+from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
 from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
@@ -44,10 +44,10 @@ class PickPlace(Task):
         return TABLE_TOP_Z_M + self.can_half_height_m
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        can = spec.worldbody.add_body(name="can", pos=[0.5, -0.15, self.can_rest_z_m])
-        can.add_freejoint(name="can_joint")
-        can.add_geom(
-            name="can_geom",
+        add_free_body(
+            spec,
+            "can",
+            pos=[0.5, -0.15, self.can_rest_z_m],
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
             size=[self.can_radius_m, self.can_half_height_m, 0],
             mass=self.can_mass_kg,
