@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from dexdash.cli import build_parser, main
+from dexdash.sim.tasks import task_names
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -215,7 +216,7 @@ def test_dexdash_error_becomes_exit_code_2_without_traceback():
 def test_dexdash_error_in_process(capsys):
     assert main(["collect", "--task", "nope", "--n", "1", "--seed", "0", "--out", "x.hdf5"]) == 2
     assert capsys.readouterr().err == (
-        "dexdash: error: unknown task 'nope'; valid: lift_box, pick_place\n"
+        f"dexdash: error: unknown task 'nope'; valid: {', '.join(task_names())}\n"
     )
 
 

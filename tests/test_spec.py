@@ -9,6 +9,7 @@ import pytest
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
+from dexdash.sim.tasks import task_names
 from dexdash.spec import EvalSpec
 
 
@@ -60,7 +61,10 @@ def test_values_are_normalised():
         ({"camera_height": 1}, "--camera_height must be >= 2"),
         ({"camera_names": ["agentview", "nose"]}, "unknown camera(s) 'nose'; valid: agentview"),
         ({"camera_names": []}, "needs at least one camera"),
-        ({"env": "stack_cubes"}, "--env: unknown env 'stack_cubes'; valid: lift_box, pick_place"),
+        (
+            {"env": "stack_cubes"},
+            f"--env: unknown env 'stack_cubes'; valid: {', '.join(task_names())}",
+        ),
         ({"env_kwargs": "{real: true}"}, "--env_kwargs must be a JSON object"),
         ({"env_kwargs": "[1, 2]"}, "--env_kwargs must be a JSON object"),
         ({"env_kwargs": {1: 2}}, "--env_kwargs keys must be str"),

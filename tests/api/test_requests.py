@@ -11,6 +11,7 @@ from urllib.parse import urlsplit
 import pytest
 
 from dexdash.contract import ACTION_DIM, CAMERAS
+from dexdash.sim.tasks import task_types
 from tests.helpers.server import EventReader, no_new_jobs, wait_for_job
 from tests.helpers.waiting import wait_for
 
@@ -202,7 +203,9 @@ def test_health_and_tasks(client):
     assert len(health["workers"]) == 2
     assert all(w["alive"] and w["pid"] for w in health["workers"])
     tasks = client.get("/api/tasks").json()
-    assert {t["name"] for t in tasks["tasks"]} == {"lift_box", "pick_place"}
+    assert [(t["name"], t["description"]) for t in tasks["tasks"]] == [
+        (name, cls.description) for name, cls in task_types().items()
+    ]
     assert tasks["cameras"] == list(CAMERAS)
     assert tasks["action_dim"] == ACTION_DIM
     layout = tasks["action_layout"]

@@ -218,7 +218,7 @@ def test_bad_action_leaves_the_state_untouched(env):
 
 
 def test_unknown_task_lists_the_valid_ones():
-    with pytest.raises(UnknownNameError, match="lift_box, pick_place"):
+    with pytest.raises(UnknownNameError, match=", ".join(task_names())):
         make_env("stack_cubes")
 
 

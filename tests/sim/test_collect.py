@@ -12,6 +12,7 @@ from dexdash.env import make_env_from_args
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.seeding import derive_seed
 from dexdash.sim.collect import collect_demos
+from dexdash.sim.tasks import task_names, task_types
 
 
 def test_collect_cli_writes_a_robomimic_file(tmp_path):
@@ -114,10 +115,10 @@ def test_collect_unknown_task_is_a_clear_error(tmp_path):
         check=False,
     )
     assert proc.returncode == 2
-    assert "unknown task 'nope'; valid: lift_box, pick_place" in proc.stderr
+    assert f"unknown task 'nope'; valid: {', '.join(task_names())}" in proc.stderr
 
 
-@pytest.mark.parametrize("task", ["lift_box", "pick_place"])
+@pytest.mark.parametrize("task", [n for n, cls in task_types().items() if cls.has_expert()])
 def test_demo_states_replay_exactly(tmp_path, task):
     out = tmp_path / f"{task}.hdf5"
     result = collect_demos(task=task, n=1, seed=3, out=out, progress=False)

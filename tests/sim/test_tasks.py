@@ -4,6 +4,7 @@ stepped with its expert; unknown names and clashes are errors that list the choi
 from __future__ import annotations
 
 import importlib
+import re
 import sys
 from pathlib import Path
 
@@ -135,22 +136,25 @@ def test_a_task_file_added_to_the_package_is_a_task_that_runs(task_dir, monkeypa
 
 
 def test_an_unknown_task_lists_the_tasks():
-    with pytest.raises(UnknownNameError, match=r"unknown task 'stack_cubes'; valid: lift_box"):
+    valid = re.escape(", ".join(task_names()))
+    with pytest.raises(UnknownNameError, match=f"unknown task 'stack_cubes'; valid: {valid}$"):
         make_task("stack_cubes")
 
 
 def test_an_unknown_task_lists_a_task_file_added_to_the_package(task_dir):
     write_task(task_dir, "resting_ball", BALL_TASK.format(name="resting_ball"))
-    with pytest.raises(UnknownNameError, match=r"valid: lift_box, pick_place, resting_ball$"):
+    assert "resting_ball" in task_names()
+    with pytest.raises(UnknownNameError, match=f"valid: {re.escape(', '.join(task_names()))}$"):
         make_task("stack_cubes")
 
 
 def test_a_task_without_an_expert_says_which_tasks_have_one(task_dir):
     write_task(task_dir, "resting_ball", BALL_TASK.format(name="resting_ball"))
+    with_expert = ", ".join(name for name, cls in task_types().items() if cls.has_expert())
     env = BimanualEnv("resting_ball")
     with pytest.raises(
         UnknownNameError,
-        match=r"unknown task with a scripted expert 'resting_ball'; valid: lift_box, pick_place$",
+        match=f"unknown task with a scripted expert 'resting_ball'; valid: {with_expert}$",
     ):
         make_expert(env)
     env.close()
