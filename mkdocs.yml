@@ -67,6 +67,10 @@ nav:
       - Tasks: concepts/tasks.md
       - The run plan: concepts/run-plan.md
       - The bundled demo policies: concepts/demo-policies.md
+  - Tasks:
+      - ball_collect: tasks/ball_collect.md
+      - handover: tasks/handover.md
+      - sponge_pick: tasks/sponge_pick.md
   - How-to guides:
       - Record demos and train: how-to/collect-and-train.md
       - Evaluate a robomimic or DexCap checkpoint: how-to/evaluate-checkpoint.md
