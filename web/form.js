@@ -36,9 +36,22 @@ export async function loadForm() {
   if (current) agent.value = current;
   setSweepMode($("#sweep-mode").checked);
   const task = $("#task-select");
-  task.replaceChildren(el("option", { value: "", text: "the checkpoint's" }), ...tasks.tasks.map((t) => el("option", { value: t.name, text: t.name })));
+  const chosen = task.value;
+  task.replaceChildren(
+    el("option", { value: "", text: "the checkpoint's" }),
+    ...tasks.tasks.map((t) => el("option", { value: t.name, text: t.name, title: t.description })),
+  );
+  task.value = chosen;
+  showTaskHint();
   const boxes = $("#camera-boxes");
   boxes.replaceChildren(...tasks.cameras.map((cam, i) => el("label", { class: "check" }, el("input", { type: "checkbox", name: "camera", value: cam, checked: i === 0 }), cam)));
+}
+
+/** Under the task picker: the chosen task's one-sentence description (from GET /api/tasks). */
+export function showTaskHint() {
+  const name = $("#task-select").value;
+  const task = state.tasks?.tasks.find((t) => t.name === name);
+  $("#task-hint").textContent = task ? task.description : "The task the checkpoint was trained on.";
 }
 
 /** Sweep mode: the agent list takes several choices (no upload among them), and the
