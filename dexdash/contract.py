@@ -42,6 +42,8 @@ HAND_CONVENTIONS = ("dexcap", "radians")
 DEXCAP_HAND_SCALE = 0.5
 
 CAMERAS = ("agentview", "top", "right_wrist", "left_wrist")
+# How the robot is drawn: Menagerie's Panda and LEAP meshes, or the primitive collision geoms.
+ROBOT_VISUALS = ("meshes", "primitive")
 
 # Observation keys every task provides (low-dim).
 OBS_EEF_POS = "robot0_eef_pos"  # (6,) right xyz, left xyz, metres, world frame

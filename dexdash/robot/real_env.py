@@ -44,7 +44,7 @@ from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
 from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
 from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotEStopped
 from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
-from dexdash.sim import hand
+from dexdash.sim import hand, robot_visuals
 from dexdash.sim.bimanual_env import check_action
 from dexdash.sim.options import SimEnvOptions
 from dexdash.sim.tasks import make_task
@@ -90,6 +90,7 @@ class RealBimanualEnv:
         pointcloud_camera: str = "agentview",
         pointcloud_points: int = 1024,
         real: bool = True,
+        robot_visual: str = "meshes",
         seed: int | None = None,
         connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
         step_timeout_s: float = DEFAULT_STEP_TIMEOUT_S,
@@ -102,6 +103,9 @@ class RealBimanualEnv:
                 "(or drop robot to run the simulator)"
             )
         check_cameras(*camera_names, pointcloud_camera)
+        # Checked only: the robot's frames are its cameras', and its twin is the model the
+        # agent sends (the sim driver's, drawn with meshes).
+        robot_visuals.check_robot_visual(robot_visual)
         self.robot = robot
         self.task = make_task(task)
         self.hand_convention = hand.check_convention(hand_convention)
@@ -350,7 +354,7 @@ class RealBimanualEnv:
 
         xml = self.model_xml
         if self._twin_model is None or self._twin_model[0] != xml:
-            model = mujoco.MjModel.from_xml_string(xml)
+            model = robot_visuals.model_from_xml(xml)
             self._twin_model = (xml, model, mujoco.MjData(model))
             self._twin_state = None
         _, model, data = self._twin_model

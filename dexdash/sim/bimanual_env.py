@@ -30,7 +30,7 @@ from dexdash.contract import (
 )
 from dexdash.env import check_cameras, check_render_args
 from dexdash.errors import ActionError, SimulationError
-from dexdash.sim import hand, robot, workcell
+from dexdash.sim import hand, robot, robot_visuals, workcell
 from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
 from dexdash.sim.ik import DifferentialIK
 from dexdash.sim.options import SimEnvOptions
@@ -79,6 +79,7 @@ class BimanualEnv:
         pointcloud_camera: str = "agentview",
         pointcloud_points: int = 1024,
         real: bool = False,
+        robot_visual: str = "meshes",
         seed: int | None = None,
     ) -> None:
         self.task = make_task(task)
@@ -95,6 +96,7 @@ class BimanualEnv:
         self.pointcloud_camera = pointcloud_camera
         self.pointcloud_points = int(pointcloud_points)
         self.real = bool(real)
+        self.robot_visual = robot_visuals.check_robot_visual(robot_visual)
         self._env_kwargs: dict[str, Any] = {
             "hand_convention": self.hand_convention,
             "camera_names": list(self.camera_names),
@@ -104,8 +106,9 @@ class BimanualEnv:
             "pointcloud_camera": self.pointcloud_camera,
             "pointcloud_points": self.pointcloud_points,
             "real": self.real,
+            "robot_visual": self.robot_visual,
         }
-        self._spec, model = workcell.build_model(self.task)
+        self._spec, model = workcell.build_model(self.task, robot_visual=self.robot_visual)
         self._xml: str | None = None
         self._load_model(model)
         self._renderers: dict[tuple[int, int], Any] = {}
@@ -181,7 +184,7 @@ class BimanualEnv:
         """Restore a state from `get_state()` (robomimic's playback contract)."""
         xml = state.get("model")
         if xml is not None and xml != self.model_xml:
-            self._load_model(mujoco.MjModel.from_xml_string(xml))
+            self._load_model(robot_visuals.model_from_xml(xml))
             self._xml = xml
         states = np.asarray(state["states"], dtype=np.float64).ravel()
         if states.size != self._state_size:

@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
-from dexdash.contract import CAMERAS, HAND_CONVENTIONS
+from dexdash.contract import CAMERAS, HAND_CONVENTIONS, ROBOT_VISUALS
 
 __all__ = [
     "MAX_CAMERA_SIZE",
@@ -29,6 +29,7 @@ MAX_SEED = 2**63 - 1  # what a seed can be stored as (SQLite's INTEGER)
 
 Camera = Literal[CAMERAS]  # type: ignore[valid-type]
 HandConvention = Literal[HAND_CONVENTIONS]  # type: ignore[valid-type]
+RobotVisual = Literal[ROBOT_VISUALS]  # type: ignore[valid-type]
 Pixels = Annotated[StrictInt, Field(ge=1, le=MAX_CAMERA_SIZE)]
 
 
@@ -45,4 +46,5 @@ class SimEnvOptions(BaseModel):
     pointcloud_camera: Camera = "agentview"
     pointcloud_points: Annotated[StrictInt, Field(ge=1, le=MAX_POINTCLOUD_POINTS)] = 1024
     real: StrictBool = False
+    robot_visual: RobotVisual = "meshes"
     seed: Annotated[StrictInt, Field(ge=0, le=MAX_SEED)] | None = None

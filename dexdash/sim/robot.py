@@ -1,7 +1,8 @@
 """The bimanual robot built in code with `mujoco.MjSpec`: two Franka Panda arms, two LEAP hands.
 
 Every number comes from the public models (Menagerie's `panda_nohand.xml`, the LEAP hand
-MJCF of mink's examples); links are primitive geoms so nothing is loaded from disk.
+MJCF of mink's examples); links are primitive geoms, which carry the masses and the
+contacts. `dexdash.sim.robot_visuals` dresses them in Menagerie's meshes for the cameras.
 
 Naming, for a side `s` in ("right", "left"):
 - arm joints and actuators `s_joint1` .. `s_joint7`;

@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
-from dexdash.sim import robot
+from dexdash.contract import SIDES
+from dexdash.sim import robot, robot_visuals
 
 if TYPE_CHECKING:
     from dexdash.sim.tasks.base import Task
@@ -111,10 +112,15 @@ def look_at(
     parent.add_camera(name=name, pos=list(eye_arr), xyaxes=[*right, *cam_up], fovy=fovy)
 
 
-def build_model(task: Task) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
-    """Compile the robot, the workcell and the task's objects into one model."""
+def build_model(
+    task: Task, *, robot_visual: str = "meshes"
+) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
+    """Compile the robot (drawn as `robot_visual` says), the workcell and the task's objects
+    into one model."""
     spec = robot.new_spec(f"dexdash_{task.name}")
     add_workcell(spec)
     robot.add_bimanual_robot(spec, base_z_m=TABLE_TOP_Z_M)
+    if robot_visuals.check_robot_visual(robot_visual) == "meshes":
+        robot_visuals.add_robot_meshes(spec, SIDES)
     task.add_objects(spec)
     return spec, spec.compile()
