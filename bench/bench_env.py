@@ -1,15 +1,18 @@
 """Benchmark of the MuJoCo bimanual environment: step rate, overhead, rendering, expert.
 
 Run from the repository root: `python bench/bench_env.py [--quick] [--repeats N] [--seeds N]`.
-It prints the machine, the exact command and four tables:
+It prints the machine, the exact command and four tables, for every task of
+`dexdash.sim.task_names()` (or `--tasks`):
 
-1. Step rate. For each task, `--episodes` scripted-expert episodes (seeds
-   `derive_seed(0, j)`, each until done or `env.task.default_horizon`) are played, so the
-   contacts are those of a real grasp. Only the `env.step` calls are timed (one
+1. Step rate, the robot drawn with meshes (`robot_visual="meshes"`, the default) and with
+   primitives, side by side. For each task and look, `--episodes` scripted-expert episodes
+   (seeds `derive_seed(0, j)`, each until done or `env.task.default_horizon`) are played,
+   so the contacts are those of a real grasp. Only the `env.step` calls are timed (one
    `perf_counter` pair around each call); the expert's own time is outside the timer.
-   One warm-up repeat is discarded, then `--repeats` repeats; each gives
-   steps / sum(step times). The episodes are deterministic, so every repeat does the same
-   work and the spread between repeats is the machine's noise.
+   One warm-up repeat is discarded, then `--repeats` repeats, the two looks alternating
+   which goes first; each gives steps / sum(step times). The episodes are deterministic
+   (and the same physics in both looks), so every repeat does the same work and the
+   spread between repeats is the machine's noise; the meshes should cost nothing here.
 
 2. Overhead over bare physics (target: env.step at most 1.3x the bare physics). One expert
    episode per task is recorded: the full physics state before each step
@@ -28,13 +31,15 @@ It prints the machine, the exact command and four tables:
    sum(a) / sum(b) over all states; the table shows the median and each repeat.
 
 3. Rendering. `env.render(height, width, camera_name="agentview")` at 256x256 and
-   512x512 (update_scene + render + pixel read-back) on the CPU (MUJOCO_GL=egl, Mesa). The
-   env keeps one renderer per size; its creation and first frame are the excluded
-   warm-up. Each repeat renders `--frames` frames per size (sizes interleaved); a repeat's
-   figure is its mean ms per frame. Side by side in the same repeats, the same scene is
-   rendered by a `mujoco.Renderer` of a copy of the model with MuJoCo's default facets
-   for round geoms (`visual.quality` numslices 28, numstacks 16; the env's model has
-   16 x 10): the ratio is what those facets cost.
+   512x512 (update_scene + render + pixel read-back) on the CPU (MUJOCO_GL=egl, Mesa), of
+   the same scene (an expert's state after a few steps) drawn three ways, side by side in
+   the same repeats, their order rotating: the env with meshes (target: at most
+   `FRAME_RATIO_TARGET` x the primitive frame at 256x256), the env with primitives, and a
+   `mujoco.Renderer` of a copy of the primitive model with MuJoCo's default facets for
+   round geoms (`visual.quality` numslices 28, numstacks 16; the env's model has 16 x 10:
+   that ratio is what those facets cost). Each env keeps one renderer per size; its
+   creation and first frame are the excluded warm-up. Each repeat renders `--frames`
+   frames per size and look; a repeat's figure is its mean ms per frame.
 
 4. Expert success (target: at least 90%). `--seeds` episodes per task with seeds
    `derive_seed(0, i)`, horizon `env.task.default_horizon`; success means the env returned
@@ -81,6 +86,7 @@ from dexdash.sim.tasks import make_expert, task_names
 
 BASE_SEED = 0
 RATIO_TARGET = 1.3  # env.step / bare physics, at most
+FRAME_RATIO_TARGET = 2.0  # a 256x256 frame with meshes / with primitives, at most
 SUCCESS_TARGET = 0.90  # expert success rate, at least
 RENDER_SIZES_PX = (256, 512)
 RENDER_CAMERA = "agentview"
@@ -92,11 +98,20 @@ MUJOCO_DEFAULT_FACETS = (28, 16)  # visual.quality numslices, numstacks
 # -- results ------------------------------------------------------------------------------
 
 
+LOOKS = ("meshes", "primitive")  # robot_visual
+
+
 @dataclass(frozen=True)
 class StepRate:
     task: str
     steps_per_repeat: int
-    steps_per_s: tuple[float, ...]  # one per repeat
+    steps_per_s: tuple[float, ...]  # one per repeat, the robot drawn with meshes
+    primitive_steps_per_s: tuple[float, ...]  # the same repeats, drawn with primitives
+
+    @property
+    def mesh_ratio(self) -> float:
+        """ms per step with meshes / with primitives: the ratio of the medians."""
+        return statistics.median(self.primitive_steps_per_s) / statistics.median(self.steps_per_s)
 
 
 @dataclass(frozen=True)
@@ -113,8 +128,14 @@ class Overhead:
 class RenderCost:
     task: str
     size_px: int
-    ms_per_frame: tuple[float, ...]  # one per repeat
-    default_facets_ms: tuple[float, ...]  # the same, with MuJoCo's default 28 x 16 facets
+    ms_per_frame: tuple[float, ...]  # one per repeat, the robot drawn with meshes
+    primitive_ms: tuple[float, ...]  # the same repeats, drawn with primitives
+    default_facets_ms: tuple[float, ...]  # primitives with MuJoCo's default 28 x 16 facets
+
+    @property
+    def mesh_ratio(self) -> float:
+        """Meshes / primitives: the ratio of the medians."""
+        return statistics.median(self.ms_per_frame) / statistics.median(self.primitive_ms)
 
 
 @dataclass(frozen=True)
@@ -202,21 +223,23 @@ def _timed_episode(env: BimanualEnv, seed: int) -> tuple[int, float]:
 
 
 def bench_step_rate(task: str, *, repeats: int, episodes: int) -> StepRate:
-    env = make_env(task)
+    envs = {look: make_env(task, robot_visual=look) for look in LOOKS}
     seeds = [derive_seed(BASE_SEED, j) for j in range(episodes)]
-    rates: list[float] = []
+    rates: dict[str, list[float]] = {look: [] for look in LOOKS}
     steps_per_repeat = 0
     for r in range(repeats + 1):  # repeat 0 is the warm-up
-        steps, seconds = 0, 0.0
-        for seed in seeds:
-            n, s = _timed_episode(env, seed)
-            steps += n
-            seconds += s
-        if r > 0:
-            rates.append(steps / seconds)
-            steps_per_repeat = steps
-    env.close()
-    return StepRate(task, steps_per_repeat, tuple(rates))
+        for look in LOOKS if r % 2 == 0 else LOOKS[::-1]:
+            steps, seconds = 0, 0.0
+            for seed in seeds:
+                n, s = _timed_episode(envs[look], seed)
+                steps += n
+                seconds += s
+            if r > 0:
+                rates[look].append(steps / seconds)
+                steps_per_repeat = steps
+    for env in envs.values():
+        env.close()
+    return StepRate(task, steps_per_repeat, tuple(rates["meshes"]), tuple(rates["primitive"]))
 
 
 # -- 2. overhead over bare physics --------------------------------------------------------
@@ -304,41 +327,50 @@ def bench_render(task: str, *, repeats: int, frames: int) -> list[RenderCost]:
     expert.start_episode()
     for _ in range(RENDER_SCENE_STEPS):
         obs, *_ = env.step(expert(obs))
-    default_model = copy.copy(env.model)
+    primitive = make_env(task, robot_visual="primitive")
+    primitive.reset_to({"states": env.get_state()["states"]})  # the same scene, its own model
+    default_model = copy.copy(primitive.model)
     default_model.vis.quality.numslices = MUJOCO_DEFAULT_FACETS[0]
     default_model.vis.quality.numstacks = MUJOCO_DEFAULT_FACETS[1]
     default_renderers = {s: mujoco.Renderer(default_model, s, s) for s in RENDER_SIZES_PX}
 
-    def render_env(size: int) -> None:
-        env.render(height=size, width=size, camera_name=RENDER_CAMERA)
-
     def render_default(size: int) -> None:
         renderer = default_renderers[size]
-        renderer.update_scene(env.data, camera=RENDER_CAMERA)
+        renderer.update_scene(primitive.data, camera=RENDER_CAMERA)
         renderer.render()
 
+    renders = {
+        "meshes": lambda size: env.render(height=size, width=size, camera_name=RENDER_CAMERA),
+        "primitive": lambda size: primitive.render(
+            height=size, width=size, camera_name=RENDER_CAMERA
+        ),
+        "default": render_default,
+    }
     for size in RENDER_SIZES_PX:  # warm-up: renderer creation and the first frame
-        render_env(size)
-        render_default(size)
-    per_size: dict[int, list[float]] = {size: [] for size in RENDER_SIZES_PX}
-    per_size_default: dict[int, list[float]] = {size: [] for size in RENDER_SIZES_PX}
+        for render in renders.values():
+            render(size)
+    figures = {(size, kind): [] for size in RENDER_SIZES_PX for kind in renders}
+    kinds = list(renders)
     for k in range(repeats):
         for size in RENDER_SIZES_PX:
-            timed = [
-                (per_size[size], lambda s=size: render_env(s)),
-                (per_size_default[size], lambda s=size: render_default(s)),
-            ]
-            for figures, render in timed if k % 2 == 0 else timed[::-1]:
+            for kind in kinds[k % 3 :] + kinds[: k % 3]:
                 t0 = time.perf_counter()
                 for _ in range(frames):
-                    render()
-                figures.append(1e3 * (time.perf_counter() - t0) / frames)
+                    renders[kind](size)
+                figures[size, kind].append(1e3 * (time.perf_counter() - t0) / frames)
     for renderer in default_renderers.values():
         renderer.close()
     env.close()
+    primitive.close()
     return [
-        RenderCost(task, size, tuple(ms), tuple(per_size_default[size]))
-        for size, ms in per_size.items()
+        RenderCost(
+            task,
+            size,
+            tuple(figures[size, "meshes"]),
+            tuple(figures[size, "primitive"]),
+            tuple(figures[size, "default"]),
+        )
+        for size in RENDER_SIZES_PX
     ]
 
 
@@ -441,18 +473,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"step-rate repeat, {args.frames} frame(s) per render repeat, {args.seeds} expert seeds"
     )
 
-    machine.section("1. env.step rate, no rendering (expert-driven episodes; only env.step timed)")
+    machine.section(
+        "1. env.step rate, no rendering, meshes vs primitives side by side "
+        "(expert-driven episodes; only env.step timed)"
+    )
     rates = [bench_step_rate(t, repeats=args.repeats, episodes=args.episodes) for t in args.tasks]
     print(
         machine.table(
-            ["task", "steps/repeat", "steps/s median (min-max)", "ms/step", "repeats (steps/s)"],
+            [
+                "task",
+                "steps/repeat",
+                "meshes steps/s median (min-max)",
+                "ms/step",
+                "primitives steps/s median (min-max)",
+                "ms/step",
+                "meshes / primitives (ms)",
+            ],
             [
                 [
                     r.task,
                     str(r.steps_per_repeat),
                     _median_spread(r.steps_per_s, ".0f"),
                     f"{1e3 / statistics.median(r.steps_per_s):.2f}",
-                    _each(r.steps_per_s, ".0f"),
+                    _median_spread(r.primitive_steps_per_s, ".0f"),
+                    f"{1e3 / statistics.median(r.primitive_steps_per_s):.2f}",
+                    f"{r.mesh_ratio:.3f}",
                 ]
                 for r in rates
             ],
@@ -489,7 +534,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     )
 
-    machine.section(f"3. CPU render, camera {RENDER_CAMERA} (warm-up excluded)")
+    machine.section(
+        f"3. CPU render, camera {RENDER_CAMERA}, meshes vs primitives side by side "
+        f"(warm-up excluded; target at 256x256: meshes <= {FRAME_RATIO_TARGET}x primitives)"
+    )
     renders = [
         c for t in args.tasks for c in bench_render(t, repeats=args.repeats, frames=args.frames)
     ]
@@ -498,19 +546,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             [
                 "task",
                 "size",
-                "ms/frame median (min-max)",
-                "repeats (ms/frame)",
-                "28x16 facets (ms/frame)",
-                "28x16 / env",
+                "meshes ms/frame median (min-max)",
+                "primitives ms/frame median (min-max)",
+                "meshes / primitives",
+                "repeats (meshes ms/frame)",
+                "primitives, 28x16 facets",
+                "28x16 / primitives",
             ],
             [
                 [
                     c.task,
                     f"{c.size_px}x{c.size_px}",
                     _median_spread(c.ms_per_frame, ".1f"),
+                    _median_spread(c.primitive_ms, ".1f"),
+                    f"{c.mesh_ratio:.2f}",
                     _each(c.ms_per_frame, ".1f"),
                     _median_spread(c.default_facets_ms, ".1f"),
-                    f"{sum(c.default_facets_ms) / sum(c.ms_per_frame):.2f}",
+                    f"{sum(c.default_facets_ms) / sum(c.primitive_ms):.2f}",
                 ]
                 for c in renders
             ],
@@ -551,6 +603,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         ratio = statistics.median(o.ratios)
         verdict = "met" if ratio <= RATIO_TARGET else "MISSED"
         print(f"{o.task:<12} env.step / bare physics {ratio:.3f}x <= {RATIO_TARGET}x: {verdict}")
+    for c in renders:
+        if c.size_px == 256:
+            verdict = "met" if c.mesh_ratio <= FRAME_RATIO_TARGET else "MISSED"
+            print(
+                f"{c.task:<12} 256x256 frame, meshes / primitives {c.mesh_ratio:.2f}x "
+                f"<= {FRAME_RATIO_TARGET}x: {verdict}"
+            )
     for e in experts:
         verdict = "met" if e.rate >= SUCCESS_TARGET else "MISSED"
         print(f"{e.task:<12} expert success {e.rate:.0%} >= {SUCCESS_TARGET:.0%}: {verdict}")

@@ -1,19 +1,27 @@
-"""The package as users get it: the listed packages are the tree's, and `dexdash serve` serves
-the dashboard page (the repository's top-level `web/`) from a wheel install and from this
-(editable or source) install."""
+"""The package as users get it: the listed packages are the tree's, the wheel carries the
+robot's meshes with their licenses and stays small, and `dexdash serve` serves the dashboard
+page (the repository's top-level `web/`) from a wheel install and from this (editable or
+source) install."""
 
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
+import pytest
+
 from dexdash.api.app import web_dir
+from dexdash.sim import robot_visuals
 from tests.helpers.server import serve_process
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE_FILES = ("index.html", "app.js", "style.css", "operator.html", "operator_view.js", "health.js")
+# The wheel is 16.0 MiB: mostly the two bundled demo checkpoints; the robot's meshes and
+# licenses are 0.37 MB, 0.13 MB compressed.
+MAX_WHEEL_MB = 30
 
 
 def _path_of(name: str) -> str:
@@ -40,14 +48,28 @@ def test_this_install_serves_the_page_from_the_repository(client):
         assert response.content == (REPO / "web" / name).read_bytes()
 
 
-def test_a_wheel_install_serves_the_page(tmp_path):
-    wheels = tmp_path / "wheels"
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    wheels = tmp_path_factory.mktemp("wheels")
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
          "-w", str(wheels), str(REPO)],
-        check=True, cwd=tmp_path,
+        check=True, cwd=wheels,
     )  # fmt: skip
-    (wheel,) = wheels.glob("dexdash-*.whl")
+    (built,) = wheels.glob("dexdash-*.whl")
+    return built
+
+
+def test_the_wheel_carries_the_robot_meshes_and_their_licenses(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    shipped = sorted(p.name for p in robot_visuals.ASSET_DIR.iterdir())
+    assert {"LICENSE.franka_emika_panda", "LICENSE.leap_hand", "NOTICE.md"} <= set(shipped)
+    assert {f"dexdash/sim/assets/robot/{name}" for name in shipped} <= names
+    assert len(robot_visuals.mesh_assets()) == 27
+    assert wheel.stat().st_size < MAX_WHEEL_MB * 2**20, f"{wheel.stat().st_size / 2**20:.1f} MB"
+
+
+def test_a_wheel_install_serves_the_page(wheel, tmp_path):
     target = tmp_path / "site"
     subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),

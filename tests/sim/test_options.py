@@ -49,3 +49,6 @@ def test_check_env_args_names_each_bad_kwarg_and_what_the_env_takes():
     )
     with pytest.raises(SpecError, match="pointcloud_camera"):
         check_env_args({**env_args, "env_kwargs": {"pointcloud_camera": "nope"}})
+    with pytest.raises(SpecError, match="robot_visual: Input should be 'meshes' or 'primitive'"):
+        check_env_args({**env_args, "env_kwargs": {"robot_visual": "fancy"}})
+    check_env_args({**env_args, "env_kwargs": {"robot_visual": "primitive"}})
