@@ -39,7 +39,8 @@ It prints the machine, the exact command and four tables, for every task of
    round geoms (`visual.quality` numslices 28, numstacks 16; the env's model has 16 x 10:
    that ratio is what those facets cost). Each env keeps one renderer per size; its
    creation and first frame are the excluded warm-up. Each repeat renders `--frames`
-   frames per size and look; a repeat's figure is its mean ms per frame.
+   frames per size and look; a repeat's figure is its mean ms per frame, and the
+   meshes / primitives ratio is the median of the repeats' ratios.
 
 4. Expert success (target: at least 90%). `--seeds` episodes per task with seeds
    `derive_seed(0, i)`, horizon `env.task.default_horizon`; success means the env returned
@@ -133,9 +134,13 @@ class RenderCost:
     default_facets_ms: tuple[float, ...]  # primitives with MuJoCo's default 28 x 16 facets
 
     @property
+    def mesh_ratios(self) -> tuple[float, ...]:
+        """Meshes / primitives, per repeat (rendered back to back: the load falls on both)."""
+        return tuple(m / p for m, p in zip(self.ms_per_frame, self.primitive_ms, strict=True))
+
+    @property
     def mesh_ratio(self) -> float:
-        """Meshes / primitives: the ratio of the medians."""
-        return statistics.median(self.ms_per_frame) / statistics.median(self.primitive_ms)
+        return statistics.median(self.mesh_ratios)
 
 
 @dataclass(frozen=True)
@@ -548,7 +553,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "size",
                 "meshes ms/frame median (min-max)",
                 "primitives ms/frame median (min-max)",
-                "meshes / primitives",
+                "meshes / primitives median (min-max)",
                 "repeats (meshes ms/frame)",
                 "primitives, 28x16 facets",
                 "28x16 / primitives",
@@ -559,7 +564,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"{c.size_px}x{c.size_px}",
                     _median_spread(c.ms_per_frame, ".1f"),
                     _median_spread(c.primitive_ms, ".1f"),
-                    f"{c.mesh_ratio:.2f}",
+                    _median_spread(c.mesh_ratios, ".2f"),
                     _each(c.ms_per_frame, ".1f"),
                     _median_spread(c.default_facets_ms, ".1f"),
                     f"{sum(c.default_facets_ms) / sum(c.primitive_ms):.2f}",
