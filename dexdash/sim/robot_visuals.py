@@ -31,6 +31,8 @@ COLLISION_GROUP = 3
 
 @dataclass(frozen=True)
 class Shade:
+    """A material of the meshes."""
+
     name: str
     rgba: tuple[float, float, float, float]
     specular: float = 0.5
@@ -38,7 +40,7 @@ class Shade:
 
 
 # The Panda's white and dark grey, the LEAP's black; the fingertip pads in the side's colour
-# of the primitive look, so the hands tell apart in a frame.
+# of the primitive look, so that a frame tells the two hands apart.
 SHADES = (
     Shade("panda_light", (0.92, 0.93, 0.94, 1.0)),
     Shade("panda_dark", (0.25, 0.25, 0.27, 1.0)),
