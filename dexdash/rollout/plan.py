@@ -201,10 +201,16 @@ class RunPlan:
         return cls(**values)
 
 
+# The look of an agent's recorded env whose kwargs predate `robot_visual`: the primitive
+# robot it was recorded in (a vision policy trained there sees what it was trained on).
+RECORDED_BEFORE_MESHES = {"robot_visual": "primitive"}
+
+
 def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
-    """The env args of a run: the agent's `env_metadata`, with `--env` replacing the task,
-    `--env_kwargs` updating its kwargs and `--robot` adding the robot agent's address (a
-    SpecError when no task is known)."""
+    """The env args of a run: the agent's `env_metadata` (kwargs recorded before the robot
+    had meshes keep the primitive look), with `--env` replacing the task, `--env_kwargs`
+    updating its kwargs and `--robot` adding the robot agent's address (a SpecError when no
+    task is known)."""
     from dexdash.contract import DEXDASH_ENV_TYPE
     from dexdash.sim.tasks import task_names
 
@@ -216,11 +222,14 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
                 f"(valid: {', '.join(task_names())})"
             )
         meta = {"env_name": spec.env, "type": DEXDASH_ENV_TYPE, "env_kwargs": {}}
+        recorded: dict[str, Any] = {}
+    else:
+        recorded = {**RECORDED_BEFORE_MESHES, **(meta.get("env_kwargs") or {})}
     needs = _obs_env_kwargs(info)
     env_args = {
         "env_name": meta["env_name"] if spec.env is None else spec.env,
         "type": meta.get("type", DEXDASH_ENV_TYPE),
-        "env_kwargs": {**(meta.get("env_kwargs") or {}), **needs, **spec.env_kwargs},
+        "env_kwargs": {**recorded, **needs, **spec.env_kwargs},
     }
     _check_obs_env_kwargs(needs, env_args["env_kwargs"])
     if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)

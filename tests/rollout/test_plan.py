@@ -40,11 +40,41 @@ def test_the_checkpoint_env_with_the_flags_applied():
     assert plan.env_args == {
         "env_name": "pick_place",
         "type": DEXDASH_ENV_TYPE,
-        "env_kwargs": {"hand_convention": "dexcap", "camera_height": 64},
+        "env_kwargs": {
+            "robot_visual": "primitive",  # ENV_META was recorded before the meshes
+            "hand_convention": "dexcap",
+            "camera_height": 64,
+        },
     }
     assert plan.task == "pick_place" and not plan.real and plan.env_mismatch is None
     assert plan.seed == 4 and plan.episode_seed(3) == derive_seed(4, 3)
     assert plan.algo_name == "bc" and plan.agent == plan.agent_name == "model.pth"
+
+
+def test_an_agent_env_recorded_before_the_meshes_keeps_the_primitive_look():
+    recorded = {**ENV_META, "env_kwargs": {"robot_visual": "meshes"}}
+    assert plan_run(EvalSpec(agent="m.pth"), _info(env_metadata=recorded)).env_args[
+        "env_kwargs"
+    ] == {"robot_visual": "meshes"}
+    old = plan_run(EvalSpec(agent="m.pth"), _info()).env_args["env_kwargs"]
+    assert old["robot_visual"] == "primitive"
+    asked = EvalSpec(agent="m.pth", env_kwargs={"robot_visual": "meshes"})
+    assert plan_run(asked, _info()).env_args["env_kwargs"]["robot_visual"] == "meshes"
+    # An agent that names no env gets the env's own default look.
+    fresh = plan_run(EvalSpec(agent="m.pth", env="lift_box"), _info(env_metadata=None))
+    assert "robot_visual" not in fresh.env_args["env_kwargs"]
+
+
+def test_the_bundled_demos_run_in_the_look_they_were_trained_in():
+    from dexdash.policy.agents.loader import read_agent_info
+    from dexdash.policy.agents.ref import DEMO, DEMO_VISION
+
+    looks = {}
+    for agent in (DEMO, DEMO_VISION):
+        plan = plan_run(EvalSpec(agent=agent), read_agent_info(agent))
+        looks[agent] = plan.env_args["env_kwargs"]["robot_visual"]
+    # The state demo sees no pixels; the vision demo's clouds were of the primitive robot.
+    assert looks == {DEMO: "meshes", DEMO_VISION: "primitive"}
 
 
 def test_the_horizon_comes_from_the_flag_then_the_checkpoint_then_the_task():
