@@ -149,6 +149,22 @@ def test_argument_errors_exit_in_process(capsys):
     assert "required" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--port", "0"], "argument --port: must be >= 1; got 0"),
+        (["--workers", "two"], "argument --workers: expected an integer; got 'two'"),
+        (["--min_free_mb", "-1"], "argument --min_free_mb: must be MB >= 0; got -1"),
+        (["--min_free_mb", "lots"], "argument --min_free_mb: expected MB (a number); got 'lots'"),
+    ],
+)
+def test_serve_refuses_bad_numbers_naming_what_is_allowed(capsys, flags, message):
+    with pytest.raises(SystemExit) as exc_info:
+        build_parser().parse_args(["serve", *flags])
+    assert exc_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
 def test_collect_arguments_parse():
     args = build_parser().parse_args(
         ["collect", "--task", "lift_box", "--n", "5", "--seed", "3", "--out", "demos.hdf5"]

@@ -71,32 +71,14 @@ def dashboard_url(server: Any) -> str | None:
     return None
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer; got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1; got {value}")
-    return value
-
-
-def _free_mb(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected MB (a number); got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be MB >= 0; got {text}")
-    return value
-
-
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of `dexdash serve`."""
+    from dexdash.cli.args import count_type, float_at_least
+
     parser.add_argument("--host", help="address to listen on (default: 127.0.0.1)")
-    parser.add_argument("--port", type=_positive, help="port (default: 8000)")
+    parser.add_argument("--port", type=count_type, help="port (default: 8000)")
     parser.add_argument(
-        "--workers", type=_positive, help="worker processes (default: cores - 1, at least 1)"
+        "--workers", type=count_type, help="worker processes (default: cores - 1, at least 1)"
     )
     parser.add_argument(
         "--runs_dir", help="where the job store and every job's files live (default: ./runs)"
@@ -153,7 +135,7 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--min_free_mb",
-        type=_free_mb,
+        type=float_at_least(0, unit="MB"),
         metavar="MB",
         help="free space the runs directory keeps: below it workers stop claiming and new "
         "jobs are refused (507) until space is freed (default: 500)",

@@ -1,24 +1,114 @@
 """The `dexdash` command line: parses arguments and calls the library.
 
-Subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py` flags; with
-`--server` as a job of a server) and `label` (`dexdash.cli.eval_cmd`), `collect` and `train`
-(`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`), `serve-policy` (a
-checkpoint over openpi's websocket protocol, `dexdash.cli.serve_policy_cmd`) and `serve`
-(the evaluation server, `dexdash.api.serve`).
+`COMMANDS` lists the subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py`
+flags; with `--server` as a job of a server) and `label` (`dexdash.cli.eval_cmd`), `collect`
+and `train` (`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`),
+`serve-policy` (a checkpoint over openpi's websocket protocol,
+`dexdash.cli.serve_policy_cmd`) and `serve` (the evaluation server, `dexdash.api.serve`).
+A command's module adds its flags and runs it; a new command is a module and an entry here.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 
-from dexdash.cli.data_cmd import add_data_parsers
-from dexdash.cli.eval_cmd import add_eval_parser, add_label_parser
-from dexdash.cli.robot_cmd import add_robot_agent_parser
-from dexdash.cli.serve_policy_cmd import add_serve_policy_parser
+from dexdash.cli.data_cmd import add_collect_arguments, add_train_arguments, run_collect, run_train
+from dexdash.cli.eval_cmd import add_eval_arguments, add_label_arguments, run_eval, run_label
+from dexdash.cli.robot_cmd import add_robot_agent_arguments, run_robot_agent
+from dexdash.cli.serve_policy_cmd import add_serve_policy_arguments, run_serve_policy
 from dexdash.errors import DexdashError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["COMMANDS", "Command", "build_parser", "main"]
+
+
+@dataclass(frozen=True)
+class Command:
+    """A subcommand: its name, the line `dexdash --help` shows for it, the description its
+    own `--help` starts with, what adds its flags and what runs it (the exit code)."""
+
+    name: str
+    help: str
+    description: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def _add_serve_arguments(parser: argparse.ArgumentParser) -> None:
+    from dexdash.api.serve import add_serve_arguments  # the server's modules load when used
+
+    add_serve_arguments(parser)
+
+
+def _run_serve(args: argparse.Namespace) -> int:
+    from dexdash.api.serve import run_serve
+
+    return run_serve(args)
+
+
+COMMANDS = (
+    Command(
+        "eval",
+        help="evaluate a policy (the flags of robomimic's run_trained_agent.py)",
+        description="Roll out a trained agent and write robomimic's outputs (video, HDF5 "
+        "rollouts, JSON stats). Takes run_trained_agent.py's flags, DexCap's additions "
+        "and dexdash's own; the averaged stats print as JSON at the end.",
+        add_arguments=add_eval_arguments,
+        run=run_eval,
+    ),
+    Command(
+        "label",
+        help="answer a server job's success prompt (yes/no), or correct a past label",
+        description="Answer the pending 'success? (y/n)' prompt of a real-robot job on a "
+        "dexdash server, or with --episode correct the label of a finished episode (the "
+        "server keeps every label with who gave it and when).",
+        add_arguments=add_label_arguments,
+        run=run_label,
+    ),
+    Command(
+        "robot-agent",
+        help="serve a robot (or the simulator standing in for one) to real-robot evaluations",
+        description="Run beside the robot and own its hardware: serves `dexdash eval --robot "
+        "HOST:PORT` and real-robot jobs, enforcing workspace, speed and hand limits, the "
+        "control rate, action deadlines, the e-stop and the controller's heartbeat.",
+        add_arguments=add_robot_agent_arguments,
+        run=run_robot_agent,
+    ),
+    Command(
+        "serve-policy",
+        help="serve an agent over openpi's websocket protocol (for ws:// agents)",
+        description="Serve a checkpoint (a .pth path, 'demo', an http(s) URL or hf://...) "
+        "over openpi's websocket protocol: `dexdash eval --agent ws://HOST:PORT` and openpi "
+        "clients evaluate it. Requests of many clients that arrive together are answered "
+        "by one forward.",
+        add_arguments=add_serve_policy_arguments,
+        run=run_serve_policy,
+    ),
+    Command(
+        "collect",
+        help="record scripted expert demos into a robomimic HDF5 file",
+        description="Record scripted expert demos into a robomimic HDF5 file.",
+        add_arguments=add_collect_arguments,
+        run=run_collect,
+    ),
+    Command(
+        "train",
+        help="train a policy on a robomimic HDF5 dataset",
+        description="Train a policy on a robomimic HDF5 dataset and write checkpoints.",
+        add_arguments=add_train_arguments,
+        run=run_train,
+    ),
+    Command(
+        "serve",
+        help="run the evaluation server (JSON API, worker pool)",
+        description="Run the evaluation server: a JSON API over a queue of rollout jobs "
+        "and a pool of worker processes.",
+        add_arguments=_add_serve_arguments,
+        run=_run_serve,
+    ),
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,22 +118,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluation service for learned bimanual dexterous manipulation policies.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    add_eval_parser(commands)
-    add_label_parser(commands)
-    add_robot_agent_parser(commands)
-    add_serve_policy_parser(commands)
-
-    add_data_parsers(commands)
-
-    serve = commands.add_parser(
-        "serve",
-        help="run the evaluation server (JSON API, worker pool)",
-        description="Run the evaluation server: a JSON API over a queue of rollout jobs "
-        "and a pool of worker processes.",
-    )
-    from dexdash.api.serve import add_serve_arguments
-
-    add_serve_arguments(serve)
+    for command in COMMANDS:
+        sub = commands.add_parser(command.name, help=command.help, description=command.description)
+        command.add_arguments(sub)
+        # `parser`: a command's own usage errors (`args.parser.error`) name its flags.
+        sub.set_defaults(run=command.run, parser=sub)
     return parser
 
 

@@ -8,10 +8,13 @@ import contextlib
 import json
 import sys
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, TypeVar
 
 __all__ = [
     "count_type",
+    "flag_values",
+    "float_at_least",
     "int_at_least",
     "json_object",
     "positive_float",
@@ -19,13 +22,19 @@ __all__ = [
     "seed_type",
 ]
 
+Number = TypeVar("Number", int, float)
+
+
+def _converted(text: str, kind: Callable[[str], Number], expected: str) -> Number:
+    try:
+        return kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}; got {text!r}") from None
+
 
 def int_at_least(minimum: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer; got {text!r}") from None
+        value = _converted(text, int, "an integer")
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}; got {value}")
         return value
@@ -34,11 +43,22 @@ def int_at_least(minimum: int) -> Callable[[str], int]:
     return parse
 
 
+def float_at_least(minimum: float, *, unit: str = "") -> Callable[[str], float]:
+    """A number >= `minimum` (NaN refused), in `unit` when given (named in the errors)."""
+    named = f"{unit} " if unit else ""
+
+    def parse(text: str) -> float:
+        value = _converted(text, float, f"{unit} (a number)" if unit else "a number")
+        if not value >= minimum:
+            raise argparse.ArgumentTypeError(f"must be {named}>= {minimum:g}; got {text}")
+        return value
+
+    parse.__name__ = f"float>={minimum:g}"
+    return parse
+
+
 def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number; got {text!r}") from None
+    value = _converted(text, float, "a number")
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0; got {value}")
     return value
@@ -52,6 +72,13 @@ def json_object(text: str) -> dict:
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(f"expected a JSON object; got {type(value).__name__}")
     return value
+
+
+def flag_values(args: argparse.Namespace, *, leave_out: Iterable[str] = ()) -> dict[str, Any]:
+    """A command's flags by name, less `leave_out` and what the parser adds to run it
+    (`command`, `run`, `parser`): a flag's name is the keyword it is passed as."""
+    skipped = {"command", "run", "parser", *leave_out}
+    return {name: value for name, value in vars(args).items() if name not in skipped}
 
 
 count_type = int_at_least(1)

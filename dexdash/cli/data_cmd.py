@@ -6,71 +6,58 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dexdash.cli.args import count_type, json_object, positive_float, printed_warnings, seed_type
+from dexdash.cli.args import (
+    count_type,
+    flag_values,
+    json_object,
+    positive_float,
+    printed_warnings,
+    seed_type,
+)
 from dexdash.contract import CAMERAS
+from dexdash.policy.algos import SUPPORTED_ALGOS
 from dexdash.policy.checkpoint.normalize import ROBOMIMIC_VERSIONS
 from dexdash.policy.checkpoint.robomimic_form import DEFAULT_VERSION
 
-__all__ = ["TRAIN_ALGOS", "add_data_parsers"]
+__all__ = [
+    "TRAIN_ALGOS",
+    "add_collect_arguments",
+    "add_train_arguments",
+    "run_collect",
+    "run_train",
+]
 
-TRAIN_ALGOS = ("diffusion_policy", "bc")
+TRAIN_ALGOS = SUPPORTED_ALGOS  # every algorithm of the registry trains
 
 
-def _run_collect(args: argparse.Namespace) -> int:
+def run_collect(args: argparse.Namespace) -> int:
     from dexdash.sim.collect import collect_demos
 
-    result = collect_demos(
-        task=args.task,
-        n=args.n,
-        seed=args.seed,
-        out=args.out,
-        overwrite=args.overwrite,
-        camera_names=list(args.camera_names),
-        camera_height=args.camera_height,
-        camera_width=args.camera_width,
-        pointcloud=args.pointcloud,
-        pointcloud_points=args.pointcloud_points,
-        pointcloud_camera=args.pointcloud_camera,
-        record_obs=not args.no_obs,
-        horizon=args.horizon,
-        keep_failed=args.keep_failed,
-    )
+    flags = flag_values(args, leave_out=("no_obs",))
+    result = collect_demos(**flags, record_obs=not args.no_obs)
     print(f"{result.path}: {result.n_success}/{result.n_episodes} episodes successful")
     return 0
 
 
-def _run_train(args: argparse.Namespace) -> int:
+def run_train(args: argparse.Namespace) -> int:
     import torch
 
     from dexdash.policy.train import train
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    optional = {
-        k: getattr(args, k) for k in ("device", "batch_size", "checkpoint_every", "lr", "obs_keys")
-    }
+    flags = flag_values(args, leave_out=("threads",))
+    given = {name: value for name, value in flags.items() if value is not None}  # else train's
     with printed_warnings():
-        result = train(
-            dataset=args.dataset,
-            algo=args.algo,
-            out=args.out,
-            epochs=args.epochs,
-            seed=args.seed,
-            config_overrides=args.config,
-            robomimic_version=args.robomimic_version,
-            **{k: v for k, v in optional.items() if v is not None},
-        )
+        result = train(**given)
     print(f"final loss: {result.final_loss:.6g}")
     return 0
 
 
-def add_data_parsers(commands: argparse._SubParsersAction) -> None:
-    collect = commands.add_parser(
-        "collect",
-        help="record scripted expert demos into a robomimic HDF5 file",
-        description="Record scripted expert demos into a robomimic HDF5 file.",
+def add_collect_arguments(collect: argparse.ArgumentParser) -> None:
+    collect.add_argument(
+        "--task", required=True, help="task name, as `dexdash.sim.task_names()` lists them"
     )
-    collect.add_argument("--task", required=True, help="task name, e.g. lift_box or pick_place")
     collect.add_argument("--n", required=True, type=count_type, help="number of episodes")
     collect.add_argument("--seed", required=True, type=seed_type, help="seed of the first episode")
     collect.add_argument("--out", required=True, type=Path, help="HDF5 file to write")
@@ -118,13 +105,9 @@ def add_data_parsers(commands: argparse._SubParsersAction) -> None:
     collect.add_argument(
         "--no_obs", action="store_true", help="record only actions and states, no observations"
     )
-    collect.set_defaults(run=_run_collect)
 
-    train = commands.add_parser(
-        "train",
-        help="train a policy on a robomimic HDF5 dataset",
-        description="Train a policy on a robomimic HDF5 dataset and write checkpoints.",
-    )
+
+def add_train_arguments(train: argparse.ArgumentParser) -> None:
     train.add_argument("--dataset", required=True, type=Path, help="robomimic HDF5 dataset")
     train.add_argument("--algo", required=True, choices=TRAIN_ALGOS, help="algorithm")
     train.add_argument("--out", required=True, type=Path, help="where checkpoints are written")
@@ -151,6 +134,7 @@ def add_data_parsers(commands: argparse._SubParsersAction) -> None:
     )
     train.add_argument(
         "--config",
+        dest="config_overrides",
         type=json_object,
         metavar="JSON",
         help="overrides merged into the algorithm's robomimic-style default config, e.g. "
@@ -164,4 +148,3 @@ def add_data_parsers(commands: argparse._SubParsersAction) -> None:
         "policy_from_checkpoint loads it (default: %(default)s; diffusion_policy needs 0.5; "
         "0.3 and 0.4 have no action normalisation)",
     )
-    train.set_defaults(run=_run_train)

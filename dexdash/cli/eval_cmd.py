@@ -18,7 +18,7 @@ from dexdash.errors import DexdashError
 if TYPE_CHECKING:
     from dexdash.rollout.operator import Operator
 
-__all__ = ["add_eval_parser", "add_label_parser"]
+__all__ = ["add_eval_arguments", "add_label_arguments", "run_eval", "run_label"]
 
 
 def _spec_flags(args: argparse.Namespace) -> dict[str, Any]:
@@ -97,7 +97,7 @@ def _run_remote_sweep(args: argparse.Namespace, agents: list[str]) -> int:
     return 0
 
 
-def _run_eval(args: argparse.Namespace) -> int:
+def run_eval(args: argparse.Namespace) -> int:
     from dexdash.errors import SpecError
     from dexdash.rollout.evaluate import evaluate_spec
     from dexdash.rollout.sweep import expand_agents
@@ -158,17 +158,10 @@ def _run_sweep(args: argparse.Namespace, spec: Any, agents: list[str]) -> int:
     return 0
 
 
-def add_eval_parser(commands: argparse._SubParsersAction) -> None:
+def add_eval_arguments(ev: argparse.ArgumentParser) -> None:
     from dexdash.options.cli import add_option_flags
     from dexdash.spec import EvalSpec
 
-    ev = commands.add_parser(
-        "eval",
-        help="evaluate a policy (the flags of robomimic's run_trained_agent.py)",
-        description="Roll out a trained agent and write robomimic's outputs (video, HDF5 "
-        "rollouts, JSON stats). Takes run_trained_agent.py's flags, DexCap's additions "
-        "and dexdash's own; the averaged stats print as JSON at the end.",
-    )
     add_option_flags(ev, EvalSpec)
     # The command's own flags: how the run is answered, where it runs, what it shows.
     ev.add_argument(
@@ -186,10 +179,9 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         "$DEXDASH_TOKEN",
     )
     ev.add_argument("--no_progress", action="store_true", help="hide the progress bar")
-    ev.set_defaults(run=_run_eval, parser=ev)
 
 
-def _run_label(args: argparse.Namespace) -> int:
+def run_label(args: argparse.Namespace) -> int:
     from dexdash.server_client import label_on_server
 
     reply = label_on_server(args.server, args.job, args.answer, episode=args.episode, by=args.by)
@@ -199,14 +191,7 @@ def _run_label(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_label_parser(commands: argparse._SubParsersAction) -> None:
-    label = commands.add_parser(
-        "label",
-        help="answer a server job's success prompt (yes/no), or correct a past label",
-        description="Answer the pending 'success? (y/n)' prompt of a real-robot job on a "
-        "dexdash server, or with --episode correct the label of a finished episode (the "
-        "server keeps every label with who gave it and when).",
-    )
+def add_label_arguments(label: argparse.ArgumentParser) -> None:
     label.add_argument("--server", required=True, metavar="URL", help="the server's URL")
     label.add_argument("job", help="the job id")
     label.add_argument("answer", help="yes or no (y/n)")
@@ -214,4 +199,3 @@ def add_label_parser(commands: argparse._SubParsersAction) -> None:
         "--episode", type=int_at_least(0), help="correct this finished episode's label"
     )
     label.add_argument("--by", help="who answers (default: cli:$USER)")
-    label.set_defaults(run=_run_label)

@@ -11,7 +11,7 @@ if TYPE_CHECKING:
     from dexdash.robot.camera_obs import CameraRig
     from dexdash.robot.drivers import Driver
 
-__all__ = ["add_robot_agent_parser"]
+__all__ = ["add_robot_agent_arguments", "run_robot_agent"]
 
 
 def _camera_names(text: str) -> tuple[str, ...]:
@@ -55,7 +55,7 @@ def _cameras(args: argparse.Namespace, driver: Driver) -> CameraRig:
     return CameraRig(sources, workspace=workspace)
 
 
-def _run_robot_agent(args: argparse.Namespace) -> int:
+def run_robot_agent(args: argparse.Namespace) -> int:
     from dexdash.robot.agent import AgentSettings, run_agent
     from dexdash.robot.drivers import make_driver
     from dexdash.robot.safety import SafetyLimits
@@ -92,20 +92,13 @@ def _run_robot_agent(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_robot_agent_parser(commands: argparse._SubParsersAction) -> None:
+def add_robot_agent_arguments(agent: argparse.ArgumentParser) -> None:
     from dexdash.robot.address import DEFAULT_PORT
     from dexdash.robot.agent import DEFAULT_HEARTBEAT_TIMEOUT_S
     from dexdash.robot.cameras import CAMERA_SOURCES
     from dexdash.robot.drivers import DRIVERS
     from dexdash.robot.timing import DEFAULT_DEADLINE_PERIODS, DEFAULT_HZ
 
-    agent = commands.add_parser(
-        "robot-agent",
-        help="serve a robot (or the simulator standing in for one) to real-robot evaluations",
-        description="Run beside the robot and own its hardware: serves `dexdash eval --robot "
-        "HOST:PORT` and real-robot jobs, enforcing workspace, speed and hand limits, the "
-        "control rate, action deadlines, the e-stop and the controller's heartbeat.",
-    )
     agent.add_argument("--driver", required=True, choices=DRIVERS, help="the hardware driver")
     agent.add_argument("--host", default="127.0.0.1", help="address to listen on")
     agent.add_argument(
@@ -177,4 +170,3 @@ def add_robot_agent_parser(commands: argparse._SubParsersAction) -> None:
         help="the world box the point cloud is cropped to (default: the table top and 60 cm "
         "above it)",
     )
-    agent.set_defaults(run=_run_robot_agent, parser=agent)

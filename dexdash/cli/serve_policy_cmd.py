@@ -11,10 +11,10 @@ import threading
 
 from dexdash.cli.args import int_at_least
 
-__all__ = ["add_serve_policy_parser"]
+__all__ = ["add_serve_policy_arguments", "run_serve_policy"]
 
 
-def _run(args: argparse.Namespace) -> int:
+def run_serve_policy(args: argparse.Namespace) -> int:
     from dexdash.options.values import parse_device
     from dexdash.serving.policy_server import (
         PolicyServer,
@@ -53,15 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_serve_policy_parser(commands: argparse._SubParsersAction) -> None:
-    sp = commands.add_parser(
-        "serve-policy",
-        help="serve an agent over openpi's websocket protocol (for ws:// agents)",
-        description="Serve a checkpoint (a .pth path, 'demo', an http(s) URL or hf://...) "
-        "over openpi's websocket protocol: `dexdash eval --agent ws://HOST:PORT` and openpi "
-        "clients evaluate it. Requests of many clients that arrive together are answered "
-        "by one forward.",
-    )
+def add_serve_policy_arguments(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--agent", required=True, help="the checkpoint to serve (opened safely)")
     sp.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1)")
     sp.add_argument("--port", type=int_at_least(0), default=8765, help="port (default: 8765)")
@@ -91,4 +83,3 @@ def add_serve_policy_parser(commands: argparse._SubParsersAction) -> None:
     sp.add_argument(
         "--dp_eval_steps", type=int_at_least(1), help="diffusion policy: denoising steps"
     )
-    sp.set_defaults(run=_run)
