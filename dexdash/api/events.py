@@ -3,13 +3,13 @@ client.
 
 One `EventHub` per app follows the store's change feed (`Store.changes()`, see
 `dexdash.jobs.feed`) in a thread of its own, every `poll_s`, and publishes each change as an
-event whose data is the change as its Public model (`dexdash.api.schemas`):
+event whose data is the change as its Public model (`dexdash.api.schemas`), or as it is:
 
 - `job` (`JobEventPublic`): `{"id", "status", "error", "progress": {...counts}}`;
 - `episode` (`EpisodeEventPublic`): `{"job_id", "index", "status", "attempts", "worker",
   "success", "verdict", "label_source"}`;
-- `prompt` (`PromptEventPublic`): `{"id", "job_id", "episode_index", "kind", "status",
-  "answer", "answered_by"}` (status `pending`, `answered` or `withdrawn`).
+- `prompt` (`dexdash.jobs.feed.PromptChange`): `{"id", "job_id", "episode_index", "kind",
+  "status", "answer", "answered_by"}` (status `pending`, `answered` or `withdrawn`).
 
 Each client has a bounded queue; a client that falls that far behind is disconnected (it
 reconnects and re-reads the state). The stream sends a comment as a heartbeat every
@@ -28,11 +28,11 @@ import sys
 import threading
 import traceback
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from dexdash.api.redact import redact
-from dexdash.api.schemas import EpisodeEventPublic, JobEventPublic, PromptEventPublic
+from dexdash.api.schemas import EpisodeEventPublic, JobEventPublic
 from dexdash.jobs.feed import Change, EpisodeChange, JobChange
 
 if TYPE_CHECKING:
@@ -72,8 +72,7 @@ def event_of(change: Change) -> Event:
         return job_event(change)
     if isinstance(change, EpisodeChange):
         return episode_event(change)
-    public = PromptEventPublic.model_validate(change, from_attributes=True)
-    return Event("prompt", public.model_dump())
+    return Event("prompt", asdict(change))  # every field of a prompt is public
 
 
 class EventHub:

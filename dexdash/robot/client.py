@@ -173,8 +173,10 @@ class AgentConnection:
 
 @dataclass(frozen=True)
 class AgentStatus:
-    """An agent's state as its `status` reply gives it."""
+    """The state of the agent at `address` as its `status` reply gives it: driver, task,
+    control rate, action deadline, e-stop."""
 
+    address: str
     driver: str
     task: str
     hz: float
@@ -186,14 +188,15 @@ class AgentStatus:
     episodes: int
 
     @classmethod
-    def from_reply(cls, reply: dict[str, Any]) -> AgentStatus:
-        return cls(**{name: reply[name] for name in cls.__dataclass_fields__})
+    def from_reply(cls, address: str, reply: dict[str, Any]) -> AgentStatus:
+        replied = (name for name in cls.__dataclass_fields__ if name != "address")
+        return cls(address=address, **{name: reply[name] for name in replied})
 
 
 def _monitor(address: str, message: dict[str, Any], timeout_s: float) -> AgentStatus:
     conn = AgentConnection.open(address, role="monitor", timeout_s=timeout_s)
     try:
-        return AgentStatus.from_reply(conn.request(message, timeout_s=timeout_s))
+        return AgentStatus.from_reply(address, conn.request(message, timeout_s=timeout_s))
     finally:
         conn.close()
 

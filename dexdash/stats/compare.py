@@ -25,10 +25,12 @@ __all__ = ["Comparison", "PairTest", "compare_jobs"]
 
 @dataclass(frozen=True)
 class PairTest:
-    """Runs `a` and `b` tested against each other: `test` is "mcnemar_exact" (with
-    `n_pairs` and `discordant` = (successes of a only, of b only)) or "fisher_exact";
-    `significant`: p below the Bonferroni threshold, with evidence (pairs, or episodes in
-    both)."""
+    """Runs `a` and `b` tested against each other; `significant`: p below the
+    Bonferroni-corrected threshold, with evidence (pairs, or episodes in both).
+
+    `test`: "mcnemar_exact" (the same task and base seed: episodes paired by index; `n_pairs`
+    of them, `discordant` = (successes of a only, of b only)) or "fisher_exact" (unpaired).
+    """
 
     a: str
     b: str

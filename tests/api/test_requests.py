@@ -218,6 +218,11 @@ def test_openapi_documents_the_api(client):
     schema = client.get("/openapi.json").json()
     assert {"/api/jobs", "/api/jobs/{job_id}", "/api/events", "/api/tasks"} <= set(schema["paths"])
     assert "JobCreate" in schema["components"]["schemas"]
+    # A job and a sweep are refused alike (`SUBMIT_ERRORS`), each with its own 422.
+    for path in ("/api/jobs", "/api/sweeps"):
+        responses = schema["paths"][path]["post"]["responses"]
+        assert {"403", "422", "504", "507"} <= set(responses), path
+        assert responses["507"]["description"] == "no space for new work (the disk)"
 
 
 def test_the_event_stream_beats_and_notices_a_client_leaving(server, client):

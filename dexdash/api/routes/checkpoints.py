@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Request, Response, status
 
 from dexdash.api.deps import CoreDep, SettingsDep
 from dexdash.api.errors import PayloadTooLarge
-from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, ErrorPublic
+from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, error_responses
 from dexdash.api.uploads import list_checkpoints, save_upload
 from dexdash.policy.agents.ref import DEMO, DEMO_VISION, EXPERT
 
@@ -27,9 +27,13 @@ BUILTIN_AGENTS = (
     status_code=status.HTTP_201_CREATED,
     responses={
         200: {"model": CheckpointPublic, "description": "the same file was uploaded before"},
-        413: {"model": ErrorPublic, "description": "larger than the server's upload limit"},
-        422: {"model": ErrorPublic, "description": "not a checkpoint dexdash loads safely"},
-        507: {"model": ErrorPublic, "description": "no space for it (the disk)"},
+        **error_responses(
+            {
+                413: "larger than the server's upload limit",
+                422: "not a checkpoint dexdash loads safely",
+                507: "no space for it (the disk)",
+            }
+        ),
     },
     openapi_extra={
         "requestBody": {

@@ -10,13 +10,12 @@ family-wise error at 5%.
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from typing import Annotated
 
 from fastapi import APIRouter, Query
 
 from dexdash.api.deps import StoreDep
-from dexdash.api.schemas import ComparedJobPublic, ComparePairPublic, ComparePublic, ErrorPublic
+from dexdash.api.schemas import ComparedJobPublic, ComparePublic, ErrorPublic
 from dexdash.errors import SpecError
 from dexdash.stats import Rate, compare_jobs
 
@@ -59,7 +58,7 @@ def compare(
     result = compare_jobs(runs)
     return ComparePublic(
         jobs=jobs,
-        pairs=[ComparePairPublic(**asdict(pair)) for pair in result.pairs],
+        pairs=list(result.pairs),
         alpha=result.alpha,
         alpha_bonferroni=result.alpha_bonferroni,
     )

@@ -17,6 +17,7 @@ from dexdash.api.errors import ArtifactNameError, UnknownArtifactError
 from dexdash.api.redact import redact
 from dexdash.api.schemas import (
     MAX_INTEGER,
+    SUBMIT_ERRORS,
     ArtifactPublic,
     ArtifactsPublic,
     EpisodePublic,
@@ -26,6 +27,7 @@ from dexdash.api.schemas import (
     JobPublic,
     JobsPublic,
     ProgressPublic,
+    error_responses,
 )
 from dexdash.api.submit import submit_job
 from dexdash.jobs import JobProgress, JobRow
@@ -86,12 +88,7 @@ def _job_public(
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
-    responses={
-        403: {"model": ErrorPublic, "description": "names what this server does not allow"},
-        422: {"model": ErrorPublic, "description": "a field is invalid"},
-        504: {"model": ErrorPublic, "description": "a download or robot agent took too long"},
-        507: {"model": ErrorPublic, "description": "no space for new work (the disk)"},
-    },
+    responses=error_responses({**SUBMIT_ERRORS, 422: "a field is invalid"}),
 )
 async def create_job(
     body: JobCreate, request: Request, core: CoreDep, settings: SettingsDep

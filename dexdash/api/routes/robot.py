@@ -10,8 +10,7 @@ software stop on top of the hardware's own e-stop, not a replacement for it.
 
 from __future__ import annotations
 
-from dataclasses import asdict
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
@@ -20,9 +19,8 @@ from dexdash.api.deps import StoreDep
 from dexdash.api.schemas import ErrorPublic
 from dexdash.jobs import StateError
 from dexdash.jobs.store import Store
-
-if TYPE_CHECKING:
-    from dexdash.robot.client import AgentStatus
+from dexdash.robot import client
+from dexdash.robot.client import AgentStatus  # the response: the agent's status reply
 
 router = APIRouter(prefix="/jobs", tags=["robot"])
 
@@ -39,21 +37,6 @@ class EStop(BaseModel):
     reason: str = Field("e-stop from the dashboard", min_length=1, max_length=200)
 
 
-class RobotPublic(BaseModel):
-    """The robot agent's state: driver, task, control rate, action deadline, e-stop."""
-
-    address: str
-    driver: str
-    task: str
-    hz: float
-    deadline_s: float
-    estopped: bool
-    estop_reason: str | None
-    controller: str | None
-    steps: int
-    episodes: int
-
-
 def _address(store: Store, job_id: str) -> str:
     job = store.get_job(job_id)
     address = job.plan.robot
@@ -65,33 +48,20 @@ def _address(store: Store, job_id: str) -> str:
     return address
 
 
-def _public(address: str, status: AgentStatus) -> RobotPublic:
-    return RobotPublic(address=address, **asdict(status))
-
-
 @router.get("/{job_id}/robot", responses=_ERRORS)
-def robot_status(job_id: str, store: StoreDep) -> RobotPublic:
+def robot_status(job_id: str, store: StoreDep) -> AgentStatus:
     """The job's robot agent now (it answers on a monitor connection of its own)."""
-    from dexdash.robot import status
-
-    address = _address(store, job_id)
-    return _public(address, status(address))
+    return client.status(_address(store, job_id))
 
 
 @router.post("/{job_id}/estop", responses=_ERRORS)
-def estop(job_id: str, store: StoreDep, body: EStop | None = None) -> RobotPublic:
+def estop(job_id: str, store: StoreDep, body: EStop | None = None) -> AgentStatus:
     """Latch the e-stop of the job's robot: it holds position and refuses commands."""
-    from dexdash.robot import estop as latch
-
-    address = _address(store, job_id)
     reason = "e-stop from the dashboard" if body is None else body.reason
-    return _public(address, latch(address, reason=reason))
+    return client.estop(_address(store, job_id), reason=reason)
 
 
 @router.post("/{job_id}/estop/release", responses=_ERRORS)
-def release(job_id: str, store: StoreDep) -> RobotPublic:
+def release(job_id: str, store: StoreDep) -> AgentStatus:
     """Release the latched e-stop (the robot keeps holding until the next command)."""
-    from dexdash.robot import release as unlatch
-
-    address = _address(store, job_id)
-    return _public(address, unlatch(address))
+    return client.release(_address(store, job_id))

@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
 from dexdash.api.redact import redact_text
-from dexdash.api.schemas import ErrorPublic
+from dexdash.api.schemas import SUBMIT_ERRORS, ErrorPublic, error_responses
 from dexdash.api.schemas.rankings import (
     SweepComparisonPublic,
     SweepCreate,
@@ -91,11 +91,7 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
-    responses={
-        403: {"model": ErrorPublic, "description": "names what this server does not allow"},
-        422: {"model": ErrorPublic, "description": "a field or an agent is invalid"},
-        507: {"model": ErrorPublic, "description": "no space for new work (the disk)"},
-    },
+    responses=error_responses({**SUBMIT_ERRORS, 422: "a field or an agent is invalid"}),
 )
 async def create_sweep(body: SweepCreate, core: CoreDep, settings: SettingsDep) -> SweepPublic:
     """Queue a sweep: one job per agent, the same spec and seeds. Every agent is checked

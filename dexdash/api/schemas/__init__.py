@@ -17,7 +17,6 @@ from dexdash.api.schemas.jobs import (
     JobsPublic,
     LabelChangePublic,
     ProgressPublic,
-    PromptEventPublic,
 )
 from dexdash.api.schemas.observations import ObservationKeyPublic, ObservationsPublic
 from dexdash.api.schemas.operator import (
@@ -28,11 +27,11 @@ from dexdash.api.schemas.operator import (
     PromptStatePublic,
 )
 from dexdash.api.schemas.system import (
+    SUBMIT_ERRORS,
     ActionSlicePublic,
     CheckpointPublic,
     CheckpointsPublic,
     ComparedJobPublic,
-    ComparePairPublic,
     ComparePublic,
     DemoOfferPublic,
     DiskPublic,
@@ -45,17 +44,18 @@ from dexdash.api.schemas.system import (
     ViewerShow,
     ViewerTargetPublic,
     WorkerPublic,
+    error_responses,
 )
 
 __all__ = [
     "MAX_INTEGER",
     "OPERATOR_ACTIONS",
+    "SUBMIT_ERRORS",
     "ActionSlicePublic",
     "ArtifactPublic",
     "ArtifactsPublic",
     "CheckpointPublic",
     "CheckpointsPublic",
-    "ComparePairPublic",
     "ComparePublic",
     "ComparedJobPublic",
     "DemoOfferPublic",
@@ -75,7 +75,6 @@ __all__ = [
     "OperatorAction",
     "OperatorResultPublic",
     "ProgressPublic",
-    "PromptEventPublic",
     "PromptPublic",
     "PromptStatePublic",
     "SupervisorPublic",
@@ -85,4 +84,5 @@ __all__ = [
     "ViewerShow",
     "ViewerTargetPublic",
     "WorkerPublic",
+    "error_responses",
 ]

@@ -32,7 +32,6 @@ __all__ = [
     "JobsPublic",
     "LabelChangePublic",
     "ProgressPublic",
-    "PromptEventPublic",
 ]
 
 
@@ -280,21 +279,6 @@ class EpisodeEventPublic(BaseModel):
     success: bool | None
     verdict: bool | None
     label_source: str | None
-
-
-class PromptEventPublic(BaseModel):
-    """The data of a `prompt` event: the operator is asked something (status `pending`), or
-    a question was answered or withdrawn."""
-
-    model_config = ConfigDict(from_attributes=True)
-
-    id: int
-    job_id: str
-    episode_index: int | None
-    kind: str
-    status: str
-    answer: Any
-    answered_by: str | None
 
 
 class EpisodesPublic(BaseModel):

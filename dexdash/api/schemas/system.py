@@ -3,28 +3,33 @@ comparisons and the live viewer; and the error body of every refused request."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from dexdash.api.schemas.jobs import MAX_INTEGER
+from dexdash.stats.compare import PairTest
 
 __all__ = [
+    "SUBMIT_ERRORS",
     "ActionSlicePublic",
     "CheckpointPublic",
     "CheckpointsPublic",
-    "ComparePairPublic",
     "ComparePublic",
     "ComparedJobPublic",
     "DemoOfferPublic",
+    "DiskPublic",
     "ErrorPublic",
     "HealthPublic",
+    "SupervisorPublic",
     "TaskPublic",
     "TasksPublic",
     "ViewerPublic",
     "ViewerShow",
     "ViewerTargetPublic",
     "WorkerPublic",
+    "error_responses",
 ]
 
 
@@ -106,6 +111,20 @@ class ErrorPublic(BaseModel):
     error: str
 
 
+def error_responses(described: Mapping[int, str]) -> dict[int | str, dict[str, Any]]:
+    """A route's OpenAPI `responses`: an `ErrorPublic` body for each status code, with what
+    that code means there."""
+    return {code: {"model": ErrorPublic, "description": text} for code, text in described.items()}
+
+
+# What refuses a request that queues work (a job, a sweep's jobs) besides its own fields.
+SUBMIT_ERRORS = {
+    403: "names what this server does not allow",
+    504: "a download or robot agent took too long",
+    507: "no space for new work (the disk)",
+}
+
+
 class CheckpointPublic(BaseModel):
     """An agent a job can run: `agent` is the value for a job's `agent` field. Uploads carry
     their size, hash and what the checkpoint is; built-in agents a description."""
@@ -148,26 +167,12 @@ class ComparedJobPublic(BaseModel):
     ci95: tuple[float, float] | None
 
 
-class ComparePairPublic(BaseModel):
-    """Two jobs' success rates tested against each other; `significant`: p below the
-    Bonferroni-corrected threshold (and there is evidence: pairs, or episodes in both).
-
-    `test`: "mcnemar_exact" (same task and base seed: episodes paired by index; `n_pairs`
-    of them, `discordant` = (succeeded in a only, in b only)) or "fisher_exact" (unpaired).
-    """
-
-    a: str
-    b: str
-    test: str
-    p_value: float
-    significant: bool
-    n_pairs: int | None = None
-    discordant: tuple[int, int] | None = None
-
-
 class ComparePublic(BaseModel):
+    """The jobs compared and every pair of them tested (`PairTest`: the statistics' result
+    as `dexdash.stats.compare_jobs` gives it)."""
+
     jobs: list[ComparedJobPublic]
-    pairs: list[ComparePairPublic]
+    pairs: list[PairTest]
     alpha: float
     alpha_bonferroni: float
 
