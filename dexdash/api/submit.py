@@ -34,6 +34,7 @@ from dexdash.jobs import JobRow
 from dexdash.jobs.store import Store
 from dexdash.policy.agents.ref import AgentRef
 from dexdash.rollout.plan import RunPlan, plan_run
+from dexdash.stats.pairing import runs_pair
 
 __all__ = ["PreparedJob", "fetch_agent", "prepare_job", "resolve_job", "submit_job"]
 
@@ -188,15 +189,15 @@ def _versus_job(store: Store, body: JobCreate) -> JobRow | None:
 
 
 def _check_pairs(versus: JobRow, job: PreparedJob) -> None:
-    """A versus rule pairs episode i of both jobs: the same task from the same base seed."""
-    theirs = (versus.plan.task, versus.plan.seed)
-    mine = (job.plan.task, job.plan.seed)
-    if theirs != mine:
+    """A versus rule pairs episode i of both jobs (`runs_pair`: the same task from the same
+    base seed)."""
+    theirs, mine = versus.plan, job.plan
+    if not runs_pair(theirs, mine):
         raise SpecError(
-            f"early_stop.versus: job {versus.id!r} ran {theirs[0]} from base seed {theirs[1]}, "
-            f"this job runs {mine[0]} from base seed {mine[1]}; a versus rule pairs episode i "
-            "of both jobs, so both need the same task and seed (leave seed out to take the "
-            "other job's)"
+            f"early_stop.versus: job {versus.id!r} ran {theirs.task} from base seed "
+            f"{theirs.seed}, this job runs {mine.task} from base seed {mine.seed}; a versus "
+            "rule pairs episode i of both jobs, so both need the same task and seed (leave "
+            "seed out to take the other job's)"
         )
 
 

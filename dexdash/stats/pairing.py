@@ -12,10 +12,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 from dexdash.stats.rates import Rate
 
-__all__ = ["Run", "discordant_pairs", "paired_stream", "runs_pair"]
+__all__ = ["Run", "Seeded", "discordant_pairs", "paired_stream", "runs_pair"]
 
 # index -> (the episode's seed, its verdict)
 Verdicts = Mapping[int, tuple[int, bool]]
@@ -42,7 +43,18 @@ class Run:
         return Rate.of(won for _, won in self.verdicts.values())
 
 
-def runs_pair(a: Run, b: Run) -> bool:
+class Seeded(Protocol):
+    """What says whether two runs pair: the task and base seed a run was given (a `Run`,
+    or a `RunPlan` before it runs)."""
+
+    @property
+    def task(self) -> str | None: ...
+
+    @property
+    def seed(self) -> int | None: ...
+
+
+def runs_pair(a: Seeded, b: Seeded) -> bool:
     """Whether the episodes of `a` and `b` pair up: the same task from the same base seed."""
     return a.seed is not None and a.seed == b.seed and a.task is not None and a.task == b.task
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from dexdash.policy.base import CheckpointInfo
 from dexdash.stats import (
     Rate,
     Run,
@@ -13,6 +14,16 @@ from dexdash.stats import (
     leaderboard,
     mcnemar_exact_p_value,
     runs_pair,
+)
+
+_EXPERT = CheckpointInfo(
+    source="expert",
+    path=None,
+    algo_name="expert",
+    env_metadata=None,
+    obs_keys=(),
+    horizon=None,
+    batched=False,
 )
 
 
@@ -28,6 +39,20 @@ def test_runs_pair_on_the_same_task_from_the_same_base_seed():
     assert not runs_pair(a, run("b", [False], seed=1))
     assert not runs_pair(a, run("b", [False], task="pick_place"))
     assert not runs_pair(run("a", [True], seed=None), run("b", [True], seed=None))
+
+
+def test_plans_pair_as_their_runs_will():
+    from dexdash.rollout.plan import plan_run
+    from dexdash.spec import EvalSpec
+
+    def plan(**flags):
+        return plan_run(
+            EvalSpec(**{"agent": "expert", "env": "lift_box", "seed": 3, **flags}), _EXPERT
+        )
+
+    assert runs_pair(plan(), plan(horizon=50))
+    assert not runs_pair(plan(), plan(seed=4))
+    assert not runs_pair(plan(), plan(env="pick_place"))
 
 
 def test_episodes_pair_by_index_and_seed():
