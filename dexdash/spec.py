@@ -7,8 +7,8 @@ takes it. From these declarations come the flags of `dexdash eval`
 (`dexdash.api.schemas.JobCreate`) and the web form's bounds. Every field is checked when the
 spec is built; a bad value raises `SpecError` naming the option (by its command-line flag),
 what was wrong and what is allowed. Checks between fields are `EvalSpec._check_together`;
-checks that need the loaded agent (`--dp_eval_steps` only for diffusion policy) are
-`spec.check_agent(info)`; checks of the output paths are `spec.check_outputs()`.
+checks that need the loaded agent (`--dp_eval_steps` only for an algorithm with inference
+steps) are `spec.check_agent(info)`; checks of the output paths are `spec.check_outputs()`.
 """
 
 from __future__ import annotations
@@ -40,7 +40,6 @@ DEFAULT_VIDEO_SKIP = 5
 DEFAULT_FPS = 20.0
 DEFAULT_CAMERA_SIZE = 512
 DEFAULT_CAMERA_NAMES = ("agentview",)
-DIFFUSION_POLICY = "diffusion_policy"
 
 DEFAULT_VISER_PORT = 8080  # where `--render`'s viewer starts looking for a free port
 # What any run can be at all (a server bounds runs further: `dexdash.api.limits`).
@@ -113,7 +112,8 @@ class EvalSpec:
     )
     env: str | None = option(
         None,
-        help="env name overriding the checkpoint's (lift_box, pick_place)",
+        help="env name overriding the checkpoint's: a task, as `dexdash.sim.task_names()` "
+        "and a server's GET /api/tasks list them",
         check=values.env_name,
         server=Server(json_type=str | None, limits={"max_length": MAX_NAME_LENGTH}),
     )
@@ -384,18 +384,20 @@ class EvalSpec:
         return EvalSpec(**current)
 
     def check_agent(self, info: Any) -> None:
-        """Raise SpecError for flags the agent (its `CheckpointInfo`) cannot take."""
+        """Raise SpecError for flags the agent (its `CheckpointInfo`) cannot take: only an
+        algorithm of `ALGOS` with inference steps takes `--dp_eval_steps`."""
         if self.dp_eval_steps is None:
             return
-        if info.algo_name != DIFFUSION_POLICY:
+        from dexdash.policy.algos import ALGOS, eval_steps_takers
+
+        taker = ALGOS.get(info.algo_name)
+        if taker is None or taker.check_steps is None:
             raise SpecError(
-                f"--dp_eval_steps only applies to {DIFFUSION_POLICY} agents; "
+                f"--dp_eval_steps only applies to {eval_steps_takers()} agents; "
                 f"{info.source!r} is {info.algo_name}"
             )
-        from dexdash.policy.algos.diffusion_policy.config import diffusion_settings
-
         try:
-            diffusion_settings(info.config, dp_eval_steps=self.dp_eval_steps)
+            taker.check_steps(info.config, self.dp_eval_steps)
         except ValueError as exc:
             raise SpecError(f"--dp_eval_steps {self.dp_eval_steps}: {exc}") from None
 

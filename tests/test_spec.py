@@ -106,6 +106,26 @@ def test_dp_eval_steps_only_for_diffusion_policy():
     EvalSpec(agent="model.pth").check_agent(_info("bc"))
 
 
+def test_dp_eval_steps_are_for_the_algorithms_of_the_registry_that_take_them(monkeypatch):
+    from dataclasses import replace
+
+    from dexdash.policy.algos import ALGOS
+
+    steps = []
+    dp = ALGOS["diffusion_policy"]
+    monkeypatch.setitem(
+        ALGOS, "my_dp", replace(dp, name="my_dp", check_steps=lambda c, n: steps.append(n))
+    )
+    EvalSpec(agent="model.pth", dp_eval_steps=7).check_agent(_info("my_dp"))
+    assert steps == [7]  # the algorithm's own check, not diffusion_policy's by name
+    with pytest.raises(
+        SpecError, match=re.escape("only applies to diffusion_policy or my_dp agents;")
+    ):
+        EvalSpec(agent="model.pth", dp_eval_steps=7).check_agent(_info("expert"))
+    with pytest.raises(SpecError, match=r"--dp_eval_steps 5000: .*exceed"):
+        EvalSpec(agent="model.pth", dp_eval_steps=5000).check_agent(_info("diffusion_policy"))
+
+
 def test_output_paths_are_checked_before_running(tmp_path):
     EvalSpec(agent="m.pth", video_path=tmp_path / "v.mp4").check_outputs()
     with pytest.raises(SpecError, match=r"parent directory .* does not exist"):

@@ -39,6 +39,7 @@ __all__ = [
     "Algo",
     "algo",
     "default_config",
+    "eval_steps_takers",
 ]
 
 
@@ -66,11 +67,18 @@ class Algo:
     train_config: Callable[[dict[str, Any], Mapping[str, Any] | None], dict[str, Any]]
     # config -> (observation frames, action steps) of one training sample, recorded in it.
     sample_horizons: Callable[[dict[str, Any]], tuple[int, int]]
-    eval_steps: bool = False  # takes `dp_eval_steps` (inference denoising steps)
+    # (config, dp_eval_steps) -> None, ValueError when the config cannot denoise in that
+    # many inference steps; None: the algorithm has no steps to set (`dp_eval_steps`).
+    check_steps: Callable[[Mapping[str, Any], int], None] | None = None
     group_norm: bool = False  # its image encoders use GroupNorm, not BatchNorm
     ema: bool = False  # robomimic 0.5 stores its EMA weights (`model["ema"]`)
     dexcap: bool = False  # DexCap's robomimic fork writes this algorithm too
     robomimic_since: str = "0.3"  # the first robomimic version that has it
+
+    @property
+    def eval_steps(self) -> bool:
+        """Whether it takes `dp_eval_steps` (inference denoising steps)."""
+        return self.check_steps is not None
 
     def check_eval_steps(self, source: object, dp_eval_steps: int | None) -> None:
         """CheckpointError when `dp_eval_steps` is given to an algorithm without them."""
@@ -132,7 +140,7 @@ ALGOS: dict[str, Algo] = {
         dp_config,
         "DiffusionPolicy",
         "diffusion_trainer",
-        eval_steps=True,
+        check_steps=dp_config.check_eval_steps,
         group_norm=True,
         ema=True,
         dexcap=True,
@@ -149,11 +157,16 @@ def algo(name: str) -> Algo:
     return ALGOS[name]
 
 
+def eval_steps_takers() -> str:
+    """The algorithms that take `dp_eval_steps`, for an error message ("a or b")."""
+    return " or ".join(a.name for a in ALGOS.values() if a.eval_steps)
+
+
 def no_eval_steps(source: object, algo_name: str) -> CheckpointError:
     """The error for `dp_eval_steps` given to an agent that has no denoising steps."""
-    takers = " or ".join(a.name for a in ALGOS.values() if a.eval_steps)
     return CheckpointError(
-        source, f"dp_eval_steps only applies to {takers} agents; this agent is {algo_name}"
+        source,
+        f"dp_eval_steps only applies to {eval_steps_takers()} agents; this agent is {algo_name}",
     )
 
 

@@ -338,6 +338,12 @@ def checked_network(
     return CheckedNetwork(settings, weights, what, sizes)
 
 
+def check_eval_steps(config: Mapping[str, Any], dp_eval_steps: int) -> None:
+    """ValueError unless `config` denoises in `dp_eval_steps` inference steps (1 up to its
+    training timesteps)."""
+    diffusion_settings(config, dp_eval_steps=dp_eval_steps)
+
+
 def check_checkpoint(ckpt: Checkpoint, obs_dim: int, dp_eval_steps: int | None) -> None:
     """CheckpointError unless the checkpoint's settings and weights fit (`checked_network`)."""
     checked_network(ckpt, obs_dim=obs_dim, dp_eval_steps=dp_eval_steps)
