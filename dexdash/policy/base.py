@@ -174,6 +174,9 @@ class CheckpointInfo:
     shape_metadata: dict[str, Any] = field(default_factory=dict)
     action_dim: int = ACTION_DIM
     max_episodes: int | None = None  # the most episodes it can run (a replay: its demos)
+    # Whether its episodes gain from running in batches (a network's forward does; the
+    # expert's and a replay's actions cost nothing to compute).
+    batched: bool = True
 
 
 def validate_for_env(

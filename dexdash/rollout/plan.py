@@ -333,7 +333,7 @@ def plan_run(
 
 def _batch_size(spec: EvalSpec, info: CheckpointInfo, real: bool) -> int:
     """The episodes a worker runs at once: `--batch_size`, else one for an agent that gains
-    nothing from batches (the expert, a replay: no network) or a real robot, else
+    nothing from batches (`info.batched`: the expert, a replay) or a real robot, else
     `DEFAULT_POLICY_BATCH_SIZE`; never more than the run's episodes."""
     from dexdash.spec import DEFAULT_POLICY_BATCH_SIZE
 
@@ -345,7 +345,7 @@ def _batch_size(spec: EvalSpec, info: CheckpointInfo, real: bool) -> int:
         return 1
     if spec.batch_size is not None:
         size = spec.batch_size
-    elif info.algo_name in ("expert", "replay") or spec.hz is not None:
+    elif not info.batched or spec.hz is not None:
         size = 1
     else:
         size = DEFAULT_POLICY_BATCH_SIZE

@@ -144,6 +144,16 @@ def test_flags_the_agent_cannot_take():
         plan_run(EvalSpec(agent="m.pth", env_kwargs={"camera_hieght": 3}), _info())
 
 
+def test_an_agent_that_gains_nothing_from_batches_runs_one_episode_at_a_time():
+    from dexdash.spec import DEFAULT_POLICY_BATCH_SIZE
+
+    spec = EvalSpec(agent="model.pth", n_rollouts=40)
+    assert plan_run(spec, _info()).batch_size == DEFAULT_POLICY_BATCH_SIZE
+    # what the agent is says so (`info.batched`), whatever its algo_name
+    assert plan_run(spec, _info(algo_name="my_script", batched=False)).batch_size == 1
+    assert plan_run(spec.replace(batch_size=4), _info(batched=False)).batch_size == 4
+
+
 def test_env_args_are_checked_against_the_env_that_would_be_built():
     check_env_args({"env_name": "lift_box", "env_kwargs": {"pointcloud": True}})
     with pytest.raises(SpecError, match="connect_timeout_s"):  # the robot env's own kwargs

@@ -85,6 +85,7 @@ class ExpertAgent:
             obs_keys=(),
             horizon=None,
             shape_metadata={"ac_dim": ACTION_DIM},
+            batched=False,
         )
 
     def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:

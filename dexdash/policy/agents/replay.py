@@ -62,6 +62,7 @@ class ReplayPolicy:
             horizon=None,
             shape_metadata={"ac_dim": ACTION_DIM},
             max_episodes=len(self.demo_names),
+            batched=False,
         )
 
     def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
