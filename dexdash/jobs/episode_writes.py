@@ -36,6 +36,15 @@ from dexdash.jobs.scheduling import claim_next
 __all__ = ["EpisodeWrites"]
 
 
+def _ended(conn: sqlite3.Connection, job_id: str, index: int, now: float) -> EpisodeRow:
+    """After an episode's attempt ended (completed or failed): its prompts withdrawn, the
+    job's early-stopping rule applied and its status settled; the episode as it is now."""
+    rules.withdraw(conn, job_id, now, index)
+    check_early_stop(conn, job_id, now)
+    rules.settle(conn, job_id, now)
+    return rules.get_episode(conn, job_id, index)
+
+
 class EpisodeWrites(Database):
     """The writes of an episode's life on the database (`Store` adds the rest)."""
 
@@ -113,10 +122,7 @@ class EpisodeWrites(Database):
                     index,
                 ),
             )
-            rules.withdraw(conn, job_id, now, index)
-            check_early_stop(conn, job_id, now)
-            rules.settle(conn, job_id, now)
-            return rules.get_episode(conn, job_id, index)
+            return _ended(conn, job_id, index, now)
 
     def fail_episode(
         self,
@@ -162,10 +168,7 @@ class EpisodeWrites(Database):
                 (status, error, stats_json, artifacts_json, status, status, status, now,
                  job_id, index),
             )  # fmt: skip
-            rules.withdraw(conn, job_id, now, index)
-            check_early_stop(conn, job_id, now)
-            rules.settle(conn, job_id, now)
-            return rules.get_episode(conn, job_id, index)
+            return _ended(conn, job_id, index, now)
 
     def keep_unlabelled(
         self,

@@ -15,16 +15,20 @@ import secrets
 import sqlite3
 import string
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from functools import cached_property
 from pathlib import PurePosixPath, PureWindowsPath
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 from dexdash.errors import UnknownNameError
 
 if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
     from dexdash.rollout.plan import RunPlan
     from dexdash.rollout.runner import EpisodeStats
+
+Record = TypeVar("Record", bound="DataclassInstance")  # a row's frozen dataclass
 
 JOB_STATUSES = ("queued", "running", "awaiting_operator", "completed", "failed", "cancelled")
 JOB_ACTIVE = ("queued", "running", "awaiting_operator")
@@ -394,19 +398,23 @@ def _bool(value: int | None) -> bool | None:
     return None if value is None else bool(value)
 
 
+def _decoded(record: type[Record], row: sqlite3.Row, **decoded: Any) -> Record:
+    """A `record` of a row: each field is the column of its name, but for those `decoded`
+    gives (a column of another name, JSON text, a flag)."""
+    as_stored = {f.name: row[f.name] for f in fields(record) if f.name not in decoded}
+    return cast(Any, record)(**as_stored, **decoded)
+
+
+def _json(text: str | None) -> Any:
+    return None if text is None else json.loads(text)
+
+
 def job_row(row: sqlite3.Row) -> JobRow:
-    return JobRow(
-        id=row["id"],
+    return _decoded(
+        JobRow,
+        row,
         spec=json.loads(row["spec"]),
-        status=row["status"],
-        priority=row["priority"],
         real=bool(row["real"]),
-        n_episodes=row["n_episodes"],
-        workers=row["workers"],
-        created_at=row["created_at"],
-        started_at=row["started_at"],
-        finished_at=row["finished_at"],
-        error=row["error"],
         # A store of schema version 1 opened read-only has no decisions.
         decision=json.loads(row["decision"]) if _has(row, "decision") else None,
     )
@@ -417,34 +425,17 @@ def _has(row: sqlite3.Row, column: str) -> bool:
 
 
 def episode_row(row: sqlite3.Row) -> EpisodeRow:
-    return EpisodeRow(
-        job_id=row["job_id"],
+    return _decoded(
+        EpisodeRow,
+        row,
         index=row["episode_index"],
-        seed=row["seed"],
-        status=row["status"],
-        stats=None if row["stats"] is None else json.loads(row["stats"]),
+        stats=_json(row["stats"]),
         success=_bool(row["success"]),
         label=_bool(row["label"]),
-        label_source=row["label_source"],
         label_history=tuple(LabelChange(**c) for c in json.loads(row["label_history"])),
-        worker=row["worker"],
         artifacts=json.loads(row["artifacts"]),
-        error=row["error"],
-        attempts=row["attempts"],
-        started_at=row["started_at"],
-        finished_at=row["finished_at"],
     )
 
 
 def prompt_row(row: sqlite3.Row) -> PromptRow:
-    return PromptRow(
-        id=row["id"],
-        job_id=row["job_id"],
-        episode_index=row["episode_index"],
-        kind=row["kind"],
-        created_at=row["created_at"],
-        answer=None if row["answer"] is None else json.loads(row["answer"]),
-        answered_at=row["answered_at"],
-        answered_by=row["answered_by"],
-        withdrawn_at=row["withdrawn_at"],
-    )
+    return _decoded(PromptRow, row, answer=_json(row["answer"]))
