@@ -43,8 +43,27 @@ class _Unset:
 UNSET: Any = _Unset()
 
 
+class _Number:
+    """A check of a number: None passes when `optional`; in JSON the number is `cli_type`
+    (or null too when `optional`)."""
+
+    optional: bool
+    cli_type: Any
+
+    def __call__(self, flag: str, value: Any) -> Any:
+        if value is None and self.optional:
+            return None
+        return self._checked(flag, value)
+
+    def _checked(self, flag: str, value: Any) -> Any:
+        raise NotImplementedError
+
+    def json_type(self) -> Any:
+        return self.cli_type | None if self.optional else self.cli_type
+
+
 @dataclass(frozen=True)
-class Count:
+class Count(_Number):
     """An integer in [minimum, maximum] (None too when `optional`)."""
 
     minimum: int
@@ -53,9 +72,7 @@ class Count:
 
     cli_type = int
 
-    def __call__(self, flag: str, value: Any) -> int | None:
-        if value is None and self.optional:
-            return None
+    def _checked(self, flag: str, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             allowed = f"an integer >= {self.minimum}" + (" or None" if self.optional else "")
             raise SpecError(f"{flag} must be {allowed}; got {value!r}")
@@ -66,15 +83,12 @@ class Count:
             raise SpecError(f"{flag} must be <= {self.maximum}; got {number}")
         return number
 
-    def json_type(self) -> Any:
-        return int | None if self.optional else int
-
     def bounds(self) -> dict[str, Any]:
         return {"minimum": self.minimum, "maximum": self.maximum}
 
 
 @dataclass(frozen=True)
-class Rate:
+class Rate(_Number):
     """A finite number > 0, at most `maximum` (None too when `optional`)."""
 
     maximum: float = math.inf
@@ -82,9 +96,7 @@ class Rate:
 
     cli_type = float
 
-    def __call__(self, flag: str, value: Any) -> float | None:
-        if value is None and self.optional:
-            return None
+    def _checked(self, flag: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise SpecError(f"{flag} must be a number > 0; got {value!r}")
         number = float(value)
@@ -93,9 +105,6 @@ class Rate:
         if number > self.maximum:
             raise SpecError(f"{flag} must be <= {self.maximum:g}; got {value!r}")
         return number
-
-    def json_type(self) -> Any:
-        return float | None if self.optional else float
 
     def bounds(self) -> dict[str, Any]:
         bounds: dict[str, Any] = {"exclusiveMinimum": 0}

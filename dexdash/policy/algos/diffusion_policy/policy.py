@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Mapping, Sequence
+from dataclasses import asdict
 from typing import Any, cast
 
 import numpy as np
@@ -112,14 +113,7 @@ def build_nets(
     """`nets` with robomimic's names: `policy.obs_encoder` (`encoder`, e.g. an
     `ObservationGroupEncoder` for vision keys; by default the low-dim one, which has no
     parameters), `policy.noise_pred_net`."""
-    unet = ConditionalUnet1D(
-        input_dim=sizes.input_dim,
-        global_cond_dim=sizes.global_cond_dim,
-        diffusion_step_embed_dim=sizes.diffusion_step_embed_dim,
-        down_dims=sizes.down_dims,
-        kernel_size=sizes.kernel_size,
-        n_groups=sizes.n_groups,
-    )
+    unet = ConditionalUnet1D(**asdict(sizes))  # its fields are the UNet's keywords
     obs_encoder = LowDimObsEncoder(obs_dim) if encoder is None else encoder
     policy = nn.ModuleDict({"obs_encoder": obs_encoder, "noise_pred_net": unet})
     return nn.ModuleDict({"policy": policy}).float()

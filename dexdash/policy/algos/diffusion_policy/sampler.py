@@ -71,11 +71,11 @@ def betas(schedule: str, num_train_timesteps: int) -> torch.Tensor:
     raise ValueError(f"beta_schedule {schedule!r} is not one of {', '.join(BETA_SCHEDULES)}")
 
 
-def _noise(
-    shape: Sequence[int],
-    generator: torch.Generator | list[torch.Generator] | None,
-    like: torch.Tensor,
-) -> torch.Tensor:
+# What draws a step's noise: one generator, one per row, or torch's global one.
+Generators = torch.Generator | list[torch.Generator] | None
+
+
+def _noise(shape: Sequence[int], generator: Generators, like: torch.Tensor) -> torch.Tensor:
     """Gaussian noise drawn as diffusers' `randn_tensor` draws it (one generator per row)."""
     if isinstance(generator, list) and len(generator) == 1:
         generator = generator[0]
@@ -152,6 +152,22 @@ class _Sampler:
             return x0.clamp(-self.clip_sample_range, self.clip_sample_range)
         return x0
 
+    def step(
+        self,
+        model_output: torch.Tensor,
+        timestep: int | torch.Tensor,
+        sample: torch.Tensor,
+        generator: Generators = None,
+    ) -> torch.Tensor:
+        """The sample one denoising step earlier (`prev_sample` of diffusers' output);
+        `generator` draws the noise the step adds, if it adds any."""
+        return self._step(model_output, int(timestep), sample, generator)
+
+    def _step(
+        self, model_output: torch.Tensor, t: int, sample: torch.Tensor, generator: Generators
+    ) -> torch.Tensor:
+        raise NotImplementedError
+
 
 DDPM_RULES = ("robomimic", "diffusers")
 
@@ -184,15 +200,9 @@ class DDPMSampler(_Sampler):
         current_alpha_t = self.alphas_cumprod[t] / alpha_prod_t_prev
         return 1 - current_alpha_t, current_alpha_t
 
-    def step(
-        self,
-        model_output: torch.Tensor,
-        timestep: int | torch.Tensor,
-        sample: torch.Tensor,
-        generator: torch.Generator | list[torch.Generator] | None = None,
+    def _step(
+        self, model_output: torch.Tensor, t: int, sample: torch.Tensor, generator: Generators
     ) -> torch.Tensor:
-        """The sample one denoising step earlier (`prev_sample` of diffusers' output)."""
-        t = int(timestep)
         alpha_prod_t, alpha_prod_t_prev = self._alphas(t)
         beta_prod_t = 1 - alpha_prod_t
         beta_prod_t_prev = 1 - alpha_prod_t_prev
@@ -220,16 +230,10 @@ class DDIMSampler(_Sampler):
         super().__init__(**kwargs)  # type: ignore[arg-type]
         self.final_alpha_cumprod = torch.tensor(1.0) if set_alpha_to_one else self.alphas_cumprod[0]
 
-    def step(
-        self,
-        model_output: torch.Tensor,
-        timestep: int | torch.Tensor,
-        sample: torch.Tensor,
-        generator: torch.Generator | list[torch.Generator] | None = None,
+    def _step(
+        self, model_output: torch.Tensor, t: int, sample: torch.Tensor, generator: Generators
     ) -> torch.Tensor:
-        """The sample one denoising step earlier; `generator` is unused (eta 0 adds no
-        noise) and taken for the same call as the DDPM sampler."""
-        t = int(timestep)
+        # `generator` is unused: eta 0 adds no noise.
         alpha_prod_t, alpha_prod_t_prev = self._alphas(t)
         x0 = self._x0(model_output, sample, alpha_prod_t)
         if self.prediction_type == "epsilon":
