@@ -1,6 +1,10 @@
 """A worker's view of the disk its job files go to (`dexdash.io.disk`): whether it may claim,
 whether a failure came from a full disk, store writes retried while it is full, and an
-episode that found no space put back in the queue (the attempt does not count)."""
+episode that found no space put back in the queue (the attempt does not count).
+
+A worker that must stop while such a re-queue waits for space leaves the episode running;
+it reports it ("uncounted", with the reason) so that whoever re-queues it then, the worker
+itself or its pool (`give_back`), does not count the attempt either."""
 
 from __future__ import annotations
 
@@ -13,12 +17,17 @@ from typing import TYPE_CHECKING, TypeVar
 from dexdash.io.disk import DiskFullError, DiskGuard, free_mb, is_disk_full
 from dexdash.jobs.artifacts import JobFiles
 from dexdash.jobs.episode_runner import EpisodeInterrupted
+from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
 
 if TYPE_CHECKING:
     from dexdash.jobs.records import EpisodeRow
     from dexdash.jobs.store import Store
 
-__all__ = ["DiskSpace"]
+__all__ = ["DiskSpace", "Report", "give_back"]
+
+# How a worker tells its pool of its episodes: (kind, job_id, index, reason). Kinds:
+# "claimed", "released" (recorded), "uncounted" (its no-space re-queue is still owed).
+Report = Callable[[str, str, int, str | None], None]
 
 _MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a full disk
 
@@ -45,6 +54,7 @@ class DiskSpace:
         *,
         idle: Callable[[float], object],
         must_abandon: Callable[[], bool],
+        report: Report | None = None,
     ) -> None:
         self.store = store
         self.runs_dir = runs_dir
@@ -52,6 +62,9 @@ class DiskSpace:
         self._disk = guard
         self._idle = idle
         self._must_abandon = must_abandon
+        self._report = report
+        # Episodes whose no-space re-queue the worker stopped waiting for: their reasons.
+        self.uncounted: dict[tuple[str, int], str] = {}
         self.reason: str | None = None  # why it is not claiming, while it is not
         self.stale_stats: set[str] = set()  # jobs whose stats.json found no space
 
@@ -115,8 +128,29 @@ class DiskSpace:
             f"dexdash worker {self.name}: episode {episode.index} of job {episode.job_id} "
             f"queued again: {reason}"
         )
-        self.until_recorded(
-            lambda: self.store.requeue_episode(
-                episode.job_id, episode.index, worker=self.name, reason=reason
+        try:
+            self.until_recorded(
+                lambda: self.store.requeue_episode(
+                    episode.job_id, episode.index, worker=self.name, reason=reason
+                )
             )
-        )
+        except EpisodeInterrupted:
+            self.uncounted[(episode.job_id, episode.index)] = reason
+            if self._report is not None:
+                self._report("uncounted", episode.job_id, episode.index, reason)
+            raise
+
+    def give_back(self) -> None:
+        """Put the worker's running episodes back in the queue as it stops (`give_back`)."""
+        give_back(self.store, self.name, self.uncounted)
+        self.uncounted.clear()
+
+
+def give_back(store: Store, worker: str, uncounted: dict[tuple[str, int], str]) -> None:
+    """Put `worker`'s running episodes back in the queue: those in `uncounted` (they found
+    no space) with their reason, the attempt not counted; the others counted."""
+    for (job_id, index), reason in sorted(uncounted.items()):
+        # Unless it is no longer the worker's (recorded, or re-queued already):
+        with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
+            store.requeue_episode(job_id, index, worker=worker, reason=reason)
+    store.requeue_running(worker=worker)

@@ -59,5 +59,27 @@ LoadRunner = Callable[[RunPlan, RunContext], EpisodeRunner]
 
 
 def load_local(plan: RunPlan, context: RunContext) -> EpisodeRunner:
-    """`LoadRunner` of a worker whose episodes run in its own process."""
+    """`LoadRunner` of a worker whose episodes run in its own process. A URL or `hf://`
+    agent runs from the copy the server fetched, with its access checks, when the job was
+    submitted; a worker never fetches one itself, so a copy that is gone is refused."""
+    check_fetched(plan.agent)
     return LocalRunner(plan, context)
+
+
+def check_fetched(agent: str) -> None:
+    """Raise `DexdashError` if `agent` is a URL or `hf://` agent whose fetched copy is not
+    in the server's download cache."""
+    from dexdash.jobs.ray_wire import shipped_agent
+    from dexdash.policy.agents.ref import AgentRef
+
+    if AgentRef.parse(agent).kind not in ("url", "hf"):
+        return
+    found = shipped_agent(agent)
+    assert found is not None
+    _, path = found
+    if not path.is_file():
+        raise DexdashError(
+            f"agent {agent!r}: the copy the server fetched when the job was submitted is "
+            f"gone from its download cache ({path}); workers never fetch an agent "
+            "themselves (the server's access checks would not hold): submit the job again"
+        )

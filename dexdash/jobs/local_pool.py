@@ -27,7 +27,6 @@ from dexdash.jobs.supervisor import (
     SupervisedPool,
     WorkerInfo,
     WorkerPool,
-    requeue_owed,
 )
 from dexdash.jobs.worker import IDLE_POLL_S, EpisodeInterrupted, Worker
 
@@ -126,9 +125,10 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
         assert self._store is not None
         with self._lock:
             for slot in self._slots:
+                self._drain(slot)  # what it said as it stopped
                 if slot.process is not None and slot.process.exitcode != 0:
-                    # Stopped before it could re-queue its episode itself: not its failure.
-                    self._owed.append(requeue_owed(slot.name))
+                    # Stopped before it could re-queue its episodes itself: not its failure.
+                    self._owed.append(slot.give_back())
                 slot.claimed = set()
                 if slot.conn is not None:
                     slot.conn.close()
@@ -242,7 +242,8 @@ def _worker_main(
 ) -> None:
     """A spawned worker process: a `Worker` on its own store connection.
 
-    `conn` (the write end of a pipe) carries the worker's claim reports to the pool.
+    `conn` (the write end of a pipe) carries the worker's claim reports to the pool
+    (`Worker`'s `report`).
     `stop_claiming` and `abandon` are the pool's flags (shared `RawValue`s: no lock a killed
     process could leave held). SIGTERM abandons the running episode (re-queued) and exits;
     so does the parent's death (an orphan must not keep writing results that a restarted
@@ -256,9 +257,9 @@ def _worker_main(
     def must_abandon() -> bool:
         return bool(abandon.value) or bool(terminated) or os.getppid() != parent_pid
 
-    def report(kind: str, job_id: str, index: int) -> None:
+    def report(kind: str, job_id: str, index: int, reason: str | None) -> None:
         try:
-            conn.send((kind, job_id, index))
+            conn.send((kind, job_id, index, reason))
         except OSError:  # the pool is gone
             raise EpisodeInterrupted(f"worker {name}: the pool is gone") from None
 

@@ -59,7 +59,6 @@ from dexdash.jobs.supervisor import (
     DEFAULT_MAX_ATTEMPTS,
     Slot,
     SupervisedPool,
-    requeue_owed,
 )
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
@@ -260,10 +259,11 @@ class RayPool(SupervisedPool[_ActorSlot]):
         self._join(_JOIN_AFTER_KILL_S)  # a lost actor ends its thread's worker at once
         with self._lock:
             for slot in self._slots:
+                self._drain(slot)  # what its worker said as it stopped
                 if slot.name:
                     # Killed before it could re-queue its episodes itself (one that ended
                     # cleanly left none running).
-                    self._owed.append(requeue_owed(slot.name))
+                    self._owed.append(slot.give_back())
                 slot.claimed = set()
         self._pay_owed_at_close()
         self._store.close()
@@ -330,8 +330,8 @@ class RayPool(SupervisedPool[_ActorSlot]):
             )
             pid, _node = jobs.get(ref)
 
-            def report(kind: str, job_id: str, index: int) -> None:
-                reports.put((kind, job_id, index))
+            def report(kind: str, job_id: str, index: int, reason: str | None) -> None:
+                reports.put((kind, job_id, index, reason))
                 self._news.set()
 
             reports.put(("started", pid))

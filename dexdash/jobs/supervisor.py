@@ -5,9 +5,11 @@ There is no separate scheduler: each worker claims its next episode from the sto
 up after those that die: a worker that dies (killed, segfault) is replaced; the episode it
 was running is failed with retry (`fail_episode(retry=True)`): queued again while it has had
 fewer than `max_attempts` attempts, else failed with "worker died: ...". An episode claimed
-but not reported yet is re-queued by `requeue_running(worker=...)`. A worker that dies again
-and again (at start-up, or episode after episode) is restarted with a growing delay, and its
-exit is printed.
+but not reported yet is re-queued by `requeue_running(worker=...)`; one the worker reported
+"uncounted" (it was going back to the queue for lack of space when the worker had to stop)
+is re-queued without counting the attempt (`dexdash.jobs.disk_space.give_back`). A worker
+that dies again and again (at start-up, or episode after episode) is restarted with a
+growing delay, and its exit is printed.
 
 The supervisor never stops and never spins: the store writes a death needs are owed until
 they succeed (tried again with backoff: a full disk may refuse them for hours); an error in
@@ -36,6 +38,7 @@ from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
 from dexdash.io.disk import DEFAULT_MIN_FREE_MB
+from dexdash.jobs.disk_space import give_back
 from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
 from dexdash.jobs.store import Store
 
@@ -47,7 +50,6 @@ __all__ = [
     "SupervisorState",
     "WorkerInfo",
     "WorkerPool",
-    "requeue_owed",
 ]
 
 DEFAULT_MAX_ATTEMPTS = 3  # the first run and 2 retries
@@ -110,6 +112,8 @@ class Slot:
         self.started_at = 0.0
         # The episodes it runs (several when it runs a batch in lockstep).
         self.claimed: set[tuple[str, int]] = set()
+        # Episodes whose no-space re-queue it had not recorded when it stopped: reasons.
+        self.uncounted: dict[tuple[str, int], str] = {}
         self.ever_claimed = False
         self.deaths = 0  # in a row: reset by a recorded episode or a long life
         self.restart_at: float | None = None
@@ -129,17 +133,34 @@ class Slot:
         self.name = f"{prefix}:w{self.index}.{self.generation}"
         self.started_at = time.monotonic()
         self.claimed = set()
+        self.uncounted = {}
         self.ever_claimed = False
         self.restart_at = None
 
-    def note(self, kind: str, job_id: str, index: int) -> None:
-        """A claim report of the worker: "claimed", or "released" once recorded."""
+    def note(self, kind: str, job_id: str, index: int, reason: str | None = None) -> None:
+        """A claim report of the worker: "claimed", "released" once recorded, or
+        "uncounted" (its re-queue for lack of space, `reason`, is still owed)."""
+        key = (job_id, index)
         if kind == "claimed":
-            self.claimed.add((job_id, index))
+            self.claimed.add(key)
             self.ever_claimed = True
-        elif (job_id, index) in self.claimed:
-            self.claimed.discard((job_id, index))
-            self.deaths = 0  # it got an episode done
+        elif kind == "uncounted":
+            self.uncounted[key] = reason or "no space left: queued again"
+        elif key in self.claimed:
+            self.claimed.discard(key)
+            if key not in self.uncounted:
+                self.deaths = 0  # it got an episode done
+
+    def give_back(self) -> Owed:
+        """The owed write that puts the worker's running episodes back in the queue (those
+        it reported "uncounted" without counting the attempt); its claims are forgotten."""
+        name, uncounted = self.name, dict(self.uncounted)
+        self.claimed, self.uncounted = set(), {}
+
+        def record(store: Store) -> None:
+            give_back(store, name, uncounted)
+
+        return record
 
     def info(self) -> WorkerInfo:
         first = min(self.claimed) if self.claimed else None
@@ -159,8 +180,8 @@ class Slot:
         (later, the more often it has died in a row), and return the store writes its death
         needs: retry (or fail) the episode it was running, put back any claim it made but
         had not reported. The supervisor owes them until they succeed."""
-        claimed, name = sorted(self.claimed), self.name
-        self.claimed = set()
+        claimed = sorted(k for k in self.claimed if k not in self.uncounted)
+        name, requeue = self.name, self.give_back()
         quick = not self.ever_claimed and now - self.started_at < _QUICK_DEATH_S
         if now - self.started_at >= _STABLE_S:
             self.deaths = 0
@@ -186,7 +207,7 @@ class Slot:
                         max_attempts=max_attempts,
                         worker=name,
                     )
-            store.requeue_running(worker=name)
+            requeue(store)
 
         return record
 
@@ -379,15 +400,6 @@ class SupervisedPool(Generic[_S]):
             with self._lock:
                 self._owed.pop(0)
         self._owed_delay = 0.0
-
-
-def requeue_owed(worker: str) -> Owed:
-    """The owed write that puts `worker`'s running episodes back in the queue."""
-
-    def record(store: Store) -> None:
-        store.requeue_running(worker=worker)
-
-    return record
 
 
 class _ErrorLog:

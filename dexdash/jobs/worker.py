@@ -24,7 +24,8 @@ What can go wrong, and where it ends up:
   kept, unlabelled). The check is a hook, not a wrapper of the policy, so that its ~20 us do
   not count as policy latency;
 - the worker must stop (`must_abandon`: the pool shuts down, or its parent died): the same
-  check raises `EpisodeInterrupted` and the episode goes back to the queue;
+  check raises `EpisodeInterrupted` and the episode goes back to the queue (the attempt
+  counts, unless the episode was waiting to go back for lack of space);
 - the disk is full (`dexdash.io.disk`): below the guard's `min_free_mb` the worker does not
   claim; an episode whose files or store row could not be written for lack of space goes
   back to the queue with the reason as its error (`Store.requeue_episode`: the attempt does
@@ -57,7 +58,7 @@ from typing import TYPE_CHECKING, TypeVar
 
 from dexdash.io.disk import DiskFullError, DiskGuard, is_disk_full
 from dexdash.jobs.artifacts import JobFiles
-from dexdash.jobs.disk_space import DiskSpace
+from dexdash.jobs.disk_space import DiskSpace, Report
 from dexdash.jobs.episode_runner import (
     EpisodeCancelled,
     EpisodeInterrupted,
@@ -121,12 +122,13 @@ class Worker:
 
     `should_stop()` is asked between episodes (stop claiming); `must_abandon()` before every
     control step (stop now: the running episode is re-queued). `idle(seconds)` waits while
-    nothing is queued. `report(kind, job_id, index)` is told of every claim ("claimed") and
-    of its end ("released", once the store has recorded the episode), so a supervisor knows
-    which episode to re-queue if this worker dies. With a `disk` guard, nothing is claimed
-    while the disk is below it; `device` is the torch device its policies run on;
-    `pool_size` the number of workers in its pool (a batch takes at most its share of a
-    job's episodes). `load_runner` says where a job's episodes run (default: in this
+    nothing is queued. `report(kind, job_id, index, reason)` is told of every claim
+    ("claimed"), of its end ("released", once the store has recorded the episode) and of an
+    episode whose no-space re-queue it stopped waiting for ("uncounted"), so a supervisor
+    knows which episodes to re-queue, and how, if this worker dies. With a `disk` guard,
+    nothing is claimed while the disk is below it; `device` is the torch device its policies
+    run on; `pool_size` the number of workers in its pool (a batch takes at most its share
+    of a job's episodes). `load_runner` says where a job's episodes run (default: in this
     process; `dexdash.jobs.ray_runner` runs them on a Ray actor).
     """
 
@@ -139,7 +141,7 @@ class Worker:
         should_stop: Callable[[], bool] = _never,
         must_abandon: Callable[[], bool] = _never,
         idle: Callable[[float], object] = time.sleep,
-        report: Callable[[str, str, int], None] | None = None,
+        report: Report | None = None,
         idle_poll_s: float = IDLE_POLL_S,
         max_cached_jobs: int = MAX_CACHED_JOBS,
         viewer_address: tuple[str, int] | None = None,
@@ -163,7 +165,7 @@ class Worker:
         self._loaded: OrderedDict[str, LoadedJob] = OrderedDict()
         self._running_job: str | None = None
         self._space = DiskSpace(
-            store, self.runs_dir, name, disk, idle=idle, must_abandon=must_abandon
+            store, self.runs_dir, name, disk, idle=idle, must_abandon=must_abandon, report=report
         )
         self._feed: EpisodeFeed | None = None
         if viewer_address is not None:
@@ -207,12 +209,19 @@ class Worker:
 
     def run_claimed(self, episode: EpisodeRow) -> None:
         """Run an episode this worker has claimed and record how it ended. Raises
-        `EpisodeInterrupted` (after re-queueing it) when the worker must stop."""
+        `EpisodeInterrupted` (after re-queueing its episodes) when the worker must stop."""
         self._tell("claimed", episode)
         try:
             self._run(episode)
         except WorkerLost:
             raise  # still claimed: the pool retries it, as it does a dead process's
+        except EpisodeInterrupted:
+            try:
+                # On a full disk this raises: the pool owes the re-queue then.
+                self._space.give_back()
+            finally:
+                self._tell("released", episode)
+            raise
         except BaseException:
             self._tell("released", episode)
             raise
@@ -222,7 +231,7 @@ class Worker:
 
     def _tell(self, kind: str, episode: EpisodeRow) -> None:
         if self._report is not None:
-            self._report(kind, episode.job_id, episode.index)
+            self._report(kind, episode.job_id, episode.index, None)
 
     def _check_stop(self) -> None:
         if self._must_abandon():
@@ -284,8 +293,7 @@ class Worker:
             self._fail(episode, str(exc), error_file=False)
             return
         except EpisodeInterrupted:
-            self.store.requeue_running(worker=self.name)
-            raise
+            raise  # re-queued by run_claimed
         except Exception as exc:
             if self._space.out_of_space(exc):
                 self._space.requeue(episode, exc)
@@ -339,8 +347,7 @@ class Worker:
             for episode in in_flight.values():
                 self._fail(episode, str(exc), error_file=False)
         except EpisodeInterrupted:
-            self.store.requeue_running(worker=self.name)
-            raise
+            raise  # re-queued by run_claimed
         except WorkerLost:
             lost = True  # its episodes stay claimed: the pool retries them
             raise

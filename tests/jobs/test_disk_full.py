@@ -10,9 +10,10 @@ import h5py
 import pytest
 
 from dexdash.io import faults
-from dexdash.io.disk import DiskGuard
+from dexdash.io.disk import DiskFullError, DiskGuard
 from dexdash.jobs.store import Store
-from dexdash.jobs.worker import Worker
+from dexdash.jobs.supervisor import Slot
+from dexdash.jobs.worker import EpisodeInterrupted, Worker
 from tests.helpers.jobs import add_job
 
 HORIZON = 30
@@ -136,3 +137,58 @@ def test_a_log_on_the_full_disk_does_not_keep_the_episode_from_going_back(
     again = _run_next(worker, store)
     assert again.status == "completed" and again.attempts == 1
     assert store.get_job(job_id).status == "completed"
+
+
+def _stopping_worker(store, tmp_path, slot):
+    """A worker that must stop once it has waited for space once, its reports to `slot`."""
+    stopping: list[float] = []
+    worker = Worker(
+        store,
+        tmp_path,
+        slot.name,
+        idle=stopping.append,
+        must_abandon=lambda: bool(stopping),
+        report=slot.note,
+    )
+    return worker
+
+
+def test_a_worker_that_stops_while_its_episode_waits_for_space_does_not_count_it(store, tmp_path):
+    job_id = add_job(store, "expert", 1, horizon=HORIZON)
+    slot = Slot(0)
+    slot.begin("host:1")
+    worker = _stopping_worker(store, tmp_path, slot)
+    claimed = store.claim_next_episode(worker.name)
+    # complete_episode and two tries of the re-queue find no space; then the worker must
+    # stop, and its own re-queue as it stops finds space.
+    with faults.injected("store", times=3, under=tmp_path), pytest.raises(EpisodeInterrupted):
+        worker.run_claimed(claimed)
+    episode = store.get_episode(job_id, 0)
+    assert episode.status == "queued" and episode.attempts == 0
+    assert episode.error.startswith("no space left in RUNS_DIR")
+    again = _run_next(Worker(store, tmp_path, "w1"), store)
+    assert again.status == "completed" and again.attempts == 1
+
+
+def test_the_pool_re_queues_uncounted_what_a_stopped_worker_could_not(store, tmp_path):
+    for index, ends in [(0, "stopped"), (1, "died")]:
+        job_id = add_job(store, "expert", 1, horizon=HORIZON)
+        slot = Slot(index)
+        slot.begin("host:1")
+        worker = _stopping_worker(store, tmp_path, slot)
+        claimed = store.claim_next_episode(worker.name)
+        with faults.injected("store", under=tmp_path), pytest.raises(DiskFullError):
+            worker.run_claimed(claimed)  # the disk stays full: it cannot re-queue it
+        assert store.get_episode(job_id, 0).status == "running"
+        assert list(slot.uncounted) == [(job_id, 0)]
+        if ends == "stopped":  # the pool closed: it owes the re-queue
+            owed = slot.give_back()
+        else:  # the worker died before the pool closed
+            owed = slot.died(cause="exit code 1", pid=1, max_attempts=3, now=0.0)
+        owed(store)
+        episode = store.get_episode(job_id, 0)
+        assert episode.status == "queued" and episode.attempts == 0, ends
+        assert episode.error.startswith("no space left in RUNS_DIR"), ends
+    for _ in range(2):
+        again = _run_next(Worker(store, tmp_path, "w2"), store)
+        assert again.status == "completed" and again.attempts == 1
