@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
@@ -146,7 +146,7 @@ class DiskSpace:
         self.uncounted.clear()
 
 
-def give_back(store: Store, worker: str, uncounted: dict[tuple[str, int], str]) -> None:
+def give_back(store: Store, worker: str, uncounted: Mapping[tuple[str, int], str]) -> None:
     """Put `worker`'s running episodes back in the queue: those in `uncounted` (they found
     no space) with their reason, the attempt not counted; the others counted."""
     for (job_id, index), reason in sorted(uncounted.items()):

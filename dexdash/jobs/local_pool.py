@@ -12,56 +12,21 @@ re-queued.
 from __future__ import annotations
 
 import multiprocessing as mp
-import multiprocessing.connection
 import os
 import signal
-import time
 from typing import Any
 
 from dexdash.io.disk import DEFAULT_MIN_FREE_MB, DiskGuard
+from dexdash.jobs import processes
+from dexdash.jobs.processes import ProcessSlot
 from dexdash.jobs.store import Store
-from dexdash.jobs.supervisor import (
-    ABANDON_S,
-    DEFAULT_MAX_ATTEMPTS,
-    Slot,
-    SupervisedPool,
-    WorkerInfo,
-    WorkerPool,
-)
+from dexdash.jobs.supervisor import DEFAULT_MAX_ATTEMPTS, StorePool, WorkerInfo, WorkerPool
 from dexdash.jobs.worker import IDLE_POLL_S, EpisodeInterrupted, Worker
 
 __all__ = ["DEFAULT_MAX_ATTEMPTS", "LocalPool", "WorkerInfo", "WorkerPool"]
 
-_KILL_AFTER_S = 2.0
 
-
-def _describe_exit(code: int | None) -> str:
-    if code is not None and code < 0:
-        try:
-            return f"exit code {code} ({signal.Signals(-code).name})"
-        except ValueError:
-            pass
-    return f"exit code {code}"
-
-
-class _ProcessSlot(Slot):
-    """A slot whose worker is a spawned process reporting its claims over a pipe."""
-
-    def __init__(self, index: int) -> None:
-        super().__init__(index)
-        self.process: Any = None
-        self.conn: Any = None
-
-    @property
-    def pid(self) -> int | None:
-        return None if self.process is None else self.process.pid
-
-    @property
-    def alive(self) -> bool:
-        return self.process is not None and self.process.is_alive()
-
-
-class LocalPool(SupervisedPool[_ProcessSlot]):
+class LocalPool(StorePool[ProcessSlot]):
     """`n_workers` spawned processes running episodes from the store at `store_path`,
     writing artifacts under `runs_dir/<job_id>/`."""
 
@@ -83,7 +48,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
             store_path,
             runs_dir,
             n_workers,
-            _ProcessSlot,
+            ProcessSlot,
             max_attempts=max_attempts,
             grace_s=grace_s,
             idle_poll_s=idle_poll_s,
@@ -101,8 +66,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
     def start(self) -> None:
         """Spawn the workers and the supervisor thread."""
         self._check_not_started()
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
-        self._store = Store(self.store_path)
+        self._open_store()
         with self._lock:
             for slot in self._slots:
                 self._spawn(slot)
@@ -110,18 +74,7 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
 
     def _stop_workers(self, grace_s: float) -> None:
         self._stop_claiming.value = 1
-        processes = [s.process for s in self._slots if s.process is not None]
-        if not _join_all(processes, grace_s):
-            self._abandon.value = 1
-            if not _join_all(processes, ABANDON_S):
-                for process in processes:
-                    if process.is_alive():
-                        process.terminate()
-                if not _join_all(processes, _KILL_AFTER_S):
-                    for process in processes:
-                        if process.is_alive():
-                            process.kill()
-                    _join_all(processes, None)
+        processes.stop(self._slots, grace_s, self._abandon)
         assert self._store is not None
         with self._lock:
             for slot in self._slots:
@@ -143,16 +96,15 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
 
     # -- supervision (the supervisor thread; `_lock` guards slot changes)
 
-    def _spawn(self, slot: _ProcessSlot) -> None:
+    def _spawn(self, slot: ProcessSlot) -> None:
         slot.begin(self._prefix)
-        receive, send = self._ctx.Pipe(duplex=False)
-        slot.process = self._ctx.Process(
-            target=_worker_main,
-            args=(
+        slot.start(
+            self._ctx,
+            _worker_main,
+            (
                 os.fspath(self.store_path),
                 os.fspath(self.runs_dir),
                 slot.name,
-                send,
                 self._stop_claiming,
                 self._abandon,
                 os.getpid(),
@@ -162,43 +114,20 @@ class LocalPool(SupervisedPool[_ProcessSlot]):
                 _slot_device(self.device, slot.index),
                 self.n_workers,
             ),
-            name=f"dexdash-worker-{slot.index}",
-            daemon=True,
+            duplex=False,
         )
-        slot.process.start()
-        send.close()  # the child holds its own end; EOF here once it exits
-        slot.conn = receive
 
     def _wait(self, timeout_s: float) -> None:
-        waitables = []
-        for slot in self._slots:
-            if slot.process is not None and slot.restart_at is None:
-                waitables.append(slot.process.sentinel)
-                if slot.conn is not None and not slot.conn.closed:  # a dead one's is closed
-                    waitables.append(slot.conn)
-        if waitables:
-            multiprocessing.connection.wait(waitables, timeout=timeout_s)
-        else:
-            time.sleep(timeout_s)
+        processes.wait(self._slots, timeout_s)
 
-    def _poll(self, slot: _ProcessSlot) -> tuple[str, int | None] | None:
+    def _poll(self, slot: ProcessSlot) -> tuple[str, int | None] | None:
         self._drain(slot)
-        code = slot.process.exitcode
-        if code is None:
-            return None
-        slot.conn.close()
-        return _describe_exit(code), slot.process.pid
+        return processes.ended(slot)
 
-    def _drain(self, slot: _ProcessSlot) -> None:
+    def _drain(self, slot: ProcessSlot) -> None:
         """Read the worker's claim reports."""
-        conn = slot.conn
-        if conn is None or conn.closed:
-            return
-        try:
-            while conn.poll():
-                slot.note(*conn.recv())
-        except (EOFError, OSError):
-            pass
+        for report in slot.messages():
+            slot.note(*report)
 
 
 def _slot_device(device: str | None, slot: int) -> str | None:
@@ -217,20 +146,11 @@ def _gpu_of(device: str | None) -> str | None:
     return f"cuda:{int(device[5:]) % count}" if count > 1 else "cuda"
 
 
-def _join_all(processes: list[Any], timeout_s: float | None) -> bool:
-    """Join every process within `timeout_s` in all (None: wait); True if all ended."""
-    deadline = None if timeout_s is None else time.monotonic() + timeout_s
-    for process in processes:
-        remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-        process.join(remaining)
-    return all(p.exitcode is not None for p in processes)
-
-
 def _worker_main(
+    conn: Any,
     store_path: str,
     runs_dir: str,
     name: str,
-    conn: Any,
     stop_claiming: Any,
     abandon: Any,
     parent_pid: int,

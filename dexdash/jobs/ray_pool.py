@@ -54,12 +54,7 @@ from dexdash.jobs.episode_runner import WorkerLost
 from dexdash.jobs.ray_actor import ACTOR_CONCURRENCY, EpisodeActor
 from dexdash.jobs.ray_runner import AgentShipper, FrameForwarder, RemoteJobs, describe_end
 from dexdash.jobs.store import Store
-from dexdash.jobs.supervisor import (
-    ABANDON_S,
-    DEFAULT_MAX_ATTEMPTS,
-    Slot,
-    SupervisedPool,
-)
+from dexdash.jobs.supervisor import ABANDON_S, DEFAULT_MAX_ATTEMPTS, Slot, StorePool
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
 __all__ = ["DEFAULT_RESOURCES", "RAY_MISSING", "RayPool", "import_ray", "parse_resources"]
@@ -134,7 +129,7 @@ class _ActorSlot(Slot):
         return self.actor is not None and self.actor_pid is not None and self.ended is None
 
 
-class RayPool(SupervisedPool[_ActorSlot]):
+class RayPool(StorePool[_ActorSlot]):
     """`n_workers` Ray actors running the episodes of the store at `store_path`, whose files
     this process writes under `runs_dir/<job_id>/`, on the Ray cluster at `address`
     (default: a local instance); each actor asks Ray for `resources`, and `start()` fails
@@ -185,8 +180,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
         supervisor thread."""
         self._check_not_started()
         ray = import_ray()
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
-        self._store = Store(self.store_path)
+        self._open_store()
         try:
             self._ray = ray
             self._init_ray()

@@ -1,51 +1,52 @@
 """What every worker pool shares: its slots, and the supervisor thread that keeps them full.
 
-There is no separate scheduler: each worker claims its next episode from the store, whose
-`claim_next_episode` already orders the work. A pool only keeps N workers alive and cleans
-up after those that die: a worker that dies (killed, segfault) is replaced; the episode it
-was running is failed with retry (`fail_episode(retry=True)`): queued again while it has had
-fewer than `max_attempts` attempts, else failed with "worker died: ...". An episode claimed
-but not reported yet is re-queued by `requeue_running(worker=...)`; one the worker reported
-"uncounted" (it was going back to the queue for lack of space when the worker had to stop)
-is re-queued without counting the attempt (`dexdash.jobs.disk_space.give_back`). A worker
+A pool is written against its `dexdash.jobs.episode_source.EpisodeSource`: its workers
+claim episodes from it (there is no separate scheduler: the server's store orders the work
+in `claim_next_episode`) and the pool only keeps N workers alive and cleans up after those
+that die: a worker that dies (killed, segfault) is replaced; the episode it was running is
+retried (`EpisodeSource.retry`): queued again while it has had fewer than `max_attempts`
+attempts, else failed with "worker died: ...". What else it held is given back
+(`EpisodeSource.give_back`), an episode it reported "uncounted" (it was going back to the
+queue for lack of space when the worker had to stop) without counting the attempt. A worker
 that dies again and again (at start-up, or episode after episode) is restarted with a
 growing delay, and its exit is printed.
 
-The supervisor never stops and never spins: the store writes a death needs are owed until
-they succeed (tried again with backoff: a full disk may refuse them for hours); an error in
-the supervisor is printed once per kind (where it was raised) with its traceback, then
+The supervisor never stops and never spins: the writes a death needs are owed until they
+succeed (tried again with backoff: a full disk may refuse the store's for hours); an error
+in the supervisor is printed once per kind (where it was raised) with its traceback, then
 counted, and the loop backs off while errors repeat. `supervisor()` says when the loop last
 went round (its heartbeat), so a stuck one shows in `/api/health`.
 
 Worker names are unique to a pool (`host:pid:w<slot>.<generation>`), so a result of an old
-worker is never taken for a new claim. `dexdash.jobs.local_pool.LocalPool` (spawned
-processes) and `dexdash.jobs.ray_pool.RayPool` (Ray actors) are `SupervisedPool`s; they say
-how a worker starts, how its news arrives and how its end is seen.
+worker is never taken for a new claim. The server's pools are `StorePool`s (their source
+the job store): `dexdash.jobs.local_pool.LocalPool` (spawned processes) and
+`dexdash.jobs.ray_pool.RayPool` (Ray actors); `dexdash eval --workers N` runs
+`dexdash.jobs.eval_pool.EvalPool` (spawned processes, an in-memory source). Each says how a
+worker starts, how its news arrives and how its end is seen.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import socket
 import sys
 import threading
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, Protocol, TypeVar
 
 from dexdash.io.disk import DEFAULT_MIN_FREE_MB
-from dexdash.jobs.disk_space import give_back
-from dexdash.jobs.errors import StateError, UnknownEpisodeError, UnknownJobError
+from dexdash.jobs.episode_source import EpisodeSource, StoreSource
+from dexdash.jobs.error_log import ErrorLog
 from dexdash.jobs.store import Store
 
 __all__ = [
     "ABANDON_S",
     "DEFAULT_MAX_ATTEMPTS",
     "Slot",
+    "StorePool",
     "SupervisedPool",
     "SupervisorState",
     "WorkerInfo",
@@ -58,9 +59,8 @@ ABANDON_S = 5.0  # after `grace_s`: how long workers get to abandon their episod
 _QUICK_DEATH_S = 5.0  # a worker that dies this soon after start, with no claim, backs off
 _STABLE_S = 60.0  # a worker that lived this long before it died starts its count afresh
 _MAX_BACKOFF_S = 30.0
-_REPEAT_REPORT_S = 60.0  # how often a repeating supervisor error is counted aloud
 
-Owed = Callable[[Store], None]  # a store write the supervisor owes until it succeeds
+Owed = Callable[[EpisodeSource], None]  # a write the supervisor owes until it succeeds
 
 
 @dataclass(frozen=True)
@@ -157,8 +157,8 @@ class Slot:
         name, uncounted = self.name, dict(self.uncounted)
         self.claimed, self.uncounted = set(), {}
 
-        def record(store: Store) -> None:
-            give_back(store, name, uncounted)
+        def record(source: EpisodeSource) -> None:
+            source.give_back(name, uncounted)
 
         return record
 
@@ -194,20 +194,12 @@ class Slot:
             file=sys.stderr,
         )
 
-        def record(store: Store) -> None:
+        def record(source: EpisodeSource) -> None:
             for job_id, index in claimed:
-                # Unless it did record the episode before it died:
-                with contextlib.suppress(StateError, UnknownJobError, UnknownEpisodeError):
-                    store.fail_episode(
-                        job_id,
-                        index,
-                        error=f"worker died: {cause} (worker {name}, pid {pid}) "
-                        f"while running episode {index}",
-                        retry=True,
-                        max_attempts=max_attempts,
-                        worker=name,
-                    )
-            requeue(store)
+                error = f"worker died: {cause} (worker {name}, pid {pid}) while running "
+                error += f"episode {index}"
+                source.retry(name, job_id, index, error=error, max_attempts=max_attempts)
+            requeue(source)
 
         return record
 
@@ -218,21 +210,12 @@ _P = TypeVar("_P", bound="SupervisedPool[Any]")
 
 class SupervisedPool(Generic[_S]):
     """What every pool shares: its arguments, its slots, and the supervisor thread that
-    replaces a dead worker. A subclass starts a worker in a slot (`_spawn`), waits for news
-    of its workers (`_wait`) and tells whether a slot's worker has ended (`_poll`)."""
+    replaces a dead worker. A subclass sets its `_source` as it starts, starts a worker in a
+    slot (`_spawn`), waits for news of its workers (`_wait`) and tells whether a slot's
+    worker has ended (`_poll`)."""
 
     def __init__(
-        self,
-        store_path: str | os.PathLike[str],
-        runs_dir: str | os.PathLike[str],
-        n_workers: int,
-        slot_type: type[_S],
-        *,
-        max_attempts: int,
-        grace_s: float,
-        idle_poll_s: float,
-        viewer_address: tuple[str, int] | None = None,
-        min_free_mb: float = DEFAULT_MIN_FREE_MB,
+        self, n_workers: int, slot_type: type[_S], *, max_attempts: int, grace_s: float
     ) -> None:
         if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
             raise ValueError(f"n_workers must be an int >= 1; got {n_workers!r}")
@@ -240,31 +223,23 @@ class SupervisedPool(Generic[_S]):
             raise ValueError(f"max_attempts must be an int >= 1; got {max_attempts!r}")
         if not grace_s >= 0:
             raise ValueError(f"grace_s must be seconds >= 0; got {grace_s!r}")
-        self.store_path = Path(store_path)
-        self.runs_dir = Path(runs_dir)
         self.n_workers = n_workers
         self.max_attempts = max_attempts
         self.grace_s = float(grace_s)
-        self.idle_poll_s = float(idle_poll_s)
-        if not (isinstance(min_free_mb, int | float) and min_free_mb >= 0):
-            raise ValueError(f"min_free_mb must be MB >= 0; got {min_free_mb!r}")
-        self.min_free_mb = float(min_free_mb)  # below it, workers do not claim
-        # Where workers publish the poses of their episodes (the live viewer); None: nowhere.
-        self.viewer_address = None if viewer_address is None else tuple(viewer_address)
         self._prefix = f"{socket.gethostname()}:{os.getpid()}"
         self._slots = [slot_type(i) for i in range(n_workers)]
         self._lock = threading.Lock()
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
-        self._store: Store | None = None
+        self._source: EpisodeSource | None = None
         self._owed: list[Owed] = []
         self._owed_retry_at = 0.0
         self._owed_delay = 0.0
-        self._errors = _ErrorLog()
+        self._errors = ErrorLog()
         self._heartbeat_at: float | None = None
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({str(self.store_path)!r}, n_workers={self.n_workers})"
+        return f"{type(self).__name__}(n_workers={self.n_workers})"
 
     def __enter__(self: _P) -> _P:
         self.start()
@@ -347,7 +322,6 @@ class SupervisedPool(Generic[_S]):
         self._wait(_SUPERVISE_S)
         if self._closing.is_set():
             return
-        assert self._store is not None
         now = time.monotonic()
         with self._lock:
             for slot in self._slots:
@@ -367,7 +341,11 @@ class SupervisedPool(Generic[_S]):
                         slot.died(cause=cause, pid=pid, max_attempts=self.max_attempts, now=now)
                     )
                     self._owed_retry_at = now
+                    self._died(slot, cause)
         self._pay_owed(now)
+
+    def _died(self, slot: _S, cause: str) -> None:
+        """A slot's worker has ended (`cause`); its replacement is scheduled."""
 
     def _pay_owed_at_close(self) -> None:
         """What is still owed when the pool closes: tried once; what fails is left to the
@@ -387,10 +365,10 @@ class SupervisedPool(Generic[_S]):
         stays owed (with those after it) and is tried again later, the delay doubling."""
         if not self._owed or (report and now < self._owed_retry_at):
             return
-        assert self._store is not None
+        assert self._source is not None
         while self._owed:
             try:
-                self._owed[0](self._store)
+                self._owed[0](self._source)
             except Exception as exc:  # reported once per kind; workers are still watched
                 if report:
                     self._errors.report(exc)
@@ -402,32 +380,41 @@ class SupervisedPool(Generic[_S]):
         self._owed_delay = 0.0
 
 
-class _ErrorLog:
-    """Supervisor errors: each kind (its type and where it was raised) printed once with its
-    traceback; repeats are counted and said at most once a minute."""
+class StorePool(SupervisedPool[_S]):
+    """A pool of the server: its workers run the episodes of the job store at
+    `store_path`, writing each job's files under `runs_dir/<job_id>/`, claiming nothing
+    while the disk has less than `min_free_mb` free, and publish the poses of their
+    episodes to the live viewer at `viewer_address` (None: nowhere)."""
 
-    def __init__(self) -> None:
-        self.total = 0
-        self.last: str | None = None
-        self._seen: dict[tuple[str, str, int], int] = {}
-        self._said_at: dict[tuple[str, str, int], float] = {}
+    def __init__(
+        self,
+        store_path: str | os.PathLike[str],
+        runs_dir: str | os.PathLike[str],
+        n_workers: int,
+        slot_type: type[_S],
+        *,
+        max_attempts: int,
+        grace_s: float,
+        idle_poll_s: float,
+        viewer_address: tuple[str, int] | None = None,
+        min_free_mb: float = DEFAULT_MIN_FREE_MB,
+    ) -> None:
+        super().__init__(n_workers, slot_type, max_attempts=max_attempts, grace_s=grace_s)
+        if not (isinstance(min_free_mb, int | float) and min_free_mb >= 0):
+            raise ValueError(f"min_free_mb must be MB >= 0; got {min_free_mb!r}")
+        self.store_path = Path(store_path)
+        self.runs_dir = Path(runs_dir)
+        self.idle_poll_s = float(idle_poll_s)
+        self.min_free_mb = float(min_free_mb)
+        self.viewer_address = None if viewer_address is None else tuple(viewer_address)
+        self._store: Store | None = None
 
-    def report(self, exc: BaseException) -> None:
-        self.total += 1
-        self.last = f"{type(exc).__name__}: {exc}".splitlines()[0]
-        frames = traceback.extract_tb(exc.__traceback__)
-        where = (frames[-1].filename, frames[-1].lineno or 0) if frames else ("?", 0)
-        key = (type(exc).__qualname__, *where)
-        count = self._seen.get(key, 0) + 1
-        self._seen[key] = count
-        now = time.monotonic()
-        if count == 1:
-            print("dexdash pool: supervisor error (it goes on):", file=sys.stderr)
-            traceback.print_exception(exc, file=sys.stderr)
-            self._said_at[key] = now
-        elif now - self._said_at[key] >= _REPEAT_REPORT_S:
-            print(
-                f"dexdash pool: supervisor error seen {count} times so far: {self.last}",
-                file=sys.stderr,
-            )
-            self._said_at[key] = now
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.store_path)!r}, n_workers={self.n_workers})"
+
+    def _open_store(self) -> Store:
+        """The supervisor's connection to the store, its source (closed by `close`)."""
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self._store = Store(self.store_path)
+        self._source = StoreSource(self._store)
+        return self._store

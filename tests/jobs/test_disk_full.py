@@ -11,6 +11,7 @@ import pytest
 
 from dexdash.io import faults
 from dexdash.io.disk import DiskFullError, DiskGuard
+from dexdash.jobs.episode_source import StoreSource
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import Slot
 from dexdash.jobs.worker import EpisodeInterrupted, Worker
@@ -185,7 +186,7 @@ def test_the_pool_re_queues_uncounted_what_a_stopped_worker_could_not(store, tmp
             owed = slot.give_back()
         else:  # the worker died before the pool closed
             owed = slot.died(cause="exit code 1", pid=1, max_attempts=3, now=0.0)
-        owed(store)
+        owed(StoreSource(store))
         episode = store.get_episode(job_id, 0)
         assert episode.status == "queued" and episode.attempts == 0, ends
         assert episode.error.startswith("no space left in RUNS_DIR"), ends

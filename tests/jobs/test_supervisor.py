@@ -9,9 +9,10 @@ import signal
 import time
 
 from dexdash.io import faults
+from dexdash.jobs.error_log import ErrorLog
 from dexdash.jobs.local_pool import LocalPool
 from dexdash.jobs.store import Store
-from dexdash.jobs.supervisor import Slot, _ErrorLog
+from dexdash.jobs.supervisor import Slot
 from tests.helpers.jobs import LONG_HORIZON, add_job, running_episode
 from tests.helpers.waiting import wait_for
 
@@ -84,7 +85,7 @@ def test_a_worker_that_dies_at_start_up_backs_off_from_the_first_death():
 
 
 def test_supervisor_errors_are_printed_once_per_kind(capsys):
-    log = _ErrorLog()
+    log = ErrorLog()
 
     def fail(where: str) -> None:
         try:
