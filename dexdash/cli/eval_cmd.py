@@ -119,7 +119,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     if spec.workers > 1:
         # Mesa's CPU renderer (llvmpipe) renders with a thread per core unless told; with
         # workers the cores are taken, so this process renders on one thread, as its
-        # workers do (rollout/parallel.py). Set here, not in evaluate(): it lasts the process.
+        # workers do (jobs/eval_pool.py). Set here, not in evaluate(): it lasts the process.
         os.environ.setdefault("LP_NUM_THREADS", "1")
     if spec.seed is None:
         # robomimic leaves such a run unseeded; here it gets a fresh seed, said out loud.

@@ -3,7 +3,7 @@
 Load the agent, rebuild its env from the checkpoint's `env_metadata` (`env` overrides the
 name, `env_kwargs` the kwargs), check the policy's observation keys against the env, then
 run `n_rollouts` episodes (episode `i` seeded with `derive_seed(seed, i)`) in `workers`
-processes (this one and `workers - 1` spawned ones, `dexdash.rollout.parallel`), each
+processes (this one and `workers - 1` spawned ones, `dexdash.jobs.eval_pool`), each
 stepping `batch_size` episodes in lockstep with one policy call per step for all of them
 (`dexdash.rollout.episode`; the run is `dexdash.rollout.evaluation`), and write what was asked for:
 

@@ -1,6 +1,7 @@
 """One run of `dexdash.evaluate` (`evaluate_spec`): `_Evaluation` loads the agent, plans the
 run, opens its env(s) and outputs, and runs its episodes with `run_plan` in this process and,
-with `workers` > 1, in the pool's processes (`dexdash.rollout.parallel`)."""
+with `workers` > 1, in the pool's processes (`dexdash.jobs.eval_pool`: the server's
+supervised local processes, fed from this process)."""
 
 from __future__ import annotations
 
@@ -18,10 +19,9 @@ from dexdash.policy.base import Policy
 from dexdash.rollout.averages import aggregate
 from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.eval_result import EvalResult, EvalTiming
-from dexdash.rollout.local_runner import LocalRunner, RunContext
+from dexdash.rollout.local_runner import RUN_NAME, LiveView, LocalRunner, RunContext
 from dexdash.rollout.operator import Operator, OperatorAbort
 from dexdash.rollout.outputs import EvalOutputs, write_json
-from dexdash.rollout.parallel import RUN_NAME, EpisodePool, LiveView
 from dexdash.rollout.plan import RunPlan, plan_run
 from dexdash.rollout.planned import (
     EPISODE_TORCH_THREADS,
@@ -35,6 +35,7 @@ from dexdash.stats.early_stop import RunMonitor
 
 if TYPE_CHECKING:
     from dexdash.env import Env
+    from dexdash.jobs.eval_pool import EvalPool
     from dexdash.viz.feed import EpisodeFeed
 
 # `hz`: the number of policy calls timed, at most (fewer when the horizon is shorter).
@@ -59,7 +60,7 @@ class _Evaluation:
         self.t_start = time.perf_counter()
         self.live: LiveView | None = None  # set by a `render` run
         self.feed: EpisodeFeed | None = None  # this process's viewer feed (`render`)
-        self.pool: EpisodePool | None = None  # the workers of a `workers > 1` run
+        self.pool: EvalPool | None = None  # the workers of a `workers > 1` run
         # The early-stopping rule, checked (a versus rule needs a server) before anything runs.
         self.monitor = (
             None if spec.early_stop is None else RunMonitor(spec.early_stop, spec.n_rollouts)
@@ -104,7 +105,7 @@ class _Evaluation:
             if self.pool is not None:
                 self.pool.close()
 
-    def _prestart_pool(self) -> EpisodePool | None:
+    def _prestart_pool(self) -> EvalPool | None:
         """The workers of a `workers > 1` run, started before this process loads its agent
         so that their start-up (an interpreter, torch) runs beside that loading; None when
         the run will not use them (one worker, `hz`, a real robot)."""
@@ -112,7 +113,11 @@ class _Evaluation:
         n_workers = min(spec.workers, spec.n_rollouts)
         if n_workers < 2 or spec.hz is not None or spec.real_requested:
             return None
-        return EpisodePool(n_workers - 1, agent=spec.agent)
+        from dexdash.jobs.eval_pool import EvalPool
+
+        pool = EvalPool(n_workers - 1, agent=spec.agent)
+        pool.start()
+        return pool
 
     def _load_and_run(self) -> EvalResult:
         from dexdash.policy.agents.loader import open_agent
@@ -316,12 +321,12 @@ class _Evaluation:
         *,
         stop: Callable[[], bool] | None = None,
     ) -> Iterator[EpisodeOutcome]:
-        # This process runs episodes too: the pool has n_workers - 1 (see rollout/parallel.py),
+        # This process runs episodes too: the pool has n_workers - 1 (dexdash.jobs.eval_pool),
         # started by _run. It is closed here, so that the run's wall time includes that.
         pool = self.pool
         assert pool is not None
-        with pool:
-            pool.start(
+        try:
+            pool.load(
                 plan,
                 video_dir=self.spec.per_episode_video,
                 keep_frames=outputs.keep_frames,
@@ -334,6 +339,8 @@ class _Evaluation:
                 local=lambda indices: self._local(envs, policy, plan, outputs, indices),
                 stop=stop,
             )
+        finally:
+            pool.close()
 
 
 def _progress_bar(spec: EvalSpec, *, enabled: bool) -> Any:

@@ -2,7 +2,7 @@
 
 Every process that runs episodes holds a runner for its plan and calls `run(indices)`:
 `dexdash eval` in its own process and in its `--workers` processes
-(`dexdash.rollout.parallel`), the server's local workers (`dexdash.jobs.worker`) and its Ray
+(`dexdash.jobs.eval_pool`), the server's local workers (`dexdash.jobs.worker`) and its Ray
 actors (`dexdash.jobs.ray_actor`). A `LocalRunner` builds the plan's env(s) and policy once
 (or takes them loaded) and runs the episodes with `dexdash.rollout.planned.run_plan`;
 `dexdash.jobs.ray_runner.RemoteRunner` is the server's runner whose episodes run on a Ray
@@ -27,11 +27,23 @@ if TYPE_CHECKING:
     from dexdash.rollout.planned import EpisodeOutcome
     from dexdash.viz.feed import EpisodeFeed
 
-__all__ = ["EpisodeRunner", "LocalRunner", "RunContext"]
+__all__ = ["RUN_NAME", "EpisodeRunner", "LiveView", "LocalRunner", "RunContext"]
+
+# What `dexdash eval`'s episodes are called in the viewer (episode i of "eval").
+RUN_NAME = "eval"
 
 
 def _no_video_dir() -> None:
     return None
+
+
+@dataclass(frozen=True)
+class LiveView:
+    """Where `dexdash eval`'s episodes publish their poses for the live viewer (`--render`),
+    and the name they go by there (the viewer lists episode `i` of run `run_name`)."""
+
+    address: tuple[str, int]
+    run_name: str
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,10 @@ import dexdash
 from dexdash.env import make_env_from_args
 from dexdash.errors import CheckpointError, DexdashError, SpecError
 from dexdash.io.hdf5 import read_env_args
+from dexdash.jobs.eval_pool import EvalPool, WorkerError
 from dexdash.policy import bind_policy, env_from_checkpoint, policy_from_checkpoint
 from dexdash.policy.train import train
 from dexdash.rollout import OperatorAbort, ScriptedOperator, SlowPolicyWarning, run_episode
-from dexdash.rollout.parallel import EpisodePool, WorkerError
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import EPISODE_TORCH_THREADS, torch_threads
 from dexdash.seeding import derive_seed
@@ -249,8 +249,8 @@ def test_dp_eval_steps_and_the_checkpoint_horizon(dp_checkpoint, tmp_path):
 def test_a_failing_worker_ends_the_run_with_its_traceback(demos):
     # The dataset holds one demo: the worker has nothing to replay in episode 1.
     plan = _plan(f"replay:{demos}", demos)
-    with EpisodePool(1, agent=plan.agent) as pool:
-        pool.start(plan)
+    with EvalPool(1, agent=plan.agent) as pool:
+        pool.load(plan)
         outcomes = pool.run([0, 1])
         first = next(outcomes)
         assert first.result.stats.index == 0 and first.worker_pid != os.getpid()
@@ -329,14 +329,14 @@ def test_a_checkpoint_for_a_real_robot_runs_in_this_process(demos, tmp_path):
 
 def test_a_pool_runs_only_the_setup_it_was_started_for(demos):
     plan = _plan("expert", demos)
-    with EpisodePool(1, agent="expert") as pool:
-        with pytest.raises(RuntimeError, match="before start"):
+    with EvalPool(1, agent="expert") as pool:
+        with pytest.raises(RuntimeError, match="before load"):
             next(pool.run([0]))
         with pytest.raises(ValueError, match="started for agent 'expert'"):
-            pool.start(_plan(f"replay:{demos}", demos))
-        pool.start(plan)
+            pool.load(_plan(f"replay:{demos}", demos))
+        pool.load(plan)
         with pytest.raises(RuntimeError, match="have their setup already"):
-            pool.start(plan)
+            pool.load(plan)
         (outcome,) = pool.run([0])
         assert outcome.worker_pid != os.getpid() and outcome.result.stats.horizon == 3
     assert _eval_workers() == []
