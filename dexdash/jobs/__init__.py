@@ -1,6 +1,7 @@
 """Jobs: the durable store of jobs, episodes and operator prompts (`Store`), its rows and
-errors, and the workers that run the episodes (`dexdash.jobs.local_pool`,
-`dexdash.jobs.ray_pool`)."""
+errors, and the supervised pools of workers that run the episodes
+(`dexdash.jobs.supervisor`): the server's (`dexdash.jobs.local_pool`,
+`dexdash.jobs.ray_pool`) and `dexdash eval --workers N`'s (`dexdash.jobs.eval_pool`)."""
 
 from dexdash.jobs.db import SCHEMA_VERSION
 from dexdash.jobs.errors import (

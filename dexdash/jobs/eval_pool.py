@@ -77,6 +77,11 @@ class MemorySource:
             self._attempts[index] += 1
             return index
 
+    def attempts(self, index: int) -> int:
+        """The attempts episode `index` had (a claim is one)."""
+        with self._lock:
+            return self._attempts[index]
+
     def done(self, index: int) -> None:
         with self._lock:
             self._running.pop(index, None)
@@ -246,7 +251,8 @@ class EvalPool(SupervisedPool[_EvalSlot]):
             _send(slot, self._setup)
 
     def _wait(self, timeout_s: float) -> None:
-        processes.wait([s for s in self._slots if not s.finished], timeout_s)
+        live = [s for s in self._slots if not s.finished]
+        processes.wait(live, timeout_s, idle=self._closing.wait)
 
     def _poll(self, slot: _EvalSlot) -> tuple[str, int | None] | None:
         for message in slot.messages():
@@ -271,7 +277,8 @@ class EvalPool(SupervisedPool[_EvalSlot]):
         kind, index, payload = message
         if kind == "claim":
             slot.wants += 1
-        elif kind == "done":
+        elif kind == "done":  # recorded before its worker's end is seen: never retried
+            self._memory.done(index)
             slot.note("released", RUN_NAME, index)
             self._results.put(("done", payload))
         else:  # "failed": the run ends with it
@@ -289,10 +296,22 @@ class EvalPool(SupervisedPool[_EvalSlot]):
             error = f"worker {slot.name} died {slot.deaths} times in a row (last: {cause})"
             self._results.put(("error", WorkerError(error)))
 
-    def _stop_workers(self, grace_s: float) -> None:
+    def close(self, *, grace_s: float | None = None) -> None:
         """Stop the workers at once: after a whole run they hold nothing of it (every result
         is in, episode videos are closed before their result is sent), so they are not left
-        to shut their interpreters down: that would only add to the run's wall time."""
+        to shut their interpreters down: that would only add to the run's wall time.
+        Idempotent."""
+        if self._thread is None or self._closing.is_set():
+            return
+        self._closing.set()
+        with self._lock:
+            for slot in self._slots:  # their ends wake the supervisor at once
+                if slot.process is not None and slot.process.is_alive():
+                    slot.process.terminate()
+        self._thread.join()
+        self._stop_workers(0.0)
+
+    def _stop_workers(self, grace_s: float) -> None:
         live = [s.process for s in self._slots if s.process is not None]
         for process in live:
             if process.is_alive():

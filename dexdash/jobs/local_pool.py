@@ -1,12 +1,12 @@
 """`LocalPool`: the server's worker pool of N spawned processes (`dexdash serve`).
 
-Each worker is a spawned process (never forked: MuJoCo's GL contexts and torch do not
-survive a fork) around a `dexdash.jobs.worker.Worker` on its own store connection; it
-reports each claim over a pipe. The supervisor thread (`dexdash.jobs.supervisor`) replaces
-a worker that dies and retries its episode. `close()` stops the workers cleanly: no new
-claims; running episodes get `grace_s` to finish, then are abandoned (back to the queue)
-within one control step; a worker that still does not exit is terminated and its episode
-re-queued.
+Each worker is a spawned process (`dexdash.jobs.processes`, as `dexdash eval --workers`'
+are) around a `dexdash.jobs.worker.Worker` on its own connection to the store, the pool's
+source (`StorePool`); it reports each claim over a pipe. The supervisor thread
+(`dexdash.jobs.supervisor`) replaces a worker that dies and retries its episode. `close()`
+stops the workers cleanly: no new claims; running episodes get `grace_s` to finish, then
+are abandoned (back to the queue) within one control step; a worker that still does not
+exit is terminated and its episode re-queued.
 """
 
 from __future__ import annotations

@@ -81,8 +81,13 @@ def describe_exit(code: int | None) -> str:
     return f"exit code {code}"
 
 
-def wait(slots: Sequence[ProcessSlot], timeout_s: float) -> None:
-    """Until a live slot's worker has sent something or ended, at most `timeout_s`."""
+def wait(
+    slots: Sequence[ProcessSlot],
+    timeout_s: float,
+    idle: Callable[[float], object] = time.sleep,
+) -> None:
+    """Until a live slot's worker has sent something or ended, at most `timeout_s`
+    (`idle(timeout_s)` when no slot has a live worker)."""
     waitables = []
     for slot in slots:
         if slot.process is not None and slot.restart_at is None:
@@ -92,7 +97,7 @@ def wait(slots: Sequence[ProcessSlot], timeout_s: float) -> None:
     if waitables:
         multiprocessing.connection.wait(waitables, timeout=timeout_s)
     else:
-        time.sleep(timeout_s)
+        idle(timeout_s)
 
 
 def ended(slot: ProcessSlot) -> tuple[str, int | None] | None:

@@ -11,8 +11,8 @@ import threading
 import numpy as np
 import pytest
 
-from dexdash.jobs.eval_pool import EvalPool, WorkerError
-from dexdash.rollout.local_runner import LocalRunner, RunContext
+from dexdash.jobs.eval_pool import EvalPool, MemorySource, WorkerError
+from dexdash.rollout.local_runner import RUN_NAME, LocalRunner, RunContext
 from dexdash.rollout.plan import RunPlan
 from tests.helpers.jobs import ENV_ARGS
 from tests.helpers.waiting import wait_for
@@ -83,3 +83,21 @@ def test_an_episode_whose_worker_dies_at_every_attempt_ends_the_run(hold_dataset
 def test_a_pool_refuses_a_second_start():
     with EvalPool(1, agent="expert") as pool, pytest.raises(RuntimeError, match="already"):
         pool.start()
+
+
+def test_the_memory_source_retries_up_to_max_attempts_and_gives_back_uncounted():
+    failures: list[WorkerError] = []
+    source = MemorySource(failed=failures.append)
+    assert source.claim("w0") is None and not source.opened  # nothing added yet
+    source.add([0, 1, 2])
+    assert [source.claim("w0"), source.claim("w1")] == [0, 1]
+    source.retry("w0", RUN_NAME, 0, error="worker died", max_attempts=2)
+    assert source.claim("w1") == 0  # a retried episode runs next
+    source.done(1)
+    source.retry("w1", RUN_NAME, 1, error="worker died", max_attempts=2)  # recorded: no retry
+    source.retry("w1", RUN_NAME, 0, error="worker died", max_attempts=2)
+    assert [str(f) for f in failures] == ["worker died; it had 2 of 2 attempts"]
+    assert source.claim("w2") == 2
+    source.give_back("w2", {(RUN_NAME, 2): "no space"})
+    assert source.claim("w3") == 2 and source.attempts(2) == 1  # the first did not count
+    assert source.drop_queued() == [] and source.claim("w3") is None
