@@ -54,7 +54,7 @@ import traceback
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING
 
 from dexdash.io.disk import DiskFullError, DiskGuard, is_disk_full
 from dexdash.jobs.artifacts import JobFiles
@@ -92,9 +92,6 @@ __all__ = [
 MAX_CACHED_JOBS = 2
 IDLE_POLL_S = 0.1
 DISK_POLL_S = 1.0  # how often a worker looks again at a disk below its guard
-_MAX_STORE_RETRY_S = 5.0  # the longest wait between tries of a store write on a full disk
-
-_T = TypeVar("_T")
 
 
 def _never() -> bool:
@@ -217,8 +214,7 @@ class Worker:
             raise  # still claimed: the pool retries it, as it does a dead process's
         except EpisodeInterrupted:
             try:
-                # On a full disk this raises: the pool owes the re-queue then.
-                self._space.give_back()
+                self._space.give_back()  # raises on a full disk: the pool owes it then
             finally:
                 self._tell("released", episode)
             raise
