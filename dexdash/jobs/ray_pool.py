@@ -54,13 +54,7 @@ from dexdash.jobs.episode_runner import WorkerLost
 from dexdash.jobs.ray_actor import ACTOR_CONCURRENCY, EpisodeActor
 from dexdash.jobs.ray_runner import AgentShipper, FrameForwarder, RemoteJobs, describe_end
 from dexdash.jobs.store import Store
-from dexdash.jobs.supervisor import (
-    ABANDON_S,
-    DEFAULT_MAX_ATTEMPTS,
-    Slot,
-    SupervisedPool,
-    requeue_owed,
-)
+from dexdash.jobs.supervisor import ABANDON_S, DEFAULT_MAX_ATTEMPTS, Slot, StorePool
 from dexdash.jobs.worker import IDLE_POLL_S, Worker
 
 __all__ = ["DEFAULT_RESOURCES", "RAY_MISSING", "RayPool", "import_ray", "parse_resources"]
@@ -135,7 +129,7 @@ class _ActorSlot(Slot):
         return self.actor is not None and self.actor_pid is not None and self.ended is None
 
 
-class RayPool(SupervisedPool[_ActorSlot]):
+class RayPool(StorePool[_ActorSlot]):
     """`n_workers` Ray actors running the episodes of the store at `store_path`, whose files
     this process writes under `runs_dir/<job_id>/`, on the Ray cluster at `address`
     (default: a local instance); each actor asks Ray for `resources`, and `start()` fails
@@ -186,8 +180,7 @@ class RayPool(SupervisedPool[_ActorSlot]):
         supervisor thread."""
         self._check_not_started()
         ray = import_ray()
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
-        self._store = Store(self.store_path)
+        self._open_store()
         try:
             self._ray = ray
             self._init_ray()
@@ -260,10 +253,11 @@ class RayPool(SupervisedPool[_ActorSlot]):
         self._join(_JOIN_AFTER_KILL_S)  # a lost actor ends its thread's worker at once
         with self._lock:
             for slot in self._slots:
+                self._drain(slot)  # what its worker said as it stopped
                 if slot.name:
                     # Killed before it could re-queue its episodes itself (one that ended
                     # cleanly left none running).
-                    self._owed.append(requeue_owed(slot.name))
+                    self._owed.append(slot.give_back())
                 slot.claimed = set()
         self._pay_owed_at_close()
         self._store.close()
@@ -330,8 +324,8 @@ class RayPool(SupervisedPool[_ActorSlot]):
             )
             pid, _node = jobs.get(ref)
 
-            def report(kind: str, job_id: str, index: int) -> None:
-                reports.put((kind, job_id, index))
+            def report(kind: str, job_id: str, index: int, reason: str | None) -> None:
+                reports.put((kind, job_id, index, reason))
                 self._news.set()
 
             reports.put(("started", pid))
