@@ -45,6 +45,10 @@ CAMERAS = ("agentview", "top", "right_wrist", "left_wrist")
 # How the robot is drawn: Menagerie's Panda and LEAP meshes, or the primitive collision geoms.
 ROBOT_VISUALS = ("meshes", "primitive")
 
+# The object sets of a task that has several (the env's `objects`): the objects its
+# demonstrations show, and others of new shapes and sizes, as DexCap evaluates.
+OBJECT_SETS = ("train", "unseen")
+
 # Observation keys every task provides (low-dim).
 OBS_EEF_POS = "robot0_eef_pos"  # (6,) right xyz, left xyz, metres, world frame
 OBS_EEF_QUAT = "robot0_eef_quat"  # (8,) right wxyz, left wxyz

@@ -246,3 +246,9 @@ def check_env_args(env_args: Mapping[str, Any]) -> None:
         options.model_validate(kwargs)
     except ValidationError as exc:
         raise _options_error(exc, options) from None
+    from dexdash.sim.tasks import check_objects
+
+    try:
+        check_objects(env_args["env_name"], kwargs.get("objects", "train"))
+    except ValueError as exc:
+        raise SpecError(f"--env_kwargs objects: {exc}") from None

@@ -14,7 +14,7 @@ from dexdash.cli.args import (
     printed_warnings,
     seed_type,
 )
-from dexdash.contract import CAMERAS
+from dexdash.contract import CAMERAS, OBJECT_SETS
 from dexdash.policy.algos import SUPPORTED_ALGOS
 from dexdash.policy.checkpoint.normalize import ROBOMIMIC_VERSIONS
 from dexdash.policy.checkpoint.robomimic_form import DEFAULT_VERSION
@@ -63,6 +63,12 @@ def add_collect_arguments(collect: argparse.ArgumentParser) -> None:
     collect.add_argument("--out", required=True, type=Path, help="HDF5 file to write")
     collect.add_argument(
         "--overwrite", action="store_true", help="replace --out if it already exists"
+    )
+    collect.add_argument(
+        "--objects",
+        choices=OBJECT_SETS,
+        default="train",
+        help="the object set of a task that has several (train)",
     )
     collect.add_argument(
         "--camera_names",

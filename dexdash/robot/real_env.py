@@ -83,6 +83,7 @@ class RealBimanualEnv:
         task: str = "lift_box",
         *,
         hand_convention: str = "dexcap",
+        objects: str = "train",
         camera_names: Sequence[str] = (),
         camera_height: int = 128,
         camera_width: int = 128,
@@ -107,7 +108,8 @@ class RealBimanualEnv:
         # agent sends (the sim driver's, drawn with meshes).
         robot_visuals.check_robot_visual(robot_visual)
         self.robot = robot
-        self.task = make_task(task)
+        self.task = make_task(task, objects=objects)  # the set the operator puts out
+        self.objects = objects
         self.hand_convention = hand.check_convention(hand_convention)
         self.connect_timeout_s = float(connect_timeout_s)
         self.step_timeout_s = float(step_timeout_s)
@@ -276,6 +278,7 @@ class RealBimanualEnv:
             "env_kwargs": {
                 "robot": self.robot,
                 "hand_convention": self.hand_convention,
+                "objects": self.objects,
                 **self._obs_kwargs,
                 "real": True,
             },

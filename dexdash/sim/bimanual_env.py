@@ -52,6 +52,7 @@ STATE_SPEC = (
     | mujoco.mjtState.mjSTATE_MOCAP_POS
     | mujoco.mjtState.mjSTATE_MOCAP_QUAT
     | mujoco.mjtState.mjSTATE_CTRL
+    | mujoco.mjtState.mjSTATE_USERDATA  # what a task tracks over the episode
 )
 
 
@@ -72,6 +73,7 @@ class BimanualEnv:
         task: str = "lift_box",
         *,
         hand_convention: str = "dexcap",
+        objects: str = "train",
         camera_names: Sequence[str] = (),
         camera_height: int = 128,
         camera_width: int = 128,
@@ -82,7 +84,7 @@ class BimanualEnv:
         robot_visual: str = "meshes",
         seed: int | None = None,
     ) -> None:
-        self.task = make_task(task)
+        self.task = make_task(task, objects=objects)
         self.hand_convention = hand.check_convention(hand_convention)
         check_cameras(*camera_names, pointcloud_camera)
         if camera_height <= 0 or camera_width <= 0:
@@ -99,6 +101,7 @@ class BimanualEnv:
         self.robot_visual = robot_visuals.check_robot_visual(robot_visual)
         self._env_kwargs: dict[str, Any] = {
             "hand_convention": self.hand_convention,
+            "objects": objects,
             "camera_names": list(self.camera_names),
             "camera_height": self.camera_height,
             "camera_width": self.camera_width,
@@ -232,6 +235,7 @@ class BimanualEnv:
         # Fresh kinematics for the observation and the next IK step (no collision pass).
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
+        self.task.after_step(d)  # the poses are fresh, the contacts the last substep's
         self._n_steps += 1
         success = (not self.real) and self.task.is_success(d)
         self._success = self._success or success

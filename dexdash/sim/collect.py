@@ -51,6 +51,7 @@ def collect_demos(
     seed: int,
     out: Path,
     overwrite: bool = False,
+    objects: str = "train",
     camera_names: Sequence[str] = (),
     camera_height: int = 84,
     camera_width: int = 84,
@@ -69,10 +70,12 @@ def collect_demos(
     `camera_names` are recorded as `obs/<camera>_image` (uint8, camera_height x
     camera_width x 3; robomimic's image policies train on 84 x 84), `pointcloud` as
     `obs/pointcloud` (pointcloud_points x 6 float32, world xyz + rgb, DexCap's 10000 by
-    default) from `pointcloud_camera`.
+    default) from `pointcloud_camera`. `objects` is the object set of a task that has
+    several (`dexdash.contract.OBJECT_SETS`).
     """
     env = BimanualEnv(
         task,
+        objects=objects,
         camera_names=camera_names,
         camera_height=camera_height,
         camera_width=camera_width,

@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt
 
-from dexdash.contract import CAMERAS, HAND_CONVENTIONS, ROBOT_VISUALS
+from dexdash.contract import CAMERAS, HAND_CONVENTIONS, OBJECT_SETS, ROBOT_VISUALS
 
 __all__ = [
     "MAX_CAMERA_SIZE",
@@ -30,6 +30,7 @@ MAX_SEED = 2**63 - 1  # what a seed can be stored as (SQLite's INTEGER)
 Camera = Literal[CAMERAS]  # type: ignore[valid-type]
 HandConvention = Literal[HAND_CONVENTIONS]  # type: ignore[valid-type]
 RobotVisual = Literal[ROBOT_VISUALS]  # type: ignore[valid-type]
+ObjectSet = Literal[OBJECT_SETS]  # type: ignore[valid-type]
 Pixels = Annotated[StrictInt, Field(ge=1, le=MAX_CAMERA_SIZE)]
 
 
@@ -39,6 +40,7 @@ class SimEnvOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     hand_convention: HandConvention = "dexcap"
+    objects: ObjectSet = "train"
     camera_names: Annotated[tuple[Camera, ...], Field(max_length=len(CAMERAS))] = ()
     camera_height: Pixels = 128
     camera_width: Pixels = 128

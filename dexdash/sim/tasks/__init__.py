@@ -21,7 +21,16 @@ from dexdash.sim.tasks.base import Expert, Task
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
 
-__all__ = ["Expert", "Task", "make_expert", "make_task", "task_names", "task_type", "task_types"]
+__all__ = [
+    "Expert",
+    "Task",
+    "check_objects",
+    "make_expert",
+    "make_task",
+    "task_names",
+    "task_type",
+    "task_types",
+]
 
 
 def task_types() -> Mapping[str, type[Task]]:
@@ -69,9 +78,28 @@ def task_type(name: str) -> type[Task]:
     return types[name]
 
 
-def make_task(name: str) -> Task:
-    """A new task `name`, with its default parameters."""
-    return task_type(name)()
+def make_task(name: str, *, objects: str = "train") -> Task:
+    """A new task `name`, with its default parameters and the object set `objects`."""
+    check_objects(name, objects)
+    cls = task_type(name)
+    if cls.object_sets:
+        return cls(objects=objects)  # type: ignore[call-arg]
+    return cls()
+
+
+def check_objects(name: str, objects: str) -> None:
+    """A ValueError unless task `name` has the object set `objects`: one of its
+    `object_sets`, or `train` for a task without sets (the error names those with sets)."""
+    cls = task_type(name)
+    if cls.object_sets:
+        if objects not in cls.object_sets:
+            raise UnknownNameError(f"object set of task {name!r}", objects, cls.object_sets)
+    elif objects != "train":
+        with_sets = [n for n, c in task_types().items() if c.object_sets]
+        raise ValueError(
+            f"task {name!r} has one set of objects, so objects must be 'train'; got "
+            f"{objects!r} (the tasks with object sets: {', '.join(with_sets) or 'none'})"
+        )
 
 
 def make_expert(env: BimanualEnv) -> Expert:

@@ -33,13 +33,17 @@ class Task(abc.ABC):
     success from the simulator state alone.
 
     Every concrete subclass defined in a module of `dexdash.sim.tasks` is a task, found by
-    its `name`; the env builds it with no arguments.
+    its `name`; the env builds it with no arguments, or, for a task with `object_sets`,
+    with `objects`, the name of one of them (the env's `objects` option).
     """
 
     name: ClassVar[str]
     description: ClassVar[str]  # one sentence, shown in the dashboard's task picker
     default_horizon: ClassVar[int]  # control steps
     extra_obs_keys: ClassVar[tuple[str, ...]] = ()  # beyond object_pos and object_quat
+    # The names of the task's object sets (`dexdash.contract.OBJECT_SETS`), or none: a
+    # task without sets has one fixed set of objects, which is `train`.
+    object_sets: ClassVar[tuple[str, ...]] = ()
 
     @abc.abstractmethod
     def add_objects(self, spec: mujoco.MjSpec) -> None:
@@ -60,6 +64,12 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def is_success(self, data: mujoco.MjData) -> bool:
         """Whether the present state solves the task."""
+
+    def after_step(self, data: mujoco.MjData) -> None:
+        """Called by the env after each control step, before success is judged: a task that
+        tracks something over the episode updates it here, in `data.userdata` so that it is
+        part of the env's state (`mj_resetData` zeroes it at each reset)."""
+        return  # most tasks judge the present state alone
 
     def expert(self, env: BimanualEnv) -> Expert:
         """The scripted expert that solves this task in `env` (a task without one leaves
