@@ -70,7 +70,9 @@ nav:
   - Tasks:
       - ball_collect: tasks/ball_collect.md
       - handover: tasks/handover.md
+      - packaging: tasks/packaging.md
       - sponge_pick: tasks/sponge_pick.md
+      - wipe_plate: tasks/wipe_plate.md
   - How-to guides:
       - Record demos and train: how-to/collect-and-train.md
       - Evaluate a robomimic or DexCap checkpoint: how-to/evaluate-checkpoint.md

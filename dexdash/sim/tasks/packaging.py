@@ -134,8 +134,9 @@ class Packaging(Task):
         )
 
     def _parking(self, k: int, item: Item) -> tuple[float, float, float]:
-        """Where the objects not in play wait: on the floor under the table, out of view."""
-        return (TABLE_CENTRE_X_M, -0.3 + 0.15 * k, item.half_height_m)
+        """Where the objects not in play wait: on the floor under the table's back half,
+        which hides them from the fixed cameras."""
+        return (TABLE_CENTRE_X_M - 0.3, -0.3 + 0.15 * k, item.half_height_m)
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._items = [FreeBody.bind(model, f"item_{k}_joint") for k in range(len(self.items))]
