@@ -1,5 +1,6 @@
 """The tasks, one module each: `lift_box.py` holds the `LiftBox` task and its scripted
-expert, `pick_place.py` holds `PickPlace` and its expert.
+expert, `pick_place.py` holds `PickPlace` and its expert, and so on (`packaging.py`,
+`wipe_plate.py`, ...).
 
 The package is the registry: every concrete `Task` subclass a module here defines is a task,
 found by its `name`, so adding a task is adding a file (see docs/concepts/tasks.md). The

@@ -12,7 +12,7 @@ import numpy as np
 from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBJECT_SETS, OBS_OBJECT_POS
 from dexdash.sim.rotations import mat_to_quat
 from dexdash.sim.tasks.base import FreeBody, Task
-from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
+from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose
 from dexdash.sim.workcell import TABLE_CENTRE_X_M, TABLE_TOP_Z_M, world_geom_kw
 
 if TYPE_CHECKING:
@@ -191,7 +191,6 @@ class PackagingExpert(PhaseExpert):
     drop in, then leaves; the left palm pushes the open lid past upright and it falls
     shut, then presses it down."""
 
-    grip = (1.0, 1.2, 1.2, (1.8, 0.0, 0.8, 0.8))  # as pick_place's can grip
     far_side_m = 0.055  # where the object's far side goes, along the fingers from the palm
     depth_m = 0.01  # palm face below the object's top
     lift_m = 0.16
@@ -233,7 +232,7 @@ class PackagingExpert(PhaseExpert):
         def left(point: np.ndarray) -> Pose:
             return Pose(point, left_q)
 
-        grip = curled_hand(self.grip[0], self.grip[1], self.grip[2], self.grip[3])
+        grip = CAGE_GRIP
         right_out = r(grasp + z * 0.2)
         return [
             Phase(24, both(r(grasp + z * 0.1), left_park), OPEN_HAND, OPEN_HAND),

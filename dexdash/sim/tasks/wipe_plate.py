@@ -21,7 +21,7 @@ import numpy as np
 from dexdash.contract import OBS_OBJECT_POS, RIGHT_POS_SLICE
 from dexdash.sim.rotations import mat_to_quat, yaw_quat
 from dexdash.sim.tasks.base import FreeBody, Task
-from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
+from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
 if TYPE_CHECKING:
@@ -194,7 +194,6 @@ class WipePlateExpert(PhaseExpert):
     it; the right hand cages the sponge from above and rubs it over the plate's face in
     strokes that cover the marked disc."""
 
-    grip = (1.0, 1.2, 1.2, (1.8, 0.0, 0.8, 0.8))  # pick_place's can grip
     far_side_m = 0.055  # where the sponge's far side goes, along the fingers
     depth_m = 0.01  # palm face below the sponge's top
     thumb_tucked = (0.3, 0.4, 1.8, 1.8)  # clear of the rails
@@ -224,7 +223,7 @@ class WipePlateExpert(PhaseExpert):
         # Right: the sponge caged from above, as pick_place's can.
         top = sponge + z * (task.sponge_half_m[2] - self.depth_m)
         grasp = top - y * (self.far_side_m - task.sponge_half_m[1])
-        grip = curled_hand(*self.grip[:3], self.grip[3])
+        grip = CAGE_GRIP
         left_hand = curled_hand(0.0, 0.0, 0.0, self.thumb_tucked)
 
         def left(point: np.ndarray) -> Pose:
