@@ -206,6 +206,9 @@ def test_health_and_tasks(client):
     assert [(t["name"], t["description"]) for t in tasks["tasks"]] == [
         (name, cls.description) for name, cls in task_types().items()
     ]
+    by_name = {t["name"]: t for t in tasks["tasks"]}
+    assert by_name["packaging"]["object_sets"] == ["train", "unseen"]
+    assert by_name["lift_box"]["object_sets"] == ["train"]
     assert tasks["cameras"] == list(CAMERAS)
     assert tasks["action_dim"] == ACTION_DIM
     layout = tasks["action_layout"]

@@ -70,7 +70,12 @@ def tasks() -> TasksPublic:
 
     return TasksPublic(
         tasks=[
-            TaskPublic(name=n, description=t.description, default_horizon=t.default_horizon)
+            TaskPublic(
+                name=n,
+                description=t.description,
+                default_horizon=t.default_horizon,
+                object_sets=list(t.object_sets or ("train",)),
+            )
             for n, t in task_types().items()
         ],
         cameras=list(CAMERAS),

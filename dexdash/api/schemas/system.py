@@ -37,6 +37,10 @@ class TaskPublic(BaseModel):
     name: str
     description: str
     default_horizon: int
+    object_sets: list[str] = Field(
+        description="the object sets `env_kwargs.objects` may name (`train` alone for a task "
+        "with one set of objects)"
+    )
 
 
 class ActionSlicePublic(BaseModel):
