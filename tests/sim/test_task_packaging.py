@@ -44,7 +44,7 @@ def place(env: BimanualEnv, offset: tuple[float, float, float], lid_rad: float) 
     task = env.task
     assert isinstance(task, Packaging)
     box = env.data.mocap_pos[task._mocap]
-    task._items[task._active].place(env.data, box + np.array(offset), yaw_rad=0.0)
+    task.item_body(env.data).place(env.data, box + np.array(offset), yaw_rad=0.0)
     env.data.qpos[task._lid_adr] = lid_rad
     mujoco.mj_forward(env.model, env.data)
     return task.is_success(env.data)
@@ -53,7 +53,7 @@ def place(env: BimanualEnv, offset: tuple[float, float, float], lid_rad: float) 
 def test_success_is_the_object_inside_with_the_lid_shut():
     env = BimanualEnv("packaging", seed=3)
     env.reset()
-    z = env.task.item.half_height_m + 0.006
+    z = env.task.item(env.data).half_height_m + 0.006
     assert place(env, (0.0, 0.0, z), 0.0)
     assert place(env, (0.05, -0.05, z), 0.09)  # in a corner, the lid all but shut
     assert not place(env, (0.0, 0.0, z), 0.3)  # the lid still open
@@ -67,7 +67,7 @@ def test_the_seed_picks_the_scene_and_the_object():
     def scene(seed: int) -> tuple[str, np.ndarray]:
         env = BimanualEnv("packaging", seed=seed)
         obs = env.reset()
-        name = env.task.item.name
+        name = env.task.item(env.data).name
         env.close()
         return name, np.concatenate([obs[OBS_OBJECT_POS], obs[OBS_BOX_POS], obs[OBS_LID_ANGLE]])
 
@@ -75,7 +75,12 @@ def test_the_seed_picks_the_scene_and_the_object():
     assert first[0] == again[0]
     np.testing.assert_array_equal(first[1], again[1])
     assert not np.array_equal(first[1], scene(8)[1])
-    names = {BimanualEnv("packaging", seed=s).task.item.name for s in range(12)}
+    names = set()
+    for seed in range(12):
+        env = BimanualEnv("packaging", seed=seed)
+        env.reset()
+        names.add(env.task.item(env.data).name)
+        env.close()
     assert names == {item.name for item in ITEMS["train"]}
 
 
@@ -85,7 +90,8 @@ def test_unseen_objects_are_other_shapes_and_sizes():
     shapes = {(item.geom, item.size) for item in train.items}
     assert not shapes & {(item.geom, item.size) for item in unseen.items}
     env = BimanualEnv("packaging", objects="unseen", seed=0)
-    assert env.task.item in ITEMS["unseen"]
+    env.reset()
+    assert env.task.item(env.data) in ITEMS["unseen"]
     assert env.serialize()["env_kwargs"]["objects"] == "unseen"
     rebuilt = make_env_from_args(env.serialize())
     assert rebuilt.task.objects == "unseen"

@@ -86,6 +86,9 @@ class Packaging(Task):
         return self.inner_half_m + self.wall_m
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
+        # userdata[0]: the index of the episode's object, so that the env's state says
+        # which object is in play (a replay from `reset_to` observes the right one).
+        spec.nuserdata = 1
         for k, item in enumerate(self.items):
             body = spec.worldbody.add_body(name=f"item_{k}", pos=list(self._parking(k, item)))
             body.add_freejoint(name=f"item_{k}_joint")
@@ -142,19 +145,17 @@ class Packaging(Task):
         self._items = [FreeBody.bind(model, f"item_{k}_joint") for k in range(len(self.items))]
         self._mocap = int(model.body("package").mocapid[0])
         self._lid_adr = int(model.joint("lid_hinge").qposadr[0])
-        self._active = 0
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._active = int(rng.integers(len(self.items)))
+        active = int(rng.integers(len(self.items)))
+        data.userdata[0] = active
         for k, (body, item) in enumerate(zip(self._items, self.items, strict=True)):
             body.place(data, self._parking(k, item), yaw_rad=0.0)
-        item = self.item
+        item = self.items[active]
         x = rng.uniform(*self.object_x_range_m)
         y = rng.uniform(*self.object_y_range_m)
         yaw = rng.uniform(-0.4, 0.4)
-        self._items[self._active].place(
-            data, (x, y, TABLE_TOP_Z_M + item.half_height_m), yaw_rad=yaw
-        )
+        self._items[active].place(data, (x, y, TABLE_TOP_Z_M + item.half_height_m), yaw_rad=yaw)
         data.mocap_pos[self._mocap] = (
             rng.uniform(*self.box_x_range_m),
             rng.uniform(*self.box_y_range_m),
@@ -162,20 +163,27 @@ class Packaging(Task):
         )
         data.qpos[self._lid_adr] = self.lid_open_rad
 
-    @property
-    def item(self) -> Item:
+    def active(self, data: mujoco.MjData) -> int:
+        """The index in `items` of the episode's object."""
+        return int(data.userdata[0])
+
+    def item(self, data: mujoco.MjData) -> Item:
         """The episode's object."""
-        return self.items[self._active]
+        return self.items[self.active(data)]
+
+    def item_body(self, data: mujoco.MjData) -> FreeBody:
+        """The episode's object's free joint."""
+        return self._items[self.active(data)]
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
-            **self._items[self._active].obs(data),
+            **self.item_body(data).obs(data),
             OBS_BOX_POS: data.mocap_pos[self._mocap].copy(),
             OBS_LID_ANGLE: data.qpos[self._lid_adr : self._lid_adr + 1].copy(),
         }
 
     def is_success(self, data: mujoco.MjData) -> bool:
-        obj = self._items[self._active].pos(data)
+        obj = self.item_body(data).pos(data)
         box = data.mocap_pos[self._mocap]
         inside = bool(np.all(np.abs(obj[:2] - box[:2]) < self.inner_half_m))
         below_rim = obj[2] < box[2] + self.wall_height_m
@@ -210,13 +218,13 @@ class PackagingExpert(PhaseExpert):
         park = self.env.hold_action()
         left_park = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
 
-        item = task.item
+        item = task.item(self.env.data)
         top = obj + z * (item.half_height_m - self.depth_m)
         half_y = item.size[0] if item.geom != _GEOM.mjGEOM_BOX else item.size[1]
         offset = -y * (self.far_side_m - half_y)
         grasp = top + offset
         rim_z = box[2] + task.wall_height_m
-        over_box = np.array([box[0], box[1], rim_z + 2 * task.item.half_height_m + 0.05])
+        over_box = np.array([box[0], box[1], rim_z + 2 * item.half_height_m + 0.05])
         over_box = over_box + offset
         drop = over_box - z * 0.02
         hinge = box + np.array([0.0, task.hinge_y_m, task.wall_height_m])
