@@ -11,30 +11,20 @@ from dexdash.contract import OBS_OBJECT_POS
 from dexdash.env import check_env_args, make_env_from_args
 from dexdash.errors import SpecError, UnknownNameError
 from dexdash.sim.bimanual_env import BimanualEnv
-from dexdash.sim.tasks import make_expert, make_task
+from dexdash.sim.tasks import make_task
 from dexdash.sim.tasks.packaging import ITEMS, OBS_BOX_POS, OBS_LID_ANGLE, Packaging
-
-
-def expert_successes(env: BimanualEnv, seeds: range) -> int:
-    expert = make_expert(env)
-    successes = 0
-    for seed in seeds:
-        env.seed(seed)
-        obs = env.reset()
-        expert.start_episode()
-        for _ in range(env.task.default_horizon):
-            obs, _, done, _ = env.step(expert(obs))
-            if done:
-                successes += 1
-                break
-    return successes
+from tests.helpers.tasks import (
+    assert_cameras_see_the_object,
+    assert_same_episode_for_one_seed,
+    expert_episode,
+)
 
 
 def test_the_expert_packs_at_least_90_percent_of_50_seeds_of_both_sets():
     # 25 seeds of each set keep the test in CI's time; docs/tasks/packaging.md has 50 each.
     for objects, seeds in (("train", range(25)), ("unseen", range(25, 50))):
         env = BimanualEnv("packaging", objects=objects)
-        assert expert_successes(env, seeds) >= 23, objects
+        assert sum(expert_episode(env, seed)[0] for seed in seeds) >= 23, objects
         env.close()
 
 
@@ -61,6 +51,11 @@ def test_success_is_the_object_inside_with_the_lid_shut():
     assert not place(env, (0.0, -0.2, z), 0.0)  # beside the box, lid shut
     assert not place(env, (0.0, 0.0, 0.12), 0.0)  # above the rim
     env.close()
+
+
+def test_one_seed_is_one_episode_and_the_cameras_see_the_object():
+    assert_same_episode_for_one_seed("packaging", 1)
+    assert_cameras_see_the_object("packaging")
 
 
 def test_the_seed_picks_the_scene_and_the_object():

@@ -13,6 +13,11 @@ from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.tasks import make_expert
 from dexdash.sim.tasks.wipe_plate import OBS_SPONGE_POS, OBS_WIPE_COVERAGE, WipePlate
 from dexdash.sim.workcell import TABLE_TOP_Z_M
+from tests.helpers.tasks import (
+    assert_cameras_see_the_object,
+    assert_same_episode_for_one_seed,
+    expert_episode,
+)
 
 # The expert has lifted the plate clear of its rack by this step, and not wiped yet.
 HELD_STEP = 124
@@ -21,19 +26,13 @@ HELD_STEP = 124
 def test_the_expert_wipes_at_least_90_percent_of_the_seeds():
     # 25 seeds keep the test in CI's time; docs/tasks/wipe_plate.md has 50.
     env = BimanualEnv("wipe_plate")
-    expert = make_expert(env)
-    successes = 0
-    for seed in range(25):
-        env.seed(seed)
-        obs = env.reset()
-        expert.start_episode()
-        for _ in range(env.task.default_horizon):
-            obs, _, done, _ = env.step(expert(obs))
-            if done:
-                successes += 1
-                break
-    assert successes >= 22
+    assert sum(expert_episode(env, seed)[0] for seed in range(25)) >= 22
     env.close()
+
+
+def test_one_seed_is_one_episode_and_the_cameras_see_the_plate():
+    assert_same_episode_for_one_seed("wipe_plate", 1)
+    assert_cameras_see_the_object("wipe_plate")
 
 
 @pytest.fixture(scope="module")
