@@ -12,7 +12,7 @@ from dexdash.policy.base import CheckpointInfo
 from dexdash.robot.cameras import open_cameras
 from dexdash.robot.errors import CameraError
 from dexdash.rollout.plan import resolve_env_args
-from dexdash.sim import BimanualEnv
+from dexdash.sim import BimanualEnv, task_names
 from dexdash.spec import EvalSpec
 from tests.helpers.robot import run_dexdash
 
@@ -41,7 +41,10 @@ def test_help_lists_the_agent_flags():
         (("--driver", "sim", "--driver_config", "x.json"), "--driver_config is for --driver"),
         (("--driver", "deoxys_leap", "--latency_s", "0.3"), "are for --driver sim"),
         (("--driver", "sim", "--latency_s", "-1"), "latency_s must be a number >= 0"),
-        (("--driver", "sim", "--task", "nope"), "unknown task 'nope'; valid: lift_box"),
+        (
+            ("--driver", "sim", "--task", "nope"),
+            f"unknown task 'nope'; valid: {', '.join(task_names())}",
+        ),
         (("--driver", "sim", "--limits", "/nonexistent.json"), "No such file"),
         (("--driver", "gripper"), "invalid choice: 'gripper'"),
         (("--driver", "sim", "--camera_source", "webcam"), "invalid choice: 'webcam'"),
@@ -95,13 +98,21 @@ def test_the_robot_joins_the_env_args():
         source="ckpt",
         path=None,
         algo_name="bc",
-        env_metadata={"env_name": "lift_box", "env_kwargs": {"real": False, "camera_names": []}},
+        env_metadata={
+            "env_name": "lift_box",
+            "env_kwargs": {"real": False, "camera_names": [], "robot_visual": "meshes"},
+        },
         obs_keys=(),
         horizon=None,
     )
     spec = EvalSpec(agent="ckpt", robot="127.0.0.1:8765")
     kwargs = resolve_env_args(spec, info)["env_kwargs"]
-    assert kwargs == {"real": True, "camera_names": [], "robot": "127.0.0.1:8765"}
+    assert kwargs == {
+        "real": True,
+        "camera_names": [],
+        "robot_visual": "meshes",
+        "robot": "127.0.0.1:8765",
+    }
     assert "robot" not in resolve_env_args(EvalSpec(agent="ckpt"), info)["env_kwargs"]
 
 
