@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import mujoco
 import numpy as np
 
-from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBS_OBJECT_POS
+from dexdash.contract import OBS_OBJECT_POS
 from dexdash.sim.rotations import yaw_of, yaw_quat
 from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_down_quat
@@ -123,7 +123,7 @@ class BallCollect(Task):
         return BallCollectExpert(env, self)
 
 
-class BallCollectExpert(PhaseExpert):
+class BallCollectExpert(PhaseExpert[BallCollect]):
     """The right hand comes down over the ball, palm down and fingers pointing away from
     the robot (clear of the basket beside the ball), cages it between the curled fingers
     and the thumb, carries it over the basket and lets it drop in. The grasp is aimed where
@@ -136,15 +136,10 @@ class BallCollectExpert(PhaseExpert):
     # How high the ball's bottom is over the rim when the hand opens.
     drop_clearance_m = 0.03
 
-    def __init__(self, env: BimanualEnv, task: BallCollect) -> None:
-        super().__init__(env)
-        self.task = task
-
     def plan(self) -> list[Phase]:
         task = self.task
         right_q = palm_down_quat(0.0)  # fingers along +x
-        park = self.env.hold_action()
-        left = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
+        left = self.held_poses()[1]
         z = np.array([0.0, 0.0, 1.0])
 
         def over_ball() -> np.ndarray:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import mujoco
 import numpy as np
 
-from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBS_OBJECT_POS
+from dexdash.contract import OBS_OBJECT_POS
 from dexdash.sim.rotations import mat_to_quat
 from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_down_quat
@@ -114,7 +114,7 @@ def _geoms_under(model: mujoco.MjModel, root: int) -> list[int]:
     return np.flatnonzero(inside[model.geom_bodyid]).tolist()
 
 
-class HandoverExpert(PhaseExpert):
+class HandoverExpert(PhaseExpert[Handover]):
     """The right hand cages the can's top (palm down, as `pick_place`'s expert does) and
     carries it to the middle of the table; the left hand comes in from the left side, palm
     facing the can and fingers pointing away from the robot, and wraps its fingers round
@@ -132,10 +132,6 @@ class HandoverExpert(PhaseExpert):
     wrap_ahead_m = 0.04
     approach_m = 0.08  # the left palm's start, beside its wrap pose
 
-    def __init__(self, env: BimanualEnv, task: Handover) -> None:
-        super().__init__(env)
-        self.task = task
-
     def plan(self) -> list[Phase]:
         task = self.task
         x = np.array([1.0, 0.0, 0.0])
@@ -146,8 +142,7 @@ class HandoverExpert(PhaseExpert):
         right_q = palm_down_quat(np.pi / 2)  # fingers along +y
         # Palm frame of the left: fingers along +x, the face towards -y (the can).
         left_q = mat_to_quat(np.column_stack([x, np.cross(-y, x), -y]))
-        park = self.env.hold_action()
-        left_park = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
+        left_park = self.held_poses()[1]
 
         grasp = can + top - y * self.axis_ahead_m
         handover_r = self.handover_pos_m + top - y * self.axis_ahead_m

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import mujoco
 import numpy as np
 
-from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBJECT_SETS, OBS_OBJECT_POS
+from dexdash.contract import OBJECT_SETS, OBS_OBJECT_POS
 from dexdash.sim.rotations import mat_to_quat
 from dexdash.sim.tasks.base import FreeBody, Task
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose
@@ -194,7 +194,7 @@ class Packaging(Task):
         return PackagingExpert(env, self)
 
 
-class PackagingExpert(PhaseExpert):
+class PackagingExpert(PhaseExpert[Packaging]):
     """The right hand cages the object from above, carries it over the box and lets it
     drop in, then leaves; the left palm pushes the open lid past upright and it falls
     shut, then presses it down."""
@@ -202,10 +202,6 @@ class PackagingExpert(PhaseExpert):
     far_side_m = 0.055  # where the object's far side goes, along the fingers from the palm
     depth_m = 0.01  # palm face below the object's top
     lift_m = 0.16
-
-    def __init__(self, env: BimanualEnv, task: Packaging) -> None:
-        super().__init__(env)
-        self.task = task
 
     def plan(self) -> list[Phase]:
         task = self.task
@@ -215,8 +211,7 @@ class PackagingExpert(PhaseExpert):
         z = np.array([0.0, 0.0, 1.0])
         right_q = mat_to_quat(np.column_stack([y, np.cross(-z, y), -z]))
         left_q = mat_to_quat(np.column_stack([-z, np.cross(-y, -z), -y]))  # fingers down
-        park = self.env.hold_action()
-        left_park = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
+        left_park = self.held_poses()[1]
 
         item = task.item(self.env.data)
         top = obj + z * (item.half_height_m - self.depth_m)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 import numpy as np
 
@@ -22,6 +22,8 @@ from dexdash.sim.rotations import mat_to_quat, slerp
 
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
+
+_T = TypeVar("_T")  # the task an expert solves
 
 # The action's (position, quaternion) slices of the right palm, then the left; its hands'.
 PALM_SLICES = (
@@ -72,24 +74,30 @@ class Phase:
     left_hand: np.ndarray
 
 
-class PhaseExpert(abc.ABC):
-    """Runs the phase list `plan()` makes at the start of each episode against a live env."""
+class PhaseExpert(abc.ABC, Generic[_T]):
+    """Runs the phase list `plan()` makes at the start of each episode against a live env,
+    for its `task` (the subclass names the task's type: `PhaseExpert[PickPlace]`)."""
 
-    def __init__(self, env: BimanualEnv) -> None:
+    def __init__(self, env: BimanualEnv, task: _T) -> None:
         self.env = env
+        self.task = task
         self._phases: list[Phase] = []
 
     @abc.abstractmethod
     def plan(self) -> list[Phase]:
         """The episode's phases, from the state after `env.reset()`."""
 
+    def held_poses(self) -> tuple[Pose, Pose]:
+        """The right and left palm poses that hold the arms where they are now."""
+        held = self.env.hold_action()
+        right, left = (Pose(held[pos_sl], held[quat_sl]) for pos_sl, quat_sl in PALM_SLICES)
+        return right, left
+
     def start_episode(self) -> None:
         self._phases = self.plan()
         self._phase_idx = -1
         self._phase_t = 0
-        start = self.env.hold_action()
-        right, left = (Pose(start[pos_sl], start[quat_sl]) for pos_sl, quat_sl in PALM_SLICES)
-        self._from = (right, left)
+        self._from = self.held_poses()
         self._to = self._from
         self._hands = (OPEN_HAND, OPEN_HAND)
 

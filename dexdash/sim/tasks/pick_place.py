@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import mujoco
 import numpy as np
 
-from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBS_OBJECT_POS
+from dexdash.contract import OBS_OBJECT_POS
 from dexdash.sim.rotations import mat_to_quat, yaw_quat
 from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
 from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
@@ -107,7 +107,7 @@ class PickPlace(Task):
         return PickPlaceExpert(env, self)
 
 
-class PickPlaceExpert(PhaseExpert):
+class PickPlaceExpert(PhaseExpert[PickPlace]):
     """The right hand comes down over the can, palm down and fingers pointing at the bowl,
     cages it between the curled fingers and the thumb, carries it over the bowl, lets go."""
 
@@ -118,10 +118,6 @@ class PickPlaceExpert(PhaseExpert):
     grasp_offset_m = np.array([0.0, -0.03, 0.0])
     lift_m = 0.14
 
-    def __init__(self, env: BimanualEnv, task: PickPlace) -> None:
-        super().__init__(env)
-        self.task = task
-
     def plan(self) -> list[Phase]:
         task = self.task
         obs = task.object_obs(self.env.data)
@@ -130,8 +126,7 @@ class PickPlaceExpert(PhaseExpert):
         z = np.array([0.0, 0.0, 1.0])
         # Palm frame: fingers along +y (towards the bowl), palm face down.
         right_q = mat_to_quat(np.column_stack([y, np.cross(-z, y), -z]))
-        park = self.env.hold_action()
-        left = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
+        left = self.held_poses()[1]
 
         def right_at(point: np.ndarray) -> Callable[[], tuple[Pose, Pose]]:
             return lambda: (Pose(point, right_q), left)

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, ClassVar
 import mujoco
 import numpy as np
 
-from dexdash.contract import LEFT_POS_SLICE, LEFT_QUAT_SLICE, OBS_OBJECT_POS, OBS_OBJECT_QUAT
+from dexdash.contract import OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim.rotations import yaw_of
 from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
 from dexdash.sim.tasks.phases import (
@@ -100,7 +100,7 @@ class SpongePick(Task):
         return SpongePickExpert(env, self)
 
 
-class SpongePickExpert(PhaseExpert):
+class SpongePickExpert(PhaseExpert[SpongePick]):
     """The right hand comes down over the sponge, palm down with the fingers across its
     short side, pinches it between the curled fingers and the thumb and lifts it."""
 
@@ -115,10 +115,6 @@ class SpongePickExpert(PhaseExpert):
     palm_back_m = 0.03
     lift_m = 0.16
 
-    def __init__(self, env: BimanualEnv, task: SpongePick) -> None:
-        super().__init__(env)
-        self.task = task
-
     def plan(self) -> list[Phase]:
         obs = self.task.object_obs(self.env.data)
         centre = obs[OBS_OBJECT_POS]
@@ -128,8 +124,7 @@ class SpongePickExpert(PhaseExpert):
         across = self.fingers_yaw_rad + (across + np.pi / 2) % np.pi - np.pi / 2
         fingers = np.array([np.cos(across), np.sin(across), 0.0])
         right_q = palm_down_quat(across)
-        park = self.env.hold_action()
-        left = Pose(park[LEFT_POS_SLICE], park[LEFT_QUAT_SLICE])
+        left = self.held_poses()[1]
 
         def right_at(point: np.ndarray) -> Callable[[], tuple[Pose, Pose]]:
             return lambda: (Pose(point, right_q), left)

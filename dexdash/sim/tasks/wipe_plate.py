@@ -189,7 +189,7 @@ class WipePlate(Task):
         return WipePlateExpert(env, self)
 
 
-class WipePlateExpert(PhaseExpert):
+class WipePlateExpert(PhaseExpert[WipePlate]):
     """The left palm, face up, slides under the plate between the rack's rails and lifts
     it; the right hand cages the sponge from above and rubs it over the plate's face in
     strokes that cover the marked disc."""
@@ -200,10 +200,6 @@ class WipePlateExpert(PhaseExpert):
     hold_pos_m = np.array([0.48, 0.02, TABLE_TOP_Z_M + 0.24])
     press_m = 0.003  # sponge face commanded below the plate's face
     stroke_steps = 18
-
-    def __init__(self, env: BimanualEnv, task: WipePlate) -> None:
-        super().__init__(env)
-        self.task = task
 
     def plan(self) -> list[Phase]:
         task = self.task
