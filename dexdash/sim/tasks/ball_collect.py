@@ -90,9 +90,13 @@ class BallCollect(Task):
         self._mocap = int(model.body("basket").mocapid[0])
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        x = rng.uniform(*self.ball_x_range_m)
-        y = rng.uniform(*self.ball_y_range_m)
-        self._ball.place(data, (x, y, self.ball_rest_z_m), yaw_rad=0.0)
+        self._ball.place_at_random(
+            data,
+            rng,
+            x_range_m=self.ball_x_range_m,
+            y_range_m=self.ball_y_range_m,
+            z_m=self.ball_rest_z_m,
+        )
         data.mocap_pos[self._mocap] = (
             rng.uniform(*self.basket_x_range_m),
             rng.uniform(*self.basket_y_range_m),

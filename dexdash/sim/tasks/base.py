@@ -110,6 +110,23 @@ class FreeBody:
         data.qpos[self.qpos_adr : self.qpos_adr + 3] = pos
         data.qpos[self.qpos_adr + 3 : self.qpos_adr + 7] = yaw_quat(yaw_rad)
 
+    def place_at_random(
+        self,
+        data: mujoco.MjData,
+        rng: np.random.Generator,
+        *,
+        x_range_m: tuple[float, float],
+        y_range_m: tuple[float, float],
+        z_m: float,
+        yaw_range_rad: tuple[float, float] | None = None,
+    ) -> None:
+        """Put the body at x, y drawn uniformly from their ranges (in that order, then the
+        yaw; no yaw draw without `yaw_range_rad`), at height `z_m`."""
+        x = rng.uniform(*x_range_m)
+        y = rng.uniform(*y_range_m)
+        yaw = 0.0 if yaw_range_rad is None else rng.uniform(*yaw_range_rad)
+        self.place(data, (x, y, z_m), yaw_rad=yaw)
+
     def pos(self, data: mujoco.MjData) -> np.ndarray:
         """The body's position (world, metres): a view into `data.qpos`."""
         return data.qpos[self.qpos_adr : self.qpos_adr + 3]

@@ -71,9 +71,14 @@ class Handover(Task):
         self.world_geoms = frozenset(np.flatnonzero(model.geom_bodyid == 0).tolist())
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        x = rng.uniform(*self.x_range_m)
-        y = rng.uniform(*self.y_range_m)
-        self._can.place(data, (x, y, self.rest_z_m), yaw_rad=rng.uniform(-np.pi, np.pi))
+        self._can.place_at_random(
+            data,
+            rng,
+            x_range_m=self.x_range_m,
+            y_range_m=self.y_range_m,
+            z_m=self.rest_z_m,
+            yaw_range_rad=(-np.pi, np.pi),
+        )
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return self._can.obs(data)

@@ -55,10 +55,14 @@ class LiftBox(Task):
         self._box = FreeBody.bind(model, "box_joint")
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        x = rng.uniform(*self.x_range_m)
-        y = rng.uniform(*self.y_range_m)
-        yaw = rng.uniform(*self.yaw_range_rad)
-        self._box.place(data, (x, y, self.rest_z_m), yaw_rad=yaw)
+        self._box.place_at_random(
+            data,
+            rng,
+            x_range_m=self.x_range_m,
+            y_range_m=self.y_range_m,
+            z_m=self.rest_z_m,
+            yaw_range_rad=self.yaw_range_rad,
+        )
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return self._box.obs(data)

@@ -84,9 +84,14 @@ class PickPlace(Task):
         self._mocap = int(model.body("bowl").mocapid[0])
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        x = rng.uniform(*self.can_x_range_m)
-        y = rng.uniform(*self.can_y_range_m)
-        self._can.place(data, (x, y, self.can_rest_z_m), yaw_rad=rng.uniform(-np.pi, np.pi))
+        self._can.place_at_random(
+            data,
+            rng,
+            x_range_m=self.can_x_range_m,
+            y_range_m=self.can_y_range_m,
+            z_m=self.can_rest_z_m,
+            yaw_range_rad=(-np.pi, np.pi),
+        )
         data.mocap_pos[self._mocap] = (
             rng.uniform(*self.bowl_x_range_m),
             rng.uniform(*self.bowl_y_range_m),

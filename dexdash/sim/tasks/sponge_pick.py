@@ -86,9 +86,14 @@ class SpongePick(Task):
         self._sponge = FreeBody.bind(model, "sponge_joint")
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        x = rng.uniform(*self.x_range_m)
-        y = rng.uniform(*self.y_range_m)
-        self._sponge.place(data, (x, y, self.rest_z_m), yaw_rad=rng.uniform(*self.yaw_range_rad))
+        self._sponge.place_at_random(
+            data,
+            rng,
+            x_range_m=self.x_range_m,
+            y_range_m=self.y_range_m,
+            z_m=self.rest_z_m,
+            yaw_range_rad=self.yaw_range_rad,
+        )
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return self._sponge.obs(data)
