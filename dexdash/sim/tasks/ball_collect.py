@@ -91,11 +91,7 @@ class BallCollect(Task):
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self._ball.place_at_random(
-            data,
-            rng,
-            x_range_m=self.ball_x_range_m,
-            y_range_m=self.ball_y_range_m,
-            z_m=self.ball_rest_z_m,
+            data, rng, self.ball_x_range_m, self.ball_y_range_m, self.ball_rest_z_m
         )
         data.mocap_pos[self._mocap] = (
             rng.uniform(*self.basket_x_range_m),

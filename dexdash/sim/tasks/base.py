@@ -114,7 +114,6 @@ class FreeBody:
         self,
         data: mujoco.MjData,
         rng: np.random.Generator,
-        *,
         x_range_m: tuple[float, float],
         y_range_m: tuple[float, float],
         z_m: float,

@@ -72,12 +72,7 @@ class Handover(Task):
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self._can.place_at_random(
-            data,
-            rng,
-            x_range_m=self.x_range_m,
-            y_range_m=self.y_range_m,
-            z_m=self.rest_z_m,
-            yaw_range_rad=(-np.pi, np.pi),
+            data, rng, self.x_range_m, self.y_range_m, self.rest_z_m, (-np.pi, np.pi)
         )
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:

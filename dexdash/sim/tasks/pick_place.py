@@ -85,12 +85,7 @@ class PickPlace(Task):
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self._can.place_at_random(
-            data,
-            rng,
-            x_range_m=self.can_x_range_m,
-            y_range_m=self.can_y_range_m,
-            z_m=self.can_rest_z_m,
-            yaw_range_rad=(-np.pi, np.pi),
+            data, rng, self.can_x_range_m, self.can_y_range_m, self.can_rest_z_m, (-np.pi, np.pi)
         )
         data.mocap_pos[self._mocap] = (
             rng.uniform(*self.bowl_x_range_m),

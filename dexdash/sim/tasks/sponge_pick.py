@@ -87,12 +87,7 @@ class SpongePick(Task):
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self._sponge.place_at_random(
-            data,
-            rng,
-            x_range_m=self.x_range_m,
-            y_range_m=self.y_range_m,
-            z_m=self.rest_z_m,
-            yaw_range_rad=self.yaw_range_rad,
+            data, rng, self.x_range_m, self.y_range_m, self.rest_z_m, self.yaw_range_rad
         )
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
