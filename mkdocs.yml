@@ -70,7 +70,9 @@ nav:
   - Tasks:
       - ball_collect: tasks/ball_collect.md
       - handover: tasks/handover.md
+      - lift_box: tasks/lift_box.md
       - packaging: tasks/packaging.md
+      - pick_place: tasks/pick_place.md
       - sponge_pick: tasks/sponge_pick.md
       - wipe_plate: tasks/wipe_plate.md
   - How-to guides:
