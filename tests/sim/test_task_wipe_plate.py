@@ -23,10 +23,9 @@ from tests.helpers.tasks import (
 HELD_STEP = 124
 
 
-def test_the_expert_wipes_at_least_90_percent_of_the_seeds():
-    # 25 seeds keep the test in CI's time; docs/tasks/wipe_plate.md has 50.
+def test_the_expert_wipes_at_least_90_percent_of_50_seeds():
     env = BimanualEnv("wipe_plate")
-    assert sum(expert_episode(env, seed)[0] for seed in range(25)) >= 22
+    assert sum(expert_episode(env, seed)[0] for seed in range(50)) >= 45
     env.close()
 
 
