@@ -9,7 +9,7 @@ import { showLeaderboard } from "./leaderboard.js";
 import { loadSweeps, showSweep, sweepJobChanged } from "./sweeps.js";
 import { showView } from "./views.js";
 import { $, debounce } from "./dom.js";
-import { createJob, loadForm, setSweepMode, showTaskHint, submitJob } from "./form.js";
+import { createJob, loadForm, setSweepMode, showTask, submitJob } from "./form.js";
 import { cancelJob, loadArtifacts, loadEpisodes, loadJobs, refreshJob, renderJobs, selectJob } from "./jobs.js";
 import { loadPrompt, robotCall, robotOf, setupSoundToggle } from "./operator.js";
 import { state } from "./state.js";
@@ -72,7 +72,7 @@ async function start() {
     $("#upload-row").hidden = e.target.multiple || e.target.value !== "__upload__";
   });
   $("#sweep-mode").addEventListener("change", (e) => setSweepMode(e.target.checked));
-  $("#task-select").addEventListener("change", showTaskHint);
+  $("#task-select").addEventListener("change", showTask);
   $("#detail-cancel").addEventListener("click", () => state.selected && cancelJob(state.selected));
   $("#estop-button").addEventListener("click", () => robotOf(state.selected) && robotCall("estop", ""));
   $("#estop-release").addEventListener("click", () => robotOf(state.selected) && robotCall("estop/release", "e-stop released"));

@@ -42,16 +42,23 @@ export async function loadForm() {
     ...tasks.tasks.map((t) => el("option", { value: t.name, text: t.name, title: t.description })),
   );
   task.value = chosen;
-  showTaskHint();
+  showTask();
   const boxes = $("#camera-boxes");
   boxes.replaceChildren(...tasks.cameras.map((cam, i) => el("label", { class: "check" }, el("input", { type: "checkbox", name: "camera", value: cam, checked: i === 0 }), cam)));
 }
 
-/** Under the task picker: the chosen task's one-sentence description (from GET /api/tasks). */
-export function showTaskHint() {
+/** Under the task picker: the chosen task's one-sentence description, and the choice of
+ * its object sets (`env_kwargs.objects`) where it has more than one (from GET /api/tasks). */
+export function showTask() {
   const name = $("#task-select").value;
   const task = state.tasks?.tasks.find((t) => t.name === name);
   $("#task-hint").textContent = task ? task.description : "The task the checkpoint was trained on.";
+  const sets = task ? task.object_sets : [];
+  const objects = $("#objects-select");
+  const chosen = objects.value;
+  objects.replaceChildren(...sets.map((s) => el("option", { value: s, text: s })));
+  if (sets.includes(chosen)) objects.value = chosen;
+  $("#objects-row").hidden = sets.length < 2;
 }
 
 /** Sweep mode: the agent list takes several choices (no upload among them), and the
@@ -137,7 +144,10 @@ function formBody(agent) {
     camera_height: size,
     camera_width: size,
   };
-  if (form.elements.real.checked) body.env_kwargs = { real: true };
+  const envKwargs = {};
+  if (form.elements.real.checked) envKwargs.real = true;
+  if (!$("#objects-row").hidden) envKwargs.objects = value("objects");
+  if (Object.keys(envKwargs).length) body.env_kwargs = envKwargs;
   return Object.fromEntries(Object.entries(body).filter(([, v]) => v !== undefined));
 }
 
