@@ -83,15 +83,17 @@ class EvalSpec:
     """
 
     agent: str = option(
-        help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), 'expert', "
-        "'replay:<dataset.hdf5>' or a policy server ws://HOST:PORT (openpi's protocol); "
+        help="checkpoint (.pth path, http(s) URL or hf://owner/repo/file), a bundled demo "
+        "('demo', 'demo_vision', 'demo_packaging'), 'expert', 'replay:<dataset.hdf5>' or a "
+        "policy server ws://HOST:PORT (openpi's protocol); "
         "several agents, a directory of checkpoints or a glob ('models/model_epoch_*.pth') "
         "run a sweep: every agent on the same seeds, the best named and tested against "
         "the runner-up",
         check=values.agent,
         server=Server(
             json_type=str,
-            help="a .pth checkpoint path on the server, 'demo', 'expert', "
+            help="a .pth checkpoint path on the server, a bundled demo ('demo', "
+            "'demo_vision', 'demo_packaging'), 'expert', "
             "'replay:<dataset.hdf5>', an http(s) URL, hf://<owner>/<repo>/<file> or a policy "
             "server ws://HOST:PORT (one the server allows: --allow_policy_servers)",
             limits={"max_length": MAX_AGENT_LENGTH},

@@ -19,7 +19,7 @@ from tests.helpers.server import serve_process
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE_FILES = ("index.html", "app.js", "style.css", "operator.html", "operator_view.js", "health.js")
-# The wheel is 16.0 MiB: mostly the two bundled demo checkpoints; the robot's meshes and
+# The wheel is 22.9 MiB: mostly the three bundled demo checkpoints; the robot's meshes and
 # licenses are 0.37 MB, 0.13 MB compressed.
 MAX_WHEEL_MB = 30
 

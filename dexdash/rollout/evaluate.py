@@ -56,9 +56,10 @@ def evaluate(
     shows a tqdm bar. Every option is checked before anything runs.
 
     Args:
-        agent: What to evaluate: a robomimic or DexCap checkpoint path, `"demo"`,
-            `"demo_vision"`, `"expert"`, `"replay:<file.hdf5>"`, an `https://` or `hf://`
-            URL, or a `ws://` / `wss://` policy server.
+        agent: What to evaluate: a robomimic or DexCap checkpoint path, a bundled demo
+            (`"demo"`, `"demo_vision"`, `"demo_packaging"`), `"expert"`,
+            `"replay:<file.hdf5>"`, an `https://` or `hf://` URL, or a `ws://` / `wss://`
+            policy server.
         operator: Answers the prompts of real-robot episodes (`StdinOperator`,
             `ScriptedOperator`); needed for those, unused in simulation.
         progress: Show a progress bar.

@@ -52,7 +52,9 @@ def test_an_uploaded_checkpoint_is_validated_listed_and_run_by_a_job(client):
     assert again.status_code == 200 and again.json()["id"] == record["id"]
 
     listed = client.get("/api/checkpoints").json()["data"]
-    assert [c["agent"] for c in listed if c["builtin"]] == ["demo", "demo_vision", "expert"]
+    assert [c["agent"] for c in listed if c["builtin"]] == [
+        "demo", "demo_vision", "demo_packaging", "expert",
+    ]  # fmt: skip
     assert [c["id"] for c in listed if not c["builtin"]].count(record["id"]) == 1
 
     body = {"agent": record["agent"], "n_rollouts": 1, "horizon": 8, "seed": 1}

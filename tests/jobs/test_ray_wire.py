@@ -30,7 +30,7 @@ def test_an_agent_ships_the_file_it_names_and_nothing_else(tmp_path):
     assert shipped_agent(str(checkpoint)) == ("", checkpoint)
     demos = tmp_path / "demos.hdf5"
     assert shipped_agent(f"replay:{demos}") == ("replay:", demos)
-    for agent in ("expert", "demo", "demo_vision", "ws://10.0.0.5:8000"):
+    for agent in ("expert", "demo", "demo_vision", "demo_packaging", "ws://10.0.0.5:8000"):
         assert shipped_agent(agent) is None
 
 

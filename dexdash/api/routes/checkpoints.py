@@ -10,14 +10,13 @@ from dexdash.api.deps import CoreDep, SettingsDep
 from dexdash.api.errors import PayloadTooLarge
 from dexdash.api.schemas import CheckpointPublic, CheckpointsPublic, error_responses
 from dexdash.api.uploads import list_checkpoints, save_upload
-from dexdash.policy.agents.ref import DEMO, DEMO_VISION, EXPERT
+from dexdash.policy.agents.ref import DEMO_ABOUT, EXPERT
 
 router = APIRouter(prefix="/checkpoints", tags=["checkpoints"])
 
 # Agents every server runs without an upload.
 BUILTIN_AGENTS = (
-    (DEMO, "the bundled diffusion policy for lift_box"),
-    (DEMO_VISION, "the bundled point-cloud diffusion policy for lift_box (it sees no object pose)"),
+    *((name, f"the bundled {about}") for name, about in DEMO_ABOUT.items()),
     (EXPERT, "the scripted expert of each task (no learning: an upper bound)"),
 )
 

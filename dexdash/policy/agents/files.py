@@ -18,7 +18,7 @@ Fetcher = Callable[[AgentRef, "str | os.PathLike | None", bool], Path]
 
 
 def demo_checkpoint_path(name: str = DEMO) -> Path:
-    """The checkpoint of a bundled demo (`demo`, `demo_vision`) inside the installed package."""
+    """The checkpoint of a bundled demo (a name of `DEMO_FILES`) inside the installed package."""
     if name not in DEMO_FILES:
         raise CheckpointError(name, f"not a bundled demo; the demos are {', '.join(DEMO_FILES)}")
     path = Path(str(importlib.resources.files("dexdash") / "assets" / DEMO_FILES[name]))

@@ -5,7 +5,7 @@ An agent string names what acts in the episodes:
 | form | kind | what |
 | --- | --- | --- |
 | a path (`model.pth`) | `checkpoint` | a robomimic checkpoint file, opened safely |
-| `demo` | `demo` | the diffusion policy bundled with dexdash (lift_box) |
+| `demo`, `demo_vision`, `demo_packaging` | `demo` | a policy bundled with dexdash (`DEMO_ABOUT`) |
 | `expert` | `expert` | the scripted expert of the task (reads the simulator state) |
 | `replay:<dataset.hdf5>` | `replay` | demo `i`'s recorded actions in episode `i` |
 | `http(s)://...` | `url` | a checkpoint downloaded once into the cache |
@@ -29,7 +29,9 @@ __all__ = [
     "AGENT_FORMS",
     "CHECKPOINT_KINDS",
     "DEMO",
+    "DEMO_ABOUT",
     "DEMO_FILES",
+    "DEMO_PACKAGING",
     "DEMO_VISION",
     "EXPERT",
     "KINDS",
@@ -38,8 +40,18 @@ __all__ = [
 
 DEMO = "demo"
 DEMO_VISION = "demo_vision"
-# The bundled demos: their agent names and their files in dexdash/assets.
-DEMO_FILES = {DEMO: "demo_lift_box.pth", DEMO_VISION: "demo_vision_lift_box.pth"}
+DEMO_PACKAGING = "demo_packaging"
+# The bundled demos: their agent names, their files in dexdash/assets and what they are.
+DEMO_FILES = {
+    DEMO: "demo_lift_box.pth",
+    DEMO_VISION: "demo_vision_lift_box.pth",
+    DEMO_PACKAGING: "demo_packaging.pth",
+}
+DEMO_ABOUT = {
+    DEMO: "diffusion policy for lift_box",
+    DEMO_VISION: "point-cloud diffusion policy for lift_box that sees no object pose",
+    DEMO_PACKAGING: "bimanual diffusion policy for packaging",
+}
 EXPERT = "expert"
 REPLAY_PREFIX = "replay:"
 UPLOAD_PREFIX = "upload:"
@@ -52,7 +64,7 @@ KINDS = ("checkpoint", "demo", "expert", "replay", "url", "hf", "upload", "polic
 CHECKPOINT_KINDS = ("checkpoint", "demo", "url", "hf", "upload")
 AGENT_FORMS = (
     "a .pth checkpoint path",
-    "'demo' or 'demo_vision'",
+    "a bundled demo (" + ", ".join(f"'{name}'" for name in DEMO_FILES) + ")",
     "'expert'",
     "'replay:<dataset.hdf5>'",
     "an http(s):// URL",
@@ -63,7 +75,7 @@ AGENT_FORMS = (
 
 _DESCRIPTIONS = {
     "checkpoint": "checkpoint {target}",
-    "demo": "the bundled demo policy {target} (a diffusion policy for lift_box)",
+    "demo": "the bundled demo policy {target} (a {about})",
     "expert": "the scripted expert of the task",
     "replay": "replay of the demos in {target}",
     "url": "checkpoint downloaded from {target}",
@@ -128,7 +140,9 @@ class AgentRef:
 
     def describe(self) -> str:
         """A short description, e.g. "checkpoint runs/model.pth"."""
-        return _DESCRIPTIONS[self.kind].format(target=self.target)
+        return _DESCRIPTIONS[self.kind].format(
+            target=self.target, about=DEMO_ABOUT.get(self.target)
+        )
 
     def __str__(self) -> str:
         return self.text
