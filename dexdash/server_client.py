@@ -184,6 +184,8 @@ _NOT_WITH_SERVER = {
     "only with the safe loader",
     "operator_answers": "--operator_answers is for a local run; answer a server's real-robot "
     "prompts in its dashboard or with `dexdash label`",
+    "log_to": "--log_to is for a local run: a server logs its jobs to the trackers `dexdash "
+    "serve --log_to` names",
 }
 
 

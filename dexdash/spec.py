@@ -23,6 +23,7 @@ from dexdash.options import values
 from dexdash.options.option import Count, FilePath, Rate, Server, Switch, option, options_of
 from dexdash.options.values import json_object, parse_device
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
+from dexdash.trackers.destination import check_tracker_options, destinations_option, tracker_option
 
 if TYPE_CHECKING:
     from dexdash.stats.early_stop import EarlyStop
@@ -310,6 +311,12 @@ class EvalSpec:
         ),
         metavar="RULE",
     )
+    # The experiment trackers (`dexdash.trackers`), never a server job's: a job must not make
+    # the server connect somewhere.
+    log_to: tuple[str, ...] = destinations_option()
+    mlflow_experiment: str | None = tracker_option("with mlflow: the experiment's name")
+    mlflow_run_id: str | None = tracker_option("with mlflow: log into this (training) run")
+    wandb_run_path: str | None = tracker_option("with wandb: resume ENTITY/PROJECT/RUN_ID")
 
     def __post_init__(self) -> None:
         for each, declared in options_of(type(self)):
@@ -319,6 +326,7 @@ class EvalSpec:
 
     def _check_together(self) -> None:
         """The rules between options (each option's own are its check)."""
+        check_tracker_options(self)
         served = [
             f"--{n}"
             for n in ("policy_obs_map", "policy_action_horizon")

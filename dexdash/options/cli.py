@@ -39,6 +39,8 @@ def add_option_flags(parser: argparse.ArgumentParser, cls: type) -> None:
             kwargs["metavar"] = declared.metavar
         if declared.nargs is not None:
             kwargs["nargs"] = declared.nargs
+        if declared.action is not None:
+            kwargs["action"] = declared.action
         parser.add_argument(f"--{each.name}", *declared.flags, **kwargs)
 
 

@@ -165,7 +165,8 @@ class Option:
 
     `server` is how a server job takes it, or (a str) why a server job does not.
     `evaluate_default` is `dexdash.evaluate`'s default where it differs from the field's.
-    `flags` are more spellings of the flag, `metavar` and `nargs` as argparse takes them.
+    `flags` are more spellings of the flag, `metavar`, `nargs` and `action` as argparse
+    takes them (`action="extend"` with `nargs="+"`: a flag that may be repeated).
     """
 
     help: str
@@ -175,6 +176,7 @@ class Option:
     flags: tuple[str, ...] = ()
     metavar: str | None = None
     nargs: str | None = None
+    action: str | None = None
 
     @property
     def taken_by_server(self) -> bool:
@@ -192,6 +194,7 @@ def option(
     flags: tuple[str, ...] = (),
     metavar: str | None = None,
     nargs: str | None = None,
+    action: str | None = None,
 ) -> Any:
     """A dataclass field declared as an option (see `Option`)."""
     declared = Option(
@@ -202,6 +205,7 @@ def option(
         flags=flags,
         metavar=metavar,
         nargs=nargs,
+        action=action,
     )
     if default_factory is not None:
         return field(default_factory=default_factory, metadata={"option": declared})

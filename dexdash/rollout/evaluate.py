@@ -13,7 +13,8 @@ stepping `batch_size` episodes in lockstep with one policy call per step for all
   whatever order the episodes finish in, flushed after each one (an interrupted run keeps
   what finished); real-robot episodes too, with the operator's label;
 - `json_path`: the aggregated stats; `error_path`: the traceback if the run fails (the
-  exception is raised again).
+  exception is raised again);
+- `log_to`: the run, logged to each experiment tracker (`dexdash.trackers`) once it ends.
 
 With `hz`, no episode is run: the policy's action rate is measured and compared with it.
 """
@@ -126,9 +127,16 @@ def evaluate_spec(
     must not stop simulated runs.
     """
     try:
-        return _Evaluation(
+        result = _Evaluation(
             spec, operator=operator, make_operator=make_operator, progress=progress
         ).run()
+        if spec.log_to and result.episodes:
+            from dexdash.trackers.publish import log_run
+            from dexdash.trackers.record import record_of_result
+            from dexdash.trackers.tracker import TrackerSettings
+
+            log_run(record_of_result(result), spec.log_to, TrackerSettings.of(spec))
+        return result
     except (Exception, KeyboardInterrupt):
         if spec.error_path is not None:
             write_traceback(spec.error_path)

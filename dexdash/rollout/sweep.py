@@ -24,6 +24,7 @@ from dexdash.errors import SpecError
 from dexdash.rollout.eval_result import EvalResult
 from dexdash.spec import EvalSpec
 from dexdash.stats.sweep import Standing, Verdict, judge
+from dexdash.trackers.destination import TRACKER_OPTIONS
 
 __all__ = [
     "Standing",
@@ -41,6 +42,8 @@ __all__ = [
 _EPOCH_IN_NAME = re.compile(r"epoch[_-]?(\d+)", re.IGNORECASE)
 # Flags whose files one agent's run writes: several agents would write over each other.
 PER_RUN_FILES = ("video_path", "dataset_path", "error_path", "per_episode_video")
+# Each agent's run of a sweep, not logged to the trackers (the sweep is, as a whole).
+NOT_LOGGED = {"log_to": (), **dict.fromkeys(TRACKER_OPTIONS)}
 
 
 def expand_agents(agents: list[str]) -> list[str]:
@@ -177,7 +180,8 @@ def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> Sw
     `spec.seed` must be set (every agent faces the same initial states); the per-run
     files (`video_path`, `dataset_path`, `error_path`, `per_episode_video`) would be
     written over by each agent and are refused; `json_path` is the sweep's (written by
-    the caller). SpecError names what is wrong.
+    the caller). SpecError names what is wrong. With `log_to`, the sweep is logged to
+    each tracker as one entry per checkpoint, at its epoch.
     """
     from dexdash.rollout.evaluate import evaluate_spec
 
@@ -194,8 +198,17 @@ def run_sweep(spec: EvalSpec, agents: list[str], *, progress: bool = True) -> Sw
     epochs = {a: checkpoint_epoch(a) for a in agents}
     points = []
     for agent in epoch_order(agents, epochs):
-        result = evaluate_spec(spec.replace(agent=agent, json_path=None), progress=progress)
+        # A sweep is logged as one entry per checkpoint (below), not as a run per agent.
+        each = spec.replace(agent=agent, json_path=None, **NOT_LOGGED)
+        result = evaluate_spec(each, progress=progress)
         points.append(SweepPoint(agent, epochs[agent], result))
     verdict = judge([p.standing() for p in points])
     assert verdict is not None  # every run has at least one episode
-    return SweepResult(seed=int(spec.seed), points=tuple(points), verdict=verdict)
+    sweep = SweepResult(seed=int(spec.seed), points=tuple(points), verdict=verdict)
+    if spec.log_to:
+        from dexdash.trackers.publish import log_sweep
+        from dexdash.trackers.record import record_of_sweep
+        from dexdash.trackers.tracker import TrackerSettings
+
+        log_sweep(record_of_sweep(sweep), spec.log_to, TrackerSettings.of(spec))
+    return sweep
