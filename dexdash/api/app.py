@@ -17,7 +17,7 @@ import sys
 from collections.abc import AsyncIterator, Iterator
 from contextlib import AsyncExitStack, asynccontextmanager, contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fastapi import Depends, FastAPI
 from fastapi.responses import FileResponse
@@ -38,6 +38,9 @@ from dexdash.jobs.local_pool import LocalPool
 from dexdash.jobs.ray_pool import RayPool, import_ray, parse_resources
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerPool
+
+if TYPE_CHECKING:
+    from dexdash.api.tracking import JobTrackers
 
 __all__ = ["create_app"]
 
@@ -146,6 +149,16 @@ def _runs_dir_lock(runs_dir: Path) -> Iterator[None]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _start_trackers(settings: Settings, store: Store) -> JobTrackers:
+    """The trackers every job is logged to once it ends (`dexdash serve --log_to`)."""
+    from dexdash.api.tracking import JobTrackers
+    from dexdash.trackers.tracker import TrackerSettings
+
+    tracker_settings = TrackerSettings(mlflow_experiment=settings.mlflow_experiment)
+    trackers = JobTrackers(store, settings.log_to, tracker_settings, runs_dir=settings.runs_dir)
+    return trackers.start()
+
+
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
     settings: Settings = app.state.settings
@@ -174,6 +187,9 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         resolver = Resolver(threads=settings.resolve_threads, timeout_s=settings.resolve_timeout_s)
         stack.callback(resolver.close)
         core = ServerCore(store, pool, events, resolver, viewer, settings.disk, read_only)
+        if settings.log_to:
+            trackers = core.trackers = _start_trackers(settings, store)
+            stack.callback(trackers.close)
         if read_only is not None:
             task = asyncio.create_task(_take_work_when_space(core, settings, stack, viewer_address))
             stack.callback(task.cancel)

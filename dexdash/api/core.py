@@ -19,6 +19,7 @@ from dexdash.jobs.supervisor import SupervisorState, WorkerInfo
 if TYPE_CHECKING:
     from dexdash.api.events import EventHub
     from dexdash.api.resolver import Resolver
+    from dexdash.api.tracking import JobTrackers
     from dexdash.jobs.store import Store
     from dexdash.jobs.supervisor import WorkerPool
     from dexdash.viz import Viewer
@@ -57,6 +58,7 @@ class ServerCore:
     viewer: Viewer | None
     disk: DiskGuard
     read_only: str | None = None
+    trackers: JobTrackers | None = None  # `dexdash serve --log_to`
 
     def disk_state(self) -> DiskState:
         return self.disk.state()

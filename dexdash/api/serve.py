@@ -154,6 +154,18 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
         "viewer listens on loopback only); needs DEXDASH_TOKEN (DEXDASH_PRIVATE=1)",
     )
     parser.add_argument(
+        "--log_to",
+        metavar="DEST",
+        nargs="+",
+        action="extend",
+        help="log every job, once it ends, to an experiment tracker: tensorboard:DIR, "
+        "mlflow:TRACKING_URI or wandb:PROJECT (repeatable; needs dexdash[trackers]); a tracker "
+        "that is down is retried and never holds up a job",
+    )
+    parser.add_argument(
+        "--mlflow_experiment", help="with --log_to mlflow:...: the experiment (default: dexdash)"
+    )
+    parser.add_argument(
         "--no_viewer",
         dest="viewer",
         action="store_const",
@@ -182,6 +194,8 @@ def run_serve(args: argparse.Namespace) -> int:
         private=args.private,
         min_free_mb=args.min_free_mb,
         device=args.device,
+        log_to=tuple(args.log_to) if args.log_to else None,
+        mlflow_experiment=args.mlflow_experiment,
     )
     return 0
 

@@ -91,6 +91,10 @@ class Settings(BaseSettings):
     # Server-sent events: how often the store is checked for changes, and the heartbeat.
     events_poll_s: float = Field(0.1, gt=0)
     events_heartbeat_s: float = Field(15.0, gt=0)
+    # The experiment trackers every job is logged to once it ends (`dexdash.api.tracking`):
+    # `tensorboard:DIR`, `mlflow:TRACKING_URI`, `wandb:PROJECT`; a job's body never sets them.
+    log_to: Annotated[tuple[str, ...], NoDecode] = ()
+    mlflow_experiment: str | None = None
 
     @field_validator("token", "ray_address", "ray_resources", "device", mode="before")
     @classmethod
@@ -105,13 +109,25 @@ class Settings(BaseSettings):
         return parse_device(value)
 
     @field_validator(
-        "checkpoint_dirs", "allow_agent_urls", "robot_agents", "allow_policy_servers", mode="before"
+        "checkpoint_dirs",
+        "allow_agent_urls",
+        "robot_agents",
+        "allow_policy_servers",
+        "log_to",
+        mode="before",
     )
     @classmethod
     def _comma_separated(cls, value: object) -> object:
         if isinstance(value, str):
             return tuple(part.strip() for part in value.split(",") if part.strip())
         return value
+
+    @field_validator("log_to")
+    @classmethod
+    def _destinations(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        from dexdash.trackers.destination import check_destinations
+
+        return check_destinations("--log_to", value)  # a SpecError is a ValueError
 
     @field_validator("robot_agents", "allow_policy_servers")
     @classmethod

@@ -17,6 +17,7 @@ from dexdash.api.schemas import (
     SupervisorPublic,
     TaskPublic,
     TasksPublic,
+    TrackerPublic,
     WorkerPublic,
 )
 from dexdash.jobs import JOB_STATUSES
@@ -59,7 +60,25 @@ def health(core: CoreDep, settings: SettingsDep, trusted: TrustedDep) -> HealthP
             owed_writes=supervisor.owed_writes,
         ),
         read_only=read_only,
+        trackers=_trackers(core, trusted=trusted),
     )
+
+
+def _trackers(core: CoreDep, *, trusted: bool) -> list[TrackerPublic]:
+    """The trackers' states; a destination's target (a URI may hold a password) and errors
+    only with the token."""
+    if core.trackers is None:
+        return []
+    return [
+        TrackerPublic(
+            destination=s.destination if trusted else s.destination.partition(":")[0],
+            ok=s.last_error is None,
+            logged=s.logged,
+            pending=s.pending,
+            last_error=s.last_error if trusted else None,
+        )
+        for s in core.trackers.states()
+    ]
 
 
 @router.get("/tasks")

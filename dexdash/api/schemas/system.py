@@ -92,6 +92,18 @@ class SupervisorPublic(BaseModel):
     owed_writes: int
 
 
+class TrackerPublic(BaseModel):
+    """An experiment tracker jobs are logged to (`dexdash serve --log_to`): its destination
+    (with the token; else its kind), jobs logged there and waiting for it, and its last
+    error while it fails (with the token)."""
+
+    destination: str
+    ok: bool
+    logged: int
+    pending: int
+    last_error: str | None = None
+
+
 class HealthPublic(BaseModel):
     """`status` is "ok", or what is wrong: "disk_full" (below `--min_free_mb`: nothing is
     claimed, new jobs get 507), "read_only" (started on a full disk: past results readable,
@@ -106,6 +118,7 @@ class HealthPublic(BaseModel):
     disk: DiskPublic
     supervisor: SupervisorPublic
     read_only: str | None = None
+    trackers: list[TrackerPublic] = []
 
 
 class ErrorPublic(BaseModel):

@@ -1,0 +1,199 @@
+"""The server's experiment trackers (`dexdash serve --log_to`): each job is logged to every
+destination once it has ended, from a thread of its own, so that a tracker that is down
+never fails or holds up a job.
+
+A destination that fails is warned about once (and once more when it is back), and the job
+is tried again later, with a backoff of its own per destination (`RETRY_S`, doubling up to
+`MAX_RETRY_S`); `/api/health` shows each destination's state. The jobs logged are those
+that end while the server runs (kept in memory: a restart does not log its past jobs again).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from dexdash.trackers.destination import Destination
+from dexdash.trackers.record import MAX_VIDEOS, EpisodeRow, RunRecord
+
+if TYPE_CHECKING:
+    from dexdash.jobs import JobRow
+    from dexdash.jobs.store import Store
+    from dexdash.trackers.tracker import TrackerSettings
+
+__all__ = ["DestinationState", "JobTrackers", "record_of_job"]
+
+log = logging.getLogger("dexdash.trackers")
+
+POLL_S = 1.0  # how often ended jobs are looked for
+RETRY_S = 5.0  # the first wait before a failed destination is tried again
+MAX_RETRY_S = 300.0
+RECENT_JOBS = 200  # the newest jobs looked at on each poll
+
+
+def record_of_job(store: Store, job: JobRow, runs_dir: Path) -> RunRecord:
+    """A server job as a `RunRecord`: its completed episodes (their verdicts), its plan as
+    the settings, its early-stopping state, and its videos' files under `runs_dir`."""
+    from dexdash.jobs.artifacts import job_stats
+    from dexdash.rollout.sweep import checkpoint_epoch
+
+    plan = job.plan
+    rows = []
+    for e in store.episodes(job.id, status="completed"):
+        stats = e.stats or {}
+        video = e.artifacts.get("video")
+        rows.append(
+            EpisodeRow(
+                index=e.index,
+                seed=e.seed,
+                success=e.verdict,
+                steps=int(stats.get("steps", 0)),
+                seconds=float(stats.get("seconds", 0.0)),
+                latency_ms=float(stats.get("policy_latency_mean_s", 0.0)) * 1000.0,
+                error=e.error,
+                video=None if video is None else str(runs_dir / job.id / video),
+            )
+        )
+    stats = job_stats(store, job.id) or {}
+    settings = {
+        "job": job.id,
+        "agent": plan.agent_name,
+        "epoch": checkpoint_epoch(plan.agent),
+        "algo": plan.algo_name,
+        "task": plan.task,
+        "seed": plan.seed,
+        "n_rollouts": plan.n_rollouts,
+        "horizon": plan.horizon,
+        "status": job.status,
+        "plan": plan.to_json(),
+    }
+    videos = [Path(r.video) for r in rows if r.video is not None and Path(r.video).is_file()]
+    return RunRecord(
+        name=job.id,
+        settings=settings,
+        episodes=tuple(rows),
+        early_stop=stats.get("Early_Stop"),
+        videos=tuple(videos[:MAX_VIDEOS]),
+        stats={k: v for k, v in stats.items() if k != "episodes"},
+    )
+
+
+@dataclass(frozen=True)
+class DestinationState:
+    """How one destination is doing: jobs logged there, jobs waiting for it, and its last
+    error while it fails (None once it works again)."""
+
+    destination: str
+    logged: int
+    pending: int
+    last_error: str | None
+
+
+class _Destination:
+    """One destination's queue: jobs to log, when each is tried next, its failure streak."""
+
+    def __init__(self, destination: Destination) -> None:
+        self.destination = destination
+        self.due: dict[str, float] = {}  # job id -> when it is tried next
+        self.wait_s = RETRY_S
+        self.logged = 0
+        self.last_error: str | None = None
+
+
+class JobTrackers:
+    """Logs every job that ends to each destination, from a thread of its own."""
+
+    def __init__(
+        self,
+        store: Store,
+        destinations: tuple[str, ...],
+        settings: TrackerSettings,
+        *,
+        runs_dir: Path,
+        poll_s: float = POLL_S,
+    ) -> None:
+        self.store = store
+        self.settings = settings
+        self.runs_dir = runs_dir
+        self.poll_s = poll_s
+        self._destinations = [_Destination(Destination.parse(d)) for d in destinations]
+        self._seen: set[str] = set()
+        self._since = time.time()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="dexdash-trackers", daemon=True)
+
+    def start(self) -> JobTrackers:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=30)
+
+    def states(self) -> list[DestinationState]:
+        with self._lock:
+            return [
+                DestinationState(str(d.destination), d.logged, len(d.due), d.last_error)
+                for d in self._destinations
+            ]
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.poll_s):
+            try:
+                self._take_ended_jobs()
+                for each in self._destinations:
+                    self._log_due(each)
+            except Exception:  # the store closing under us, a bug: said, and the loop goes on
+                log.exception("dexdash: the trackers' loop failed; trying again")
+
+    def _take_ended_jobs(self) -> None:
+        for job in self.store.list_jobs(limit=RECENT_JOBS):
+            ended = job.finished and (job.finished_at or 0.0) >= self._since
+            if ended and job.id not in self._seen:
+                self._seen.add(job.id)
+                with self._lock:
+                    for each in self._destinations:
+                        each.due[job.id] = 0.0
+
+    def _log_due(self, each: _Destination) -> None:
+        from dexdash.trackers.publish import log_run
+
+        now = time.time()
+        for job_id in [j for j, at in each.due.items() if at <= now]:
+            if self._stop.is_set():
+                return
+            try:
+                record = record_of_job(self.store, self.store.get_job(job_id), self.runs_dir)
+                log_run(record, [each.destination], self.settings)
+            except Exception as exc:
+                self._failed(each, job_id, exc)
+                return  # the destination is down: its other jobs wait for the retry too
+            with self._lock:
+                del each.due[job_id]
+                each.logged += 1
+                if each.last_error is not None:
+                    log.warning("dexdash: tracker %s works again", each.destination)
+                each.last_error = None
+                each.wait_s = RETRY_S
+
+    def _failed(self, each: _Destination, job_id: str, exc: Exception) -> None:
+        error = f"{type(exc).__name__}: {exc}"
+        with self._lock:
+            if each.last_error is None:  # said once per outage, not once per try
+                log.warning(
+                    "dexdash: tracker %s failed (job %s): %s; its jobs are retried",
+                    each.destination,
+                    job_id,
+                    error,
+                )
+            each.last_error = error
+            retry_at = time.time() + each.wait_s
+            for waiting in each.due:
+                each.due[waiting] = max(each.due[waiting], retry_at)
+            each.wait_s = min(each.wait_s * 2, MAX_RETRY_S)

@@ -1,0 +1,69 @@
+"""`dexdash serve --log_to`: every job is logged once it ends; a tracker that is down is
+said once, retried, shown in /api/health, and never fails or holds up the job."""
+
+from __future__ import annotations
+
+import logging
+
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from tests.helpers.server import shared_settings, start_server, wait_for_job
+from tests.helpers.waiting import wait_for
+
+
+def test_each_job_is_logged_as_it_ends_and_a_down_tracker_is_retried(tmp_path, caplog):
+    caplog.set_level(logging.WARNING, logger="dexdash.trackers")
+    blocked = tmp_path / "down"
+    blocked.write_text("a file where the tracker's directory should be")
+    settings = shared_settings(tmp_path / "runs").model_copy(
+        update={
+            "viewer": False,
+            "workers": 1,
+            "log_to": (f"tensorboard:{tmp_path / 'tb'}", f"tensorboard:{blocked}"),
+        }
+    )
+    server = start_server(settings)
+    try:
+        with server.client() as client:
+            body = {"agent": "expert", "env": "lift_box", "n_rollouts": 2, "horizon": 5}
+            refused = client.post("/api/jobs", json={**body, "log_to": ["tensorboard:/tmp/x"]})
+            assert refused.status_code == 422 and "not taken by the server" in refused.text
+            job_id = client.post("/api/jobs", json=body).json()["id"]
+            assert wait_for_job(client, job_id, timeout_s=120)["status"] == "completed"
+
+            def states() -> list[dict]:
+                return client.get("/api/health").json()["trackers"]
+
+            wait_for(lambda: states()[0]["logged"] == 1 and states()[1]["last_error"], 30)
+            up, down = states()
+            assert up == {
+                "destination": f"tensorboard:{tmp_path / 'tb'}",
+                "ok": True,
+                "logged": 1,
+                "pending": 0,
+                "last_error": None,
+            }
+            assert not down["ok"] and down["pending"] == 1 and down["logged"] == 0
+            assert "down" in down["last_error"]
+            with server.client(token=None) as anonymous:  # no paths or errors without it
+                seen = anonymous.get("/api/health").json()["trackers"]
+                assert seen[1]["destination"] == "tensorboard" and seen[1]["last_error"] is None
+
+            blocked.unlink()  # the tracker is back: the job is logged on the next try
+            wait_for(lambda: states()[1]["logged"] == 1, 60)
+            assert states()[1] == {
+                **down,
+                "ok": True,
+                "logged": 1,
+                "pending": 0,
+                "last_error": None,
+            }
+    finally:
+        server.stop()
+    events = EventAccumulator(str(tmp_path / "tb" / job_id))
+    events.Reload()
+    assert [s.step for s in events.Scalars("episode/success")] == [0, 1]
+    assert events.Scalars("eval/success_rate")[0].value == 0.0  # 5 steps: not lifted
+    said = [r.getMessage() for r in caplog.records if r.name == "dexdash.trackers"]
+    assert sum("failed" in m for m in said) == 1, said  # once, however many tries
+    assert sum("works again" in m for m in said) == 1, said
