@@ -72,6 +72,13 @@ class ServerClient:
     def request(self, method: str, path: str, **kwargs: Any) -> Any:
         """One API call; the decoded JSON reply. A 4xx/5xx raises `RemoteError` with the
         server's `detail`."""
+        return self._send(method, path, **kwargs).json()
+
+    def get_text(self, path: str) -> str:
+        """A GET whose reply is text (a report page, a CSV table); errors as `request`."""
+        return self._send("GET", path).text
+
+    def _send(self, method: str, path: str, **kwargs: Any) -> Any:
         import httpx
 
         try:
@@ -93,7 +100,7 @@ class ServerClient:
                 response.status_code,
                 body,
             )
-        return response.json()
+        return response
 
     def upload_checkpoint(self, path: Path) -> dict[str, Any]:
         with open(path, "rb") as f:

@@ -17,15 +17,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from dexdash.api.job_record import record_of_job
 from dexdash.trackers.destination import Destination
-from dexdash.trackers.record import MAX_VIDEOS, EpisodeRow, RunRecord
 
 if TYPE_CHECKING:
-    from dexdash.jobs import JobRow
     from dexdash.jobs.store import Store
     from dexdash.trackers.tracker import TrackerSettings
 
-__all__ = ["DestinationState", "JobTrackers", "record_of_job"]
+__all__ = ["DestinationState", "JobTrackers"]
 
 log = logging.getLogger("dexdash.trackers")
 
@@ -33,53 +32,6 @@ POLL_S = 1.0  # how often ended jobs are looked for
 RETRY_S = 5.0  # the first wait before a failed destination is tried again
 MAX_RETRY_S = 300.0
 RECENT_JOBS = 200  # the newest jobs looked at on each poll
-
-
-def record_of_job(store: Store, job: JobRow, runs_dir: Path) -> RunRecord:
-    """A server job as a `RunRecord`: its completed episodes (their verdicts), its plan as
-    the settings, its early-stopping state, and its videos' files under `runs_dir`."""
-    from dexdash.jobs.artifacts import job_stats
-    from dexdash.rollout.sweep import checkpoint_epoch
-
-    plan = job.plan
-    rows = []
-    for e in store.episodes(job.id, status="completed"):
-        stats = e.stats or {}
-        video = e.artifacts.get("video")
-        rows.append(
-            EpisodeRow(
-                index=e.index,
-                seed=e.seed,
-                success=e.verdict,
-                steps=int(stats.get("steps", 0)),
-                seconds=float(stats.get("seconds", 0.0)),
-                latency_ms=float(stats.get("policy_latency_mean_s", 0.0)) * 1000.0,
-                error=e.error,
-                video=None if video is None else str(runs_dir / job.id / video),
-            )
-        )
-    stats = job_stats(store, job.id) or {}
-    settings = {
-        "job": job.id,
-        "agent": plan.agent_name,
-        "epoch": checkpoint_epoch(plan.agent),
-        "algo": plan.algo_name,
-        "task": plan.task,
-        "seed": plan.seed,
-        "n_rollouts": plan.n_rollouts,
-        "horizon": plan.horizon,
-        "status": job.status,
-        "plan": plan.to_json(),
-    }
-    videos = [Path(r.video) for r in rows if r.video is not None and Path(r.video).is_file()]
-    return RunRecord(
-        name=job.id,
-        settings=settings,
-        episodes=tuple(rows),
-        early_stop=stats.get("Early_Stop"),
-        videos=tuple(videos[:MAX_VIDEOS]),
-        stats={k: v for k, v in stats.items() if k != "episodes"},
-    )
 
 
 @dataclass(frozen=True)

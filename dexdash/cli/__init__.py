@@ -4,7 +4,8 @@
 flags; with `--server` as a job of a server) and `label` (`dexdash.cli.eval_cmd`), `collect`
 and `train` (`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`),
 `serve-policy` (a checkpoint over openpi's websocket protocol,
-`dexdash.cli.serve_policy_cmd`) and `serve` (the evaluation server, `dexdash.api.serve`).
+`dexdash.cli.serve_policy_cmd`), `report` (a run's HTML page, `dexdash.cli.report_cmd`) and
+`serve` (the evaluation server, `dexdash.api.serve`).
 A command's module adds its flags and runs it; a new command is a module and an entry here.
 """
 
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 
 from dexdash.cli.data_cmd import add_collect_arguments, add_train_arguments, run_collect, run_train
 from dexdash.cli.eval_cmd import add_eval_arguments, add_label_arguments, run_eval, run_label
+from dexdash.cli.report_cmd import add_report_arguments, run_report
 from dexdash.cli.robot_cmd import add_robot_agent_arguments, run_robot_agent
 from dexdash.cli.serve_policy_cmd import add_serve_policy_arguments, run_serve_policy
 from dexdash.errors import DexdashError
@@ -57,6 +59,16 @@ COMMANDS = (
         "and dexdash's own; the averaged stats print as JSON at the end.",
         add_arguments=add_eval_arguments,
         run=run_eval,
+    ),
+    Command(
+        "report",
+        help="write a run's report: one self-contained HTML page",
+        description="Write one HTML file that needs nothing else (inline CSS, SVG plots and "
+        "poster frames; no request leaves it) with a run's settings, success rate and "
+        "interval, the dashboard's plots and a row per episode: from the stats JSON of "
+        "`dexdash eval --json_path`, or a server's job or sweep.",
+        add_arguments=add_report_arguments,
+        run=run_report,
     ),
     Command(
         "label",

@@ -10,6 +10,7 @@ from dexdash.api.routes import (
     leaderboard,
     observations,
     operator,
+    reports,
     robot,
     sweeps,
     system,
@@ -27,6 +28,7 @@ api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
 api_router.include_router(sweeps.router)
+api_router.include_router(reports.router)
 api_router.include_router(leaderboard.router)
 api_router.include_router(viewer.router)
 api_router.include_router(events.router)
