@@ -87,6 +87,8 @@ nav:
       - Label real-robot episodes: how-to/label-episodes.md
       - The dashboard: how-to/dashboard.md
       - The live viewer: how-to/viewer.md
+      - Log to TensorBoard, MLflow or W&B: how-to/trackers.md
+      - Share a result (report, CSV): how-to/report.md
   - Reference:
       - HTTP API: reference/http-api.md
       - Python API: reference/python-api.md
