@@ -67,6 +67,7 @@ class TensorBoardTracker:
         gif, height, width = _gif(path)
         image = Summary.Image(height=height, width=width, colorspace=3, encoded_image_string=gif)
         summary = Summary(value=[Summary.Value(tag=tag, image=image)])
+        # What `add_video` does once moviepy has made the GIF: an image summary of it.
         self.writer._get_file_writer().add_summary(summary, step)
 
     def close(self) -> None:

@@ -181,3 +181,10 @@ def test_a_sweep_logs_one_entry_per_checkpoint_at_its_epoch(tmp_path, monkeypatc
     history = client.get_metric_history(training.info.run_id, "eval/success_rate")
     assert sorted(m.step for m in history) == [10, 20]
     assert client.get_run(training.info.run_id).info.status == "RUNNING"  # still training's
+
+
+def test_a_server_run_is_not_logged_from_here():
+    from dexdash.server_client import RemoteError, eval_on_server
+
+    with pytest.raises(RemoteError, match=r"--log_to is for a local run.*dexdash serve --log_to"):
+        eval_on_server({"agent": "demo", "log_to": ["tensorboard:x"]}, server="http://127.0.0.1:9")
