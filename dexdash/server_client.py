@@ -107,24 +107,32 @@ class ServerClient:
 
     def download(self, job_id: str, name: str, dest: Path) -> Path:
         """Save the job's artifact `name` to `dest` (whole, or not at all)."""
+        return self.download_path(
+            f"/api/jobs/{job_id}/artifacts/{name}", dest, what=f"{name} of job {job_id}"
+        )
+
+    def download_path(
+        self, path: str, dest: Path, *, params: dict[str, str] | None = None, what: str = ""
+    ) -> Path:
+        """Save the reply to GET `path` to `dest` (whole, or not at all)."""
         import httpx
 
+        what = what or path
         dest.parent.mkdir(parents=True, exist_ok=True)
         tmp = dest.with_name(f".{dest.name}.part")
         try:
-            with self._http.stream("GET", f"/api/jobs/{job_id}/artifacts/{name}") as response:
+            with self._http.stream("GET", path, params=params) as response:
                 if response.status_code >= 400:
                     response.read()
                     raise RemoteError(
-                        f"cannot download {name} of job {job_id} ({response.status_code}): "
-                        f"{response.text}",
+                        f"cannot download {what} ({response.status_code}): {response.text}",
                         response.status_code,
                     )
                 with open(tmp, "wb") as f:
                     for chunk in response.iter_bytes():
                         f.write(chunk)
         except httpx.HTTPError as exc:
-            raise RemoteError(f"cannot download {name} of job {job_id}: {exc}") from None
+            raise RemoteError(f"cannot download {what}: {exc}") from None
         os.replace(tmp, dest)
         return dest
 

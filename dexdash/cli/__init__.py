@@ -2,7 +2,8 @@
 
 `COMMANDS` lists the subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py`
 flags; with `--server` as a job of a server) and `label` (`dexdash.cli.eval_cmd`), `collect`
-and `train` (`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`),
+and `train` (`dexdash.cli.data_cmd`), `export` (a LeRobotDataset,
+`dexdash.cli.export_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`),
 `serve-policy` (a checkpoint over openpi's websocket protocol,
 `dexdash.cli.serve_policy_cmd`) and `serve` (the evaluation server, `dexdash.api.serve`).
 A command's module adds its flags and runs it; a new command is a module and an entry here.
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 
 from dexdash.cli.data_cmd import add_collect_arguments, add_train_arguments, run_collect, run_train
 from dexdash.cli.eval_cmd import add_eval_arguments, add_label_arguments, run_eval, run_label
+from dexdash.cli.export_cmd import add_export_arguments, run_export
 from dexdash.cli.robot_cmd import add_robot_agent_arguments, run_robot_agent
 from dexdash.cli.serve_policy_cmd import add_serve_policy_arguments, run_serve_policy
 from dexdash.errors import DexdashError
@@ -99,6 +101,15 @@ COMMANDS = (
         description="Train a policy on a robomimic HDF5 dataset and write checkpoints.",
         add_arguments=add_train_arguments,
         run=run_train,
+    ),
+    Command(
+        "export",
+        help="write robomimic HDF5 episodes (or a server's job) as a LeRobotDataset",
+        description="Export the demos of robomimic HDF5 files (collect's output, an eval's "
+        "--dataset_path, a job's episode files) or of a job on a server as a LeRobotDataset "
+        "(format v3.0), which LeRobot's own LeRobotDataset reads and trains on.",
+        add_arguments=add_export_arguments,
+        run=run_export,
     ),
     Command(
         "serve",

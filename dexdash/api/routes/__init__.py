@@ -6,6 +6,7 @@ from dexdash.api.routes import (
     checkpoints,
     compare,
     events,
+    exports,
     jobs,
     leaderboard,
     observations,
@@ -21,6 +22,7 @@ __all__ = ["api_router"]
 api_router = APIRouter(prefix="/api")
 api_router.include_router(system.router)
 api_router.include_router(jobs.router)
+api_router.include_router(exports.router)
 api_router.include_router(observations.router)
 api_router.include_router(operator.router)
 api_router.include_router(robot.router)
