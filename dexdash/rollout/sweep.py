@@ -44,11 +44,16 @@ PER_RUN_FILES = ("video_path", "dataset_path", "error_path", "per_episode_video"
 
 
 def expand_agents(agents: list[str]) -> list[str]:
-    """Paths, directories (their `*.pth` files) and globs, expanded, in the order given
-    (each directory's and glob's matches sorted); SpecError for one that matches nothing."""
+    """Paths, directories (their `*.pth` files; a LeRobot policy folder is one agent) and
+    globs, expanded, in the order given (each directory's and glob's matches sorted);
+    SpecError for one that matches nothing."""
+    from dexdash.policy.lerobot.files import is_policy_dir
+
     out: list[str] = []
     for agent in agents:
-        if os.path.isdir(agent):
+        if is_policy_dir(agent):
+            found = [agent]
+        elif os.path.isdir(agent):
             found = sorted(str(p) for p in Path(agent).glob("*.pth"))
             if not found:
                 raise SpecError(f"--agent {agent}: the directory holds no .pth checkpoint")

@@ -19,6 +19,7 @@ import copy
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 from dexdash.errors import CheckpointError
@@ -33,6 +34,7 @@ if TYPE_CHECKING:
 
     from dexdash.env import Env
     from dexdash.policy.agents.remote import RemoteOptions
+    from dexdash.policy.lerobot.files import LeRobotPolicyDir
 
 __all__ = [
     "RESOLVERS",
@@ -134,8 +136,32 @@ def _server_info(ref: AgentRef, options: OpenOptions, dp_eval_steps: int | None)
     return info
 
 
+def _lerobot_dir(ref: AgentRef, path: Path, dp_eval_steps: int | None) -> LeRobotPolicyDir:
+    """A LeRobot pretrained policy folder, checked (`dexdash.policy.lerobot`)."""
+    from dexdash.policy.lerobot.files import read_policy_dir
+
+    policy_dir = read_policy_dir(path)
+    if dp_eval_steps is not None:
+        raise no_eval_steps(ref.text, policy_dir.algo_name)
+    return policy_dir
+
+
+def _open_lerobot(ref: AgentRef, path: Path) -> OpenedAgent:
+    policy_dir = _lerobot_dir(ref, path, None)
+
+    def build(device: Any, dp_eval_steps: int | None) -> Policy:
+        from dexdash.policy.lerobot.policy import LeRobotPolicy
+
+        _lerobot_dir(ref, path, dp_eval_steps)
+        return LeRobotPolicy(policy_dir, device=device)
+
+    return OpenedAgent(ref, policy_dir.info(ref.text), build)
+
+
 def _open_checkpoint(ref: AgentRef, options: OpenOptions) -> OpenedAgent:
     path = fetch_checkpoint(ref, cache_dir=options.cache_dir, progress=options.progress)
+    if path.is_dir():  # a LeRobot policy folder, not a robomimic file
+        return _open_lerobot(ref, path)
     ckpt = load_checkpoint(path, trust_checkpoint=options.trust_checkpoint)
 
     def build(device: Any, dp_eval_steps: int | None) -> Policy:
@@ -149,6 +175,8 @@ def _checkpoint_info(
 ) -> CheckpointInfo:
     """The checkpoint's metadata and config, checked; its weights as shapes only."""
     path = fetch_checkpoint(ref, cache_dir=options.cache_dir, progress=options.progress)
+    if path.is_dir():  # a LeRobot policy folder
+        return _lerobot_dir(ref, path, dp_eval_steps).info(ref.text)
     ckpt = read_checkpoint(path)
     check_policy(ckpt, dp_eval_steps=dp_eval_steps)
     return ckpt.info(ref.text)
@@ -238,11 +266,13 @@ def policy_from_checkpoint(
     The file is opened with `torch.load(..., weights_only=True)`: a checkpoint that would
     need pickled code is refused, and nothing in it runs. robomimic's `bc` (MLP, Gaussian,
     GMM, BC-RNN) and `diffusion_policy` checkpoints (0.3 to 0.5), image and point-cloud
-    ones, DexCap's and `dexdash train`'s are built as robomimic (or DexCap) builds them.
+    ones, DexCap's and `dexdash train`'s are built as robomimic (or DexCap) builds them. A
+    LeRobot pretrained policy folder (`config.json`, `model.safetensors` and its processors'
+    files; type `act`) is built as LeRobot runs it (`dexdash.policy.lerobot`).
 
     Args:
-        path: The `.pth` file (for URLs, `hf://`, `demo` and the other agent strings, use
-            `dexdash.policy.load_agent`).
+        path: The `.pth` file or LeRobot policy folder (for URLs, `hf://`, `demo` and the
+            other agent strings, use `dexdash.policy.load_agent`).
         device: The torch device (`"cpu"`, `"cuda"`, `"cuda:N"`, a `torch.device`); None:
             a GPU when there is one.
         dp_eval_steps: A diffusion policy's inference (denoising) steps, replacing the
@@ -267,6 +297,9 @@ def policy_from_checkpoint(
         print(info.algo_name, info.obs_keys)
         ```
     """
+    if Path(path).is_dir():  # a LeRobot pretrained policy folder
+        opened = _open_lerobot(AgentRef.parse(path), Path(path))
+        return opened.policy(device=device, dp_eval_steps=dp_eval_steps), opened.info
     ckpt = load_checkpoint(path, trust_checkpoint=trust_checkpoint)
     policy = algo(ckpt.algo_name).build_policy(ckpt, device=device, dp_eval_steps=dp_eval_steps)
     return policy, ckpt.info()

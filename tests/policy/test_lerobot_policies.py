@@ -1,0 +1,123 @@
+"""LeRobot pretrained policies in dexdash, held to the actions the real LeRobot 0.4.4 returned
+(`tests/fixtures/lerobot/policies/<case>/actions.json`, made by
+`tools/make_lerobot_policy_fixtures.py` on the export's frames); batching; refusals."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dexdash
+from dexdash.cli import main
+from dexdash.errors import CheckpointError
+from dexdash.io.hdf5 import DatasetReader
+from dexdash.policy.agents.loader import open_agent, read_agent_info
+
+FIXTURES = Path(__file__).parents[1] / "fixtures" / "lerobot"
+POLICIES = FIXTURES / "policies"
+CASES = ("act", "act_ensemble")
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    with DatasetReader(FIXTURES / "source.hdf5") as reader:
+        return [reader.episode(d) for d in reader.demo_names]
+
+
+def _steps(episode):
+    return [{k: v[t] for k, v in episode.obs.items()} for t in range(len(episode))]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_act_acts_as_lerobot_on_the_same_observations(case, episodes):
+    recorded = json.loads((POLICIES / case / "actions.json").read_text())
+    assert recorded["lerobot"] == "0.4.4"
+    policy, info = dexdash.policy_from_checkpoint(POLICIES / case, device="cpu")
+    assert info.algo_name == "lerobot_act"
+    for episode, expected in zip(episodes, recorded["episodes"], strict=True):
+        policy.start_episode(1)
+        actions = np.stack([policy(obs) for obs in _steps(episode)])
+        np.testing.assert_allclose(actions, expected, rtol=0, atol=1e-5)
+
+
+def test_queue_and_ensemble_semantics(episodes):
+    chunked = open_agent(str(POLICIES / "act")).policy(device="cpu")
+    chunked.start_episode(1)
+    for _ in _steps(episodes[0]):  # n_action_steps 3 of chunks of 5: a forward every 3rd step
+        chunked(_steps(episodes[0])[0])
+    assert chunked.inference_count == 4
+    ensembled = open_agent(str(POLICIES / "act_ensemble")).policy(device="cpu")
+    ensembled.start_episode(1)
+    for obs in _steps(episodes[0]):
+        ensembled(obs)
+        assert ensembled.queued_actions(0) == 0
+    assert ensembled.inference_count == len(episodes[0])
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_rows_in_a_batch_act_as_alone(case, episodes):
+    recorded = json.loads((POLICIES / case / "actions.json").read_text())["episodes"]
+    policy = open_agent(str(POLICIES / case)).policy(device="cpu")
+    policy.start_episode(2)
+    steps = [_steps(e) for e in episodes]
+    batched = np.stack([policy.act_batch([steps[0][t], steps[1][t]]) for t in range(len(steps[0]))])
+    for row in range(2):
+        np.testing.assert_allclose(batched[:, row], recorded[row], rtol=0, atol=1e-5)
+    policy.restart_row(0, index=2, seed=0)
+    np.testing.assert_allclose(
+        policy.act_batch([steps[0][0], steps[1][0]])[0], recorded[0][0], atol=1e-5
+    )
+
+
+def _copy(tmp_path: Path, case: str = "act") -> Path:
+    folder = tmp_path / case
+    shutil.copytree(POLICIES / case, folder)
+    return folder
+
+
+def _edit(path: Path, change) -> None:
+    value = json.loads(path.read_text())
+    change(value)
+    path.write_text(json.dumps(value))
+
+
+def test_unsupported_policies_are_refused_by_name(tmp_path):
+    info = read_agent_info(str(POLICIES / "act"))
+    assert info.obs_keys[:3] == ("robot0_eef_pos", "robot0_eef_quat", "robot0_eef_hand")
+    folder = _copy(tmp_path)
+    cases = [
+        ("config.json", lambda c: c.update(type="pi0"), "is a LeRobot 'pi0' policy; dexdash runs"),
+        ("config.json", lambda c: c["input_features"].update(
+            {"observation.images.top": {"type": "VISUAL", "shape": [3, 8, 8]}}), "reads images"),
+        ("config.json", lambda c: c["output_features"]["action"].update(shape=[14]), "outputs"),
+        ("policy_preprocessor.json", lambda c: c["steps"][0]["config"].update(
+            rename_map={"a": "b"}), "renames observations"),
+        ("policy_preprocessor.json", lambda c: c["steps"].append(
+            {"registry_name": "tokenizer_processor", "config": {}}), "'tokenizer_processor'"),
+        ("policy_postprocessor.json", lambda c: c["steps"][0]["config"].update(
+            norm_map={"ACTION": "LOG"}), "normalisation mode LOG is not supported"),
+    ]  # fmt: skip
+    for name, change, reason in cases:
+        shutil.rmtree(folder)
+        folder = _copy(tmp_path)
+        _edit(folder / name, change)
+        with pytest.raises(CheckpointError, match=reason):
+            read_agent_info(str(folder))
+    (folder / "model.safetensors").unlink()
+    with pytest.raises(CheckpointError, match=r"has no model\.safetensors"):
+        read_agent_info(str(folder))
+    with pytest.raises(CheckpointError, match="dp_eval_steps only applies"):
+        read_agent_info(str(POLICIES / "act"), dp_eval_steps=5)
+
+
+def test_dexdash_eval_runs_a_lerobot_policy_folder(tmp_path, capsys):
+    argv = ["eval", "--agent", str(POLICIES / "act"), "--env", "lift_box", "--n_rollouts",
+            "2", "--horizon", "6", "--batch_size", "2", "--no_progress",
+            "--json_path", str(tmp_path / "stats.json")]  # fmt: skip
+    assert main(argv) == 0
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert stats["Num_Episode"] == 2 and stats["Exception_Rate"] == 0.0
