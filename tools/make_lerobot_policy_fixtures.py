@@ -46,6 +46,20 @@ CASES = {
         "feedforward_activation": "gelu",
         "normalization_mapping": {"STATE": "MIN_MAX", "ENV": "QUANTILES", "ACTION": "QUANTILE10"},
     },
+    "diffusion": {
+        "type": "diffusion",
+        "n_obs_steps": 2, "horizon": 8, "n_action_steps": 4, "down_dims": [16, 32],
+        "kernel_size": 3, "n_groups": 4, "diffusion_step_embed_dim": 16,
+        "num_train_timesteps": 20,
+    },
+    "diffusion_ddim": {
+        "type": "diffusion",
+        "n_obs_steps": 1, "horizon": 8, "n_action_steps": 3, "down_dims": [8, 16, 16],
+        "kernel_size": 5, "n_groups": 4, "diffusion_step_embed_dim": 8,
+        "use_film_scale_modulation": False, "noise_scheduler_type": "DDIM",
+        "num_train_timesteps": 50, "num_inference_steps": 6,
+        "normalization_mapping": {"STATE": "MEAN_STD", "ENV": "MIN_MAX", "ACTION": "MIN_MAX"},
+    },
 }  # fmt: skip
 
 

@@ -1,6 +1,10 @@
 """LeRobot pretrained policies in dexdash, held to the actions the real LeRobot 0.4.4 returned
 (`tests/fixtures/lerobot/policies/<case>/actions.json`, made by
-`tools/make_lerobot_policy_fixtures.py` on the export's frames); batching; refusals."""
+`tools/make_lerobot_policy_fixtures.py` on the export's frames); batching; refusals.
+
+Diffusion's actions match too: a row seeded with `s` draws its noise from a generator seeded
+with `s`, the stream LeRobot draws from after `torch.manual_seed(s)` (the fixtures' seed is
+1000 + the episode)."""
 
 from __future__ import annotations
 
@@ -19,7 +23,8 @@ from dexdash.policy.agents.loader import open_agent, read_agent_info
 
 FIXTURES = Path(__file__).parents[1] / "fixtures" / "lerobot"
 POLICIES = FIXTURES / "policies"
-CASES = ("act", "act_ensemble")
+CASES = ("act", "act_ensemble", "diffusion", "diffusion_ddim")
+SEED = 1000
 
 
 @pytest.fixture(scope="module")
@@ -33,13 +38,13 @@ def _steps(episode):
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_act_acts_as_lerobot_on_the_same_observations(case, episodes):
+def test_policies_act_as_lerobot_on_the_same_observations(case, episodes):
     recorded = json.loads((POLICIES / case / "actions.json").read_text())
     assert recorded["lerobot"] == "0.4.4"
     policy, info = dexdash.policy_from_checkpoint(POLICIES / case, device="cpu")
-    assert info.algo_name == "lerobot_act"
-    for episode, expected in zip(episodes, recorded["episodes"], strict=True):
-        policy.start_episode(1)
+    assert info.algo_name == f"lerobot_{recorded['case']['type']}"
+    for e, (episode, expected) in enumerate(zip(episodes, recorded["episodes"], strict=True)):
+        policy.start_episode(1, seeds=[SEED + e])
         actions = np.stack([policy(obs) for obs in _steps(episode)])
         np.testing.assert_allclose(actions, expected, rtol=0, atol=1e-5)
 
@@ -56,18 +61,22 @@ def test_queue_and_ensemble_semantics(episodes):
         ensembled(obs)
         assert ensembled.queued_actions(0) == 0
     assert ensembled.inference_count == len(episodes[0])
+    diffusion = open_agent(str(POLICIES / "diffusion")).policy(device="cpu")
+    diffusion.start_episode(1)  # unseeded: torch's global generator, as LeRobot
+    diffusion(_steps(episodes[0])[0])
+    assert diffusion.queued_actions(0) == 3  # n_action_steps 4 from the current step
 
 
-@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("case", ["act_ensemble", "diffusion"])
 def test_rows_in_a_batch_act_as_alone(case, episodes):
     recorded = json.loads((POLICIES / case / "actions.json").read_text())["episodes"]
     policy = open_agent(str(POLICIES / case)).policy(device="cpu")
-    policy.start_episode(2)
+    policy.start_episode(2, seeds=[SEED, SEED + 1])
     steps = [_steps(e) for e in episodes]
     batched = np.stack([policy.act_batch([steps[0][t], steps[1][t]]) for t in range(len(steps[0]))])
     for row in range(2):
         np.testing.assert_allclose(batched[:, row], recorded[row], rtol=0, atol=1e-5)
-    policy.restart_row(0, index=2, seed=0)
+    policy.restart_row(0, index=2, seed=SEED)
     np.testing.assert_allclose(
         policy.act_batch([steps[0][0], steps[1][0]])[0], recorded[0][0], atol=1e-5
     )

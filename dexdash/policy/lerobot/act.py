@@ -9,7 +9,7 @@ which need LeRobot's ResNet backbone, are refused when the policy is read).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -143,6 +143,20 @@ class ACT(nn.Module):
         self.encoder_1d_feature_pos_embed = nn.Embedding(1 + self.has_state + self.has_env, dim)
         self.decoder_pos_embed = nn.Embedding(self.chunk_size, dim)
         self.action_head = nn.Linear(dim, action_dim)
+        self.n_obs_steps = 1
+        self.window = slice(0, int(cfg["n_action_steps"]))
+
+    def predict(
+        self,
+        state: Tensor | None,
+        env_state: Tensor | None,
+        generators: Sequence[torch.Generator] | None = None,
+    ) -> Tensor:
+        """(B, chunk_size, A) normalised actions for (B, 1, d) inputs (nothing is sampled)."""
+        return self(
+            None if state is None else state[:, -1],
+            None if env_state is None else env_state[:, -1],
+        )
 
     def forward(self, state: Tensor | None, env_state: Tensor | None) -> Tensor:
         """(B, chunk_size, action_dim) normalised actions for normalised (B, d) inputs."""

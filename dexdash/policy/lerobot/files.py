@@ -35,7 +35,7 @@ CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
 PREPROCESSOR_NAME = "policy_preprocessor.json"
 POSTPROCESSOR_NAME = "policy_postprocessor.json"
-SUPPORTED_TYPES = ("act",)
+SUPPORTED_TYPES = ("act", "diffusion")
 NORMALIZATION_MODES = ("IDENTITY", "MEAN_STD", "MIN_MAX", "QUANTILES", "QUANTILE10")
 # Processor steps that change nothing dexdash hands the policy: batching, the device, an
 # empty rename map (a non-empty one is refused: the features must keep the export's names).

@@ -3,10 +3,14 @@
 Each step, a row's observation is mapped to LeRobot's features with the export's map
 (`dexdash.io.lerobot_features.FeatureMap`: `observation.state` from the robot keys,
 `observation.environment_state` from the task's object keys), normalised as the policy's
-pre-processor says, and the action comes from the row's queue: a chunk's first
-`n_action_steps` actions are queued when the queue is empty (rows whose queue is empty share
-one forward). With ACT's `temporal_ensemble_coeff` every step predicts a chunk and the
-row's ensemble gives the action. Actions are unnormalised as the post-processor says.
+pre-processor says and added to the row's history of `n_obs_steps` (filled with copies of
+the first observation of an episode). The action comes from the row's queue: when it is
+empty the network predicts a chunk from the history and the chunk's window (ACT: its first
+`n_action_steps`; diffusion: `n_action_steps` from the current step) is queued; rows whose
+queue is empty share one forward. With ACT's `temporal_ensemble_coeff` every step predicts
+a chunk and the row's ensemble gives the action. Actions are unnormalised as the
+post-processor says. A diffusion row with a seed draws its noise from its own generator
+(the same stream as LeRobot's after `torch.manual_seed(seed)`).
 """
 
 from __future__ import annotations
@@ -30,16 +34,22 @@ from dexdash.policy.base import (
 )
 from dexdash.policy.device import resolve_device
 from dexdash.policy.lerobot.act import ACT, TemporalEnsembler
+from dexdash.policy.lerobot.diffusion import Diffusion
 from dexdash.policy.lerobot.files import WEIGHTS_NAME, LeRobotPolicyDir
 from dexdash.policy.lerobot.normalize import Normalizer
 
-__all__ = ["LeRobotPolicy"]
+__all__ = ["NETWORKS", "LeRobotPolicy"]
 
-_PREFIX = "model."
+# Each LeRobot type's network and the prefix of its weights in model.safetensors.
+NETWORKS: dict[str, tuple[type[ACT] | type[Diffusion], str]] = {
+    "act": (ACT, "model."),
+    "diffusion": (Diffusion, "diffusion."),
+}
 
 
 class LeRobotPolicy:
-    """A LeRobot ACT policy; rows are episodes run in lockstep (`dexdash.policy.base`)."""
+    """A LeRobot ACT or diffusion policy; rows are episodes run in lockstep
+    (`dexdash.policy.base`)."""
 
     def __init__(
         self, policy_dir: LeRobotPolicyDir, *, device: str | torch.device | None = None
@@ -50,25 +60,26 @@ class LeRobotPolicy:
         self.config = policy_dir.config
         self.device = resolve_device(device)
         shapes = policy_dir.input_shapes
-        self.model = ACT(
+        network, prefix = NETWORKS[policy_dir.type]
+        self.model = network(
             self.config,
             state_dim=shapes[STATE][0],
             env_dim=shapes.get(ENV_STATE, (0,))[0],
             action_dim=46,
         )
         weights = load_file(str(policy_dir.path / WEIGHTS_NAME))
-        state = {k[len(_PREFIX) :]: v for k, v in weights.items() if k.startswith(_PREFIX)}
+        state = {k[len(prefix) :]: v for k, v in weights.items() if k.startswith(prefix)}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
         if missing or unexpected:
             raise PolicyError(
-                f"{policy_dir.path / WEIGHTS_NAME}: the weights do not fit the config's ACT "
+                f"{policy_dir.path / WEIGHTS_NAME}: the weights do not fit the config's "
+                f"{policy_dir.type} network "
                 f"(missing: {', '.join(missing) or 'none'}; unexpected: "
                 f"{', '.join(unexpected) or 'none'})"
             )
         self.model.to(self.device).eval()
         self.normalizer = Normalizer(policy_dir.normalizer)
         self.unnormalizer = Normalizer(policy_dir.unnormalizer)
-        self.n_action_steps = int(self.config["n_action_steps"])
         coeff = self.config.get("temporal_ensemble_coeff")
         self.ensemble_coeff = None if coeff is None else float(coeff)
         self._map: FeatureMap | None = None
@@ -76,12 +87,17 @@ class LeRobotPolicy:
         self.start_episode(1)
 
     def start_episode(self, n: int = 1, *, seeds: Sequence[int] | None = None) -> None:
-        """Start `n` episodes: empty queues (and ensembles). ACT samples nothing at
-        inference, so `seeds` change nothing."""
-        check_seeds(n, seeds)
+        """Start `n` episodes: empty histories, queues (and ensembles); with `seeds`, each
+        row's sampling noise from its own generator (ACT samples nothing)."""
+        seeds = check_seeds(n, seeds)
         self._n = n
+        self._history: list[deque[dict[str, Tensor]]] = [self._new_history() for _ in range(n)]
         self._queues: list[deque[Tensor]] = [deque() for _ in range(n)]
         self._ensembles = [self._ensembler() for _ in range(n)]
+        self._generators = None if seeds is None else [_generator(s) for s in seeds]
+
+    def _new_history(self) -> deque[dict[str, Tensor]]:
+        return deque(maxlen=self.model.n_obs_steps)
 
     def _ensembler(self) -> TemporalEnsembler | None:
         if self.ensemble_coeff is None:
@@ -90,8 +106,11 @@ class LeRobotPolicy:
 
     def restart_row(self, row: int, *, index: int, seed: int) -> None:
         row = check_row("LeRobotPolicy", self._n, row)
+        self._history[row] = self._new_history()
         self._queues[row] = deque()
         self._ensembles[row] = self._ensembler()
+        if self._generators is not None:
+            self._generators[row] = _generator(seed)
 
     def queued_actions(self, row: int) -> int:
         if self.ensemble_coeff is not None:
@@ -105,8 +124,8 @@ class LeRobotPolicy:
         check_batch("LeRobotPolicy", self._n, obs_list)
         return self.act_rows(range(self._n), obs_list)
 
-    def _features(self, obs_list: Sequence[Observation]) -> dict[str, Tensor]:
-        """The rows' normalised input features, (B, d) each."""
+    def _features(self, obs_list: Sequence[Observation]) -> list[dict[str, Tensor]]:
+        """Each row's normalised input features, (d,) each."""
         if self._map is None:
             first = {key: np.asarray(value)[None] for key, value in obs_list[0].items()}
             self._map = FeatureMap.of_observations(first)
@@ -120,20 +139,30 @@ class LeRobotPolicy:
                     f"observations make it {tuple(value.shape[1:])} (from "
                     f"{', '.join(self._map.env_keys) if key == ENV_STATE else 'the robot keys'})"
                 )
-            features[key] = self.normalizer.normalize(key, value).to(self.device)
-        return features
+            features[key] = self.normalizer.normalize(key, value)
+        return [{key: value[i] for key, value in features.items()} for i in range(len(rows))]
 
     @torch.no_grad()
-    def predict_chunk(self, obs_list: Sequence[Observation]) -> Tensor:
-        """(B, chunk_size, 46) normalised actions for one observation per row."""
+    def predict_chunk(self, rows: Sequence[int]) -> Tensor:
+        """(B, T, 46) normalised actions of `rows` from their histories."""
         self.inference_count += 1
-        features = self._features(obs_list)
-        return self.model(features.get(STATE), features.get(ENV_STATE)).cpu()
+        inputs = {
+            key: torch.stack([torch.stack([step[key] for step in self._history[r]]) for r in rows])
+            .to(self.device)
+            for key in self.dir.input_shapes
+        }  # fmt: skip
+        generators = None
+        if self._generators is not None:
+            generators = [self._generators[r] for r in rows]
+        return self.model.predict(inputs[STATE], inputs.get(ENV_STATE), generators).cpu()
 
     def act_rows(self, rows: Sequence[int], obs_list: Sequence[Observation]) -> np.ndarray:
         rows = check_rows("LeRobotPolicy", self._n, rows, obs_list)
+        for row, features in zip(rows, self._features(obs_list), strict=True):
+            history = self._history[row]
+            history.extend([features] * ((history.maxlen or 1) if not history else 1))
         if self.ensemble_coeff is not None:
-            chunks = self.predict_chunk(obs_list)
+            chunks = self.predict_chunk(rows)
             actions = []
             for row, chunk in zip(rows, chunks, strict=True):
                 ensemble = self._ensembles[row]
@@ -141,10 +170,14 @@ class LeRobotPolicy:
                 actions.append(ensemble.update(chunk))
             normalized = torch.stack(actions)
         else:
-            empty = [i for i, row in enumerate(rows) if not self._queues[row]]
+            empty = [row for row in rows if not self._queues[row]]
             if empty:
-                chunks = self.predict_chunk([obs_list[i] for i in empty])
-                for i, chunk in zip(empty, chunks, strict=True):
-                    self._queues[rows[i]].extend(chunk[: self.n_action_steps])
+                chunks = self.predict_chunk(empty)
+                for row, chunk in zip(empty, chunks, strict=True):
+                    self._queues[row].extend(chunk[self.model.window])
             normalized = torch.stack([self._queues[row].popleft() for row in rows])
         return self.unnormalizer.unnormalize(ACTION, normalized).numpy().astype(np.float64)
+
+
+def _generator(seed: int) -> torch.Generator:
+    return torch.Generator().manual_seed(int(seed))

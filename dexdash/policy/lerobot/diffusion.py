@@ -1,0 +1,193 @@
+"""LeRobot's diffusion policy at inference, in plain torch (its scheduler is diffusers').
+
+The UNet's modules and parameter names are LeRobot's `DiffusionConditionalUnet1d`
+(`diffusion.unet.down_modules.0.0.conv1.block.0.weight`, ...), so a LeRobot
+`model.safetensors` loads as it is. The condition is the `n_obs_steps` last observations'
+state (and environment state) flattened; the sampler starts from Gaussian noise and runs the
+scheduler's steps, drawing its noise from the row's generator (or torch's global one), as
+LeRobot's `conditional_sample` does. The chunk's actions from the current step on are queued.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, cast
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["Diffusion"]
+
+
+class _SinusoidalPosEmb(nn.Module):
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, x: Tensor) -> Tensor:
+        half = self.dim // 2
+        scale = math.log(10000) / (half - 1)
+        emb = torch.exp(torch.arange(half, device=x.device) * -scale)
+        emb = x.unsqueeze(-1) * emb.unsqueeze(0)
+        return torch.cat((emb.sin(), emb.cos()), dim=-1)
+
+
+class _ConvBlock(nn.Module):
+    """Conv1d -> GroupNorm -> Mish (`block.0`, `block.1`)."""
+
+    def __init__(self, channels_in: int, channels_out: int, kernel_size: int, n_groups: int):
+        super().__init__()
+        self.block = nn.Sequential(
+            nn.Conv1d(channels_in, channels_out, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(n_groups, channels_out),
+            nn.Mish(),
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.block(x)
+
+
+class _ResidualBlock(nn.Module):
+    """Two conv blocks with FiLM conditioning between them (scale and bias, or bias)."""
+
+    def __init__(self, channels_in: int, channels_out: int, cfg: Mapping[str, Any], cond_dim: int):
+        super().__init__()
+        kernel, groups = cfg["kernel_size"], cfg["n_groups"]
+        self.scale = bool(cfg["use_film_scale_modulation"])
+        self.channels_out = channels_out
+        self.conv1 = _ConvBlock(channels_in, channels_out, kernel, groups)
+        film = channels_out * 2 if self.scale else channels_out
+        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, film))
+        self.conv2 = _ConvBlock(channels_out, channels_out, kernel, groups)
+        self.residual_conv: nn.Module = (
+            nn.Conv1d(channels_in, channels_out, 1)
+            if channels_in != channels_out
+            else nn.Identity()
+        )
+
+    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+        out = self.conv1(x)
+        embed = self.cond_encoder(cond).unsqueeze(-1)
+        if self.scale:
+            out = embed[:, : self.channels_out] * out + embed[:, self.channels_out :]
+        else:
+            out = out + embed
+        return self.conv2(out) + self.residual_conv(x)
+
+
+class _Unet(nn.Module):
+    def __init__(self, cfg: Mapping[str, Any], *, action_dim: int, global_cond_dim: int) -> None:
+        super().__init__()
+        step_dim = cfg["diffusion_step_embed_dim"]
+        self.diffusion_step_encoder = nn.Sequential(
+            _SinusoidalPosEmb(step_dim),
+            nn.Linear(step_dim, step_dim * 4),
+            nn.Mish(),
+            nn.Linear(step_dim * 4, step_dim),
+        )
+        cond = step_dim + global_cond_dim
+        dims = list(cfg["down_dims"])
+        in_out = [(action_dim, dims[0]), *itertools.pairwise(dims)]
+        self.down_modules = nn.ModuleList()
+        for i, (dim_in, dim_out) in enumerate(in_out):
+            last = i >= len(in_out) - 1
+            self.down_modules.append(
+                nn.ModuleList([
+                    _ResidualBlock(dim_in, dim_out, cfg, cond),
+                    _ResidualBlock(dim_out, dim_out, cfg, cond),
+                    nn.Conv1d(dim_out, dim_out, 3, 2, 1) if not last else nn.Identity(),
+                ])
+            )  # fmt: skip
+        self.mid_modules = nn.ModuleList(
+            [_ResidualBlock(dims[-1], dims[-1], cfg, cond) for _ in range(2)]
+        )
+        self.up_modules = nn.ModuleList()
+        for i, (dim_out, dim_in) in enumerate(reversed(in_out[1:])):
+            last = i >= len(in_out) - 1  # as LeRobot counts it: every up block upsamples
+            self.up_modules.append(
+                nn.ModuleList([
+                    _ResidualBlock(dim_in * 2, dim_out, cfg, cond),
+                    _ResidualBlock(dim_out, dim_out, cfg, cond),
+                    nn.ConvTranspose1d(dim_out, dim_out, 4, 2, 1) if not last else nn.Identity(),
+                ])
+            )  # fmt: skip
+        self.final_conv = nn.Sequential(
+            _ConvBlock(dims[0], dims[0], cfg["kernel_size"], 8),
+            nn.Conv1d(dims[0], action_dim, 1),
+        )
+
+    def forward(self, x: Tensor, timestep: Tensor, global_cond: Tensor) -> Tensor:
+        x = x.transpose(1, 2)  # (B, A, T)
+        feature = torch.cat([self.diffusion_step_encoder(timestep), global_cond], dim=-1)
+        skips = []
+        for down in cast(list[nn.ModuleList], self.down_modules):  # residual x2, downsample
+            x = down[1](down[0](x, feature), feature)
+            skips.append(x)
+            x = down[2](x)
+        for mid in self.mid_modules:
+            x = mid(x, feature)
+        for up in cast(list[nn.ModuleList], self.up_modules):  # residual x2, upsample
+            x = torch.cat((x, skips.pop()), dim=1)
+            x = up[2](up[1](up[0](x, feature), feature))
+        return self.final_conv(x).transpose(1, 2)
+
+
+def _scheduler(cfg: Mapping[str, Any]) -> Any:
+    from diffusers import DDIMScheduler, DDPMScheduler
+
+    kinds: dict[str, Any] = {"DDPM": DDPMScheduler, "DDIM": DDIMScheduler}
+    scheduler = kinds[cfg["noise_scheduler_type"]](
+        num_train_timesteps=cfg["num_train_timesteps"],
+        beta_start=cfg["beta_start"],
+        beta_end=cfg["beta_end"],
+        beta_schedule=cfg["beta_schedule"],
+        clip_sample=cfg["clip_sample"],
+        clip_sample_range=cfg["clip_sample_range"],
+        prediction_type=cfg["prediction_type"],
+    )
+    steps = cfg.get("num_inference_steps") or cfg["num_train_timesteps"]
+    scheduler.set_timesteps(int(steps))
+    return scheduler
+
+
+class Diffusion(nn.Module):
+    """The diffusion policy of a LeRobot config (`config.json`'s fields), low-dim inputs;
+    its weights are `diffusion.unet.*`."""
+
+    def __init__(self, cfg: Mapping[str, Any], *, state_dim: int, env_dim: int, action_dim: int):
+        super().__init__()
+        self.n_obs_steps = int(cfg["n_obs_steps"])
+        self.horizon = int(cfg["horizon"])
+        self.action_dim = action_dim
+        cond = (state_dim + env_dim) * self.n_obs_steps
+        self.unet = _Unet(cfg, action_dim=action_dim, global_cond_dim=cond)
+        self.scheduler = _scheduler(cfg)
+        start = self.n_obs_steps - 1
+        self.window = slice(start, start + int(cfg["n_action_steps"]))
+
+    def predict(
+        self,
+        state: Tensor,
+        env_state: Tensor | None,
+        generators: Sequence[torch.Generator] | None = None,
+    ) -> Tensor:
+        """(B, horizon, A) normalised actions for (B, n_obs_steps, d) inputs."""
+        inputs = [state] if env_state is None else [state, env_state]
+        cond = torch.cat(inputs, dim=-1).flatten(start_dim=1)
+        batch = cond.shape[0]
+        shape = (self.horizon, self.action_dim)
+        if generators is None:
+            noise = torch.randn((batch, *shape), dtype=cond.dtype, device=cond.device)
+            step_generator: Any = None
+        else:
+            noise = torch.cat([torch.randn((1, *shape), generator=g) for g in generators])
+            noise = noise.to(cond.device)
+            step_generator = generators[0] if len(generators) == 1 else list(generators)
+        sample = noise
+        for t in self.scheduler.timesteps:
+            timestep = torch.full((batch,), t, dtype=torch.long, device=cond.device)
+            output = self.unet(sample, timestep, cond)
+            sample = self.scheduler.step(output, t, sample, generator=step_generator).prev_sample
+        return sample
