@@ -2,7 +2,8 @@
 
 The UNet's modules and parameter names are LeRobot's `DiffusionConditionalUnet1d`
 (`diffusion.unet.down_modules.0.0.conv1.block.0.weight`, ...), so a LeRobot
-`model.safetensors` loads as it is. The condition is the `n_obs_steps` last observations'
+`model.safetensors` loads as it is; its conv blocks and step encoder are those of
+robomimic's UNet (`dexdash.policy.nn.unet`), which are named alike. The condition is the `n_obs_steps` last observations'
 state (and environment state) flattened; the sampler starts from Gaussian noise and runs the
 scheduler's steps, drawing its noise from the row's generator (or torch's global one), as
 LeRobot's `conditional_sample` does. The chunk's actions from the current step on are queued.
@@ -11,42 +12,15 @@ LeRobot's `conditional_sample` does. The chunk's actions from the current step o
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any, cast
 
 import torch
 from torch import Tensor, nn
 
+from dexdash.policy.nn.unet import Conv1dBlock, step_encoder
+
 __all__ = ["Diffusion"]
-
-
-class _SinusoidalPosEmb(nn.Module):
-    def __init__(self, dim: int) -> None:
-        super().__init__()
-        self.dim = dim
-
-    def forward(self, x: Tensor) -> Tensor:
-        half = self.dim // 2
-        scale = math.log(10000) / (half - 1)
-        emb = torch.exp(torch.arange(half, device=x.device) * -scale)
-        emb = x.unsqueeze(-1) * emb.unsqueeze(0)
-        return torch.cat((emb.sin(), emb.cos()), dim=-1)
-
-
-class _ConvBlock(nn.Module):
-    """Conv1d -> GroupNorm -> Mish (`block.0`, `block.1`)."""
-
-    def __init__(self, channels_in: int, channels_out: int, kernel_size: int, n_groups: int):
-        super().__init__()
-        self.block = nn.Sequential(
-            nn.Conv1d(channels_in, channels_out, kernel_size, padding=kernel_size // 2),
-            nn.GroupNorm(n_groups, channels_out),
-            nn.Mish(),
-        )
-
-    def forward(self, x: Tensor) -> Tensor:
-        return self.block(x)
 
 
 class _ResidualBlock(nn.Module):
@@ -57,10 +31,10 @@ class _ResidualBlock(nn.Module):
         kernel, groups = cfg["kernel_size"], cfg["n_groups"]
         self.scale = bool(cfg["use_film_scale_modulation"])
         self.channels_out = channels_out
-        self.conv1 = _ConvBlock(channels_in, channels_out, kernel, groups)
+        self.conv1 = Conv1dBlock(channels_in, channels_out, kernel, groups)
         film = channels_out * 2 if self.scale else channels_out
         self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, film))
-        self.conv2 = _ConvBlock(channels_out, channels_out, kernel, groups)
+        self.conv2 = Conv1dBlock(channels_out, channels_out, kernel, groups)
         self.residual_conv: nn.Module = (
             nn.Conv1d(channels_in, channels_out, 1)
             if channels_in != channels_out
@@ -81,12 +55,7 @@ class _Unet(nn.Module):
     def __init__(self, cfg: Mapping[str, Any], *, action_dim: int, global_cond_dim: int) -> None:
         super().__init__()
         step_dim = cfg["diffusion_step_embed_dim"]
-        self.diffusion_step_encoder = nn.Sequential(
-            _SinusoidalPosEmb(step_dim),
-            nn.Linear(step_dim, step_dim * 4),
-            nn.Mish(),
-            nn.Linear(step_dim * 4, step_dim),
-        )
+        self.diffusion_step_encoder = step_encoder(step_dim)
         cond = step_dim + global_cond_dim
         dims = list(cfg["down_dims"])
         in_out = [(action_dim, dims[0]), *itertools.pairwise(dims)]
@@ -114,7 +83,7 @@ class _Unet(nn.Module):
                 ])
             )  # fmt: skip
         self.final_conv = nn.Sequential(
-            _ConvBlock(dims[0], dims[0], cfg["kernel_size"], 8),
+            Conv1dBlock(dims[0], dims[0], cfg["kernel_size"], 8),
             nn.Conv1d(dims[0], action_dim, 1),
         )
 

@@ -30,6 +30,13 @@ class SinusoidalPosEmb(nn.Module):
         return torch.cat((emb.sin(), emb.cos()), dim=-1)
 
 
+def step_encoder(dim: int) -> nn.Sequential:
+    """The diffusion-step encoder: the sinusoidal embedding, then Linear, Mish, Linear."""
+    return nn.Sequential(
+        SinusoidalPosEmb(dim), nn.Linear(dim, dim * 4), nn.Mish(), nn.Linear(dim * 4, dim)
+    )
+
+
 class Downsample1d(nn.Module):
     def __init__(self, dim: int) -> None:
         super().__init__()
@@ -119,12 +126,7 @@ class ConditionalUnet1D(nn.Module):
         all_dims = [input_dim, *down_dims]
         start_dim = down_dims[0]
         dsed = diffusion_step_embed_dim
-        self.diffusion_step_encoder = nn.Sequential(
-            SinusoidalPosEmb(dsed),
-            nn.Linear(dsed, dsed * 4),
-            nn.Mish(),
-            nn.Linear(dsed * 4, dsed),
-        )
+        self.diffusion_step_encoder = step_encoder(dsed)
         cond_dim = dsed + global_cond_dim
         in_out = list(itertools.pairwise(all_dims))
         mid_dim = all_dims[-1]
