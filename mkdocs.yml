@@ -79,6 +79,7 @@ nav:
       - Record demos and train: how-to/collect-and-train.md
       - Evaluate a robomimic or DexCap checkpoint: how-to/evaluate-checkpoint.md
       - Vision policies: how-to/vision-policies.md
+      - Train with LeRobot, evaluate in dexdash: how-to/lerobot.md
       - Evaluate a policy served elsewhere: how-to/policy-servers.md
       - Run the evaluation server: how-to/serve.md
       - Run on Ray: how-to/ray.md
