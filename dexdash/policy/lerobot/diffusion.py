@@ -3,10 +3,11 @@
 The UNet's modules and parameter names are LeRobot's `DiffusionConditionalUnet1d`
 (`diffusion.unet.down_modules.0.0.conv1.block.0.weight`, ...), so a LeRobot
 `model.safetensors` loads as it is; its conv blocks and step encoder are those of
-robomimic's UNet (`dexdash.policy.nn.unet`), which are named alike. The condition is the `n_obs_steps` last observations'
-state (and environment state) flattened; the sampler starts from Gaussian noise and runs the
-scheduler's steps, drawing its noise from the row's generator (or torch's global one), as
-LeRobot's `conditional_sample` does. The chunk's actions from the current step on are queued.
+robomimic's UNet (`dexdash.policy.nn.unet`), which are named alike. The condition is the
+`n_obs_steps` last observations' state (and environment state) flattened; the sampler starts
+from Gaussian noise and runs the scheduler's steps, drawing its noise from the row's
+generator (or torch's global one), as LeRobot's `conditional_sample` does. The chunk's
+actions from the current step on are queued.
 """
 
 from __future__ import annotations
