@@ -130,3 +130,17 @@ def test_dexdash_eval_runs_a_lerobot_policy_folder(tmp_path, capsys):
     assert main(argv) == 0
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert stats["Num_Episode"] == 2 and stats["Exception_Rate"] == 0.0
+
+
+def test_serve_policy_serves_a_lerobot_policy_folder():
+    from dexdash.serving.policy_server import load_served_agent
+
+    policy, info = load_served_agent(str(POLICIES / "diffusion"), device="cpu")
+    assert info.algo_name == "lerobot_diffusion"
+    policy.start_episode(2, seeds=[SEED, SEED + 1])
+    assert policy.act_rows([1], [_steps_of_source()[0]]).shape == (1, 46)
+
+
+def _steps_of_source():
+    with DatasetReader(FIXTURES / "source.hdf5") as reader:
+        return _steps(reader.episode(0))
