@@ -2,7 +2,8 @@
 
 `COMMANDS` lists the subcommands: `eval` (run a policy: robomimic's `run_trained_agent.py`
 flags; with `--server` as a job of a server) and `label` (`dexdash.cli.eval_cmd`), `collect`
-and `train` (`dexdash.cli.data_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`),
+and `train` (`dexdash.cli.data_cmd`), `export` (a LeRobotDataset,
+`dexdash.cli.export_cmd`), `robot-agent` (`dexdash.cli.robot_cmd`),
 `serve-policy` (a checkpoint over openpi's websocket protocol,
 `dexdash.cli.serve_policy_cmd`), `report` (a run's HTML page, `dexdash.cli.report_cmd`) and
 `serve` (the evaluation server, `dexdash.api.serve`).
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 
 from dexdash.cli.data_cmd import add_collect_arguments, add_train_arguments, run_collect, run_train
 from dexdash.cli.eval_cmd import add_eval_arguments, add_label_arguments, run_eval, run_label
+from dexdash.cli.export_cmd import add_export_arguments, run_export
 from dexdash.cli.report_cmd import add_report_arguments, run_report
 from dexdash.cli.robot_cmd import add_robot_agent_arguments, run_robot_agent
 from dexdash.cli.serve_policy_cmd import add_serve_policy_arguments, run_serve_policy
@@ -111,6 +113,15 @@ COMMANDS = (
         description="Train a policy on a robomimic HDF5 dataset and write checkpoints.",
         add_arguments=add_train_arguments,
         run=run_train,
+    ),
+    Command(
+        "export",
+        help="write robomimic HDF5 episodes (or a server's job) as a LeRobotDataset",
+        description="Export the demos of robomimic HDF5 files (collect's output, an eval's "
+        "--dataset_path, a job's episode files) or of a job on a server as a LeRobotDataset "
+        "(format v3.0), which LeRobot's own LeRobotDataset reads and trains on.",
+        add_arguments=add_export_arguments,
+        run=run_export,
     ),
     Command(
         "serve",
