@@ -2,6 +2,7 @@
 
 import { api } from "./api.js";
 import { $, agentName, el, pct, showRate } from "./dom.js";
+import { labelDetailsText, renderTagBreakdown } from "./label.js";
 import { loadPrompt } from "./operator.js";
 import { FINAL, state } from "./state.js";
 import { followRunning, showViewer, viewerShow } from "./viewer.js";
@@ -153,6 +154,7 @@ function renderDetail(job) {
   $("#detail-progress-bar").style.width = `${p.n_episodes ? (100 * p.finished) / p.n_episodes : 0}%`;
   $("#detail-progress-text").textContent = `${p.finished} of ${p.n_episodes} finished · ${p.running} running · ${p.queued} queued` + (p.failed ? ` · ${p.failed} failed` : "");
   showRate($("#detail-rate"), job);
+  renderTagBreakdown($("#detail-tags"), job);
   const waiting = $("#detail-waiting");
   waiting.hidden = !job.waiting;
   waiting.textContent = job.waiting ? job.waiting[0].toUpperCase() + job.waiting.slice(1) : "";
@@ -178,7 +180,8 @@ function labelCell(episode) {
   const history = episode.label_history || [];
   const verdict = episode.verdict;
   const cell = el("span", { class: verdict ? "yes" : "no", text: verdict ? "✓ success" : "✗ failure" });
-  return cell;
+  const details = labelDetailsText(episode);
+  return details ? el("span", {}, cell, el("span", { class: "small label-details", text: ` ${details}` })) : cell;
 }
 
 function sourceCell(episode) {

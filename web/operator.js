@@ -2,6 +2,7 @@
 
 import { api } from "./api.js";
 import { $, $$, el } from "./dom.js";
+import { labelFields, operatorName, renderLabelExtras, setupOperatorName } from "./label.js";
 import { FINAL, state } from "./state.js";
 
 export async function loadPrompt() {
@@ -32,8 +33,13 @@ function renderOperator(job) {
   if (link && job) link.href = `/operator/${job.id}`;
   const message = $("#operator-message");
   const buttons = $("#operator-buttons");
-  buttons.replaceChildren();
   panel.dataset.kind = prompt?.kind || (stop ? "stop" : "idle");
+  renderLabelExtras($("#operator-label"), prompt);
+  // The same question stays as it is: a button re-made under a finger misses the tap.
+  const shown = JSON.stringify([job?.id, job?.status, Boolean(job?.decision), prompt?.id, stop?.id]);
+  if ((prompt || stop) && buttons.dataset.shown === shown) return finishRender(job);
+  buttons.dataset.shown = shown;
+  buttons.replaceChildren();
   if (prompt) {
     message.textContent = prompt.message;
     const labels = {
@@ -55,6 +61,10 @@ function renderOperator(job) {
   } else {
     message.textContent = job && FINAL.has(job.status) ? `Job ${job.status}.` : "Waiting for the worker…";
   }
+  finishRender(job);
+}
+
+function finishRender(job) {
   $("#operator-note").textContent = state.promptNote;
   const robot = job?.spec?.env_args?.env_kwargs?.robot;
   $("#estop-row").hidden = !robot || FINAL.has(job.status);
@@ -138,7 +148,9 @@ export async function robotCall(path, text) {
 async function answer(prompt, choice) {
   const job = state.selected;
   try {
-    await api("POST", `/api/jobs/${job}/operator`, { json: { ...choice, prompt_id: prompt.id } });
+    const by = operatorName() || undefined;
+    const extras = choice.action === "label" ? labelFields(prompt) : {};
+    await api("POST", `/api/jobs/${job}/operator`, { json: { ...choice, ...extras, prompt_id: prompt.id, by } });
     state.promptNote = "";
   } catch (err) {
     const recorded = err.body?.prompt;
@@ -150,6 +162,8 @@ async function answer(prompt, choice) {
   }
   await loadPrompt();
 }
+
+setupOperatorName();
 
 document.addEventListener("keydown", (e) => {
   if (e.target.closest("input,select,textarea,dialog") || e.ctrlKey || e.metaKey || e.altKey) return;

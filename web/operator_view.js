@@ -6,6 +6,7 @@
 import { api, setupTokenButton } from "./api.js";
 import { $, debounce, el, showRate } from "./dom.js";
 import { followHealth } from "./health.js";
+import { renderTagBreakdown } from "./label.js";
 import { loadPrompt, robotCall, robotOf, setupSoundToggle } from "./operator.js";
 import { FINAL, state } from "./state.js";
 import { followRunning, loadViewer, showViewer } from "./viewer.js";
@@ -42,6 +43,7 @@ async function refresh() {
   state.jobs.set(id, job);
   $("#op-episodes").textContent = episodeLine(job);
   showRate($("#detail-rate"), job);
+  renderTagBreakdown($("#detail-tags"), job);
   await loadPrompt();
   state.episodes = (await api("GET", `/api/jobs/${id}/episodes`)).data;
   showViewer();

@@ -6,7 +6,9 @@
     runs/<job_id>/errors/episode_NNNN.txt       a rollout exception's or a failure's traceback
 
 An episode's HDF5 file carries its verdict as attributes: `success`, `label_source`,
-`labelled_by` and the whole `label_history` (JSON), written by `label_attrs` from the same
+`labelled_by`, the latest label's `failure_tags` (JSON), `progress` (-1: none given) and
+`label_note` ("" for none), and the whole `label_history` (JSON, every entry with its tags,
+progress and note), written by `label_attrs` from the same
 history the store keeps, when the episode is first written and again by `relabel` after a
 correction. Every file is written to a temporary name and renamed, so a reader (or a killed
 process) never sees half a file.
@@ -19,7 +21,6 @@ import json
 import os
 import shutil
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -63,7 +64,11 @@ def label_attrs(history: Sequence[LabelChange]) -> dict[str, Any]:
         "success": bool(latest.label),
         "label_source": latest.source,
         "labelled_by": latest.by,
-        "label_history": json.dumps([asdict(change) for change in history]),
+        # Always written (HDF5 has no null), so a relabel without them clears the old ones.
+        "failure_tags": json.dumps(list(latest.tags)),
+        "progress": -1 if latest.progress is None else int(latest.progress),
+        "label_note": latest.note or "",
+        "label_history": json.dumps([change.to_json() for change in history]),
     }
 
 
@@ -71,7 +76,8 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
     """`dexdash.rollout.averages.aggregate` over the job's completed episodes (their verdicts),
     the format of `dexdash eval --json_path`, with a robot agent's timing figures when the
     episodes ran on one and the early-stopping rule's state (`Early_Stop`) when the job has
-    one; None while none has completed."""
+    one, and the failure tags' breakdown (`Failure_Tags`) once a label named one; None while
+    none has completed."""
     from dexdash.rollout.averages import aggregate
 
     completed = store.episodes(job_id, status="completed")
@@ -87,6 +93,11 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
         from dexdash.robot.episode_timing import EpisodeTiming, with_robot_stats
 
         stats = with_robot_stats(stats, {i: EpisodeTiming.from_json(t) for i, t in timings.items()})
+    labels = [(bool(e.verdict), e.label_history[-1].tags) for e in completed if e.label_history]
+    if any(tags for _, tags in labels):  # the operators said why: `Failure_Tags`
+        from dexdash.stats.tags import tag_breakdown
+
+        stats["Failure_Tags"] = tag_breakdown(labels).as_json()
     early_stop = store.early_stop(job_id)
     if early_stop is not None:
         stats["Early_Stop"] = {k: v for k, v in early_stop.items() if k != "history"}

@@ -13,13 +13,13 @@ import json
 import sqlite3
 import time
 from collections.abc import Mapping
-from dataclasses import asdict
 from typing import Any
 
 from dexdash.jobs import rules
 from dexdash.jobs.db import Database
 from dexdash.jobs.early_stop import check_early_stop
 from dexdash.jobs.errors import StateError
+from dexdash.jobs.labels import LabelChange, LabelDetails
 from dexdash.jobs.records import (
     JOB_FINAL,
     LABEL_SOURCES,
@@ -85,12 +85,13 @@ class EpisodeWrites(Database):
         artifacts: Mapping[str, str] | None = None,
         labelled_by: str | None = None,
         labelled_at: float | None = None,
+        details: LabelDetails | None = None,
     ) -> EpisodeRow:
         """Record a finished episode claimed by `worker`: its `stats` (see `stats_to_json`),
         `success` as judged by `label_source` ("auto": the env; "operator": the operator's
-        label, by `labelled_by`, default the worker, at `labelled_at`, default now) and its
-        artifact paths. The verdict opens the label history. The job finishes when this was
-        its last episode."""
+        label, by `labelled_by`, default the worker, at `labelled_at`, default now, with its
+        `details`) and its artifact paths. The verdict opens the label history. The job
+        finishes when this was its last episode."""
         worker = check_text("worker", worker)
         stats_json = json_object_text("stats", stats)
         success = check_flag("success", success, optional=True)
@@ -103,7 +104,8 @@ class EpisodeWrites(Database):
         at = now if labelled_at is None else float(labelled_at)
         history = []
         if success is not None:
-            history.append({"label": success, "source": label_source, "by": by, "at": at})
+            change = LabelChange(success, label_source, by, at, details or LabelDetails())
+            history.append(change.to_json())
         with self.write() as conn:
             self._running(conn, job_id, index, worker, "completed")
             conn.execute(
@@ -249,10 +251,18 @@ class EpisodeWrites(Database):
             return [rules.get_episode(conn, r["job_id"], r["episode_index"]) for r in rows]
 
     def set_label(
-        self, job_id: str, index: int, success: bool, *, by: str, source: str = "operator"
+        self,
+        job_id: str,
+        index: int,
+        success: bool,
+        *,
+        by: str,
+        source: str = "operator",
+        details: LabelDetails | None = None,
     ) -> EpisodeRow:
-        """Label (or relabel) a completed episode's success; the change is appended to its
-        label history with `by` and the time, and `success` keeps the episode's own verdict."""
+        """Label (or relabel) a completed episode's success, with the label's `details`; the
+        change is appended to its label history with `by` and the time, and `success` keeps
+        the episode's own verdict."""
         success = bool(check_flag("success", success))
         by = check_text("by", by)
         source = check_choice("label source", source, LABEL_SOURCES)
@@ -264,8 +274,8 @@ class EpisodeWrites(Database):
                     f"episode {index} of job {job_id!r} is {episode.status}; only completed "
                     "episodes can be labelled"
                 )
-            history = [asdict(c) for c in episode.label_history]
-            history.append({"label": success, "source": source, "by": by, "at": now})
+            change = LabelChange(success, source, by, now, details or LabelDetails())
+            history = [c.to_json() for c in (*episode.label_history, change)]
             conn.execute(
                 "UPDATE episodes SET label = ?, label_source = ?, label_history = ? "
                 "WHERE job_id = ? AND episode_index = ?",

@@ -21,6 +21,7 @@ from pathlib import PurePosixPath, PureWindowsPath
 from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 from dexdash.errors import UnknownNameError
+from dexdash.jobs.labels import LabelChange
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -97,16 +98,6 @@ class JobRow:
         from dexdash.rollout.plan import RunPlan
 
         return RunPlan.from_json(self.spec)
-
-
-@dataclass(frozen=True)
-class LabelChange:
-    """One entry of an episode's label history: who said what, when (epoch seconds)."""
-
-    label: bool
-    source: str
-    by: str
-    at: float
 
 
 @dataclass(frozen=True)
@@ -432,7 +423,7 @@ def episode_row(row: sqlite3.Row) -> EpisodeRow:
         stats=_json(row["stats"]),
         success=_bool(row["success"]),
         label=_bool(row["label"]),
-        label_history=tuple(LabelChange(**c) for c in json.loads(row["label_history"])),
+        label_history=tuple(LabelChange.from_json(c) for c in json.loads(row["label_history"])),
         artifacts=json.loads(row["artifacts"]),
     )
 

@@ -10,7 +10,8 @@ cancelled job or a stopping server never leaves a worker stuck on a question.
   offered for the episode's whole run;
 - `should_stop()`: whether that `stop` prompt has been answered (one indexed read per step);
 - `label_success(k)`: the `stop` offer is withdrawn, a `label` prompt asks for the verdict
-  (answer `{"success": bool}`); when the job is cancelled meanwhile, no label comes (None):
+  (answer `{"success": bool}`, with the label's `tags`, `progress` and `note` when given:
+  `label_details`); when the job is cancelled meanwhile, no label comes (None):
   the episode is kept, unlabelled;
 - `confirm_env_mismatch(expected, got)`: a job-wide `confirm` prompt (answer
   `{"proceed": bool}`).
@@ -25,10 +26,11 @@ from collections.abc import Callable
 from typing import Any
 
 from dexdash.jobs.episode_runner import EpisodeCancelled
+from dexdash.jobs.labels import LabelDetails
 from dexdash.jobs.records import PromptRow
 from dexdash.jobs.store import Store
 
-__all__ = ["DEFAULT_POLL_S", "StoreOperator", "answer_value"]
+__all__ = ["DEFAULT_POLL_S", "StoreOperator", "answer_details", "answer_value"]
 
 DEFAULT_POLL_S = 0.1
 
@@ -46,6 +48,14 @@ def answer_value(prompt: PromptRow) -> bool:
     if isinstance(answer, dict) and isinstance(answer.get(key), bool):
         return answer[key]
     raise ValueError(f"prompt {prompt.id} ({prompt.kind}) holds no {key!r} answer: {answer!r}")
+
+
+def answer_details(prompt: PromptRow) -> LabelDetails:
+    """The tags, progress and note a `label` prompt's answer carries (none: empty)."""
+    answer = prompt.answer if isinstance(prompt.answer, dict) else {}
+    return LabelDetails.check(
+        tags=answer.get("tags"), progress=answer.get("progress"), note=answer.get("note")
+    )
 
 
 class StoreOperator:
@@ -66,6 +76,7 @@ class StoreOperator:
         self._poll_s = float(poll_s)
         self._stop_prompt: int | None = None
         self.labelled_by: str | None = None  # who gave the last label
+        self.label_details = LabelDetails()  # what else the last label said
 
     def _ask(self, kind: str, episode_index: int | None) -> PromptRow:
         prompt = self.store.prompts.open(self.job_id, kind, episode_index)
@@ -92,12 +103,12 @@ class StoreOperator:
         if self._stop_prompt is not None:
             self.store.prompts.withdraw(self._stop_prompt)
             self._stop_prompt = None
-        self.labelled_by = None
+        self.labelled_by, self.label_details = None, LabelDetails()
         try:
             prompt = self._ask("label", index)
         except EpisodeCancelled:  # the episode has run: its trajectory is kept, unlabelled
             return None
-        self.labelled_by = prompt.answered_by
+        self.labelled_by, self.label_details = prompt.answered_by, answer_details(prompt)
         return answer_value(prompt)
 
     def confirm_env_mismatch(self, expected: str, got: str) -> bool:

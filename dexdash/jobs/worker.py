@@ -67,6 +67,7 @@ from dexdash.jobs.episode_runner import (
     load_local,
 )
 from dexdash.jobs.errors import StateError
+from dexdash.jobs.labels import LabelDetails
 from dexdash.jobs.loaded_job import LoadedJob, load_job, worker_plan
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats_to_json
 from dexdash.jobs.store import Store
@@ -368,14 +369,11 @@ class Worker:
         """Write the episode's files, then record it as completed (its verdict first in its
         label history, the same entry in the file and the store), or as kept unlabelled."""
         stats = outcome.result.stats
-        labelled_by = None
+        labelled_by, details = None, LabelDetails()
         if loaded.operator is not None and stats.label_source == "operator":
-            labelled_by = loaded.operator.labelled_by
+            labelled_by, details = loaded.operator.labelled_by, loaded.operator.label_details
         verdict = LabelChange(
-            label=bool(stats.success),
-            source=stats.label_source,
-            by=labelled_by or self.name,
-            at=time.time(),
+            bool(stats.success), stats.label_source, labelled_by or self.name, time.time(), details
         )
         try:
             history = [] if stats.unlabelled else [verdict]
@@ -410,6 +408,7 @@ class Worker:
                 artifacts=artifacts,
                 labelled_by=labelled_by,
                 labelled_at=verdict.at,
+                details=details,
             )
         except StateError as exc:  # re-queued meanwhile (a restart): the new claim counts
             print(f"dexdash worker {self.name}: result dropped: {exc}", file=sys.stderr)

@@ -1,7 +1,7 @@
 """The statistics of runs: success rates and their intervals (`rates`), tests of whether
 two rates differ (`significance`), which episodes of two runs pair (`pairing`), several
-runs compared (`compare`), agents ranked (`ranking`, `leaderboard`, `sweep`), and early
-stopping with an always-valid error rate (`early_stop`).
+runs compared (`compare`), agents ranked (`ranking`, `leaderboard`, `sweep`), early
+stopping with an always-valid error rate (`early_stop`), and why episodes failed (`tags`).
 
 Pure functions on counts and verdicts: nothing here reads the store, runs an episode or
 knows HTTP."""
@@ -19,6 +19,7 @@ from dexdash.stats.significance import (
     two_proportion_p_value,
 )
 from dexdash.stats.sweep import Standing, Verdict, judge
+from dexdash.stats.tags import TagBreakdown, tag_breakdown
 
 __all__ = [
     "ALPHA",
@@ -35,6 +36,7 @@ __all__ = [
     "RunMonitor",
     "Standing",
     "Strength",
+    "TagBreakdown",
     "Verdict",
     "bradley_terry",
     "compare_jobs",
@@ -46,6 +48,7 @@ __all__ = [
     "mcnemar_exact_p_value",
     "paired_stream",
     "runs_pair",
+    "tag_breakdown",
     "two_proportion_p_value",
     "wilson_interval",
 ]

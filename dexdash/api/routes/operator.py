@@ -4,7 +4,8 @@ The worker running the job asks through `dexdash.jobs.store_operator.StoreOperat
 show its questions and take the answers. The first answer to a prompt wins: a second one
 gets 409 with the recorded answer (`prompt` in the error body). A `label` with `episode`
 and no pending question corrects a finished episode's label (sim or real); the store keeps
-every label with who gave it and when, and the episode's HDF5 file is updated to match.
+every label with who gave it and when (and its failure tags, progress and note), and the
+episode's HDF5 file is updated to match.
 """
 
 from __future__ import annotations
@@ -35,16 +36,24 @@ from dexdash.jobs.artifacts import JobFiles
 from dexdash.jobs.feed import JobChange
 from dexdash.jobs.store import Store
 
-__all__ = ["prompt_public", "router"]
+__all__ = ["failure_tags", "prompt_public", "router"]
 
 router = APIRouter(prefix="/jobs", tags=["operator"])
 
 _ANSWERS = {
     "ready": lambda body: {"ready": True},
     "stop": lambda body: {"stop": True},
-    "label": lambda body: {"success": body.success},
+    "label": lambda body: {"success": body.success, **_said(body)},
     "confirm": lambda body: {"proceed": body.proceed},
 }
+
+
+def _said(body: OperatorAction) -> dict[str, Any]:
+    """A label's tags, progress and note, those given."""
+    details = body.details().to_json()
+    return {k: v for k, v in details.items() if v not in (None, [])}
+
+
 _CHOICES: dict[str, list[dict[str, Any]]] = {
     "ready": [{"action": "ready"}],
     "stop": [{"action": "stop"}],
@@ -65,6 +74,14 @@ def _message(prompt: PromptRow, job: JobRow) -> str:
     return f"The checkpoint was trained for env {got!r}, not {expected!r}: continue?"
 
 
+def failure_tags(task: str) -> tuple[str, ...]:
+    """The failure tags task `task` offers its operator (none for an unknown task)."""
+    from dexdash.sim.tasks import task_types
+
+    known = task_types().get(task)
+    return () if known is None else known.failure_tags
+
+
 def prompt_public(prompt: PromptRow, job: JobRow) -> PromptPublic:
     return PromptPublic(
         id=prompt.id,
@@ -73,6 +90,7 @@ def prompt_public(prompt: PromptRow, job: JobRow) -> PromptPublic:
         kind=prompt.kind,
         message=_message(prompt, job),
         choices=_CHOICES[prompt.kind],
+        tags=list(failure_tags(job.plan.task)) if prompt.kind == "label" else [],
         created_at=prompt.created_at,
         pending=prompt.pending,
         answer=prompt.answer,
@@ -179,7 +197,7 @@ def operate(
     prompt = _target(store, job, body)
     if prompt is None:
         assert body.episode is not None and body.success is not None
-        episode = store.set_label(job.id, body.episode, body.success, by=by)
+        episode = store.set_label(job.id, body.episode, body.success, by=by, details=body.details())
         JobFiles(settings.runs_dir, job.id).relabel(episode)
         events.publish_threadsafe(_label_events(store, episode))
         return OperatorResultPublic(

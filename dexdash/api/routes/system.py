@@ -75,6 +75,7 @@ def tasks() -> TasksPublic:
                 description=t.description,
                 default_horizon=t.default_horizon,
                 object_sets=list(t.object_sets or ("train",)),
+                failure_tags=list(t.failure_tags),
             )
             for n, t in task_types().items()
         ],

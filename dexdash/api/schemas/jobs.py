@@ -209,6 +209,9 @@ class LabelChangePublic(BaseModel):
     source: str
     by: str
     at: float
+    tags: list[str] = Field(default_factory=list, description="failure tags the label named")
+    progress: int | None = Field(None, description="how far the episode got, 0-100")
+    note: str | None = None
 
 
 class EpisodePublic(BaseModel):

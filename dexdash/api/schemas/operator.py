@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dexdash.api.schemas.jobs import MAX_INTEGER, EpisodePublic
+from dexdash.jobs.labels import MAX_NOTE, MAX_TAG, MAX_TAGS, LabelDetails
 
 __all__ = [
     "OPERATOR_ACTIONS",
@@ -27,6 +28,11 @@ class PromptPublic(BaseModel):
     kind: str
     message: str
     choices: list[dict[str, Any]]
+    tags: list[str] = Field(
+        default_factory=list,
+        description="a label prompt's failure tags to offer (the task's taxonomy); a label "
+        "may name others too",
+    )
     created_at: float
     pending: bool
     answer: Any
@@ -53,15 +59,22 @@ class OperatorAction(BaseModel):
     running episode; `label` with `success`: the verdict of the episode that just ended, or
     with `episode` a correction of a finished episode's label (sim episodes too: the
     automatic judgement is kept beside it); `confirm` with `proceed`: go on (or not) with a
-    checkpoint trained for another env. `prompt_id` pins the question answered (a browser
-    sends the one it showed): if someone answered it first, the reply is 409 with their
-    answer. `by` names who answers (default: the client's address)."""
+    checkpoint trained for another env. A label may say more: failure `tags` (the task's or
+    free ones), `progress` (0-100: how far the episode got) and a `note`. `prompt_id` pins
+    the question answered (a browser sends the one it showed): if someone answered it
+    first, the reply is 409 with their answer. `by` names who answers (default: the
+    client's address)."""
 
     model_config = ConfigDict(extra="forbid")
 
     action: Literal["ready", "stop", "label", "confirm"]
     success: bool | None = None
     proceed: bool | None = None
+    tags: list[Annotated[str, Field(min_length=1, max_length=MAX_TAG)]] | None = Field(
+        None, max_length=MAX_TAGS
+    )
+    progress: int | None = Field(None, ge=0, le=100)
+    note: str | None = Field(None, max_length=MAX_NOTE)
     episode: int | None = Field(None, ge=0, le=MAX_INTEGER)
     prompt_id: int | None = Field(None, ge=1, le=MAX_INTEGER)
     by: str | None = Field(None, min_length=1, max_length=200)
@@ -76,7 +89,14 @@ class OperatorAction(BaseModel):
             raise ValueError(f"success is only for action 'label', not {self.action!r}")
         if self.proceed is not None and self.action != "confirm":
             raise ValueError(f"proceed is only for action 'confirm', not {self.action!r}")
+        said = [k for k in ("tags", "progress", "note") if getattr(self, k) is not None]
+        if said and self.action != "label":
+            raise ValueError(f"{', '.join(said)}: only for action 'label', not {self.action!r}")
         return self
+
+    def details(self) -> LabelDetails:
+        """The label's tags, progress and note, checked."""
+        return LabelDetails.check(tags=self.tags, progress=self.progress, note=self.note)
 
 
 class OperatorResultPublic(BaseModel):

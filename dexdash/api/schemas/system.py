@@ -41,6 +41,9 @@ class TaskPublic(BaseModel):
         description="the object sets `env_kwargs.objects` may name (`train` alone for a task "
         "with one set of objects)"
     )
+    failure_tags: list[str] = Field(
+        default_factory=list, description="the failure tags its operator's labels offer"
+    )
 
 
 class ActionSlicePublic(BaseModel):

@@ -31,6 +31,7 @@ class BallCollect(Task):
     name: ClassVar[str] = "ball_collect"
     description: ClassVar[str] = "The right hand picks up a ball and drops it into a basket."
     default_horizon: ClassVar[int] = 250
+    failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "missed basket")
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BASKET_POS, OBS_BASKET_QUAT)
     ball_radius_m: float = 0.033
     ball_mass_kg: float = 0.06

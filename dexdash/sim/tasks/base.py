@@ -44,6 +44,14 @@ class Task(abc.ABC):
     # The names of the task's object sets (`dexdash.contract.OBJECT_SETS`), or none: a
     # task without sets has one fixed set of objects, which is `train`.
     object_sets: ClassVar[tuple[str, ...]] = ()
+    # The reasons an operator may tag a failed episode with (free tags are allowed too).
+    failure_tags: ClassVar[tuple[str, ...]] = (
+        "missed grasp",
+        "dropped object",
+        "collision",
+        "timeout",
+        "unsafe",
+    )
 
     @abc.abstractmethod
     def add_objects(self, spec: mujoco.MjSpec) -> None:

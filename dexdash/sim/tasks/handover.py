@@ -34,6 +34,7 @@ class Handover(Task):
         "The right hand picks up a can and hands it to the left hand, which holds it up."
     )
     default_horizon: ClassVar[int] = 300
+    failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "failed handover")
     can_radius_m: float = 0.028
     can_half_height_m: float = 0.07
     can_mass_kg: float = 0.12

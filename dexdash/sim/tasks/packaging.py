@@ -62,6 +62,7 @@ class Packaging(Task):
         "The right hand puts an object into a box and the left hand closes the box's lid."
     )
     default_horizon: ClassVar[int] = 300
+    failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "lid not closed")
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BOX_POS, OBS_LID_ANGLE)
     object_sets: ClassVar[tuple[str, ...]] = OBJECT_SETS
     objects: str = "train"

@@ -28,6 +28,7 @@ class PickPlace(Task):
     name: ClassVar[str] = "pick_place"
     description: ClassVar[str] = "The right hand picks up a can and puts it into a bowl."
     default_horizon: ClassVar[int] = 300
+    failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "missed bowl")
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BOWL_POS,)
     can_radius_m: float = 0.028
     can_half_height_m: float = 0.05

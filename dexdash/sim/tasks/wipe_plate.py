@@ -50,6 +50,7 @@ class WipePlate(Task):
         "with a sponge."
     )
     default_horizon: ClassVar[int] = 400
+    failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "plate not wiped")
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_SPONGE_POS, OBS_WIPE_COVERAGE)
     plate_radius_m: float = 0.11
     plate_half_thickness_m: float = 0.006
