@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["APPLICATION_ID", "SCHEMA_VERSION", "Database", "sql_list"]
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 # PRAGMA application_id of a dexdash store ("dexd"), so a foreign SQLite file is recognised.
 APPLICATION_ID = 0x64657864
 
@@ -100,12 +100,24 @@ SCHEMA = (
         created_at REAL NOT NULL,
         points TEXT NOT NULL
     )""",
+    _DUELS := """CREATE TABLE duels (
+        seq INTEGER PRIMARY KEY,
+        id TEXT NOT NULL UNIQUE,
+        created_at REAL NOT NULL,
+        agents TEXT NOT NULL,
+        job_ids TEXT NOT NULL,
+        orders TEXT NOT NULL,
+        real INTEGER NOT NULL CHECK (real IN (0, 1)),
+        answers TEXT NOT NULL DEFAULT '{}'
+    )""",
 )
 # What brings a store of version v to v + 1, in the transaction that opens it: a store
 # written by an older dexdash is read as it is and gains what this one records.
 MIGRATIONS = {
     # 2: an early-stopped job's decision (`jobs.decision`), and sweeps of several agents.
     1: ("ALTER TABLE jobs ADD COLUMN decision TEXT", _SWEEPS),
+    # 3: blind A/B duels (`dexdash.jobs.duels`).
+    2: (_DUELS,),
 }
 
 

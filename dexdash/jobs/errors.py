@@ -17,6 +17,7 @@ __all__ = [
     "SchemaVersionError",
     "StateError",
     "StoreError",
+    "UnknownDuelError",
     "UnknownEpisodeError",
     "UnknownJobError",
     "UnknownPromptError",
@@ -56,6 +57,12 @@ class UnknownSweepError(_NotFound):
     def __init__(self, sweep_id: object) -> None:
         self.sweep_id = sweep_id
         super().__init__(f"unknown sweep {sweep_id!r}")
+
+
+class UnknownDuelError(_NotFound):
+    def __init__(self, duel_id: object) -> None:
+        self.duel_id = duel_id
+        super().__init__(f"unknown duel {duel_id!r}")
 
 
 class UnknownPromptError(_NotFound):

@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from dexdash.jobs import rules
+from dexdash.jobs.duels import Duels
 from dexdash.jobs.early_stop import job_early_stop
 from dexdash.jobs.episode_writes import EpisodeWrites
 from dexdash.jobs.errors import StateError, UnknownJobError
@@ -67,6 +68,11 @@ class Store(EpisodeWrites):
     def prompts(self) -> Prompts:
         """The operator's prompts (`dexdash.jobs.prompts`)."""
         return Prompts(self)
+
+    @functools.cached_property
+    def duels(self) -> Duels:
+        """Blind A/B duels of two agents (`dexdash.jobs.duels`)."""
+        return Duels(self)
 
     @functools.cached_property
     def sweeps(self) -> Sweeps:

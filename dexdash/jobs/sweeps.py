@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from dexdash.jobs.errors import UnknownSweepError
-from dexdash.jobs.records import NewJob, check_int, new_job_id
+from dexdash.jobs.records import JOB_ACTIVE, NewJob, check_int, new_job_id
 from dexdash.jobs.rules import insert_job
 
 if TYPE_CHECKING:
@@ -24,7 +24,21 @@ if TYPE_CHECKING:
 
     from dexdash.jobs.db import Database
 
-__all__ = ["SweepMember", "SweepRow", "Sweeps"]
+__all__ = ["SweepMember", "SweepRow", "Sweeps", "group_status"]
+
+
+def group_status(statuses: Sequence[str]) -> str:
+    """The status of a group of jobs (a sweep, a duel) from its jobs': queued until one
+    starts, running while any is active, then failed or cancelled if any was, else
+    completed."""
+    if all(s == "queued" for s in statuses):
+        return "queued"
+    if any(s in JOB_ACTIVE for s in statuses):
+        return "running"
+    for final in ("failed", "cancelled"):
+        if final in statuses:
+            return final
+    return "completed"
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ from fastapi import APIRouter
 from dexdash.api.routes import (
     checkpoints,
     compare,
+    duels,
     events,
     jobs,
     leaderboard,
@@ -27,6 +28,7 @@ api_router.include_router(robot.router)
 api_router.include_router(checkpoints.router)
 api_router.include_router(compare.router)
 api_router.include_router(sweeps.router)
+api_router.include_router(duels.router)
 api_router.include_router(leaderboard.router)
 api_router.include_router(viewer.router)
 api_router.include_router(events.router)

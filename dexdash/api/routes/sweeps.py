@@ -26,28 +26,15 @@ from dexdash.api.schemas.rankings import (
     SweepsPublic,
 )
 from dexdash.api.submit import resolve_job
-from dexdash.jobs.records import JOB_ACTIVE, new_job
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
-from dexdash.jobs.sweeps import SweepRow
+from dexdash.jobs.sweeps import SweepRow, group_status
 from dexdash.rollout.sweep import checkpoint_epoch, epoch_order
 from dexdash.stats import Standing, judge
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 
 _ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
-
-
-def _status(statuses: list[str]) -> str:
-    """A sweep's status from its jobs': queued until one starts, running while any is
-    active, then failed or cancelled if any was, else completed."""
-    if all(s == "queued" for s in statuses):
-        return "queued"
-    if any(s in JOB_ACTIVE for s in statuses):
-        return "running"
-    for final in ("failed", "cancelled"):
-        if final in statuses:
-            return final
-    return "completed"
 
 
 def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
@@ -76,7 +63,7 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
     return SweepPublic(
         id=sweep.id,
         created_at=sweep.created_at,
-        status=_status([job.status for job in jobs.values()]),
+        status=group_status([job.status for job in jobs.values()]),
         seed=seeds.pop() if len(seeds) == 1 else None,
         job_ids=[m.job_id for m in sweep.members],
         points=list(points.values()),
