@@ -85,6 +85,7 @@ nav:
       - Secure a server on a lab network: how-to/secure-server.md
       - The real robot: how-to/real-robot.md
       - Label real-robot episodes: how-to/label-episodes.md
+      - Blind A/B duels: how-to/duels.md
       - The dashboard: how-to/dashboard.md
       - The live viewer: how-to/viewer.md
   - Reference:

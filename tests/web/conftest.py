@@ -12,10 +12,11 @@ from tests.helpers.server import TOKEN
 
 @pytest.fixture
 def new_page(browser, server):
-    """`new_page(token=TOKEN, width=1400, height=950, path="/", init_script=None, **context)`:
-    a page of the dashboard (or of `path`) in a fresh browser context (its own storage,
-    `context` options such as a phone's `is_mobile` and `has_touch`), with the token
-    already given unless `token=None`, `init_script` run first. Page errors fail the test."""
+    """`new_page(token=TOKEN, width=1400, height=950, path="/", init_script=None,
+    blocked=(), **context)`: a page of the dashboard (or of `path`) in a fresh browser
+    context (its own storage, `context` options such as a phone's `is_mobile` and
+    `has_touch`), with the token already given unless `token=None`, `init_script` run first
+    and requests to the URL patterns `blocked` refused. Page errors fail the test."""
     contexts = []
     errors: list[str] = []
 
@@ -25,6 +26,7 @@ def new_page(browser, server):
         height: int = 950,
         path: str = "/",
         init_script: str | None = None,
+        blocked: tuple[str, ...] | list[str] = (),
         **options,
     ):
         options.setdefault("viewport", {"width": width, "height": height})
@@ -33,6 +35,8 @@ def new_page(browser, server):
             context.add_init_script(f"localStorage.setItem('dexdash-token', {token!r})")
         if init_script is not None:
             context.add_init_script(init_script)
+        for pattern in blocked:
+            context.route(pattern, lambda route: route.fulfill(content_type="text/html", body=""))
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda exc: errors.append(str(exc)))

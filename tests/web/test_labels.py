@@ -4,11 +4,23 @@ the failure-tag breakdown. Screenshots at phone width go to `test-artifacts/`.""
 
 from __future__ import annotations
 
+import pytest
+
 from tests.helpers.server import wait_for_job
 from tests.helpers.web import screenshot
 
 PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
 LONG_HORIZON = 20_000
+
+
+@pytest.fixture
+def quiet_page(new_page, api):
+    """`quiet_page(path, **context)`: `new_page` with the live 3D viewer's frame left empty:
+    the taps here are on the label, and a software-rendered scene on a loaded machine only
+    delays them."""
+    viewer = api.get("/api/viewer").json()
+    blocked = [f"**://*:{viewer['port']}/**"] if viewer.get("enabled") else []
+    return lambda path, **options: new_page(path=path, blocked=blocked, **options)
 
 
 def _until_label(page, episode: int) -> None:
@@ -24,11 +36,11 @@ def _until_label(page, episode: int) -> None:
     )
 
 
-def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(new_page, api):
+def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(quiet_page, api):
     body = {"agent": "expert", "env": "lift_box", "n_rollouts": 2, "horizon": LONG_HORIZON,
             "seed": 6, "env_kwargs": {"real": True}}  # fmt: skip
     job_id = api.post("/api/jobs", json=body).json()["id"]
-    page = new_page(path=f"/operator/{job_id}", **PHONE)
+    page = quiet_page(f"/operator/{job_id}", **PHONE)
     page.locator("#operator-name").fill("ana")  # once per browser
 
     _until_label(page, 0)
@@ -67,7 +79,7 @@ def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(new_page, api):
     assert page.evaluate("localStorage.getItem('dexdash-operator')") == "ana"
 
     # The dashboard's job view shows the breakdown and the label's details.
-    dash = new_page(width=1400, height=950)
+    dash = quiet_page("/", viewport={"width": 1400, "height": 950})
     dash.locator(f"#jobs-table tr[data-job='{job_id}']").click()
     dash.locator("#detail-tags:has-text('wrist cable caught')").wait_for(timeout=30_000)
     dash.locator("#episodes-table .label-details:has-text('progress 30')").wait_for()
