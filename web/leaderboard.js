@@ -53,7 +53,8 @@ function renderLeaderboard(data) {
     el("td", { class: "num", text: a.bt ? a.bt.rank : "–" }),
     el("td", { class: "agent", title: a.agent, text: shortAgent(a.agent) }),
     el("td", {}, a.bt ? `${a.bt.score.toFixed(2)} ` : el("span", { class: "muted", text: "no paired episodes" }),
-      a.bt ? el("span", { class: "muted small ci", text: `${a.bt.ci95[0].toFixed(2)} to ${a.bt.ci95[1].toFixed(2)}` }) : null),
+      a.bt ? el("span", { class: "muted small ci", text: `${a.bt.ci95[0].toFixed(2)} to ${a.bt.ci95[1].toFixed(2)}` }) : null,
+      a.bt_preference ? el("div", { class: "small bt-preference", text: `by duel preference: ${a.bt_preference.score.toFixed(2)} (rank ${a.bt_preference.rank})` }) : null),
     el("td", {}, `${pct(a.best.success_rate)} (${a.best.successes}/${a.best.n}) `,
       el("button", { type: "button", class: "link-button mono small", text: a.best.job_id, "aria-label": `open job ${a.best.job_id}`, onclick: () => selectJob(a.best.job_id) })),
     el("td", {}, `${pct(a.pooled.success_rate)} (${a.pooled.successes}/${a.pooled.n}) `, el("span", { class: "muted small ci", text: interval(a.pooled.ci95) })),
@@ -67,6 +68,9 @@ function renderLeaderboard(data) {
     `Scores are Bradley-Terry log-strengths (the dashed line, 0, is the average agent) fitted to the ${data.n_pairs} pairs of episodes that agents ran on ${data.task} from the same seeds (a pair weighs when one succeeded and the other failed). `
       + `"All its episodes" pools every job of the agent on this task.`,
   );
+  if (data.n_preferences) {
+    note.append(` Scores "by duel preference" are a separate Bradley-Terry fit to the preferences of ${data.n_preferences} pairs of blind duels on ${data.task} (not to their successes).`);
+  }
   if (data.comparisons.length) {
     note.append(el("details", { class: "head-to-head" }, el("summary", { text: `Head to head (${data.comparisons.length})` }),
       el("ul", {}, ...data.comparisons.map((c) => el("li", { text: `${shortAgent(c.a)} ${c.wins_a} – ${c.wins_b} ${shortAgent(c.b)}` })))));

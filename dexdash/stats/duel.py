@@ -18,7 +18,7 @@ exact McNemar test, and averages the progress scores the labels gave.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -34,6 +34,7 @@ __all__ = [
     "Preference",
     "preference_from_success",
     "preference_of",
+    "preference_wins",
     "tally",
 ]
 
@@ -133,3 +134,22 @@ def tally(pairs: Sequence[DuelPair]) -> DuelTally:
         progress_a=_mean([p.a.progress for p in done]),
         progress_b=_mean([p.b.progress for p in done]),
     )
+
+
+def preference_wins(
+    duels: Iterable[tuple[str, str, Sequence[DuelPair]]],
+) -> tuple[dict[tuple[str, str], int], int]:
+    """Wins by preference over several duels ((name of A, name of B, its pairs)): (a, b) ->
+    how many pairs preferred a's episode to b's, what `bradley_terry` ranks; and how many
+    pairs had a preference (ties included)."""
+    wins: dict[tuple[str, str], int] = {}
+    n = 0
+    for name_a, name_b, pairs in duels:
+        for pair in pairs:
+            if pair.preference is None:
+                continue
+            n += 1
+            if pair.preference != "tie":
+                key = (name_a, name_b) if pair.preference == "a" else (name_b, name_a)
+                wins[key] = wins.get(key, 0) + 1
+    return wins, n

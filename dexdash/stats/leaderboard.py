@@ -6,7 +6,9 @@ its pooled rate is over every verdict of its runs. Two entries meet wherever a r
 pairs with a run of the other (`runs_pair`); the discordant pairs are wins, and
 `bradley_terry` ranks the largest group of entries linked by them. Entries are ordered by
 rank, then (those outside the ranked group) by pooled rate; an entry without a verdict yet
-is left out.
+is left out. Duels add a second ranking: `preferences` ((a, b) -> how often a's episode was
+preferred to b's in a duel pair) are ranked by `bradley_terry` too, apart from the
+successes (an entry's `preference` strength).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ class Entry:
     best: Rate
     pooled: Rate
     strength: Strength | None
+    preference: Strength | None = None  # Bradley-Terry on duel preferences, not successes
 
 
 @dataclass(frozen=True)
@@ -53,10 +56,17 @@ class Leaderboard:
     entries: tuple[Entry, ...]
     n_pairs: int
     comparisons: tuple[PairCount, ...]
+    n_preferences: int = 0  # duel pairs with a preference (ties included) ranked apart
 
 
-def leaderboard(entries: Mapping[str, Sequence[Run]]) -> Leaderboard:
-    """Rank `entries` (label -> its runs, all on one task)."""
+def leaderboard(
+    entries: Mapping[str, Sequence[Run]],
+    *,
+    preferences: Mapping[tuple[str, str], int] | None = None,
+    n_preferences: int = 0,
+) -> Leaderboard:
+    """Rank `entries` (label -> its runs, all on one task), and by `preferences` (of
+    `n_preferences` duel pairs) apart."""
     wins: dict[tuple[str, str], int] = {}
     total_pairs = 0
     comparisons = []
@@ -73,6 +83,7 @@ def leaderboard(entries: Mapping[str, Sequence[Run]]) -> Leaderboard:
             wins[(a, b)], wins[(b, a)] = wins_a, wins_b
             comparisons.append(PairCount(a=a, b=b, wins_a=wins_a, wins_b=wins_b))
     strengths = bradley_terry(list(entries), wins)
+    preferred = bradley_terry(list(entries), preferences or {})
     ranked = []
     for label, runs in entries.items():
         rated = [(run.rate, run.id) for run in runs if run.verdicts]
@@ -88,10 +99,16 @@ def leaderboard(entries: Mapping[str, Sequence[Run]]) -> Leaderboard:
                 best=best,
                 pooled=pooled,
                 strength=strengths.get(label),
+                preference=preferred.get(label),
             )
         )
     ranked.sort(
         key=lambda e: (e.strength is None, e.strength.rank if e.strength else 0,
                        -e.pooled.success_rate)
     )  # fmt: skip
-    return Leaderboard(entries=tuple(ranked), n_pairs=total_pairs, comparisons=tuple(comparisons))
+    return Leaderboard(
+        entries=tuple(ranked),
+        n_pairs=total_pairs,
+        comparisons=tuple(comparisons),
+        n_preferences=n_preferences,
+    )

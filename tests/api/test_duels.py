@@ -55,6 +55,14 @@ def test_a_sim_duel_pairs_both_agents_on_each_seed_and_tallies_them(client):
     listed = client.get("/api/duels").json()
     assert listed["count"] >= 1 and listed["data"][0]["id"] == duel["id"]
 
+    # The preferences feed the task's leaderboard, ranked apart from the successes.
+    board = client.get("/api/leaderboard", params={"task": "lift_box"}).json()
+    assert board["n_preferences"] >= 3
+    dueled = [a for a in board["agents"] if set(a["jobs"]) & set(duel["job_ids"])]
+    assert len(dueled) == 2
+    decided = sum(result["wins"]) > 0
+    assert all((a["bt_preference"] is not None) is decided for a in dueled)
+
 
 def test_each_pair_order_is_drawn_and_recorded(client):
     body = {"agents": ["expert", "demo"], "env": "lift_box", "n_pairs": 40, "horizon": 1,

@@ -64,4 +64,4 @@ def test_entries_are_ranked_by_bradley_terry_from_their_paired_episodes(board):
 def test_a_task_without_jobs_has_no_agents(board):
     _, empty, _, _ = board
     assert empty == {"task": "pick_place", "tasks": ["lift_box"], "agents": [], "n_pairs": 0,
-                     "comparisons": []}  # fmt: skip
+                     "comparisons": [], "n_preferences": 0}  # fmt: skip

@@ -50,3 +50,20 @@ def test_the_tally_of_constructed_answers():
     assert math.isclose(t.progress_a, (10 * 100 + 2 * 20) / 12)
     no_progress = tally([DuelPair(0, "ab", DuelEpisode(True), DuelEpisode(True), "tie")])
     assert no_progress.progress_a is None and no_progress.sign_test_p == 1.0
+
+
+def test_duel_preferences_rank_entries_apart_from_their_successes():
+    from dexdash.stats import Run, leaderboard
+    from dexdash.stats.duel import preference_wins
+
+    pairs = [DuelPair(i, "ab", LOSS, LOSS, "a") for i in range(5)]
+    pairs += [DuelPair(5, "ba", LOSS, LOSS, "b"), DuelPair(6, "ab", LOSS, LOSS, "tie")]
+    wins, n = preference_wins([("x", "y", pairs), ("y", "x", [*pairs[:1], pairs[6]])])
+    assert wins == {("x", "y"): 5, ("y", "x"): 2} and n == 9
+    runs = {name: [Run(id=name, task="t", seed=1, verdicts={0: (7, False)})] for name in ("x", "y")}
+    board = leaderboard(runs, preferences=wins, n_preferences=n)
+    by = {e.label: e for e in board.entries}
+    assert by["x"].strength is None  # no success told them apart
+    assert by["x"].preference.rank == 1 and by["y"].preference.rank == 2
+    assert by["x"].preference.score > 0 > by["y"].preference.score
+    assert board.n_preferences == 9

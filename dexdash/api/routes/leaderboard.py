@@ -8,8 +8,9 @@ entry shows its best job (the highest lower bound of the Wilson 95% interval) an
 completed episodes pooled. Two entries meet wherever a job of each ran the same seed at the
 same episode index (`derive_seed(seed, i)`: the same initial state); the episodes where one
 succeeded and the other failed are its wins, and `dexdash.stats.ranking.bradley_terry`
-ranks the largest group of entries linked by them. This module groups the jobs into
-entries.
+ranks the largest group of entries linked by them. The preferences of the task's ended
+duels are ranked the same way, apart (`bt_preference`): a pair whose episode of one entry
+was preferred to the other's is a win. This module groups the jobs into entries.
 """
 
 from __future__ import annotations
@@ -30,10 +31,16 @@ from dexdash.api.schemas.rankings import (
     RatePublic,
 )
 from dexdash.errors import SpecError
+from dexdash.jobs.duels import duel_pairs
 from dexdash.jobs.records import JobRow
+from dexdash.jobs.store import Store
 from dexdash.spec import MAX_NAME_LENGTH
+from dexdash.stats.duel import preference_wins
+from dexdash.stats.ranking import Strength
 
 router = APIRouter(tags=["jobs"])
+
+MAX_DUELS = 2000  # the newest duels a leaderboard reads
 
 # The job settings that make an agent's runs another entry, with how a label says them.
 _SETTINGS = {"horizon": "horizon", "dp_eval_steps": "dp_eval_steps", "env_kwargs": "env_kwargs"}
@@ -67,6 +74,31 @@ def _entries(jobs: list[JobRow]) -> dict[str, list[JobRow]]:
     return out
 
 
+def _strength(strength: Strength | None) -> BradleyTerryPublic | None:
+    if strength is None:
+        return None
+    return BradleyTerryPublic(score=strength.score, ci95=strength.ci95, rank=strength.rank)
+
+
+def _preferences(
+    store: Store, task: str, entries: dict[str, list[JobRow]]
+) -> tuple[dict[tuple[str, str], int], int]:
+    """Wins by preference between entries over the task's ended duels, and how many of
+    their pairs had a preference (`dexdash.stats.duel.preference_wins`)."""
+    label_of = {job.id: label for label, group in entries.items() for job in group}
+    duels = []
+    for duel in store.duels.list(limit=MAX_DUELS):
+        jobs = [store.get_job(job_id) for job_id in duel.job_ids]
+        if any(not job.finished or job.plan.task != task for job in jobs):
+            continue  # running (and perhaps blind), or another task
+        label_a, label_b = (label_of.get(job.id) for job in jobs)
+        if label_a is None or label_b is None or label_a == label_b:
+            continue
+        pairs = duel_pairs(duel, *(store.episodes(job.id) for job in jobs))
+        duels.append((label_a, label_b, pairs))
+    return preference_wins(duels)
+
+
 @router.get("/leaderboard")
 def leaderboard(
     store: StoreDep,
@@ -90,8 +122,11 @@ def leaderboard(
     if not task.strip():
         raise SpecError(f"task: give a task's name; tasks with jobs: {', '.join(tasks) or 'none'}")
     entries = _entries(store.jobs_on_task(task))
+    preferences, n_preferences = _preferences(store, task, entries)
     board = stats.leaderboard(
-        {label: [store.run(job) for job in group] for label, group in entries.items()}
+        {label: [store.run(job) for job in group] for label, group in entries.items()},
+        preferences=preferences,
+        n_preferences=n_preferences,
     )
     name = (lambda label: label) if trusted else redact_text
     return LeaderboardPublic(
@@ -103,15 +138,13 @@ def leaderboard(
                 jobs=list(entry.jobs),
                 best=RatePublic(job_id=entry.best_job, **entry.best.as_json()),
                 pooled=RatePublic(**entry.pooled.as_json()),
-                bt=None
-                if entry.strength is None
-                else BradleyTerryPublic(
-                    score=entry.strength.score, ci95=entry.strength.ci95, rank=entry.strength.rank
-                ),
+                bt=_strength(entry.strength),
+                bt_preference=_strength(entry.preference),
             )
             for entry in board.entries
         ],
         n_pairs=board.n_pairs,
+        n_preferences=board.n_preferences,
         comparisons=[
             PairCountPublic(a=name(c.a), b=name(c.b), wins_a=c.wins_a, wins_b=c.wins_b)
             for c in board.comparisons

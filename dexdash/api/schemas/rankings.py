@@ -140,6 +140,9 @@ class LeaderboardAgentPublic(BaseModel):
     best: RatePublic
     pooled: RatePublic
     bt: BradleyTerryPublic | None
+    bt_preference: BradleyTerryPublic | None = Field(
+        None, description="Bradley-Terry on the preferences of duels (not on successes)"
+    )
 
 
 class PairCountPublic(BaseModel):
@@ -160,3 +163,6 @@ class LeaderboardPublic(BaseModel):
     agents: list[LeaderboardAgentPublic]
     n_pairs: int
     comparisons: list[PairCountPublic]
+    n_preferences: int = Field(
+        0, description="pairs of ended duels on the task with a preference (ties included)"
+    )
