@@ -39,6 +39,8 @@ class DuelCreate(SweepCreate):
     @classmethod
     def _pairs_not_rollouts(cls, data: Any) -> Any:
         if isinstance(data, dict):
+            if "agent" in data:
+                raise ValueError("a duel takes agents: [A, B], not agent")
             if "n_rollouts" in data:
                 raise ValueError("a duel takes n_pairs (one episode of each agent per pair)")
             if data.get("early_stop") is not None:
