@@ -16,3 +16,18 @@ def screenshot(page, name: str) -> Path:
     path = ARTIFACTS / f"{name}.png"
     page.screenshot(path=str(path), full_page=True)
     return path
+
+
+def tap_to_label(page, episode: int) -> None:
+    """On the operator panel: tap Start for `episode`, then Stop, and wait for its label
+    prompt."""
+    page.locator(f"#operator-message:has-text('Ready for episode {episode}?')").wait_for(
+        timeout=60_000
+    )
+    page.locator("#operator-buttons button:has-text('Start')").tap()
+    stop = page.locator("#operator-buttons button:has-text('Stop episode')")
+    stop.wait_for(timeout=60_000)
+    stop.tap()
+    page.locator(f"#operator-message:has-text('Episode {episode} has ended: success?')").wait_for(
+        timeout=60_000
+    )

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from tests.helpers.server import wait_for_job
-from tests.helpers.web import screenshot
+from tests.helpers.web import screenshot, tap_to_label
 
 PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
 LONG_HORIZON = 20_000
@@ -23,19 +23,6 @@ def quiet_page(new_page, api):
     return lambda path, **options: new_page(path=path, blocked=blocked, **options)
 
 
-def _until_label(page, episode: int) -> None:
-    page.locator(f"#operator-message:has-text('Ready for episode {episode}?')").wait_for(
-        timeout=60_000
-    )
-    page.locator("#operator-buttons button:has-text('Start')").tap()
-    stop = page.locator("#operator-buttons button:has-text('Stop episode')")
-    stop.wait_for(timeout=60_000)
-    stop.tap()
-    page.locator(f"#operator-message:has-text('Episode {episode} has ended')").wait_for(
-        timeout=60_000
-    )
-
-
 def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(quiet_page, api):
     body = {"agent": "expert", "env": "lift_box", "n_rollouts": 2, "horizon": LONG_HORIZON,
             "seed": 6, "env_kwargs": {"real": True}}  # fmt: skip
@@ -43,7 +30,7 @@ def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(quiet_page, api):
     page = quiet_page(f"/operator/{job_id}", **PHONE)
     page.locator("#operator-name").fill("ana")  # once per browser
 
-    _until_label(page, 0)
+    tap_to_label(page, 0)
     chips = page.locator("#operator-label .tag-chip")
     assert chips.count() == 5  # lift_box's taxonomy
     page.locator(".tag-chip:has-text('missed grasp')").tap()
@@ -58,7 +45,7 @@ def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(quiet_page, api):
     screenshot(page, "operator_view_phone_label_tags")
     page.locator("#operator-buttons button:has-text('No')").tap()
 
-    _until_label(page, 1)
+    tap_to_label(page, 1)
     assert page.locator(".tag-chip[aria-pressed='true']").count() == 0  # a fresh label
     page.locator("#operator-buttons button:has-text('Yes')").tap()  # one tap, nothing else
     page.locator("#op-episodes:has-text('Job completed')").wait_for(timeout=60_000)

@@ -10,7 +10,7 @@ import pytest
 from axe_playwright_python.sync_playwright import Axe
 
 from tests.helpers.server import wait_for_job
-from tests.helpers.web import screenshot
+from tests.helpers.web import screenshot, tap_to_label
 
 LONG_HORIZON = 20_000
 PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
@@ -54,16 +54,7 @@ def _serious(page) -> list[str]:
 
 
 def _tap_through_episode(page, episode: int, label: str) -> None:
-    page.locator(f"#operator-message:has-text('Ready for episode {episode}?')").wait_for(
-        timeout=60_000
-    )
-    page.locator("#operator-buttons button:has-text('Start')").tap()
-    stop = page.locator("#operator-buttons button:has-text('Stop episode')")
-    stop.wait_for(timeout=60_000)
-    stop.tap()
-    page.locator(f"#operator-message:has-text('Episode {episode} has ended: success?')").wait_for(
-        timeout=60_000
-    )
+    tap_to_label(page, episode)
     page.locator(f"#operator-buttons button:has-text('{label}')").tap()
 
 
