@@ -4,87 +4,12 @@ episode's policy sees), `operator` (prompts and answers), `system` (health, task
 checkpoints, comparisons, the viewer, errors).
 """
 
-from dexdash.api.schemas.jobs import (
-    MAX_INTEGER,
-    ArtifactPublic,
-    ArtifactsPublic,
-    EpisodeEventPublic,
-    EpisodePublic,
-    EpisodesPublic,
-    JobCreate,
-    JobEventPublic,
-    JobPublic,
-    JobsPublic,
-    LabelChangePublic,
-    ProgressPublic,
-)
-from dexdash.api.schemas.observations import ObservationKeyPublic, ObservationsPublic
-from dexdash.api.schemas.operator import (
-    OPERATOR_ACTIONS,
-    OperatorAction,
-    OperatorResultPublic,
-    PromptPublic,
-    PromptStatePublic,
-)
-from dexdash.api.schemas.system import (
-    SUBMIT_ERRORS,
-    ActionSlicePublic,
-    CheckpointPublic,
-    CheckpointsPublic,
-    ComparedJobPublic,
-    ComparePublic,
-    DemoOfferPublic,
-    DiskPublic,
-    ErrorPublic,
-    HealthPublic,
-    SupervisorPublic,
-    TaskPublic,
-    TasksPublic,
-    TrackerPublic,
-    ViewerPublic,
-    ViewerShow,
-    ViewerTargetPublic,
-    WorkerPublic,
-    error_responses,
-)
+# Each resource module's `__all__` is its public names; the package re-exports them all, so a
+# new model is named once, in its module.
+from dexdash.api.schemas import jobs, observations, operator, system
+from dexdash.api.schemas.jobs import *  # noqa: F403
+from dexdash.api.schemas.observations import *  # noqa: F403
+from dexdash.api.schemas.operator import *  # noqa: F403
+from dexdash.api.schemas.system import *  # noqa: F403
 
-__all__ = [
-    "MAX_INTEGER",
-    "OPERATOR_ACTIONS",
-    "SUBMIT_ERRORS",
-    "ActionSlicePublic",
-    "ArtifactPublic",
-    "ArtifactsPublic",
-    "CheckpointPublic",
-    "CheckpointsPublic",
-    "ComparePublic",
-    "ComparedJobPublic",
-    "DemoOfferPublic",
-    "DiskPublic",
-    "EpisodeEventPublic",
-    "EpisodePublic",
-    "EpisodesPublic",
-    "ErrorPublic",
-    "HealthPublic",
-    "JobCreate",
-    "JobEventPublic",
-    "JobPublic",
-    "JobsPublic",
-    "LabelChangePublic",
-    "ObservationKeyPublic",
-    "ObservationsPublic",
-    "OperatorAction",
-    "OperatorResultPublic",
-    "ProgressPublic",
-    "PromptPublic",
-    "PromptStatePublic",
-    "SupervisorPublic",
-    "TaskPublic",
-    "TasksPublic",
-    "TrackerPublic",
-    "ViewerPublic",
-    "ViewerShow",
-    "ViewerTargetPublic",
-    "WorkerPublic",
-    "error_responses",
-]
+__all__ = [*jobs.__all__, *observations.__all__, *operator.__all__, *system.__all__]
