@@ -37,22 +37,29 @@ def step_encoder(dim: int) -> nn.Sequential:
     )
 
 
-class Downsample1d(nn.Module):
-    def __init__(self, dim: int) -> None:
+class _Resample1d(nn.Module):
+    """A stride-2 convolution over time that keeps the channels (its weights: `conv.*`)."""
+
+    def __init__(self, conv: nn.Conv1d | nn.ConvTranspose1d) -> None:
         super().__init__()
-        self.conv = nn.Conv1d(dim, dim, 3, 2, 1)
+        self.conv = conv
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.conv(x)
 
 
-class Upsample1d(nn.Module):
-    def __init__(self, dim: int) -> None:
-        super().__init__()
-        self.conv = nn.ConvTranspose1d(dim, dim, 4, 2, 1)
+class Downsample1d(_Resample1d):
+    """Halves the time axis."""
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv(x)
+    def __init__(self, dim: int) -> None:
+        super().__init__(nn.Conv1d(dim, dim, 3, 2, 1))
+
+
+class Upsample1d(_Resample1d):
+    """Doubles the time axis."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__(nn.ConvTranspose1d(dim, dim, 4, 2, 1))
 
 
 class Conv1dBlock(nn.Module):
