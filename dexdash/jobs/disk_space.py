@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import traceback
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
@@ -115,6 +116,16 @@ class DiskSpace:
                 self.waiting(str(exc))
                 self._idle(delay)
                 delay = min(_MAX_STORE_RETRY_S, delay * 2)
+
+    def requeue_or_fail(
+        self, episode: EpisodeRow, exc: Exception, fail: Callable[[EpisodeRow, str], None]
+    ) -> None:
+        """`episode` raised `exc` (called in its `except` block): queued again when it came
+        from a full disk, else `fail`ed with the traceback."""
+        if self.out_of_space(exc):
+            self.requeue(episode, exc)
+        else:
+            fail(episode, traceback.format_exc())
 
     def requeue(self, episode: EpisodeRow, exc: BaseException) -> None:
         detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

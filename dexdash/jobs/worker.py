@@ -292,10 +292,7 @@ class Worker:
         except EpisodeInterrupted:
             raise  # re-queued by run_claimed
         except Exception as exc:
-            if self._space.out_of_space(exc):
-                self._space.requeue(episode, exc)
-            else:
-                self._setup_failed(episode, traceback.format_exc())
+            self._space.requeue_or_fail(episode, exc, self._setup_failed)
             return
         finally:
             self._running_job = None
@@ -381,10 +378,7 @@ class Worker:
                 outcome, env_args=loaded.runner.env_args, history=history
             )
         except Exception as exc:
-            if self._space.out_of_space(exc):
-                self._space.requeue(episode, exc)
-            else:
-                self._fail(episode, traceback.format_exc())
+            self._space.requeue_or_fail(episode, exc, self._fail)
             return
         stored = stats_to_json(stats)
         if outcome.timing is not None:  # a robot agent's latency, drops, clamps
