@@ -40,8 +40,8 @@ def test_success_is_the_ball_inside_the_walls_below_the_rim(yaw):
     env = make_env("ball_collect", seed=0)
     task = env.task
     assert not task.is_success(env.data)  # it starts on the table, beside the basket
-    resting = task.ball_radius_m + 0.008  # on the basket's floor
-    limit = task.basket_inner_half_m - task.ball_radius_m
+    resting = task.ball.radius_m + 0.008  # on the basket's floor
+    limit = task.basket_inner_half_m - task.ball.radius_m
     assert ball_at((0.0, 0.0, resting), basket_yaw_rad=yaw)
     assert ball_at((limit, -limit, resting), basket_yaw_rad=yaw)  # in a corner, touching
     assert not ball_at((limit + 0.004, 0.0, resting), basket_yaw_rad=yaw)  # over the wall

@@ -24,7 +24,7 @@ def test_success_is_the_sponge_10_cm_up(lift_m, success):
     task = env.task
     sponge = env.model.joint("sponge_joint").qposadr[0]
     assert not task.is_success(env.data)  # it starts on the table
-    env.data.qpos[sponge + 2] = task.rest_z_m + lift_m
+    env.data.qpos[sponge + 2] = task.sponge.rest_z_m + lift_m
     mujoco.mj_forward(env.model, env.data)
     assert task.is_success(env.data) is success
 

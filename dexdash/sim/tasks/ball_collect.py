@@ -11,7 +11,8 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS
 from dexdash.sim.rotations import yaw_of, yaw_quat
-from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_down_quat
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
@@ -33,36 +34,18 @@ class BallCollect(Task):
     default_horizon: ClassVar[int] = 250
     failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "missed basket")
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BASKET_POS, OBS_BASKET_QUAT)
-    ball_radius_m: float = 0.033
-    ball_mass_kg: float = 0.06
-    # Sliding, torsional and rolling friction: the rolling term (metres) stops a ball
-    # nudged at 0.2 m/s within 3 cm.
-    ball_friction: tuple[float, float, float] = (1.2, 0.005, 0.002)
+    # Its rolling friction (metres) stops a ball nudged at 0.2 m/s within 3 cm.
+    ball: TableObject = TableObject.sphere(
+        0.033, mass_kg=0.06, rgba=(0.85, 0.9, 0.2, 1), friction=(1.2, 0.005, 0.002), condim=6
+    )
     basket_inner_half_m: float = 0.075
     basket_wall_height_m: float = 0.06
     basket_wall_half_thickness_m: float = 0.005
-    ball_x_range_m: tuple[float, float] = (0.48, 0.58)
-    ball_y_range_m: tuple[float, float] = (-0.22, -0.1)
-    basket_x_range_m: tuple[float, float] = (0.45, 0.55)
-    basket_y_range_m: tuple[float, float] = (0.02, 0.1)
-    basket_yaw_range_rad: tuple[float, float] = (-0.4, 0.4)
-
-    @property
-    def ball_rest_z_m(self) -> float:
-        return TABLE_TOP_Z_M + self.ball_radius_m
+    ball_region: TableRegion = TableRegion((0.48, 0.58), (-0.22, -0.1))
+    basket_region: TableRegion = TableRegion((0.45, 0.55), (0.02, 0.1), (-0.4, 0.4))
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        add_free_body(
-            spec,
-            "ball",
-            pos=[0.5, -0.15, self.ball_rest_z_m],
-            type=mujoco.mjtGeom.mjGEOM_SPHERE,
-            size=[self.ball_radius_m, 0, 0],
-            mass=self.ball_mass_kg,
-            friction=list(self.ball_friction),
-            condim=6,
-            **world_geom_kw([0.85, 0.9, 0.2, 1]),
-        )
+        self.ball.add(spec, "ball", xy=(0.5, -0.15))
         basket = spec.worldbody.add_body(name="basket", pos=[0.5, 0.06, TABLE_TOP_Z_M], mocap=True)
         colour = [0.55, 0.36, 0.22, 1]
         inner, t, h = (
@@ -91,15 +74,10 @@ class BallCollect(Task):
         self._mocap = int(model.body("basket").mocapid[0])
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._ball.place_at_random(
-            data, rng, self.ball_x_range_m, self.ball_y_range_m, self.ball_rest_z_m
-        )
-        data.mocap_pos[self._mocap] = (
-            rng.uniform(*self.basket_x_range_m),
-            rng.uniform(*self.basket_y_range_m),
-            TABLE_TOP_Z_M,
-        )
-        data.mocap_quat[self._mocap] = yaw_quat(rng.uniform(*self.basket_yaw_range_rad))
+        self._ball.place_at_random(data, rng, self.ball_region, self.ball.rest_z_m)
+        x, y, yaw = self.basket_region.draw(rng)
+        data.mocap_pos[self._mocap] = (x, y, TABLE_TOP_Z_M)
+        data.mocap_quat[self._mocap] = yaw_quat(yaw)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
@@ -115,7 +93,7 @@ class BallCollect(Task):
         # The ball's centre in the basket's frame.
         local_x = np.cos(yaw) * offset[0] + np.sin(yaw) * offset[1]
         local_y = -np.sin(yaw) * offset[0] + np.cos(yaw) * offset[1]
-        limit = self.basket_inner_half_m - self.ball_radius_m + 0.002
+        limit = self.basket_inner_half_m - self.ball.radius_m + 0.002
         inside = max(abs(local_x), abs(local_y)) < limit
         below_rim = offset[2] < self.basket_wall_height_m
         return bool(inside and below_rim)
@@ -146,7 +124,7 @@ class BallCollectExpert(PhaseExpert[BallCollect]):
         def over_ball() -> np.ndarray:
             """The grasp pose's palm site, over where the ball is now."""
             ball = task.object_obs(self.env.data)[OBS_OBJECT_POS]
-            return ball + z * task.ball_radius_m + self.grasp_offset_m
+            return ball + z * task.ball.radius_m + self.grasp_offset_m
 
         aimed: list[np.ndarray] = []  # the grasp, fixed when the hand starts to come down
 
@@ -159,7 +137,7 @@ class BallCollectExpert(PhaseExpert[BallCollect]):
 
         basket = task.object_obs(self.env.data)[OBS_BASKET_POS]
         rim = z * (task.basket_wall_height_m + self.drop_clearance_m)
-        release = basket + rim + z * 2 * task.ball_radius_m + self.grasp_offset_m
+        release = basket + rim + z * 2 * task.ball.radius_m + self.grasp_offset_m
         grip = CAGE_GRIP
         return [
             Phase(30, right_at(lambda: over_ball() + z * 0.10), OPEN_HAND, OPEN_HAND),

@@ -103,6 +103,24 @@ def add_free_body(
 
 
 @dataclass(frozen=True)
+class TableRegion:
+    """Where a task object or fixture is put at random: x and y (world, metres) drawn
+    uniformly from their ranges, in that order, then the yaw about the world z (radians;
+    none drawn without `yaw_range_rad`)."""
+
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+    yaw_range_rad: tuple[float, float] | None = None
+
+    def draw(self, rng: np.random.Generator) -> tuple[float, float, float]:
+        """x, y and the yaw (0 without `yaw_range_rad`), drawn from `rng`."""
+        x = rng.uniform(*self.x_range_m)
+        y = rng.uniform(*self.y_range_m)
+        yaw = 0.0 if self.yaw_range_rad is None else rng.uniform(*self.yaw_range_rad)
+        return x, y, yaw
+
+
+@dataclass(frozen=True)
 class FreeBody:
     """A task object on a free joint, by the address of its joint's 7 qpos values
     (position, then wxyz quaternion)."""
@@ -119,19 +137,10 @@ class FreeBody:
         data.qpos[self.qpos_adr + 3 : self.qpos_adr + 7] = yaw_quat(yaw_rad)
 
     def place_at_random(
-        self,
-        data: mujoco.MjData,
-        rng: np.random.Generator,
-        x_range_m: tuple[float, float],
-        y_range_m: tuple[float, float],
-        z_m: float,
-        yaw_range_rad: tuple[float, float] | None = None,
+        self, data: mujoco.MjData, rng: np.random.Generator, region: TableRegion, z_m: float
     ) -> None:
-        """Put the body at x, y drawn uniformly from their ranges (in that order, then the
-        yaw; no yaw draw without `yaw_range_rad`), at height `z_m`."""
-        x = rng.uniform(*x_range_m)
-        y = rng.uniform(*y_range_m)
-        yaw = 0.0 if yaw_range_rad is None else rng.uniform(*yaw_range_rad)
+        """Put the body at a pose drawn from `region`, at height `z_m`."""
+        x, y, yaw = region.draw(rng)
         self.place(data, (x, y, z_m), yaw_rad=yaw)
 
     def pos(self, data: mujoco.MjData) -> np.ndarray:

@@ -10,10 +10,18 @@ import mujoco
 import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS
-from dexdash.sim.rotations import mat_to_quat
-from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
-from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_down_quat
-from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.objects import TableObject
+from dexdash.sim.tasks.phases import (
+    CAGE_GRIP,
+    OPEN_HAND,
+    Phase,
+    PhaseExpert,
+    Pose,
+    palm_down_quat,
+    palm_quat,
+)
+from dexdash.sim.workcell import TABLE_TOP_Z_M
 
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
@@ -35,29 +43,12 @@ class Handover(Task):
     )
     default_horizon: ClassVar[int] = 300
     failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "failed handover")
-    can_radius_m: float = 0.028
-    can_half_height_m: float = 0.07
-    can_mass_kg: float = 0.12
+    can: TableObject = TableObject.cylinder(0.028, 0.07, mass_kg=0.12, rgba=(0.95, 0.55, 0.15, 1))
     held_height_m: float = 0.15
-    x_range_m: tuple[float, float] = (0.47, 0.57)
-    y_range_m: tuple[float, float] = (-0.22, -0.12)
-
-    @property
-    def rest_z_m(self) -> float:
-        return TABLE_TOP_Z_M + self.can_half_height_m
+    region: TableRegion = TableRegion((0.47, 0.57), (-0.22, -0.12), (-np.pi, np.pi))
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        add_free_body(
-            spec,
-            "can",
-            pos=[0.5, -0.15, self.rest_z_m],
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[self.can_radius_m, self.can_half_height_m, 0],
-            mass=self.can_mass_kg,
-            friction=[1.5, 0.02, 0.002],
-            condim=4,
-            **world_geom_kw([0.95, 0.55, 0.15, 1]),
-        )
+        self.can.add(spec, "can", xy=(0.5, -0.15))
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._model = model
@@ -72,9 +63,7 @@ class Handover(Task):
         self.world_geoms = frozenset(np.flatnonzero(model.geom_bodyid == 0).tolist())
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._can.place_at_random(
-            data, rng, self.x_range_m, self.y_range_m, self.rest_z_m, (-np.pi, np.pi)
-        )
+        self._can.place_at_random(data, rng, self.region, self.can.rest_z_m)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return self._can.obs(data)
@@ -138,17 +127,17 @@ class HandoverExpert(PhaseExpert[Handover]):
         x = np.array([1.0, 0.0, 0.0])
         y = np.array([0.0, 1.0, 0.0])
         z = np.array([0.0, 0.0, 1.0])
-        top = z * task.can_half_height_m
+        top = z * task.can.half_height_m
         can = task.object_obs(self.env.data)[OBS_OBJECT_POS]
         right_q = palm_down_quat(np.pi / 2)  # fingers along +y
         # Palm frame of the left: fingers along +x, the face towards -y (the can).
-        left_q = mat_to_quat(np.column_stack([x, np.cross(-y, x), -y]))
+        left_q = palm_quat(x, -y)
         left_park = self.held_poses()[1]
 
         grasp = can + top - y * self.axis_ahead_m
         handover_r = self.handover_pos_m + top - y * self.axis_ahead_m
         away_r = handover_r + z * 0.10 - y * 0.12
-        wrap_l = self.handover_pos_m + y * (task.can_radius_m + self.wrap_gap_m)
+        wrap_l = self.handover_pos_m + y * (task.can.radius_m + self.wrap_gap_m)
         wrap_l = wrap_l - x * self.wrap_ahead_m
         beside_l = wrap_l + y * self.approach_m
 

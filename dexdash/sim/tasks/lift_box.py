@@ -11,10 +11,11 @@ import numpy as np
 
 from dexdash.contract import ACTION_DIM, OBS_EEF_POS, OBS_EEF_QUAT, OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim import hand
-from dexdash.sim.rotations import angle_between, mat_to_quat, slerp, yaw_of
-from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
-from dexdash.sim.tasks.phases import HAND_SLICES, PALM_SLICES, curled_hand
-from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
+from dexdash.sim.rotations import angle_between, slerp, yaw_of
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.objects import TableObject
+from dexdash.sim.tasks.phases import HAND_SLICES, PALM_SLICES, curled_hand, palm_quat
+from dexdash.sim.workcell import TABLE_TOP_Z_M
 
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
@@ -27,43 +28,26 @@ class LiftBox(Task):
     name: ClassVar[str] = "lift_box"
     description: ClassVar[str] = "Both palms squeeze a wide box and lift it 10 cm together."
     default_horizon: ClassVar[int] = 200
-    half_size_m: tuple[float, float, float] = (0.07, 0.16, 0.11)
-    mass_kg: float = 0.4
+    box: TableObject = TableObject.box(
+        (0.07, 0.16, 0.11), mass_kg=0.4, rgba=(0.93, 0.72, 0.2, 1), friction=(1.2, 0.01, 0.001)
+    )
     lift_height_m: float = 0.10
-    x_range_m: tuple[float, float] = (0.48, 0.58)
-    y_range_m: tuple[float, float] = (-0.04, 0.04)
-    yaw_range_rad: tuple[float, float] = (-0.2, 0.2)
-
-    @property
-    def rest_z_m(self) -> float:
-        return TABLE_TOP_Z_M + self.half_size_m[2]
+    region: TableRegion = TableRegion((0.48, 0.58), (-0.04, 0.04), (-0.2, 0.2))
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        add_free_body(
-            spec,
-            "box",
-            pos=[0.5, 0, self.rest_z_m],
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=list(self.half_size_m),
-            mass=self.mass_kg,
-            friction=[1.2, 0.01, 0.001],
-            condim=4,
-            **world_geom_kw([0.93, 0.72, 0.2, 1]),
-        )
+        self.box.add(spec, "box", xy=(0.5, 0))
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._box = FreeBody.bind(model, "box_joint")
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._box.place_at_random(
-            data, rng, self.x_range_m, self.y_range_m, self.rest_z_m, self.yaw_range_rad
-        )
+        self._box.place_at_random(data, rng, self.region, self.box.rest_z_m)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return self._box.obs(data)
 
     def is_success(self, data: mujoco.MjData) -> bool:
-        return bool(self._box.pos(data)[2] >= self.rest_z_m + self.lift_height_m)
+        return bool(self._box.pos(data)[2] >= self.box.rest_z_m + self.lift_height_m)
 
     def expert(self, env: BimanualEnv) -> LiftBoxExpert:
         return LiftBoxExpert(env, self)
@@ -86,8 +70,8 @@ class LiftBoxExpert:
     max_turn_rad = 0.1
 
     def __init__(self, env: BimanualEnv, task: LiftBox) -> None:
-        self.half_width_m = task.half_size_m[1]
-        self.rest_z_m = task.rest_z_m
+        self.half_width_m = task.box.size[1]
+        self.rest_z_m = task.box.rest_z_m
         self.hand = hand.from_sim(
             curled_hand(0.2, 0.2, 0.1, (0.0, 0.0, 0.0, 0.0)), env.hand_convention
         )
@@ -103,8 +87,8 @@ class LiftBoxExpert:
         z = np.array([0.0, 0.0, 1.0])
         # Palm frame: x along the fingers (down), z out of the palm face, towards the box.
         quats = (
-            mat_to_quat(np.column_stack([-z, np.cross(y_box, -z), y_box])),
-            mat_to_quat(np.column_stack([-z, np.cross(-y_box, -z), -y_box])),
+            palm_quat(-z, y_box),
+            palm_quat(-z, -y_box),
         )
         palms = obs[OBS_EEF_POS].reshape(2, 3)
         palm_quats = obs[OBS_EEF_QUAT].reshape(2, 4)

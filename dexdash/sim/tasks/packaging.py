@@ -10,9 +10,9 @@ import mujoco
 import numpy as np
 
 from dexdash.contract import OBJECT_SETS, OBS_OBJECT_POS
-from dexdash.sim.rotations import mat_to_quat
-from dexdash.sim.tasks.base import FreeBody, Task
-from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.objects import TableObject
+from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_quat
 from dexdash.sim.workcell import TABLE_CENTRE_X_M, TABLE_TOP_Z_M, world_geom_kw
 
 if TYPE_CHECKING:
@@ -22,15 +22,11 @@ OBS_BOX_POS = "box_pos"
 OBS_LID_ANGLE = "lid_angle"
 
 
-@dataclass(frozen=True)
-class Item:
-    """One object that can be packed: a primitive geom standing on the table."""
+@dataclass(frozen=True, kw_only=True)
+class Item(TableObject):
+    """One object that can be packed, by its `name`."""
 
     name: str
-    geom: mujoco.mjtGeom
-    size: tuple[float, float, float]  # MuJoCo's geom size
-    half_height_m: float  # centre above the table when it stands
-    rgba: tuple[float, float, float, float]
     mass_kg: float = 0.08
 
 
@@ -39,14 +35,20 @@ _GEOM = mujoco.mjtGeom
 # evaluates packaging on unseen objects.
 ITEMS: dict[str, tuple[Item, ...]] = {
     "train": (
-        Item("can", _GEOM.mjGEOM_CYLINDER, (0.026, 0.038, 0), 0.038, (0.85, 0.2, 0.55, 1)),
-        Item("carton", _GEOM.mjGEOM_BOX, (0.024, 0.024, 0.036), 0.036, (0.95, 0.6, 0.15, 1)),
-        Item("block", _GEOM.mjGEOM_BOX, (0.02, 0.03, 0.036), 0.036, (0.3, 0.7, 0.9, 1)),
+        Item.cylinder(0.026, 0.038, name="can", rgba=(0.85, 0.2, 0.55, 1)),
+        Item.box((0.024, 0.024, 0.036), name="carton", rgba=(0.95, 0.6, 0.15, 1)),
+        Item.box((0.02, 0.03, 0.036), name="block", rgba=(0.3, 0.7, 0.9, 1)),
     ),
     "unseen": (
-        Item("capsule", _GEOM.mjGEOM_CAPSULE, (0.024, 0.016, 0), 0.04, (0.6, 0.85, 0.3, 1)),
-        Item("wide_can", _GEOM.mjGEOM_CYLINDER, (0.031, 0.034, 0), 0.034, (0.9, 0.35, 0.3, 1)),
-        Item("brick", _GEOM.mjGEOM_BOX, (0.032, 0.018, 0.04), 0.04, (0.95, 0.9, 0.75, 1)),
+        Item(
+            geom=_GEOM.mjGEOM_CAPSULE,
+            size=(0.024, 0.016, 0),
+            half_height_m=0.04,  # its radius and half length
+            name="capsule",
+            rgba=(0.6, 0.85, 0.3, 1),
+        ),
+        Item.cylinder(0.031, 0.034, name="wide_can", rgba=(0.9, 0.35, 0.3, 1)),
+        Item.box((0.032, 0.018, 0.04), name="brick", rgba=(0.95, 0.9, 0.75, 1)),
     ),
 }
 assert tuple(ITEMS) == OBJECT_SETS
@@ -72,10 +74,8 @@ class Packaging(Task):
     lid_open_rad: float = 1.9  # 0 is shut; past pi/2 the open lid rests on its stop
     lid_max_rad: float = 2.0
     closed_tol_rad: float = 0.1
-    object_x_range_m: tuple[float, float] = (0.46, 0.55)
-    object_y_range_m: tuple[float, float] = (-0.21, -0.13)
-    box_x_range_m: tuple[float, float] = (0.47, 0.55)
-    box_y_range_m: tuple[float, float] = (0.06, 0.12)
+    object_region: TableRegion = TableRegion((0.46, 0.55), (-0.21, -0.13), (-0.4, 0.4))
+    box_region: TableRegion = TableRegion((0.47, 0.55), (0.06, 0.12))
     items: tuple[Item, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -93,15 +93,7 @@ class Packaging(Task):
         for k, item in enumerate(self.items):
             body = spec.worldbody.add_body(name=f"item_{k}", pos=list(self._parking(k, item)))
             body.add_freejoint(name=f"item_{k}_joint")
-            body.add_geom(
-                name=f"item_{k}_{item.name}",
-                type=item.geom,
-                size=list(item.size),
-                mass=item.mass_kg,
-                friction=[1.5, 0.02, 0.002],
-                condim=4,
-                **world_geom_kw(item.rgba),
-            )
+            body.add_geom(name=f"item_{k}_{item.name}", **item.geom_kw())
         self._add_box(spec)
 
     def _add_box(self, spec: mujoco.MjSpec) -> None:
@@ -153,15 +145,9 @@ class Packaging(Task):
         for k, (body, item) in enumerate(zip(self._items, self.items, strict=True)):
             body.place(data, self._parking(k, item), yaw_rad=0.0)
         item = self.items[active]
-        x = rng.uniform(*self.object_x_range_m)
-        y = rng.uniform(*self.object_y_range_m)
-        yaw = rng.uniform(-0.4, 0.4)
-        self._items[active].place(data, (x, y, TABLE_TOP_Z_M + item.half_height_m), yaw_rad=yaw)
-        data.mocap_pos[self._mocap] = (
-            rng.uniform(*self.box_x_range_m),
-            rng.uniform(*self.box_y_range_m),
-            TABLE_TOP_Z_M,
-        )
+        self._items[active].place_at_random(data, rng, self.object_region, item.rest_z_m)
+        x, y, _ = self.box_region.draw(rng)
+        data.mocap_pos[self._mocap] = (x, y, TABLE_TOP_Z_M)
         data.qpos[self._lid_adr] = self.lid_open_rad
 
     def active(self, data: mujoco.MjData) -> int:
@@ -210,8 +196,8 @@ class PackagingExpert(PhaseExpert[Packaging]):
         obj, box = obs[OBS_OBJECT_POS], obs[OBS_BOX_POS]
         y = np.array([0.0, 1.0, 0.0])
         z = np.array([0.0, 0.0, 1.0])
-        right_q = mat_to_quat(np.column_stack([y, np.cross(-z, y), -z]))
-        left_q = mat_to_quat(np.column_stack([-z, np.cross(-y, -z), -y]))  # fingers down
+        right_q = palm_quat(y, -z)  # fingers along +y, face down
+        left_q = palm_quat(-z, -y)  # fingers down
         left_park = self.held_poses()[1]
 
         item = task.item(self.env.data)

@@ -50,12 +50,17 @@ def curled_hand(
 CAGE_GRIP = curled_hand(1.0, 1.2, 1.2, (1.8, 0.0, 0.8, 0.8))
 
 
+def palm_quat(fingers: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """The palm orientation (wxyz) whose fingers point along `fingers` and whose face looks
+    along `face` (world unit vectors, at right angles): the palm frame's x and z."""
+    return mat_to_quat(np.column_stack([fingers, np.cross(face, fingers), face]))
+
+
 def palm_down_quat(fingers_yaw_rad: float) -> np.ndarray:
     """The palm orientation (wxyz) with the face down and the fingers pointing along the
     horizontal direction at `fingers_yaw_rad` about the world z (0: along +x)."""
     fingers = np.array([np.cos(fingers_yaw_rad), np.sin(fingers_yaw_rad), 0.0])
-    down = np.array([0.0, 0.0, -1.0])
-    return mat_to_quat(np.column_stack([fingers, np.cross(down, fingers), down]))
+    return palm_quat(fingers, np.array([0.0, 0.0, -1.0]))
 
 
 @dataclass(frozen=True)

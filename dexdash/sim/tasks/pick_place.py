@@ -10,9 +10,10 @@ import mujoco
 import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS
-from dexdash.sim.rotations import mat_to_quat, yaw_quat
-from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
-from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
+from dexdash.sim.rotations import yaw_quat
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.objects import TableObject
+from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand, palm_quat
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
 if TYPE_CHECKING:
@@ -30,32 +31,14 @@ class PickPlace(Task):
     default_horizon: ClassVar[int] = 300
     failure_tags: ClassVar[tuple[str, ...]] = (*Task.failure_tags, "missed bowl")
     extra_obs_keys: ClassVar[tuple[str, ...]] = (OBS_BOWL_POS,)
-    can_radius_m: float = 0.028
-    can_half_height_m: float = 0.05
-    can_mass_kg: float = 0.12
+    can: TableObject = TableObject.cylinder(0.028, 0.05, mass_kg=0.12, rgba=(0.85, 0.2, 0.55, 1))
     bowl_radius_m: float = 0.095
     bowl_wall_height_m: float = 0.045
-    can_x_range_m: tuple[float, float] = (0.47, 0.57)
-    can_y_range_m: tuple[float, float] = (-0.22, -0.12)
-    bowl_x_range_m: tuple[float, float] = (0.45, 0.55)
-    bowl_y_range_m: tuple[float, float] = (0.02, 0.10)
-
-    @property
-    def can_rest_z_m(self) -> float:
-        return TABLE_TOP_Z_M + self.can_half_height_m
+    can_region: TableRegion = TableRegion((0.47, 0.57), (-0.22, -0.12), (-np.pi, np.pi))
+    bowl_region: TableRegion = TableRegion((0.45, 0.55), (0.02, 0.10))
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        add_free_body(
-            spec,
-            "can",
-            pos=[0.5, -0.15, self.can_rest_z_m],
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[self.can_radius_m, self.can_half_height_m, 0],
-            mass=self.can_mass_kg,
-            friction=[1.5, 0.02, 0.002],
-            condim=4,
-            **world_geom_kw([0.85, 0.2, 0.55, 1]),
-        )
+        self.can.add(spec, "can", xy=(0.5, -0.15))
         bowl = spec.worldbody.add_body(name="bowl", pos=[0.5, 0.06, TABLE_TOP_Z_M], mocap=True)
         colour = [0.35, 0.75, 0.55, 1]
         bowl.add_geom(
@@ -85,14 +68,9 @@ class PickPlace(Task):
         self._mocap = int(model.body("bowl").mocapid[0])
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._can.place_at_random(
-            data, rng, self.can_x_range_m, self.can_y_range_m, self.can_rest_z_m, (-np.pi, np.pi)
-        )
-        data.mocap_pos[self._mocap] = (
-            rng.uniform(*self.bowl_x_range_m),
-            rng.uniform(*self.bowl_y_range_m),
-            TABLE_TOP_Z_M,
-        )
+        self._can.place_at_random(data, rng, self.can_region, self.can.rest_z_m)
+        x, y, _ = self.bowl_region.draw(rng)
+        data.mocap_pos[self._mocap] = (x, y, TABLE_TOP_Z_M)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {**self._can.obs(data), OBS_BOWL_POS: data.mocap_pos[self._mocap].copy()}
@@ -100,8 +78,8 @@ class PickPlace(Task):
     def is_success(self, data: mujoco.MjData) -> bool:
         can = self._can.pos(data)
         bowl = data.mocap_pos[self._mocap]
-        inside = np.linalg.norm(can[:2] - bowl[:2]) < self.bowl_radius_m - self.can_radius_m
-        low = can[2] < TABLE_TOP_Z_M + self.can_half_height_m + 0.03
+        inside = np.linalg.norm(can[:2] - bowl[:2]) < self.bowl_radius_m - self.can.radius_m
+        low = can[2] < self.can.rest_z_m + 0.03
         return bool(inside and low)
 
     def expert(self, env: BimanualEnv) -> PickPlaceExpert:
@@ -126,17 +104,17 @@ class PickPlaceExpert(PhaseExpert[PickPlace]):
         y = np.array([0.0, 1.0, 0.0])
         z = np.array([0.0, 0.0, 1.0])
         # Palm frame: fingers along +y (towards the bowl), palm face down.
-        right_q = mat_to_quat(np.column_stack([y, np.cross(-z, y), -z]))
+        right_q = palm_quat(y, -z)
         left = self.held_poses()[1]
 
         def right_at(point: np.ndarray) -> Callable[[], tuple[Pose, Pose]]:
             return lambda: (Pose(point, right_q), left)
 
-        can_top = can + z * task.can_half_height_m
+        can_top = can + z * task.can.half_height_m
         grasp = can_top + self.grasp_offset_m
         above = grasp + z * 0.10
         lifted = grasp + z * self.lift_m
-        bowl_top = bowl + z * (2 * task.can_half_height_m + 0.03)
+        bowl_top = bowl + z * (2 * task.can.half_height_m + 0.03)
         over_bowl = bowl_top + self.grasp_offset_m + z * (self.lift_m - 0.02)
         place = bowl_top + self.grasp_offset_m
         mcp, pip, dip, thumb = self.grip

@@ -11,7 +11,8 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim.rotations import yaw_of
-from dexdash.sim.tasks.base import FreeBody, Task, add_free_body
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import (
     OPEN_HAND,
     Phase,
@@ -20,7 +21,6 @@ from dexdash.sim.tasks.phases import (
     curled_hand,
     palm_down_quat,
 )
-from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
 if TYPE_CHECKING:
     from dexdash.sim.bimanual_env import BimanualEnv
@@ -40,36 +40,18 @@ class SpongePick(Task):
     name: ClassVar[str] = "sponge_pick"
     description: ClassVar[str] = "The right hand picks a soft sponge off the table and lifts it."
     default_horizon: ClassVar[int] = 200
-    half_size_m: tuple[float, float, float] = (0.05, 0.032, 0.022)
+    sponge: TableObject = TableObject.box((0.05, 0.032, 0.022), mass_kg=0.04, rgba=SPONGE_RGBA)
     scrub_half_thickness_m: float = 0.003
-    mass_kg: float = 0.04
     # Contact time constant and damping ratio: twice MuJoCo's default 0.02 s, softer.
     solref: tuple[float, float] = (0.04, 1.0)
     lift_height_m: float = 0.10
-    x_range_m: tuple[float, float] = (0.46, 0.58)
-    y_range_m: tuple[float, float] = (-0.2, -0.06)
-    # The sponge's yaw (its long side's angle from the world x); a box looks the same turned
-    # by pi, so this covers 1.8 of the pi that tell poses apart.
-    yaw_range_rad: tuple[float, float] = (-0.33, 1.47)
-
-    @property
-    def rest_z_m(self) -> float:
-        return TABLE_TOP_Z_M + self.half_size_m[2]
+    # The sponge's yaw is its long side's angle from the world x; a box looks the same
+    # turned by pi, so its range covers 1.8 of the pi that tell poses apart.
+    region: TableRegion = TableRegion((0.46, 0.58), (-0.2, -0.06), (-0.33, 1.47))
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        body = add_free_body(
-            spec,
-            "sponge",
-            pos=[0.5, -0.12, self.rest_z_m],
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=list(self.half_size_m),
-            mass=self.mass_kg,
-            friction=[1.5, 0.02, 0.002],
-            condim=4,
-            solref=list(self.solref),
-            **world_geom_kw(SPONGE_RGBA),
-        )
-        hx, hy, hz = self.half_size_m
+        body = self.sponge.add(spec, "sponge", xy=(0.5, -0.12), solref=list(self.solref))
+        hx, hy, hz = self.sponge.size
         t = self.scrub_half_thickness_m
         # The scrub layer: drawn only (no contacts, no mass), just proud of the top face.
         body.add_geom(
@@ -86,15 +68,13 @@ class SpongePick(Task):
         self._sponge = FreeBody.bind(model, "sponge_joint")
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._sponge.place_at_random(
-            data, rng, self.x_range_m, self.y_range_m, self.rest_z_m, self.yaw_range_rad
-        )
+        self._sponge.place_at_random(data, rng, self.region, self.sponge.rest_z_m)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return self._sponge.obs(data)
 
     def is_success(self, data: mujoco.MjData) -> bool:
-        return bool(self._sponge.pos(data)[2] >= self.rest_z_m + self.lift_height_m)
+        return bool(self._sponge.pos(data)[2] >= self.sponge.rest_z_m + self.lift_height_m)
 
     def expert(self, env: BimanualEnv) -> SpongePickExpert:
         return SpongePickExpert(env, self)
@@ -130,7 +110,7 @@ class SpongePickExpert(PhaseExpert[SpongePick]):
             return lambda: (Pose(point, right_q), left)
 
         z = np.array([0.0, 0.0, 1.0])
-        top = centre + z * self.task.half_size_m[2]
+        top = centre + z * self.task.sponge.half_height_m
         grasp = top - fingers * self.palm_back_m
         grip = self.grip
         return [

@@ -20,7 +20,7 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS, RIGHT_POS_SLICE
 from dexdash.sim.rotations import mat_to_quat, yaw_quat
-from dexdash.sim.tasks.base import FreeBody, Task
+from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
 
@@ -63,10 +63,8 @@ class WipePlate(Task):
     footprint_m: float = 0.03  # about the sponge's 4 x 6 cm face
     coverage_goal: float = 0.8
     held_clearance_m: float = 0.03  # above the rack's rails
-    plate_x_range_m: tuple[float, float] = (0.60, 0.66)
-    plate_y_range_m: tuple[float, float] = (0.10, 0.15)
-    sponge_x_range_m: tuple[float, float] = (0.45, 0.54)
-    sponge_y_range_m: tuple[float, float] = (-0.22, -0.15)
+    plate_region: TableRegion = TableRegion((0.60, 0.66), (0.10, 0.15), (-np.pi, np.pi))
+    sponge_region: TableRegion = TableRegion((0.45, 0.54), (-0.22, -0.15), (-0.3, 0.3))
 
     def __post_init__(self) -> None:
         ticks = np.arange(-self.marked_radius_m, self.marked_radius_m + 1e-9, self.cell_m)
@@ -141,15 +139,10 @@ class WipePlate(Task):
         )
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        x, y = rng.uniform(*self.plate_x_range_m), rng.uniform(*self.plate_y_range_m)
-        data.mocap_pos[self._rack] = (x, y, TABLE_TOP_Z_M)
-        self._plate.place(data, (x, y, self.plate_rest_z_m), yaw_rad=rng.uniform(-np.pi, np.pi))
-        sponge = (
-            rng.uniform(*self.sponge_x_range_m),
-            rng.uniform(*self.sponge_y_range_m),
-            self.sponge_rest_z_m,
-        )
-        self._sponge.place(data, sponge, yaw_rad=rng.uniform(-0.3, 0.3))
+        x, y, yaw = self.plate_region.draw(rng)
+        data.mocap_pos[self._rack] = (x, y, TABLE_TOP_Z_M)  # the rack stands under the plate
+        self._plate.place(data, (x, y, self.plate_rest_z_m), yaw_rad=yaw)
+        self._sponge.place_at_random(data, rng, self.sponge_region, self.sponge_rest_z_m)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
