@@ -85,6 +85,7 @@ class BimanualEnv:
         seed: int | None = None,
     ) -> None:
         self.task = make_task(task, objects=objects)
+        self._tracks_steps = self.task.tracks_steps()
         self.hand_convention = hand.check_convention(hand_convention)
         check_cameras(*camera_names, pointcloud_camera)
         if camera_height <= 0 or camera_width <= 0:
@@ -235,7 +236,8 @@ class BimanualEnv:
         # Fresh kinematics for the observation and the next IK step (no collision pass).
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
-        self.task.after_step(d)  # the poses are fresh, the contacts the last substep's
+        if self._tracks_steps:  # the poses are fresh, the contacts the last substep's
+            self.task.after_step(d)
         self._n_steps += 1
         success = (not self.real) and self.task.is_success(d)
         self._success = self._success or success

@@ -13,6 +13,7 @@ names no path on this machine; `model_from_xml` compiles such an MJCF again anyw
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -97,7 +98,13 @@ def hand_meshes(side: str) -> dict[str, tuple[tuple[str, str], ...]]:
 
 def mesh_assets() -> dict[str, bytes]:
     """The shipped mesh files by bare name, as `MjSpec.assets` and `from_xml_string` take."""
-    return {path.name: path.read_bytes() for path in sorted(ASSET_DIR.glob("*.obj"))}
+    return dict(_mesh_files())
+
+
+@functools.cache
+def _mesh_files() -> tuple[tuple[str, bytes], ...]:
+    # Read once per process: every env build (each worker's, each evaluation's) takes them.
+    return tuple((path.name, path.read_bytes()) for path in sorted(ASSET_DIR.glob("*.obj")))
 
 
 def add_robot_meshes(spec: mujoco.MjSpec, sides: tuple[str, ...]) -> None:

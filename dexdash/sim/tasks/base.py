@@ -85,6 +85,11 @@ class Task(abc.ABC):
         raise NotImplementedError(f"task {self.name!r} has no scripted expert")
 
     @classmethod
+    def tracks_steps(cls) -> bool:
+        """Whether the task defines `after_step` (the env calls it only then)."""
+        return cls.after_step is not Task.after_step
+
+    @classmethod
     def has_expert(cls) -> bool:
         """Whether the task defines `expert`."""
         return cls.expert is not Task.expert
