@@ -12,6 +12,7 @@ import contextlib
 import sys
 import traceback
 from collections.abc import Callable, Mapping
+from dataclasses import KW_ONLY, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
@@ -43,37 +44,29 @@ def _say(text: str) -> None:
         print(text, file=sys.stderr)
 
 
+@dataclass(eq=False)
 class DiskSpace:
-    """The disk of worker `name`'s `runs_dir`, against its `guard` (None: no bound)."""
+    """The disk of worker `name`'s `runs_dir`, against its `guard` (None: no bound); `idle`
+    waits, `must_abandon` says whether the worker must stop, `report` tells its pool."""
 
-    def __init__(
-        self,
-        store: Store,
-        runs_dir: Path,
-        name: str,
-        guard: DiskGuard | None,
-        *,
-        idle: Callable[[float], object],
-        must_abandon: Callable[[], bool],
-        report: Report | None = None,
-    ) -> None:
-        self.store = store
-        self.runs_dir = runs_dir
-        self.name = name
-        self._disk = guard
-        self._idle = idle
-        self._must_abandon = must_abandon
-        self._report = report
-        # Episodes whose no-space re-queue the worker stopped waiting for: their reasons.
-        self.uncounted: dict[tuple[str, int], str] = {}
-        self.reason: str | None = None  # why it is not claiming, while it is not
-        self.stale_stats: set[str] = set()  # jobs whose stats.json found no space
+    store: Store
+    runs_dir: Path
+    name: str
+    guard: DiskGuard | None
+    _: KW_ONLY
+    idle: Callable[[float], object]
+    must_abandon: Callable[[], bool]
+    report: Report | None = None
+    # Episodes whose no-space re-queue the worker stopped waiting for: their reasons.
+    uncounted: dict[tuple[str, int], str] = field(default_factory=dict, init=False)
+    reason: str | None = field(default=None, init=False)  # why it is not claiming, while not
+    stale_stats: set[str] = field(default_factory=set, init=False)  # their stats.json found none
 
     def ok(self) -> bool:
         """Whether there is space to claim (the guard's bound); once there is again, the
         `stats.json` files that found none are rewritten."""
-        if self._disk is not None:
-            state = self._disk.state()
+        if self.guard is not None:
+            state = self.guard.state()
             if not state.ok:
                 self.waiting(state.reason() or "the disk is full")
                 return False
@@ -101,7 +94,7 @@ class DiskSpace:
         below the guard (a video encoder that lost its output says only "broken pipe")."""
         if is_disk_full(exc):
             return True
-        return self._disk is not None and not self._disk.state().ok
+        return self.guard is not None and not self.guard.state().ok
 
     def until_recorded(self, write: Callable[[], _T]) -> _T:
         """The store write `write`, tried again with backoff while the disk is full; raises
@@ -111,10 +104,10 @@ class DiskSpace:
             try:
                 return write()
             except DiskFullError as exc:
-                if self._must_abandon():
+                if self.must_abandon():
                     raise EpisodeInterrupted(f"worker {self.name} is stopping") from exc
                 self.waiting(str(exc))
-                self._idle(delay)
+                self.idle(delay)
                 delay = min(_MAX_STORE_RETRY_S, delay * 2)
 
     def requeue_or_fail(
@@ -147,8 +140,8 @@ class DiskSpace:
             )
         except EpisodeInterrupted:
             self.uncounted[(episode.job_id, episode.index)] = reason
-            if self._report is not None:
-                self._report("uncounted", episode.job_id, episode.index, reason)
+            if self.report is not None:
+                self.report("uncounted", episode.job_id, episode.index, reason)
             raise
 
     def give_back(self) -> None:
