@@ -23,16 +23,7 @@ from dexdash.api.resolver import ResolveTimeout
 from dexdash.api.uploads import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
 from dexdash.io.disk import DiskFullError, free_mb, is_disk_full
-from dexdash.jobs import (
-    PromptClosed,
-    StateError,
-    StoreError,
-    UnknownDuelError,
-    UnknownEpisodeError,
-    UnknownJobError,
-    UnknownPromptError,
-    UnknownSweepError,
-)
+from dexdash.jobs import PromptClosed, StateError, StoreError
 from dexdash.robot.errors import RobotConnectionError, RobotError
 
 __all__ = [
@@ -64,11 +55,6 @@ class ViewerDisabled(DexdashError):
 
 # Most specific first: the first class the error is an instance of decides.
 _STATUS: tuple[tuple[type[Exception], int], ...] = (
-    (UnknownJobError, 404),
-    (UnknownEpisodeError, 404),
-    (UnknownPromptError, 404),
-    (UnknownSweepError, 404),
-    (UnknownDuelError, 404),
     (UnknownArtifactError, 404),
     (ArtifactNameError, 400),
     (AccessRefused, 403),
@@ -80,7 +66,9 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (ViewerDisabled, 409),
     (RobotConnectionError, 502),  # the robot agent of a job does not answer
     (RobotError, 409),  # it refused (busy, e-stopped)
-    (LookupError, 404),  # an episode the viewer was asked to show and has not got
+    # The store's unknown job, episode, prompt, sweep or duel (`KeyError`s, before `StoreError`),
+    # and an episode the viewer was asked to show and has not got.
+    (LookupError, 404),
     (StateError, 409),
     (StoreError, 503),
     (UnknownNameError, 422),
