@@ -36,7 +36,7 @@ import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -164,12 +164,14 @@ def run_rows(
         for i, episode in enumerate(first):
             _start(rows[i], i, episode, policy, loop, restart=False)
         waiting: dict[int, BatchEpisode] = {}  # freed rows and the episode each starts next
-        while waiting or any(r.episode is not None for r in rows):
+        while True:
             if waiting and _in_phase(rows, policy):
                 for i, episode in waiting.items():
                     _start(rows[i], i, episode, policy, loop, restart=True)
                 waiting.clear()
-            if not any(r.episode is not None for r in rows):
+            if not any(r.episode is not None for r in rows):  # asked once per step
+                if not waiting:
+                    break
                 continue
             for i, result in _lockstep(rows, policy, act, loop, threads):
                 yield result
@@ -206,10 +208,6 @@ def _one_row(policy: Policy) -> Callable[[Sequence[Any]], Any]:
         return np.asarray(policy(obs_list[0]))[None]
 
     return act
-
-
-def _stopped(loop: Loop) -> bool:
-    return loop.should_stop is not None and loop.should_stop()
 
 
 def _in_phase(rows: list[_Row], policy: Any) -> bool:
@@ -249,9 +247,9 @@ def _start(
     row.t_loop = row.t_last = row.deadline = time.perf_counter()
 
 
-@dataclass(frozen=True)
-class _Stepped:
-    """One row's env step: what it returned, or the traceback of a rollout exception."""
+class _Stepped(NamedTuple):
+    """One row's env step: what it returned, or the traceback of a rollout exception (a
+    tuple: made at every step of every row)."""
 
     returned: tuple[Any, float, bool, dict[str, Any]] | None
     sim_s: float
@@ -290,7 +288,7 @@ def _lockstep(
     """One control step of every running row; the rows whose episode ended, with results."""
     perf_counter = time.perf_counter
     active = [i for i, r in enumerate(rows) if r.episode is not None]
-    if _stopped(loop):
+    if loop.should_stop is not None and loop.should_stop():
         for i in active:
             yield i, _finish(rows[i], error=None, stopped_early=True)
         return
