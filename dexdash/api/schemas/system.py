@@ -25,6 +25,7 @@ __all__ = [
     "SupervisorPublic",
     "TaskPublic",
     "TasksPublic",
+    "TrackerPublic",
     "ViewerPublic",
     "ViewerShow",
     "ViewerTargetPublic",
