@@ -20,11 +20,12 @@ from typing import TYPE_CHECKING, Any
 from dexdash.contract import CAMERAS
 from dexdash.errors import SpecError
 from dexdash.options import values
-from dexdash.options.option import Count, FilePath, Rate, Server, Switch, option, options_of
+from dexdash.options.option import Count, FilePath, Key, Rate, Server, Switch, option, options_of
 from dexdash.options.values import json_object, parse_device
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 
 if TYPE_CHECKING:
+    from dexdash.rollout.timing import TimingModel
     from dexdash.stats.early_stop import EarlyStop
 
 __all__ = [
@@ -310,6 +311,21 @@ class EvalSpec:
         ),
         metavar="RULE",
     )
+    timing: TimingModel | None = option(
+        None,
+        help="what the policy's thinking costs in simulated time, a JSON object: "
+        '{"latency_ms": MS, "jitter_ms": J} (each request MS plus U(0, J) ms, seeded per '
+        'episode) or {"realtime": true} (its measured wall time: not reproducible); the robot '
+        "runs the rest of its chunk meanwhile, then holds (default: the world waits)",
+        check=values.timing,
+        server=Server(json_type=dict[str, Any] | None),
+        metavar="JSON",
+        keys=(
+            Key("--latency_ms", "latency_ms", "each request to the policy takes MS (--timing)"),
+            Key("--latency_jitter_ms", "jitter_ms", "plus U(0, J) ms, seeded per episode"),
+            Key("--realtime", "realtime", "charge each request's wall time", cli_type=None),
+        ),
+    )
 
     def __post_init__(self) -> None:
         for each, declared in options_of(type(self)):
@@ -340,6 +356,8 @@ class EvalSpec:
                 f"--batch_size {self.batch_size}: a real robot runs one episode at a time; "
                 "drop --batch_size (or give 1)"
             )
+        if self.real_requested and self.timing is not None:
+            raise SpecError("--timing: a real robot's latency is real; drop the timing model")
         if self.robot is not None and not self.env_kwargs.get("real", True):
             raise SpecError(
                 f'--robot {self.robot} drives a real robot; drop "real": false from --env_kwargs'

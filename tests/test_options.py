@@ -30,9 +30,15 @@ def _eval_flags() -> dict[str, argparse.Action]:
     return {a.dest: a for a in parser._actions if a.dest != "help"}
 
 
+# The flags of an option's JSON keys (`--latency_ms` for `--timing`'s `latency_ms`).
+KEY_FLAGS = {
+    f"{name}.{key.key}" for name, (_, declared) in OPTIONS.items() for key in declared.keys
+}
+
+
 def test_every_option_is_a_flag_of_dexdash_eval_with_its_default():
     flags = _eval_flags()
-    assert set(flags) - set(OPTIONS) == CLI_OWN
+    assert set(flags) - set(OPTIONS) - KEY_FLAGS == CLI_OWN
     for name, (each, _) in OPTIONS.items():
         action = flags[name]
         assert f"--{name}" in action.option_strings
@@ -45,6 +51,23 @@ def test_every_option_is_a_flag_of_dexdash_eval_with_its_default():
             assert action.default is None, name
         else:
             assert action.default == default, name
+
+
+def test_the_flags_of_an_options_keys_make_its_json_object():
+    from dexdash.cli.eval_cmd import _spec_flags
+    from dexdash.errors import SpecError
+    from dexdash.rollout.timing import TimingModel
+
+    parse = build_parser().parse_args
+    args = parse(["eval", "--agent", "demo", "--latency_ms", "50", "--latency_jitter_ms", "5"])
+    timing = _spec_flags(args)["timing"]
+    assert EvalSpec(agent="demo", timing=timing).timing == TimingModel(latency_ms=50, jitter_ms=5)
+    args = parse(["eval", "--agent", "demo", "--realtime"])
+    assert _spec_flags(args)["timing"] == {"realtime": True}
+    assert _spec_flags(parse(["eval", "--agent", "demo"]))["timing"] is None
+    both = parse(["eval", "--agent", "demo", "--timing", "{}", "--latency_ms", "5"])
+    with pytest.raises(SpecError, match="--timing or its flags"):
+        _spec_flags(both)
 
 
 def test_robomimics_flag_spellings_are_kept():

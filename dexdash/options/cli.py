@@ -12,7 +12,8 @@ import argparse
 from dataclasses import MISSING
 from typing import Any
 
-from dexdash.options.option import default_of, options_of
+from dexdash.errors import SpecError
+from dexdash.options.option import Key, default_of, options_of
 
 __all__ = ["add_option_flags", "option_values"]
 
@@ -40,8 +41,31 @@ def add_option_flags(parser: argparse.ArgumentParser, cls: type) -> None:
         if declared.nargs is not None:
             kwargs["nargs"] = declared.nargs
         parser.add_argument(f"--{each.name}", *declared.flags, **kwargs)
+        for key in declared.keys:
+            typed: dict[str, Any] = (
+                {"type": key.cli_type} if key.cli_type else {"action": "store_const", "const": True}
+            )
+            parser.add_argument(key.flag, dest=_key_dest(each.name, key), help=key.help, **typed)
+
+
+def _key_dest(name: str, key: Key) -> str:
+    return f"{name}.{key.key}"
 
 
 def option_values(args: argparse.Namespace, cls: type) -> dict[str, Any]:
-    """The options of `cls` as parsed into `args`, by field name."""
-    return {each.name: getattr(args, each.name) for each, _ in options_of(cls)}
+    """The options of `cls` as parsed into `args`, by field name (an option whose keys'
+    flags were given: the JSON object of those keys)."""
+    values = {each.name: getattr(args, each.name) for each, _ in options_of(cls)}
+    for each, declared in options_of(cls):
+        given = {
+            key.key: getattr(args, _key_dest(each.name, key))
+            for key in declared.keys
+            if getattr(args, _key_dest(each.name, key), None) is not None
+        }
+        if not given:
+            continue
+        if values[each.name] is not None:
+            flags = ", ".join(k.flag for k in declared.keys)
+            raise SpecError(f"give --{each.name} or its flags ({flags}), not both")
+        values[each.name] = given
+    return values

@@ -23,6 +23,7 @@ __all__ = [
     "UNSET",
     "Count",
     "FilePath",
+    "Key",
     "Option",
     "Rate",
     "Server",
@@ -160,12 +161,25 @@ class Server:
 
 
 @dataclass(frozen=True)
+class Key:
+    """A flag of its own for one key of an option's JSON object (`--latency_ms 50` for
+    `--timing '{"latency_ms": 50}'`): `cli_type` converts its text, None makes it a switch
+    (the key set to true)."""
+
+    flag: str
+    key: str
+    help: str
+    cli_type: Any = float
+
+
+@dataclass(frozen=True)
 class Option:
     """A field's declaration: its `--flag` help, its check, and where it is taken.
 
     `server` is how a server job takes it, or (a str) why a server job does not.
     `evaluate_default` is `dexdash.evaluate`'s default where it differs from the field's.
-    `flags` are more spellings of the flag, `metavar` and `nargs` as argparse takes them.
+    `flags` are more spellings of the flag, `metavar` and `nargs` as argparse takes them;
+    `keys` are flags of the keys of its JSON object.
     """
 
     help: str
@@ -175,6 +189,7 @@ class Option:
     flags: tuple[str, ...] = ()
     metavar: str | None = None
     nargs: str | None = None
+    keys: tuple[Key, ...] = ()
 
     @property
     def taken_by_server(self) -> bool:
@@ -192,6 +207,7 @@ def option(
     flags: tuple[str, ...] = (),
     metavar: str | None = None,
     nargs: str | None = None,
+    keys: tuple[Key, ...] = (),
 ) -> Any:
     """A dataclass field declared as an option (see `Option`)."""
     declared = Option(
@@ -202,6 +218,7 @@ def option(
         flags=flags,
         metavar=metavar,
         nargs=nargs,
+        keys=keys,
     )
     if default_factory is not None:
         return field(default_factory=default_factory, metadata={"option": declared})

@@ -1,7 +1,8 @@
 """The checks of the options whose values are more than a number or a path: the agent, the
 env and its kwargs, the cameras, the device, a robot's address, a policy server's
-observation map and an early-stopping rule. Each converts a value (JSON text to a dict, a
-name list to a tuple) or raises a `SpecError` naming the flag and what is allowed."""
+observation map, an early-stopping rule and a timing model. Each converts a value (JSON
+text to a dict, a name list to a tuple) or raises a `SpecError` naming the flag and what is
+allowed."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from dexdash.contract import CAMERAS
 from dexdash.errors import SpecError
 
 if TYPE_CHECKING:
+    from dexdash.rollout.timing import TimingModel
     from dexdash.stats.early_stop import EarlyStop
 
 __all__ = [
@@ -27,6 +29,7 @@ __all__ = [
     "parse_device",
     "policy_obs_map",
     "robot",
+    "timing",
 ]
 
 
@@ -132,3 +135,13 @@ def early_stop(flag: str, value: Any) -> EarlyStop | None:
     from dexdash.stats.early_stop import EarlyStop
 
     return None if value is None else EarlyStop.parse(value, flag=flag)
+
+
+def timing(flag: str, value: Any) -> TimingModel | None:
+    from dexdash.rollout.timing import TimingModel
+
+    if value is None:
+        return None
+    if not isinstance(value, TimingModel):
+        value = json_object(flag, value, example='{"latency_ms": 100}')
+    return TimingModel.parse(value, flag=flag)

@@ -72,6 +72,11 @@ class ChunkedPolicy(Protocol):
         """How many actions row `row` has queued (0: its next call runs the network)."""
         ...
 
+    def take_queued(self, row: int) -> list[np.ndarray]:
+        """Row `row`'s queued actions, in order, taken off its queue (its next call runs
+        the network): what a robot executes while the next chunk is computed."""
+        ...
+
 
 @runtime_checkable
 class RowSubsetPolicy(Protocol):

@@ -23,8 +23,10 @@ def aggregate(stats: Sequence[EpisodeStats]) -> dict[str, Any]:
     `Policy_Latency_P95_s` over every policy call of every episode (from the episodes'
     `policy_latencies_s`; 0.0 when there are none), `Policy_Server_Time_Mean_s` and
     `Policy_Server_Time_P95_s` (a policy server's own time per reply, when it reports one;
-    absent otherwise), `Control_Rate_Hz` (all steps over all loop time), and `episodes`, the
-    per-episode rows in index order. Plain JSON values only.
+    absent otherwise), `Control_Rate_Hz` (all steps over all loop time), under a timing
+    model `Stalled_Steps` and `Late_Chunks` (per episode, on average) and `Latency_Model`
+    (the model in words), and `episodes`, the per-episode rows in index order. Plain JSON
+    values only.
     """
     episodes = sorted(stats, key=lambda s: s.index)
     if not episodes:
@@ -58,5 +60,10 @@ def aggregate(stats: Sequence[EpisodeStats]) -> dict[str, Any]:
     timed = [s for s in episodes if s.horizon > 0 and s.control_rate_hz > 0]
     loop_s = sum(s.horizon / s.control_rate_hz for s in timed)
     out["Control_Rate_Hz"] = float(sum(s.horizon for s in timed) / loop_s) if loop_s else 0.0
+    timing = [s.timing for s in episodes if s.timing is not None]
+    if timing:  # a run under a timing model: per episode, on average
+        out["Stalled_Steps"] = float(np.mean([t.stalled_steps for t in timing]))
+        out["Late_Chunks"] = float(np.mean([t.late_chunks for t in timing]))
+        out["Latency_Model"] = timing[0].model
     out["episodes"] = [s.row() for s in episodes]
     return out

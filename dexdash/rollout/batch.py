@@ -20,19 +20,22 @@ rows' steps. Simulated episodes only: a real robot runs one episode at a time.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import RowRestartPolicy
-from dexdash.rollout.episode import BatchEpisode, Loop, run_rows, step_threads
+from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
 from dexdash.rollout.results import EpisodeResult
 
 if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
+    from dexdash.rollout.timing import TimingModel
 
-__all__ = ["SIM_THREADS_ENV", "BatchEpisode", "run_batch", "sim_threads_for"]
+__all__ = ["SIM_THREADS_ENV", "BatchEpisode", "run_batch", "sim_threads_for", "step_threads"]
 
 
 SIM_THREADS_ENV = "DEXDASH_SIM_THREADS"
@@ -58,6 +61,22 @@ def sim_threads_for(processes: int, *, cores: float | None = None) -> int:
     return max(1, int(cores) // max(1, processes))
 
 
+@contextlib.contextmanager
+def step_threads(envs: Sequence[Env], sim_threads: int) -> Iterator[ThreadPoolExecutor | None]:
+    """The threads that step the rows' envs (None: this thread steps them): `sim_threads`
+    at most, one per env, none for one env or for envs whose step renders."""
+    if sim_threads <= 1 or len(envs) <= 1:
+        yield None
+        return
+    # An env whose step renders (images, a point cloud) is stepped on this thread: its GL
+    # context is current here. Any other env says so by lacking `renders_in_step`.
+    if any(getattr(env, "renders_in_step", True) for env in envs):
+        yield None
+        return
+    with ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim") as pool:
+        yield pool
+
+
 def run_batch(
     envs: Sequence[Env],
     policy: Policy,
@@ -67,10 +86,12 @@ def run_batch(
     video_skip: int = 5,
     record_obs: bool = False,
     sim_threads: int = 1,
+    timing: TimingModel | None = None,
 ) -> Iterator[EpisodeResult]:
     """Run `episodes` over the rows of `envs` in lockstep (see the module docstring); yield
     each result as its episode ends. `policy` is bound to `envs` (one row each) and must be
-    a `RowRestartPolicy`; `sim_threads` step the rows' envs. An exception from a hook (a
+    a `RowRestartPolicy`; `sim_threads` step the rows' envs; `timing` is what the policy's
+    thinking costs (`dexdash.rollout.timing`). An exception from a hook (a
     cancel, a stop) ends the whole batch: every running episode's `after_episode` hooks
     and `done` are told first."""
     if not isinstance(policy, RowRestartPolicy):
@@ -86,6 +107,6 @@ def run_batch(
         raise ValueError(f"video_skip must be an int >= 1; got {video_skip!r}")
     if isinstance(sim_threads, bool) or not isinstance(sim_threads, int) or sim_threads < 1:
         raise ValueError(f"sim_threads must be an int >= 1; got {sim_threads!r}")
-    loop = Loop(horizon=horizon, video_skip=video_skip, record_obs=record_obs)
+    loop = Loop(horizon=horizon, video_skip=video_skip, record_obs=record_obs, timing=timing)
     with step_threads(envs, sim_threads) as threads:
         yield from run_rows(envs, policy, episodes, loop, threads=threads)

@@ -22,15 +22,18 @@ row stays in one phase and each forward serves the whole batch; the row waits at
 The plan's transforms (`dexdash.transforms`) are applied here and only here: after each
 reset, to the observation the policy is given and to the action the env is given.
 
-With `threads`, the rows' env steps of a control step run on that pool (a MuJoCo step
-releases the GIL, and every row has its own model and data), then each row's step is
-recorded, hooked and rendered in row order on the calling thread: the results are the same
-bit for bit, whatever the count.
+With `Loop.timing` (`dexdash.rollout.timing`) the policy's thinking costs simulated time:
+a row whose answer is on its way runs the rest of its chunk, then holds its last command;
+each row asks on its own (`act_rows`). Latency 0 is a plain step, bit for bit.
+
+With `threads` (`batch.step_threads`), the rows' env steps of a control step run on a pool
+(a MuJoCo step releases the GIL, and every row has its own model and data), then each row's
+step is recorded, hooked and rendered in row order on the calling thread: the results are
+the same bit for bit, whatever the count.
 """
 
 from __future__ import annotations
 
-import contextlib
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -40,8 +43,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dexdash.errors import PolicyError
-from dexdash.policy.base import ChunkedPolicy, IndexedPolicy, RowRestartPolicy
+from dexdash.errors import PolicyError, SpecError
+from dexdash.policy.base import ChunkedPolicy, IndexedPolicy, RowRestartPolicy, RowSubsetPolicy
 from dexdash.rollout.results import (
     LABEL_AUTO,
     EpisodeRecorder,
@@ -50,14 +53,16 @@ from dexdash.rollout.results import (
     episode_result,
     server_times,
 )
+from dexdash.rollout.timing import RowClock, timed_actions
 
 if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
     from dexdash.rollout.hooks import EpisodeHook
+    from dexdash.rollout.timing import TimingModel
     from dexdash.transforms import Transform
 
-__all__ = ["BatchEpisode", "EpisodeEnd", "Loop", "run_rows", "step_threads"]
+__all__ = ["BatchEpisode", "EpisodeEnd", "Loop", "run_rows"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,8 @@ class Loop:
     transforms: tuple[Transform, ...] = ()
     should_stop: Callable[[], bool] | None = None
     period_s: float | None = None
+    # What the policy's thinking costs in simulated time (None: the world waits for it).
+    timing: TimingModel | None = None
 
     def __post_init__(self) -> None:
         for name, value in (("horizon", self.horizon), ("video_skip", self.video_skip)):
@@ -137,6 +144,7 @@ class _Row:
     state: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # The plan's transforms draw from it; seeded by each episode's seed when it starts.
     rng: np.random.Generator = field(default_factory=np.random.default_rng)
+    clock: RowClock | None = None  # its timeline under the plan's timing model
 
 
 def run_rows(
@@ -156,6 +164,11 @@ def run_rows(
     if not first:
         return
     rows = [_Row(env) for env in envs[: len(first)]]
+    if loop.timing is not None and len(rows) > 1 and not isinstance(policy, RowSubsetPolicy):
+        raise SpecError(
+            f"{type(policy).__name__} acts for every row at once (no act_rows); under a "
+            "timing model each row asks on its own: run it with --batch_size 1"
+        )
     if len(rows) == 1 and isinstance(policy, IndexedPolicy):
         policy.seek_episode(first[0].index)  # a replay plays demo `index` in episode `index`
     policy.start_episode(len(rows), seeds=[e.seed for e in first])
@@ -165,7 +178,7 @@ def run_rows(
             _start(rows[i], i, episode, policy, loop, restart=False)
         waiting: dict[int, BatchEpisode] = {}  # freed rows and the episode each starts next
         while waiting or any(r.episode is not None for r in rows):
-            if waiting and _in_phase(rows, policy):
+            if waiting and _in_phase(rows, policy, loop.timing):
                 for i, episode in waiting.items():
                     _start(rows[i], i, episode, policy, loop, restart=True)
                 waiting.clear()
@@ -182,22 +195,6 @@ def run_rows(
                 _end_watchers(row)
 
 
-@contextlib.contextmanager
-def step_threads(envs: Sequence[Env], sim_threads: int) -> Iterator[ThreadPoolExecutor | None]:
-    """The threads that step the rows' envs (None: this thread steps them): `sim_threads`
-    at most, one per env, none for one env or for envs whose step renders."""
-    if sim_threads <= 1 or len(envs) <= 1:
-        yield None
-        return
-    # An env whose step renders (images, a point cloud) is stepped on this thread: its GL
-    # context is current here. Any other env says so by lacking `renders_in_step`.
-    if any(getattr(env, "renders_in_step", True) for env in envs):
-        yield None
-        return
-    with ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim") as pool:
-        yield pool
-
-
 def _one_row(policy: Policy) -> Callable[[Sequence[Any]], Any]:
     """`act_batch` of a batch of one through `policy(obs)` (which a policy of one env may
     be all it has; every dexdash policy's is its `act_batch([obs])[0]`)."""
@@ -212,11 +209,13 @@ def _stopped(loop: Loop) -> bool:
     return loop.should_stop is not None and loop.should_stop()
 
 
-def _in_phase(rows: list[_Row], policy: Any) -> bool:
+def _in_phase(rows: list[_Row], policy: Any, timing: TimingModel | None) -> bool:
     """Whether a freed row may start now: the policy runs its network on this step for the
     running rows anyway (or it has no action queue, or no row runs)."""
     running = [i for i, r in enumerate(rows) if r.episode is not None]
     if not running or not isinstance(policy, ChunkedPolicy):
+        return True
+    if timing is not None and timing.waits:  # the rows ask each in their own time anyway
         return True
     return any(policy.queued_actions(i) == 0 for i in running)
 
@@ -239,6 +238,9 @@ def _start(
         row.rng = np.random.default_rng(episode.seed)
         for transform in loop.transforms:
             transform.reset(env, row.rng)
+    if loop.timing is not None:
+        rng = np.random.default_rng([episode.seed, 33])  # apart from the transforms' draws
+        row.clock = RowClock(loop.timing, env.control_dt_s, rng, env.hold_action)
     row.episode, row.step, row.success_step = episode, 0, None
     row.hooks, row.sinks = tuple(episode.hooks(env)), tuple(episode.sinks(env))
     for hook in row.hooks:
@@ -280,6 +282,45 @@ def _env_action(row: _Row, action: Any, loop: Loop) -> Any:
     return action
 
 
+def _ask(
+    rows: list[_Row],
+    policy: Any,
+    act: Callable[[Sequence[Any]], Any],
+    loop: Loop,
+    active: list[int],
+    failed: dict[int, str] | None,
+    callers: Sequence[int] | None,
+) -> tuple[Any, dict[int, str] | None]:
+    """The policy's actions, one per row (None: a call of every row, as a plain step makes;
+    else only `callers` ask, every other row's action is left zero), and the rows that end
+    for the policy's fault (added to `failed`)."""
+    every = callers is None or (len(callers) == len(active) and len(rows) == len(active))
+    asking = rows if every else [rows[i] for i in callers or ()]
+    obs = [_policy_input(r, loop) for r in asking] if loop.transforms else [r.obs for r in asking]
+    actions: Any = None
+    try:
+        if every:
+            actions = act(obs)
+        else:
+            actions = np.zeros((len(rows), rows[active[0]].env.action_dimension))
+            actions[list(callers or ())] = policy.act_rows(callers, obs)
+    except PolicyError as exc:  # a policy server's fault: the rows it names end, the rest go on
+        failed = failed or {}
+        if exc.row_errors is not None:
+            failed.update(
+                {i: f"dexdash.errors.PolicyError: {m}\n" for i, m in exc.row_errors.items()}
+            )
+            if every or exc.actions is None:
+                actions = exc.actions
+            else:
+                actions[list(callers or ())] = exc.actions
+        else:
+            failed.update(dict.fromkeys(active, traceback.format_exc()))
+    except tuple(rows[active[0]].env.rollout_exceptions):
+        failed = dict.fromkeys(active, traceback.format_exc())
+    return actions, failed
+
+
 def _lockstep(
     rows: list[_Row],
     policy: Any,
@@ -305,25 +346,18 @@ def _lockstep(
             failed = failed or {}
             failed[i] = traceback.format_exc()
     transforms = loop.transforms
-    t0 = perf_counter()
-    actions: Any = None
-    try:
-        if transforms:
-            actions = act([_policy_input(r, loop) for r in rows])
-        else:
-            actions = act([r.obs for r in rows])
-    except PolicyError as exc:  # a policy server's fault: the rows it names end, the rest go on
-        failed = failed or {}
-        if exc.row_errors is not None:
-            failed.update(
-                {i: f"dexdash.errors.PolicyError: {m}\n" for i, m in exc.row_errors.items()}
-            )
-            actions = exc.actions
-        else:
-            failed.update(dict.fromkeys(active, traceback.format_exc()))
-    except tuple(rows[active[0]].env.rollout_exceptions):
-        failed = dict.fromkeys(active, traceback.format_exc())
-    latency_s = perf_counter() - t0
+    latency_s: float | None
+    if loop.timing is None:
+        t0 = perf_counter()
+        actions, failed = _ask(rows, policy, act, loop, active, failed, None)
+        latency_s = perf_counter() - t0
+    else:
+        clocks = [r.clock if r.episode is not None and i in active else None
+                  for i, r in enumerate(rows)]  # fmt: skip
+        executed, latency_s, failed = timed_actions(
+            clocks, policy, lambda callers: _ask(rows, policy, act, loop, active, failed, callers)
+        )
+        actions = [executed.get(i) for i in range(len(rows))]
     if transforms and actions is not None:
         actions = [_env_action(rows[i], actions[i], loop) if rows[i].episode else a
                    for i, a in enumerate(actions)]  # fmt: skip
@@ -351,7 +385,8 @@ def _lockstep(
             if result.returned is not None:
                 next_obs, reward, done, info = result.returned
                 recorder.record(
-                    row.state, actions[i], reward, row.obs, next_obs, latency_s=latency_s,
+                    row.state, actions[i], reward, row.obs, next_obs,
+                    latency_s=latency_s if row.clock is None or row.clock.asked else None,
                     sim_s=result.sim_s, server_s=server_times(policy, i),
                 )  # fmt: skip
                 step = row.step
@@ -399,8 +434,9 @@ def _finish(row: _Row, *, error: str | None, stopped_early: bool = False) -> Epi
     )  # fmt: skip
     _end_watchers(row)
     return episode_result(
-        run, index=episode.index, seed=episode.seed, success=success, label_source=LABEL_AUTO
-    )
+        run, index=episode.index, seed=episode.seed, success=success, label_source=LABEL_AUTO,
+        timing=None if row.clock is None else row.clock.stats(),
+    )  # fmt: skip
 
 
 def _end_watchers(row: _Row) -> None:

@@ -28,6 +28,7 @@ from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import CheckpointInfo
+from dexdash.rollout.timing import TimingModel
 from dexdash.seeding import derive_seed
 from dexdash.spec import EvalSpec
 from dexdash.stats.early_stop import EarlyStop
@@ -101,6 +102,15 @@ def _transforms_of(data: Mapping[str, Any]) -> tuple[Transform, ...]:
     return transforms_from_json(data.get("transforms"))
 
 
+def _timing_json(model: TimingModel | None) -> dict[str, Any]:
+    return {"timing": None if model is None else model.as_json()}
+
+
+def _timing_of(data: Mapping[str, Any]) -> TimingModel | None:
+    model = data.get("timing")
+    return None if model is None else TimingModel.parse(model)
+
+
 @dataclass(frozen=True)
 class RunPlan:
     """A validated run (see the module docstring).
@@ -151,6 +161,10 @@ class RunPlan:
     # Observation / action transforms and env perturbations the episode loop applies.
     transforms: tuple[Transform, ...] = field(
         default=(), metadata={"json": JsonForm(dump=_transforms_json, load=_transforms_of)}
+    )
+    # What the policy's thinking costs in simulated time (None: the world waits for it).
+    timing: TimingModel | None = field(
+        default=None, metadata={"json": JsonForm(dump=_timing_json, load=_timing_of)}
     )
 
     def __post_init__(self) -> None:
@@ -328,6 +342,7 @@ def plan_run(
         policy_obs_map=spec.policy_obs_map,
         policy_action_horizon=spec.policy_action_horizon,
         early_stop=spec.early_stop,
+        timing=spec.timing,
     )
 
 

@@ -23,7 +23,8 @@ import numpy as np
 from dexdash.env import make_env_from_args, timing_of
 from dexdash.io.video import VideoSink, VideoWriter, episode_video_path
 from dexdash.policy.base import CheckpointInfo, IndexedPolicy, Policy, bind_policy
-from dexdash.rollout.episode import BatchEpisode, Loop, run_rows, step_threads
+from dexdash.rollout.batch import step_threads
+from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator
 from dexdash.rollout.plan import RunPlan
@@ -244,6 +245,7 @@ def run_plan(
         video_skip=plan.video_skip,
         record_obs=plan.record_obs,
         transforms=plan.transforms,
+        timing=plan.timing,
     )
     with step_threads(envs, sim_threads) as threads:
         for result in run_rows(envs, policy, (episode(i) for i in indices), loop, threads=threads):

@@ -14,6 +14,7 @@ from dexdash.io.hdf5 import EpisodeData
 
 if TYPE_CHECKING:
     from dexdash.env import Env, Observation
+    from dexdash.rollout.timing import TimingStats
 
 __all__ = [
     "LABEL_AUTO",
@@ -99,6 +100,8 @@ class EpisodeStats:
     policy_latencies_s: tuple[float, ...] = field(default=(), repr=False)
     # A policy server's own time per reply (its `server_timing.infer_ms`), when it says.
     policy_server_s: tuple[float, ...] = field(default=(), repr=False)
+    # What the plan's timing model cost it (None: a run whose world waits for the policy).
+    timing: TimingStats | None = None
 
     @property
     def unlabelled(self) -> bool:
@@ -142,6 +145,7 @@ class EpisodeStats:
             "error": self.error,
             "return": float(self.return_),
             "stopped_early": bool(self.stopped_early),
+            **({} if self.timing is None else self.timing.row()),
         }
 
 
@@ -186,9 +190,16 @@ def server_times(policy: Any, row: int) -> tuple[float, ...]:
 
 
 def episode_result(
-    run: Rollout, *, index: int, seed: int, success: bool, label_source: str
+    run: Rollout,
+    *,
+    index: int,
+    seed: int,
+    success: bool,
+    label_source: str,
+    timing: TimingStats | None = None,
 ) -> EpisodeResult:
-    """The result of episode `index` from what its loop recorded."""
+    """The result of episode `index` from what its loop recorded (and its timing model's
+    figures, under one)."""
     latencies = np.asarray(run.latencies_s, dtype=np.float64)
     n_steps = len(run.trajectory)
     stats = EpisodeStats(
@@ -207,6 +218,7 @@ def episode_result(
         error=run.error,
         policy_latencies_s=run.latencies_s,
         policy_server_s=run.server_s,
+        timing=timing,
     )
     return EpisodeResult(stats=stats, trajectory=run.trajectory, sim_s=run.sim_s)
 
@@ -235,14 +247,16 @@ class EpisodeRecorder:
         obs: Observation,
         next_obs: Observation,
         *,
-        latency_s: float,
+        latency_s: float | None,
         sim_s: float,
         server_s: tuple[float, ...] = (),
     ) -> None:
-        """One completed step: the state before `action`, the reward after it (and the
-        policy server's times of the replies it took, if any)."""
+        """One completed step: the state before `action`, the reward after it, the time of
+        the policy's call (None: the step made none, under a timing model), and the
+        policy server's times of the replies it took, if any."""
         self.sim_s += sim_s
-        self.latencies.append(latency_s)
+        if latency_s is not None:
+            self.latencies.append(latency_s)
         self.server_s.extend(server_s)
         self.states.append(state)
         self.actions.append(np.array(action, dtype=np.float64))

@@ -44,6 +44,8 @@ class BadServer:
     - "error": openpi's error reply (a text frame, then close 1011);
     - "slow": no reply for `slow_s`; "disconnect": the connection closed (1001).
 
+    Every reply that is sent takes `delay_s` first.
+
     `requests` keeps every observation received; `metadata` is what it sends on connect."""
 
     mode: str = "ok"
@@ -51,6 +53,7 @@ class BadServer:
     chunk: int = 1
     slow_s: float = 5.0
     faults: int = 1  # how many replies go wrong
+    delay_s: float = 0.0  # how long every reply takes (a slow policy)
     metadata: dict[str, Any] = field(default_factory=dict)
     requests: list[dict[str, Any]] = field(default_factory=list)
     port: int = 0
@@ -87,6 +90,8 @@ class BadServer:
                     await asyncio.sleep(self.slow_s)
                 await ws.close(1001, "going away")
                 return
+            if self.delay_s:
+                await asyncio.sleep(self.delay_s)
             await ws.send(reply)
 
     async def _serve(self, ready: threading.Event) -> None:

@@ -140,7 +140,7 @@ class JobCreate(_JobOptions):
             for name in cls.model_fields
             if flags.get(name) is not None and name not in ("agent", "video", "workers")
         }
-        for name in ("env_kwargs", "policy_obs_map"):
+        for name in ("env_kwargs", "policy_obs_map", "timing"):
             if isinstance(body.get(name), str):
                 body[name] = json.loads(body[name])
         if body.get("early_stop") is not None:  # an EarlyStop, or its text: the server checks

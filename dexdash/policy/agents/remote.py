@@ -36,7 +36,14 @@ import numpy as np
 from dexdash.contract import ACTION_DIM
 from dexdash.errors import PolicyError, PolicyServerUnavailable, SpecError
 from dexdash.policy.agents.obs_map import SEED_KEY, ObsMap
-from dexdash.policy.base import CheckpointInfo, Observation, check_batch, check_row, check_seeds
+from dexdash.policy.base import (
+    CheckpointInfo,
+    Observation,
+    check_batch,
+    check_row,
+    check_rows,
+    check_seeds,
+)
 
 __all__ = [
     "POLICY_SERVER_ALGO",
@@ -196,6 +203,14 @@ class _Connection:
         horizon = self.horizon or len(self.chunk)
         return max(0, min(horizon, len(self.chunk)) - self.step)
 
+    def take(self) -> list[np.ndarray]:
+        """The chunk's actions still to execute, taken: the next step asks the server."""
+        queued = self.queued()
+        assert self.chunk is not None or queued == 0
+        taken = [] if self.chunk is None else list(self.chunk[self.step : self.step + queued])
+        self.step += queued
+        return taken
+
     def begin(self, seed: int) -> None:
         if not self.alive:
             self.close()
@@ -308,30 +323,42 @@ class RemotePolicy:
         """The actions of `row`'s chunk still to execute (0: its next step asks the server)."""
         return self._rows[check_row("RemotePolicy", len(self._rows), row)].queued()
 
+    def take_queued(self, row: int) -> list[np.ndarray]:
+        """The actions of `row`'s chunk still to execute, taken (see `ChunkedPolicy`)."""
+        return self._rows[check_row("RemotePolicy", len(self._rows), row)].take()
+
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]
 
     def act_batch(self, obs_list: Sequence[Observation]) -> np.ndarray:
-        """One action per row. The rows whose chunk is used up send their requests first
-        and then wait for the replies, so that a batching server answers them in one
-        forward. A row whose request fails is a `PolicyError` whose `row_errors` name it
-        (the other rows' actions in `actions`)."""
+        """One action per row (`act_rows` of every row)."""
         check_batch("RemotePolicy", len(self._rows), obs_list)
-        actions = np.zeros((len(self._rows), ACTION_DIM))
+        return self.act_rows(range(len(self._rows)), obs_list)
+
+    def act_rows(self, rows: Sequence[int], obs_list: Sequence[Observation]) -> np.ndarray:
+        """One action for each of `rows`. The rows whose chunk is used up send their
+        requests first and then wait for the replies, so that a batching server answers
+        them in one forward. A row whose request fails is a `PolicyError` whose
+        `row_errors` name it (the other rows' actions in `actions`, in the order of
+        `rows`)."""
+        rows = check_rows("RemotePolicy", len(self._rows), rows, obs_list)
+        actions = np.zeros((len(rows), ACTION_DIM))
         errors: dict[int, str] = {}
-        asking = [i for i, row in enumerate(self._rows) if row.queued() == 0]
+        asking = [
+            (i, obs) for i, obs in zip(rows, obs_list, strict=True) if not self._rows[i].queued()
+        ]
         for step in ("send", "receive"):
-            for i in asking:
+            for i, obs in asking:
                 if i in errors:
                     continue
                 try:
                     row = self._rows[i]
-                    row.send(obs_list[i]) if step == "send" else row.receive()
+                    row.send(obs) if step == "send" else row.receive()
                 except PolicyError as exc:
                     errors[i] = str(exc)
-        for i, row in enumerate(self._rows):
+        for k, i in enumerate(rows):
             if i not in errors:
-                actions[i] = row.next_action()
+                actions[k] = self._rows[i].next_action()
         if errors:
             message = "; ".join(f"row {i}: {m}" for i, m in sorted(errors.items()))
             if len(self._rows) == 1:

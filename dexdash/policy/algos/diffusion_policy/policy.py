@@ -199,6 +199,13 @@ class DiffusionPolicy:
         """Actions row `row` has queued (see `dexdash.policy.base.ChunkedPolicy`)."""
         return len(self._action_queue[check_row("DiffusionPolicy", self._n, row)])
 
+    def take_queued(self, row: int) -> list[np.ndarray]:
+        """Row `row`'s queued actions, taken off its queue (see `ChunkedPolicy`)."""
+        queue = self._action_queue[check_row("DiffusionPolicy", self._n, row)]
+        taken = list(queue)
+        queue.clear()
+        return taken
+
     def __call__(self, obs: Observation) -> np.ndarray:
         return self.act_batch([obs])[0]
 
