@@ -1,6 +1,7 @@
 // A job's plots: its success rate with the Wilson 95% interval, histograms of its episodes'
-// lengths (steps and seconds) and policy latency, and, for a job that may stop early, the
-// confidence sequence narrowing with the episodes until it decides.
+// lengths (steps and seconds), policy latency and (under a timing model) stalled steps, and,
+// for a job that may stop early, the confidence sequence narrowing with the episodes until
+// it decides.
 
 import { $, pct } from "./dom.js";
 import { decisionText } from "./operator.js";
@@ -50,6 +51,33 @@ export function renderJobPlots(job, episodes) {
       values: latency, xLabel: "mean policy latency per episode (ms)", unit: " ms",
     });
   }
+  renderStalled(job, done);
+}
+
+// A job under a timing model (or on a real robot): the steps each episode held its last
+// command while the policy was still thinking.
+function renderStalled(job, done) {
+  const timed = done.filter((e) => e.stats.stalled_steps !== undefined);
+  const box = $("#plot-stalled");
+  box.closest("figure").hidden = timed.length === 0;
+  if (!timed.length) {
+    clearChart(box);
+    return;
+  }
+  const stalled = timed.map((e) => e.stats.stalled_steps);
+  const late = timed.reduce((sum, e) => sum + (e.stats.late_chunks || 0), 0);
+  histogram(box, {
+    label: `Stalled steps of job ${job.id} (${timingText(job.spec.timing) || "real robot"}): ${timed.length} episodes, ${Math.min(...stalled)} to ${Math.max(...stalled)} steps held, ${late} late chunks in all`,
+    values: stalled, xLabel: "stalled steps per episode", integer: true, unit: " steps",
+  });
+}
+
+/** A job's timing model in words ("100 ms + U(0, 20) ms", "realtime"), or "" for none. */
+export function timingText(timing) {
+  if (!timing) return "";
+  if (timing.realtime) return "realtime: measured wall time, not reproducible";
+  const jitter = timing.jitter_ms ? ` + U(0, ${timing.jitter_ms}) ms` : "";
+  return `latency ${timing.latency_ms} ms${jitter}`;
 }
 
 /**

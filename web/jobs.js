@@ -6,7 +6,7 @@ import { loadPrompt } from "./operator.js";
 import { FINAL, state } from "./state.js";
 import { followRunning, showViewer, viewerShow } from "./viewer.js";
 import { followVision, jobHasVision, resetVision, showVision } from "./vision.js";
-import { renderJobPlots } from "./jobplots.js";
+import { renderJobPlots, timingText } from "./jobplots.js";
 import { showView } from "./views.js";
 
 export async function loadJobs() {
@@ -146,6 +146,8 @@ function renderDetail(job) {
     ["horizon", spec.horizon],
     ["seed", spec.seed],
     ["denoising steps", spec.dp_eval_steps],
+    ["timing", timingText(spec.timing) || null],
+    ["stalled steps per episode", job.stats?.Stalled_Steps?.toFixed(1)],
     ["real robot", job.real ? "yes" : null],
   ];
   $("#detail-spec").replaceChildren(...parts.filter(([, v]) => v !== null && v !== undefined).map(([k, v]) => el("span", {}, el("b", { text: `${k} ` }), String(v))));
@@ -238,7 +240,7 @@ function renderEpisodes() {
       el("td", { class: "mono small", text: e.seed }),
       el("td", {}, labelCell(e)),
       el("td", {}, sourceCell(e)),
-      el("td", { class: "num", text: stats.steps ?? "" }),
+      el("td", { class: "num", text: stats.stalled_steps === undefined ? stats.steps ?? "" : `${stats.steps} (${stats.stalled_steps} stalled)` }),
       el("td", { class: "num", text: stats.seconds !== undefined ? stats.seconds.toFixed(1) : "" }),
       // A cancelled episode's note (e.g. not run: the job was decided early) is not a failure.
       el("td", { class: e.status === "cancelled" ? "error-cell note" : "error-cell", title: error || "", text: error ? error.trim().split("\n").pop() : "" }),

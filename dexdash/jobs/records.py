@@ -145,6 +145,7 @@ class EpisodeRow:
         """The stored stats (written by `stats_to_json`) as `EpisodeStats`, with the verdict
         as `success`, ready for `dexdash.rollout.averages.aggregate`."""
         from dexdash.rollout.runner import EpisodeStats
+        from dexdash.rollout.timing import TimingStats
 
         if self.stats is None or self.verdict is None:
             raise ValueError(
@@ -174,6 +175,7 @@ class EpisodeRow:
             error=s["error"],
             policy_latencies_s=tuple(float(x) for x in s["policy_latencies_s"]),
             policy_server_s=tuple(float(x) for x in s.get("policy_server_s", ())),
+            timing=TimingStats.of_row(s),
         )
 
 
@@ -251,6 +253,7 @@ def stats_to_json(stats: EpisodeStats) -> dict[str, Any]:
         "policy_latency_p95_s": float(stats.policy_latency_p95_s),
         "control_rate_hz": float(stats.control_rate_hz),
         "policy_latencies_s": [float(x) for x in stats.policy_latencies_s],
+        **({} if stats.timing is None else {"latency_model": stats.timing.model}),
         # A policy server's own time per reply: only for episodes whose server reports it.
         **(
             {

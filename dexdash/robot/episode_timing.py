@@ -183,4 +183,11 @@ def with_robot_stats(
         {**row, "robot": timings[row["index"]].row()} if row["index"] in timings else dict(row)
         for row in stats.get("episodes", [])
     ]
+    # A late action the agent dropped is a step the robot held: what a simulated run's
+    # timing model counts as stalled (`dexdash.rollout.timing`), so both report alike.
+    for row in out["episodes"]:
+        if row["index"] in timings:
+            row["stalled_steps"] = timings[row["index"]].late_dropped
+    out["Stalled_Steps"] = sum(t.late_dropped for t in timings.values()) / max(1, len(timings))
+    out["Latency_Model"] = "real robot: the late actions the robot agent dropped"
     return out

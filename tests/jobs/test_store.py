@@ -9,6 +9,7 @@ import sqlite3
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -230,27 +231,49 @@ def test_stats_artifacts_and_episode_stats_round_trip(store: Store) -> None:
     assert "policy_server_s" not in done.stats  # only for a policy server's episodes
 
 
-def test_a_policy_servers_own_times_are_stored_and_averaged(store: Store) -> None:
-    from dexdash.rollout.averages import aggregate
+def _stored_episode(store: Store, **extra: Any) -> tuple[Any, Any]:
+    """A one-episode job's episode completed with stats of `extra` fields: (stats, row)."""
     from dexdash.rollout.runner import EpisodeStats
 
     job_id = make_job(store, 1)
     stats = EpisodeStats(
         index=0, seed=1, return_=0.0, horizon=2, success=False, exception=False, time_s=0.1,
         label_source="auto", policy_latency_mean_s=0.01, policy_latency_p95_s=0.012,
-        control_rate_hz=20.0, stopped_early=False, error=None,
-        policy_latencies_s=(0.008, 0.012), policy_server_s=(0.004, 0.006),
+        control_rate_hz=20.0, stopped_early=False, error=None, **extra,
     )  # fmt: skip
     store.claim_next_episode("w1")
     done = store.complete_episode(
         job_id, 0, worker="w1", stats=stats_to_json(stats), success=False,
         label_source="auto", artifacts={},
     )  # fmt: skip
+    return stats, done
+
+
+def test_a_policy_servers_own_times_are_stored_and_averaged(store: Store) -> None:
+    from dexdash.rollout.averages import aggregate
+
+    stats, done = _stored_episode(
+        store, policy_latencies_s=(0.008, 0.012), policy_server_s=(0.004, 0.006)
+    )
     assert done.stats["policy_server_mean_s"] == pytest.approx(0.005)
     assert done.to_episode_stats() == stats
     summary = aggregate([done.to_episode_stats()])
     assert summary["Policy_Server_Time_Mean_s"] == pytest.approx(0.005)
     assert summary["Policy_Server_Time_P95_s"] == pytest.approx(0.0059)
+
+
+def test_a_timed_episodes_figures_are_stored_and_averaged(store: Store) -> None:
+    from dexdash.rollout.averages import aggregate
+    from dexdash.rollout.timing import TimingModel, TimingStats
+
+    model = TimingModel(latency_ms=100, jitter_ms=20).describe()
+    timing = TimingStats(stalled_steps=7, late_chunks=2, seam_jerk=0.25, model=model)
+    stats, done = _stored_episode(store, policy_latencies_s=(0.01,), timing=timing)
+    assert done.stats["stalled_steps"] == 7 and done.stats["seam_jerk"] == 0.25
+    assert done.to_episode_stats() == stats
+    summary = aggregate([done.to_episode_stats()])
+    assert (summary["Stalled_Steps"], summary["Late_Chunks"]) == (7.0, 2.0)
+    assert summary["Latency_Model"] == "latency 100 ms + U(0, 20) ms per request"
 
 
 # --- claiming -----------------------------------------------------------------------------

@@ -127,6 +127,9 @@ def test_robot_stats_join_the_aggregate():
     assert "robot" not in rows[1]
     assert rows[2]["robot"]["estopped"] is True
     assert "robot" not in stats["episodes"][0]  # the input is left as it was
+    # a dropped late action is a held step, as a simulated run's timing model counts it
+    assert [row.get("stalled_steps") for row in rows] == [4, None, 0]
+    assert out["Stalled_Steps"] == 2.0 and "real robot" in out["Latency_Model"]
 
 
 def test_episode_timing_round_trips_through_json():

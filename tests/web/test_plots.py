@@ -47,6 +47,28 @@ def _axis_labels(page, selector: str) -> list[str]:
     return page.eval_on_selector_all(f"{selector} .axis-label", "ts => ts.map(t => t.textContent)")
 
 
+def test_a_timed_jobs_stalled_steps_are_shown(new_page, api):
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": 3, "horizon": 40, "seed": 2,
+            "timing": {"latency_ms": 200, "jitter_ms": 60}}  # fmt: skip
+    job_id = api.post("/api/jobs", json=body).json()["id"]
+    job = wait_for_job(api, job_id, 120)
+    assert job["stats"]["Latency_Model"] == "latency 200 ms + U(0, 60) ms per request"
+    episodes = api.get(f"/api/jobs/{job_id}/episodes").json()["data"]
+    stalled = [e["stats"]["stalled_steps"] for e in episodes]
+    assert job["stats"]["Stalled_Steps"] == pytest.approx(sum(stalled) / 3)
+    assert all(s >= 4 for s in stalled)  # 200 ms or more: four steps held per answer at least
+    page = new_page(path=f"/?job={job_id}")
+    page.locator("#plot-stalled svg .bar").first.wait_for()
+    _assert_histogram_of(page, "#plot-stalled", stalled)
+    assert _axis_labels(page, "#plot-stalled") == ["episodes", "stalled steps per episode"]
+    spec = page.locator("#detail-spec").inner_text()
+    assert "timing latency 200 ms + U(0, 60) ms" in spec and "stalled steps per episode" in spec
+    row = page.locator("#episodes-table tr[data-index='0'] td").nth(4).inner_text()
+    assert row == f"{episodes[0]['stats']['steps']} ({stalled[0]} stalled)"
+    page.locator("#job-plots").scroll_into_view_if_needed()
+    screenshot(page, "job_plots_timing")
+
+
 def test_the_plot_primitives_in_the_browser(new_page):
     page = new_page()
     got = page.evaluate(
