@@ -66,6 +66,7 @@ nav:
       - Hand conventions: concepts/hand-conventions.md
       - Tasks: concepts/tasks.md
       - The run plan: concepts/run-plan.md
+      - "Real-time evaluation: the policy's thinking time": concepts/timing.md
       - The bundled demo policies: concepts/demo-policies.md
   - Tasks:
       - ball_collect: tasks/ball_collect.md
