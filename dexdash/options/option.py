@@ -23,6 +23,7 @@ __all__ = [
     "UNSET",
     "Count",
     "FilePath",
+    "Key",
     "Option",
     "Rate",
     "Server",
@@ -160,13 +161,26 @@ class Server:
 
 
 @dataclass(frozen=True)
+class Key:
+    """A flag of its own for one key of an option's JSON object (`--latency_ms 50` for
+    `--timing '{"latency_ms": 50}'`): `cli_type` converts its text, None makes it a switch
+    (the key set to true)."""
+
+    flag: str
+    key: str
+    help: str
+    cli_type: Any = float
+
+
+@dataclass(frozen=True)
 class Option:
     """A field's declaration: its `--flag` help, its check, and where it is taken.
 
     `server` is how a server job takes it, or (a str) why a server job does not.
     `evaluate_default` is `dexdash.evaluate`'s default where it differs from the field's.
     `flags` are more spellings of the flag, `metavar`, `nargs` and `action` as argparse
-    takes them (`action="extend"` with `nargs="+"`: a flag that may be repeated).
+    takes them (`action="extend"` with `nargs="+"`: a flag that may be repeated);
+    `keys` are flags of the keys of its JSON object.
     """
 
     help: str
@@ -177,6 +191,7 @@ class Option:
     metavar: str | None = None
     nargs: str | None = None
     action: str | None = None
+    keys: tuple[Key, ...] = ()
 
     @property
     def taken_by_server(self) -> bool:
@@ -195,6 +210,7 @@ def option(
     metavar: str | None = None,
     nargs: str | None = None,
     action: str | None = None,
+    keys: tuple[Key, ...] = (),
 ) -> Any:
     """A dataclass field declared as an option (see `Option`)."""
     declared = Option(
@@ -206,6 +222,7 @@ def option(
         metavar=metavar,
         nargs=nargs,
         action=action,
+        keys=keys,
     )
     if default_factory is not None:
         return field(default_factory=default_factory, metadata={"option": declared})
