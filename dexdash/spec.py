@@ -22,6 +22,7 @@ from dexdash.errors import SpecError
 from dexdash.options import values
 from dexdash.options.option import Count, FilePath, Rate, Server, Switch, option, options_of
 from dexdash.options.values import json_object, parse_device
+from dexdash.perturbation import check_perturb
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
 from dexdash.trackers.destination import check_tracker_options, destinations_option, tracker_option
 
@@ -319,6 +320,16 @@ class EvalSpec:
     mlflow_experiment: str | None = tracker_option("with mlflow: the experiment's name")
     mlflow_run_id: str | None = tracker_option("with mlflow: log into this (training) run")
     wandb_run_path: str | None = tracker_option("with wandb: resume ENTITY/PROJECT/RUN_ID")
+    perturb: dict[str, Any] = option(
+        default_factory=dict,
+        help="perturb every episode: NAME=VALUE (repeatable) of a factor such as "
+        "friction_scale=0.5 or distractors=3, drawn from each episode's seed (an unknown NAME "
+        "lists the factors and their ranges)",
+        check=check_perturb,
+        server=Server(json_type=dict[str, Any]),
+        metavar="NAME=VALUE",
+        action="append",
+    )
 
     def __post_init__(self) -> None:
         for each, declared in options_of(type(self)):

@@ -6,15 +6,19 @@ term configs declare `noise`, `clip`, `scale`), with a `kind` naming it in JSON.
 episode loop (`dexdash.rollout.episode`) applies a plan's entries in one place and in their
 order: `reset(env, rng)` after each reset, `observation(obs, rng)` on what the policy is
 given (the env's own observation is what is recorded and shown), `action(action, rng)` on
-what the env is given. `rng` is the row's generator, seeded by its episode's seed, so an
-episode is perturbed alike whichever process or batch row runs it.
+what the env is given (and recorded: a replay of the recorded actions is the episode). `rng`
+is the row's generator, seeded by its episode's seed, so an episode is perturbed alike
+whichever process or batch row runs it. A transform with memory across the steps of an
+episode (`ActionDelay`) gives each episode its own copy from `for_episode()`.
 
 A new factor is one class here (override the methods it changes) and one entry in
-`TRANSFORMS`.
+`TRANSFORMS`; a perturbation factor users name (`--perturb`) is one entry of
+`dexdash.perturbation.FACTORS` too.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
@@ -23,7 +27,15 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from dexdash.contract import OBS_EEF_HAND, OBS_EEF_POS, OBS_OBJECT_POS
+from dexdash.contract import (
+    LEFT_HAND_SLICE,
+    LEFT_POS_SLICE,
+    OBS_EEF_HAND,
+    OBS_EEF_POS,
+    OBS_OBJECT_POS,
+    RIGHT_HAND_SLICE,
+    RIGHT_POS_SLICE,
+)
 from dexdash.errors import SpecError
 
 if TYPE_CHECKING:
@@ -31,6 +43,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "TRANSFORMS",
+    "ActionDelay",
+    "ActionNoise",
     "ObservationNoise",
     "Transform",
     "transform_from_json",
@@ -47,6 +61,11 @@ class Transform:
 
     kind: ClassVar[str] = ""
 
+    def for_episode(self) -> Transform:
+        """What applies this entry in one episode: itself, or a fresh copy holding the
+        episode's memory (called once per episode, before `reset`)."""
+        return self
+
     def reset(self, env: Env, rng: np.random.Generator) -> None:
         """The env has been seeded and reset for a new episode (an env perturbation)."""
 
@@ -57,6 +76,12 @@ class Transform:
     def action(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The action the env is given instead of the policy's `action`."""
         return action
+
+
+def _check_std(kind: str, std: Any) -> None:
+    number = isinstance(std, int | float) and not isinstance(std, bool)
+    if not number or not math.isfinite(std) or std < 0:
+        raise SpecError(f"{kind}: std must be a number >= 0; got {std!r}")
 
 
 # The readings that are measured positions (quaternions stay exact: noise would
@@ -73,8 +98,7 @@ class ObservationNoise(Transform):
     keys: tuple[str, ...] = NOISY_KEYS
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.std, int | float) and math.isfinite(self.std) and self.std >= 0):
-            raise SpecError(f"obs_noise: std must be a number >= 0; got {self.std!r}")
+        _check_std(self.kind, self.std)
         object.__setattr__(self, "keys", tuple(self.keys))
 
     def observation(self, obs: Observation, rng: np.random.Generator) -> Observation:
@@ -88,7 +112,65 @@ class ObservationNoise(Transform):
         return noisy
 
 
-TRANSFORMS: dict[str, type[Transform]] = {ObservationNoise.kind: ObservationNoise}
+# The action's measured quantities: palm positions (metres) and hand joint targets
+# (radians); the quaternions are left exact (the env normalises them, noise would only
+# turn them).
+NOISY_ACTION_SLICES = (RIGHT_POS_SLICE, LEFT_POS_SLICE, RIGHT_HAND_SLICE, LEFT_HAND_SLICE)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActionNoise(Transform):
+    """Gaussian noise of standard deviation `std` added to the commanded palm positions
+    (metres) and hand joint targets (radians) the env is given."""
+
+    kind: ClassVar[str] = "action_noise"
+    std: float
+
+    def __post_init__(self) -> None:
+        _check_std(self.kind, self.std)
+
+    def action(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if self.std <= 0:
+            return action
+        noisy = np.array(action, dtype=np.float64)
+        for part in NOISY_ACTION_SLICES:
+            noisy[part] += rng.normal(0.0, self.std, part.stop - part.start)
+        return noisy
+
+
+@dataclass(frozen=True, kw_only=True)
+class ActionDelay(Transform):
+    """The env is given the policy's action of `steps` control steps before (the first
+    action until then): a controller that acts late."""
+
+    kind: ClassVar[str] = "action_delay"
+    steps: int
+
+    def __post_init__(self) -> None:
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 0:
+            raise SpecError(f"action_delay: steps must be an int >= 0; got {self.steps!r}")
+
+    def for_episode(self) -> Transform:
+        return _DelayLine(self.steps) if self.steps else self
+
+
+class _DelayLine(Transform):
+    """One episode's `ActionDelay`: the last `steps` + 1 actions the policy gave."""
+
+    def __init__(self, steps: int) -> None:
+        self._given: collections.deque[np.ndarray] = collections.deque(maxlen=steps + 1)
+
+    def action(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if not self._given:  # before the first action there is none older to give
+            self._given.extend([action] * (self._given.maxlen or 1))
+        else:
+            self._given.append(action)
+        return self._given[0]
+
+
+TRANSFORMS: dict[str, type[Transform]] = {
+    cls.kind: cls for cls in (ObservationNoise, ActionNoise, ActionDelay)
+}
 
 
 def transform_to_json(transform: Transform) -> dict[str, Any]:

@@ -76,8 +76,8 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
     """`dexdash.rollout.averages.aggregate` over the job's completed episodes (their verdicts),
     the format of `dexdash eval --json_path`, with a robot agent's timing figures when the
     episodes ran on one and the early-stopping rule's state (`Early_Stop`) when the job has
-    one, and the failure tags' breakdown (`Failure_Tags`) once a label named one; None while
-    none has completed."""
+    one, the failure tags' breakdown (`Failure_Tags`) once a label named one and its
+    perturbation factors (`Perturb`) when it has them; None while none has completed."""
     from dexdash.rollout.averages import aggregate
 
     completed = store.episodes(job_id, status="completed")
@@ -98,6 +98,9 @@ def job_stats(store: Store, job_id: str) -> dict[str, Any] | None:
         from dexdash.stats.tags import tag_breakdown
 
         stats["Failure_Tags"] = tag_breakdown(labels).as_json()
+    perturb = store.get_job(job_id).plan.perturb
+    if perturb:
+        stats["Perturb"] = perturb
     early_stop = store.early_stop(job_id)
     if early_stop is not None:
         stats["Early_Stop"] = {k: v for k, v in early_stop.items() if k != "history"}

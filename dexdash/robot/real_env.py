@@ -46,7 +46,7 @@ from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotES
 from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
 from dexdash.sim import hand, robot_visuals
 from dexdash.sim.bimanual_env import check_action
-from dexdash.sim.options import SimEnvOptions
+from dexdash.sim.options import SharedEnvOptions
 from dexdash.sim.tasks import make_task
 
 DEFAULT_STEP_TIMEOUT_S = 10.0
@@ -54,7 +54,7 @@ DEFAULT_STEP_TIMEOUT_S = 10.0
 DEFAULT_RESET_TIMEOUT_S = 120.0
 
 
-class RealEnvOptions(SimEnvOptions):
+class RealEnvOptions(SharedEnvOptions):
     """`RealBimanualEnv(robot, task, **kwargs)`'s kwargs: the simulator's, the robot agent's
     address (`HOST:PORT`), `real` true, and the connection's timeouts."""
 

@@ -137,6 +137,7 @@ class _Row:
     state: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # The plan's transforms draw from it; seeded by each episode's seed when it starts.
     rng: np.random.Generator = field(default_factory=np.random.default_rng)
+    transforms: tuple[Transform, ...] = ()  # the episode's own (`Transform.for_episode`)
 
 
 def run_rows(
@@ -237,7 +238,8 @@ def _start(
     server_times(policy, i)  # a server's times before this episode are not its
     if loop.transforms:
         row.rng = np.random.default_rng(episode.seed)
-        for transform in loop.transforms:
+        row.transforms = tuple(t.for_episode() for t in loop.transforms)
+        for transform in row.transforms:
             transform.reset(env, row.rng)
     row.episode, row.step, row.success_step = episode, 0, None
     row.hooks, row.sinks = tuple(episode.hooks(env)), tuple(episode.sinks(env))
@@ -269,13 +271,13 @@ def _step(env: Env, action: Any) -> _Stepped:
 
 def _policy_input(row: _Row, loop: Loop) -> Any:
     obs = row.obs
-    for transform in loop.transforms:
+    for transform in row.transforms:
         obs = transform.observation(obs, row.rng)
     return obs
 
 
 def _env_action(row: _Row, action: Any, loop: Loop) -> Any:
-    for transform in loop.transforms:
+    for transform in row.transforms:
         action = transform.action(action, row.rng)
     return action
 

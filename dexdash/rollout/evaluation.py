@@ -259,6 +259,8 @@ class _Evaluation:
             bar.close()
             outputs.close()
         aggregated = aggregate(episodes)
+        if plan.perturb:
+            aggregated["Perturb"] = plan.perturb
         if monitor is not None:
             aggregated["Early_Stop"] = monitor.summary()
         if robot_timings:

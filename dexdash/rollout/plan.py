@@ -27,6 +27,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
 from dexdash.errors import SpecError
+from dexdash.perturbation import loop_transforms
 from dexdash.policy.base import CheckpointInfo
 from dexdash.seeding import derive_seed
 from dexdash.spec import EvalSpec
@@ -162,6 +163,12 @@ class RunPlan:
         return str(self.env_args["env_name"])
 
     @property
+    def perturb(self) -> dict[str, Any]:
+        """The run's perturbation factors, `{name: value}` (`dexdash.perturbation`): the env
+        applies and records them all, the loop those of `transforms`."""
+        return dict(self.env_args.get("env_kwargs", {}).get("perturb") or {})
+
+    @property
     def robot(self) -> str | None:
         """The address of the robot agent the run drives, if any."""
         robot = self.env_args.get("env_kwargs", {}).get("robot")
@@ -232,6 +239,8 @@ def resolve_env_args(spec: EvalSpec, info: CheckpointInfo) -> dict[str, Any]:
         "env_kwargs": {**recorded, **needs, **spec.env_kwargs},
     }
     _check_obs_env_kwargs(needs, env_args["env_kwargs"])
+    if spec.perturb:  # the env applies its factors and records them all (its env_args)
+        env_args["env_kwargs"]["perturb"] = dict(spec.perturb)
     if spec.robot is not None:  # the agent there is the env (dexdash.robot.RealBimanualEnv)
         env_args["env_kwargs"].update(robot=spec.robot, real=True)
     if env_args["env_name"] not in task_names():
@@ -295,6 +304,11 @@ def plan_run(
     check_env_args(env_args)
     kwargs = env_args["env_kwargs"]
     real = bool(kwargs.get("real")) or kwargs.get("robot") is not None
+    if real and spec.perturb:
+        raise SpecError(
+            "--perturb changes the simulated world and the loop around it; a real robot's "
+            "run takes none (drop --perturb)"
+        )
     trained = None if info.env_metadata is None else info.env_metadata.get("env_name")
     mismatch = None
     if real and spec.env is not None and trained is not None and trained != spec.env:
@@ -328,6 +342,7 @@ def plan_run(
         policy_obs_map=spec.policy_obs_map,
         policy_action_horizon=spec.policy_action_horizon,
         early_stop=spec.early_stop,
+        transforms=loop_transforms(spec.perturb),
     )
 
 

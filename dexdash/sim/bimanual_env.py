@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import mujoco
@@ -30,10 +31,12 @@ from dexdash.contract import (
 )
 from dexdash.env import check_cameras, check_render_args
 from dexdash.errors import ActionError, SimulationError
+from dexdash.perturbation import check_perturb
 from dexdash.sim import hand, robot, robot_visuals, workcell
 from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
 from dexdash.sim.ik import DifferentialIK
 from dexdash.sim.options import SimEnvOptions
+from dexdash.sim.perturb import SceneChanges, add_distractors
 from dexdash.sim.tasks import make_task
 
 # Where a commanded palm position may be, per axis, in the world frame (metres). The table
@@ -82,6 +85,7 @@ class BimanualEnv:
         pointcloud_points: int = 1024,
         real: bool = False,
         robot_visual: str = "meshes",
+        perturb: Mapping[str, Any] | None = None,
         seed: int | None = None,
     ) -> None:
         self.task = make_task(task, objects=objects)
@@ -111,7 +115,17 @@ class BimanualEnv:
             "real": self.real,
             "robot_visual": self.robot_visual,
         }
-        self._spec, model = workcell.build_model(self.task, robot_visual=self.robot_visual)
+        # The perturbation factors the env applies at each reset (`dexdash.sim.perturb`);
+        # an unperturbed env's kwargs do not name them.
+        self._changes: SceneChanges | None = None
+        add = None
+        if perturb:
+            values = check_perturb("perturb", perturb)
+            self._env_kwargs["perturb"] = values
+            cameras = (*self.camera_names, *([pointcloud_camera] if self.pointcloud else []))
+            self._changes = SceneChanges(values, cameras=cameras)
+            add = functools.partial(add_distractors, n=self._changes.distractors)
+        self._spec, model = workcell.build_model(self.task, robot_visual=self.robot_visual, add=add)
         self._xml: str | None = None
         self._load_model(model)
         self._renderers: dict[tuple[int, int], Any] = {}
@@ -127,6 +141,8 @@ class BimanualEnv:
         self.model = model
         self.data = mujoco.MjData(model)
         self.task.bind(model)
+        if self._changes is not None:
+            self._changes.bind(model)
         self._ik = {
             side: DifferentialIK(
                 model,
@@ -163,21 +179,28 @@ class BimanualEnv:
     def seed(self, seed: int | None) -> None:
         """Reseed the initial-state sampler and the point-cloud subsampler.
 
-        The subsampler has a generator of its own, so a run with a point cloud samples the
-        same scenes as one without.
+        The subsampler and the perturbation factors have generators of their own, so a run
+        with a point cloud, or perturbed, samples the same scenes as one without.
         """
         self._rng = np.random.default_rng(seed)
         self._cloud_rng = np.random.default_rng(None if seed is None else [seed, 1])
+        self._perturb_rng = np.random.default_rng(None if seed is None else [seed, 2])
 
     def reset(self) -> dict[str, np.ndarray]:
-        """Arms at home, hands open, task objects sampled from the seeded generator."""
+        """Arms at home, hands open, task objects sampled from the seeded generator (and the
+        env's perturbation factors drawn for the episode)."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         for side in SIDES:
             d.qpos[self._arm_qpos_adr[side]] = PANDA_HOME_QPOS
             d.ctrl[self._arm_act[side]] = PANDA_HOME_QPOS
             d.ctrl[self._hand_act[side]] = 0.0
-        self.task.sample(self._rng, m, d)
+        changes = self._changes
+        if changes is None:
+            self.task.sample(self._rng, m, d)
+        else:  # the same draws, the objects' ranges scaled; then the model perturbed
+            self.task.sample(changes.task_draws(self._rng), m, d)  # type: ignore[arg-type]
+            changes.apply(m, d, self._perturb_rng)
         mujoco.mj_forward(m, d)
         self._success = False
         self._n_steps = 0

@@ -6,7 +6,7 @@ task's objects (`dexdash.sim.tasks`) into one model.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -113,14 +113,19 @@ def look_at(
 
 
 def build_model(
-    task: Task, *, robot_visual: str = "meshes"
+    task: Task,
+    *,
+    robot_visual: str = "meshes",
+    add: Callable[[mujoco.MjSpec], None] | None = None,
 ) -> tuple[mujoco.MjSpec, mujoco.MjModel]:
-    """Compile the robot (drawn as `robot_visual` says), the workcell and the task's objects
-    into one model."""
+    """Compile the robot (drawn as `robot_visual` says), the workcell, the task's objects
+    and what `add` adds last (a perturbation's distractors) into one model."""
     spec = robot.new_spec(f"dexdash_{task.name}")
     add_workcell(spec)
     robot.add_bimanual_robot(spec, base_z_m=TABLE_TOP_Z_M)
     if robot_visuals.check_robot_visual(robot_visual) == "meshes":
         robot_visuals.add_robot_meshes(spec, SIDES)
     task.add_objects(spec)
+    if add is not None:
+        add(spec)
     return spec, spec.compile()

@@ -82,7 +82,8 @@ def test_entries_round_trip_and_bad_ones_are_named():
     noise = ObservationNoise(std=0.2, keys=(OBS_EEF_POS,))
     assert transform_to_json(noise) == {"kind": "obs_noise", "std": 0.2, "keys": [OBS_EEF_POS]}
     assert transform_from_json(transform_to_json(noise)) == noise
-    with pytest.raises(SpecError, match="unknown transform kind 'blur'; known: obs_noise"):
+    known = "action_delay, action_noise, obs_noise"
+    with pytest.raises(SpecError, match=f"unknown transform kind 'blur'; known: {known}"):
         transform_from_json({"kind": "blur"})
     with pytest.raises(SpecError, match="no field"):
         transform_from_json({"kind": "obs_noise", "std": 0.1, "sigma": 1})
