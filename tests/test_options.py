@@ -19,7 +19,8 @@ from dexdash.spec import EvalSpec
 
 OPTIONS = {each.name: (each, declared) for each, declared in options_of(EvalSpec)}
 # What each surface has besides the run's options: how the run is driven, not what it is.
-CLI_OWN = {"operator_answers", "server", "no_progress"}  # the terminal's operator, a server
+# the terminal's operator, a server, a robustness run (several runs: the command's, not one run's)
+CLI_OWN = {"operator_answers", "server", "no_progress", "robustness"}
 EVALUATE_OWN = {"agent", "operator", "progress"}  # `agent` is its first argument
 JOB_OWN = {"video", "priority"}  # the server's video layout, the queue's order
 

@@ -31,6 +31,7 @@ from dexdash.jobs import (
     UnknownEpisodeError,
     UnknownJobError,
     UnknownPromptError,
+    UnknownRobustnessError,
     UnknownSweepError,
 )
 from dexdash.robot.errors import RobotConnectionError, RobotError
@@ -69,6 +70,7 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (UnknownPromptError, 404),
     (UnknownSweepError, 404),
     (UnknownDuelError, 404),
+    (UnknownRobustnessError, 404),
     (UnknownArtifactError, 404),
     (ArtifactNameError, 400),
     (AccessRefused, 403),

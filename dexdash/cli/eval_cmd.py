@@ -107,6 +107,11 @@ def run_eval(args: argparse.Namespace) -> int:
         agents = expand_agents(list(args.agent))
     except SpecError as exc:
         args.parser.error(str(exc))
+    if args.robustness is not None and (len(agents) > 1 or args.server is not None):
+        args.parser.error(
+            "--robustness runs one agent here; for a server's, POST /api/robustness "
+            "(or the dashboard's new-job form)"
+        )
     if len(agents) > 1 and args.server is not None:
         return _run_remote_sweep(args, agents)
     args.agent = agents[0]
@@ -127,6 +132,8 @@ def run_eval(args: argparse.Namespace) -> int:
         print(f"dexdash: seed {spec.seed} (pass --seed {spec.seed} to repeat)", file=sys.stderr)
     if len(agents) > 1:
         return _run_sweep(args, spec, agents)
+    if args.robustness is not None:
+        return _run_robustness(args, spec)
     with printed_warnings():
         try:
             result = evaluate_spec(
@@ -158,6 +165,25 @@ def _run_sweep(args: argparse.Namespace, spec: Any, agents: list[str]) -> int:
     return 0
 
 
+def _run_robustness(args: argparse.Namespace, spec: Any) -> int:
+    """`--robustness`: the control and each level on the same seeds; the table on stdout,
+    its JSON to `--json_path`."""
+    from dexdash.errors import SpecError
+    from dexdash.perturbation import parse_levels
+    from dexdash.rollout.robustness import run_robustness
+
+    with printed_warnings():
+        try:
+            grid = parse_levels("--robustness", args.robustness)
+            result = run_robustness(spec, grid, progress=not args.no_progress)
+        except SpecError as exc:
+            args.parser.error(str(exc))
+    print(result.table.text())
+    if spec.json_path is not None:
+        Path(spec.json_path).write_text(json.dumps(result.to_json(), indent=4) + "\n")
+    return 0
+
+
 def add_eval_arguments(ev: argparse.ArgumentParser) -> None:
     from dexdash.options.cli import add_option_flags
     from dexdash.spec import EvalSpec
@@ -177,6 +203,15 @@ def add_eval_arguments(ev: argparse.ArgumentParser) -> None:
         help="run the rollouts as a job of a `dexdash serve` server (a local checkpoint file "
         "is uploaded) and write the outputs here from its results; the token comes from "
         "$DEXDASH_TOKEN",
+    )
+    ev.add_argument(
+        "--robustness",
+        nargs="+",
+        metavar="NAME=V1,V2",
+        help="a robustness run: the agent unperturbed (the control) and under each level of "
+        "each factor, all on the same seeds, tabled with each level's exact McNemar test "
+        "against the control (Holm-corrected); 'default' runs a small grid over every "
+        "factor (dexdash.perturbation.DEFAULT_GRID)",
     )
     ev.add_argument("--no_progress", action="store_true", help="hide the progress bar")
 

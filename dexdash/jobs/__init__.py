@@ -15,6 +15,7 @@ from dexdash.jobs.errors import (
     UnknownEpisodeError,
     UnknownJobError,
     UnknownPromptError,
+    UnknownRobustnessError,
     UnknownSweepError,
 )
 from dexdash.jobs.records import (
@@ -59,6 +60,7 @@ __all__ = [
     "UnknownEpisodeError",
     "UnknownJobError",
     "UnknownPromptError",
+    "UnknownRobustnessError",
     "UnknownSweepError",
     "stats_to_json",
 ]

@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["APPLICATION_ID", "SCHEMA_VERSION", "Database", "sql_list"]
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 # PRAGMA application_id of a dexdash store ("dexd"), so a foreign SQLite file is recognised.
 APPLICATION_ID = 0x64657864
 
@@ -110,6 +110,12 @@ SCHEMA = (
         real INTEGER NOT NULL CHECK (real IN (0, 1)),
         answers TEXT NOT NULL DEFAULT '{}'
     )""",
+    _ROBUSTNESS := """CREATE TABLE robustness (
+        seq INTEGER PRIMARY KEY,
+        id TEXT NOT NULL UNIQUE,
+        created_at REAL NOT NULL,
+        points TEXT NOT NULL
+    )""",
 )
 # What brings a store of version v to v + 1, in the transaction that opens it: a store
 # written by an older dexdash is read as it is and gains what this one records.
@@ -118,6 +124,8 @@ MIGRATIONS = {
     1: ("ALTER TABLE jobs ADD COLUMN decision TEXT", _SWEEPS),
     # 3: blind A/B duels (`dexdash.jobs.duels`).
     2: (_DUELS,),
+    # 4: robustness runs (a control and factor levels, `dexdash.jobs.robustness`).
+    3: (_ROBUSTNESS,),
 }
 
 

@@ -21,6 +21,7 @@ __all__ = [
     "UnknownEpisodeError",
     "UnknownJobError",
     "UnknownPromptError",
+    "UnknownRobustnessError",
     "UnknownSweepError",
 ]
 
@@ -63,6 +64,12 @@ class UnknownDuelError(_NotFound):
     def __init__(self, duel_id: object) -> None:
         self.duel_id = duel_id
         super().__init__(f"unknown duel {duel_id!r}")
+
+
+class UnknownRobustnessError(_NotFound):
+    def __init__(self, run_id: object) -> None:
+        self.run_id = run_id
+        super().__init__(f"unknown robustness run {run_id!r}")
 
 
 class UnknownPromptError(_NotFound):

@@ -44,6 +44,7 @@ from dexdash.jobs.records import (
     new_job,
     verdicts_of,
 )
+from dexdash.jobs.robustness import RobustnessRuns
 from dexdash.jobs.rules import insert_job
 from dexdash.jobs.sweeps import Sweeps
 from dexdash.stats.pairing import Run
@@ -73,6 +74,11 @@ class Store(EpisodeWrites):
     def duels(self) -> Duels:
         """Blind A/B duels of two agents (`dexdash.jobs.duels`)."""
         return Duels(self)
+
+    @functools.cached_property
+    def robustness(self) -> RobustnessRuns:
+        """Robustness runs: a control and factor levels (`dexdash.jobs.robustness`)."""
+        return RobustnessRuns(self)
 
     @functools.cached_property
     def sweeps(self) -> Sweeps:

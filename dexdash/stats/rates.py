@@ -65,6 +65,16 @@ class Rate:
     def ci95(self) -> tuple[float, float]:
         return wilson_interval(self.successes, self.n)
 
+    def as_row(self) -> dict[str, Any]:
+        """`n`, `successes`, `success_rate` and `ci95` (a list), the last two None without
+        episodes: a line of a table of runs."""
+        return {
+            "n": self.n,
+            "successes": self.successes,
+            "success_rate": self.success_rate if self.n else None,
+            "ci95": list(self.ci95) if self.n else None,
+        }
+
     def as_json(self) -> dict[str, Any]:
         """`n`, `successes`, `success_rate` and `ci95`, as the API and the stats files say
         a rate."""

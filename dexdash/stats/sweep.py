@@ -48,14 +48,7 @@ class Standing:
         return self.counts.ci95
 
     def row(self) -> dict[str, Any]:
-        return {
-            "agent": self.agent,
-            "epoch": self.epoch,
-            "n": self.n,
-            "successes": self.successes,
-            "success_rate": self.rate if self.n else None,
-            "ci95": list(self.ci95) if self.n else None,
-        }
+        return {"agent": self.agent, "epoch": self.epoch, **self.counts.as_row()}
 
 
 @dataclass(frozen=True)

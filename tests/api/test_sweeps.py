@@ -3,23 +3,11 @@ the best named and tested against the runner-up; all or nothing when an agent is
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import torch
 
 from dexdash.policy.agents.files import demo_checkpoint_path
-from tests.helpers.server import wait_for_job
-
-
-def _wait(client, sweep_id: str, timeout_s: float = 240.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        sweep = client.get(f"/api/sweeps/{sweep_id}").json()
-        if sweep["status"] not in ("queued", "running"):
-            return sweep
-        time.sleep(0.2)
-    raise AssertionError(f"sweep {sweep_id} still {sweep['status']} after {timeout_s} s")
+from tests.helpers.server import wait_for_group, wait_for_job
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +28,7 @@ def test_a_sweep_runs_every_agent_on_the_same_seeds_in_epoch_order(client, epoch
     body = {"agents": epochs, "env": "lift_box", "n_rollouts": 3, "horizon": 4, "seed": 11}
     reply = client.post("/api/sweeps", json=body)
     assert reply.status_code == 201, reply.text
-    sweep = _wait(client, reply.json()["id"])
+    sweep = wait_for_group(client, f"/api/sweeps/{reply.json()['id']}")
     assert sweep["status"] == "completed" and sweep["seed"] == 11
     assert [p["epoch"] for p in sweep["points"]] == [10, 20, 30]
     assert [p["agent"] for p in sweep["points"]] == [epochs[1], epochs[2], epochs[0]]
@@ -65,7 +53,7 @@ def test_the_best_is_named_and_tested_against_the_runner_up(client, hold_dataset
             "n_rollouts": 4, "horizon": 200}  # fmt: skip
     reply = client.post("/api/sweeps", json=body)
     assert reply.status_code == 201, reply.text
-    sweep = _wait(client, reply.json()["id"])
+    sweep = wait_for_group(client, f"/api/sweeps/{reply.json()['id']}")
     assert isinstance(sweep["seed"], int)  # drawn once, for both
     assert [p["agent"] for p in sweep["points"]] == body["agents"]  # no epochs: as given
     best, runner_up = sweep["best"], sweep["runner_up"]

@@ -152,6 +152,17 @@ def wait_for_job(client: httpx.Client, job_id: str, timeout_s: float = 30.0) -> 
     return wait_for(finished, timeout_s, f"job {job_id} to finish")
 
 
+def wait_for_group(client: httpx.Client, path: str, timeout_s: float = 240.0) -> dict:
+    """A group of jobs (`/api/sweeps/{id}`, `/api/robustness/{id}`) once it is neither
+    queued nor running."""
+
+    def finished() -> dict | None:
+        group = client.get(path).json()
+        return None if group["status"] in ("queued", "running") else group
+
+    return wait_for(finished, timeout_s, f"{path} to finish")
+
+
 @dataclass
 class EventReader:
     """Reads `GET /api/events` in a thread; `events` holds (type, data) in order."""

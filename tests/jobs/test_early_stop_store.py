@@ -139,6 +139,7 @@ def test_a_version_1_store_is_migrated_in_place_and_keeps_its_jobs(tmp_path: Pat
     conn.execute("ALTER TABLE jobs DROP COLUMN decision")
     conn.execute("DROP TABLE sweeps")
     conn.execute("DROP TABLE duels")
+    conn.execute("DROP TABLE robustness")
     conn.execute("PRAGMA user_version = 1")
     conn.commit()
     conn.close()
@@ -150,7 +151,7 @@ def test_a_version_1_store_is_migrated_in_place_and_keeps_its_jobs(tmp_path: Pat
         _run(s, job_id, [True] * 8)
         assert s.get_job(job_id).decision["decided"] == "above"
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-    assert {"sweeps", "duels"} <= tables
+    assert {"sweeps", "duels", "robustness"} <= tables
     conn.close()

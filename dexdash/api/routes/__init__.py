@@ -14,6 +14,7 @@ from dexdash.api.routes import (
     operator,
     reports,
     robot,
+    robustness,
     sweeps,
     system,
     viewer,
@@ -33,6 +34,7 @@ api_router.include_router(compare.router)
 api_router.include_router(sweeps.router)
 api_router.include_router(reports.router)
 api_router.include_router(duels.router)
+api_router.include_router(robustness.router)
 api_router.include_router(leaderboard.router)
 api_router.include_router(viewer.router)
 api_router.include_router(events.router)

@@ -37,6 +37,13 @@ router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 _ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
 
 
+def cancel_unfinished(store: Store, job_ids: list[str]) -> None:
+    """Cancel a group's jobs that have not finished (what finished is kept)."""
+    for job_id in job_ids:
+        if not store.get_job(job_id).finished:
+            store.cancel_job(job_id)
+
+
 def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
     jobs = {m.job_id: store.get_job(m.job_id) for m in sweep.members}
     name = (lambda agent: agent) if trusted else redact_text
@@ -125,7 +132,5 @@ def get_sweep(sweep_id: str, store: StoreDep, trusted: TrustedDep) -> SweepPubli
 def cancel_sweep(sweep_id: str, store: StoreDep) -> SweepPublic:
     """Cancel the sweep's unfinished jobs (what finished is kept)."""
     sweep = store.sweeps.get(sweep_id)
-    for member in sweep.members:
-        if not store.get_job(member.job_id).finished:
-            store.cancel_job(member.job_id)
+    cancel_unfinished(store, [m.job_id for m in sweep.members])
     return _public(store, sweep, trusted=True)
