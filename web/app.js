@@ -6,10 +6,11 @@ import { api, setupTokenButton } from "./api.js";
 import { followHealth } from "./health.js";
 import { showCompare } from "./compare.js";
 import { showLeaderboard } from "./leaderboard.js";
+import { loadRobustness, robustnessJobChanged, showRobustness } from "./robustness.js";
 import { loadSweeps, showSweep, sweepJobChanged } from "./sweeps.js";
 import { showView } from "./views.js";
 import { $, debounce } from "./dom.js";
-import { createJob, loadForm, setSweepMode, showTask, submitJob } from "./form.js";
+import { createJob, loadForm, setRobustnessMode, setSweepMode, showTask, submitJob } from "./form.js";
 import { cancelJob, loadArtifacts, loadEpisodes, loadJobs, refreshJob, renderJobs, selectJob } from "./jobs.js";
 import { loadPrompt, robotCall, robotOf, setupSoundToggle } from "./operator.js";
 import { state } from "./state.js";
@@ -39,6 +40,7 @@ function connectEvents() {
   source.addEventListener("job", (e) => {
     const data = JSON.parse(e.data);
     sweepJobChanged(data.id);
+    robustnessJobChanged(data.id);
     const job = state.jobs.get(data.id);
     if (!job) {
       refreshJob(data.id);
@@ -72,6 +74,7 @@ async function start() {
     $("#upload-row").hidden = e.target.multiple || e.target.value !== "__upload__";
   });
   $("#sweep-mode").addEventListener("change", (e) => setSweepMode(e.target.checked));
+  $("#robustness-mode").addEventListener("change", (e) => setRobustnessMode(e.target.checked));
   $("#task-select").addEventListener("change", showTask);
   $("#detail-cancel").addEventListener("click", () => state.selected && cancelJob(state.selected));
   $("#estop-button").addEventListener("click", () => robotOf(state.selected) && robotCall("estop", ""));
@@ -81,7 +84,7 @@ async function start() {
     showView("job");
     if (state.selected && state.view === "job") selectJob(state.selected);
   };
-  for (const button of ["#compare-close", "#sweep-close", "#leaderboard-close"]) $(button).addEventListener("click", closeView);
+  for (const button of ["#compare-close", "#sweep-close", "#robustness-close", "#leaderboard-close"]) $(button).addEventListener("click", closeView);
   $("#leaderboard-button").addEventListener("click", () => showLeaderboard());
   $("#leaderboard-task").addEventListener("change", (e) => showLeaderboard(e.target.value));
   setupTokenButton();
@@ -92,12 +95,13 @@ async function start() {
     $("#demo-offer").hidden = false;
     $("#demo-run").onclick = () => createJob(demo.job);
   }
-  await Promise.all([loadJobs(), loadSweeps()]);
-  // A link may name what to show: ?job=ID, ?sweep=ID or ?leaderboard=TASK.
+  await Promise.all([loadJobs(), loadSweeps(), loadRobustness()]);
+  // A link may name what to show: ?job=ID, ?sweep=ID, ?robustness=ID or ?leaderboard=TASK.
   const query = new URLSearchParams(location.search);
   const wanted = query.get("job");
   if (wanted && state.jobs.has(wanted)) await selectJob(wanted);
   else if (query.get("sweep")) await showSweep(query.get("sweep"));
+  else if (query.get("robustness")) await showRobustness(query.get("robustness"));
   else if (query.get("leaderboard")) await showLeaderboard(query.get("leaderboard"));
   connectEvents();
 }

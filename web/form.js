@@ -3,6 +3,7 @@
 import { api } from "./api.js";
 import { $, $$, el } from "./dom.js";
 import { selectJob } from "./jobs.js";
+import { loadRobustness, parseFactors, showRobustness } from "./robustness.js";
 import { loadSweeps, showSweep } from "./sweeps.js";
 import { state } from "./state.js";
 
@@ -72,7 +73,20 @@ export function setSweepMode(on) {
   agent.size = on ? Math.min(8, agent.options.length - 1) : 0;
   $("#upload-row").hidden = on || agent.value !== "__upload__";
   $("#sweep-hint").hidden = !on;
-  $("#submit-job").textContent = on ? "Queue sweep" : "Queue job";
+  if (on) $("#robustness-mode").checked = false;
+  $("#factors-row").hidden = on || !$("#robustness-mode").checked;
+  $("#submit-job").textContent = on ? "Queue sweep" : $("#robustness-mode").checked ? "Queue robustness run" : "Queue job";
+}
+
+/** Robustness mode: the form queues a robustness run (POST /api/robustness): the control
+ * and each level of the factors given, on the same seeds. */
+export function setRobustnessMode(on) {
+  if (on && $("#sweep-mode").checked) {
+    $("#sweep-mode").checked = false;
+    setSweepMode(false);
+  }
+  $("#factors-row").hidden = !on;
+  $("#submit-job").textContent = on ? "Queue robustness run" : "Queue job";
 }
 
 function clearErrors() {
@@ -169,6 +183,10 @@ export async function submitJob(event) {
     agent = await uploadCheckpoint();
     if (!agent) return;
   }
+  if ($("#robustness-mode").checked) {
+    await createRobustness({ ...formBody(agent), factors: parseFactors($("#factors-input").value) });
+    return;
+  }
   await createJob(formBody(agent));
 }
 
@@ -193,6 +211,19 @@ async function createSweep(body) {
     await loadSweeps();
     await showSweep(sweep.id);
     return sweep;
+  } catch (err) {
+    showApiError(err);
+    return null;
+  }
+}
+
+async function createRobustness(body) {
+  try {
+    const run = await api("POST", "/api/robustness", { json: body });
+    $("#demo-offer").hidden = true;
+    await loadRobustness();
+    await showRobustness(run.id);
+    return run;
   } catch (err) {
     showApiError(err);
     return null;

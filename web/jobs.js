@@ -147,6 +147,7 @@ function renderDetail(job) {
     ["horizon", spec.horizon],
     ["seed", spec.seed],
     ["denoising steps", spec.dp_eval_steps],
+    ["perturbation", perturbation(spec.env_args?.env_kwargs?.perturb)],
     ["real robot", job.real ? "yes" : null],
   ];
   $("#detail-spec").replaceChildren(...parts.filter(([, v]) => v !== null && v !== undefined).map(([k, v]) => el("span", {}, el("b", { text: `${k} ` }), String(v))));
@@ -162,6 +163,13 @@ function renderDetail(job) {
   error.hidden = !job.error;
   error.textContent = job.error || "";
   renderJobPlots(job, state.episodes);
+}
+
+/** A job's perturbation factors as text (`friction_scale=0.5, distractors=3`), or null. */
+function perturbation(perturb) {
+  const entries = Object.entries(perturb || {});
+  if (!entries.length) return null;
+  return entries.map(([name, value]) => `${name}=${typeof value === "object" ? JSON.stringify(value) : value}`).join(", ");
 }
 
 export async function loadEpisodes() {

@@ -264,9 +264,10 @@ export function histogram(box, { label, values, xLabel, integer = false, unit = 
 /**
  * Intervals along a horizontal axis of `points` `{x, name, value, lo, hi, tip}`: at their
  * numeric `x`, or one after another named by `name` when `named`; joined by a line. The
- * point whose `best` is true is ringed and labelled "best". The vertical axis is 0..1.
+ * point whose `best` is true is ringed and labelled "best"; `reference` {value, label} a
+ * dashed level line (a control's rate). The vertical axis is 0..1.
  */
-export function intervalSeries(box, { label, points, xLabel, yLabel, named = false }) {
+export function intervalSeries(box, { label, points, xLabel, yLabel, named = false, reference = null }) {
   chart(box, {
     label,
     height: 240,
@@ -296,6 +297,7 @@ export function intervalSeries(box, { label, points, xLabel, yLabel, named = fal
         axisX(root, { x, ticks, format: tickFormat(ticks), y: bottom, left, right, top, label: xLabel, grid: false });
       }
       const at = (p, i) => (named ? x(i) : x(p.x));
+      if (reference) referenceLine(root, { y: y(reference.value), label: reference.label, left, right, top });
       const shown = points.map((p, i) => [p, i]).filter(([p]) => p.value !== null);
       if (shown.length > 1) {
         root.append(svg("path", { class: "trend", d: shown.map(([p, i], k) => `${k ? "L" : "M"}${at(p, i)},${y(p.value)}`).join("") }));
@@ -311,6 +313,14 @@ export function intervalSeries(box, { label, points, xLabel, yLabel, named = fal
       });
     },
   });
+}
+
+/** A dashed level line across the plot at `y`, labelled at its right end. */
+function referenceLine(root, { y, label, left, right, top }) {
+  root.append(
+    svg("line", { class: "ref", x1: left, x2: right, y1: y, y2: y }),
+    svg("text", { class: "ref-label", x: right - 4, y: y > top + 14 ? y - 5 : y + 13, "text-anchor": "end" }, label),
+  );
 }
 
 /**
@@ -344,11 +354,7 @@ export function bandOverEpisodes(box, { label, history, nMax, xLabel, yLabel, re
           svg("path", { class: "band-edge", d: `M${lower.join("L")}` }),
         );
       }
-      const ry = y(reference.value);
-      root.append(
-        svg("line", { class: "ref", x1: left, x2: right, y1: ry, y2: ry }),
-        svg("text", { class: "ref-label", x: right - 4, y: ry > top + 14 ? ry - 5 : ry + 13, "text-anchor": "end" }, reference.label),
-      );
+      referenceLine(root, { y: y(reference.value), label: reference.label, left, right, top });
       if (decision) {
         const dx = x(decision.n);
         root.append(

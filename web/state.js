@@ -10,9 +10,11 @@ export const state = {
   promptNote: "",
   promptRequests: 0, // GET .../prompt requests sent: only the newest one's answer is shown
   compare: new Set(),
-  view: "job", // what the right column shows: job, compare, sweep or leaderboard (views.js)
+  view: "job", // what the right column shows: job, compare, sweep, robustness or leaderboard (views.js)
   sweeps: new Map(), // id -> sweep (as GET /api/sweeps returns it)
   sweep: null, // the sweep shown
+  robustnessRuns: new Map(), // id -> robustness run (as GET /api/robustness returns it)
+  robustness: null, // the robustness run shown
   tasks: null,
   jobFields: null, // the job request's fields (OpenAPI): the form's bounds
   viewer: null,

@@ -1,11 +1,12 @@
-// Which view the right column shows: a job, a comparison, a sweep or a leaderboard.
+// Which view the right column shows: a job, a comparison, a sweep, a robustness run or a
+// leaderboard.
 
 import { $ } from "./dom.js";
 import { state } from "./state.js";
 
-const VIEWS = { job: "#job-detail", compare: "#compare-view", sweep: "#sweep-view", leaderboard: "#leaderboard-view" };
+const VIEWS = { job: "#job-detail", compare: "#compare-view", sweep: "#sweep-view", robustness: "#robustness-view", leaderboard: "#leaderboard-view" };
 
-/** Show view `name` (job, compare, sweep or leaderboard) and hide the others. */
+/** Show view `name` (job, compare, sweep, robustness or leaderboard) and hide the others. */
 export function showView(name) {
   state.view = name;
   for (const [key, selector] of Object.entries(VIEWS)) {
