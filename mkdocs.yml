@@ -78,6 +78,7 @@ nav:
   - How-to guides:
       - Record demos and train: how-to/collect-and-train.md
       - Evaluate a robomimic or DexCap checkpoint: how-to/evaluate-checkpoint.md
+      - Robustness under perturbations: how-to/robustness.md
       - Vision policies: how-to/vision-policies.md
       - Train with LeRobot, evaluate in dexdash: how-to/lerobot.md
       - Evaluate a policy served elsewhere: how-to/policy-servers.md

@@ -119,7 +119,7 @@ class RobustnessTable:
             f"p: exact McNemar of each level against the control on the same seeds, "
             f"Holm-corrected across the {len(self.rows)} rows; * differs at {ALPHA}"
         )
-        return "\n".join(lines)
+        return "\n".join(line.rstrip() for line in lines)
 
 
 def _counts(rate: Rate) -> str:

@@ -159,3 +159,16 @@ def test_a_real_robot_takes_no_perturbation():
             "expert", env="lift_box", n_rollouts=1, env_kwargs={"real": True},
             perturb={"light_scale": 2.0}, progress=False,
         )  # fmt: skip
+
+
+def test_the_factor_reference_lists_every_factor_with_its_range_and_the_default_grid():
+    from pathlib import Path
+
+    page = (Path(__file__).parents[2] / "docs" / "how-to" / "robustness.md").read_text()
+    for factor in FACTORS.values():
+        rows = [line for line in page.splitlines() if line.startswith(f"| `{factor.name}` | ")]
+        row = next(line for line in rows if " to " in line)
+        assert f"{factor.low:g} to {factor.high:g}" in row, row
+        assert f"| {factor.where} |" in row, row
+    for name, levels in DEFAULT_GRID.items():
+        assert f"| `{name}` | {', '.join(f'{v:g}' for v in levels)} |" in page, name
