@@ -322,14 +322,11 @@ class EvalSpec:
     wandb_run_path: str | None = tracker_option("with wandb: resume ENTITY/PROJECT/RUN_ID")
     perturb: dict[str, Any] = option(
         default_factory=dict,
-        help="perturb every episode: NAME=VALUE (repeatable) of a factor such as "
-        "friction_scale=0.5 or distractors=3, drawn from each episode's seed (an unknown NAME "
-        "lists the factors and their ranges)",
-        check=check_perturb,
-        server=Server(json_type=dict[str, Any]),
-        metavar="NAME=VALUE",
-        action="append",
-    )
+        help="perturb every episode: NAME=VALUE (repeatable), e.g. friction_scale=0.5, drawn "
+        "from each episode's seed (an unknown NAME lists the factors and their ranges)",
+        check=check_perturb, server=Server(json_type=dict[str, Any]),
+        metavar="NAME=VALUE", action="append",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         for each, declared in options_of(type(self)):
