@@ -21,9 +21,11 @@ from dexdash.contract import CAMERAS
 from dexdash.errors import SpecError
 from dexdash.options import values
 from dexdash.options.option import Count, FilePath, Key, Rate, Server, Switch, option, options_of
+from dexdash.options.rules import check_outputs, check_together
 from dexdash.options.values import json_object, parse_device
+from dexdash.perturbation import check_perturb
 from dexdash.sim.options import MAX_CAMERA_SIZE, MAX_SEED
-from dexdash.trackers.destination import check_tracker_options, destinations_option, tracker_option
+from dexdash.trackers.destination import destinations_option, tracker_option
 
 if TYPE_CHECKING:
     from dexdash.rollout.timing import TimingModel
@@ -335,6 +337,13 @@ class EvalSpec:
             Key("--realtime", "realtime", "charge each request's wall time", cli_type=None),
         ),
     )
+    perturb: dict[str, Any] = option(
+        default_factory=dict,
+        help="perturb every episode: NAME=VALUE (repeatable), e.g. friction_scale=0.5, drawn "
+        "from each episode's seed (an unknown NAME lists the factors and their ranges)",
+        check=check_perturb, server=Server(json_type=dict[str, Any]),
+        metavar="NAME=VALUE", action="append",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         for each, declared in options_of(type(self)):
@@ -344,56 +353,7 @@ class EvalSpec:
 
     def _check_together(self) -> None:
         """The rules between options (each option's own are its check)."""
-        check_tracker_options(self)
-        served = [
-            f"--{n}"
-            for n in ("policy_obs_map", "policy_action_horizon")
-            if getattr(self, n) is not None
-        ]
-        if served and not self.agent.startswith(("ws://", "wss://")):
-            raise SpecError(
-                f"{' and '.join(served)} only apply to a policy server agent (ws://HOST:PORT, "
-                f"wss://...); --agent is {self.agent!r}"
-            )
-        if self.render and self.video_path is not None:
-            raise SpecError(
-                "--render and --video_path are mutually exclusive (as in run_trained_agent.py): "
-                "--render shows the rollouts live, --video_path writes them to a file; "
-                "pick one"
-            )
-        if self.real_requested and (self.batch_size or 1) > 1:
-            raise SpecError(
-                f"--batch_size {self.batch_size}: a real robot runs one episode at a time; "
-                "drop --batch_size (or give 1)"
-            )
-        if self.real_requested and self.timing is not None:
-            raise SpecError("--timing: a real robot's latency is real; drop the timing model")
-        if self.robot is not None and not self.env_kwargs.get("real", True):
-            raise SpecError(
-                f'--robot {self.robot} drives a real robot; drop "real": false from --env_kwargs'
-            )
-        if self.writes_video:
-            odd = [
-                f"--{n} {getattr(self, n)}"
-                for n in ("camera_height", "camera_width")
-                if getattr(self, n) % 2
-            ]
-            if odd:
-                raise SpecError(
-                    f"video frames need even sizes (H.264, yuv420p); got {', '.join(odd)}"
-                )
-        if self.hz is not None:
-            unused = [
-                f"--{n}"
-                for n in ("video_path", "per_episode_video", "dataset_path")
-                if getattr(self, n)
-            ]
-            if unused:
-                raise SpecError(
-                    f"--hz measures the action rate without stepping the env, so nothing would "
-                    f"be written to {', '.join(unused)}; drop them (--json_path still gets the "
-                    "measured rate)"
-                )
+        check_together(self)
 
     @property
     def writes_video(self) -> bool:
@@ -431,29 +391,4 @@ class EvalSpec:
 
     def check_outputs(self) -> None:
         """Raise SpecError for output paths that cannot be written (before any rollout)."""
-        for name in ("video_path", "dataset_path", "json_path", "error_path"):
-            path = getattr(self, name)
-            if path is None:
-                continue
-            if path.is_dir():
-                raise SpecError(f"--{name} {path} is a directory; expected a file path")
-            if not path.parent.is_dir():
-                raise SpecError(f"--{name} {path}: parent directory {path.parent} does not exist")
-        from dexdash.policy.agents.ref import AgentRef
-
-        ref = AgentRef.parse(self.agent)
-        if (
-            ref.kind == "replay"
-            and self.dataset_path is not None
-            and Path(ref.target).resolve() == self.dataset_path.resolve()
-        ):
-            raise SpecError(
-                f"--dataset_path {self.dataset_path} is the dataset the agent replays; "
-                "the rollout file replaces it, so write the rollouts elsewhere"
-            )
-        video_dir = self.per_episode_video
-        if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
-            raise SpecError(
-                f"--per_episode_video {video_dir} is a file; expected a directory "
-                "(it is created if missing)"
-            )
+        check_outputs(self)
