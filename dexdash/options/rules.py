@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dexdash.errors import SpecError
-from dexdash.trackers.destination import check_tracker_options
 
 if TYPE_CHECKING:
     from dexdash.spec import EvalSpec
@@ -17,6 +16,9 @@ __all__ = ["check_outputs", "check_together"]
 
 def check_together(spec: EvalSpec) -> None:
     """Raise SpecError where options that are each valid cannot go together."""
+    # Imported here: the trackers' option declarations build on dexdash.options.
+    from dexdash.trackers.destination import check_tracker_options
+
     check_tracker_options(spec)
     served = [
         f"--{n}"
