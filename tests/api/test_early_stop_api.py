@@ -56,3 +56,27 @@ def test_bad_rules_are_422s_that_say_what_is_allowed(client):
     reply = client.post("/api/jobs", json={**BASE, "seed": 2, "early_stop": {"versus": other}})
     assert reply.status_code == 422
     assert "both need the same task and seed" in reply.text
+
+
+def test_a_timed_job_is_stopped_against_and_compared_with_a_plain_one(client):
+    # The expert answers one action per call: at 400 ms a call it holds its last command
+    # for 8 steps of every 9 and never lifts the box (at 0 ms it always does).
+    plain = _done(client, {**BASE, "seed": 9, "horizon": 200})
+    timed = _done(
+        client,
+        {
+            **BASE,
+            "horizon": 200,
+            "timing": {"latency_ms": 400},
+            "early_stop": {"versus": plain["id"]},
+        },
+    )
+    assert timed["spec"]["timing"]["latency_ms"] == 400 and timed["spec"]["seed"] == 9
+    assert timed["decision"]["decided"] == "worse" and timed["decision"]["decided_at"] == 8
+    assert timed["stats"]["Latency_Model"] == "latency 400 ms"
+    assert timed["stats"]["Stalled_Steps"] > 0 and "Latency_Model" not in plain["stats"]
+    data = client.get("/api/compare", params={"job": [plain["id"], timed["id"]]}).json()
+    (pair,) = data["pairs"]
+    n = timed["progress"]["completed"]
+    assert pair["test"] == "mcnemar_exact" and pair["n_pairs"] == n
+    assert pair["discordant"] == [n, 0] and pair["significant"] is True
