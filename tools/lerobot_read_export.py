@@ -14,6 +14,14 @@ pins torch < 2.11): run this in a virtual environment of its own,
     HF_HUB_OFFLINE=1 $V/python tools/lerobot_read_export.py tests/fixtures/lerobot/dataset \
         --source tests/fixtures/lerobot/source.hdf5 --json tests/fixtures/lerobot/lerobot_read.json
 
+The source, `tests/fixtures/lerobot/source.hdf5`, is a tiny collect whose second episode an
+operator relabelled a success:
+
+    dexdash collect --task lift_box --n 2 --seed 0 --horizon 12 --keep_failed \
+        --camera_names agentview --camera_height 32 --camera_width 32 --out source.hdf5
+    python -c "import h5py; a = h5py.File('source.hdf5', 'r+')['data/demo_1'].attrs; \
+        a['success'] = True; a['label_source'] = 'operator'; a['labelled_by'] = 'operator:alice'"
+
 (torchvision 0.29 has no `VideoReader`, so LeRobot's default decoder, torchcodec, reads
 the videos.) It exits non-zero, naming the difference, when LeRobot reads anything other
 than the source holds: the features and their shapes, the number of episodes and frames,
