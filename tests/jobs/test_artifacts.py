@@ -37,8 +37,10 @@ def test_an_episode_file_carries_its_label_history_and_a_relabel_rewrites_it(tmp
             f["data/demo_0/actions"][()], outcome.result.trajectory.actions
         )
     assert attrs["seed"] == plan.episode_seed(0) and attrs["labelled_by"] == "w0"
+    # No tags, progress or note were given with this label: the entry says so.
     assert json.loads(attrs["label_history"]) == [{"label": first.label, "source": "auto",
-                                                   "by": "w0", "at": 1.5}]  # fmt: skip
+                                                   "by": "w0", "at": 1.5, "tags": [],
+                                                   "progress": None, "note": None}]  # fmt: skip
 
     store.claim_next_episode("w0")
     store.complete_episode(job.id, 0, worker="w0", stats={}, success=first.label,

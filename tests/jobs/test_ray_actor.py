@@ -27,7 +27,7 @@ def test_a_batch_on_an_actor_steps_its_envs_on_the_cpus_it_was_given(monkeypatch
             pools.append(max_workers)
             super().__init__(max_workers, **kwargs)
 
-    monkeypatch.setattr("dexdash.rollout.episode.ThreadPoolExecutor", CountingPool)
+    monkeypatch.setattr("dexdash.rollout.batch.ThreadPoolExecutor", CountingPool)
     plan = RunPlan(
         agent="expert", algo_name="expert", env_args=ENV_ARGS, horizon=5, seed=3,
         n_rollouts=4, batch_size=4,

@@ -143,7 +143,8 @@ def test_distractors_stand_on_the_table_clear_of_the_task_object(control):
 
 
 def test_pose_scale_widens_the_same_draws_about_the_range_centre(control):
-    centre = np.array([np.mean(LiftBox.x_range_m), np.mean(LiftBox.y_range_m)])
+    region = LiftBox.region
+    centre = np.array([np.mean(region.x_range_m), np.mean(region.y_range_m)])
     wide, narrow = perturbed(object_pose_scale=2.0), perturbed(object_pose_scale=0.0)
     for seed in (1, 2, 3):
         want = reset(control, seed)[OBS_OBJECT_POS][:2]
