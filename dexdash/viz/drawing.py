@@ -114,9 +114,12 @@ def draw_replay(
         view.hide_cloud()
     view.drawn = identity
     view.drawn_at_s = now_s
-    # State t is the state after t steps; rewards[t] is the reward of step t + 1.
-    earned = recording.rewards[:index]
-    last_reward = float(earned[-1]) if index else 0.0
+    # State t is the state after t steps; rewards[t] is the reward of step t + 1. The state
+    # after the last step is not stored (robomimic's layout), so the last stored state also
+    # counts the last step's reward: the step that ends a successful episode.
+    last_state = index == len(recording) - 1
+    earned = recording.rewards if last_state else recording.rewards[:index]
+    last_reward = float(earned[-1]) if len(earned) else 0.0
     verdict = {None: "not stored", True: "success", False: "failure"}[recording.success]
     view.set_overlay(
         f"{head} · {recording.view_model.task}\n\n"

@@ -147,6 +147,10 @@ def test_replay_moves_bodies_through_the_recorded_states(viewer, connect, runs_d
         # Every body (arms, hands, box) where recorded state `index` has it.
         client.wait_for(lambda c, i=index: _shows_state(c, expected[i]))
         client.wait_for(lambda c, i=index: f"step {i} of {n}" in c.overlay())
+        if index == n - 1:  # the last stored state counts the step that ended the episode
+            assert "success so far: yes" in client.overlay()
+        if index == 0:
+            assert "success so far: no" in client.overlay()
 
     # Play again at 4x from state 0: every pose shown is a recorded one, in order, to the end.
     with client.lock:
