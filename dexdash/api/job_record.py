@@ -1,5 +1,5 @@
-"""A server job, or a sweep of jobs, as the record that trackers, reports and CSV tables
-read (`dexdash.trackers.record`)."""
+"""A server job, a sweep of jobs or a robustness run of jobs, as the record that trackers,
+reports and CSV tables read (`dexdash.trackers.record`, `dexdash.trackers.robustness`)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,21 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dexdash.trackers.record import MAX_VIDEOS, EpisodeRow, RunRecord, SweepRecord
+from dexdash.trackers.robustness import RobustnessRecord
 
 if TYPE_CHECKING:
     from dexdash.jobs import JobRow
+    from dexdash.jobs.robustness import RobustnessRow
     from dexdash.jobs.store import Store
     from dexdash.jobs.sweeps import SweepRow
+    from dexdash.stats.robustness import RobustnessTable
 
-__all__ = ["record_of_job", "record_of_sweep_jobs"]
+__all__ = [
+    "record_of_job",
+    "record_of_robustness_jobs",
+    "record_of_sweep_jobs",
+    "robustness_table_of",
+]
 
 
 def record_of_job(store: Store, job: JobRow, runs_dir: Path) -> RunRecord:
@@ -82,4 +90,37 @@ def record_of_sweep_jobs(store: Store, sweep: SweepRow, runs_dir: Path) -> Sweep
         points=tuple(points),
         best=None if verdict is None else verdict.best.agent,
         comparison=None if verdict is None else verdict.comparison(),
+    )
+
+
+def robustness_table_of(store: Store, run: RobustnessRow) -> RobustnessTable:
+    """The run's table as its jobs are now: each level's completed episodes against the
+    control's (`dexdash.stats.robustness.robustness_table`)."""
+    from dexdash.stats.robustness import robustness_table
+
+    control, *levels = run.members
+    return robustness_table(
+        store.verdicts(control.job_id),
+        [(str(m.factor), m.level, store.verdicts(m.job_id)) for m in levels],
+    )
+
+
+def record_of_robustness_jobs(store: Store, run: RobustnessRow, runs_dir: Path) -> RobustnessRecord:
+    """A server robustness run: the control's job with a row per level (each with its
+    job's id), and a record per level's job."""
+    from dataclasses import replace
+
+    control, *levels = run.members
+    table = robustness_table_of(store, run).to_json()
+    rows = tuple(
+        {**row, "job_id": member.job_id} for member, row in zip(levels, table["rows"], strict=True)
+    )
+    record = record_of_job(store, store.get_job(control.job_id), runs_dir)
+    settings = {**record.settings, "robustness": run.id}
+    return RobustnessRecord(
+        run=replace(record, name=run.id, settings=settings, robustness=rows),
+        levels=tuple(
+            (str(m.factor), m.level, record_of_job(store, store.get_job(m.job_id), runs_dir))
+            for m in levels
+        ),
     )

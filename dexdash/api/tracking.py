@@ -2,6 +2,9 @@
 destination once it has ended, from a thread of its own, so that a tracker that is down
 never fails or holds up a job.
 
+A robustness run is also logged as a whole once its last job ends: its control's job with a
+row per factor level (`dexdash.trackers.robustness`).
+
 A destination that fails is warned about once (and once more when it is back), and the job
 is tried again later, with a backoff of its own per destination (`RETRY_S`, doubling up to
 `MAX_RETRY_S`); `/api/health` shows each destination's state. The jobs logged are those
@@ -17,10 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from dexdash.api.job_record import record_of_job
+from dexdash.api.job_record import record_of_job, record_of_robustness_jobs
 from dexdash.trackers.destination import Destination
 
 if TYPE_CHECKING:
+    from dexdash.jobs.robustness import RobustnessRow
     from dexdash.jobs.store import Store
     from dexdash.trackers.tracker import TrackerSettings
 
@@ -32,6 +36,8 @@ POLL_S = 1.0  # how often ended jobs are looked for
 RETRY_S = 5.0  # the first wait before a failed destination is tried again
 MAX_RETRY_S = 300.0
 RECENT_JOBS = 200  # the newest jobs looked at on each poll
+RECENT_GROUPS = 20  # the newest robustness runs looked at when a job ends
+ROBUSTNESS = "robustness:"  # a robustness run's item, before its id (a job's is its id)
 
 
 @dataclass(frozen=True)
@@ -105,24 +111,45 @@ class JobTrackers:
                 log.exception("dexdash: the trackers' loop failed; trying again")
 
     def _take_ended_jobs(self) -> None:
+        ended = set()
         for job in self.store.list_jobs(limit=RECENT_JOBS):
-            ended = job.finished and (job.finished_at or 0.0) >= self._since
-            if ended and job.id not in self._seen:
-                self._seen.add(job.id)
-                with self._lock:
-                    for each in self._destinations:
-                        each.due[job.id] = 0.0
+            if job.finished and (job.finished_at or 0.0) >= self._since:
+                ended.add(job.id)
+        new = ended - self._seen
+        if new:
+            new |= {ROBUSTNESS + run.id for run in self._robustness_ended(new)}
+        self._seen |= new
+        with self._lock:
+            for each in self._destinations:
+                each.due.update(dict.fromkeys(sorted(new), 0.0))
 
-    def _log_due(self, each: _Destination) -> None:
+    def _robustness_ended(self, jobs: set[str]) -> list[RobustnessRow]:
+        """The recent robustness runs that one of `jobs` ended and none of whose jobs runs."""
+        return [
+            run
+            for run in self.store.robustness.list(limit=RECENT_GROUPS)
+            if jobs & {m.job_id for m in run.members}
+            and all(self.store.get_job(m.job_id).finished for m in run.members)
+        ]
+
+    def _log(self, item: str, destination: Destination) -> None:
+        """Log one item (a job's id, or `robustness:` and a robustness run's id)."""
         from dexdash.trackers.publish import log_run
 
+        if item.startswith(ROBUSTNESS):
+            run = self.store.robustness.get(item.removeprefix(ROBUSTNESS))
+            record = record_of_robustness_jobs(self.store, run, self.runs_dir).run
+        else:
+            record = record_of_job(self.store, self.store.get_job(item), self.runs_dir)
+        log_run(record, [destination], self.settings)
+
+    def _log_due(self, each: _Destination) -> None:
         now = time.time()
         for job_id in [j for j, at in each.due.items() if at <= now]:
             if self._stop.is_set():
                 return
             try:
-                record = record_of_job(self.store, self.store.get_job(job_id), self.runs_dir)
-                log_run(record, [each.destination], self.settings)
+                self._log(job_id, each.destination)
             except Exception as exc:
                 self._failed(each, job_id, exc)
                 return  # the destination is down: its other jobs wait for the retry too

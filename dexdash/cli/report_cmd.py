@@ -1,5 +1,6 @@
 """`dexdash report`: a run as one self-contained HTML page (`dexdash.report`), from the
-stats JSON of `dexdash eval --json_path`, or from a server's job or sweep."""
+JSON of `dexdash eval --json_path` (a run's, a sweep's or a robustness run's), or from a
+server's job, sweep or robustness run."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "source",
         nargs="?",
-        help="the stats JSON of a `dexdash eval --json_path` run (or, with --server, nothing)",
+        help="the JSON of a `dexdash eval --json_path` run, sweep or robustness run (or, "
+        "with --server, nothing)",
     )
     parser.add_argument("--out", required=True, metavar="HTML", help="the page to write")
     parser.add_argument(
@@ -27,29 +29,43 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     whose = parser.add_mutually_exclusive_group()
     whose.add_argument("--job", metavar="ID", help="with --server: the job's report")
     whose.add_argument("--sweep", metavar="ID", help="with --server: the sweep's report")
+    whose.add_argument(
+        "--robustness", metavar="ID", help="with --server: the robustness run's report"
+    )
 
 
 def run_report(args: argparse.Namespace) -> int:
     from dexdash.report.page import report_page
-    from dexdash.report.sources import record_of_stats_json
+    from dexdash.report.sources import record_of_json
 
     out = Path(args.out)
     if args.server is not None:
-        if args.source is not None or not (args.job or args.sweep):
-            args.parser.error("--server takes --job ID or --sweep ID, and no SOURCE file")
+        which = [
+            (kind, value)
+            for kind, value in (
+                ("jobs", args.job),
+                ("sweeps", args.sweep),
+                ("robustness", args.robustness),
+            )
+            if value
+        ]
+        if args.source is not None or not which:
+            args.parser.error(
+                "--server takes --job ID, --sweep ID or --robustness ID, and no SOURCE file"
+            )
         from dexdash.server_client import ServerClient
 
-        path = f"/api/jobs/{args.job}/report" if args.job else f"/api/sweeps/{args.sweep}/report"
+        kind, value = which[0]
         with ServerClient(args.server) as client:
-            page = client.get_text(path)
+            page = client.get_text(f"/api/{kind}/{value}/report")
     else:
         if args.source is None:
-            args.parser.error("give a stats JSON file, or --server URL with --job or --sweep")
+            args.parser.error(
+                "give an eval JSON file, or --server URL with --job, --sweep or --robustness"
+            )
         source = Path(args.source)
         videos = None if args.videos is None else Path(args.videos)
-        page = report_page(
-            record_of_stats_json(source, videos=videos), title=f"dexdash {source.stem}"
-        )
+        page = report_page(record_of_json(source, videos=videos), title=f"dexdash {source.stem}")
     out.write_text(page)
     print(f"dexdash: wrote {out} ({len(page.encode()) // 1024} KiB)", file=sys.stderr)
     return 0

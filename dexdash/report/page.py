@@ -1,17 +1,19 @@
-"""`report_page`: a run (`RunRecord`) or a sweep (`SweepRecord`) as one self-contained HTML
-page: inline CSS and SVG, poster frames as `data:` URIs linking to the videos, no script and
-no request. The same page is `dexdash report`'s file and `GET /api/jobs/{id}/report`."""
+"""`report_page`: a run (`RunRecord`), a sweep (`SweepRecord`) or a robustness run
+(`RobustnessRecord`) as one self-contained HTML page: inline CSS and SVG, poster frames as
+`data:` URIs linking to the videos, no script and no request. The same page is `dexdash
+report`'s file and `GET /api/jobs/{id}/report`."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from html import escape
 from pathlib import Path
 
 from dexdash.report.posters import poster_uri
 from dexdash.report.svg import histogram, interval_rows, interval_series
 from dexdash.trackers.record import EpisodeRow, RunRecord, SweepRecord
+from dexdash.trackers.robustness import RobustnessRecord, level_text, shown_rows
 
 __all__ = ["report_page"]
 
@@ -30,7 +32,8 @@ th, td { text-align: left; padding: .3rem .5rem; border-bottom: 1px solid #dde1e
 th { background: #f3f5f9; } td.num { text-align: right; }
 .ok { color: #116b35; font-weight: 600; } .fail { color: #a8261b; font-weight: 600; }
 .plots { display: grid; grid-template-columns: repeat(auto-fit, minmax(26rem, 1fr)); gap: 1rem; }
-figure { margin: 0; } figcaption { font-size: .9rem; color: #5b6478; }
+figure { margin: 0; } figure.single { max-width: 36rem; }
+figcaption { font-size: .9rem; color: #5b6478; }
 svg .grid { stroke: #e4e7ee; } svg .axis-line { stroke: #8a93a6; }
 svg .tick { font-size: 11px; fill: #5b6478; } svg .axis { font-size: 12px; fill: #1d2433; }
 svg .bar { fill: #4a6fd8; } svg .dot { fill: #1f3f9c; } svg .whisker { stroke: #1f3f9c;
@@ -42,16 +45,19 @@ pre { background: #f3f5f9; padding: .75rem; overflow-x: auto; font-size: .85rem;
 
 
 def report_page(
-    record: RunRecord | SweepRecord,
+    record: RunRecord | SweepRecord | RobustnessRecord,
     *,
     title: str,
     video_href: VideoHref | None = None,
     video_file: VideoFile | None = None,
 ) -> str:
     """The page of `record`; `video_href` gives each episode's video link and `video_file`
-    its file here (default for both: the row's `video`, a path)."""
+    its file here (default for both: the row's `video`, a path). A robustness run's page
+    is its control's, with the levels' table and plot."""
     href = video_href or (lambda e: e.video)
     file = video_file or (lambda e: None if e.video is None else Path(e.video))
+    if isinstance(record, RobustnessRecord):
+        record = record.run
     body = _sweep(record) if isinstance(record, SweepRecord) else _run(record, href, file)
     return (
         '<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
@@ -82,9 +88,34 @@ def _run(record: RunRecord, href: VideoHref, file: VideoFile) -> str:
     parts.append("<h2>Settings</h2>" + _settings(record))
     parts.append('<h2>Plots</h2><div class="plots">' + _plots(record) + "</div>")
     if record.robustness:
-        parts.append("<h2>Robustness</h2>" + _table([dict(r) for r in record.robustness]))
+        parts.append("<h2>Robustness</h2>" + _robustness(record))
     parts.append("<h2>Episodes</h2>" + _episodes(record, href, file))
     return "".join(parts)
+
+
+def _robustness(record: RunRecord) -> str:
+    """The levels against the control: a plot of every rate with its interval (the
+    control's rate dashed), and the table of the rows."""
+    lo, hi = record.ci95
+    rates = [(f"control {record.n_success}/{record.n}", record.success_rate, lo, hi)]
+    for row in record.robustness:
+        if row.get("success_rate") is not None:
+            row_lo, row_hi = row["interval"]
+            name = f"{row['factor']}={level_text(row['level'])}"
+            rates.append((name, row["success_rate"], row_lo, row_hi))
+    plot = interval_rows(
+        "success rate of the control and each level", rates, reference=record.success_rate
+    )
+    caption = (
+        "Each level ran on the control's seeds; p: exact McNemar test of the level against "
+        "the control on their paired episodes, Holm-adjusted across the levels"
+    )
+    return (
+        f'<figure class="single">{plot}<figcaption>{caption}</figcaption></figure>'
+        + _table(shown_rows(record.robustness))
+        + "<p class='muted'>The episodes below are the control's; the CSV table has every "
+        "level's.</p>"
+    )
 
 
 def _settings(record: RunRecord) -> str:
@@ -215,10 +246,25 @@ def _sweep(sweep: SweepRecord) -> str:
         for r in rows
     ]
     parts.append("<h2>Checkpoints</h2>" + _table(shown))
+    episodes = [
+        {
+            "agent": point.settings.get("agent"),
+            "epoch": "" if point.epoch is None else point.epoch,
+            "#": e.index,
+            "seed": e.seed,
+            "success": "—" if e.success is None else "yes" if e.success else "no",
+            "steps": e.steps,
+            "seconds": f"{e.seconds:.2f}",
+            "error": _last_line(e.error),
+        }
+        for point in sweep.points
+        for e in point.episodes
+    ]
+    parts.append("<h2>Episodes</h2>" + _table(episodes))
     return "".join(parts)
 
 
-def _table(rows: list[dict[str, object]]) -> str:
+def _table(rows: Sequence[Mapping[str, object]]) -> str:
     if not rows:
         return "<p class='muted'>none</p>"
     columns = list(rows[0])

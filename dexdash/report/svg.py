@@ -12,6 +12,7 @@ from html import escape
 __all__ = ["Bin", "bins", "histogram", "interval_rows", "interval_series"]
 
 WIDTH, LEFT, RIGHT, TOP, BOTTOM = 560, 56, 16, 12, 40
+NAME_PX_PER_CHAR = 6.5  # a tick label's width per character, at 11px
 
 
 @dataclass(frozen=True)
@@ -76,19 +77,21 @@ def interval_rows(
     label: str, rows: Sequence[tuple[str, float, float, float]], *, reference: float | None = None
 ) -> str:
     """Rates with their intervals, a row each (`(name, value, lo, hi)`), on [0, 1]; a dashed
-    line at `reference` (an early-stopping target)."""
+    line at `reference` (an early-stopping target, the control's rate). The names' margin
+    is as wide as the longest needs."""
     height = TOP + BOTTOM + 28 * len(rows)
-    span = WIDTH - LEFT - RIGHT
+    left = max([LEFT, *(NAME_PX_PER_CHAR * len(name) + 12 for name, *_ in rows)])
+    span = WIDTH - left - RIGHT
 
     def x(v: float) -> float:
-        return LEFT + span * v
+        return left + span * v
 
     marks = []
     for tick in (0.0, 0.25, 0.5, 0.75, 1.0):
         marks += [_line(x(tick), TOP, x(tick), height - BOTTOM, "grid")]
         marks += [_text(x(tick), height - BOTTOM + 16, _percent(tick))]
     marks.append(
-        _text(LEFT + span / 2, height - 6, "success rate (Wilson 95% interval)", cls="axis")
+        _text(left + span / 2, height - 6, "success rate (Wilson 95% interval)", cls="axis")
     )
     if reference is not None:
         marks.append(_line(x(reference), TOP, x(reference), height - BOTTOM, "reference"))
@@ -99,7 +102,7 @@ def interval_rows(
             _line(x(lo), y - 6, x(lo), y + 6, "whisker"),
             _line(x(hi), y - 6, x(hi), y + 6, "whisker"),
             f'<circle cx="{x(value):.1f}" cy="{y:.1f}" r="5" class="dot"/>',
-            _text(LEFT - 6, y + 4, name, anchor="end"),
+            _text(left - 6, y + 4, name, anchor="end"),
         ]
     return _figure(label, height, marks)
 

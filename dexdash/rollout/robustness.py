@@ -16,7 +16,7 @@ from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.rollout.eval_result import EvalResult
-from dexdash.rollout.sweep import PER_RUN_FILES
+from dexdash.rollout.sweep import NOT_LOGGED, PER_RUN_FILES
 from dexdash.spec import EvalSpec
 from dexdash.stats.robustness import RobustnessTable, robustness_table
 
@@ -60,20 +60,31 @@ class RobustnessResult:
     table: RobustnessTable
 
     def to_json(self) -> dict[str, Any]:
-        return {"seed": self.seed, **self.table.to_json()}
+        """The seed, the table, and every run's per-episode rows (each led by its factor
+        and level, None for the control's)."""
+        runs = [(None, None, self.control), *self.levels]
+        episodes = [
+            {"factor": factor, "level": level, **row}
+            for factor, level, run in runs
+            for row in run.stats.get("episodes", [])
+        ]
+        return {"seed": self.seed, **self.table.to_json(), "episodes": episodes}
 
 
 def run_robustness(
     spec: EvalSpec, grid: Mapping[str, Sequence[Any]], *, progress: bool = True
 ) -> RobustnessResult:
     """Evaluate the control (`spec` as it is) and each level of `grid` ({factor: levels},
-    checked by `dexdash.perturbation.check_grid`) on the same seeds, and table them."""
+    checked by `dexdash.perturbation.check_grid`) on the same seeds, and table them. With
+    `log_to`, the run is logged to each tracker as a whole: the control's run with a row per
+    level (`dexdash.trackers.robustness`)."""
     from dexdash.perturbation import check_grid
     from dexdash.rollout.evaluate import evaluate_spec
 
     check_robustness_spec(spec)
     grid = check_grid("--robustness", grid)
-    spec = spec.replace(json_path=None)
+    logged = spec
+    spec = spec.replace(json_path=None, **NOT_LOGGED)
     control = evaluate_spec(spec, progress=progress)
     levels = tuple(
         (name, level, evaluate_spec(spec.replace(perturb={name: level}), progress=progress))
@@ -83,4 +94,11 @@ def run_robustness(
         _verdicts(control), [(name, level, _verdicts(run)) for name, level, run in levels]
     )
     assert spec.seed is not None
-    return RobustnessResult(seed=spec.seed, control=control, levels=levels, table=table)
+    result = RobustnessResult(seed=spec.seed, control=control, levels=levels, table=table)
+    if logged.log_to:
+        from dexdash.trackers.publish import log_run
+        from dexdash.trackers.robustness import record_of_robustness
+        from dexdash.trackers.tracker import TrackerSettings
+
+        log_run(record_of_robustness(result).run, logged.log_to, TrackerSettings.of(logged))
+    return result

@@ -125,9 +125,14 @@ class SweepResult:
         return self.verdict.runner_up
 
     def to_json(self) -> dict[str, Any]:
+        """The seed, a row per agent (with its per-episode rows under "episodes", as a
+        single run's stats JSON has them), the best, the runner-up and their paired test."""
         return {
             "seed": self.seed,
-            "agents": [p.standing().row() for p in self.points],
+            "agents": [
+                {**p.standing().row(), "episodes": p.result.stats.get("episodes", [])}
+                for p in self.points
+            ],
             "best": self.best.row(),
             "runner_up": None if self.runner_up is None else self.runner_up.row(),
             "paired_test": self.verdict.comparison(),

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from dexdash.trackers.record import EPISODE_COLUMNS, RunRecord, SweepRecord
+from dexdash.trackers.robustness import robustness_metrics
 from dexdash.trackers.tracker import TrackerSettings
 
 DEFAULT_EXPERIMENT = "dexdash"
@@ -64,6 +65,7 @@ class MlflowTracker:
             decided = run.early_stop.get("decided")
             self.client.set_tag(self.run_id, "early_stop.decided", str(decided))
         if run.robustness:
+            self._metrics((k, v, step) for k, v in robustness_metrics(run.robustness).items())
             self._artifact_json(f"{prefix}robustness.json", list(run.robustness))
         for video in run.videos:
             self.client.log_artifact(self.run_id, str(video), f"{prefix}videos")

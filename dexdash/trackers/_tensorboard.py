@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from dexdash.trackers.record import RunRecord, SweepRecord
+from dexdash.trackers.record import RunRecord, SweepRecord, markdown_rows
+from dexdash.trackers.robustness import robustness_metrics, shown_rows
 from dexdash.trackers.tracker import TrackerSettings
 
 # A video's GIF: every n-th frame, at most this wide (a thumbnail, not the file).
@@ -48,7 +49,10 @@ class TensorBoardTracker:
         if run.early_stop is not None:
             writer.add_text("early_stop", _code(run.early_stop), step)
         if run.robustness:
-            writer.add_text("robustness", _code(list(run.robustness)), step)
+            for key, value in robustness_metrics(run.robustness).items():
+                writer.add_scalar(key, value, step)
+            shown = shown_rows(run.robustness)
+            writer.add_text("robustness", markdown_rows(shown, list(shown[0])), step)
         for video in run.videos:
             self._add_video(f"videos/{video.stem}", video, step)
 

@@ -12,6 +12,7 @@ from typing import Any
 
 from dexdash.errors import SpecError
 from dexdash.trackers.record import EPISODE_COLUMNS, RunRecord, SweepRecord
+from dexdash.trackers.robustness import robustness_metrics, shown_rows
 from dexdash.trackers.tracker import TrackerSettings
 
 
@@ -36,6 +37,7 @@ class WandbTracker:
         self.run.define_metric("episode/*", step_metric="episode/index")
         self.run.define_metric("epoch")
         self.run.define_metric("eval/*", step_metric="epoch")
+        self.run.define_metric("robustness/*", step_metric="epoch")
 
     def log_run(self, run: RunRecord) -> None:
         import wandb
@@ -56,6 +58,11 @@ class WandbTracker:
         if run.early_stop is not None:
             self.run.summary["early_stop"] = dict(run.early_stop)
         if run.robustness:
+            self.run.log({"epoch": epoch, **robustness_metrics(run.robustness)})
+            shown = shown_rows(run.robustness)
+            columns: list[str | int] = list(shown[0])
+            table = wandb.Table(columns=columns, data=[list(r.values()) for r in shown])
+            self.run.log({"eval/robustness": table})
             self.run.summary["robustness"] = [dict(row) for row in run.robustness]
 
     def log_sweep(self, sweep: SweepRecord) -> None:

@@ -26,6 +26,8 @@ __all__ = [
     "EpisodeRow",
     "RunRecord",
     "SweepRecord",
+    "csv_table",
+    "markdown_rows",
     "record_of_result",
     "record_of_sweep",
     "run_name",
@@ -149,11 +151,11 @@ class RunRecord:
 
     def markdown_table(self) -> str:
         """The episodes as a Markdown table (for a tracker's text panel)."""
-        return _markdown([e.values() for e in self.episodes], EPISODE_COLUMNS)
+        return markdown_rows([e.values() for e in self.episodes], EPISODE_COLUMNS)
 
     def csv_text(self) -> str:
         """The episodes as CSV, a header of `EPISODE_COLUMNS` and a row per episode."""
-        return _csv([e.values() for e in self.episodes], EPISODE_COLUMNS)
+        return csv_table([e.values() for e in self.episodes], EPISODE_COLUMNS)
 
 
 @dataclass(frozen=True)
@@ -194,7 +196,7 @@ class SweepRecord:
 
     def markdown_table(self) -> str:
         rows = self.point_rows()
-        return _markdown(rows, list(rows[0]) if rows else [])
+        return markdown_rows(rows, list(rows[0]) if rows else [])
 
     def csv_text(self) -> str:
         """Every point's episodes as CSV, each row led by its agent and epoch."""
@@ -204,7 +206,7 @@ class SweepRecord:
             for p in self.points
             for e in p.episodes
         ]
-        return _csv(rows, columns)
+        return csv_table(rows, columns)
 
 
 def run_name(agent: str, *, seed: int | None = None) -> str:
@@ -281,7 +283,9 @@ def _mean(values: Sequence[float]) -> float:
     return float(sum(values) / len(values)) if values else 0.0
 
 
-def _markdown(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
+def markdown_rows(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
+    """`rows` as a Markdown table of `columns` (for a tracker's text panel)."""
+
     def cell(value: Any) -> str:
         text = "" if value is None else f"{value:.4g}" if isinstance(value, float) else str(value)
         return text.replace("|", "\\|").replace("\n", " ")[:200]
@@ -291,7 +295,8 @@ def _markdown(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-def _csv(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
+def csv_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str]) -> str:
+    """`rows` as CSV: a header of `columns`, a row each (None: empty)."""
     out = io.StringIO()
     writer = csv.DictWriter(out, fieldnames=list(columns), lineterminator="\n")
     writer.writeheader()

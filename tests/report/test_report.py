@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import re
 
 import pytest
 
 from dexdash.cli import main
 from dexdash.report.svg import bins
-from tests.helpers.server import wait_for_job
+from tests.helpers.server import wait_for_group, wait_for_job
 from tests.helpers.web import screenshot
 from tests.trackers.conftest import small_eval
 
@@ -128,3 +129,65 @@ def test_a_sweeps_report_and_table(client, server, browser, tmp_path):
     page.set_content(html)
     screenshot(page, "report-sweep")
     page.close()
+
+
+def test_a_robustness_runs_json_becomes_a_page_with_its_levels(tmp_path, browser):
+    out_json, out = tmp_path / "robustness.json", tmp_path / "robustness.html"
+    argv = ["eval", "--agent", "demo", "--n_rollouts", "2", "--horizon", "15", "--seed", "3",
+            "--robustness", "obs_noise_std=0.01,0.05", "--json_path", str(out_json),
+            "--no_progress"]  # fmt: skip
+    assert main(argv) == 0
+    data = json.loads(out_json.read_text())
+    assert [(e["factor"], e["level"], e["index"]) for e in data["episodes"]] == [
+        (None, None, 0), (None, None, 1), ("obs_noise_std", 0.01, 0), ("obs_noise_std", 0.01, 1),
+        ("obs_noise_std", 0.05, 0), ("obs_noise_std", 0.05, 1),
+    ]  # fmt: skip
+    assert main(["report", str(out_json), "--out", str(out)]) == 0
+    html = out.read_text()
+    assert "<h2>Robustness</h2>" in html and "p (Holm)" in html
+    assert 'aria-label="success rate of the control and each level"' in html
+    assert "obs_noise_std=0.05" in html  # a row of the plot
+    assert html.count("<td class='num'>") >= 2 * 5  # the control's two episodes
+    assert _open_offline(browser, html, "report-robustness") == []
+
+
+def test_a_sweeps_json_becomes_a_page_with_a_row_per_episode(tmp_path, browser):
+    out_json, out = tmp_path / "sweep.json", tmp_path / "sweep.html"
+    argv = ["eval", "--agent", "demo", "expert", "--env", "lift_box", "--n_rollouts", "2",
+            "--horizon", "5", "--seed", "2", "--json_path", str(out_json),
+            "--no_progress"]  # fmt: skip
+    assert main(argv) == 0
+    data = json.loads(out_json.read_text())
+    assert [len(a["episodes"]) for a in data["agents"]] == [2, 2]
+    assert main(["report", str(out_json), "--out", str(out)]) == 0
+    html = out.read_text()
+    assert "Success rate by checkpoint" in html and "<h2>Episodes</h2>" in html
+    episodes = html.split("<h2>Episodes</h2>")[1]
+    assert episodes.count("<tr>") == 1 + 4  # the header, and a row per episode
+    page = browser.new_page()
+    page.set_content(html)
+    screenshot(page, "report-sweep-json")
+    page.close()
+
+
+def test_a_robustness_runs_report_and_table_come_from_the_server(client, server, tmp_path):
+    body = {"agent": "expert", "env": "lift_box", "n_rollouts": 2, "horizon": 5, "seed": 6,
+            "factors": {"friction_scale": [0.5], "distractors": [1]}}  # fmt: skip
+    run = client.post("/api/robustness", json=body).json()
+    done = wait_for_group(client, f"/api/robustness/{run['id']}")
+    reply = client.get(f"/api/robustness/{run['id']}/episodes.csv")
+    assert reply.status_code == 200 and reply.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(reply.text)))
+    assert list(rows[0])[:3] == ["factor", "level", "index"]
+    assert [(r["factor"], r["level"], r["index"]) for r in rows] == [
+        ("", "", "0"), ("", "", "1"), ("friction_scale", "0.5", "0"),
+        ("friction_scale", "0.5", "1"), ("distractors", "1", "0"), ("distractors", "1", "1"),
+    ]  # fmt: skip
+    html = client.get(f"/api/robustness/{run['id']}/report").text
+    assert "<h2>Robustness</h2>" in html and "friction_scale=0.5" in html
+    assert done["rows"][0]["job_id"] in html  # each level's job, in its row
+    out = tmp_path / "robustness.html"
+    argv = ["report", "--server", server.url, "--robustness", run["id"], "--out", str(out)]
+    assert main(argv) == 0 and out.read_text() == html
+    assert client.get("/api/robustness/nope/report").status_code == 404
+    assert client.get("/api/robustness/nope/episodes.csv").status_code == 404

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import logging
 
+import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from tests.helpers.server import shared_settings, start_server, wait_for_job
+from tests.helpers.server import shared_settings, start_server, wait_for_group, wait_for_job
 from tests.helpers.waiting import wait_for
 
 
@@ -67,3 +68,31 @@ def test_each_job_is_logged_as_it_ends_and_a_down_tracker_is_retried(tmp_path, c
     said = [r.getMessage() for r in caplog.records if r.name == "dexdash.trackers"]
     assert sum("failed" in m for m in said) == 1, said  # once, however many tries
     assert sum("works again" in m for m in said) == 1, said
+
+
+def test_a_robustness_run_is_logged_as_a_whole_once_its_last_job_ends(tmp_path):
+    settings = shared_settings(tmp_path / "runs").model_copy(
+        update={"viewer": False, "workers": 1, "log_to": (f"tensorboard:{tmp_path / 'tb'}",)}
+    )
+    server = start_server(settings)
+    try:
+        with server.client() as client:
+            body = {"agent": "expert", "env": "lift_box", "n_rollouts": 2, "horizon": 5,
+                    "seed": 3, "factors": {"distractors": [1, 2]}}  # fmt: skip
+            run = client.post("/api/robustness", json=body).json()
+            done = wait_for_group(client, f"/api/robustness/{run['id']}")
+            # the three jobs, and the run as a whole
+            wait_for(lambda: client.get("/api/health").json()["trackers"][0]["logged"] == 4, 60)
+    finally:
+        server.stop()
+    logged = {path.name for path in (tmp_path / "tb").iterdir()}
+    jobs = {done["control"]["job_id"], *(r["job_id"] for r in done["rows"])}
+    assert logged == {*jobs, run["id"]}
+    events = EventAccumulator(str(tmp_path / "tb" / run["id"]))
+    events.Reload()
+    assert [s.step for s in events.Scalars("episode/success")] == [0, 1]  # the control's
+    for row in done["rows"]:
+        (rate,) = events.Scalars(f"robustness/distractors/{row['level']}/success_rate")
+        assert rate.value == row["success_rate"]
+        (p,) = events.Scalars(f"robustness/distractors/{row['level']}/p_value_holm")
+        assert p.value == pytest.approx(row["p_value"])

@@ -122,10 +122,9 @@ def test_a_run_arrives_in_mlflow(logged):
     assert len(table["data"]) == 3
 
 
-def _wandb_history(wandb_dir: Path) -> tuple[Path, list[dict]]:
-    (run_dir,) = (wandb_dir / "wandb").glob("offline-run-*")
-    (run_file,) = run_dir.glob("run-*.wandb")
-    return run_dir, wandb_files.history(run_file)
+def _wandb_history(wandb_dir: Path, name: str = "demo-seed0") -> tuple[Path, list[dict]]:
+    run_file = wandb_files.run_named(wandb_dir, name)
+    return run_file.parent, wandb_files.history(run_file)
 
 
 def test_a_run_arrives_in_wandb_offline(logged, wandb_dir):

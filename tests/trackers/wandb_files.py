@@ -58,3 +58,28 @@ def history(path: Path) -> list[dict[str, Any]]:
                 }
             )
     return rows
+
+
+def run_files(wandb_dir: Path) -> dict[str, list[Path]]:
+    """The offline runs' files under `wandb_dir`, by run id, in the order they were made
+    (a resumed run has one per time it was opened)."""
+    out: dict[str, list[Path]] = {}
+    for run_dir in sorted((wandb_dir / "wandb").glob("offline-run-*")):
+        for run_file in run_dir.glob("run-*.wandb"):
+            out.setdefault(run_file.stem.removeprefix("run-"), []).append(run_file)
+    return out
+
+
+def run_named(wandb_dir: Path, name: str) -> Path:
+    """The run file of the one offline run called `name`."""
+    found = [
+        path
+        for paths in run_files(wandb_dir).values()
+        for path in paths
+        if any(
+            r.WhichOneof("record_type") == "run" and r.run.display_name == name
+            for r in read_records(path)
+        )
+    ]
+    assert len(found) == 1, f"{len(found)} offline runs called {name!r} under {wandb_dir}"
+    return found[0]

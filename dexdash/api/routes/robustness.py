@@ -18,6 +18,7 @@ from fastapi import APIRouter, Query, status
 from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.job_record import robustness_table_of
 from dexdash.api.redact import redact_text
 from dexdash.api.routes.sweeps import cancel_unfinished
 from dexdash.api.schemas import SUBMIT_ERRORS, ErrorPublic, error_responses
@@ -34,7 +35,6 @@ from dexdash.jobs.robustness import RobustnessRow
 from dexdash.jobs.store import Store
 from dexdash.jobs.sweeps import group_status
 from dexdash.rollout.robustness import levels_of
-from dexdash.stats.robustness import robustness_table
 
 router = APIRouter(prefix="/robustness", tags=["robustness"])
 
@@ -44,11 +44,7 @@ _ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
 def _public(store: Store, run: RobustnessRow, *, trusted: bool) -> RobustnessPublic:
     jobs = {m.job_id: store.get_job(m.job_id) for m in run.members}
     control, *levels = run.members
-    verdicts = {m.job_id: store.verdicts(m.job_id) for m in run.members}
-    table = robustness_table(
-        verdicts[control.job_id],
-        [(str(m.factor), m.level, verdicts[m.job_id]) for m in levels],
-    ).to_json()
+    table = robustness_table_of(store, run).to_json()
     rows = [
         RobustnessRowPublic(job_id=m.job_id, status=jobs[m.job_id].status, **row)
         for m, row in zip(levels, table["rows"], strict=True)
