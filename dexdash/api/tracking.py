@@ -8,7 +8,9 @@ row per factor level (`dexdash.trackers.robustness`).
 A destination that fails is warned about once (and once more when it is back), and the job
 is tried again later, with a backoff of its own per destination (`RETRY_S`, doubling up to
 `MAX_RETRY_S`); `/api/health` shows each destination's state. The jobs logged are those
-that end while the server runs (kept in memory: a restart does not log its past jobs again).
+that end while the server runs; what each destination has logged, and what waits for it, is
+kept in the store (`store.tracked`), so that a restart logs no job twice and tries again
+those that waited for a tracker that was down.
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ class JobTrackers:
         self._thread = threading.Thread(target=self._loop, name="dexdash-trackers", daemon=True)
 
     def start(self) -> JobTrackers:
+        """Start logging: first what waited for each destination when the server stopped."""
+        for each in self._destinations:
+            each.due.update(dict.fromkeys(self.store.tracked.pending(str(each.destination)), 0.0))
         self._thread.start()
         return self
 
@@ -93,6 +98,10 @@ class JobTrackers:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=30)
+        try:  # what ended since the last poll waits in the store for the next start
+            self._take_ended_jobs()
+        except Exception:
+            log.exception("dexdash: the trackers could not record the jobs that just ended")
 
     def states(self) -> list[DestinationState]:
         with self._lock:
@@ -116,12 +125,14 @@ class JobTrackers:
             if job.finished and (job.finished_at or 0.0) >= self._since:
                 ended.add(job.id)
         new = ended - self._seen
-        if new:
-            new |= {ROBUSTNESS + run.id for run in self._robustness_ended(new)}
+        if not new:
+            return
+        new |= {ROBUSTNESS + run.id for run in self._robustness_ended(new)}
         self._seen |= new
-        with self._lock:
-            for each in self._destinations:
-                each.due.update(dict.fromkeys(sorted(new), 0.0))
+        for each in self._destinations:
+            taken = self.store.tracked.take(str(each.destination), sorted(new))
+            with self._lock:
+                each.due.update(dict.fromkeys(taken, 0.0))
 
     def _robustness_ended(self, jobs: set[str]) -> list[RobustnessRow]:
         """The recent robustness runs that one of `jobs` ended and none of whose jobs runs."""
@@ -153,6 +164,7 @@ class JobTrackers:
             except Exception as exc:
                 self._failed(each, job_id, exc)
                 return  # the destination is down: its other jobs wait for the retry too
+            self.store.tracked.logged(str(each.destination), job_id)
             with self._lock:
                 del each.due[job_id]
                 each.logged += 1

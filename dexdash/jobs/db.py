@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["APPLICATION_ID", "SCHEMA_VERSION", "Database", "sql_list"]
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 # PRAGMA application_id of a dexdash store ("dexd"), so a foreign SQLite file is recognised.
 APPLICATION_ID = 0x64657864
 
@@ -116,6 +116,13 @@ SCHEMA = (
         created_at REAL NOT NULL,
         points TEXT NOT NULL
     )""",
+    _TRACKED := """CREATE TABLE tracked (
+        destination TEXT NOT NULL,
+        item TEXT NOT NULL,
+        taken_at REAL NOT NULL,
+        logged_at REAL,
+        PRIMARY KEY (destination, item)
+    )""",
 )
 # What brings a store of version v to v + 1, in the transaction that opens it: a store
 # written by an older dexdash is read as it is and gains what this one records.
@@ -126,6 +133,8 @@ MIGRATIONS = {
     2: (_DUELS,),
     # 4: robustness runs (a control and factor levels, `dexdash.jobs.robustness`).
     3: (_ROBUSTNESS,),
+    # 5: what the server's trackers have logged (`dexdash.jobs.tracked`).
+    4: (_TRACKED,),
 }
 
 

@@ -47,6 +47,7 @@ from dexdash.jobs.records import (
 from dexdash.jobs.robustness import RobustnessRuns
 from dexdash.jobs.rules import insert_job
 from dexdash.jobs.sweeps import Sweeps
+from dexdash.jobs.tracked import TrackedItems
 from dexdash.stats.pairing import Run
 from dexdash.stats.rates import Rate
 
@@ -79,6 +80,11 @@ class Store(EpisodeWrites):
     def robustness(self) -> RobustnessRuns:
         """Robustness runs: a control and factor levels (`dexdash.jobs.robustness`)."""
         return RobustnessRuns(self)
+
+    @functools.cached_property
+    def tracked(self) -> TrackedItems:
+        """What the server's trackers have logged, and what waits (`dexdash.jobs.tracked`)."""
+        return TrackedItems(self)
 
     @functools.cached_property
     def sweeps(self) -> Sweeps:

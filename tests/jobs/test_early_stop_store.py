@@ -140,6 +140,7 @@ def test_a_version_1_store_is_migrated_in_place_and_keeps_its_jobs(tmp_path: Pat
     conn.execute("DROP TABLE sweeps")
     conn.execute("DROP TABLE duels")
     conn.execute("DROP TABLE robustness")
+    conn.execute("DROP TABLE tracked")
     conn.execute("PRAGMA user_version = 1")
     conn.commit()
     conn.close()
@@ -151,7 +152,7 @@ def test_a_version_1_store_is_migrated_in_place_and_keeps_its_jobs(tmp_path: Pat
         _run(s, job_id, [True] * 8)
         assert s.get_job(job_id).decision["decided"] == "above"
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-    assert {"sweeps", "duels", "robustness"} <= tables
+    assert {"sweeps", "duels", "robustness", "tracked"} <= tables
     conn.close()

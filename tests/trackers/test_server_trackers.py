@@ -96,3 +96,42 @@ def test_a_robustness_run_is_logged_as_a_whole_once_its_last_job_ends(tmp_path):
         assert rate.value == row["success_rate"]
         (p,) = events.Scalars(f"robustness/distractors/{row['level']}/p_value_holm")
         assert p.value == pytest.approx(row["p_value"])
+
+
+def test_what_was_logged_and_what_waits_survive_a_restart(tmp_path):
+    """A job logged before the restart is not logged again; a job that ended while its
+    tracker was down is logged after the restart."""
+    blocked = tmp_path / "down"
+    blocked.write_text("a file where the tracker's directory should be")
+    up, down = f"tensorboard:{tmp_path / 'tb'}", f"tensorboard:{blocked}"
+    settings = shared_settings(tmp_path / "runs").model_copy(
+        update={"viewer": False, "workers": 1, "log_to": (up, down)}
+    )
+
+    def states(client) -> list[dict]:
+        return client.get("/api/health").json()["trackers"]
+
+    server = start_server(settings)
+    try:
+        with server.client() as client:
+            body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 5}
+            job_id = client.post("/api/jobs", json=body).json()["id"]
+            assert wait_for_job(client, job_id, timeout_s=120)["status"] == "completed"
+            wait_for(lambda: states(client)[0]["logged"] == 1 and states(client)[1]["last_error"])
+    finally:
+        server.stop()
+    blocked.unlink()  # the tracker is back, and the server restarts
+
+    server = start_server(settings)
+    try:
+        with server.client() as client:
+            wait_for(lambda: states(client)[1]["logged"] == 1, 60)
+            first, second = states(client)
+            assert first["logged"] == 0 and first["pending"] == 0  # logged before, not again
+            assert second["pending"] == 0 and second["last_error"] is None
+    finally:
+        server.stop()
+    assert len(list((tmp_path / "tb" / job_id).glob("events.out.tfevents.*"))) == 1
+    events = EventAccumulator(str(blocked / job_id))
+    events.Reload()
+    assert [s.step for s in events.Scalars("episode/success")] == [0]
