@@ -1,6 +1,8 @@
 """`wandb:PROJECT`: a W&B run of PROJECT, or with `--wandb_run_path ENTITY/PROJECT/RUN_ID`
 that run resumed (a training run). `WANDB_MODE=offline` is honoured as wandb honours it:
-the run is written under `wandb/offline-run-*` (or `$WANDB_DIR`) for `wandb sync`.
+the run is written under `wandb/offline-run-*` (or `$WANDB_DIR`) for `wandb sync`; a resumed
+run offline is a further offline run with the run's id (wandb resumes only online), which
+`wandb sync --append --id RUN_ID` adds to the run once the run itself is synced.
 
 The episode series are plotted against `episode/index`, the run's figures against `epoch`
 (`define_metric`), so that a sweep's points read as a curve over training.
@@ -31,7 +33,7 @@ class WandbTracker:
                 )
             entity, run_project, run_id = parts
             kwargs.update(entity=entity, project=run_project, id=run_id, resume="allow")
-            del kwargs["name"]  # a resumed run keeps its own
+            del kwargs["name"], kwargs["job_type"]  # a resumed run keeps its own
         self.run = wandb.init(reinit="create_new", **kwargs)
         self.run.define_metric("episode/index")
         self.run.define_metric("episode/*", step_metric="episode/index")
