@@ -84,8 +84,8 @@ def mlflow_server(tmp_path):
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGTERM)  # the server and its worker
-            try:
-                process.wait(30)
+            try:  # its launcher may outlive its worker: killed after a short wait
+                process.wait(5)
             except subprocess.TimeoutExpired:
                 os.killpg(process.pid, signal.SIGKILL)
                 process.wait(30)
