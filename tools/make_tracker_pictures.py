@@ -9,7 +9,9 @@ ui` then serve them on loopback ports and headless Chromium takes the pictures; 
 `dexdash report` page is taken too.
 
 Run from the repository root (needs Chromium at /usr/bin/chromium, Playwright and the
-trackers extra): `MUJOCO_GL=egl python tools/make_tracker_pictures.py`.
+trackers extra): `MUJOCO_GL=egl python tools/make_tracker_pictures.py`. With `robustness`
+(`... make_tracker_pictures.py robustness`) it takes only the report of a robustness run of
+the expert (`docs/images/trackers/report-robustness.png`, its robustness section).
 """
 
 from __future__ import annotations
@@ -145,5 +147,45 @@ def main() -> int:
     return 0
 
 
+def robustness() -> int:
+    """The robustness section of a robustness run's report (the expert on lift_box, 8
+    episodes, seed 0, four factors)."""
+    from dexdash.report.page import report_page
+    from dexdash.rollout.robustness import run_robustness
+    from dexdash.spec import EvalSpec
+    from dexdash.trackers.robustness import record_of_robustness
+
+    spec = EvalSpec(agent="expert", env="lift_box", n_rollouts=8, seed=0)
+    grid = {
+        "friction_scale": (0.3,),
+        "object_mass_scale": (3.0,),
+        "distractors": (3,),
+        "action_delay_steps": (2, 6),
+    }
+    result = run_robustness(spec, grid, progress=False)
+    html = report_page(record_of_robustness(result), title="dexdash expert-seed0-robustness")
+    OUT.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1100, "height": 900})
+        page.route("**/*", lambda route: route.abort())  # the page asks for nothing
+        page.set_content(html)
+        page.wait_for_timeout(500)
+        section = page.locator("h2:text('Robustness') + figure").locator("..")
+        heading = page.locator("h2:text('Robustness')").bounding_box()
+        table = page.locator("h2:text('Robustness') ~ table").first.bounding_box()
+        assert heading is not None and table is not None and section.count()
+        top, bottom = heading["y"] - 8, table["y"] + table["height"] + 8
+        page.screenshot(
+            path=str(OUT / "report-robustness.png"),
+            full_page=True,
+            clip={"x": 0, "y": top, "width": 1100, "height": bottom - top},
+        )
+        browser.close()
+    print(result.table.text())
+    print(f"wrote {OUT}/report-robustness.png", file=sys.stderr)
+    return 0
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(robustness() if sys.argv[1:] == ["robustness"] else main())

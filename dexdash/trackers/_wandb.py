@@ -2,7 +2,7 @@
 that run resumed (a training run). `WANDB_MODE=offline` is honoured as wandb honours it:
 the run is written under `wandb/offline-run-*` (or `$WANDB_DIR`) for `wandb sync`; a resumed
 run offline is a further offline run with the run's id (wandb resumes only online), which
-`wandb sync --append --id RUN_ID` adds to the run once the run itself is synced.
+`wandb sync --id RUN_ID` uploads into the run after its earlier parts.
 
 The episode series are plotted against `episode/index`, the run's figures against `epoch`
 (`define_metric`), so that a sweep's points read as a curve over training.
