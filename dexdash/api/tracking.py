@@ -98,6 +98,8 @@ class JobTrackers:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=30)
+        if self._thread.is_alive():
+            return  # still logging: it owns the queues
         try:  # what ended since the last poll waits in the store for the next start
             self._take_ended_jobs()
         except Exception:
