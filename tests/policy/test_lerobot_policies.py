@@ -1,6 +1,7 @@
 """LeRobot pretrained policies in dexdash, held to the actions the real LeRobot 0.4.4 returned
 (`tests/fixtures/lerobot/policies/<case>/actions.json`, made by
-`tools/make_lerobot_policy_fixtures.py` on the export's frames); batching; refusals.
+`tools/make_lerobot_policy_fixtures.py` on the export's frames; the image cases on the
+source's camera images, upsampled); batching; refusals.
 
 Diffusion's actions match too: a row seeded with `s` draws its noise from a generator seeded
 with `s`, the stream LeRobot draws from after `torch.manual_seed(s)` (the fixtures' seed is
@@ -17,13 +18,13 @@ import pytest
 
 import dexdash
 from dexdash.cli import main
-from dexdash.errors import CheckpointError
+from dexdash.errors import CheckpointError, PolicyError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy.agents.loader import open_agent, read_agent_info
+from dexdash.policy.checkpoint.obs_spec import env_kwargs_for_obs
+from tests.helpers.lerobot import FIXTURES, POLICIES, policy_dir, upsample
 
-FIXTURES = Path(__file__).parents[1] / "fixtures" / "lerobot"
-POLICIES = FIXTURES / "policies"
-CASES = ("act", "act_ensemble", "diffusion", "diffusion_ddim")
+CASES = ("act", "act_ensemble", "diffusion", "diffusion_ddim", "act_image", "diffusion_image")
 SEED = 1000
 
 
@@ -33,20 +34,46 @@ def episodes():
         return [reader.episode(d) for d in reader.demo_names]
 
 
-def _steps(episode):
-    return [{k: v[t] for k, v in episode.obs.items()} for t in range(len(episode))]
+def _steps(episode, *, images: bool = False):
+    steps = [{k: v[t] for k, v in episode.obs.items()} for t in range(len(episode))]
+    for obs in steps:
+        image = obs.pop("agentview_image")
+        if images:
+            obs["agentview_image"] = upsample(image)
+    return steps
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_policies_act_as_lerobot_on_the_same_observations(case, episodes):
+def test_policies_act_as_lerobot_on_the_same_observations(case, episodes, tmp_path):
     recorded = json.loads((POLICIES / case / "actions.json").read_text())
     assert recorded["lerobot"] == "0.4.4"
-    policy, info = dexdash.policy_from_checkpoint(POLICIES / case, device="cpu")
+    policy, info = dexdash.policy_from_checkpoint(policy_dir(case, tmp_path), device="cpu")
     assert info.algo_name == f"lerobot_{recorded['case']['type']}"
+    images = case.endswith("_image")
     for e, (episode, expected) in enumerate(zip(episodes, recorded["episodes"], strict=True)):
         policy.start_episode(1, seeds=[SEED + e])
-        actions = np.stack([policy(obs) for obs in _steps(episode)])
+        actions = np.stack([policy(obs) for obs in _steps(episode, images=images)])
         np.testing.assert_allclose(actions, expected, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("case", ["act_image", "diffusion_image"])
+def test_image_policies_read_the_camera(case, episodes, tmp_path):
+    info = read_agent_info(str(POLICIES / case))
+    assert info.obs_keys[-1] == "agentview_image"
+    assert env_kwargs_for_obs(info.config, info.shape_metadata) == {
+        "camera_names": ["agentview"], "pointcloud": False,
+        "camera_height": 64, "camera_width": 64,
+    }  # fmt: skip
+    policy = open_agent(str(policy_dir(case, tmp_path))).policy(device="cpu")
+    obs = _steps(episodes[0], images=True)[0]
+    policy.start_episode(1, seeds=[SEED])
+    seen = policy(obs)
+    policy.start_episode(1, seeds=[SEED])
+    dark = policy({**obs, "agentview_image": obs["agentview_image"] // 4})
+    assert np.abs(seen - dark).max() > 1e-4  # the image moves the action
+    policy.start_episode(1)
+    with pytest.raises(PolicyError, match=r"observation.images.agentview is \(3, 64, 64\)"):
+        policy({**obs, "agentview_image": obs["agentview_image"][:32]})
 
 
 def test_queue_and_ensemble_semantics(episodes):
@@ -67,12 +94,12 @@ def test_queue_and_ensemble_semantics(episodes):
     assert diffusion.queued_actions(0) == 3  # n_action_steps 4 from the current step
 
 
-@pytest.mark.parametrize("case", ["act_ensemble", "diffusion"])
-def test_rows_in_a_batch_act_as_alone(case, episodes):
+@pytest.mark.parametrize("case", ["act_ensemble", "diffusion", "act_image", "diffusion_image"])
+def test_rows_in_a_batch_act_as_alone(case, episodes, tmp_path):
     recorded = json.loads((POLICIES / case / "actions.json").read_text())["episodes"]
-    policy = open_agent(str(POLICIES / case)).policy(device="cpu")
+    policy = open_agent(str(policy_dir(case, tmp_path))).policy(device="cpu")
     policy.start_episode(2, seeds=[SEED, SEED + 1])
-    steps = [_steps(e) for e in episodes]
+    steps = [_steps(e, images=case.endswith("_image")) for e in episodes]
     batched = np.stack([policy.act_batch([steps[0][t], steps[1][t]]) for t in range(len(steps[0]))])
     for row in range(2):
         np.testing.assert_allclose(batched[:, row], recorded[row], rtol=0, atol=1e-5)
@@ -94,6 +121,11 @@ def _edit(path: Path, change) -> None:
     path.write_text(json.dumps(value))
 
 
+def _add_camera(config, shape, backbone):
+    config["input_features"]["observation.images.top"] = {"type": "VISUAL", "shape": shape}
+    config["vision_backbone"] = backbone
+
+
 def test_unsupported_policies_are_refused_by_name(tmp_path):
     info = read_agent_info(str(POLICIES / "act"))
     assert info.obs_keys[:3] == ("robot0_eef_pos", "robot0_eef_quat", "robot0_eef_hand")
@@ -101,7 +133,12 @@ def test_unsupported_policies_are_refused_by_name(tmp_path):
     cases = [
         ("config.json", lambda c: c.update(type="pi0"), "is a LeRobot 'pi0' policy; dexdash runs"),
         ("config.json", lambda c: c["input_features"].update(
-            {"observation.images.top": {"type": "VISUAL", "shape": [3, 8, 8]}}), "reads images"),
+            {"observation.images.sky": {"type": "VISUAL", "shape": [3, 8, 8]}}),
+            "reads observation.images.sky; the env's cameras give observation.images.agentview"),
+        ("config.json", lambda c: _add_camera(c, [3, 8, 8], "resnet34"),
+            "has the vision backbone 'resnet34'; dexdash builds"),
+        ("config.json", lambda c: _add_camera(c, [1, 8, 8], "resnet18"),
+            r"dexdash renders one \(3, H, W\) size"),
         ("config.json", lambda c: c["output_features"]["action"].update(shape=[14]), "outputs"),
         ("policy_preprocessor.json", lambda c: c["steps"][0]["config"].update(
             rename_map={"a": "b"}), "renames observations"),
@@ -123,8 +160,10 @@ def test_unsupported_policies_are_refused_by_name(tmp_path):
         read_agent_info(str(POLICIES / "act"), dp_eval_steps=5)
 
 
-def test_dexdash_eval_runs_a_lerobot_policy_folder(tmp_path, capsys):
-    argv = ["eval", "--agent", str(POLICIES / "act"), "--env", "lift_box", "--n_rollouts",
+@pytest.mark.parametrize("case", ["act", "act_image"])
+def test_dexdash_eval_runs_a_lerobot_policy_folder(case, tmp_path):
+    """The image policy's camera is rendered at its size (64x64 agentview)."""
+    argv = ["eval", "--agent", str(policy_dir(case, tmp_path)), "--env", "lift_box", "--n_rollouts",
             "2", "--horizon", "6", "--batch_size", "2", "--no_progress",
             "--json_path", str(tmp_path / "stats.json")]  # fmt: skip
     assert main(argv) == 0
@@ -144,3 +183,25 @@ def test_serve_policy_serves_a_lerobot_policy_folder():
 def _steps_of_source():
     with DatasetReader(FIXTURES / "source.hdf5") as reader:
         return _steps(reader.episode(0))
+
+
+def test_diffusion_with_an_encoder_per_camera_reads_its_weights(episodes, tmp_path):
+    """`use_separate_rgb_encoder_per_camera`: the weights under `rgb_encoder.0.`; with one
+    camera the policy is the shared encoder's, action for action."""
+    from safetensors.numpy import load_file, save_file
+
+    shared = policy_dir("diffusion_image", tmp_path / "shared")
+    separate = tmp_path / "separate"
+    shutil.copytree(shared, separate)
+    _edit(separate / "config.json", lambda c: c.update(use_separate_rgb_encoder_per_camera=True))
+    prefix = "diffusion.rgb_encoder."
+    weights = load_file(str(separate / "model.safetensors"))
+    renamed = {k.replace(prefix, prefix + "0.", 1): v for k, v in weights.items()}
+    save_file(renamed, str(separate / "model.safetensors"))
+    steps = _steps(episodes[0], images=True)[:4]
+    actions = []
+    for folder in (shared, separate):
+        policy = open_agent(str(folder)).policy(device="cpu")
+        policy.start_episode(1, seeds=[SEED])
+        actions.append(np.stack([policy(obs) for obs in steps]))
+    np.testing.assert_array_equal(actions[0], actions[1])

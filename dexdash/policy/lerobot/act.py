@@ -3,8 +3,10 @@
 The modules and their parameter names are LeRobot's (`model.encoder.layers.0.self_attn...`),
 so a LeRobot `model.safetensors` loads as it is. At inference the VAE encoder is not run (the
 latent is zeros, as LeRobot does outside training); its weights are loaded and kept. The
-encoder's tokens are [latent, robot state, environment state]: low-dim inputs (image inputs,
-which need LeRobot's ResNet backbone, are refused when the policy is read).
+encoder's tokens are [latent, robot state, environment state, then each camera's feature map
+pixels]: the cameras in the config's order, each through the one ResNet-18 backbone
+(`dexdash.policy.lerobot.vision`), projected by a 1x1 conv and placed by a 2D sine
+embedding.
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.nn import functional
+
+from dexdash.io.lerobot_features import ENV_STATE, IMAGE_PREFIX, STATE
+from dexdash.policy.lerobot.vision import RESNET_CHANNELS, act_backbone, sinusoidal_2d
 
 __all__ = ["ACT", "TemporalEnsembler"]
 
@@ -116,66 +121,73 @@ class _Decoder(nn.Module):
 
 
 class ACT(nn.Module):
-    """The ACT network of a LeRobot config (`config.json`'s fields), low-dim inputs."""
+    """The ACT network of a LeRobot config (`config.json`'s fields) for its input features
+    (`inputs`: name -> shape)."""
 
-    def __init__(self, cfg: Mapping[str, Any], *, state_dim: int, env_dim: int, action_dim: int):
+    def __init__(
+        self, cfg: Mapping[str, Any], *, inputs: Mapping[str, tuple[int, ...]], action_dim: int
+    ) -> None:
         super().__init__()
         dim, latent_dim = cfg["dim_model"], cfg["latent_dim"]
+        state_dim, env_dim = inputs[STATE][0], inputs.get(ENV_STATE, (0,))[0]
         self.chunk_size = int(cfg["chunk_size"])
         self.latent_dim = int(latent_dim)
-        self.has_state, self.has_env = state_dim > 0, env_dim > 0
+        self.has_env = env_dim > 0
+        self.cameras = [key for key in inputs if key.startswith(IMAGE_PREFIX)]
         if cfg["use_vae"]:  # trained with the VAE encoder: its weights are in the file
             self.vae_encoder = _Encoder(cfg, cfg["n_vae_encoder_layers"])
             self.vae_encoder_cls_embed = nn.Embedding(1, dim)
-            if self.has_state:
-                self.vae_encoder_robot_state_input_proj = nn.Linear(state_dim, dim)
+            self.vae_encoder_robot_state_input_proj = nn.Linear(state_dim, dim)
             self.vae_encoder_action_input_proj = nn.Linear(action_dim, dim)
             self.vae_encoder_latent_output_proj = nn.Linear(dim, latent_dim * 2)
-            n_tokens = 1 + self.chunk_size + int(self.has_state)
+            n_tokens = 2 + self.chunk_size  # cls, state, the chunk's actions
             self.register_buffer("vae_encoder_pos_enc", sinusoidal_table(n_tokens, dim)[None])
+        if self.cameras:
+            self.backbone = act_backbone()
+            self.encoder_img_feat_input_proj = nn.Conv2d(RESNET_CHANNELS, dim, kernel_size=1)
         self.encoder = _Encoder(cfg, cfg["n_encoder_layers"])
         self.decoder = _Decoder(cfg)
-        if self.has_state:
-            self.encoder_robot_state_input_proj = nn.Linear(state_dim, dim)
+        self.encoder_robot_state_input_proj = nn.Linear(state_dim, dim)
         if self.has_env:
             self.encoder_env_state_input_proj = nn.Linear(env_dim, dim)
         self.encoder_latent_input_proj = nn.Linear(latent_dim, dim)
-        self.encoder_1d_feature_pos_embed = nn.Embedding(1 + self.has_state + self.has_env, dim)
+        self.encoder_1d_feature_pos_embed = nn.Embedding(2 + self.has_env, dim)
         self.decoder_pos_embed = nn.Embedding(self.chunk_size, dim)
         self.action_head = nn.Linear(dim, action_dim)
         self.n_obs_steps = 1
         self.window = slice(0, int(cfg["n_action_steps"]))
 
     def predict(
-        self,
-        state: Tensor | None,
-        env_state: Tensor | None,
-        generators: Sequence[torch.Generator] | None = None,
+        self, inputs: Mapping[str, Tensor], generators: Sequence[torch.Generator] | None = None
     ) -> Tensor:
-        """(B, chunk_size, A) normalised actions for (B, 1, d) inputs (nothing is sampled)."""
-        return self(
-            None if state is None else state[:, -1],
-            None if env_state is None else env_state[:, -1],
-        )
+        """(B, chunk_size, A) normalised actions for (B, 1, ...) inputs (nothing is sampled)."""
+        return self({key: value[:, -1] for key, value in inputs.items()})
 
-    def forward(self, state: Tensor | None, env_state: Tensor | None) -> Tensor:
-        """(B, chunk_size, action_dim) normalised actions for normalised (B, d) inputs."""
-        first = state if state is not None else env_state
-        assert first is not None
-        batch = first.shape[0]
-        latent = torch.zeros((batch, self.latent_dim), dtype=torch.float32, device=first.device)
-        tokens = [self.encoder_latent_input_proj(latent)]
-        if state is not None:
-            tokens.append(self.encoder_robot_state_input_proj(state))
-        if env_state is not None:
-            tokens.append(self.encoder_env_state_input_proj(env_state))
+    def forward(self, inputs: Mapping[str, Tensor]) -> Tensor:
+        """(B, chunk_size, action_dim) normalised actions for normalised (B, ...) inputs."""
+        state = inputs[STATE]
+        batch = state.shape[0]
+        latent = torch.zeros((batch, self.latent_dim), dtype=torch.float32, device=state.device)
+        tokens = [
+            self.encoder_latent_input_proj(latent),
+            self.encoder_robot_state_input_proj(state),
+        ]
+        if self.has_env:
+            tokens.append(self.encoder_env_state_input_proj(inputs[ENV_STATE]))
+        pos = list(self.encoder_1d_feature_pos_embed.weight.unsqueeze(1))  # (1, D) each
+        for camera in self.cameras:
+            features = self.backbone(inputs[camera])
+            cam_pos = sinusoidal_2d(features, self.encoder_1d_feature_pos_embed.embedding_dim // 2)
+            features = self.encoder_img_feat_input_proj(features)
+            tokens += list(features.flatten(2).permute(2, 0, 1))  # (h w) tokens of (B, D)
+            pos += list(cam_pos.flatten(2).permute(2, 0, 1))
         encoder_in = torch.stack(tokens, dim=0)  # (S, B, D)
-        pos = self.encoder_1d_feature_pos_embed.weight.unsqueeze(1)  # (S, 1, D)
-        memory = self.encoder(encoder_in, pos)
+        pos_embed = torch.stack(pos, dim=0)  # (S, 1, D)
+        memory = self.encoder(encoder_in, pos_embed)
         queries = torch.zeros(
-            (self.chunk_size, batch, memory.shape[-1]), dtype=pos.dtype, device=pos.device
+            (self.chunk_size, batch, memory.shape[-1]), dtype=pos_embed.dtype, device=state.device
         )
-        out = self.decoder(queries, memory, self.decoder_pos_embed.weight.unsqueeze(1), pos)
+        out = self.decoder(queries, memory, self.decoder_pos_embed.weight.unsqueeze(1), pos_embed)
         return self.action_head(out.transpose(0, 1))
 
 

@@ -4,7 +4,9 @@ The UNet's modules and parameter names are LeRobot's `DiffusionConditionalUnet1d
 (`diffusion.unet.down_modules.0.0.conv1.block.0.weight`, ...), so a LeRobot
 `model.safetensors` loads as it is; its conv blocks and step encoder are those of
 robomimic's UNet (`dexdash.policy.nn.unet`), which are named alike. The condition is the
-`n_obs_steps` last observations' state (and environment state) flattened; the sampler starts
+`n_obs_steps` last observations' [state, each camera's image features, environment state]
+flattened (the images through one `RgbEncoder`, `rgb_encoder.*`, or one per camera,
+`rgb_encoder.<i>.*`, with `use_separate_rgb_encoder_per_camera`); the sampler starts
 from Gaussian noise and runs the scheduler's steps, drawing its noise from the row's
 generator (or torch's global one), as LeRobot's `conditional_sample` does. The chunk's
 actions from the current step on are queued.
@@ -19,6 +21,8 @@ from typing import Any, cast
 import torch
 from torch import Tensor, nn
 
+from dexdash.io.lerobot_features import ENV_STATE, IMAGE_PREFIX, STATE
+from dexdash.policy.lerobot.vision import RgbEncoder
 from dexdash.policy.nn.unet import Conv1dBlock, step_encoder
 
 __all__ = ["Diffusion"]
@@ -123,29 +127,58 @@ def _scheduler(cfg: Mapping[str, Any]) -> Any:
 
 
 class Diffusion(nn.Module):
-    """The diffusion policy of a LeRobot config (`config.json`'s fields), low-dim inputs;
-    its weights are `diffusion.unet.*`."""
+    """The diffusion policy of a LeRobot config (`config.json`'s fields) for its input
+    features (`inputs`: name -> shape); its weights are `diffusion.unet.*` and
+    `diffusion.rgb_encoder.*`."""
 
-    def __init__(self, cfg: Mapping[str, Any], *, state_dim: int, env_dim: int, action_dim: int):
+    def __init__(
+        self, cfg: Mapping[str, Any], *, inputs: Mapping[str, tuple[int, ...]], action_dim: int
+    ) -> None:
         super().__init__()
         self.n_obs_steps = int(cfg["n_obs_steps"])
         self.horizon = int(cfg["horizon"])
         self.action_dim = action_dim
-        cond = (state_dim + env_dim) * self.n_obs_steps
-        self.unet = _Unet(cfg, action_dim=action_dim, global_cond_dim=cond)
+        self.cameras = [key for key in inputs if key.startswith(IMAGE_PREFIX)]
+        self.has_env = ENV_STATE in inputs
+        step_dim = inputs[STATE][0] + inputs.get(ENV_STATE, (0,))[0]
+        self.separate_encoders = bool(cfg.get("use_separate_rgb_encoder_per_camera"))
+        if self.cameras:
+            shape = inputs[self.cameras[0]]
+            self.rgb_encoder: nn.Module = (
+                nn.ModuleList([RgbEncoder(cfg, shape) for _ in self.cameras])
+                if self.separate_encoders
+                else RgbEncoder(cfg, shape)
+            )
+            step_dim += 2 * int(cfg["spatial_softmax_num_keypoints"]) * len(self.cameras)
+        self.unet = _Unet(cfg, action_dim=action_dim, global_cond_dim=step_dim * self.n_obs_steps)
         self.scheduler = _scheduler(cfg)
         start = self.n_obs_steps - 1
         self.window = slice(start, start + int(cfg["n_action_steps"]))
 
+    def _image_features(self, inputs: Mapping[str, Tensor]) -> Tensor:
+        """(B, S, n_cameras * F) features of the (B, S, 3, H, W) images of each camera."""
+        images = torch.stack([inputs[key] for key in self.cameras], dim=2)  # (B, S, n, ...)
+        batch, steps = images.shape[:2]
+        if self.separate_encoders:
+            encoders = cast(list[RgbEncoder], list(cast(nn.ModuleList, self.rgb_encoder)))
+            per_camera = [
+                encoder(images[:, :, i].flatten(0, 1)).reshape(batch, steps, -1)
+                for i, encoder in enumerate(encoders)
+            ]
+            return torch.cat(per_camera, dim=-1)
+        features = self.rgb_encoder(images.flatten(0, 2))
+        return features.reshape(batch, steps, -1)
+
     def predict(
-        self,
-        state: Tensor,
-        env_state: Tensor | None,
-        generators: Sequence[torch.Generator] | None = None,
+        self, inputs: Mapping[str, Tensor], generators: Sequence[torch.Generator] | None = None
     ) -> Tensor:
-        """(B, horizon, A) normalised actions for (B, n_obs_steps, d) inputs."""
-        inputs = [state] if env_state is None else [state, env_state]
-        cond = torch.cat(inputs, dim=-1).flatten(start_dim=1)
+        """(B, horizon, A) normalised actions for (B, n_obs_steps, ...) inputs."""
+        parts = [inputs[STATE]]
+        if self.cameras:
+            parts.append(self._image_features(inputs))
+        if self.has_env:
+            parts.append(inputs[ENV_STATE])
+        cond = torch.cat(parts, dim=-1).flatten(start_dim=1)
         batch = cond.shape[0]
         shape = (self.horizon, self.action_dim)
         if generators is None:

@@ -4,8 +4,10 @@ input and output features and per-type settings) and the processors' normalisati
 `config` and `state_file`).
 
 `read_policy_dir` checks that dexdash runs it (a supported `type`, the 46-dim action, the
-46-dim `observation.state`, low-dim inputs, normalisation modes LeRobot has) and says what is
-wrong otherwise; the weights and statistics are read when the policy is built.
+46-dim `observation.state`, optionally `observation.environment_state` and
+`observation.images.<camera>` (3, H, W) of the env's cameras, a `resnet18` vision backbone,
+normalisation modes LeRobot has) and says what is wrong otherwise; the weights and
+statistics are read when the policy is built.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dexdash.contract import ACTION_DIM, OBS_OBJECT_POS, OBS_OBJECT_QUAT
+from dexdash.contract import ACTION_DIM, CAMERAS, OBS_OBJECT_POS, OBS_OBJECT_QUAT, image_obs_key
 from dexdash.errors import CheckpointError
 from dexdash.io.lerobot_features import ACTION, ENV_STATE, IMAGE_PREFIX, STATE, STATE_KEYS
 from dexdash.policy.base import CheckpointInfo
@@ -71,17 +73,27 @@ class LeRobotPolicyDir:
     def info(self, source: str) -> CheckpointInfo:
         """What the policy is: its type and the dexdash observation keys it reads (a task's
         other object keys join `observation.environment_state` as the export orders them)."""
-        keys: tuple[str, ...] = STATE_KEYS
+        low_dim: tuple[str, ...] = STATE_KEYS
         if ENV_STATE in self.input_shapes:
-            keys += (OBS_OBJECT_POS, OBS_OBJECT_QUAT)
+            low_dim += (OBS_OBJECT_POS, OBS_OBJECT_QUAT)
+        images = {
+            image_obs_key(key[len(IMAGE_PREFIX) :]): shape
+            for key, shape in self.input_shapes.items()
+            if key.startswith(IMAGE_PREFIX)
+        }
+        # The robomimic-style modalities say which cameras the env renders, at what size.
+        modalities = {
+            "observation": {"modalities": {"obs": {"low_dim": list(low_dim), "rgb": list(images)}}}
+        }
         return CheckpointInfo(
             source=source,
             path=self.path,
             algo_name=self.algo_name,
             env_metadata=None,
-            obs_keys=keys,
+            obs_keys=low_dim + tuple(images),
             horizon=None,
-            config=self.config,
+            config={**self.config, **modalities},
+            shape_metadata={"all_shapes": images},
         )
 
 
@@ -146,6 +158,40 @@ def _shapes(config: dict[str, Any], key: str, folder: Path) -> dict[str, tuple[i
     return {name: tuple(int(d) for d in f["shape"]) for name, f in features.items()}
 
 
+def _check_vision(folder: Path, config: dict[str, Any], images: dict[str, tuple[int, ...]]) -> None:
+    """CheckpointError unless the image inputs are what dexdash builds: the env's cameras,
+    (3, H, W) of one size, a `resnet18` backbone, no resize, a crop inside the image."""
+    where = folder / CONFIG_NAME
+    cameras = {IMAGE_PREFIX + c for c in CAMERAS}
+    unknown = sorted(set(images) - cameras)
+    if unknown:
+        raise CheckpointError(
+            where,
+            f"reads {', '.join(unknown)}; the env's cameras give {', '.join(sorted(cameras))}",
+        )
+    shapes = set(images.values())
+    if len(shapes) > 1 or any(len(s) != 3 or s[0] != 3 for s in shapes):
+        raise CheckpointError(
+            where, f"reads images of shapes {images}; dexdash renders one (3, H, W) size"
+        )
+    backbone = config.get("vision_backbone")
+    if backbone != "resnet18":
+        raise CheckpointError(
+            where, f"has the vision backbone {backbone!r}; dexdash builds 'resnet18'"
+        )
+    for name in ("resize_shape", "replace_final_stride_with_dilation"):
+        if config.get(name):
+            raise CheckpointError(
+                where, f"sets {name} {config[name]}; dexdash runs images without it"
+            )
+    ((_, height, width),) = shapes
+    crop = config.get("crop_shape")
+    if crop is not None and not (0 < crop[0] <= height and 0 < crop[1] <= width):
+        raise CheckpointError(
+            where, f"crops {list(crop)} out of {height}x{width} images; the crop must fit"
+        )
+
+
 def read_policy_dir(path: str | Path) -> LeRobotPolicyDir:
     """Read and check the LeRobot policy folder `path` (no torch, no weights)."""
     folder = Path(path)
@@ -167,18 +213,16 @@ def read_policy_dir(path: str | Path) -> LeRobotPolicyDir:
         raise CheckpointError(
             folder, f"outputs {outputs}; dexdash's action is {{'action': ({ACTION_DIM},)}}"
         )
-    images = sorted(k for k in inputs if k.startswith(IMAGE_PREFIX))
-    if images:
-        raise CheckpointError(
-            folder, f"reads images ({', '.join(images)}); dexdash runs low-dim LeRobot policies"
-        )
-    unknown = sorted(set(inputs) - {STATE, ENV_STATE})
+    images = [k for k in inputs if k.startswith(IMAGE_PREFIX)]
+    unknown = sorted(set(inputs) - {STATE, ENV_STATE, *images})
     if unknown or STATE not in inputs or inputs[STATE] != (ACTION_DIM,):
         raise CheckpointError(
             folder,
             f"reads {inputs}; dexdash feeds {STATE} ({ACTION_DIM},) and optionally "
-            f"{ENV_STATE}, as its LeRobot export names them",
+            f"{ENV_STATE} and {IMAGE_PREFIX}<camera>, as its LeRobot export names them",
         )
+    if images:
+        _check_vision(folder, config, {k: inputs[k] for k in images})
     return LeRobotPolicyDir(
         path=folder,
         type=str(kind),

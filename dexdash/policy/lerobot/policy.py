@@ -2,7 +2,8 @@
 
 Each step, a row's observation is mapped to LeRobot's features with the export's map
 (`dexdash.io.lerobot_features.FeatureMap`: `observation.state` from the robot keys,
-`observation.environment_state` from the task's object keys), normalised as the policy's
+`observation.environment_state` from the task's object keys, `observation.images.<camera>`
+from `<camera>_image` as (3, H, W) floats in [0, 1]), normalised as the policy's
 pre-processor says and added to the row's history of `n_obs_steps` (filled with copies of
 the first observation of an episode). The action comes from the row's queue: when it is
 empty the network predicts a chunk from the history and the chunk's window (ACT: its first
@@ -23,8 +24,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dexdash.contract import ACTION_DIM
 from dexdash.errors import PolicyError
-from dexdash.io.lerobot_features import ACTION, ENV_STATE, STATE, FeatureMap
+from dexdash.io.lerobot_features import ACTION, ENV_STATE, IMAGE_PREFIX, FeatureMap
 from dexdash.policy.base import (
     Observation,
     check_batch,
@@ -59,14 +61,8 @@ class LeRobotPolicy:
         self.dir = policy_dir
         self.config = policy_dir.config
         self.device = resolve_device(device)
-        shapes = policy_dir.input_shapes
         network, prefix = NETWORKS[policy_dir.type]
-        self.model = network(
-            self.config,
-            state_dim=shapes[STATE][0],
-            env_dim=shapes.get(ENV_STATE, (0,))[0],
-            action_dim=46,
-        )
+        self.model = network(self.config, inputs=policy_dir.input_shapes, action_dim=ACTION_DIM)
         weights = load_file(str(policy_dir.path / WEIGHTS_NAME))
         state = {k[len(prefix) :]: v for k, v in weights.items() if k.startswith(prefix)}
         missing, unexpected = self.model.load_state_dict(state, strict=False)
@@ -132,15 +128,22 @@ class LeRobotPolicy:
         features: dict[str, Any] = {}
         rows = [self._map.to_features(obs) for obs in obs_list]
         for key, shape in self.dir.input_shapes.items():
-            value = torch.from_numpy(np.stack([r[key] for r in rows]).astype(np.float32))
+            value = _feature(key, np.stack([r[key] for r in rows]))
             if tuple(value.shape[1:]) != shape:
                 raise PolicyError(
                     f"{self.dir.path}: {key} is {shape} for the policy but the env's "
                     f"observations make it {tuple(value.shape[1:])} (from "
-                    f"{', '.join(self._map.env_keys) if key == ENV_STATE else 'the robot keys'})"
+                    f"{self._sources(key)})"
                 )
             features[key] = self.normalizer.normalize(key, value)
         return [{key: value[i] for key, value in features.items()} for i in range(len(rows))]
+
+    def _sources(self, key: str) -> str:
+        if key == ENV_STATE:
+            return ", ".join(self._map.env_keys) if self._map else "(none)"
+        if key.startswith(IMAGE_PREFIX):
+            return f"{key[len(IMAGE_PREFIX) :]}_image, as (C, H, W)"
+        return "the robot keys"
 
     @torch.no_grad()
     def predict_chunk(self, rows: Sequence[int]) -> Tensor:
@@ -154,7 +157,7 @@ class LeRobotPolicy:
         generators = None
         if self._generators is not None:
             generators = [self._generators[r] for r in rows]
-        return self.model.predict(inputs[STATE], inputs.get(ENV_STATE), generators).cpu()
+        return self.model.predict(inputs, generators).cpu()
 
     def act_rows(self, rows: Sequence[int], obs_list: Sequence[Observation]) -> np.ndarray:
         rows = check_rows("LeRobotPolicy", self._n, rows, obs_list)
@@ -177,6 +180,14 @@ class LeRobotPolicy:
                     self._queues[row].extend(chunk[self.model.window])
             normalized = torch.stack([self._queues[row].popleft() for row in rows])
         return self.unnormalizer.unnormalize(ACTION, normalized).numpy().astype(np.float64)
+
+
+def _feature(key: str, value: np.ndarray) -> Tensor:
+    """A batch of one feature as the policy reads it: float32; a camera's (B, H, W, 3) uint8
+    images as (B, 3, H, W) in [0, 1], as LeRobotDataset gives them."""
+    if key.startswith(IMAGE_PREFIX):
+        return torch.from_numpy(value).permute(0, 3, 1, 2).float() / 255
+    return torch.from_numpy(value.astype(np.float32))
 
 
 def _generator(seed: int) -> torch.Generator:
