@@ -6,6 +6,10 @@ is refused and nothing in it runs) and checked to be a policy dexdash can evalua
 is it moved to `<sha256[:12]>_<name>` with a JSON sidecar of what it is, so listing never
 loads a checkpoint. The same bytes uploaded twice are kept once. Jobs name an upload as
 `upload:<id>`; the server resolves it to the stored file.
+
+A LeRobot pretrained policy folder is uploaded as a tar archive (`.tar`, `.tar.gz`, `.tgz`):
+checked and extracted (`dexdash.policy.lerobot.archive`), its folder validated as a `.pth`
+file is, and stored as the folder `<sha256[:12]>_<name>`.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import time
 from collections.abc import AsyncIterator
 from dataclasses import asdict, dataclass
@@ -25,6 +30,11 @@ from dexdash.errors import CheckpointError, DexdashError, SpecError
 from dexdash.io.durable import replace_durably, write_text_durably
 from dexdash.policy.agents.ref import UPLOAD_PREFIX, AgentRef
 from dexdash.policy.base import CheckpointInfo
+from dexdash.policy.lerobot.archive import (
+    ARCHIVE_SUFFIXES,
+    extract_policy_archive,
+    is_archive_name,
+)
 
 __all__ = [
     "CHECKPOINTS_DIRNAME",
@@ -65,10 +75,12 @@ class CheckpointRecord:
 
 
 def _check_name(name: str) -> str:
-    if not (_NAME_RE.fullmatch(name) and name.endswith(SUFFIXES)) or ".." in name:
+    endings = (*SUFFIXES, *ARCHIVE_SUFFIXES)
+    if not (_NAME_RE.fullmatch(name) and name.endswith(endings)) or ".." in name:
         raise SpecError(
             f"checkpoint name {name!r} is not allowed: give a file name of letters, digits, "
-            f"'.', '_' and '-' (at most 100), ending in {' or '.join(SUFFIXES)}"
+            f"'.', '_' and '-' (at most 100), ending in {' or '.join(SUFFIXES)} (a LeRobot "
+            f"policy folder: a tar archive ending in {', '.join(ARCHIVE_SUFFIXES)})"
         )
     return name
 
@@ -96,6 +108,7 @@ async def save_upload(
     name = _check_name(name)
     checkpoints_dir.mkdir(parents=True, exist_ok=True)
     tmp = checkpoints_dir / f".upload-{os.getpid()}-{time.monotonic_ns()}.tmp"
+    extracted = tmp.with_suffix(".d")
     digest = hashlib.sha256()
     size = 0
     try:
@@ -113,9 +126,12 @@ async def save_upload(
             raise CheckpointError(name, "is empty (0 bytes were uploaded)")
         checkpoint_id = f"{digest.hexdigest()[:12]}_{name}"
         path = checkpoints_dir / checkpoint_id
-        if path.is_file() and _sidecar(path).is_file():
+        if path.exists() and _sidecar(path).is_file():
             return _read_record(path), False
-        info = await asyncio.to_thread(_validate, tmp, name)
+        stored = tmp
+        if is_archive_name(name):  # a LeRobot policy folder
+            stored = await asyncio.to_thread(extract_policy_archive, tmp, extracted, name=name)
+        info = await asyncio.to_thread(_validate, stored, name)
         env_name = None if info.env_metadata is None else info.env_metadata.get("env_name")
         record = CheckpointRecord(
             id=checkpoint_id,
@@ -128,12 +144,16 @@ async def save_upload(
             horizon=info.horizon,
             uploaded_at=time.time(),
         )
-        replace_durably(tmp, path)
+        if stored is tmp:
+            replace_durably(tmp, path)
+        else:
+            os.replace(stored, path)
         write_text_durably(_sidecar(path), json.dumps(record.as_dict(), indent=2) + "\n")
         return record, True
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        shutil.rmtree(extracted, ignore_errors=True)
 
 
 def _sidecar(path: Path) -> Path:
@@ -151,19 +171,20 @@ def list_checkpoints(checkpoints_dir: Path) -> list[CheckpointRecord]:
     records = []
     for sidecar in checkpoints_dir.glob("*.json"):
         path = sidecar.with_name(sidecar.name[: -len(".json")])
-        if _ID_RE.fullmatch(path.name) and path.is_file():
+        if _ID_RE.fullmatch(path.name) and path.exists():
             with contextlib.suppress(ValueError, TypeError, OSError):
                 records.append(_read_record(path))
     return sorted(records, key=lambda r: r.uploaded_at, reverse=True)
 
 
 def resolve_upload(checkpoints_dir: Path, ref: AgentRef) -> str:
-    """An `upload:<id>` agent as the stored file's path (a SpecError when there is none)."""
+    """An `upload:<id>` agent as the stored file's (or policy folder's) path (a SpecError
+    when there is none)."""
     if ref.kind != "upload":
         raise ValueError(f"{ref.text!r} is not an upload:<id> agent")
     checkpoint_id = ref.target
     path = checkpoints_dir / checkpoint_id
-    if not (_ID_RE.fullmatch(checkpoint_id) and path.is_file()):
+    if not (_ID_RE.fullmatch(checkpoint_id) and path.exists()):
         known = [r.agent for r in list_checkpoints(checkpoints_dir)][:10]
         raise SpecError(
             f"--agent {ref.text!r}: no such uploaded checkpoint; uploaded: "

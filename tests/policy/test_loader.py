@@ -126,6 +126,10 @@ def test_hf_files_resolve_through_huggingface_hub(tmp_path, monkeypatch):
     with pytest.raises(CheckpointError, match="Hugging Face Hub failed: LocalEntryNotFoundError"):
         load_agent("hf://owner/other@v1/dp.pth", cache_dir=cache)
     with pytest.raises(CheckpointError, match="expected hf://<owner>/<repo>"):
+        load_agent("hf://owner", cache_dir=cache)
+    # Without a file, hf://<owner>/<repo> is a LeRobot policy of the local Hugging Face cache.
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    with pytest.raises(CheckpointError, match="is not in the local Hugging Face cache"):
         load_agent("hf://owner/repo", cache_dir=cache)
 
 

@@ -1,6 +1,7 @@
 """The local file of a checkpoint agent, one way per kind: the bundled demo's asset, a path
-as given, a download (URLs and `hf://` files, cached); an uploaded checkpoint is refused
-(only the server it was uploaded to runs it)."""
+as given, a download (URLs and `hf://` files, cached), a LeRobot policy repository's
+snapshot in the local Hugging Face cache (`hf://<owner>/<repo>[@<rev>]`, never downloaded);
+an uploaded checkpoint is refused (only the server it was uploaded to runs it)."""
 
 from __future__ import annotations
 
@@ -43,6 +44,12 @@ def _hf(ref: AgentRef, cache_dir: str | os.PathLike | None, progress: bool) -> P
     return hf_download(ref.target, cache_dir=cache_dir)
 
 
+def _hf_repo(ref: AgentRef, cache_dir: str | os.PathLike | None, progress: bool) -> Path:
+    from dexdash.policy.lerobot.hub import snapshot_dir
+
+    return snapshot_dir(ref.target)
+
+
 def _upload(ref: AgentRef, cache_dir: str | os.PathLike | None, progress: bool) -> Path:
     raise CheckpointError(
         ref.text,
@@ -66,6 +73,7 @@ FETCHERS: dict[str, Fetcher] = {
     "demo": _demo,
     "url": _url,
     "hf": _hf,
+    "hf_repo": _hf_repo,
     "upload": _upload,
 }
 

@@ -10,6 +10,7 @@ An agent string names what acts in the episodes:
 | `replay:<dataset.hdf5>` | `replay` | demo `i`'s recorded actions in episode `i` |
 | `http(s)://...` | `url` | a checkpoint downloaded once into the cache |
 | `hf://<owner>/<repo>[@<rev>]/<file>` | `hf` | a checkpoint from the Hugging Face Hub |
+| `hf://<owner>/<repo>[@<rev>]` | `hf_repo` | a LeRobot policy in the local Hugging Face cache |
 | `upload:<id>` | `upload` | a checkpoint uploaded to the server (`POST /api/checkpoints`) |
 | `ws://` / `wss://HOST:PORT` | `policy_server` | a policy served over the openpi protocol |
 
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dexdash.errors import CheckpointError
+from dexdash.policy.lerobot.hub import is_repo_spec
 
 __all__ = [
     "AGENT_FORMS",
@@ -59,9 +61,11 @@ HF_PREFIX = "hf://"
 URL_PREFIXES = ("http://", "https://")
 POLICY_SERVER_PREFIXES = ("ws://", "wss://")
 
-KINDS = ("checkpoint", "demo", "expert", "replay", "url", "hf", "upload", "policy_server")
-# The kinds that are a robomimic checkpoint file once fetched (their policies need torch).
-CHECKPOINT_KINDS = ("checkpoint", "demo", "url", "hf", "upload")
+KINDS = (
+    "checkpoint", "demo", "expert", "replay", "url", "hf", "hf_repo", "upload", "policy_server",
+)  # fmt: skip
+# The kinds that are a checkpoint file or LeRobot policy folder once found (they need torch).
+CHECKPOINT_KINDS = ("checkpoint", "demo", "url", "hf", "hf_repo", "upload")
 AGENT_FORMS = (
     "a .pth checkpoint path",
     "a bundled demo (" + ", ".join(f"'{name}'" for name in DEMO_FILES) + ")",
@@ -69,6 +73,7 @@ AGENT_FORMS = (
     "'replay:<dataset.hdf5>'",
     "an http(s):// URL",
     "'hf://<owner>/<repo>/<file>'",
+    "'hf://<owner>/<repo>[@<rev>]' (a LeRobot policy in the local Hugging Face cache)",
     "'upload:<id>' (a server's uploaded checkpoint)",
     "'ws://HOST:PORT' (a policy server)",
 )
@@ -80,6 +85,7 @@ _DESCRIPTIONS = {
     "replay": "replay of the demos in {target}",
     "url": "checkpoint downloaded from {target}",
     "hf": "checkpoint {target} from the Hugging Face Hub",
+    "hf_repo": "LeRobot policy {target} from the local Hugging Face cache",
     "upload": "uploaded checkpoint {target}",
     "policy_server": "the policy served at {target}",
 }
@@ -118,7 +124,7 @@ class AgentRef:
         if text.startswith(URL_PREFIXES):
             return cls(text, "url", text)
         if text.startswith(HF_PREFIX):
-            return cls(text, "hf", text)
+            return cls(text, "hf_repo" if is_repo_spec(text) else "hf", text)
         if text.startswith(POLICY_SERVER_PREFIXES):
             return cls(text, "policy_server", text)
         return cls(text, "checkpoint", text)
