@@ -18,7 +18,9 @@ and the connection closed (code 1011), as openpi's own server does.
   last `ACTIVE_S`, none for a lone client).
 - The metadata also says, under `"dexdash"`, the agent, its env (with the cameras and
   cloud its policy observes), horizon and obs keys: `dexdash eval --agent ws://...` needs
-  no `--env` then.
+  no `--env` then. It also sends what the policy observes (`observes`: its observation
+  modalities and their shapes), so that a client renders the cameras of a policy that
+  names no env (a LeRobot policy) too.
 - Safety: the agent is opened with the safe loader (a checkpoint that needs pickled code
   is refused); messages are msgpack, never pickle; the server binds 127.0.0.1 unless told
   otherwise, refuses to listen beyond loopback without a token unless `insecure`, and
@@ -126,9 +128,24 @@ def _metadata(info: CheckpointInfo, *, max_clients: int) -> dict[str, Any]:
             "env_metadata": env_metadata,
             "horizon": info.horizon,
             "obs_keys": list(info.obs_keys),
+            "observes": _observes(info),
             "seed_key": SEED_KEY,
             "max_clients": max_clients,
         },
+    }
+
+
+def _observes(info: CheckpointInfo) -> dict[str, Any]:
+    """The policy's observation modalities (robomimic's `observation.modalities.obs`) and
+    their shapes: what `env_kwargs_for_obs` reads to say which cameras and cloud to render."""
+    from dexdash.policy.checkpoint import config as cfg
+
+    modalities = cfg.get(info.config, "observation.modalities.obs", None) or {}
+    keys = {k for ks in modalities.values() for k in ks or ()}
+    shapes = info.shape_metadata.get("all_shapes") or {}
+    return {
+        "modalities": {m: list(ks or ()) for m, ks in modalities.items()},
+        "shapes": {k: [int(d) for d in shapes[k]] for k in sorted(keys) if k in shapes},
     }
 
 

@@ -398,6 +398,15 @@ def server_info(url: str, metadata: Mapping[str, Any]) -> CheckpointInfo:
         env_metadata = None
     horizon = ours.get("horizon")
     horizon = horizon if isinstance(horizon, int) and not isinstance(horizon, bool) else None
+    # What the served policy observes, as a checkpoint's config says it: the env renders
+    # its cameras (and cloud) even when the server names no env.
+    observes = ours.get("observes")
+    config: dict[str, Any] = {}
+    shape_metadata: dict[str, Any] = {}
+    if isinstance(observes, Mapping) and isinstance(observes.get("modalities"), Mapping):
+        config = {"observation": {"modalities": {"obs": dict(observes["modalities"])}}}
+        shapes = observes.get("shapes")
+        shape_metadata = {"all_shapes": dict(shapes) if isinstance(shapes, Mapping) else {}}
     return CheckpointInfo(
         source=url,
         path=None,
@@ -405,6 +414,8 @@ def server_info(url: str, metadata: Mapping[str, Any]) -> CheckpointInfo:
         env_metadata=None if env_metadata is None else dict(env_metadata),
         obs_keys=(),
         horizon=horizon if horizon and horizon > 0 else None,
+        config=config,
+        shape_metadata=shape_metadata,
     )
 
 
