@@ -85,3 +85,5 @@ def test_a_repository_not_in_the_cache_is_refused_with_how_to_fill_it(hub_cache,
         read_agent_info("hf://lab/act_lift")
     with pytest.raises(CheckpointError, match=r"expected hf://<owner>/<repo>\[@<revision>\]"):
         read_agent_info("hf://lab/act_lift@")
+    with pytest.raises(CheckpointError, match=r"'\.\.' is not a Hub name"):
+        read_agent_info("hf://../..")

@@ -11,6 +11,7 @@ there is refused with the path looked in and the command that fills it.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 from dexdash.errors import CheckpointError
@@ -19,6 +20,8 @@ __all__ = ["HF_REPO_FORM", "hub_cache_dir", "is_repo_spec", "parse_repo_spec", "
 
 HF_PREFIX = "hf://"
 HF_REPO_FORM = "hf://<owner>/<repo>[@<revision>]"
+# The Hub's repository names: letters, digits, '-', '_' and '.', no '--' or '..'.
+_NAME_RE = re.compile(r"(?!.*(--|\.\.))[A-Za-z0-9][A-Za-z0-9._-]{0,95}")
 
 
 def is_repo_spec(text: str) -> bool:
@@ -39,6 +42,13 @@ def parse_repo_spec(spec: str) -> tuple[str, str | None]:
         repo, revision = repo.split("@", 1)
         if not (repo and revision):
             raise CheckpointError(spec, f"expected {HF_REPO_FORM}")
+    bad = [name for name in (owner, repo) if not _NAME_RE.fullmatch(name)]
+    if bad:
+        raise CheckpointError(
+            spec,
+            f"{bad[0]!r} is not a Hub name (letters, digits, '-', '_' and '.', no '--' or "
+            f"'..'); expected {HF_REPO_FORM}",
+        )
     return f"{owner}/{repo}", revision
 
 
