@@ -1,6 +1,7 @@
-"""A LeRobot policy folder uploaded as a tar archive to the real server: checked, extracted,
-validated as a `.pth` upload is, listed, and run by a job; archives that hold no policy, a
-link, a path outside their folder or an unsupported policy are refused and nothing is kept."""
+"""LeRobot policies as jobs of the real server: a policy folder uploaded as a tar archive
+(checked, extracted, validated as a `.pth` upload is, listed, run by a job; archives that
+hold no policy, a link, a path outside their folder or an unsupported policy are refused
+and nothing is kept), and an `hf://` repository of the server's Hugging Face cache."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import json
 import tarfile
 from pathlib import Path
 
+from dexdash.api import Settings
 from tests.api.test_checkpoints import _stored, _upload
-from tests.helpers.lerobot import POLICIES
-from tests.helpers.server import wait_for_job
+from tests.helpers.lerobot import POLICIES, cache_policy
+from tests.helpers.server import start_server, wait_for_job
 
 
 def _archive(folder: Path, *, top: str | None = "pretrained_model", mode: str = "w:gz") -> bytes:
@@ -89,3 +91,25 @@ def test_archives_without_a_runnable_policy_are_refused_and_nothing_is_kept(
         assert response.status_code == 422, (name, response.text)
         assert reason in response.json()["detail"], (name, response.text)
     assert _stored(server) == before
+
+
+def test_a_job_runs_an_hf_repository_of_the_servers_cache_and_refuses_an_absent_one(
+    tmp_path, monkeypatch
+):
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    cache_policy(tmp_path / "hub", "lab/act_lift", POLICIES / "act", commit=commit, refs=["main"])
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))  # the server's and its workers'
+    server = start_server(Settings(runs_dir=tmp_path / "runs", workers=1))
+    try:
+        with server.client(token=None) as client:
+            body = {"agent": "hf://lab/act_lift", "env": "lift_box", "n_rollouts": 1,
+                    "horizon": 4, "seed": 1}  # fmt: skip
+            job = client.post("/api/jobs", json=body)
+            assert job.status_code == 201, job.text
+            done = wait_for_job(client, job.json()["id"], 180)
+            assert done["status"] == "completed", done["error"]
+            absent = client.post("/api/jobs", json={**body, "agent": "hf://lab/other"})
+            assert absent.status_code == 422
+            assert "not in the local Hugging Face cache" in absent.json()["detail"]
+    finally:
+        server.stop()

@@ -1,12 +1,17 @@
 """The LeRobot policy fixtures (`tests/fixtures/lerobot/policies/<case>/`) as folders LeRobot
 would have saved: an image case is committed without its ResNet-18's weights (45 MB), which
 `tools/make_lerobot_policy_fixtures.py` set from a formula of their names
-(`backbone_weight`) before LeRobot recorded its actions; `policy_dir` puts them back."""
+(`backbone_weight`) before LeRobot recorded its actions; `policy_dir` puts them back.
+`cache_policy` puts a folder into a Hugging Face cache in the cache's own layout
+(`models--<owner>--<repo>/blobs/<sha256>`, `snapshots/<commit>/<file>` linking to its blob,
+`refs/<name>` holding the commit), as `hf download` leaves it."""
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import json
+import os
 import shutil
 from pathlib import Path
 from types import ModuleType
@@ -53,3 +58,20 @@ def policy_dir(case: str, tmp_path: Path) -> Path:
         weights[key] = tool.backbone_weight(key, tuple(shape))
     save_file(weights, str(path), metadata=metadata)
     return full
+
+
+def cache_policy(cache: Path, repo_id: str, folder: Path, *, commit: str, refs: list[str]) -> Path:
+    """Put `folder`'s files into the cache `cache` as the snapshot `commit` of `repo_id`."""
+    repo = cache / ("models--" + repo_id.replace("/", "--"))
+    snapshot = repo / "snapshots" / commit
+    (repo / "blobs").mkdir(parents=True, exist_ok=True)
+    snapshot.mkdir(parents=True)
+    for file in sorted(folder.iterdir()):
+        data = file.read_bytes()
+        blob = repo / "blobs" / hashlib.sha256(data).hexdigest()
+        blob.write_bytes(data)
+        os.symlink(os.path.relpath(blob, snapshot), snapshot / file.name)
+    (repo / "refs").mkdir(exist_ok=True)
+    for ref in refs:
+        (repo / "refs" / ref).write_text(commit)
+    return snapshot

@@ -1,14 +1,10 @@
 """`hf://<owner>/<repo>[@<rev>]`: a LeRobot policy repository read from the local Hugging Face
 cache only, here a temporary `HF_HUB_CACHE` written in the cache's own layout
-(`models--<owner>--<repo>/blobs/<sha256>`, `snapshots/<commit>/<file>` linking to its blob,
-`refs/<name>` holding the commit), as `hf download` leaves it."""
+(`tests.helpers.lerobot.cache_policy`)."""
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,27 +13,10 @@ from dexdash.cli import main
 from dexdash.errors import CheckpointError
 from dexdash.policy.agents.loader import load_agent, policy_from_checkpoint, read_agent_info
 from dexdash.policy.agents.ref import AgentRef
-from tests.helpers.lerobot import POLICIES
+from tests.helpers.lerobot import POLICIES, cache_policy
 
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
 OTHER = "fedcba9876543210fedcba9876543210fedcba98"
-
-
-def cache_policy(cache: Path, repo_id: str, folder: Path, *, commit: str, refs: list[str]) -> Path:
-    """Put `folder`'s files into the cache as the snapshot `commit` of `repo_id`."""
-    repo = cache / ("models--" + repo_id.replace("/", "--"))
-    snapshot = repo / "snapshots" / commit
-    (repo / "blobs").mkdir(parents=True, exist_ok=True)
-    snapshot.mkdir(parents=True)
-    for file in sorted(folder.iterdir()):
-        data = file.read_bytes()
-        blob = repo / "blobs" / hashlib.sha256(data).hexdigest()
-        blob.write_bytes(data)
-        os.symlink(os.path.relpath(blob, snapshot), snapshot / file.name)
-    (repo / "refs").mkdir(exist_ok=True)
-    for ref in refs:
-        (repo / "refs" / ref).write_text(commit)
-    return snapshot
 
 
 @pytest.fixture
