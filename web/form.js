@@ -122,7 +122,7 @@ function showApiError(err) {
 async function uploadCheckpoint() {
   const file = $("#upload-input").files[0];
   if (!file) {
-    showError("upload", "choose a .pth file to upload");
+    showError("upload", "choose a .pth file (or a LeRobot policy .tgz) to upload");
     return null;
   }
   try {
