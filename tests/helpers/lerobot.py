@@ -8,6 +8,7 @@ would have saved: an image case is committed without its ResNet-18's weights (45
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import json
@@ -24,6 +25,7 @@ POLICIES = FIXTURES / "policies"
 _TOOL = ROOT / "tools" / "make_lerobot_policy_fixtures.py"
 
 
+@functools.cache
 def _tool() -> ModuleType:
     spec = importlib.util.spec_from_file_location("make_lerobot_policy_fixtures", _TOOL)
     assert spec is not None and spec.loader is not None
