@@ -12,7 +12,7 @@ import json
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
 from dexdash.jobs.records import NewJob, check_int, new_job_id
 from dexdash.jobs.rules import insert_job
@@ -22,9 +22,17 @@ if TYPE_CHECKING:
 
     from dexdash.jobs.db import Database
 
-__all__ = ["GroupRow", "JobGroups"]
+__all__ = ["GroupRow", "JobGroups", "Member"]
 
-M = TypeVar("M")
+
+class Member(Protocol):
+    """A group's member: a job, and what the group says of it."""
+
+    @property
+    def job_id(self) -> str: ...
+
+
+M = TypeVar("M", bound=Member)
 
 
 @dataclass(frozen=True)
@@ -32,6 +40,10 @@ class GroupRow(Generic[M]):
     id: str
     created_at: float
     members: tuple[M, ...]
+
+    @property
+    def job_ids(self) -> tuple[str, ...]:
+        return tuple(m.job_id for m in self.members)
 
 
 class JobGroups(Generic[M]):

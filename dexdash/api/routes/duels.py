@@ -11,14 +11,14 @@ result (`dexdash.stats.duel.tally`). In simulation nobody watches: a pair's pref
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.deps import CoreDep, SettingsDep
+from dexdash.api.group_routes import GroupRoutes, add_group_routes
 from dexdash.api.redact import redact_text
-from dexdash.api.schemas import SUBMIT_ERRORS, ErrorPublic, error_responses
+from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
 from dexdash.api.schemas.duels import (
     DuelCreate,
     DuelPairPublic,
@@ -38,7 +38,6 @@ from dexdash.stats.duel import ORDERS, tally
 
 router = APIRouter(prefix="/duels", tags=["duels"])
 
-_ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
 SIM_RULE = "success, then fewer steps"  # `dexdash.stats.duel.preference_from_success`
 
 
@@ -153,31 +152,18 @@ async def create_duel(body: DuelCreate, core: CoreDep, settings: SettingsDep) ->
     return await run_in_threadpool(duel_public, core.store, duel, trusted=True)
 
 
-@router.get("")
-def list_duels(
-    store: StoreDep,
-    trusted: TrustedDep,
-    limit: Annotated[int, Query(ge=1, le=200)] = 20,
-    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
-) -> DuelsPublic:
-    """Duels, newest first (blind ones without their agents)."""
-    duels = store.duels.list(limit=limit, offset=offset)
-    return DuelsPublic(
-        data=[duel_public(store, d, trusted=trusted) for d in duels], count=store.duels.count()
-    )
-
-
-@router.get("/{duel_id}", responses=_ERRORS)
-def get_duel(duel_id: str, store: StoreDep, trusted: TrustedDep) -> DuelPublic:
-    """A duel now: its pairs and, once it has ended, the agents and the tally."""
-    return duel_public(store, store.duels.get(duel_id), trusted=trusted)
-
-
-@router.delete("/{duel_id}", responses=_ERRORS)
-def cancel_duel(duel_id: str, store: StoreDep) -> DuelPublic:
-    """Cancel the duel's unfinished jobs (what finished is kept; the duel then ends)."""
-    duel = store.duels.get(duel_id)
-    for job_id in duel.job_ids:
-        if not store.get_job(job_id).finished:
-            store.cancel_job(job_id)
-    return duel_public(store, duel, trusted=True)
+add_group_routes(
+    router,
+    GroupRoutes(
+        noun="duel",
+        plural="duels",
+        id_name="duel_id",
+        table=lambda store: store.duels,
+        public=duel_public,
+        model=DuelPublic,
+        page=DuelsPublic,
+        list_doc="Duels, newest first (blind ones without their agents).",
+        get_doc="A duel now: its pairs and, once it has ended, the agents and the tally.",
+        cancel_doc="Cancel the duel's unfinished jobs (what finished is kept; the duel then ends).",
+    ),
+)

@@ -12,16 +12,16 @@ prints). Each job is an ordinary one: its batches and early stopping apply as us
 from __future__ import annotations
 
 import secrets
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.deps import CoreDep, SettingsDep
+from dexdash.api.group_routes import GroupRoutes, add_group_routes
 from dexdash.api.job_record import robustness_table_of
 from dexdash.api.redact import redact_text
-from dexdash.api.routes.sweeps import cancel_unfinished
-from dexdash.api.schemas import SUBMIT_ERRORS, ErrorPublic, error_responses
+from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
 from dexdash.api.schemas.robustness import (
     RobustnessControlPublic,
     RobustnessCreate,
@@ -37,8 +37,6 @@ from dexdash.jobs.sweeps import group_status
 from dexdash.rollout.robustness import levels_of
 
 router = APIRouter(prefix="/robustness", tags=["robustness"])
-
-_ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
 
 
 def _public(store: Store, run: RobustnessRow, *, trusted: bool) -> RobustnessPublic:
@@ -94,29 +92,18 @@ async def create_robustness(
     return await run_in_threadpool(_public, core.store, run, trusted=True)
 
 
-@router.get("")
-def list_robustness(
-    store: StoreDep,
-    trusted: TrustedDep,
-    limit: Annotated[int, Query(ge=1, le=200)] = 20,
-    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
-) -> RobustnessRunsPublic:
-    """Robustness runs, newest first."""
-    runs = store.robustness.list(limit=limit, offset=offset)
-    return RobustnessRunsPublic(
-        data=[_public(store, r, trusted=trusted) for r in runs], count=store.robustness.count()
-    )
-
-
-@router.get("/{run_id}", responses=_ERRORS)
-def get_robustness(run_id: str, store: StoreDep, trusted: TrustedDep) -> RobustnessPublic:
-    """A robustness run now: the control, each level's rate so far and its paired test."""
-    return _public(store, store.robustness.get(run_id), trusted=trusted)
-
-
-@router.delete("/{run_id}", responses=_ERRORS)
-def cancel_robustness(run_id: str, store: StoreDep) -> RobustnessPublic:
-    """Cancel the run's unfinished jobs (what finished is kept)."""
-    run = store.robustness.get(run_id)
-    cancel_unfinished(store, [m.job_id for m in run.members])
-    return _public(store, run, trusted=True)
+add_group_routes(
+    router,
+    GroupRoutes(
+        noun="robustness",
+        plural="robustness",
+        id_name="run_id",
+        table=lambda store: store.robustness,
+        public=_public,
+        model=RobustnessPublic,
+        page=RobustnessRunsPublic,
+        list_doc="Robustness runs, newest first.",
+        get_doc="A robustness run now: the control, each level's rate so far and its paired test.",
+        cancel_doc="Cancel the run's unfinished jobs (what finished is kept).",
+    ),
+)

@@ -10,14 +10,14 @@ among those with episodes, and the exact McNemar test of the two on their paired
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.deps import CoreDep, SettingsDep
+from dexdash.api.group_routes import GroupRoutes, add_group_routes
 from dexdash.api.redact import redact_text
-from dexdash.api.schemas import SUBMIT_ERRORS, ErrorPublic, error_responses
+from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
 from dexdash.api.schemas.rankings import (
     SweepComparisonPublic,
     SweepCreate,
@@ -33,15 +33,6 @@ from dexdash.rollout.sweep import checkpoint_epoch, epoch_order
 from dexdash.stats import Standing, judge
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
-
-_ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
-
-
-def cancel_unfinished(store: Store, job_ids: list[str]) -> None:
-    """Cancel a group's jobs that have not finished (what finished is kept)."""
-    for job_id in job_ids:
-        if not store.get_job(job_id).finished:
-            store.cancel_job(job_id)
 
 
 def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
@@ -72,7 +63,7 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
         created_at=sweep.created_at,
         status=group_status([job.status for job in jobs.values()]),
         seed=seeds.pop() if len(seeds) == 1 else None,
-        job_ids=[m.job_id for m in sweep.members],
+        job_ids=list(sweep.job_ids),
         points=list(points.values()),
         best=None if verdict is None else points[verdict.best.agent],
         runner_up=None
@@ -108,29 +99,18 @@ async def create_sweep(body: SweepCreate, core: CoreDep, settings: SettingsDep) 
     return await run_in_threadpool(_public, core.store, sweep, trusted=True)
 
 
-@router.get("")
-def list_sweeps(
-    store: StoreDep,
-    trusted: TrustedDep,
-    limit: Annotated[int, Query(ge=1, le=200)] = 20,
-    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
-) -> SweepsPublic:
-    """Sweeps, newest first."""
-    sweeps = store.sweeps.list(limit=limit, offset=offset)
-    return SweepsPublic(
-        data=[_public(store, s, trusted=trusted) for s in sweeps], count=store.sweeps.count()
-    )
-
-
-@router.get("/{sweep_id}", responses=_ERRORS)
-def get_sweep(sweep_id: str, store: StoreDep, trusted: TrustedDep) -> SweepPublic:
-    """A sweep now: every agent's rate so far, the best, and the paired test."""
-    return _public(store, store.sweeps.get(sweep_id), trusted=trusted)
-
-
-@router.delete("/{sweep_id}", responses=_ERRORS)
-def cancel_sweep(sweep_id: str, store: StoreDep) -> SweepPublic:
-    """Cancel the sweep's unfinished jobs (what finished is kept)."""
-    sweep = store.sweeps.get(sweep_id)
-    cancel_unfinished(store, [m.job_id for m in sweep.members])
-    return _public(store, sweep, trusted=True)
+add_group_routes(
+    router,
+    GroupRoutes(
+        noun="sweep",
+        plural="sweeps",
+        id_name="sweep_id",
+        table=lambda store: store.sweeps,
+        public=_public,
+        model=SweepPublic,
+        page=SweepsPublic,
+        list_doc="Sweeps, newest first.",
+        get_doc="A sweep now: every agent's rate so far, the best, and the paired test.",
+        cancel_doc="Cancel the sweep's unfinished jobs (what finished is kept).",
+    ),
+)
