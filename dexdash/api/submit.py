@@ -31,6 +31,7 @@ from dexdash.api.settings import Settings
 from dexdash.api.uploads import resolve_upload
 from dexdash.errors import CheckpointError, DatasetError, SpecError, UnknownNameError
 from dexdash.jobs import JobRow
+from dexdash.jobs.records import NewJob, new_job
 from dexdash.jobs.store import Store
 from dexdash.policy.agents.ref import AgentRef
 from dexdash.rollout.plan import RunPlan, plan_run
@@ -66,6 +67,10 @@ class PreparedJob:
             "workers": self.workers,
             "real": self.plan.real,
         }
+
+    def new_job(self) -> NewJob:
+        """The job, checked for the store (a group's `create` takes it)."""
+        return new_job(self.spec, **self.store_fields())
 
 
 def _check_robot(address: str) -> None:

@@ -16,7 +16,7 @@ from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.deps import CoreDep, SettingsDep
-from dexdash.api.group_routes import GroupRoutes, add_group_routes
+from dexdash.api.group_routes import GroupRoutes, add_group_routes, prepare_group
 from dexdash.api.redact import redact_text
 from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
 from dexdash.api.schemas.duels import (
@@ -28,10 +28,9 @@ from dexdash.api.schemas.duels import (
     DuelsPublic,
 )
 from dexdash.api.schemas.rankings import RatePublic
-from dexdash.api.submit import resolve_job
 from dexdash.errors import SpecError
 from dexdash.jobs.duels import DuelRow, duel_pairs
-from dexdash.jobs.records import JOB_FINAL, EpisodeRow, new_job
+from dexdash.jobs.records import JOB_FINAL, EpisodeRow
 from dexdash.jobs.store import Store
 from dexdash.jobs.sweeps import group_status
 from dexdash.stats.duel import ORDERS, tally
@@ -133,37 +132,16 @@ async def create_duel(body: DuelCreate, core: CoreDep, settings: SettingsDep) ->
     """Queue a duel: one job per agent on the same seeds, one episode per pair, each
     pair's order drawn now and recorded. Both agents are checked as jobs first; one that
     fails is a 422 naming it, and nothing is stored."""
-    core.check_takes_work()
-    seed = body.seed if body.seed is not None else secrets.randbits(31)
-    prepared = [
-        await resolve_job(
-            core.store, body.job(agent, seed), settings=settings, resolver=core.resolver
-        )
-        for agent in body.agents
-    ]
+    prepared = await prepare_group(
+        core, settings, body.seed, lambda seed: (body.job(agent, seed) for agent in body.agents)
+    )
     if any(job.plan.real for job in prepared):
         raise SpecError("a duel runs in simulation (a robot's env is not taken here)")
     orders = [secrets.choice(ORDERS) for _ in range(body.n_pairs)]
-    rows = [
-        (new_job(job.spec, **job.store_fields()), agent)
-        for agent, job in zip(body.agents, prepared, strict=True)
-    ]
+    rows = [(job.new_job(), agent) for agent, job in zip(body.agents, prepared, strict=True)]
     duel = await run_in_threadpool(core.store.duels.create, rows, orders)
     return await run_in_threadpool(duel_public, core.store, duel, trusted=True)
 
 
-add_group_routes(
-    router,
-    GroupRoutes(
-        noun="duel",
-        plural="duels",
-        id_name="duel_id",
-        table=lambda store: store.duels,
-        public=duel_public,
-        model=DuelPublic,
-        page=DuelsPublic,
-        list_doc="Duels, newest first (blind ones without their agents).",
-        get_doc="A duel now: its pairs and, once it has ended, the agents and the tally.",
-        cancel_doc="Cancel the duel's unfinished jobs (what finished is kept; the duel then ends).",
-    ),
-)
+_ROUTES = GroupRoutes("duel", "duels", "duel_id", DuelPublic, DuelsPublic)
+add_group_routes(router, _ROUTES, table=lambda store: store.duels, public=duel_public)

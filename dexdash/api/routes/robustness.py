@@ -11,14 +11,11 @@ prints). Each job is an ordinary one: its batches and early stopping apply as us
 
 from __future__ import annotations
 
-import secrets
-from typing import Any
-
 from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.deps import CoreDep, SettingsDep
-from dexdash.api.group_routes import GroupRoutes, add_group_routes
+from dexdash.api.group_routes import GroupJobs, GroupRoutes, add_group_routes, prepare_group
 from dexdash.api.job_record import robustness_table_of
 from dexdash.api.redact import redact_text
 from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
@@ -29,32 +26,29 @@ from dexdash.api.schemas.robustness import (
     RobustnessRowPublic,
     RobustnessRunsPublic,
 )
-from dexdash.api.submit import resolve_job
-from dexdash.jobs.records import NewJob, new_job
 from dexdash.jobs.robustness import RobustnessRow
 from dexdash.jobs.store import Store
-from dexdash.jobs.sweeps import group_status
 from dexdash.rollout.robustness import levels_of
 
 router = APIRouter(prefix="/robustness", tags=["robustness"])
 
 
 def _public(store: Store, run: RobustnessRow, *, trusted: bool) -> RobustnessPublic:
-    jobs = {m.job_id: store.get_job(m.job_id) for m in run.members}
+    group = GroupJobs.read(store, run)
+    jobs = group.jobs
     control, *levels = run.members
     table = robustness_table_of(store, run).to_json()
     rows = [
         RobustnessRowPublic(job_id=m.job_id, status=jobs[m.job_id].status, **row)
         for m, row in zip(levels, table["rows"], strict=True)
     ]
-    seeds = {job.plan.seed for job in jobs.values()}
     agent = jobs[control.job_id].plan.agent_name
     return RobustnessPublic(
         id=run.id,
         created_at=run.created_at,
-        status=group_status([job.status for job in jobs.values()]),
+        status=group.status,
         agent=agent if trusted else redact_text(agent),
-        seed=seeds.pop() if len(seeds) == 1 else None,
+        seed=group.seed,
         control=RobustnessControlPublic(
             job_id=control.job_id, status=jobs[control.job_id].status, **table["control"]
         ),
@@ -74,36 +68,20 @@ async def create_robustness(
     """Queue a robustness run: the control's job and one job per factor level, the same
     spec and seeds. Every run is checked as a job first; one that fails is a 422, and
     nothing is stored."""
-    core.check_takes_work()
-    seed = body.seed if body.seed is not None else secrets.randbits(31)
     assert isinstance(body.factors, dict)  # "default" is expanded when the body is checked
-
-    async def prepared(perturb: dict[str, Any]) -> NewJob:
-        job = await resolve_job(
-            core.store, body.job(perturb, seed), settings=settings, resolver=core.resolver
-        )
-        return new_job(job.spec, **job.store_fields())
-
-    control = await prepared({})
-    levels = [
-        (await prepared({name: level}), name, level) for name, level in levels_of(body.factors)
+    levels = levels_of(body.factors)
+    control, *runs = await prepare_group(
+        core,
+        settings,
+        body.seed,
+        lambda seed: (body.job(perturb, seed) for perturb in [{}, *({n: v} for n, v in levels)]),
+    )
+    members = [
+        (job.new_job(), name, level) for job, (name, level) in zip(runs, levels, strict=True)
     ]
-    run = await run_in_threadpool(core.store.robustness.create, control, levels)
+    run = await run_in_threadpool(core.store.robustness.create, control.new_job(), members)
     return await run_in_threadpool(_public, core.store, run, trusted=True)
 
 
-add_group_routes(
-    router,
-    GroupRoutes(
-        noun="robustness",
-        plural="robustness",
-        id_name="run_id",
-        table=lambda store: store.robustness,
-        public=_public,
-        model=RobustnessPublic,
-        page=RobustnessRunsPublic,
-        list_doc="Robustness runs, newest first.",
-        get_doc="A robustness run now: the control, each level's rate so far and its paired test.",
-        cancel_doc="Cancel the run's unfinished jobs (what finished is kept).",
-    ),
-)
+_ROUTES = GroupRoutes("robustness", "robustness", "run_id", RobustnessPublic, RobustnessRunsPublic)
+add_group_routes(router, _ROUTES, table=lambda store: store.robustness, public=_public)

@@ -9,13 +9,11 @@ among those with episodes, and the exact McNemar test of the two on their paired
 
 from __future__ import annotations
 
-import secrets
-
 from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
 from dexdash.api.deps import CoreDep, SettingsDep
-from dexdash.api.group_routes import GroupRoutes, add_group_routes
+from dexdash.api.group_routes import GroupJobs, GroupRoutes, add_group_routes, prepare_group
 from dexdash.api.redact import redact_text
 from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
 from dexdash.api.schemas.rankings import (
@@ -25,10 +23,8 @@ from dexdash.api.schemas.rankings import (
     SweepPublic,
     SweepsPublic,
 )
-from dexdash.api.submit import resolve_job
-from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
-from dexdash.jobs.sweeps import SweepRow, group_status
+from dexdash.jobs.sweeps import SweepRow
 from dexdash.rollout.sweep import checkpoint_epoch, epoch_order
 from dexdash.stats import Standing, judge
 
@@ -36,7 +32,8 @@ router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 
 
 def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
-    jobs = {m.job_id: store.get_job(m.job_id) for m in sweep.members}
+    group = GroupJobs.read(store, sweep)
+    jobs = group.jobs
     name = (lambda agent: agent) if trusted else redact_text
     standings = []
     points = {}
@@ -57,12 +54,11 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
         )
     verdict = judge(standings)
     comparison = None if verdict is None else verdict.comparison()
-    seeds = {job.plan.seed for job in jobs.values()}
     return SweepPublic(
         id=sweep.id,
         created_at=sweep.created_at,
-        status=group_status([job.status for job in jobs.values()]),
-        seed=seeds.pop() if len(seeds) == 1 else None,
+        status=group.status,
+        seed=group.seed,
         job_ids=list(sweep.job_ids),
         points=list(points.values()),
         best=None if verdict is None else points[verdict.best.agent],
@@ -81,36 +77,15 @@ def _public(store: Store, sweep: SweepRow, *, trusted: bool) -> SweepPublic:
 async def create_sweep(body: SweepCreate, core: CoreDep, settings: SettingsDep) -> SweepPublic:
     """Queue a sweep: one job per agent, the same spec and seeds. Every agent is checked
     as a job first; one that fails is a 422 naming it, and nothing is stored."""
-    core.check_takes_work()
-    seed = body.seed if body.seed is not None else secrets.randbits(31)
-    prepared = []
-    for agent in body.agents:
-        job = await resolve_job(
-            core.store, body.job(agent, seed), settings=settings, resolver=core.resolver
-        )
-        prepared.append((agent, job))
-    epochs = {agent: checkpoint_epoch(job.plan.agent) for agent, job in prepared}
-    by_agent = dict(prepared)
-    rows = [
-        (new_job(by_agent[a].spec, **by_agent[a].store_fields()), a, epochs[a])
-        for a in epoch_order([a for a, _ in prepared], epochs)
-    ]
+    prepared = await prepare_group(
+        core, settings, body.seed, lambda seed: (body.job(agent, seed) for agent in body.agents)
+    )
+    by_agent = dict(zip(body.agents, prepared, strict=True))
+    epochs = {agent: checkpoint_epoch(job.plan.agent) for agent, job in by_agent.items()}
+    rows = [(by_agent[a].new_job(), a, epochs[a]) for a in epoch_order(list(body.agents), epochs)]
     sweep = await run_in_threadpool(core.store.sweeps.create, rows)
     return await run_in_threadpool(_public, core.store, sweep, trusted=True)
 
 
-add_group_routes(
-    router,
-    GroupRoutes(
-        noun="sweep",
-        plural="sweeps",
-        id_name="sweep_id",
-        table=lambda store: store.sweeps,
-        public=_public,
-        model=SweepPublic,
-        page=SweepsPublic,
-        list_doc="Sweeps, newest first.",
-        get_doc="A sweep now: every agent's rate so far, the best, and the paired test.",
-        cancel_doc="Cancel the sweep's unfinished jobs (what finished is kept).",
-    ),
-)
+_ROUTES = GroupRoutes("sweep", "sweeps", "sweep_id", SweepPublic, SweepsPublic)
+add_group_routes(router, _ROUTES, table=lambda store: store.sweeps, public=_public)

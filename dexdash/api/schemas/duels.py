@@ -116,5 +116,7 @@ class DuelPublic(BaseModel):
 
 
 class DuelsPublic(BaseModel):
+    """Duels, newest first (blind ones without their agents)."""
+
     data: list[DuelPublic]
     count: int

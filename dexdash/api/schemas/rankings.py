@@ -111,6 +111,8 @@ class SweepPublic(BaseModel):
 
 
 class SweepsPublic(BaseModel):
+    """Sweeps, newest first."""
+
     data: list[SweepPublic]
     count: int
 

@@ -101,5 +101,7 @@ class RobustnessPublic(BaseModel):
 
 
 class RobustnessRunsPublic(BaseModel):
+    """Robustness runs, newest first."""
+
     data: list[RobustnessPublic]
     count: int
