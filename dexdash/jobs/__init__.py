@@ -3,21 +3,9 @@ errors, and the supervised pools of workers that run the episodes
 (`dexdash.jobs.supervisor`): the server's (`dexdash.jobs.local_pool`,
 `dexdash.jobs.ray_pool`) and `dexdash eval --workers N`'s (`dexdash.jobs.eval_pool`)."""
 
+from dexdash.jobs import errors
 from dexdash.jobs.db import SCHEMA_VERSION
-from dexdash.jobs.errors import (
-    PromptAlreadyAnswered,
-    PromptClosed,
-    PromptWithdrawn,
-    SchemaVersionError,
-    StateError,
-    StoreError,
-    UnknownDuelError,
-    UnknownEpisodeError,
-    UnknownJobError,
-    UnknownPromptError,
-    UnknownRobustnessError,
-    UnknownSweepError,
-)
+from dexdash.jobs.errors import *  # noqa: F403
 from dexdash.jobs.records import (
     BLOCKING_PROMPT_KINDS,
     EPISODE_STATUSES,
@@ -36,6 +24,7 @@ from dexdash.jobs.records import (
 from dexdash.jobs.store import Store
 
 __all__ = [
+    *errors.__all__,  # the store's errors, as their module names them
     "BLOCKING_PROMPT_KINDS",
     "EPISODE_STATUSES",
     "JOB_ACTIVE",
@@ -48,19 +37,7 @@ __all__ = [
     "JobProgress",
     "JobRow",
     "LabelChange",
-    "PromptAlreadyAnswered",
-    "PromptClosed",
     "PromptRow",
-    "PromptWithdrawn",
-    "SchemaVersionError",
-    "StateError",
     "Store",
-    "StoreError",
-    "UnknownDuelError",
-    "UnknownEpisodeError",
-    "UnknownJobError",
-    "UnknownPromptError",
-    "UnknownRobustnessError",
-    "UnknownSweepError",
     "stats_to_json",
 ]

@@ -39,10 +39,18 @@ class _NotFound(StoreError, KeyError):
         return str(self.args[0])
 
 
-class UnknownJobError(_NotFound):
-    def __init__(self, job_id: object) -> None:
-        self.job_id = job_id
-        super().__init__(f"unknown job {job_id!r}")
+class _UnknownId(_NotFound):
+    """An id that names no row of its kind (`what`); the id is `id`."""
+
+    what = "row"
+
+    def __init__(self, id_: object) -> None:
+        self.id = id_
+        super().__init__(f"unknown {self.what} {id_!r}")
+
+
+class UnknownJobError(_UnknownId):
+    what = "job"
 
 
 class UnknownEpisodeError(_NotFound):
@@ -54,28 +62,20 @@ class UnknownEpisodeError(_NotFound):
         )
 
 
-class UnknownSweepError(_NotFound):
-    def __init__(self, sweep_id: object) -> None:
-        self.sweep_id = sweep_id
-        super().__init__(f"unknown sweep {sweep_id!r}")
+class UnknownSweepError(_UnknownId):
+    what = "sweep"
 
 
-class UnknownDuelError(_NotFound):
-    def __init__(self, duel_id: object) -> None:
-        self.duel_id = duel_id
-        super().__init__(f"unknown duel {duel_id!r}")
+class UnknownDuelError(_UnknownId):
+    what = "duel"
 
 
-class UnknownRobustnessError(_NotFound):
-    def __init__(self, run_id: object) -> None:
-        self.run_id = run_id
-        super().__init__(f"unknown robustness run {run_id!r}")
+class UnknownRobustnessError(_UnknownId):
+    what = "robustness run"
 
 
-class UnknownPromptError(_NotFound):
-    def __init__(self, prompt_id: object) -> None:
-        self.prompt_id = prompt_id
-        super().__init__(f"unknown prompt {prompt_id!r}")
+class UnknownPromptError(_UnknownId):
+    what = "prompt"
 
 
 class StateError(StoreError, ValueError):

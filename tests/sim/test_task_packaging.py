@@ -33,7 +33,7 @@ def place(env: BimanualEnv, offset: tuple[float, float, float], lid_rad: float) 
     centre and the lid at `lid_rad`."""
     task = env.task
     assert isinstance(task, Packaging)
-    box = env.data.mocap_pos[task._mocap]
+    box = task._box.pos(env.data)
     task.item_body(env.data).place(env.data, box + np.array(offset), yaw_rad=0.0)
     env.data.qpos[task._lid_adr] = lid_rad
     mujoco.mj_forward(env.model, env.data)

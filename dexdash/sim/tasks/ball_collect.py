@@ -11,7 +11,7 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS
 from dexdash.sim.rotations import yaw_of, yaw_quat
-from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.base import Fixture, FreeBody, TableRegion, Task
 from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_down_quat
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
@@ -71,25 +71,23 @@ class BallCollect(Task):
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._ball = FreeBody.bind(model, "ball_joint")
-        self._mocap = int(model.body("basket").mocapid[0])
+        self._basket = Fixture.bind(model, "basket")
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self._ball.place_at_random(data, rng, self.ball_region, self.ball.rest_z_m)
-        x, y, yaw = self.basket_region.draw(rng)
-        data.mocap_pos[self._mocap] = (x, y, TABLE_TOP_Z_M)
-        data.mocap_quat[self._mocap] = yaw_quat(yaw)
+        self._basket.place_at_random(data, rng, self.basket_region)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
             **self._ball.obs(data),
-            OBS_BASKET_POS: data.mocap_pos[self._mocap].copy(),
-            OBS_BASKET_QUAT: data.mocap_quat[self._mocap].copy(),
+            OBS_BASKET_POS: self._basket.pos(data).copy(),
+            OBS_BASKET_QUAT: self._basket.quat(data).copy(),
         }
 
     def is_success(self, data: mujoco.MjData) -> bool:
         ball = self._ball.pos(data)
-        offset = ball - data.mocap_pos[self._mocap]
-        yaw = yaw_of(data.mocap_quat[self._mocap])
+        offset = ball - self._basket.pos(data)
+        yaw = yaw_of(self._basket.quat(data))
         # The ball's centre in the basket's frame.
         local_x = np.cos(yaw) * offset[0] + np.sin(yaw) * offset[1]
         local_y = -np.sin(yaw) * offset[0] + np.cos(yaw) * offset[1]

@@ -1,5 +1,7 @@
 """What a task is: the `Task` base class, the `Expert` it may provide, and `FreeBody`, a
-task object on a free joint (the box, the can), added to a spec by `add_free_body`."""
+task object on a free joint (the box, the can), added to a spec by `add_free_body`;
+`Fixture`, one on a mocap body (the bowl, the basket); `LiftTask`, a task that is done once
+its one object is lifted."""
 
 from __future__ import annotations
 
@@ -12,11 +14,13 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim.rotations import yaw_quat
+from dexdash.sim.workcell import TABLE_TOP_Z_M
 
 if TYPE_CHECKING:
     import mujoco
 
     from dexdash.sim.bimanual_env import BimanualEnv
+    from dexdash.sim.tasks.objects import TableObject
 
 
 class Expert(Protocol):
@@ -93,6 +97,63 @@ class Task(abc.ABC):
     def has_expert(cls) -> bool:
         """Whether the task defines `expert`."""
         return cls.expert is not Task.expert
+
+
+@dataclass(frozen=True)
+class Fixture:
+    """A task fixture on a mocap body (the bowl, the basket), by its mocap index: it stands
+    on the table where the task puts it, and moves only when put elsewhere."""
+
+    mocap_id: int
+
+    @classmethod
+    def bind(cls, model: mujoco.MjModel, body: str) -> Fixture:
+        return cls(int(model.body(body).mocapid[0]))
+
+    def place_at_random(
+        self, data: mujoco.MjData, rng: np.random.Generator, region: TableRegion
+    ) -> None:
+        """Stand it on the table at a pose drawn from `region` (turned only when the region
+        draws a yaw)."""
+        x, y, yaw = region.draw(rng)
+        data.mocap_pos[self.mocap_id] = (x, y, TABLE_TOP_Z_M)
+        if region.yaw_range_rad is not None:
+            data.mocap_quat[self.mocap_id] = yaw_quat(yaw)
+
+    def pos(self, data: mujoco.MjData) -> np.ndarray:
+        """Its position (world, metres): a view into `data.mocap_pos`."""
+        return data.mocap_pos[self.mocap_id]
+
+    def quat(self, data: mujoco.MjData) -> np.ndarray:
+        """Its orientation (wxyz): a view into `data.mocap_quat`."""
+        return data.mocap_quat[self.mocap_id]
+
+
+class LiftTask(Task):
+    """A task with one free object to lift (`lifted`, the body `body_name`): it starts at a
+    pose drawn from `region`, and the task is done once the object's centre is
+    `lift_height_m` above its rest height."""
+
+    body_name: ClassVar[str]
+    region: TableRegion
+    lift_height_m: float
+
+    @property
+    @abc.abstractmethod
+    def lifted(self) -> TableObject:
+        """The object to lift."""
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self._lifted = FreeBody.bind(model, f"{self.body_name}_joint")
+
+    def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self._lifted.place_at_random(data, rng, self.region, self.lifted.rest_z_m)
+
+    def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        return self._lifted.obs(data)
+
+    def is_success(self, data: mujoco.MjData) -> bool:
+        return bool(self._lifted.pos(data)[2] >= self.lifted.rest_z_m + self.lift_height_m)
 
 
 def add_free_body(

@@ -12,7 +12,7 @@ import numpy as np
 from dexdash.contract import ACTION_DIM, OBS_EEF_POS, OBS_EEF_QUAT, OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim import hand
 from dexdash.sim.rotations import angle_between, slerp, yaw_of
-from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.base import LiftTask, TableRegion
 from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import HAND_SLICES, PALM_SLICES, curled_hand, palm_quat
 from dexdash.sim.workcell import TABLE_TOP_Z_M
@@ -22,9 +22,10 @@ if TYPE_CHECKING:
 
 
 @dataclass
-class LiftBox(Task):
+class LiftBox(LiftTask):
     """Bimanual lift of a box too wide for one hand: success once it is 10 cm up."""
 
+    body_name: ClassVar[str] = "box"
     name: ClassVar[str] = "lift_box"
     description: ClassVar[str] = "Both palms squeeze a wide box and lift it 10 cm together."
     default_horizon: ClassVar[int] = 200
@@ -37,17 +38,9 @@ class LiftBox(Task):
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         self.box.add(spec, "box", xy=(0.5, 0))
 
-    def bind(self, model: mujoco.MjModel) -> None:
-        self._box = FreeBody.bind(model, "box_joint")
-
-    def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._box.place_at_random(data, rng, self.region, self.box.rest_z_m)
-
-    def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        return self._box.obs(data)
-
-    def is_success(self, data: mujoco.MjData) -> bool:
-        return bool(self._box.pos(data)[2] >= self.box.rest_z_m + self.lift_height_m)
+    @property
+    def lifted(self) -> TableObject:
+        return self.box
 
     def expert(self, env: BimanualEnv) -> LiftBoxExpert:
         return LiftBoxExpert(env, self)

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from dexdash.contract import OBJECT_SETS, OBS_OBJECT_POS
-from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.base import Fixture, FreeBody, TableRegion, Task
 from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import CAGE_GRIP, OPEN_HAND, Phase, PhaseExpert, Pose, palm_quat
 from dexdash.sim.workcell import TABLE_CENTRE_X_M, TABLE_TOP_Z_M, world_geom_kw
@@ -136,7 +136,7 @@ class Packaging(Task):
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._items = [FreeBody.bind(model, f"item_{k}_joint") for k in range(len(self.items))]
-        self._mocap = int(model.body("package").mocapid[0])
+        self._box = Fixture.bind(model, "package")
         self._lid_adr = int(model.joint("lid_hinge").qposadr[0])
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
@@ -146,8 +146,7 @@ class Packaging(Task):
             body.place(data, self._parking(k, item), yaw_rad=0.0)
         item = self.items[active]
         self._items[active].place_at_random(data, rng, self.object_region, item.rest_z_m)
-        x, y, _ = self.box_region.draw(rng)
-        data.mocap_pos[self._mocap] = (x, y, TABLE_TOP_Z_M)
+        self._box.place_at_random(data, rng, self.box_region)
         data.qpos[self._lid_adr] = self.lid_open_rad
 
     def active(self, data: mujoco.MjData) -> int:
@@ -165,13 +164,13 @@ class Packaging(Task):
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         return {
             **self.item_body(data).obs(data),
-            OBS_BOX_POS: data.mocap_pos[self._mocap].copy(),
+            OBS_BOX_POS: self._box.pos(data).copy(),
             OBS_LID_ANGLE: data.qpos[self._lid_adr : self._lid_adr + 1].copy(),
         }
 
     def is_success(self, data: mujoco.MjData) -> bool:
         obj = self.item_body(data).pos(data)
-        box = data.mocap_pos[self._mocap]
+        box = self._box.pos(data)
         inside = bool(np.all(np.abs(obj[:2] - box[:2]) < self.inner_half_m))
         below_rim = obj[2] < box[2] + self.wall_height_m
         shut = data.qpos[self._lid_adr] < self.closed_tol_rad

@@ -11,7 +11,7 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS
 from dexdash.sim.rotations import yaw_quat
-from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.base import Fixture, FreeBody, TableRegion, Task
 from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import OPEN_HAND, Phase, PhaseExpert, Pose, curled_hand, palm_quat
 from dexdash.sim.workcell import TABLE_TOP_Z_M, world_geom_kw
@@ -65,19 +65,18 @@ class PickPlace(Task):
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._can = FreeBody.bind(model, "can_joint")
-        self._mocap = int(model.body("bowl").mocapid[0])
+        self._bowl = Fixture.bind(model, "bowl")
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self._can.place_at_random(data, rng, self.can_region, self.can.rest_z_m)
-        x, y, _ = self.bowl_region.draw(rng)
-        data.mocap_pos[self._mocap] = (x, y, TABLE_TOP_Z_M)
+        self._bowl.place_at_random(data, rng, self.bowl_region)
 
     def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        return {**self._can.obs(data), OBS_BOWL_POS: data.mocap_pos[self._mocap].copy()}
+        return {**self._can.obs(data), OBS_BOWL_POS: self._bowl.pos(data).copy()}
 
     def is_success(self, data: mujoco.MjData) -> bool:
         can = self._can.pos(data)
-        bowl = data.mocap_pos[self._mocap]
+        bowl = self._bowl.pos(data)
         inside = np.linalg.norm(can[:2] - bowl[:2]) < self.bowl_radius_m - self.can.radius_m
         low = can[2] < self.can.rest_z_m + 0.03
         return bool(inside and low)

@@ -11,7 +11,7 @@ import numpy as np
 
 from dexdash.contract import OBS_OBJECT_POS, OBS_OBJECT_QUAT
 from dexdash.sim.rotations import yaw_of
-from dexdash.sim.tasks.base import FreeBody, TableRegion, Task
+from dexdash.sim.tasks.base import LiftTask, TableRegion
 from dexdash.sim.tasks.objects import TableObject
 from dexdash.sim.tasks.phases import (
     OPEN_HAND,
@@ -30,13 +30,14 @@ SCRUB_RGBA = (0.18, 0.55, 0.3, 1.0)
 
 
 @dataclass
-class SpongePick(Task):
+class SpongePick(LiftTask):
     """The right hand lifts a sponge: success once its centre is 10 cm above its rest height.
 
     The sponge is one box (yellow foam, a green scrub layer drawn on top); its contacts are
     a little soft (`solref`), so fingers sink in a few millimetres as into foam.
     """
 
+    body_name: ClassVar[str] = "sponge"
     name: ClassVar[str] = "sponge_pick"
     description: ClassVar[str] = "The right hand picks a soft sponge off the table and lifts it."
     default_horizon: ClassVar[int] = 200
@@ -64,17 +65,9 @@ class SpongePick(Task):
             mass=0,
         )
 
-    def bind(self, model: mujoco.MjModel) -> None:
-        self._sponge = FreeBody.bind(model, "sponge_joint")
-
-    def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self._sponge.place_at_random(data, rng, self.region, self.sponge.rest_z_m)
-
-    def object_obs(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        return self._sponge.obs(data)
-
-    def is_success(self, data: mujoco.MjData) -> bool:
-        return bool(self._sponge.pos(data)[2] >= self.sponge.rest_z_m + self.lift_height_m)
+    @property
+    def lifted(self) -> TableObject:
+        return self.sponge
 
     def expert(self, env: BimanualEnv) -> SpongePickExpert:
         return SpongePickExpert(env, self)
