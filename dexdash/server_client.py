@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dexdash.closing import Closing
 from dexdash.errors import DexdashError
 
 __all__ = [
@@ -46,7 +47,7 @@ class RemoteError(DexdashError):
         super().__init__(message)
 
 
-class ServerClient:
+class ServerClient(Closing):
     """The JSON API of the server at `url`; `token` (default: `$DEXDASH_TOKEN`) goes with
     every request."""
 
@@ -62,12 +63,6 @@ class ServerClient:
 
     def close(self) -> None:
         self._http.close()
-
-    def __enter__(self) -> ServerClient:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
 
     def request(self, method: str, path: str, **kwargs: Any) -> Any:
         """One API call; the decoded JSON reply. A 4xx/5xx raises `RemoteError` with the

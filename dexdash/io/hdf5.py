@@ -23,6 +23,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from dexdash.closing import Closing
 from dexdash.errors import DatasetError
 from dexdash.io.episode_data import RESERVED_ATTRS, EpisodeData, attr_value
 
@@ -53,7 +54,7 @@ def _is_image(array: np.ndarray) -> bool:
     return array.dtype == np.uint8 and array.ndim == 4 and array.shape[0] > 0
 
 
-class DatasetWriter:
+class DatasetWriter(Closing):
     """Writes demos into a new robomimic HDF5 file, flushing after each one."""
 
     def __init__(self, path: str | os.PathLike, *, env_args: dict, overwrite: bool = False) -> None:
@@ -80,12 +81,6 @@ class DatasetWriter:
         data.attrs["total"] = 0
         data.attrs["env_args"] = env_args_json
         self._file.flush()
-
-    def __enter__(self) -> DatasetWriter:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
 
     def _open_file(self) -> h5py.File:
         if self._file is None:
@@ -191,7 +186,7 @@ def _parse_env_args(path: Path, data: h5py.Group) -> dict:
     return env_args
 
 
-class DatasetReader:
+class DatasetReader(Closing):
     """Reads demos from a robomimic HDF5 file."""
 
     env_args: dict
@@ -227,12 +222,6 @@ class DatasetReader:
         except BaseException:
             self.close()
             raise
-
-    def __enter__(self) -> DatasetReader:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
 
     def __len__(self) -> int:
         return len(self.demo_names)

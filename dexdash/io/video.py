@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dexdash.closing import Closing
 from dexdash.errors import DexdashError
 
 if TYPE_CHECKING:
@@ -58,7 +59,7 @@ def partial_video_path(path: Path) -> Path:
     return path.with_name(f".{path.name}.part{path.suffix}")
 
 
-class VideoWriter:
+class VideoWriter(Closing):
     """Appends RGB frames (all the same size) to an MP4 file at `fps`; the file appears
     under `path` complete, when the writer is closed."""
 
@@ -83,12 +84,6 @@ class VideoWriter:
             )
         except Exception as exc:
             raise DexdashError(f"{self.path}: cannot open a video writer: {exc}") from exc
-
-    def __enter__(self) -> VideoWriter:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
 
     def append(self, frame: np.ndarray) -> None:
         """Append one uint8 (H, W, 3) frame; every frame of a file has the first one's size."""

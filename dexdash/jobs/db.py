@@ -21,8 +21,9 @@ import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING
 
+from dexdash.closing import Closing
 from dexdash.io import faults
 from dexdash.io.disk import DiskFullError, free_mb, is_disk_full_at
 from dexdash.jobs.errors import SchemaVersionError, StoreError
@@ -138,9 +139,6 @@ MIGRATIONS = {
 }
 
 
-_D = TypeVar("_D", bound="Database")
-
-
 def _schema_of(conn: sqlite3.Connection) -> tuple[int, int, list[str]]:
     """The file's schema version, application id and table names."""
     version = conn.execute("PRAGMA user_version").fetchone()[0]
@@ -155,7 +153,7 @@ def _schema_of(conn: sqlite3.Connection) -> tuple[int, int, list[str]]:
     return version, app_id, tables
 
 
-class Database:
+class Database(Closing):
     """The store's SQLite file at `path` (created if missing), with one connection per thread.
 
     Safe to share between the threads of a process (each thread uses its own connection,
@@ -193,12 +191,6 @@ class Database:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.path)!r})"
-
-    def __enter__(self: _D) -> _D:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
 
     def close(self) -> None:
         """Close every connection; the store cannot be used afterwards. Idempotent."""

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dexdash.closing import Closing
 from dexdash.errors import DexdashError
 
 if TYPE_CHECKING:
@@ -293,7 +294,7 @@ class DatagramSender:
         self._sock.close()
 
 
-class PosePublisher(DatagramSender):
+class PosePublisher(DatagramSender, Closing):
     """Sends pose frames to `address`, at most `max_hz` per second, never waiting.
 
     `publish()` returns at once: too soon after the last frame it does nothing; otherwise it
@@ -342,14 +343,8 @@ class PosePublisher(DatagramSender):
         self.sent += 1
         return True
 
-    def __enter__(self) -> PosePublisher:
-        return self
 
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
-
-
-class PoseReceiver:
+class PoseReceiver(Closing):
     """The viewer's end: a datagram socket bound to `(host, port)` (port 0: any free one).
 
     It takes both kinds of datagram: pose frames and observation frames."""
@@ -395,9 +390,3 @@ class PoseReceiver:
 
     def close(self) -> None:
         self._sock.close()
-
-    def __enter__(self) -> PoseReceiver:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()

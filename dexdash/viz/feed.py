@@ -22,6 +22,7 @@ import traceback
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from dexdash.closing import Closing
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.viz.channel import (
     DEFAULT_MAX_HZ,
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
 __all__ = ["EpisodeFeed", "FeedHook"]
 
 
-class EpisodeFeed:
+class EpisodeFeed(Closing):
     """Publishes the poses of the episodes a worker runs to the viewer at `address`."""
 
     def __init__(
@@ -146,12 +147,6 @@ class EpisodeFeed:
         self.publisher.close()
         if self._obs_publisher is not None:
             self._obs_publisher.close()
-
-    def __enter__(self) -> EpisodeFeed:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
 
 
 class FeedHook(EpisodeHook):
