@@ -12,8 +12,9 @@ workers start before the calling process loads its own agent, import what that a
 meanwhile (`EvalPool(n, agent=...).start()`) and get their plan once the caller knows it
 (`load(plan)`), so a fresh `dexdash eval --workers 2` spends its start-up once, not twice
 in a row. Each loads the plan once on the runner of the server's local workers
-(`LocalRunner`) and claims an index whenever one of its rows is free; outcomes come back as
-they finish, in any order. The calling process runs its share from the first episode
+(`LocalRunner`) and runs their loop (`dexdash.jobs.worker_loop`, its side the pipe:
+`dexdash.jobs.eval_worker`), claiming an index whenever one of its rows is free; outcomes
+come back as they finish, in any order. The calling process runs its share from the first episode
 (`run(indices, local=...)`), so no core idles while a worker loads. Episode `i` always runs
 with `plan.episode_seed(i)`, so the process that runs it and the order do not change it.
 """
@@ -31,9 +32,9 @@ from typing import Any
 
 from dexdash.errors import DexdashError
 from dexdash.jobs import processes
+from dexdash.jobs.eval_worker import IN_BATCH, WorkerStart, eval_worker_main
 from dexdash.jobs.processes import ProcessSlot, describe_exit
 from dexdash.jobs.supervisor import DEFAULT_MAX_ATTEMPTS, SupervisedPool
-from dexdash.rollout.eval_worker import IN_BATCH, WorkerStart, eval_worker_main
 from dexdash.rollout.local_runner import RUN_NAME, LiveView
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.planned import EpisodeOutcome

@@ -1,10 +1,11 @@
 """One worker of the job server: it claims episodes from the store, runs them, records them.
 
-`Worker.run()` loops: `store.claim_next_episode(name)` (the store's claiming is the
-scheduler: priority, then fair round-robin between jobs), load the job's plan (the
-`RunPlan` stored with the job when it was validated) into an env and a policy (kept for the
-job's next episodes: the last `MAX_CACHED_JOBS` jobs stay loaded, so two interleaved jobs
-are not reloaded every episode), run the episode on the job's runner
+`Worker.run()` is the one loop of every local worker (`dexdash.jobs.worker_loop.WorkerLoop`)
+with the store as its side (`StoreSide`): `store.claim_next_episode(name)` (the store's
+claiming is the scheduler: priority, then fair round-robin between jobs), load the job's
+plan (the `RunPlan` stored with the job when it was validated) into an env and a policy
+(kept for the job's next episodes: the last `MAX_CACHED_JOBS` jobs stay loaded, so two
+interleaved jobs are not reloaded every episode), run the episode on the job's runner
 (`dexdash.jobs.episode_runner`: in this process with
 `dexdash.rollout.planned.run_plan`, or on a Ray actor that sends the outcome back;
 seed `plan.episode_seed(index)`, the seed the episode row holds), write its files
@@ -51,8 +52,8 @@ import os
 import sys
 import time
 import traceback
-from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -72,39 +73,30 @@ from dexdash.jobs.loaded_job import LoadedJob, load_job, worker_plan
 from dexdash.jobs.records import ROBOT_STATS_KEY, EpisodeRow, LabelChange, stats_to_json
 from dexdash.jobs.store import Store
 from dexdash.jobs.store_operator import StoreOperator
+from dexdash.jobs.worker_loop import DISK_POLL_S, IDLE_POLL_S, MAX_CACHED_JOBS, WorkerLoop
 from dexdash.robot.errors import RobotConnectionError
 from dexdash.rollout.batch import sim_threads_for
 from dexdash.rollout.local_runner import RunContext
 from dexdash.rollout.operator import OperatorAbort
-from dexdash.rollout.plan import RunPlan
 
 if TYPE_CHECKING:
     from dexdash.rollout.planned import EpisodeOutcome
     from dexdash.viz.feed import EpisodeFeed
 
 __all__ = [
+    "DISK_POLL_S",
+    "IDLE_POLL_S",
     "MAX_CACHED_JOBS",
     "EpisodeCancelled",
     "EpisodeInterrupted",
+    "StoreSide",
     "Worker",
     "WorkerLost",
 ]
 
-MAX_CACHED_JOBS = 2
-IDLE_POLL_S = 0.1
-DISK_POLL_S = 1.0  # how often a worker looks again at a disk below its guard
-
 
 def _never() -> bool:
     return False
-
-
-def _seed_mismatch(episode: EpisodeRow, plan: RunPlan) -> str:
-    return (
-        f"episode {episode.index} is stored with seed {episode.seed}, but the job's base "
-        f"seed {plan.seed} gives {plan.episode_seed(episode.index)}; the job was not created "
-        "by this server"
-    )
 
 
 def _last_line(text: str) -> str:
@@ -112,10 +104,158 @@ def _last_line(text: str) -> str:
     return lines[-1] if lines else "(no error text)"
 
 
-# --- the worker --------------------------------------------------------------------------
+@dataclass(eq=False)
+class StoreSide:
+    """The job store as a worker's side: claims from it, each job's plan loaded from it
+    (files under `runs_dir/<job_id>/`), outcomes and failures recorded into it, and the
+    disk watched by `space`. Policies run on `device` when given (the server's --device);
+    the worker is one of `pool_size`; `load_runner` says where a job's episodes run."""
+
+    store: Store
+    runs_dir: Path
+    name: str
+    space: DiskSpace
+    _: KW_ONLY
+    feed: EpisodeFeed | None
+    device: str | None
+    pool_size: int
+    load_runner: LoadRunner
+
+    def may_claim(self) -> bool:
+        return self.space.ok()
+
+    def claim(self, worker: str, *, job_id: str | None = None) -> EpisodeRow | None:
+        return self.store.claim_next_episode(worker, job_id=job_id)
+
+    def waiting(self, reason: str) -> None:
+        self.space.waiting(reason)
+
+    def finished(self, job_id: str) -> bool:
+        return self.store.get_job(job_id).finished
+
+    def cancelled(self, job_id: str) -> bool:
+        return self.store.is_cancelled(job_id)
+
+    def load(self, job_id: str, check_stop: Callable[[], None]) -> LoadedJob:
+        plan = worker_plan(
+            self.store.get_job(job_id).plan, device=self.device, pool_size=self.pool_size
+        )
+        files = JobFiles(self.runs_dir, job_id)
+        context = RunContext(
+            job_id,
+            video_dir=lambda: files.video_dir,
+            check_stop=check_stop,
+            feed=self.feed,
+            # The pool's workers share this machine's cores (a Ray actor ignores this).
+            sim_threads=sim_threads_for(self.pool_size),
+        )
+        return load_job(
+            plan,
+            files,
+            context,
+            self.load_runner,
+            lambda: StoreOperator(self.store, job_id, check=check_stop),
+        )
+
+    def interrupted(self) -> None:
+        self.space.give_back()  # raises on a full disk: the pool owes it then
+
+    def load_failed(self, claim: EpisodeRow, exc: Exception) -> None:
+        if isinstance(exc, OperatorAbort):
+            self.setup_failed(claim, str(exc), reason=str(exc))
+        else:
+            self.space.requeue_or_fail(claim, exc, self.setup_failed)
+
+    def batch_failed(self, claim: EpisodeRow, exc: Exception) -> None:
+        if isinstance(exc, RobotConnectionError):  # the agent is gone for good: so is the job
+            self.setup_failed(claim, traceback.format_exc(), reason=str(exc))
+        elif self.space.out_of_space(exc):
+            self.space.requeue(claim, exc)
+        else:
+            self.fail(claim, traceback.format_exc())
+
+    def record(self, loaded: LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
+        """Write the episode's files, then record it as completed (its verdict first in its
+        label history, the same entry in the file and the store), or as kept unlabelled."""
+        stats = outcome.result.stats
+        labelled_by, details = None, LabelDetails()
+        if loaded.operator is not None and stats.label_source == "operator":
+            labelled_by, details = loaded.operator.labelled_by, loaded.operator.label_details
+        verdict = LabelChange(
+            bool(stats.success), stats.label_source, labelled_by or self.name, time.time(), details
+        )
+        try:
+            history = [] if stats.unlabelled else [verdict]
+            artifacts = loaded.files.write_episode(
+                outcome, env_args=loaded.runner.env_args, history=history
+            )
+        except Exception as exc:
+            self.space.requeue_or_fail(episode, exc, self.fail)
+            return
+        stored = stats_to_json(stats)
+        if outcome.timing is not None:  # a robot agent's latency, drops, clamps
+            stored[ROBOT_STATS_KEY] = outcome.timing.to_json()
+        if stats.unlabelled:  # its job ended while the operator was asked for the label
+            with contextlib.suppress(StateError):  # re-queued meanwhile: the new claim counts
+                self.space.until_recorded(
+                    lambda: self.store.keep_unlabelled(
+                        episode.job_id, episode.index, self.name, stored, artifacts
+                    )
+                )
+            return
+        try:
+            self.store.complete_episode(
+                episode.job_id,
+                episode.index,
+                worker=self.name,
+                stats=stored,
+                success=verdict.label,
+                label_source=verdict.source,
+                artifacts=artifacts,
+                labelled_by=labelled_by,
+                labelled_at=verdict.at,
+                details=details,
+            )
+        except StateError as exc:  # re-queued meanwhile (a restart): the new claim counts
+            print(f"dexdash worker {self.name}: result dropped: {exc}", file=sys.stderr)
+            return
+        except DiskFullError as exc:  # the files are written; the row found no space
+            self.space.requeue(episode, exc)
+            return
+        try:
+            loaded.files.write_stats(self.store)
+        except Exception as exc:
+            if not is_disk_full(exc):
+                raise
+            self.space.stale_stats.add(episode.job_id)
+            self.space.waiting(str(exc))
+
+    def fail(self, episode: EpisodeRow, error: str, *, error_file: bool = True) -> None:
+        """Record the episode as failed (cancelled, if its job has ended) with `error`; the
+        text also goes to its error file."""
+        if error_file:
+            with contextlib.suppress(OSError):
+                JobFiles(self.runs_dir, episode.job_id).write_error(episode.index, error)
+        try:
+            self.space.until_recorded(
+                lambda: self.store.fail_episode(
+                    episode.job_id, episode.index, error=error, retry=False, worker=self.name
+                )
+            )
+        except StateError as exc:
+            print(f"dexdash worker {self.name}: failure not recorded: {exc}", file=sys.stderr)
+
+    def setup_failed(self, episode: EpisodeRow, error: str, reason: str | None = None) -> None:
+        self.fail(episode, error)
+        if reason is None:
+            reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
+        with contextlib.suppress(StateError):  # already final (the episode was its last)
+            self.space.until_recorded(
+                lambda: self.store.set_job_status(episode.job_id, "failed", error=reason)
+            )
 
 
-class Worker:
+class Worker(WorkerLoop[EpisodeRow, LoadedJob]):
     """Runs episodes from `store` as worker `name`, writing artifacts under `runs_dir`.
 
     `should_stop()` is asked between episodes (stop claiming); `must_abandon()` before every
@@ -149,295 +289,44 @@ class Worker:
         load_runner: LoadRunner = load_local,
     ) -> None:
         self.store = store
-        self._load_runner = load_runner
-        self._device = device  # overrides the plans' device (the server's --device)
-        self._pool_size = max(1, int(pool_size))  # workers in the pool, this one included
         self.runs_dir = Path(runs_dir)
-        self.name = name
-        self._should_stop = should_stop
-        self._must_abandon = must_abandon
-        self._idle = idle
-        self._report = report
-        self._idle_poll_s = idle_poll_s
-        self._max_cached_jobs = max(1, int(max_cached_jobs))
-        self._loaded: OrderedDict[str, LoadedJob] = OrderedDict()
-        self._running_job: str | None = None
-        self._space = DiskSpace(
-            store, self.runs_dir, name, disk, idle=idle, must_abandon=must_abandon, report=report
-        )
         self._feed: EpisodeFeed | None = None
         if viewer_address is not None:
             from dexdash.viz.feed import EpisodeFeed
 
             host, port = viewer_address
             self._feed = EpisodeFeed((str(host), int(port)), worker=name)
+        space = DiskSpace(
+            store, self.runs_dir, name, disk, idle=idle, must_abandon=must_abandon, report=report
+        )
+        side = StoreSide(
+            store,
+            self.runs_dir,
+            name,
+            space,
+            feed=self._feed,
+            device=device,
+            pool_size=max(1, int(pool_size)),  # workers in the pool, this one included
+            load_runner=load_runner,
+        )
 
-    # -- the loop
+        def tell(kind: str, episode: EpisodeRow) -> None:
+            if report is not None:
+                report(kind, episode.job_id, episode.index, None)
 
-    def run(self) -> None:
-        """Claim and run episodes until `should_stop()` (or `must_abandon()`)."""
-        try:
-            while not (self._should_stop() or self._must_abandon()):
-                if not self._space.ok():
-                    self._idle(DISK_POLL_S)
-                    continue
-                try:
-                    episode = self.store.claim_next_episode(self.name)
-                except DiskFullError as exc:
-                    self._space.waiting(str(exc))
-                    self._idle(DISK_POLL_S)
-                    continue
-                if episode is None:
-                    self._idle(self._idle_poll_s)
-                    continue
-                self.run_claimed(episode)
-        except EpisodeInterrupted:
-            pass
-        finally:
-            self.close()
+        super().__init__(
+            side,
+            name,
+            should_stop=should_stop,
+            must_abandon=must_abandon,
+            idle=idle,
+            tell=tell,
+            idle_poll_s=idle_poll_s,
+            max_cached_jobs=max_cached_jobs,
+        )
 
     def close(self) -> None:
         """Close every loaded env (and the viewer feed)."""
-        while self._loaded:
-            _, loaded = self._loaded.popitem()
-            with contextlib.suppress(Exception):
-                loaded.close()
+        super().close()
         if self._feed is not None:
             self._feed.close()
-
-    def run_claimed(self, episode: EpisodeRow) -> None:
-        """Run an episode this worker has claimed and record how it ended. Raises
-        `EpisodeInterrupted` (after re-queueing its episodes) when the worker must stop."""
-        self._tell("claimed", episode)
-        try:
-            self._run(episode)
-        except WorkerLost:
-            raise  # still claimed: the pool retries it, as it does a dead process's
-        except EpisodeInterrupted:
-            try:
-                self._space.give_back()  # raises on a full disk: the pool owes it then
-            finally:
-                self._tell("released", episode)
-            raise
-        except BaseException:
-            self._tell("released", episode)
-            raise
-        self._tell("released", episode)
-
-    # -- one episode
-
-    def _tell(self, kind: str, episode: EpisodeRow) -> None:
-        if self._report is not None:
-            self._report(kind, episode.job_id, episode.index, None)
-
-    def _check_stop(self) -> None:
-        if self._must_abandon():
-            raise EpisodeInterrupted(f"worker {self.name} is stopping")
-        job_id = self._running_job
-        if job_id is not None and self.store.is_cancelled(job_id):
-            raise EpisodeCancelled(
-                f"cancelled: job {job_id} was cancelled (or failed) while this episode ran; "
-                "it stopped before its next control step"
-            )
-
-    def _job(self, job_id: str) -> LoadedJob:
-        loaded = self._loaded.get(job_id)
-        if loaded is not None:
-            self._loaded.move_to_end(job_id)
-            return loaded
-        for other in [j for j in self._loaded if self.store.get_job(j).finished]:
-            self._drop(other)
-        plan = worker_plan(
-            self.store.get_job(job_id).plan,
-            device=self._device,
-            pool_size=self._pool_size,
-        )
-        files = JobFiles(self.runs_dir, job_id)
-        context = RunContext(
-            job_id,
-            video_dir=lambda: files.video_dir,
-            check_stop=self._check_stop,
-            feed=self._feed,
-            # The pool's workers share this machine's cores (a Ray actor ignores this).
-            sim_threads=sim_threads_for(self._pool_size),
-        )
-        loaded = load_job(
-            plan,
-            files,
-            context,
-            self._load_runner,
-            lambda: StoreOperator(self.store, job_id, check=self._check_stop),
-        )
-        self._loaded[job_id] = loaded
-        while len(self._loaded) > self._max_cached_jobs:
-            self._drop(next(iter(self._loaded)))
-        return loaded
-
-    def _drop(self, job_id: str) -> None:
-        loaded = self._loaded.pop(job_id, None)
-        if loaded is not None:
-            with contextlib.suppress(Exception):
-                loaded.close()
-
-    def _run(self, episode: EpisodeRow) -> None:
-        self._running_job = episode.job_id  # a cancel also ends waiting for the operator
-        try:
-            loaded = self._job(episode.job_id)
-        except OperatorAbort as exc:
-            self._setup_failed(episode, str(exc), reason=str(exc))
-            return
-        except EpisodeCancelled as exc:
-            self._fail(episode, str(exc), error_file=False)
-            return
-        except EpisodeInterrupted:
-            raise  # re-queued by run_claimed
-        except Exception as exc:
-            self._space.requeue_or_fail(episode, exc, self._setup_failed)
-            return
-        finally:
-            self._running_job = None
-        self._run_episodes(loaded, episode)
-
-    def _run_episodes(self, loaded: LoadedJob, first: EpisodeRow) -> None:
-        """Episode `first` and, with `plan.batch_size` > 1 rows, more of its job in lockstep
-        (the runner's `run`: `dexdash.rollout.planned.run_plan`): a row that frees claims
-        the job's next queued episode, and each episode is recorded the moment it ends.
-        What stops the batch (a cancel, a stop, an error) ends every episode in it as it
-        would end one; a robot agent that is gone for good fails the job."""
-        job_id, plan = first.job_id, loaded.plan
-        in_flight: dict[int, EpisodeRow] = {}
-
-        def claims() -> Iterator[int]:
-            episode: EpisodeRow | None = first
-            while episode is not None:
-                if episode.seed != plan.episode_seed(episode.index):
-                    self._fail(episode, _seed_mismatch(episode, plan))
-                else:
-                    in_flight[episode.index] = episode
-                    yield episode.index
-                if plan.batch_size == 1 or self._should_stop() or self._must_abandon():
-                    return
-                if not self._space.ok():
-                    return
-                try:
-                    episode = self.store.claim_next_episode(self.name, job_id=job_id)
-                except DiskFullError:
-                    return
-                if episode is not None:
-                    self._tell("claimed", episode)
-
-        self._running_job = job_id
-        lost = False
-        try:
-            outcomes = loaded.runner.run(claims(), operator=loaded.operator)
-            for outcome in outcomes:
-                episode = in_flight.pop(outcome.result.stats.index)
-                try:
-                    self._record(loaded, episode, outcome)
-                finally:
-                    if episode is not first:  # `first` is released by run_claimed
-                        self._tell("released", episode)
-        except EpisodeCancelled as exc:
-            for episode in in_flight.values():
-                self._fail(episode, str(exc), error_file=False)
-        except EpisodeInterrupted:
-            raise  # re-queued by run_claimed
-        except WorkerLost:
-            lost = True  # its episodes stay claimed: the pool retries them
-            raise
-        except RobotConnectionError as exc:  # the agent is gone for good: so is the job
-            self._drop(job_id)
-            for episode in in_flight.values():
-                self._setup_failed(episode, traceback.format_exc(), reason=str(exc))
-        except Exception as exc:
-            self._drop(job_id)  # the envs or policy may be in a bad state
-            for episode in in_flight.values():
-                if self._space.out_of_space(exc):
-                    self._space.requeue(episode, exc)
-                else:
-                    self._fail(episode, traceback.format_exc())
-        finally:
-            self._running_job = None
-            for episode in in_flight.values():
-                if episode is not first and not lost:
-                    self._tell("released", episode)
-
-    def _record(self, loaded: LoadedJob, episode: EpisodeRow, outcome: EpisodeOutcome) -> None:
-        """Write the episode's files, then record it as completed (its verdict first in its
-        label history, the same entry in the file and the store), or as kept unlabelled."""
-        stats = outcome.result.stats
-        labelled_by, details = None, LabelDetails()
-        if loaded.operator is not None and stats.label_source == "operator":
-            labelled_by, details = loaded.operator.labelled_by, loaded.operator.label_details
-        verdict = LabelChange(
-            bool(stats.success), stats.label_source, labelled_by or self.name, time.time(), details
-        )
-        try:
-            history = [] if stats.unlabelled else [verdict]
-            artifacts = loaded.files.write_episode(
-                outcome, env_args=loaded.runner.env_args, history=history
-            )
-        except Exception as exc:
-            self._space.requeue_or_fail(episode, exc, self._fail)
-            return
-        stored = stats_to_json(stats)
-        if outcome.timing is not None:  # a robot agent's latency, drops, clamps
-            stored[ROBOT_STATS_KEY] = outcome.timing.to_json()
-        if stats.unlabelled:  # its job ended while the operator was asked for the label
-            with contextlib.suppress(StateError):  # re-queued meanwhile: the new claim counts
-                self._space.until_recorded(
-                    lambda: self.store.keep_unlabelled(
-                        episode.job_id, episode.index, self.name, stored, artifacts
-                    )
-                )
-            return
-        try:
-            self.store.complete_episode(
-                episode.job_id,
-                episode.index,
-                worker=self.name,
-                stats=stored,
-                success=verdict.label,
-                label_source=verdict.source,
-                artifacts=artifacts,
-                labelled_by=labelled_by,
-                labelled_at=verdict.at,
-                details=details,
-            )
-        except StateError as exc:  # re-queued meanwhile (a restart): the new claim counts
-            print(f"dexdash worker {self.name}: result dropped: {exc}", file=sys.stderr)
-            return
-        except DiskFullError as exc:  # the files are written; the row found no space
-            self._space.requeue(episode, exc)
-            return
-        try:
-            loaded.files.write_stats(self.store)
-        except Exception as exc:
-            if not is_disk_full(exc):
-                raise
-            self._space.stale_stats.add(episode.job_id)
-            self._space.waiting(str(exc))
-
-    def _fail(self, episode: EpisodeRow, error: str, *, error_file: bool = True) -> None:
-        """Record the episode as failed (cancelled, if its job has ended) with `error`; the
-        text also goes to its error file."""
-        if error_file:
-            with contextlib.suppress(OSError):
-                JobFiles(self.runs_dir, episode.job_id).write_error(episode.index, error)
-        try:
-            self._space.until_recorded(
-                lambda: self.store.fail_episode(
-                    episode.job_id, episode.index, error=error, retry=False, worker=self.name
-                )
-            )
-        except StateError as exc:
-            print(f"dexdash worker {self.name}: failure not recorded: {exc}", file=sys.stderr)
-
-    def _setup_failed(self, episode: EpisodeRow, error: str, reason: str | None = None) -> None:
-        self._fail(episode, error)
-        if reason is None:
-            reason = f"the job's env and policy could not be loaded: {_last_line(error)}"
-        with contextlib.suppress(StateError):  # already final (the episode was its last)
-            self._space.until_recorded(
-                lambda: self.store.set_job_status(episode.job_id, "failed", error=reason)
-            )
