@@ -11,14 +11,14 @@ result (`dexdash.stats.duel.tally`). In simulation nobody watches: a pair's pref
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, status
 from starlette.concurrency import run_in_threadpool
 
-from dexdash.api.deps import CoreDep, SettingsDep, StoreDep, TrustedDep
+from dexdash.api.deps import CoreDep, SettingsDep
+from dexdash.api.group_routes import GroupRoutes, add_group_routes, prepare_group
 from dexdash.api.redact import redact_text
-from dexdash.api.schemas import SUBMIT_ERRORS, ErrorPublic, error_responses
+from dexdash.api.schemas import SUBMIT_ERRORS, error_responses
 from dexdash.api.schemas.duels import (
     DuelCreate,
     DuelPairPublic,
@@ -28,17 +28,15 @@ from dexdash.api.schemas.duels import (
     DuelsPublic,
 )
 from dexdash.api.schemas.rankings import RatePublic
-from dexdash.api.submit import resolve_job
 from dexdash.errors import SpecError
 from dexdash.jobs.duels import DuelRow, duel_pairs
-from dexdash.jobs.records import JOB_FINAL, EpisodeRow, new_job
+from dexdash.jobs.records import JOB_FINAL, EpisodeRow
 from dexdash.jobs.store import Store
 from dexdash.jobs.sweeps import group_status
 from dexdash.stats.duel import ORDERS, tally
 
 router = APIRouter(prefix="/duels", tags=["duels"])
 
-_ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorPublic}}
 SIM_RULE = "success, then fewer steps"  # `dexdash.stats.duel.preference_from_success`
 
 
@@ -134,50 +132,16 @@ async def create_duel(body: DuelCreate, core: CoreDep, settings: SettingsDep) ->
     """Queue a duel: one job per agent on the same seeds, one episode per pair, each
     pair's order drawn now and recorded. Both agents are checked as jobs first; one that
     fails is a 422 naming it, and nothing is stored."""
-    core.check_takes_work()
-    seed = body.seed if body.seed is not None else secrets.randbits(31)
-    prepared = [
-        await resolve_job(
-            core.store, body.job(agent, seed), settings=settings, resolver=core.resolver
-        )
-        for agent in body.agents
-    ]
+    prepared = await prepare_group(
+        core, settings, body.seed, lambda seed: (body.job(agent, seed) for agent in body.agents)
+    )
     if any(job.plan.real for job in prepared):
         raise SpecError("a duel runs in simulation (a robot's env is not taken here)")
     orders = [secrets.choice(ORDERS) for _ in range(body.n_pairs)]
-    rows = [
-        (new_job(job.spec, **job.store_fields()), agent)
-        for agent, job in zip(body.agents, prepared, strict=True)
-    ]
+    rows = [(job.new_job(), agent) for agent, job in zip(body.agents, prepared, strict=True)]
     duel = await run_in_threadpool(core.store.duels.create, rows, orders)
     return await run_in_threadpool(duel_public, core.store, duel, trusted=True)
 
 
-@router.get("")
-def list_duels(
-    store: StoreDep,
-    trusted: TrustedDep,
-    limit: Annotated[int, Query(ge=1, le=200)] = 20,
-    offset: Annotated[int, Query(ge=0, le=2**62)] = 0,
-) -> DuelsPublic:
-    """Duels, newest first (blind ones without their agents)."""
-    duels = store.duels.list(limit=limit, offset=offset)
-    return DuelsPublic(
-        data=[duel_public(store, d, trusted=trusted) for d in duels], count=store.duels.count()
-    )
-
-
-@router.get("/{duel_id}", responses=_ERRORS)
-def get_duel(duel_id: str, store: StoreDep, trusted: TrustedDep) -> DuelPublic:
-    """A duel now: its pairs and, once it has ended, the agents and the tally."""
-    return duel_public(store, store.duels.get(duel_id), trusted=trusted)
-
-
-@router.delete("/{duel_id}", responses=_ERRORS)
-def cancel_duel(duel_id: str, store: StoreDep) -> DuelPublic:
-    """Cancel the duel's unfinished jobs (what finished is kept; the duel then ends)."""
-    duel = store.duels.get(duel_id)
-    for job_id in duel.job_ids:
-        if not store.get_job(job_id).finished:
-            store.cancel_job(job_id)
-    return duel_public(store, duel, trusted=True)
+_ROUTES = GroupRoutes("duel", "duels", "duel_id", DuelPublic, DuelsPublic)
+add_group_routes(router, _ROUTES, table=lambda store: store.duels, public=duel_public)
