@@ -176,6 +176,9 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
             await asyncio.to_thread(viewer.start)
             stack.callback(viewer.stop)  # after the pool: workers publish until they stop
         viewer_address = None if viewer is None else viewer.channel_address
+        trackers = _start_trackers(settings, store) if settings.log_to else None
+        if trackers is not None:  # closed after the pool: a job that ends as it closes is kept
+            stack.callback(trackers.close)
         pool: WorkerPool = IdlePool()
         if read_only is None:
             pool = _make_pool(settings, viewer_address)
@@ -186,10 +189,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         stack.push_async_callback(lambda: core.events.stop())  # the hub in use at the end
         resolver = Resolver(threads=settings.resolve_threads, timeout_s=settings.resolve_timeout_s)
         stack.callback(resolver.close)
-        core = ServerCore(store, pool, events, resolver, viewer, settings.disk, read_only)
-        if settings.log_to:
-            trackers = core.trackers = _start_trackers(settings, store)
-            stack.callback(trackers.close)
+        core = ServerCore(store, pool, events, resolver, viewer, settings.disk, read_only, trackers)
         if read_only is not None:
             task = asyncio.create_task(_take_work_when_space(core, settings, stack, viewer_address))
             stack.callback(task.cancel)

@@ -8,6 +8,8 @@ import logging
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from dexdash.jobs.store import Store
+from tests.helpers.jobs import running_episode
 from tests.helpers.server import shared_settings, start_server, wait_for_group, wait_for_job
 from tests.helpers.waiting import wait_for
 
@@ -133,5 +135,46 @@ def test_what_was_logged_and_what_waits_survive_a_restart(tmp_path):
         server.stop()
     assert len(list((tmp_path / "tb" / job_id).glob("events.out.tfevents.*"))) == 1
     events = EventAccumulator(str(blocked / job_id))
+    events.Reload()
+    assert [s.step for s in events.Scalars("episode/success")] == [0]
+
+
+def test_a_job_that_ends_while_the_pool_closes_is_logged_once(tmp_path, hold_dataset):
+    """At shutdown the pool closes first (its running episode ends within the grace), and
+    the trackers after it: the job is logged as the pool closes, or taken for the next start."""
+    settings = shared_settings(tmp_path / "runs").model_copy(
+        update={
+            "viewer": False,
+            "workers": 1,
+            "shutdown_grace_s": 300.0,
+            "log_to": (f"tensorboard:{tmp_path / 'tb'}",),
+        }
+    )
+    server = start_server(settings)
+    store = Store(settings.store_path, read_only=True)
+    try:
+        with server.client() as client:
+            body = {"agent": f"replay:{hold_dataset}", "env": "lift_box", "n_rollouts": 1,
+                    "horizon": 2000}  # fmt: skip
+            job_id = client.post("/api/jobs", json=body).json()["id"]
+            wait_for(lambda: running_episode(store, job_id), 60, "the episode to run")
+    finally:
+        server.stop()
+    assert store.get_job(job_id).status == "completed"  # it ended as the pool closed
+    store.close()
+
+    server = start_server(settings)  # the job is logged by now, or waits for this start
+    try:
+        with server.client() as client:
+
+            def logged() -> bool:
+                (state,) = client.get("/api/health").json()["trackers"]
+                return state["pending"] == 0 and (tmp_path / "tb" / job_id).is_dir()
+
+            wait_for(logged, 60, "the job to be logged")
+    finally:
+        server.stop()
+    assert len(list((tmp_path / "tb" / job_id).glob("events.out.tfevents.*"))) == 1
+    events = EventAccumulator(str(tmp_path / "tb" / job_id))
     events.Reload()
     assert [s.step for s in events.Scalars("episode/success")] == [0]
