@@ -93,8 +93,22 @@ def _run_remote_sweep(args: argparse.Namespace, agents: list[str]) -> int:
         )
     )
     if args.json_path is not None:
-        Path(args.json_path).write_text(json.dumps(sweep, indent=4) + "\n")
+        sweep_json = _with_episodes(args.server, sweep)
+        Path(args.json_path).write_text(json.dumps(sweep_json, indent=4) + "\n")
     return 0
+
+
+def _with_episodes(server: str, sweep: dict[str, Any]) -> dict[str, Any]:
+    """The server's sweep, and a row per agent with its per-episode rows under "agents", as a
+    local sweep's JSON has them (what `dexdash report` reads)."""
+    from dexdash.server_client import ServerClient
+
+    agents = []
+    with ServerClient(server) as client:
+        for point in sweep["points"]:
+            stats = client.request("GET", f"/api/jobs/{point['job_id']}/artifacts/stats.json")
+            agents.append({**point, "episodes": stats.get("episodes", [])})
+    return {**sweep, "agents": agents}
 
 
 def run_eval(args: argparse.Namespace) -> int:

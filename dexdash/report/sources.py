@@ -99,7 +99,7 @@ def _sweep(path: Path, data: Mapping[str, Any]) -> SweepRecord:
         name=path.stem,
         points=tuple(points),
         best=best.get("agent"),
-        comparison=data.get("paired_test"),
+        comparison=data.get("paired_test", data.get("comparison")),  # local, a server's
     )
 
 

@@ -13,7 +13,7 @@ import pytest
 
 from dexdash.cli import main
 from dexdash.report.svg import bins
-from tests.helpers.server import wait_for_group, wait_for_job
+from tests.helpers.server import TOKEN, wait_for_group, wait_for_job
 from tests.helpers.web import screenshot
 from tests.trackers.conftest import small_eval
 
@@ -168,6 +168,24 @@ def test_a_sweeps_json_becomes_a_page_with_a_row_per_episode(tmp_path, browser):
     page.set_content(html)
     screenshot(page, "report-sweep-json")
     page.close()
+
+
+def test_a_servers_sweep_json_becomes_a_page_with_a_row_per_episode(server, tmp_path, monkeypatch):
+    monkeypatch.setenv("DEXDASH_TOKEN", TOKEN)
+    out_json, out = tmp_path / "sweep.json", tmp_path / "sweep.html"
+    argv = ["eval", "--server", server.url, "--agent", "demo", "expert", "--env", "lift_box",
+            "--n_rollouts", "2", "--horizon", "5", "--seed", "2", "--json_path",
+            str(out_json)]  # fmt: skip
+    assert main(argv) == 0
+    data = json.loads(out_json.read_text())
+    assert data["status"] == "completed" and len(data["points"]) == 2  # the server's sweep
+    assert [a["job_id"] for a in data["agents"]] == [p["job_id"] for p in data["points"]]
+    assert [[e["index"] for e in a["episodes"]] for a in data["agents"]] == [[0, 1], [0, 1]]
+    assert main(["report", str(out_json), "--out", str(out)]) == 0
+    html = out.read_text()
+    assert "Success rate by checkpoint" in html and "McNemar" in html
+    episodes = html.split("<h2>Episodes</h2>")[1]
+    assert episodes.count("<tr>") == 1 + 4  # the header, and a row per episode
 
 
 def test_a_robustness_runs_report_and_table_come_from_the_server(client, server, tmp_path):
