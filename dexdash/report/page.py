@@ -9,6 +9,7 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from html import escape
 from pathlib import Path
+from typing import Any
 
 from dexdash.report.posters import poster_uri
 from dexdash.report.svg import histogram, interval_rows, interval_series
@@ -21,15 +22,19 @@ __all__ = ["report_page"]
 VideoHref = Callable[[EpisodeRow], str | None]
 # The video's file on this machine, for its poster frame.
 VideoFile = Callable[[EpisodeRow], Path | None]
+# A robustness run's level: its factor, the level, its run.
+Level = tuple[str, Any, RunRecord]
 
 _CSS = """
 body { font: 15px/1.45 system-ui, sans-serif; margin: 2rem auto; max-width: 64rem;
   padding: 0 1rem; color: #1d2433; background: #fff; }
 h1 { font-size: 1.5rem; margin-bottom: .25rem; } h2 { font-size: 1.15rem; margin-top: 2rem; }
+h3 { font-size: 1rem; margin: 1.25rem 0 .5rem; }
 .lede { font-size: 1.1rem; } .muted { color: #5b6478; }
 table { border-collapse: collapse; width: 100%; font-variant-numeric: tabular-nums; }
 th, td { text-align: left; padding: .3rem .5rem; border-bottom: 1px solid #dde1ea; }
 th { background: #f3f5f9; } td.num { text-align: right; }
+tbody + tbody tr:first-child td { border-top: 2px solid #8a93a6; }
 .ok { color: #116b35; font-weight: 600; } .fail { color: #a8261b; font-weight: 600; }
 .plots { display: grid; grid-template-columns: repeat(auto-fit, minmax(26rem, 1fr)); gap: 1rem; }
 figure { margin: 0; } figure.single { max-width: 36rem; }
@@ -53,12 +58,16 @@ def report_page(
 ) -> str:
     """The page of `record`; `video_href` gives each episode's video link and `video_file`
     its file here (default for both: the row's `video`, a path). A robustness run's page
-    is its control's, with the levels' table and plot."""
+    is its control's, with the levels' table and plot, and each level's episodes after the
+    control's (the videos linked are the control's)."""
     href = video_href or (lambda e: e.video)
     file = video_file or (lambda e: None if e.video is None else Path(e.video))
-    if isinstance(record, RobustnessRecord):
-        record = record.run
-    body = _sweep(record) if isinstance(record, SweepRecord) else _run(record, href, file)
+    if isinstance(record, SweepRecord):
+        body = _sweep(record)
+    elif isinstance(record, RobustnessRecord):
+        body = _run(record.run, href, file, record.levels)
+    else:
+        body = _run(record, href, file)
     return (
         '<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
@@ -78,7 +87,7 @@ def _rate(record: RunRecord) -> str:
     )
 
 
-def _run(record: RunRecord, href: VideoHref, file: VideoFile) -> str:
+def _run(record: RunRecord, href: VideoHref, file: VideoFile, levels: Sequence[Level] = ()) -> str:
     parts = [f'<p class="lede">{_rate(record)}</p>']
     if record.early_stop is not None:
         decided = record.early_stop.get("decided")
@@ -89,8 +98,35 @@ def _run(record: RunRecord, href: VideoHref, file: VideoFile) -> str:
     parts.append('<h2>Plots</h2><div class="plots">' + _plots(record) + "</div>")
     if record.robustness:
         parts.append("<h2>Robustness</h2>" + _robustness(record))
-    parts.append("<h2>Episodes</h2>" + _episodes(record, href, file))
+    parts.append("<h2>Episodes</h2>")
+    if levels:
+        parts.append(f"<h3>The control</h3>{_episodes(record, href, file)}")
+        parts.append("<h3>Each level</h3>" + _level_episodes(levels))
+    else:
+        parts.append(_episodes(record, href, file))
     return "".join(parts)
+
+
+def _level_episodes(levels: Sequence[Level]) -> str:
+    """Every level's episodes, a group of rows per level in the table's order, each row
+    led by its factor and level."""
+    groups = [
+        [{"factor": factor, "level": level_text(level), **_episode_cells(e)} for e in run.episodes]
+        for factor, level, run in levels
+    ]
+    return _table(*groups)
+
+
+def _episode_cells(e: EpisodeRow) -> dict[str, object]:
+    """An episode as a row of a table of several runs' episodes (after the run's columns)."""
+    return {
+        "#": e.index,
+        "seed": e.seed,
+        "success": "—" if e.success is None else "yes" if e.success else "no",
+        "steps": e.steps,
+        "seconds": f"{e.seconds:.2f}",
+        "error": _last_line(e.error),
+    }
 
 
 def _robustness(record: RunRecord) -> str:
@@ -110,11 +146,8 @@ def _robustness(record: RunRecord) -> str:
         "Each level ran on the control's seeds; p: exact McNemar test of the level against "
         "the control on their paired episodes, Holm-adjusted across the levels"
     )
-    return (
-        f'<figure class="single">{plot}<figcaption>{caption}</figcaption></figure>'
-        + _table(shown_rows(record.robustness))
-        + "<p class='muted'>The episodes below are the control's; the CSV table has every "
-        "level's.</p>"
+    return f'<figure class="single">{plot}<figcaption>{caption}</figcaption></figure>' + _table(
+        shown_rows(record.robustness)
     )
 
 
@@ -250,12 +283,7 @@ def _sweep(sweep: SweepRecord) -> str:
         {
             "agent": point.settings.get("agent"),
             "epoch": "" if point.epoch is None else point.epoch,
-            "#": e.index,
-            "seed": e.seed,
-            "success": "—" if e.success is None else "yes" if e.success else "no",
-            "steps": e.steps,
-            "seconds": f"{e.seconds:.2f}",
-            "error": _last_line(e.error),
+            **_episode_cells(e),
         }
         for point in sweep.points
         for e in point.episodes
@@ -264,13 +292,21 @@ def _sweep(sweep: SweepRecord) -> str:
     return "".join(parts)
 
 
-def _table(rows: Sequence[Mapping[str, object]]) -> str:
-    if not rows:
+def _table(*groups: Sequence[Mapping[str, object]]) -> str:
+    """The rows as a table, the columns the first row's; each group a body of its own (a
+    line between groups), empty groups left out."""
+    shown = [rows for rows in groups if rows]
+    if not shown:
         return "<p class='muted'>none</p>"
-    columns = list(rows[0])
+    columns = list(shown[0][0])
     head = "".join(f"<th>{escape(str(c))}</th>" for c in columns)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{escape(str(r.get(c, '')))}</td>" for c in columns) + "</tr>"
-        for r in rows
+    bodies = "".join(
+        "<tbody>"
+        + "".join(
+            "<tr>" + "".join(f"<td>{escape(str(r.get(c, '')))}</td>" for c in columns) + "</tr>"
+            for r in rows
+        )
+        + "</tbody>"
+        for rows in shown
     )
-    return f"<table><tr>{head}</tr>{body}</table>"
+    return f"<table><thead><tr>{head}</tr></thead>{bodies}</table>"

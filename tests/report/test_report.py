@@ -147,7 +147,12 @@ def test_a_robustness_runs_json_becomes_a_page_with_its_levels(tmp_path, browser
     assert "<h2>Robustness</h2>" in html and "p (Holm)" in html
     assert 'aria-label="success rate of the control and each level"' in html
     assert "obs_noise_std=0.05" in html  # a row of the plot
-    assert html.count("<td class='num'>") >= 2 * 5  # the control's two episodes
+    control, levels = html.split("<h2>Episodes</h2>")[1].split("<h3>Each level</h3>")
+    assert control.count("<td class='num'>") == 2 * 5  # the control's two episodes
+    assert levels.count("<tbody>") == 2 and levels.count("<tr>") == 1 + 4  # two per level
+    rows = re.findall(r"<tr><td>(\w+)</td><td>([\d.]+)</td><td>(\d+)</td>", levels)
+    assert rows == [("obs_noise_std", "0.01", "0"), ("obs_noise_std", "0.01", "1"),
+                    ("obs_noise_std", "0.05", "0"), ("obs_noise_std", "0.05", "1")]  # fmt: skip
     assert _open_offline(browser, html, "report-robustness") == []
 
 
