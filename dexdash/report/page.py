@@ -80,9 +80,10 @@ def report_page(
 
 
 def _rate(record: RunRecord) -> str:
-    lo, hi = record.ci95
+    rate = record.rate
+    lo, hi = rate.ci95
     return (
-        f"<strong>{record.success_rate:.0%}</strong> success ({record.n_success} of {record.n} "
+        f"<strong>{rate.success_rate:.0%}</strong> success ({rate.successes} of {rate.n} "
         f"episodes), Wilson 95% interval {lo:.0%} to {hi:.0%}"
     )
 
@@ -132,15 +133,16 @@ def _episode_cells(e: EpisodeRow) -> dict[str, object]:
 def _robustness(record: RunRecord) -> str:
     """The levels against the control: a plot of every rate with its interval (the
     control's rate dashed), and the table of the rows."""
-    lo, hi = record.ci95
-    rates = [(f"control {record.n_success}/{record.n}", record.success_rate, lo, hi)]
+    rate = record.rate
+    lo, hi = rate.ci95
+    rates = [(f"control {rate.successes}/{rate.n}", rate.success_rate, lo, hi)]
     for row in record.robustness:
         if row.get("success_rate") is not None:
             row_lo, row_hi = row["interval"]
             name = f"{row['factor']}={level_text(row['level'])}"
             rates.append((name, row["success_rate"], row_lo, row_hi))
     plot = interval_rows(
-        "success rate of the control and each level", rates, reference=record.success_rate
+        "success rate of the control and each level", rates, reference=rate.success_rate
     )
     caption = (
         "Each level ran on the control's seeds; p: exact McNemar test of the level against "
@@ -166,14 +168,15 @@ def _settings(record: RunRecord) -> str:
 
 
 def _plots(record: RunRecord) -> str:
-    lo, hi = record.ci95
+    rate = record.rate
+    lo, hi = rate.ci95
     target = (record.early_stop or {}).get("target")
     figures = [
         (
             "Success rate",
             interval_rows(
-                f"success rate {record.success_rate:.0%}, 95% interval {lo:.0%} to {hi:.0%}",
-                [(f"{record.n_success}/{record.n}", record.success_rate, lo, hi)],
+                f"success rate {rate.success_rate:.0%}, 95% interval {lo:.0%} to {hi:.0%}",
+                [(f"{rate.successes}/{rate.n}", rate.success_rate, lo, hi)],
                 reference=target if isinstance(target, int | float) else None,
             ),
         ),

@@ -39,10 +39,12 @@ class TensorBoardTracker:
         step = run.epoch or 0
         for key, value in run.summary().items():
             writer.add_scalar(f"eval/{key}", value, step)
-        lo, hi = run.ci95
+        rate = run.rate
+        lo, hi = rate.ci95
         writer.add_text(
             "eval/success_rate",
-            f"{run.n_success}/{run.n} = {run.success_rate:.1%} (95% interval {lo:.1%} to {hi:.1%})",
+            f"{rate.successes}/{rate.n} = {rate.success_rate:.1%} "
+            f"(95% interval {lo:.1%} to {hi:.1%})",
             step,
         )
         writer.add_text("episodes", run.markdown_table(), step)

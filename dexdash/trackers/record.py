@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from dexdash.stats.rates import wilson_interval
+from dexdash.stats.rates import Rate
 
 if TYPE_CHECKING:
     from dexdash.rollout.eval_result import EvalResult
@@ -81,33 +81,21 @@ class RunRecord:
         return None if epoch is None else int(epoch)
 
     @property
-    def n(self) -> int:
-        """Episodes with a verdict."""
-        return sum(e.success is not None for e in self.episodes)
-
-    @property
-    def n_success(self) -> int:
-        return sum(bool(e.success) for e in self.episodes)
-
-    @property
-    def success_rate(self) -> float:
-        return self.n_success / self.n if self.n else 0.0
-
-    @property
-    def ci95(self) -> tuple[float, float]:
-        """The Wilson interval of the success rate."""
-        return wilson_interval(self.n_success, self.n)
+    def rate(self) -> Rate:
+        """The success rate of the episodes with a verdict."""
+        return Rate.of(bool(e.success) for e in self.episodes if e.success is not None)
 
     def summary(self) -> dict[str, float]:
         """The run's figures, by metric name (what a tracker logs once per run)."""
-        lo, hi = self.ci95
+        rate = self.rate
+        lo, hi = rate.ci95
         latencies = [e.latency_ms for e in self.episodes if e.steps]
         return {
-            "success_rate": self.success_rate,
+            "success_rate": rate.success_rate,
             "success_rate_ci95_low": lo,
             "success_rate_ci95_high": hi,
             "episodes": float(len(self.episodes)),
-            "successes": float(self.n_success),
+            "successes": float(rate.successes),
             "mean_steps": _mean([float(e.steps) for e in self.episodes]),
             "mean_seconds": _mean([e.seconds for e in self.episodes]),
             "mean_latency_ms": _mean(latencies),
@@ -178,15 +166,15 @@ class SweepRecord:
         interval, and whether it is the best."""
         rows = []
         for position, point in enumerate(self.points):
-            lo, hi = point.ci95
+            lo, hi = point.rate.ci95
             rows.append(
                 {
                     "agent": point.settings.get("agent"),
                     "epoch": point.epoch,
                     "step": self.step_of(position),
-                    "successes": point.n_success,
-                    "episodes": point.n,
-                    "success_rate": point.success_rate,
+                    "successes": point.rate.successes,
+                    "episodes": point.rate.n,
+                    "success_rate": point.rate.success_rate,
                     "ci95_low": lo,
                     "ci95_high": hi,
                     "best": point.settings.get("agent") == self.best,
