@@ -20,15 +20,14 @@ rows' steps. Simulated episodes only: a real robot runs one episode at a time.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Iterable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 from dexdash.errors import SpecError
 from dexdash.policy.base import RowRestartPolicy
 from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
 from dexdash.rollout.results import EpisodeResult
+from dexdash.rollout.stepping import step_threads
 
 if TYPE_CHECKING:
     from dexdash.env import Env
@@ -59,22 +58,6 @@ def sim_threads_for(processes: int, *, cores: float | None = None) -> int:
         except AttributeError:  # not on Linux
             cores = os.cpu_count() or 1
     return max(1, int(cores) // max(1, processes))
-
-
-@contextlib.contextmanager
-def step_threads(envs: Sequence[Env], sim_threads: int) -> Iterator[ThreadPoolExecutor | None]:
-    """The threads that step the rows' envs (None: this thread steps them): `sim_threads`
-    at most, one per env, none for one env or for envs whose step renders."""
-    if sim_threads <= 1 or len(envs) <= 1:
-        yield None
-        return
-    # An env whose step renders (images, a point cloud) is stepped on this thread: its GL
-    # context is current here. Any other env says so by lacking `renders_in_step`.
-    if any(getattr(env, "renders_in_step", True) for env in envs):
-        yield None
-        return
-    with ThreadPoolExecutor(min(sim_threads, len(envs)), thread_name_prefix="dexdash-sim") as pool:
-        yield pool
 
 
 def run_batch(

@@ -26,10 +26,9 @@ With `Loop.timing` (`dexdash.rollout.timing`) the policy's thinking costs simula
 a row whose answer is on its way runs the rest of its chunk, then holds its last command;
 each row asks on its own (`act_rows`). Latency 0 is a plain step, bit for bit.
 
-With `threads` (`batch.step_threads`), the rows' env steps of a control step run on a pool
-(a MuJoCo step releases the GIL, and every row has its own model and data), then each row's
-step is recorded, hooked and rendered in row order on the calling thread: the results are
-the same bit for bit, whatever the count.
+With `threads` (`dexdash.rollout.stepping`), the rows' env steps of a control step run on
+threads, then each row's step is recorded, hooked and rendered in row order on the calling
+thread: the results are the same bit for bit, whatever the count.
 """
 
 from __future__ import annotations
@@ -37,9 +36,8 @@ from __future__ import annotations
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,6 +51,7 @@ from dexdash.rollout.results import (
     episode_result,
     server_times,
 )
+from dexdash.rollout.stepping import Stepped, StepThreads, step_env
 from dexdash.rollout.timing import RowClock, timed_actions
 
 if TYPE_CHECKING:
@@ -154,7 +153,7 @@ def run_rows(
     episodes: Iterable[BatchEpisode],
     loop: Loop,
     *,
-    threads: ThreadPoolExecutor | None = None,
+    threads: StepThreads | None = None,
 ) -> Iterator[EpisodeResult]:
     """Run `episodes` (read lazily) over the rows of `envs` in lockstep; yield each result as
     its episode ends. `policy` is bound to `envs`; with more than one row it must be a
@@ -251,24 +250,6 @@ def _start(
     row.t_loop = row.t_last = row.deadline = time.perf_counter()
 
 
-class _Stepped(NamedTuple):
-    """One row's env step: what it returned, or the traceback of a rollout exception (a
-    tuple: made at every step of every row)."""
-
-    returned: tuple[Any, float, bool, dict[str, Any]] | None
-    sim_s: float
-    error: str | None = None
-
-
-def _step(env: Env, action: Any) -> _Stepped:
-    t1 = time.perf_counter()
-    try:
-        returned = env.step(action)
-    except tuple(env.rollout_exceptions):
-        return _Stepped(None, time.perf_counter() - t1, traceback.format_exc())
-    return _Stepped(returned, time.perf_counter() - t1)
-
-
 def _policy_input(row: _Row, loop: Loop) -> Any:
     obs = row.obs
     for transform in row.transforms:
@@ -326,7 +307,7 @@ def _lockstep(
     policy: Any,
     act: Callable[[Sequence[Any]], Any],
     loop: Loop,
-    threads: ThreadPoolExecutor | None,
+    threads: StepThreads | None,
 ) -> Iterator[tuple[int, EpisodeResult]]:
     """One control step of every running row; the rows whose episode ended, with results."""
     perf_counter = time.perf_counter
@@ -361,16 +342,11 @@ def _lockstep(
     if transforms and actions is not None:
         actions = [_env_action(rows[i], actions[i], loop) if rows[i].episode else a
                    for i, a in enumerate(actions)]  # fmt: skip
-    stepped: dict[int, _Stepped] | None = None  # else stepped one by one, just before recording
+    stepped: dict[int, Stepped] | None = None  # else stepped one by one, just before recording
     if threads is not None:
         stepping = [i for i in active if failed is None or i not in failed]
-        stepped = dict(
-            zip(
-                stepping,
-                threads.map(lambda i: _step(rows[i].env, actions[i]), stepping),
-                strict=True,
-            )
-        )
+        envs, row_actions = [rows[i].env for i in stepping], [actions[i] for i in stepping]
+        stepped = dict(zip(stepping, threads.step(envs, row_actions), strict=True))
     for i in active:
         row = rows[i]
         if failed is not None and i in failed:
@@ -378,7 +354,7 @@ def _lockstep(
             continue
         env, recorder = row.env, row.recorder
         assert recorder is not None
-        result = stepped[i] if stepped is not None else _step(env, actions[i])
+        result = stepped[i] if stepped is not None else step_env(env, actions[i])
         error = result.error
         ended = False
         try:

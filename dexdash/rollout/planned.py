@@ -23,13 +23,13 @@ import numpy as np
 from dexdash.env import make_env_from_args, timing_of
 from dexdash.io.video import VideoSink, VideoWriter, episode_video_path
 from dexdash.policy.base import CheckpointInfo, IndexedPolicy, Policy, bind_policy
-from dexdash.rollout.batch import step_threads
 from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
 from dexdash.rollout.hooks import EpisodeHook
 from dexdash.rollout.operator import Operator
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.results import EpisodeResult, FrameSink
 from dexdash.rollout.runner import run_episode
+from dexdash.rollout.stepping import step_threads
 
 if TYPE_CHECKING:
     from dexdash.env import Env
