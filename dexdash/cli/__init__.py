@@ -134,8 +134,9 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser of every subcommand (with `only`, a command's name: the flags of
+    that command alone, so that a run imports what its own flags need and no more)."""
     parser = argparse.ArgumentParser(
         prog="dexdash",
         description="Evaluation service for learned bimanual dexterous manipulation policies.",
@@ -143,7 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in COMMANDS:
         sub = commands.add_parser(command.name, help=command.help, description=command.description)
-        command.add_arguments(sub)
+        if only is None or command.name == only:
+            command.add_arguments(sub)
         # `parser`: a command's own usage errors (`args.parser.error`) name its flags.
         sub.set_defaults(run=command.run, parser=sub)
     return parser
@@ -151,7 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the `dexdash` command; returns the exit code (2 for a DexdashError)."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    named = argv[0] if argv and any(c.name == argv[0] for c in COMMANDS) else None
+    args = build_parser(named).parse_args(argv)
     try:
         return args.run(args)
     except DexdashError as exc:

@@ -10,7 +10,10 @@ import tempfile
 from pathlib import Path
 
 from dexdash.errors import DatasetError
-from dexdash.io.lerobot_export import FORMATS
+
+# The formats `run_export` writes. Its writer (`dexdash.io.lerobot_export`: pyarrow, h5py)
+# is imported when the command runs, not at every start of `dexdash`.
+FORMATS = ("lerobot",)
 
 __all__ = ["add_export_arguments", "export_from_server", "run_export"]
 

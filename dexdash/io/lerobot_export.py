@@ -30,9 +30,8 @@ from dexdash.io.hdf5 import DatasetReader, EpisodeData
 from dexdash.io.lerobot_dataset import EpisodeFrames, LeRobotWriter
 from dexdash.io.lerobot_features import ACTION, FeatureMap
 
-__all__ = ["FORMATS", "ExportResult", "export_lerobot", "iter_tar", "task_string"]
+__all__ = ["ExportResult", "export_lerobot", "iter_tar", "task_string"]
 
-FORMATS = ("lerobot",)
 # The per-episode columns of the labels, always all present (None where a file has none).
 LABEL_COLUMNS = ("success", "label_source", "labelled_by", "seed", "source")
 
