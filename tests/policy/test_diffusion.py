@@ -14,6 +14,7 @@ from dexdash.policy.algos.diffusion_policy.policy import (
     build_nets,
     diffusion_settings,
 )
+from dexdash.policy.algos.step_inputs import seeded_generators
 from dexdash.policy.base import Policy
 from dexdash.policy.checkpoint.file import load_checkpoint
 from dexdash.policy.nn.unet import ConditionalUnet1D
@@ -227,3 +228,24 @@ def test_zero_std_is_guarded_and_stats_are_applied(dp_path):
     np.testing.assert_allclose(
         policy.spec.features(obs)[:6], (obs["robot0_eef_pos"] - mean) / std, rtol=1e-5
     )
+
+
+def test_the_traced_unet_samples_the_same_chunks_bit_for_bit(dp_path):
+    """`sample_chunk` on the CPU runs the UNet's TorchScript trace: the same chunks as the
+    module itself, bit for bit, at every batch size and past the executor's first runs."""
+    traced, _ = load_agent(dp_path, device="cpu")
+    eager, _ = load_agent(dp_path, device="cpu")
+    eager.trace_unet = False
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        for batch in (3, 1, 16):
+            hist = rng.standard_normal((batch, TO, OBS_DIM)).astype(np.float32)
+            seeds = list(range(k, k + batch))
+            chunks = [
+                p.sample_chunk(hist, generators=seeded_generators(seeds)) for p in (traced, eager)
+            ]
+            assert np.array_equal(chunks[0], chunks[1]), (k, batch)
+    assert traced._traced is not None and eager._traced is None
+    calls = count_forward_calls(traced)  # a hooked module runs as itself
+    traced.sample_chunk(hist, generators=seeded_generators(seeds))
+    assert calls[0] == traced.num_inference_steps
