@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import functools
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -126,8 +127,14 @@ class BimanualEnv:
             cameras = (*self.camera_names, *([pointcloud_camera] if self.pointcloud else []))
             self._changes = SceneChanges(values, cameras=cameras)
             add = functools.partial(add_distractors, n=self._changes.distractors)
-        self._spec, model = workcell.build_model(self.task, robot_visual=self.robot_visual, add=add)
         self._xml: str | None = None
+        if add is None:  # the same model as every env of these arguments: a copy of it
+            self._spec, model, self._xml = _compiled(self.task.name, objects, self.robot_visual)
+            model = copy.copy(model)
+        else:
+            self._spec, model = workcell.build_model(
+                self.task, robot_visual=self.robot_visual, add=add
+            )
         self._load_model(model)
         self._renderers: dict[tuple[int, int], Any] = {}
         self.seed(seed)
@@ -375,6 +382,18 @@ class BimanualEnv:
 
     def __repr__(self) -> str:
         return f"BimanualEnv(task={self.task.name!r}, real={self.real})"
+
+
+@functools.cache
+def _compiled(
+    task: str, objects: str, robot_visual: str
+) -> tuple[mujoco.MjSpec, mujoco.MjModel, str]:
+    """The compiled model of a task's workcell and its XML, built once per process: a batch's
+    rows (and every episode's env of a worker) copy it (a copy steps bit for bit as the model
+    compiled again, in a fraction of the time). Never handed out itself: resets perturb and
+    tasks may change their env's model."""
+    spec, model = workcell.build_model(make_task(task, objects=objects), robot_visual=robot_visual)
+    return spec, model, spec.to_xml()
 
 
 def check_action(action: Any) -> np.ndarray:

@@ -384,3 +384,19 @@ def test_real_stand_in_never_reports_success():
         assert reward == 0.0 and not done
     assert obs["object_pos"][2] > start_z + 0.1  # the box was lifted all the same
     assert env.is_success() == {"task": False}
+
+
+def test_envs_of_the_same_arguments_copy_one_compiled_model():
+    """Every env of a task's arguments gets its own copy of one compiled model: the same
+    XML and physics bit for bit, and a change to one env's model is not another's."""
+    from dexdash.sim.bimanual_env import BimanualEnv
+
+    a, b = BimanualEnv("lift_box", seed=3), BimanualEnv("lift_box", seed=3)
+    assert a.model is not b.model and a.model_xml == b.model_xml
+    a.model.geom_size[0, 0] += 1.0
+    assert a.model.geom_size[0, 0] != b.model.geom_size[0, 0]
+    a.model.geom_size[0, 0] -= 1.0
+    for env in (a, b):
+        env.reset()
+        env.step(env.hold_action())
+    assert np.array_equal(a.get_state()["states"], b.get_state()["states"])
