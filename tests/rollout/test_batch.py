@@ -51,6 +51,21 @@ def _batched(agent: str, seeds: list[int], rows: int, hooks=lambda env: (), sim_
 SEEDS = [derive_seed(0, i) for i in range(6)]
 
 
+def test_the_demo_traced_or_not_runs_the_same_episodes_bit_for_bit(monkeypatch):
+    """The diffusion policy's UNet as a TorchScript trace (from its first chunk) and as the
+    module itself: the same batched episodes, bit for bit."""
+    from dexdash.policy.algos.diffusion_policy.policy import DiffusionPolicy
+
+    monkeypatch.setattr(DiffusionPolicy, "trace_after_chunks", 0)
+    traced = _batched("demo", SEEDS, rows=4)
+    monkeypatch.setattr(DiffusionPolicy, "trace_unet", False)
+    eager = _batched("demo", SEEDS, rows=4)
+    for a, b in zip(traced, eager, strict=True):
+        np.testing.assert_array_equal(a.trajectory.states, b.trajectory.states)
+        np.testing.assert_array_equal(a.trajectory.actions, b.trajectory.actions)
+        assert a.stats.success == b.stats.success and a.stats.horizon == b.stats.horizon
+
+
 def test_the_expert_acts_identically_in_a_batch():
     serial, batched = _serial("expert", SEEDS), _batched("expert", SEEDS, rows=4)
     for one, many in zip(serial, batched, strict=True):

@@ -268,20 +268,24 @@ class DiffusionPolicy:
             )
         return sample.float().cpu().numpy()
 
-    # Whether `sample_chunk` runs the UNet as a TorchScript trace on the CPU.
+    # Whether `sample_chunk` runs the UNet as a TorchScript trace on the CPU, and after how
+    # many chunks: tracing costs about as much CPU as a few chunks save (the first chunks
+    # run the module itself, and a run of a few chunks never pays for the trace).
     trace_unet = True
+    trace_after_chunks = 4
 
     def _denoiser(self, sample: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> Any:
         """The UNet as `sample_chunk` calls it, `(sample, timestep, global_cond)`: on the
-        CPU its TorchScript trace, made at the first call (the same aten kernels, so the
-        same results bit for bit, without the Python of every layer: about 1.5x less CPU
-        per call at the demo's size); elsewhere the module itself (a GPU's TorchScript
-        executor may fuse kernels, which rounds differently; so may the CPU's fuser when
-        enabled); and a module with forward hooks, which a trace would skip. The trace
-        shares the module's parameters and serves any batch size."""
+        CPU, once `trace_after_chunks` chunks ran, its TorchScript trace (the same aten
+        kernels, so the same results bit for bit, without the Python of every layer: about
+        1.5x less CPU per call at the demo's size); elsewhere the module itself (a GPU's
+        TorchScript executor may fuse kernels, which rounds differently; so may the CPU's
+        fuser when enabled), as for a module with forward hooks, which a trace would skip.
+        The trace shares the module's parameters and serves any batch size."""
         unet = self.noise_pred_net
         if (
             not self.trace_unet
+            or self.inference_count <= self.trace_after_chunks
             or unet._forward_hooks
             or unet._forward_pre_hooks
             or self.device.type != "cpu"
