@@ -258,13 +258,11 @@ def test_train_settings_it_cannot_train_are_errors_without_traceback(tmp_path):
 
 def test_a_commands_parser_imports_what_its_own_flags_need():
     """`dexdash eval` does not import the LeRobot writer (pyarrow) nor the robot agent."""
-    import subprocess
-    import sys
+    from tests.helpers.fresh import printed_by_fresh_python
 
     code = (
         "import sys; from dexdash.cli import build_parser; "
         "args = build_parser('eval').parse_args(['eval', '--agent', 'expert']); "
         "print(args.agent, 'pyarrow' in sys.modules, 'dexdash.robot.agent' in sys.modules)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["['expert']", "False", "False"]
+    assert printed_by_fresh_python(code) == ["['expert']", "False", "False"]

@@ -3,8 +3,6 @@ no diffusers import when a diffusion policy is loaded for inference."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +16,7 @@ from dexdash.policy.algos.diffusion_policy.sampler import (
     DDPMSampler,
     betas,
 )
+from tests.helpers.fresh import printed_by_fresh_python
 
 SHAPE = (3, 8, 5)  # batch, prediction horizon, action dims
 
@@ -119,8 +118,7 @@ def test_loading_the_demo_policy_does_not_import_diffusers():
         "policy, info = load_agent('demo'); "
         "print(info.algo_name, 'diffusers' in sys.modules)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["diffusion_policy", "False"]
+    assert printed_by_fresh_python(code) == ["diffusion_policy", "False"]
 
 
 STEPS_0_11_1 = Path(__file__).parents[1] / "fixtures" / "robomimic" / "diffusers_0_11_1_steps.npz"
