@@ -234,6 +234,7 @@ def test_the_traced_unet_samples_the_same_chunks_bit_for_bit(dp_path):
     """`sample_chunk` on the CPU runs the UNet's TorchScript trace: the same chunks as the
     module itself, bit for bit, at every batch size and past the executor's first runs."""
     traced, _ = load_agent(dp_path, device="cpu")
+    traced.trace_after_chunks = 2  # the first chunks run the module, the others its trace
     eager, _ = load_agent(dp_path, device="cpu")
     eager.trace_unet = False
     rng = np.random.default_rng(0)

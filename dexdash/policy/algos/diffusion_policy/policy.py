@@ -269,10 +269,10 @@ class DiffusionPolicy:
         return sample.float().cpu().numpy()
 
     # Whether `sample_chunk` runs the UNet as a TorchScript trace on the CPU, and after how
-    # many chunks: tracing costs about as much CPU as a few chunks save (the first chunks
-    # run the module itself, and a run of a few chunks never pays for the trace).
+    # many chunks: tracing costs about as much CPU as ten chunks of 16 rows save at the
+    # demo's size, so a run of a few chunks runs the module itself and never pays for it.
     trace_unet = True
-    trace_after_chunks = 4
+    trace_after_chunks = 12
 
     def _denoiser(self, sample: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> Any:
         """The UNet as `sample_chunk` calls it, `(sample, timestep, global_cond)`: on the
