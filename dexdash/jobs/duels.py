@@ -6,6 +6,12 @@ episodes, one per pair), made with the duel in one transaction. It records, per 
 order drawn for it (`"ab"`: A ran first, as "policy 1"; `"ba"`: B did) and, at a robot, the
 operator's preference (`1`, `2` or `tie`, with who and when). Everything else (the
 episodes, their labels) is read from the jobs.
+
+At a robot the two jobs share it as one: `duel_turn` says which episode runs next (pair
+by pair, in each pair's order, the next pair only once the last one has its preference),
+and `dexdash.jobs.scheduling.claim_next` claims nothing else of theirs. While such a duel
+runs it is blind: `Duels.blind` says which jobs must not be shown by their agents or ids.
+It ends when its jobs have (`duel_status`), at a robot once every pair has its preference.
 """
 
 from __future__ import annotations
@@ -16,8 +22,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from dexdash.jobs.db import sql_list
 from dexdash.jobs.errors import StateError, UnknownDuelError
 from dexdash.jobs.records import (
+    JOB_ACTIVE,
     EpisodeRow,
     NewJob,
     check_choice,
@@ -26,6 +34,7 @@ from dexdash.jobs.records import (
     new_job_id,
 )
 from dexdash.jobs.rules import insert_job
+from dexdash.jobs.sweeps import group_status
 from dexdash.stats.duel import (
     ORDERS,
     POLICY_ANSWERS,
@@ -40,7 +49,16 @@ if TYPE_CHECKING:
 
     from dexdash.jobs.db import Database
 
-__all__ = ["DuelAnswer", "DuelRow", "Duels", "duel_episode", "duel_pairs"]
+__all__ = [
+    "DuelAnswer",
+    "DuelRow",
+    "Duels",
+    "duel_episode",
+    "duel_of_job",
+    "duel_pairs",
+    "duel_status",
+    "duel_turn",
+]
 
 
 @dataclass(frozen=True)
@@ -68,6 +86,14 @@ class DuelRow:
     def n_pairs(self) -> int:
         return len(self.orders)
 
+    def running_order(self, index: int) -> tuple[int, int]:
+        """Pair `index`'s agents as they run (0: A, 1: B): policy 1's, then policy 2's."""
+        return (0, 1) if self.orders[index] == "ab" else (1, 0)
+
+    def policy_of(self, job_id: str, index: int) -> int:
+        """The policy (1 or 2) that job `job_id`'s episode is in pair `index`."""
+        return self.running_order(index).index(self.job_ids.index(job_id)) + 1
+
 
 def _row(row: sqlite3.Row) -> DuelRow:
     agents, job_ids = json.loads(row["agents"]), json.loads(row["job_ids"])
@@ -87,6 +113,49 @@ def _has_duels(conn: sqlite3.Connection) -> bool:
     """False for a store of an older schema opened read-only (it is not migrated)."""
     found = conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'duels'")
     return found.fetchone() is not None
+
+
+def duel_of_job(conn: sqlite3.Connection, job_id: str) -> DuelRow | None:
+    """The duel job `job_id` is one side of, or None."""
+    if not _has_duels(conn):
+        return None
+    row = conn.execute(
+        "SELECT * FROM duels WHERE EXISTS (SELECT 1 FROM json_each(duels.job_ids) WHERE value = ?)",
+        (job_id,),
+    ).fetchone()
+    return None if row is None else _row(row)
+
+
+def duel_status(duel: DuelRow, job_statuses: Sequence[str]) -> str:
+    """The duel's status from its jobs' (`group_status`); a duel at a robot whose jobs have
+    completed is still `awaiting_operator` until every pair has its preference."""
+    status = group_status(job_statuses)
+    if duel.real and status == "completed" and len(duel.answers) < duel.n_pairs:
+        return "awaiting_operator"
+    return status
+
+
+def duel_turn(conn: sqlite3.Connection, duel: DuelRow) -> tuple[str, int] | None:
+    """The episode (job id, index) of a duel at a robot to run next: pair by pair, each in
+    its order. None while one of its episodes runs, while a pair whose episodes both
+    completed waits for its preference, or when none is left."""
+    statuses = {
+        (r["job_id"], r["episode_index"]): r["status"]
+        for r in conn.execute(
+            "SELECT job_id, episode_index, status FROM episodes WHERE job_id IN (?, ?)",
+            duel.job_ids,
+        )
+    }
+    if "running" in statuses.values():
+        return None
+    for index in range(duel.n_pairs):
+        pair = [(duel.job_ids[k], index) for k in duel.running_order(index)]
+        queued = [key for key in pair if statuses.get(key) == "queued"]
+        if queued:
+            return queued[0]
+        if index not in duel.answers and all(statuses.get(k) == "completed" for k in pair):
+            return None
+    return None
 
 
 def _get(conn: sqlite3.Connection, duel_id: object) -> DuelRow:
@@ -159,6 +228,23 @@ class Duels:
             if not _has_duels(conn):
                 return 0
             return int(conn.execute("SELECT COUNT(*) FROM duels").fetchone()[0])
+
+    def blind(self) -> dict[str, DuelRow]:
+        """Job id -> its duel, for the jobs of the duels at a robot that have not ended:
+        they are shown by no agent and no job id, only as a pair's policy 1 or 2."""
+        with self._db.read() as conn:
+            if not _has_duels(conn):
+                return {}
+            rows = conn.execute(
+                "SELECT d.* FROM duels d WHERE d.real = 1 AND (EXISTS (SELECT 1 FROM "
+                "json_each(d.job_ids) AS j JOIN jobs ON jobs.id = j.value "
+                f"WHERE jobs.status IN {sql_list(JOB_ACTIVE)}) OR (NOT EXISTS (SELECT 1 "
+                "FROM json_each(d.job_ids) AS j JOIN jobs ON jobs.id = j.value "
+                "WHERE jobs.status != 'completed') AND (SELECT COUNT(*) FROM "
+                "json_each(d.answers)) < json_array_length(d.orders)))"
+            ).fetchall()
+        duels = [_row(r) for r in rows]
+        return {job_id: duel for duel in duels for job_id in duel.job_ids}
 
     def answer(self, duel_id: str, index: int, preference: str, *, by: str) -> DuelRow:
         """Record the preference for pair `index`. The first answer wins: a pair already

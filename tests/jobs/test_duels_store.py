@@ -49,3 +49,43 @@ def test_a_bad_duel_stores_nothing(tmp_path: Path):
         with pytest.raises(Exception, match="order"):
             store.duels.create(_jobs(), ["ab", "xy"])
         assert store.duels.count() == 0 and store.count_jobs() == 0
+
+
+def _real_jobs():
+    return [
+        (new_job(SPEC, n_episodes=2, seeds=[5, 6], real=True), "a.pth"),
+        (new_job(SPEC, n_episodes=2, seeds=[5, 6], real=True), "b.pth"),
+    ]
+
+
+def _run(store: Store, episode) -> None:
+    store.complete_episode(
+        episode.job_id, episode.index, worker="w", stats={"steps": 3}, success=True,
+        label_source="operator", labelled_by="ana",
+    )  # fmt: skip
+
+
+def test_a_duel_at_a_robot_runs_one_episode_at_a_time_pair_by_pair(tmp_path: Path):
+    with Store(tmp_path / "s.db") as store:
+        duel = store.duels.create(_real_jobs(), ["ba", "ab"], real=True)
+        a, b = duel.job_ids
+        other = store.create_job(SPEC, n_episodes=1, seeds=[9], real=True)
+        assert store.duels.blind().keys() == {a, b}
+        assert duel.policy_of(b, 0) == 1 and duel.policy_of(a, 0) == 2
+        assert duel.policy_of(a, 1) == 1
+
+        ran = []
+        for expected in ((b, 0), (a, 0), None, (a, 1), (b, 1)):
+            episode = store.claim_next_episode("w")
+            if expected is None:  # pair 0 waits for its preference; the duel holds the robot
+                assert episode is None
+                store.duels.answer(duel.id, 0, "tie", by="ana")
+                continue
+            assert (episode.job_id, episode.index) == expected
+            assert store.claim_next_episode("w") is None  # one at a time
+            assert store.claim_next_episode("w", job_id=a if expected[0] == b else b) is None
+            ran.append(expected)
+            _run(store, episode)
+        assert ran == [(b, 0), (a, 0), (a, 1), (b, 1)]
+        assert store.claim_next_episode("w").job_id == other.id  # the duel let the robot go
+        assert store.duels.blind() == {}  # both jobs have ended: nothing is hidden now

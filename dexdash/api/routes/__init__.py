@@ -5,6 +5,7 @@ from fastapi import APIRouter
 from dexdash.api.routes import (
     checkpoints,
     compare,
+    duel_operator,
     duels,
     events,
     exports,
@@ -34,6 +35,7 @@ api_router.include_router(compare.router)
 api_router.include_router(sweeps.router)
 api_router.include_router(reports.router)
 api_router.include_router(duels.router)
+api_router.include_router(duel_operator.router)
 api_router.include_router(robustness.router)
 api_router.include_router(leaderboard.router)
 api_router.include_router(viewer.router)

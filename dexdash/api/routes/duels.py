@@ -5,7 +5,10 @@ pair's order (which agent runs first, as "policy 1") and stores the duel with it
 in one transaction, or nothing. `GET /api/duels/{id}` reads the jobs as they are: each
 pair's episodes in the order they run, the preference, and once the duel has ended its
 result (`dexdash.stats.duel.tally`). In simulation nobody watches: a pair's preference is
-`preference_from_success`'s and the duel shows its agents throughout.
+`preference_from_success`'s and the duel shows its agents throughout. At a robot (the
+jobs' env is a robot's, or its stand-in's) the duel is blind until it ends: no reply names
+an agent or a job, the pairs' episodes are policy 1 and policy 2; the operator's questions
+and answers are `dexdash.api.routes.duel_operator`'s.
 """
 
 from __future__ import annotations
@@ -29,10 +32,9 @@ from dexdash.api.schemas.duels import (
 )
 from dexdash.api.schemas.rankings import RatePublic
 from dexdash.errors import SpecError
-from dexdash.jobs.duels import DuelRow, duel_pairs
+from dexdash.jobs.duels import DuelRow, duel_pairs, duel_status
 from dexdash.jobs.records import JOB_FINAL, EpisodeRow
 from dexdash.jobs.store import Store
-from dexdash.jobs.sweeps import group_status
 from dexdash.stats.duel import ORDERS, tally
 
 router = APIRouter(prefix="/duels", tags=["duels"])
@@ -59,7 +61,7 @@ def _side(
 def duel_public(store: Store, duel: DuelRow, *, trusted: bool) -> DuelPublic:
     """The duel as its readers see it: blind (no agent, no job) while one at a robot runs."""
     jobs = [store.get_job(job_id) for job_id in duel.job_ids]
-    state = group_status([job.status for job in jobs])
+    state = duel_status(duel, [job.status for job in jobs])
     ended = state in JOB_FINAL
     blind = duel.real and not ended
     name = (lambda agent: agent) if trusted else redact_text
@@ -131,15 +133,16 @@ def duel_public(store: Store, duel: DuelRow, *, trusted: bool) -> DuelPublic:
 async def create_duel(body: DuelCreate, core: CoreDep, settings: SettingsDep) -> DuelPublic:
     """Queue a duel: one job per agent on the same seeds, one episode per pair, each
     pair's order drawn now and recorded. Both agents are checked as jobs first; one that
-    fails is a 422 naming it, and nothing is stored."""
+    fails is a 422 naming it, and nothing is stored. A duel at a robot comes back blind."""
     prepared = await prepare_group(
         core, settings, body.seed, lambda seed: (body.job(agent, seed) for agent in body.agents)
     )
-    if any(job.plan.real for job in prepared):
-        raise SpecError("a duel runs in simulation (a robot's env is not taken here)")
+    real = [job.plan.real for job in prepared]
+    if real[0] != real[1]:
+        raise SpecError("a duel runs both agents at a robot or both in simulation, not one each")
     orders = [secrets.choice(ORDERS) for _ in range(body.n_pairs)]
     rows = [(job.new_job(), agent) for agent, job in zip(body.agents, prepared, strict=True)]
-    duel = await run_in_threadpool(core.store.duels.create, rows, orders)
+    duel = await run_in_threadpool(core.store.duels.create, rows, orders, real=real[0])
     return await run_in_threadpool(duel_public, core.store, duel, trusted=True)
 
 

@@ -20,6 +20,7 @@ from dexdash.api.schemas import (
     EpisodePublic,
     ErrorPublic,
     OperatorAction,
+    OperatorAnswer,
     OperatorResultPublic,
     PromptPublic,
     PromptStatePublic,
@@ -36,7 +37,7 @@ from dexdash.jobs.artifacts import JobFiles
 from dexdash.jobs.feed import JobChange
 from dexdash.jobs.store import Store
 
-__all__ = ["failure_tags", "prompt_public", "router"]
+__all__ = ["answered_by", "failure_tags", "prompt_answer", "prompt_public", "router"]
 
 router = APIRouter(prefix="/jobs", tags=["operator"])
 
@@ -48,10 +49,21 @@ _ANSWERS = {
 }
 
 
-def _said(body: OperatorAction) -> dict[str, Any]:
+def _said(body: OperatorAnswer) -> dict[str, Any]:
     """A label's tags, progress and note, those given."""
     details = body.details().to_json()
     return {k: v for k, v in details.items() if v not in (None, [])}
+
+
+def answered_by(body: OperatorAnswer, request: Request) -> str:
+    """Who answers: the body's `by`, else the client's address."""
+    client = request.client
+    return body.by or (f"http:{client.host}" if client is not None else "http")
+
+
+def prompt_answer(kind: str, body: OperatorAnswer) -> dict[str, Any]:
+    """What the store records as the answer of `body` to a prompt of `kind`."""
+    return _ANSWERS[kind](body)
 
 
 _CHOICES: dict[str, list[dict[str, Any]]] = {
@@ -192,8 +204,7 @@ def operate(
 ) -> OperatorResultPublic:
     """Answer the job's operator prompt: ready, stop, label (success) or confirm (proceed)."""
     job = store.get_job(job_id)
-    client = request.client
-    by = body.by or (f"http:{client.host}" if client is not None else "http")
+    by = answered_by(body, request)
     prompt = _target(store, job, body)
     if prompt is None:
         assert body.episode is not None and body.success is not None

@@ -8,13 +8,17 @@ from pydantic import BaseModel, Field, model_validator
 from pydantic.json_schema import SkipJsonSchema
 
 from dexdash.api.schemas.jobs import JobCreate
+from dexdash.api.schemas.operator import OperatorAnswer
 from dexdash.api.schemas.rankings import RatePublic, SweepCreate
 from dexdash.spec import MAX_AGENT_LENGTH
 
 __all__ = [
+    "DUEL_ACTIONS",
     "MAX_PAIRS",
     "DuelCreate",
+    "DuelOperatorAction",
     "DuelPairPublic",
+    "DuelPromptPublic",
     "DuelPublic",
     "DuelResultPublic",
     "DuelSidePublic",
@@ -120,3 +124,51 @@ class DuelsPublic(BaseModel):
 
     data: list[DuelPublic]
     count: int
+
+
+# What a duel asks its operator (`GET /api/duels/{id}/prompt`): each kind but `wait` and
+# `ended` is answered by the action of the same name.
+DUEL_ACTIONS = ("reset", "stop", "label", "confirm", "preference")
+DUEL_PROMPTS = (*DUEL_ACTIONS, "wait", "ended")
+
+
+class DuelPromptPublic(BaseModel):
+    """What the operator of a duel is asked now, naming its policies only by their place
+    in the pair: `reset` (reset the scene to the pair's start, then start policy `policy`),
+    `stop` (the policy runs: stop it), `label` (its episode has ended: success, and tags,
+    progress, note), `preference` (of the pair's policies: 1, 2 or tie), `confirm` (go on
+    with a checkpoint trained for another env), `wait` (nothing to do now) or `ended`.
+    `choices` are the bodies `POST /api/duels/{id}/operator` takes for it."""
+
+    duel_id: str
+    status: str
+    kind: Literal["reset", "stop", "label", "confirm", "preference", "wait", "ended"]
+    pair: int | None
+    policy: Literal[1, 2] | None
+    seed: int | None = Field(description="the pair's start: the seed both policies start from")
+    message: str
+    choices: list[dict[str, Any]]
+    tags: list[str] = Field(
+        default_factory=list, description="a label's failure tags to offer (the task's)"
+    )
+
+
+class DuelOperatorAction(OperatorAnswer):
+    """An answer to what the duel asks now: `reset` (the scene is at the pair's start:
+    start), `stop`, `label` (with `success`, and `tags`, `progress`, `note` as for a job),
+    `confirm` (with `proceed`) or `preference` (with `preference`: `1`, `2` or `tie`).
+    `pair` and `policy` pin the question answered (a browser sends those it showed): if the
+    duel asks something else now, the reply is 409 and nothing is recorded."""
+
+    action: Literal["reset", "stop", "label", "confirm", "preference"]
+    preference: Literal["1", "2", "tie"] | None = None
+    pair: int | None = Field(None, ge=0, le=MAX_PAIRS)
+    policy: Literal[1, 2] | None = None
+
+    @model_validator(mode="after")
+    def _preference_fits(self) -> DuelOperatorAction:
+        if self.action == "preference" and self.preference is None:
+            raise ValueError("action 'preference' needs preference: '1', '2' or 'tie'")
+        if self.preference is not None and self.action != "preference":
+            raise ValueError(f"preference is only for action 'preference', not {self.action!r}")
+        return self

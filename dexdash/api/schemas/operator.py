@@ -12,6 +12,7 @@ from dexdash.jobs.labels import MAX_NOTE, MAX_TAG, MAX_TAGS, LabelDetails
 __all__ = [
     "OPERATOR_ACTIONS",
     "OperatorAction",
+    "OperatorAnswer",
     "OperatorResultPublic",
     "PromptPublic",
     "PromptStatePublic",
@@ -54,20 +55,15 @@ class PromptStatePublic(BaseModel):
 OPERATOR_ACTIONS = ("ready", "stop", "label", "confirm")
 
 
-class OperatorAction(BaseModel):
-    """An operator's answer. `ready`: start the episode asked about; `stop`: stop the
-    running episode; `label` with `success`: the verdict of the episode that just ended, or
-    with `episode` a correction of a finished episode's label (sim episodes too: the
-    automatic judgement is kept beside it); `confirm` with `proceed`: go on (or not) with a
-    checkpoint trained for another env. A label may say more: failure `tags` (the task's or
-    free ones), `progress` (0-100: how far the episode got) and a `note`. `prompt_id` pins
-    the question answered (a browser sends the one it showed): if someone answered it
-    first, the reply is 409 with their answer. `by` names who answers (default: the
-    client's address)."""
+class OperatorAnswer(BaseModel):
+    """What an answer to an operator's question may carry: `success` (a label's verdict),
+    `proceed` (a confirm's), a label's failure `tags` (the task's or free ones), `progress`
+    (0-100: how far the episode got) and `note`, and `by`, who answers (default: the
+    client's address). `action` says which question it answers."""
 
     model_config = ConfigDict(extra="forbid")
 
-    action: Literal["ready", "stop", "label", "confirm"]
+    action: str
     success: bool | None = None
     proceed: bool | None = None
     tags: list[Annotated[str, Field(min_length=1, max_length=MAX_TAG)]] | None = Field(
@@ -75,12 +71,10 @@ class OperatorAction(BaseModel):
     )
     progress: int | None = Field(None, ge=0, le=100)
     note: str | None = Field(None, max_length=MAX_NOTE)
-    episode: int | None = Field(None, ge=0, le=MAX_INTEGER)
-    prompt_id: int | None = Field(None, ge=1, le=MAX_INTEGER)
     by: str | None = Field(None, min_length=1, max_length=200)
 
     @model_validator(mode="after")
-    def _fits_action(self) -> OperatorAction:
+    def _fits_action(self) -> OperatorAnswer:
         if self.action == "label" and self.success is None:
             raise ValueError("action 'label' needs success: true or false")
         if self.action == "confirm" and self.proceed is None:
@@ -97,6 +91,22 @@ class OperatorAction(BaseModel):
     def details(self) -> LabelDetails:
         """The label's tags, progress and note, checked."""
         return LabelDetails.check(tags=self.tags, progress=self.progress, note=self.note)
+
+
+class OperatorAction(OperatorAnswer):
+    """An operator's answer. `ready`: start the episode asked about; `stop`: stop the
+    running episode; `label` with `success`: the verdict of the episode that just ended, or
+    with `episode` a correction of a finished episode's label (sim episodes too: the
+    automatic judgement is kept beside it); `confirm` with `proceed`: go on (or not) with a
+    checkpoint trained for another env. A label may say more: failure `tags` (the task's or
+    free ones), `progress` (0-100: how far the episode got) and a `note`. `prompt_id` pins
+    the question answered (a browser sends the one it showed): if someone answered it
+    first, the reply is 409 with their answer. `by` names who answers (default: the
+    client's address)."""
+
+    action: Literal["ready", "stop", "label", "confirm"]
+    episode: int | None = Field(None, ge=0, le=MAX_INTEGER)
+    prompt_id: int | None = Field(None, ge=1, le=MAX_INTEGER)
 
 
 class OperatorResultPublic(BaseModel):
