@@ -45,7 +45,11 @@ def server(tmp_path_factory) -> Iterator[RunningServer]:
 
 def cancel_active_jobs(client: httpx.Client) -> None:
     """Cancel every job still queued, running or waiting for its operator (a job left
-    holding the robot would keep the next test's real-robot job waiting)."""
+    holding the robot would keep the next test's real-robot job waiting). A duel that runs
+    blind at the robot hides its jobs from the list: it is cancelled as a duel."""
+    for duel in client.get("/api/duels", params={"limit": 200}).json()["data"]:
+        if duel["blind"]:
+            client.delete(f"/api/duels/{duel['id']}")
     for status in ACTIVE_STATUSES:
         for job in client.get("/api/jobs", params={"status": status, "limit": 500}).json()["data"]:
             client.delete(f"/api/jobs/{job['id']}")

@@ -23,6 +23,7 @@ from fastapi import Depends, FastAPI
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
+from dexdash.api.blinding import EpisodeAlias
 from dexdash.api.body_limit import BodyLimit
 from dexdash.api.core import IdlePool, ServerCore
 from dexdash.api.deps import require_token
@@ -171,7 +172,10 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
             from dexdash.viz import Viewer
 
             viewer = Viewer(
-                host=settings.viewer_host, port=settings.viser_port, runs_dir=settings.runs_dir
+                host=settings.viewer_host,
+                port=settings.viser_port,
+                runs_dir=settings.runs_dir,
+                alias=EpisodeAlias(store),  # a blind duel's episodes by pair and policy
             )
             await asyncio.to_thread(viewer.start)
             stack.callback(viewer.stop)  # after the pool: workers publish until they stop

@@ -19,6 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from dexdash.api.access import AccessRefused
+from dexdash.api.blinding import HiddenByDuel
 from dexdash.api.resolver import ResolveTimeout
 from dexdash.api.uploads import UploadTooLarge
 from dexdash.errors import CheckpointError, DatasetError, DexdashError, SpecError, UnknownNameError
@@ -58,6 +59,7 @@ _STATUS: tuple[tuple[type[Exception], int], ...] = (
     (UnknownArtifactError, 404),
     (ArtifactNameError, 400),
     (AccessRefused, 403),
+    (HiddenByDuel, 403),  # a blind duel's job, while the duel runs
     (ResolveTimeout, 504),
     (DiskFullError, 507),  # no space: new work waits until there is
     (PayloadTooLarge, 413),

@@ -12,7 +12,8 @@ event whose data is the change as its Public model (`dexdash.api.schemas`), or a
   "status", "answer", "answered_by"}` (status `pending`, `answered` or `withdrawn`).
 
 Each client has a bounded queue; a client that falls that far behind is disconnected (it
-reconnects and re-reads the state). The stream sends a comment as a heartbeat every
+reconnects and re-reads the state). The changes of the jobs of a duel that runs blind at a
+robot are not sent (`dexdash.api.blinding`). The stream sends a comment as a heartbeat every
 `heartbeat_s`, so proxies keep it open and a gone client is noticed. The feed stops
 following a job once the job and its episodes have ended, so the one later change, a label
 corrected over the API, is published by that route (`publish_threadsafe`, with the same
@@ -158,12 +159,20 @@ class EventHub:
             except asyncio.QueueFull:
                 queue.get_nowait()
 
+    def _shown(self, changes: list[Change]) -> list[Change]:
+        """`changes` but those of the jobs a blind duel hides while it runs
+        (`dexdash.api.blinding`)."""
+        if not changes:
+            return changes
+        blind = self.store.duels.blind()
+        return [c for c in changes if (c.id if isinstance(c, JobChange) else c.job_id) not in blind]
+
     def _watch(self, feed: ChangeFeed) -> None:
         assert self._loop is not None
         try:
             while not self._stop.wait(self.poll_s):
                 try:
-                    events = [event_of(change) for change in feed.poll()]
+                    events = [event_of(change) for change in self._shown(feed.poll())]
                 except Exception:  # printed, never lost; the next poll tries again
                     print("dexdash events: store poll failed:", file=sys.stderr)
                     traceback.print_exc()

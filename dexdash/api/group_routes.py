@@ -115,9 +115,12 @@ def add_group_routes(
     *,
     table: Callable[[Store], GroupTable[G]],
     public: Callable[..., BaseModel],
+    mark_cancelled: Callable[[Store, str], G] | None = None,
 ) -> None:
     """Add the list, get and cancel routes of the groups in `table(store)` to `router`;
-    `public(store, group, trusted=...)` is a group as the API returns it."""
+    `public(store, group, trusted=...)` is a group as the API returns it. A group that
+    records its own cancelling (a duel: its pairs wait for no more answers) is marked by
+    `mark_cancelled(store, id)` before its jobs are cancelled."""
     # Real annotations (no `from __future__ import annotations` here): FastAPI reads them
     # from the functions, and the id's is made here, with the group's own parameter name.
     GroupId = Annotated[str, Path(alias=routes.id_name)]
@@ -137,7 +140,10 @@ def add_group_routes(
 
     def cancel_group(group_id: GroupId, store: StoreDep) -> BaseModel:
         """Cancel the group's unfinished jobs (what finished is kept)."""
-        group = table(store).get(group_id)
+        if mark_cancelled is None:
+            group = table(store).get(group_id)
+        else:
+            group = mark_cancelled(store, group_id)
         cancel_unfinished(store, group.job_ids)
         return public(store, group, trusted=True)
 

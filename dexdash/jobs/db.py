@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = ["APPLICATION_ID", "SCHEMA_VERSION", "Database", "sql_list"]
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 # PRAGMA application_id of a dexdash store ("dexd"), so a foreign SQLite file is recognised.
 APPLICATION_ID = 0x64657864
 
@@ -111,6 +111,7 @@ SCHEMA = (
         real INTEGER NOT NULL CHECK (real IN (0, 1)),
         answers TEXT NOT NULL DEFAULT '{}'
     )""",
+    _DUELS_CANCELLED := "ALTER TABLE duels ADD COLUMN cancelled_at REAL",
     _ROBUSTNESS := """CREATE TABLE robustness (
         seq INTEGER PRIMARY KEY,
         id TEXT NOT NULL UNIQUE,
@@ -136,6 +137,8 @@ MIGRATIONS = {
     3: (_ROBUSTNESS,),
     # 5: what the server's trackers have logged (`dexdash.jobs.tracked`).
     4: (_TRACKED,),
+    # 6: a duel at a robot cancelled while a pair still waited for its preference.
+    5: (_DUELS_CANCELLED,),
 }
 
 

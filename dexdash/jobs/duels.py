@@ -81,6 +81,7 @@ class DuelRow:
     orders: tuple[str, ...]
     real: bool
     answers: dict[int, DuelAnswer]
+    cancelled_at: float | None = None
 
     @property
     def n_pairs(self) -> int:
@@ -106,6 +107,8 @@ def _row(row: sqlite3.Row) -> DuelRow:
         orders=tuple(json.loads(row["orders"])),
         real=bool(row["real"]),
         answers=answers,
+        # (a store of schema 4 opened read-only has no such column; `in` on a Row sees values)
+        cancelled_at=row["cancelled_at"] if "cancelled_at" in row.keys() else None,  # noqa: SIM118
     )
 
 
@@ -128,10 +131,11 @@ def duel_of_job(conn: sqlite3.Connection, job_id: str) -> DuelRow | None:
 
 def duel_status(duel: DuelRow, job_statuses: Sequence[str]) -> str:
     """The duel's status from its jobs' (`group_status`); a duel at a robot whose jobs have
-    completed is still `awaiting_operator` until every pair has its preference."""
+    completed is still `awaiting_operator` until every pair has its preference (or it is
+    cancelled)."""
     status = group_status(job_statuses)
     if duel.real and status == "completed" and len(duel.answers) < duel.n_pairs:
-        return "awaiting_operator"
+        return "awaiting_operator" if duel.cancelled_at is None else "cancelled"
     return status
 
 
@@ -233,18 +237,30 @@ class Duels:
         """Job id -> its duel, for the jobs of the duels at a robot that have not ended:
         they are shown by no agent and no job id, only as a pair's policy 1 or 2."""
         with self._db.read() as conn:
-            if not _has_duels(conn):
-                return {}
+            columns = conn.execute("SELECT name FROM pragma_table_info('duels')").fetchall()
+            if "cancelled_at" not in {c[0] for c in columns}:
+                return {}  # an older store, opened read-only: it ran no duel at a robot
             rows = conn.execute(
                 "SELECT d.* FROM duels d WHERE d.real = 1 AND (EXISTS (SELECT 1 FROM "
                 "json_each(d.job_ids) AS j JOIN jobs ON jobs.id = j.value "
                 f"WHERE jobs.status IN {sql_list(JOB_ACTIVE)}) OR (NOT EXISTS (SELECT 1 "
                 "FROM json_each(d.job_ids) AS j JOIN jobs ON jobs.id = j.value "
-                "WHERE jobs.status != 'completed') AND (SELECT COUNT(*) FROM "
-                "json_each(d.answers)) < json_array_length(d.orders)))"
+                "WHERE jobs.status != 'completed') AND d.cancelled_at IS NULL AND "
+                "(SELECT COUNT(*) FROM json_each(d.answers)) < json_array_length(d.orders)))"
             ).fetchall()
         duels = [_row(r) for r in rows]
         return {job_id: duel for duel in duels for job_id in duel.job_ids}
+
+    def cancel(self, duel_id: str) -> DuelRow:
+        """Mark the duel cancelled (its jobs are cancelled by `Store.cancel_job`): a pair
+        that waits for its preference then waits no more. Idempotent."""
+        with self._db.write() as conn:
+            duel = _get(conn, duel_id)
+            conn.execute(
+                "UPDATE duels SET cancelled_at = COALESCE(cancelled_at, ?) WHERE id = ?",
+                (time.time(), duel.id),
+            )
+            return _get(conn, duel.id)
 
     def answer(self, duel_id: str, index: int, preference: str, *, by: str) -> DuelRow:
         """Record the preference for pair `index`. The first answer wins: a pair already
@@ -253,6 +269,8 @@ class Duels:
         by = check_text("by", by)
         with self._db.write() as conn:
             duel = _get(conn, duel_id)
+            if duel.cancelled_at is not None:
+                raise StateError(f"duel {duel.id} was cancelled; it takes no more answers")
             index = check_int("pair", index, low=0, high=duel.n_pairs - 1)
             if index in duel.answers:
                 given = duel.answers[index]

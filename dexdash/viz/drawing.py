@@ -13,7 +13,7 @@ from dexdash.viz.live import LiveEpisodes, LiveObservations
 from dexdash.viz.models import ModelCache
 from dexdash.viz.observations import POINTCLOUD_KEY, CloudFrame, ObsFrame
 from dexdash.viz.recordings import Recording, Recordings
-from dexdash.viz.view import ClientView, Target
+from dexdash.viz.view import ClientView, EpisodeAlias, Target, episode_title
 
 __all__ = ["draw_live", "draw_replay"]
 
@@ -26,15 +26,15 @@ def draw_live(
     live: LiveEpisodes,
     observed: LiveObservations,
     models: ModelCache,
+    alias: EpisodeAlias | None = None,
 ) -> bool:
     """Draw the newest frame of a live episode (its point cloud while it runs) and the
-    overlay; True when a new frame was drawn."""
+    overlay, the episode named by `alias` when it has a name for it; True when a new frame
+    was drawn."""
     episode = live.get(target.key)
+    title = episode_title(target.key, alias)
     if episode is None:
-        view.set_overlay(
-            f"**Live** · job `{target.key.job_id}` · episode "
-            f"{target.key.episode_index}\n\n_waiting for its first frame..._"
-        )
+        view.set_overlay(f"**Live** · {title}\n\n_waiting for its first frame..._")
         return False
     frame = episode.latest
     running = live.is_running(episode, now_s)
@@ -62,8 +62,7 @@ def draw_live(
     else:
         state = f" (silent for over {live.stale_after_s:.0f} s)"
     view.set_overlay(
-        f"**Live{state}** · job `{frame.meta.job_id}` · episode {frame.meta.episode_index} · "
-        f"worker `{frame.meta.worker}` · {view_model.task}\n\n"
+        f"**Live{state}** · {title} · worker `{frame.meta.worker}` · {view_model.task}\n\n"
         f"step {frame.step} · reward {frame.reward:.3g} · return {frame.return_:.3g} · "
         f"success so far: {'yes' if frame.success else 'no'}"
         f"{_sees(seen, cloud if running else None)}"
@@ -78,10 +77,12 @@ def draw_replay(
     *,
     recordings: Recordings,
     states_per_s: float,
+    alias: EpisodeAlias | None = None,
 ) -> bool:
     """Draw a recorded episode at the step its replay has reached (its recorded point
-    cloud, when stored) and the overlay; True when a new frame was drawn."""
-    head = f"**Replay** · job `{target.key.job_id}` · episode {target.key.episode_index}"
+    cloud, when stored) and the overlay (the episode named as in `draw_live`); True when a
+    new frame was drawn."""
+    head = f"**Replay** · {episode_title(target.key, alias)}"
     ref = recordings.find(target.key)
     if ref is None:
         view.set_overlay(f"{head}\n\n_no recording found_")

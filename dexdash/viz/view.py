@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import math
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -25,7 +25,7 @@ from dexdash.viz.channel import EpisodeKey
 from dexdash.viz.models import ViewModel, quat_to_mat
 from dexdash.viz.recordings import Recording
 
-__all__ = ["FOLLOW_LABEL", "SPEEDS", "ClientView", "Target"]
+__all__ = ["FOLLOW_LABEL", "SPEEDS", "ClientView", "EpisodeAlias", "Target", "episode_title"]
 
 FOLLOW_LABEL = "Follow: newest / dashboard"
 CLOUD_NODE = "/dexdash/pointcloud"  # the policy's point cloud, in the world frame
@@ -43,9 +43,22 @@ class Target:
 
     @property
     def label(self) -> str:
-        if self.kind == "live":
-            return f"live · {self.key.job_id} · episode {self.key.episode_index}"
-        return f"replay · {self.key.job_id} · episode {self.key.episode_index}"
+        return self.titled(None)
+
+    def titled(self, alias: EpisodeAlias | None) -> str:
+        """The label, the episode named by `alias` when it has a name for it."""
+        named = None if alias is None else alias(self.key.job_id, self.key.episode_index)
+        return f"{self.kind} · {named or f'{self.key.job_id} · episode {self.key.episode_index}'}"
+
+
+# What a viewer may call an episode (job id, index) instead of by its job (None: by its job).
+EpisodeAlias = Callable[[str, int], "str | None"]
+
+
+def episode_title(key: EpisodeKey, alias: EpisodeAlias | None) -> str:
+    """The overlay's name of an episode: ``job `<id>` · episode <k>``, or `alias`'s."""
+    named = None if alias is None else alias(key.job_id, key.episode_index)
+    return named or f"job `{key.job_id}` · episode {key.episode_index}"
 
 
 class ClientView:

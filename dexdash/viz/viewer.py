@@ -38,7 +38,7 @@ from dexdash.viz.live import STALE_AFTER_S, LiveEpisode, LiveEpisodes, LiveObser
 from dexdash.viz.models import ModelCache
 from dexdash.viz.observations import ObsFrame
 from dexdash.viz.recordings import EPISODES_DIR, RecordingRef, Recordings
-from dexdash.viz.view import ClientView, Target
+from dexdash.viz.view import ClientView, EpisodeAlias, Target
 
 __all__ = [
     "DEFAULT_VISER_PORT",
@@ -90,7 +90,9 @@ class Viewer:
 
     `port` is where viser starts looking: a port in use moves it to the next free one, so
     read `url`. `channel_host` is the address workers send to: loopback by default, a
-    routable one (or "0.0.0.0") when workers run on other machines.
+    routable one (or "0.0.0.0") when workers run on other machines. `alias` names an
+    episode (job id, index) in the overlay and the episode list when it has a name for it
+    (a blind duel's episodes are its pair's policy 1 or 2).
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class Viewer:
         fps: float = DEFAULT_MAX_HZ,
         stale_after_s: float = STALE_AFTER_S,
         label: str = "dexdash",
+        alias: EpisodeAlias | None = None,
     ) -> None:
         if not (fps > 0):
             raise ValueError(f"fps must be > 0; got {fps}")
@@ -113,6 +116,7 @@ class Viewer:
         self._channel_port = int(channel_port)
         self.fps = float(fps)
         self.label = label
+        self.alias = alias
         self.models = ModelCache()
         self.recordings = Recordings(self.models, runs_dir)
         self.live = LiveEpisodes(stale_after_s=stale_after_s)
@@ -353,12 +357,16 @@ class Viewer:
                 if view.options_version != version:
                     if options is None:
                         options = [
-                            (Target("live", e.key), f"{Target('live', e.key).label} · {e.worker}")
+                            (
+                                Target("live", e.key),
+                                f"{Target('live', e.key).titled(self.alias)} · {e.worker}",
+                            )
                             for e in sorted(running, key=lambda e: e.key)
                         ]
                         refs = self.recordings.refs()[:MAX_LISTED_RECORDINGS]
                         options += [
-                            (Target("replay", r.key), Target("replay", r.key).label) for r in refs
+                            (Target("replay", r.key), Target("replay", r.key).titled(self.alias))
+                            for r in refs
                         ]
                     view.set_options(options, version)
                 self._draw_view(view, now_s, running)
@@ -387,11 +395,22 @@ class Viewer:
                 view.stop_replay()
         if target.kind == "live":
             drawn = draw_live(
-                view, target, now_s, live=self.live, observed=self.observed, models=self.models
+                view,
+                target,
+                now_s,
+                live=self.live,
+                observed=self.observed,
+                models=self.models,
+                alias=self.alias,
             )
         else:
             drawn = draw_replay(
-                view, target, now_s, recordings=self.recordings, states_per_s=self._states_per_s
+                view,
+                target,
+                now_s,
+                recordings=self.recordings,
+                states_per_s=self._states_per_s,
+                alias=self.alias,
             )
         self.frames_drawn += drawn
 

@@ -5,15 +5,18 @@ has ended; then the duel names the agents with the tally of the answers given.""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import httpx
 import pytest
 
+from dexdash.jobs import Store
 from tests.helpers.jobs import LONG_HORIZON
 from tests.helpers.waiting import wait_for
 
-AGENTS = ["expert", "demo"]
+# (packaging: the other duel tests' lift_box leaderboard is left as they expect it)
+AGENTS = ["expert", "demo_packaging"]
 # What would tell the operator which agent runs: their names, a checkpoint's file.
 TELLING = ("expert", "demo", ".pth", "checkpoint_path")
 
@@ -50,8 +53,20 @@ def _answer(client: httpx.Client, duel_id: str, **body: Any) -> dict:
     return reply.json()
 
 
-def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator):
-    body = {"agents": AGENTS, "env": "lift_box", "n_pairs": 2, "horizon": LONG_HORIZON,
+def _hidden_jobs_are_refused(client: httpx.Client, job_ids: list[str]) -> None:
+    """While the duel runs, no job route shows its jobs (asked by someone who knows them)."""
+    for job_id in job_ids:
+        for path in ("", "/episodes", "/prompt", "/prompts", "/episodes.csv", "/artifacts"):
+            reply = client.get(f"/api/jobs/{job_id}{path}")
+            assert reply.status_code == 403, (path, reply.text)
+            assert "runs blind" in reply.json()["detail"]
+            assert not any(t in reply.text for t in TELLING)
+    compared = client.get("/api/compare", params={"job": job_ids})
+    assert compared.status_code == 403
+
+
+def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator, client, server, events):
+    body = {"agents": AGENTS, "env": "packaging", "n_pairs": 2, "horizon": LONG_HORIZON,
             "seed": 7, "env_kwargs": {"real": True}}  # fmt: skip
     reply = operator.post("/api/duels", json=body)
     assert reply.status_code == 201, reply.text
@@ -62,6 +77,8 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator):
         s["agent"] is None and s["job_id"] is None for p in duel["pairs"] for s in p["sides"]
     )
 
+    with Store(server.settings.runs_dir / "dexdash.sqlite") as store:
+        job_ids = list(store.duels.get(duel_id).job_ids)  # what the operator is not told
     labels = {(0, 1): True, (0, 2): False, (1, 1): False, (1, 2): False}
     progress = {(0, 1): 100, (0, 2): 30, (1, 1): 60, (1, 2): 20}
     for pair in (0, 1):
@@ -72,6 +89,15 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator):
             assert reset["choices"] == [{"action": "reset", "pair": pair, "policy": policy}]
             _answer(operator, duel_id, **reset["choices"][0])
             stop = _asked(operator, duel_id, "stop", pair, policy)
+            # Whatever else the operator's pages read while a policy runs.
+            listed = operator.get("/api/jobs").json()["data"]
+            assert not {j["id"] for j in listed} & set(job_ids)
+            viewer = operator.get("/api/viewer").json()
+            assert not any(e["job_id"] in job_ids for e in viewer.get("running") or [])
+            operator.get("/api/leaderboard", params={"task": "packaging"})
+            operator.get("/api/duels")
+            if pair == 0 and policy == 1:
+                _hidden_jobs_are_refused(client, job_ids)
             _answer(operator, duel_id, **stop["choices"][0])
             label = _asked(operator, duel_id, "label", pair, policy)
             assert "missed grasp" in label["tags"]
@@ -95,10 +121,11 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator):
 
     ended = _asked(operator, duel_id, "ended", None)
     assert ended["choices"] == []
-    before_end = list(operator.seen)
+    before_end = list(operator.seen) + [(f"event {k}", json.dumps(d)) for k, d in events.events]
     duel = operator.get(f"/api/duels/{duel_id}").json()
     assert duel["status"] == "completed" and not duel["blind"]
-    assert duel["agents"] == AGENTS and len(duel["job_ids"]) == 2
+    assert duel["agents"] == AGENTS and duel["job_ids"] == job_ids
+    assert client.get(f"/api/jobs/{job_ids[0]}").status_code == 200  # shown again
 
     # Nothing the operator got before the end named an agent, a checkpoint or a job.
     assert len(before_end) > 20

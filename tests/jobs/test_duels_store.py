@@ -88,4 +88,25 @@ def test_a_duel_at_a_robot_runs_one_episode_at_a_time_pair_by_pair(tmp_path: Pat
             _run(store, episode)
         assert ran == [(b, 0), (a, 0), (a, 1), (b, 1)]
         assert store.claim_next_episode("w").job_id == other.id  # the duel let the robot go
-        assert store.duels.blind() == {}  # both jobs have ended: nothing is hidden now
+        assert store.duels.blind().keys() == {a, b}  # until its last pair has a preference
+        store.duels.answer(duel.id, 1, "2", by="ana")
+        assert store.duels.blind() == {}
+
+
+def test_a_cancelled_duel_at_a_robot_waits_for_no_preference(tmp_path: Path):
+    with Store(tmp_path / "s.db") as store:
+        duel = store.duels.create(_real_jobs(), ["ab", "ab"], real=True)
+        for _ in range(4):
+            episode = store.claim_next_episode("w")
+            _run(store, episode)
+            if episode.job_id == duel.job_ids[1]:
+                store.duels.answer(
+                    duel.id, episode.index, "1", by="ana"
+                ) if not episode.index else None
+        # Both jobs have completed; pair 1 still waits for its preference: still blind.
+        assert all(store.get_job(j).status == "completed" for j in duel.job_ids)
+        assert store.duels.blind().keys() == set(duel.job_ids)
+        cancelled = store.duels.cancel(duel.id)
+        assert cancelled.cancelled_at is not None and store.duels.blind() == {}
+        with pytest.raises(StateError, match="cancelled"):
+            store.duels.answer(duel.id, 1, "2", by="ana")

@@ -152,7 +152,9 @@ def test_a_version_1_store_is_migrated_in_place_and_keeps_its_jobs(tmp_path: Pat
         _run(s, job_id, [True] * 8)
         assert s.get_job(job_id).decision["decided"] == "above"
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 6
     tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
     assert {"sweeps", "duels", "robustness", "tracked"} <= tables
+    duel_columns = {r[1] for r in conn.execute("PRAGMA table_info(duels)")}
+    assert "cancelled_at" in duel_columns
     conn.close()

@@ -28,6 +28,7 @@ def test_a_version_4_store_gains_the_table(tmp_path: Path):
     Store(path).close()
     conn = sqlite3.connect(path)
     conn.execute("DROP TABLE tracked")
+    conn.execute("ALTER TABLE duels DROP COLUMN cancelled_at")  # version 6's
     conn.execute("PRAGMA user_version = 4")
     conn.commit()
     conn.close()
@@ -36,5 +37,5 @@ def test_a_version_4_store_gains_the_table(tmp_path: Path):
     with Store(path) as store:
         assert store.tracked.take("tensorboard:a", ["j1"]) == ["j1"]
     conn = sqlite3.connect(path)
-    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 5
+    assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 6
     conn.close()

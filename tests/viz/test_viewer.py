@@ -9,10 +9,11 @@ import pytest
 from dexdash.env import make_env
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.jobs.artifacts import episode_artifact_names
-from dexdash.viz import EpisodeNotFoundError, Target
+from dexdash.viz import EpisodeNotFoundError, Target, Viewer
 from dexdash.viz.channel import EpisodeKey
 from dexdash.viz.recordings import EPISODES_DIR, scan_runs_dir
 from dexdash.viz.view import FOLLOW_LABEL
+from tests.helpers.viser_client import ViserTestClient
 from tests.helpers.viz import (
     POS_ATOL_M,
     Driven,
@@ -226,3 +227,26 @@ def test_scan_finds_episode_files_where_workers_write_them(runs_dir):
     (runs_dir / "jobX" / name).write_bytes(b"")
     (runs_dir / "jobX" / EPISODES_DIR / ".episode_0008.hdf5.tmp").write_bytes(b"")
     assert [r.key for r in scan_runs_dir(runs_dir)] == [EpisodeKey("jobX", 7)]
+
+
+def test_an_alias_names_an_episode_in_the_overlay_and_the_list(runs_dir):
+    """A blind duel's episodes are named by the viewer's alias: neither the overlay nor
+    the episode list shows their job."""
+
+    def alias(job_id: str, index: int) -> str | None:
+        return f"duel d1 · pair {index} · policy 2" if job_id == "jobSecret" else None
+
+    with Viewer(port=0, runs_dir=runs_dir, alias=alias) as viewer:
+        client = ViserTestClient(viewer.port)
+        try:
+            driven = Driven("lift_box", viewer.channel_address, "w0")
+            with driven.episode("jobSecret", 3):
+                driven.step(3)
+                client.wait_for(lambda c: "duel d1 · pair 3 · policy 2" in c.overlay())
+                assert "jobSecret" not in client.overlay()
+                client.wait_for(lambda c: len(c.options("Episode")) > 1)
+                assert not any("jobSecret" in o for o in client.options("Episode"))
+                assert "live · duel d1 · pair 3 · policy 2 · w0" in client.options("Episode")
+            driven.close()
+        finally:
+            client.close()

@@ -1,7 +1,8 @@
 """The API's routers, one per resource, assembled under `/api`."""
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 
+from dexdash.api.blinding import hide_blind_jobs
 from dexdash.api.routes import (
     checkpoints,
     compare,
@@ -23,7 +24,8 @@ from dexdash.api.routes import (
 
 __all__ = ["api_router"]
 
-api_router = APIRouter(prefix="/api")
+# No route shows a job of a duel that runs blind at a robot (`dexdash.api.blinding`).
+api_router = APIRouter(prefix="/api", dependencies=[Depends(hide_blind_jobs)])
 api_router.include_router(system.router)
 api_router.include_router(jobs.router)
 api_router.include_router(exports.router)

@@ -6,9 +6,10 @@ The duel's two jobs ask their questions as any real-robot job does (prompts in t
 naming the policies only by their place in the pair ("policy 1" runs first). Per pair the
 operator resets the scene to the pair's start and starts policy 1, stops it, labels it,
 does the same for policy 2 from the same start, then says which did better (`preference`,
-recorded in `store.duels`; the next pair waits for it). Nothing these routes return names
-an agent, a checkpoint, a job or a prompt id: an answer that comes too late is told so in
-the duel's words.
+recorded in `store.duels`; the next pair waits for it). `POST /api/duels/{id}/estop`
+latches the e-stop of the duel's robot agent (`dexdash.api.routes.robot`). Nothing these
+routes return names an agent, a checkpoint, a job or a prompt id: an answer that comes too
+late is told so in the duel's words.
 """
 
 from __future__ import annotations
@@ -20,12 +21,14 @@ from fastapi import APIRouter, Request
 
 from dexdash.api.deps import StoreDep
 from dexdash.api.routes.operator import answered_by, failure_tags, prompt_answer
+from dexdash.api.routes.robot import EStop
 from dexdash.api.schemas import ErrorPublic
-from dexdash.api.schemas.duels import DuelOperatorAction, DuelPromptPublic
+from dexdash.api.schemas.duels import DuelEStopPublic, DuelOperatorAction, DuelPromptPublic
 from dexdash.jobs import BLOCKING_PROMPT_KINDS, PromptClosed, PromptRow, StateError
 from dexdash.jobs.duels import DuelRow, duel_status
 from dexdash.jobs.records import JOB_FINAL
 from dexdash.jobs.store import Store
+from dexdash.robot import client
 from dexdash.stats.duel import POLICY_ANSWERS
 
 __all__ = ["router"]
@@ -80,26 +83,24 @@ def _asked(store: Store, duel: DuelRow) -> _Asked:
     return _Asked("wait", status)
 
 
+# What each question says, by kind (`reset` of policy 2 says more: the start is policy 1's).
+_MESSAGES = {
+    "reset": "Pair {pair}: reset the scene to this pair's start (seed {seed}), then start "
+    "policy {policy}.",
+    "reset2": "Pair {pair}: reset the scene to the start policy 1 began from (seed {seed}), "
+    "then start policy {policy}.",
+    "stop": "Pair {pair}: policy {policy} is running. Stop it when it is done or cannot go on.",
+    "label": "Pair {pair}: policy {policy} has ended. Success?",
+    "confirm": "Pair {pair}: policy {policy}'s checkpoint was trained for another env. Continue?",
+    "preference": "Pair {pair}: which policy did better?",
+    "ended": "The duel has ended: its result names the agents.",
+    "wait": "Nothing to do now: the robot is getting the next policy ready.",
+}
+
+
 def _message(asked: _Asked, seed: int | None) -> str:
-    k, p = asked.pair, asked.policy
-    if asked.kind == "reset" and p == 1:
-        return f"Pair {k}: reset the scene to this pair's start (seed {seed}), then start policy 1."
-    if asked.kind == "reset":
-        return (
-            f"Pair {k}: reset the scene to the start policy 1 began from (seed {seed}), "
-            f"then start policy {p}."
-        )
-    if asked.kind == "stop":
-        return f"Pair {k}: policy {p} is running. Stop it when it is done or cannot go on."
-    if asked.kind == "label":
-        return f"Pair {k}: policy {p} has ended. Success?"
-    if asked.kind == "confirm":
-        return f"Pair {k}: policy {p}'s checkpoint was trained for another env. Continue?"
-    if asked.kind == "preference":
-        return f"Pair {k}: which policy did better?"
-    if asked.kind == "ended":
-        return "The duel has ended: its result names the agents."
-    return "Nothing to do now: the robot is getting the next policy ready."
+    kind = "reset2" if asked.kind == "reset" and asked.policy == 2 else asked.kind
+    return _MESSAGES[kind].format(pair=asked.pair, policy=asked.policy, seed=seed)
 
 
 def _choices(asked: _Asked) -> list[dict[str, Any]]:
@@ -176,3 +177,25 @@ def operate_duel(
                 "asked; the first answer wins"
             ) from exc
     return _prompt_public(store, duel, _asked(store, duel))
+
+
+@router.post(
+    "/{duel_id}/estop",
+    responses={
+        **_ERRORS,
+        409: {"model": ErrorPublic, "description": "the duel runs on no robot agent"},
+        502: {"model": ErrorPublic, "description": "the robot agent cannot be reached"},
+    },
+)
+def estop_duel(duel_id: str, store: StoreDep, body: EStop | None = None) -> DuelEStopPublic:
+    """Latch the e-stop of the duel's robot agent: it holds and refuses commands (the
+    running episode ends; the next starts once the operator confirms its reset)."""
+    duel = store.duels.get(duel_id)
+    address = store.get_job(duel.job_ids[0]).plan.robot
+    if not address:
+        raise StateError(
+            f"duel {duel.id} runs on no robot agent (a simulated stand-in): stop the running "
+            "policy with the stop answer"
+        )
+    status = client.estop(address, reason="e-stop from the duel" if body is None else body.reason)
+    return DuelEStopPublic(estopped=status.estopped, reason=status.estop_reason)

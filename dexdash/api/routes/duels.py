@@ -147,4 +147,10 @@ async def create_duel(body: DuelCreate, core: CoreDep, settings: SettingsDep) ->
 
 
 _ROUTES = GroupRoutes("duel", "duels", "duel_id", DuelPublic, DuelsPublic)
-add_group_routes(router, _ROUTES, table=lambda store: store.duels, public=duel_public)
+add_group_routes(
+    router,
+    _ROUTES,
+    table=lambda store: store.duels,
+    public=duel_public,
+    mark_cancelled=lambda store, duel_id: store.duels.cancel(duel_id),
+)

@@ -113,9 +113,12 @@ def list_jobs(
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=MAX_INTEGER)] = 0,
 ) -> JobsPublic:
-    """Jobs, newest first; `count` is the number of jobs matching `status` in all."""
+    """Jobs, newest first; `count` is the number of jobs matching `status` in all. The jobs
+    of a duel that runs blind at a robot are left out until it ends."""
     store = core.store
-    jobs = store.list_jobs(status, limit=limit, offset=offset)
+    blind = store.duels.blind()  # the jobs of a duel that runs blind are not listed
+    jobs = [j for j in store.list_jobs(status, limit=limit, offset=offset) if j.id not in blind]
+    hidden = sum(status in (None, store.get_job(j).status) for j in blind)
     progress = store.jobs_progress([j.id for j in jobs])  # one read for the whole page
     waiting = core.waiting_reason()
     return JobsPublic(
@@ -123,7 +126,7 @@ def list_jobs(
             _job_public(store, j, progress=progress[j.id], trusted=trusted, waiting=waiting)
             for j in jobs
         ],
-        count=store.count_jobs(status),
+        count=store.count_jobs(status) - hidden,
     )
 
 

@@ -121,7 +121,8 @@ def leaderboard(
         task = tasks[0]
     if not task.strip():
         raise SpecError(f"task: give a task's name; tasks with jobs: {', '.join(tasks) or 'none'}")
-    entries = _entries(store.jobs_on_task(task))
+    blind = store.duels.blind()  # a duel that runs blind shows nothing of its jobs yet
+    entries = _entries([job for job in store.jobs_on_task(task) if job.id not in blind])
     preferences, n_preferences = _preferences(store, task, entries)
     board = stats.leaderboard(
         {label: [store.run(job) for job in group] for label, group in entries.items()},

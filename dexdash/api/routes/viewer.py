@@ -41,12 +41,15 @@ def _target(target: Any) -> ViewerTargetPublic | None:
 @router.get("")
 def get_viewer(request: Request, trusted: TrustedDep, settings: SettingsDep) -> ViewerPublic:
     """The viewer's URL and port, how many browsers watch, the running episodes it has
-    frames of, and what browsers following the dashboard show (`null`: the newest).
+    frames of, and what browsers following the dashboard show (`null`: the newest); a duel
+    that runs blind at a robot has its episodes left out.
     `loopback_only`: it listens on the server's loopback alone (a private server)."""
     viewer = request.state.core.viewer
     if viewer is None:
         return ViewerPublic(enabled=False)
     status = viewer.status()
+    blind = request.state.core.store.duels.blind()  # a blind duel's episodes are not named
+    showing = status.default if status.default and status.default.key.job_id not in blind else None
     return ViewerPublic(
         enabled=True,
         loopback_only=settings.private,
@@ -64,8 +67,9 @@ def get_viewer(request: Request, trusted: TrustedDep, settings: SettingsDep) -> 
                 "success": e.success,
             }
             for e in status.running
+            if e.job_id not in blind
         ],
-        showing=_target(status.default),
+        showing=_target(showing),
         frames_received=status.frames_received,
     )
 

@@ -16,6 +16,7 @@ __all__ = [
     "DUEL_ACTIONS",
     "MAX_PAIRS",
     "DuelCreate",
+    "DuelEStopPublic",
     "DuelOperatorAction",
     "DuelPairPublic",
     "DuelPromptPublic",
@@ -172,3 +173,10 @@ class DuelOperatorAction(OperatorAnswer):
         if self.preference is not None and self.action != "preference":
             raise ValueError(f"preference is only for action 'preference', not {self.action!r}")
         return self
+
+
+class DuelEStopPublic(BaseModel):
+    """The duel's robot after an e-stop: latched or not, and why."""
+
+    estopped: bool
+    reason: str | None
