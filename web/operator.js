@@ -87,7 +87,7 @@ export function decisionText(job) {
 let attended = null; // the prompt last announced
 const baseTitle = document.title;
 
-function attend(prompt) {
+export function attend(prompt) {
   document.title = prompt ? `(!) ${prompt.message} · ${baseTitle}` : baseTitle;
   if (!prompt || prompt.id === attended) return;
   attended = prompt.id;

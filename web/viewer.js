@@ -15,7 +15,7 @@ export async function loadViewer() {
 
 const LOOPBACK = new Set(["localhost", "127.0.0.1", "[::1]"]);
 
-function viewerUrl() {
+export function viewerUrl() {
   // The viewer listens on its own port of the host this page came from; a private
   // server's on its loopback only (reached from elsewhere through an SSH tunnel).
   if (!state.viewer) return null;

@@ -50,7 +50,12 @@ RECOVER_POLL_S = 2.0  # how often a read-only server looks for space again
 
 
 def web_dir() -> Path:
-    """Where the installed dashboard page is (the repository's `web/`, as `dexdash.web`)."""
+    """Where the dashboard page is: the `web/` of the source tree this package is imported
+    from, when it is (a checkout on PYTHONPATH serves its own page, not the installed
+    one's), else the installed `dexdash.web`."""
+    source = Path(__file__).resolve().parents[2] / "web"
+    if (source / "__init__.py").is_file() and (source / "index.html").is_file():
+        return source
     return Path(str(importlib.resources.files("dexdash.web")))
 
 
@@ -253,6 +258,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def operator_page(job_id: str | None = None) -> FileResponse:
         """The operator's view of a real-robot job (a phone or tablet by the robot)."""
         return FileResponse(web_dir() / "operator.html", media_type="text/html")
+
+    @app.get("/duel", include_in_schema=False)
+    @app.get("/duel/{duel_id}", include_in_schema=False)
+    def duel_page(duel_id: str | None = None) -> FileResponse:
+        """The operator's view of a blind duel at a robot (names only policy 1 and 2)."""
+        return FileResponse(web_dir() / "duel.html", media_type="text/html")
 
     # The dashboard: static files shipped in the package, served after the API routes.
     app.mount("/", StaticFiles(directory=web_dir(), html=True), name="web")

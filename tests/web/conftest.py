@@ -55,3 +55,13 @@ def api(server):
     with server.client() as client:
         yield client
         cancel_active_jobs(client)
+
+
+@pytest.fixture
+def quiet_page(new_page, api):
+    """`quiet_page(path, **context)`: `new_page` with the live 3D viewer's frame left empty:
+    the taps here are on the label, and a software-rendered scene on a loaded machine only
+    delays them."""
+    viewer = api.get("/api/viewer").json()
+    blocked = [f"**://*:{viewer['port']}/**"] if viewer.get("enabled") else []
+    return lambda path, **options: new_page(path=path, blocked=blocked, **options)

@@ -4,23 +4,11 @@ the failure-tag breakdown. Screenshots at phone width go to `test-artifacts/`.""
 
 from __future__ import annotations
 
-import pytest
-
 from tests.helpers.server import wait_for_job
 from tests.helpers.web import screenshot, tap_to_label
 
 PHONE = {"viewport": {"width": 390, "height": 844}, "is_mobile": True, "has_touch": True}
 LONG_HORIZON = 20_000
-
-
-@pytest.fixture
-def quiet_page(new_page, api):
-    """`quiet_page(path, **context)`: `new_page` with the live 3D viewer's frame left empty:
-    the taps here are on the label, and a software-rendered scene on a loaded machine only
-    delays them."""
-    viewer = api.get("/api/viewer").json()
-    blocked = [f"**://*:{viewer['port']}/**"] if viewer.get("enabled") else []
-    return lambda path, **options: new_page(path=path, blocked=blocked, **options)
 
 
 def test_tags_progress_and_a_note_are_given_by_taps_on_a_phone(quiet_page, api):

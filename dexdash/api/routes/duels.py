@@ -113,6 +113,7 @@ def duel_public(store: Store, duel: DuelRow, *, trusted: bool) -> DuelPublic:
         created_at=duel.created_at,
         status=state,
         real=duel.real,
+        robot_agent=bool(plan.robot),
         blind=blind,
         task=plan.task,
         seed=plan.seed,

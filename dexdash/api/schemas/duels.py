@@ -109,6 +109,7 @@ class DuelPublic(BaseModel):
     created_at: float
     status: str
     real: bool
+    robot_agent: bool = Field(description="it runs on a robot agent (which has an e-stop)")
     blind: bool
     task: str
     seed: int
