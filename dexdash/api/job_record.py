@@ -36,6 +36,7 @@ def record_of_job(store: Store, job: JobRow, runs_dir: Path) -> RunRecord:
     for e in store.episodes(job.id, status="completed"):
         stats = e.stats or {}
         video = e.artifacts.get("video")
+        latest = e.label_history[-1] if e.label_history else None
         rows.append(
             EpisodeRow(
                 index=e.index,
@@ -46,6 +47,9 @@ def record_of_job(store: Store, job: JobRow, runs_dir: Path) -> RunRecord:
                 latency_ms=float(stats.get("policy_latency_mean_s", 0.0)) * 1000.0,
                 error=e.error,
                 video=video,
+                tags=() if latest is None else latest.tags,
+                progress=None if latest is None else latest.progress,
+                note=None if latest is None else latest.note,
             )
         )
     stats = job_stats(store, job.id) or {}

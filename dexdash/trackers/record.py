@@ -35,13 +35,18 @@ __all__ = [
 
 # How many episode videos a tracker is sent: enough to see the policy, few enough to be cheap.
 MAX_VIDEOS = 3
-EPISODE_COLUMNS = ("index", "seed", "success", "steps", "seconds", "latency_ms", "error", "video")
+EPISODE_COLUMNS = (
+    "index", "seed", "success", "steps", "seconds", "latency_ms", "error", "video",
+    "tags", "progress", "note",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
 class EpisodeRow:
     """One episode: its verdict (None: unlabelled, or not run to the end), its steps, its
-    wall time and its mean policy latency; `video` the file or link of its video, if any."""
+    wall time and its mean policy latency; `video` the file or link of its video, if any;
+    what its operator's latest label said besides the verdict: failure `tags` (a column of
+    them joined by "; "), `progress` (0-100) and a `note`."""
 
     index: int
     seed: int
@@ -51,10 +56,14 @@ class EpisodeRow:
     latency_ms: float
     error: str | None = None
     video: str | None = None
+    tags: tuple[str, ...] = ()
+    progress: int | None = None
+    note: str | None = None
 
     def values(self) -> dict[str, Any]:
         """The row by `EPISODE_COLUMNS`."""
-        return {name: getattr(self, name) for name in EPISODE_COLUMNS}
+        row = {name: getattr(self, name) for name in EPISODE_COLUMNS}
+        return {**row, "tags": "; ".join(self.tags)}
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,12 @@ has ended; then the duel names the agents with the tally of the answers given.""
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 from typing import Any
 
+import h5py
 import httpx
 import pytest
 
@@ -51,6 +54,20 @@ def _answer(client: httpx.Client, duel_id: str, **body: Any) -> dict:
     reply = client.post(f"/api/duels/{duel_id}/operator", json={"by": "ana", **body})
     assert reply.status_code == 200, reply.text
     return reply.json()
+
+
+def _label_is_kept(client: httpx.Client, server, episode: dict, latest: dict) -> None:
+    """The label's tags, progress and note are in the job's CSV and the episode's HDF5."""
+    job_id, index = episode["job_id"], episode["index"]
+    rows = list(csv.DictReader(io.StringIO(client.get(f"/api/jobs/{job_id}/episodes.csv").text)))
+    row = next(r for r in rows if int(r["index"]) == index)
+    assert row["tags"] == "; ".join(latest["tags"]) and row["note"] == "slow start"
+    assert int(row["progress"]) == latest["progress"]
+    path = server.settings.runs_dir / job_id / episode["artifacts"]["hdf5"]
+    with h5py.File(path, "r") as f:
+        attrs = f["data"][f"demo_{index}"].attrs
+        assert json.loads(attrs["failure_tags"]) == latest["tags"]
+        assert int(attrs["progress"]) == latest["progress"] and attrs["label_note"] == "slow start"
 
 
 def _hidden_jobs_are_refused(client: httpx.Client, job_ids: list[str]) -> None:
@@ -146,6 +163,7 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator, client, s
             assert side["progress"] == progress[pair["index"], side["policy"]]
             latest = episode["label_history"][-1]
             assert latest["by"] == "ana" and latest["note"] == "slow start"
+            _label_is_kept(operator, server, episode, latest)
     assert [p["preference"] for p in duel["pairs"]] == ["1", "tie"]
 
     # The tally, in the agents' names: pair 0's policy 1 won; pair 1 was a tie.

@@ -83,7 +83,8 @@ def job_episodes_csv(
     job_id: str, store: StoreDep, settings: SettingsDep, trusted: TrustedDep
 ) -> Response:
     """The job's completed episodes as CSV: index, seed, success, steps, seconds,
-    latency_ms, error, video (its artifact name)."""
+    latency_ms, error, video (its artifact name), and the latest label's tags (joined by
+    "; "), progress and note."""
     record = _shown(record_of_job(store, store.get_job(job_id), settings.runs_dir), trusted=trusted)
     return Response(record.csv_text(), media_type=_CSV)
 
