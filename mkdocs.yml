@@ -89,6 +89,7 @@ nav:
       - The real robot: how-to/real-robot.md
       - Label real-robot episodes: how-to/label-episodes.md
       - Blind A/B duels: how-to/duels.md
+      - Run a duel at the robot: how-to/duel-at-robot.md
       - The dashboard: how-to/dashboard.md
       - The live viewer: how-to/viewer.md
       - Log to TensorBoard, MLflow or W&B: how-to/trackers.md
