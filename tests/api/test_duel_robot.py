@@ -179,3 +179,9 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator, client, s
         for a in AGENTS
     }
     assert result["progress"] == [sum(by_agent[a]) / 2 for a in AGENTS]
+
+    # The operator's preferences feed the task's leaderboard, by duel preference.
+    board = client.get("/api/leaderboard", params={"task": "packaging"}).json()
+    assert board["n_preferences"] >= 2
+    dueled = [a for a in board["agents"] if set(a["jobs"]) & set(job_ids)]
+    assert len(dueled) == 2 and all(a["bt_preference"] is not None for a in dueled)
