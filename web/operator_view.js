@@ -28,7 +28,10 @@ async function pickJob() {
     ...active.filter((j) => j !== job).map((j) => el("a", { class: "op-job", href: `/operator/${j.id}`, text: `job ${j.id} (${j.status.replace("_", " ")})` })),
   );
   if (!job) {
-    $("#operator-message").textContent = "No real-robot job is running. Start one from the dashboard.";
+    // A duel at the robot hides its jobs from the list: its own page drives it.
+    const duels = (await api("GET", "/api/duels?limit=20")).data.filter((d) => d.blind);
+    $("#op-jobs").append(...duels.map((d) => el("a", { class: "op-job", href: `/duel/${d.id}`, text: `duel ${d.id} at the robot (${d.status.replace("_", " ")})` })));
+    $("#operator-message").textContent = duels.length ? "A duel runs at the robot: open its page below." : "No real-robot job is running. Start one from the dashboard.";
     return;
   }
   state.selected = job.id;

@@ -112,7 +112,8 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator, client, s
             viewer = operator.get("/api/viewer").json()
             assert not any(e["job_id"] in job_ids for e in viewer.get("running") or [])
             operator.get("/api/leaderboard", params={"task": "packaging"})
-            operator.get("/api/duels")
+            operator.get("/api/duels", params={"limit": 1})  # the newest: this one
+            operator.get("/api/health")
             if pair == 0 and policy == 1:
                 _hidden_jobs_are_refused(client, job_ids)
             _answer(operator, duel_id, **stop["choices"][0])
@@ -145,9 +146,12 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator, client, s
     assert client.get(f"/api/jobs/{job_ids[0]}").status_code == 200  # shown again
 
     # Nothing the operator got before the end named an agent, a checkpoint or a job.
+    # (The server's lists and events also hold other tests' jobs, which may name the same
+    # agents: there, this duel's jobs must not appear.)
     assert len(before_end) > 20
     for url, text in before_end:
-        for telling in (*TELLING, *duel["job_ids"]):
+        own = "/api/duels" in url  # this duel's routes, and the newest in the list: it
+        for telling in (*(TELLING if own else ()), *duel["job_ids"]):
             assert telling not in text, (url, telling, text[:400])
 
     # Each pair's order was drawn and recorded; both sides ran from the pair's seed.

@@ -83,7 +83,8 @@ def _asked(store: Store, duel: DuelRow) -> _Asked:
     return _Asked("wait", status)
 
 
-# What each question says, by kind (`reset` of policy 2 says more: the start is policy 1's).
+# What each question says, by kind (`reset` of policy 2 says more: the start is policy 1's;
+# a `confirm` may come before the episode it is about is known).
 _MESSAGES = {
     "reset": "Pair {pair}: reset the scene to this pair's start (seed {seed}), then start "
     "policy {policy}.",
@@ -92,6 +93,7 @@ _MESSAGES = {
     "stop": "Pair {pair}: policy {policy} is running. Stop it when it is done or cannot go on.",
     "label": "Pair {pair}: policy {policy} has ended. Success?",
     "confirm": "Pair {pair}: policy {policy}'s checkpoint was trained for another env. Continue?",
+    "confirm_any": "A policy's checkpoint was trained for another env. Continue?",
     "preference": "Pair {pair}: which policy did better?",
     "ended": "The duel has ended: its result names the agents.",
     "wait": "Nothing to do now: the robot is getting the next policy ready.",
@@ -99,7 +101,11 @@ _MESSAGES = {
 
 
 def _message(asked: _Asked, seed: int | None) -> str:
-    kind = "reset2" if asked.kind == "reset" and asked.policy == 2 else asked.kind
+    kind = asked.kind
+    if kind == "reset" and asked.policy == 2:
+        kind = "reset2"
+    elif kind == "confirm" and asked.policy is None:  # asked before its episode was claimed
+        kind = "confirm_any"
     return _MESSAGES[kind].format(pair=asked.pair, policy=asked.policy, seed=seed)
 
 

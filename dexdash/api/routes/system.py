@@ -33,6 +33,11 @@ def health(core: CoreDep, settings: SettingsDep, trusted: TrustedDep) -> HealthP
     the event stream. Without the token, server paths and the supervisor's error text are
     left out."""
     workers = [WorkerPublic(**vars(w)) for w in core.pool.workers()]
+    blind = core.store.duels.blind()  # a duel that runs blind at the robot: its job unnamed
+    workers = [
+        w.model_copy(update={"job_id": None, "episode_index": None}) if w.job_id in blind else w
+        for w in workers
+    ]
     if not trusted:
         workers = [w.model_copy(update={"pid": None, "name": redact(w.name)}) for w in workers]
     jobs = {status: core.store.count_jobs(status) for status in JOB_STATUSES}
