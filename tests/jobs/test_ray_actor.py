@@ -27,7 +27,7 @@ def test_a_batch_on_an_actor_steps_its_envs_on_the_cpus_it_was_given(monkeypatch
             pools.append(max_workers)
             super().__init__(max_workers, **kwargs)
 
-    monkeypatch.setattr("dexdash.rollout.batch.ThreadPoolExecutor", CountingPool)
+    monkeypatch.setattr("dexdash.rollout.stepping.ThreadPoolExecutor", CountingPool)
     plan = RunPlan(
         agent="expert", algo_name="expert", env_args=ENV_ARGS, horizon=5, seed=3,
         n_rollouts=4, batch_size=4,
@@ -43,8 +43,9 @@ def test_a_batch_on_an_actor_steps_its_envs_on_the_cpus_it_was_given(monkeypatch
             finished.append(message.outcome.result.stats.index)
     actor.drop("job")
     assert sorted(finished) == [0, 1, 2, 3]
-    # One thread is no pool: the rows are stepped on the episode thread.
-    assert pools == ([] if int(cpus) == 1 else [int(cpus)])
+    # One thread is no pool: the rows are stepped on the episode thread. With more, the
+    # episode thread steps the first block of rows and the pool the others.
+    assert pools == ([] if int(cpus) == 1 else [int(cpus) - 1])
 
 
 def test_viewer_frames_the_server_has_not_read_keep_only_the_newest():
