@@ -15,12 +15,17 @@ pins torch < 2.11): run this in a virtual environment of its own,
         --source tests/fixtures/lerobot/source.hdf5 --json tests/fixtures/lerobot/lerobot_read.json
 
 The source, `tests/fixtures/lerobot/source.hdf5`, is a tiny collect whose second episode an
-operator relabelled a success:
+operator relabelled a success and whose first an operator labelled a failure with a tag, a
+progress score and a note:
 
     dexdash collect --task lift_box --n 2 --seed 0 --horizon 12 --keep_failed \
         --camera_names agentview --camera_height 32 --camera_width 32 --out source.hdf5
     python -c "import h5py; a = h5py.File('source.hdf5', 'r+')['data/demo_1'].attrs; \
         a['success'] = True; a['label_source'] = 'operator'; a['labelled_by'] = 'operator:alice'"
+    python -c "import h5py; a = h5py.File('source.hdf5', 'r+')['data/demo_0'].attrs; \
+        a['label_source'] = 'operator'; a['labelled_by'] = 'operator:alice'; \
+        a['failure_tags'] = '[\"missed grasp\"]'; a['progress'] = 30; \
+        a['label_note'] = 'closed too early'"
 
 (torchvision 0.29 has no `VideoReader`, so LeRobot's default decoder, torchcodec, reads
 the videos.) It exits non-zero, naming the difference, when LeRobot reads anything other
@@ -181,7 +186,10 @@ def main() -> None:
     }
 
     episodes = dataset.meta.episodes
-    labels = ["success", "label_source", "labelled_by", "seed", "source"]
+    labels = [
+        "success", "label_source", "labelled_by", "failure_tags", "progress", "label_note",
+        "seed", "source",
+    ]  # fmt: skip
     read = {
         "lerobot": version("lerobot"),
         "torch": version("torch"),

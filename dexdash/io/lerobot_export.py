@@ -5,14 +5,17 @@ Every episode becomes one LeRobot episode, in the order of the sources and their
 its features as `dexdash.io.lerobot_features` maps them, the task's one-sentence
 description as its task string, `next.reward` / `next.done` / `next.success` per frame
 (`next.success` is true on the last frame of a successful episode) and, per episode,
-`success` with who gave the verdict (`label_source`, `labelled_by`), the episode's `seed` and
-where it came from (`source`). Sources that do not make one dataset (no actions, no steps,
-features of different shapes) are refused with the reason, and nothing is written.
+`success` with who gave the verdict (`label_source`, `labelled_by`), the operator's
+`failure_tags` (a list, empty for none), `progress` (0-100) and `label_note` (None where
+not given), the episode's `seed` and where it came from (`source`). Sources that do not
+make one dataset (no actions, no steps, features of different shapes) are refused with the
+reason, and nothing is written.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import os
 import shutil
 import tarfile
@@ -33,7 +36,10 @@ from dexdash.io.lerobot_features import ACTION, FeatureMap
 __all__ = ["ExportResult", "export_lerobot", "iter_tar", "task_string"]
 
 # The per-episode columns of the labels, always all present (None where a file has none).
-LABEL_COLUMNS = ("success", "label_source", "labelled_by", "seed", "source")
+LABEL_COLUMNS = (
+    "success", "label_source", "labelled_by", "failure_tags", "progress", "label_note", "seed",
+    "source",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,11 @@ def _labels(episode: EpisodeData, source: str) -> dict[str, Any]:
         labels["success"] = bool(labels["success"])
     if labels["seed"] is not None:
         labels["seed"] = int(labels["seed"])
+    # The HDF5 attributes have no null: no tags is "[]", no progress -1, no note "".
+    labels["failure_tags"] = [str(t) for t in json.loads(labels["failure_tags"] or "[]")]
+    progress = labels["progress"]
+    labels["progress"] = None if progress is None or int(progress) < 0 else int(progress)
+    labels["label_note"] = str(labels["label_note"]) if labels["label_note"] else None
     labels["source"] = source
     return labels
 

@@ -73,6 +73,11 @@ def test_lerobot_read_the_features_frames_and_labels_of_the_source(exported):
     assert [e["length"] for e in READ["episodes"]] == [len(e) for e in episodes]
     assert [e["success"] for e in READ["episodes"]] == [False, True]
     assert READ["episodes"][1]["labelled_by"] == "operator:alice"
+    # The operator's tags, progress and note of a labelled failure; none given: [], None.
+    assert [(e["failure_tags"], e["progress"], e["label_note"]) for e in READ["episodes"]] == [
+        (["missed grasp"], 30, "closed too early"),
+        ([], None, None),
+    ]
     assert READ["tasks"] == ["Both palms squeeze a wide box and lift it 10 cm together."]
 
     feature_map = FeatureMap.of_observations(episodes[0].obs)
