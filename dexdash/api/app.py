@@ -131,6 +131,8 @@ async def _take_work_when_space(
         await events.start()  # stopped at the end as `core.events`
         old_events = core.events
         core.store, core.pool, core.events, core.read_only = store, pool, events, None
+        if core.trackers is not None:
+            core.trackers.use_store(store)
         await old_events.stop()
         print("dexdash: there is space again: the server takes work", file=sys.stderr)
         return

@@ -94,6 +94,11 @@ class JobTrackers:
         self._thread.start()
         return self
 
+    def use_store(self, store: Store) -> None:
+        """Go on with `store`: a read-only server's store once it can write again (what
+        each destination has logged is written there)."""
+        self.store = store
+
     def close(self) -> None:
         self._stop.set()
         if self._thread.is_alive():

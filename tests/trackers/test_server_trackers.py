@@ -8,6 +8,7 @@ import logging
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from dexdash.io import faults
 from dexdash.jobs.store import Store
 from tests.helpers.jobs import running_episode
 from tests.helpers.server import shared_settings, start_server, wait_for_group, wait_for_job
@@ -178,3 +179,34 @@ def test_a_job_that_ends_while_the_pool_closes_is_logged_once(tmp_path, hold_dat
     events = EventAccumulator(str(tmp_path / "tb" / job_id))
     events.Reload()
     assert [s.step for s in events.Scalars("episode/success")] == [0]
+
+
+def test_a_server_that_starts_read_only_logs_its_jobs_once_it_can_write(tmp_path):
+    runs_dir = tmp_path / "runs"
+    runs_dir.mkdir()
+    Store(runs_dir / "dexdash.sqlite").close()
+    destination = f"tensorboard:{tmp_path / 'tb'}"
+    settings = shared_settings(runs_dir).model_copy(
+        update={"viewer": False, "workers": 1, "log_to": (destination,)}
+    )
+    with faults.injected("store", under=runs_dir):  # the store's commits fail: read-only
+        server = start_server(settings)
+        try:
+            with server.client() as client:
+                assert client.get("/api/health").json()["status"] == "read_only"
+        except BaseException:
+            server.stop()
+            raise
+    try:  # the fault is gone: space is back
+        with server.client() as client:
+            wait_for(lambda: client.get("/api/health").json()["status"] == "ok", 30)
+            body = {"agent": "expert", "env": "lift_box", "n_rollouts": 1, "horizon": 5}
+            job_id = client.post("/api/jobs", json=body).json()["id"]
+            assert wait_for_job(client, job_id, timeout_s=120)["status"] == "completed"
+            # The trackers write what they logged into the store the server now writes.
+            wait_for(lambda: client.get("/api/health").json()["trackers"][0]["logged"] == 1, 60)
+    finally:
+        server.stop()
+    with Store(runs_dir / "dexdash.sqlite") as store:
+        assert store.tracked.pending(destination) == []
+        assert store.tracked.take(destination, [job_id]) == []  # recorded as logged
