@@ -17,21 +17,31 @@ time. Agents: `demo` (the bundled diffusion policy; its episodes end on success)
 `robomimic` (a randomly initialised diffusion policy of robomimic's default size, DDIM 10,
 built as `bench/bench_batch.py` builds it; its episodes run `--robomimic_horizon` steps).
 
+A configuration `AGENT@server:B` (the demo only) runs the same episodes as one job of a
+server with one local worker, started in this process before the job is submitted: its
+wall time is the job's, from `POST /api/jobs` to its completion (the worker loads the
+agent and builds its envs in that time), against the bare physics of the job's episode
+files; it has no breakdown.
+
 The breakdown of the evaluation, in seconds: start-up (process start to the first control
 step: interpreter, imports, agent, envs), policy (its calls in the loop: forwards and action
-queues), env steps (the wall time while any row's `env.step` ran, over all sim threads),
-of which physics (`mj_step`, summed over the threads) and env Python (IK, clipping,
-observations: `env.step` less `mj_step`, summed), recording (each step's record, each
-episode's trajectory and its HDF5 write), rest of the loop (the wall time from the first
-policy call to the last step's end, less policy, env steps and recording: resets, success
-checks, hooks), end (the last step to the process's exit: the stats, closing files).
-Medians over the repeats.
+queues, summed over the threads that call it), of which beside env steps (the part of the
+policy's calls that ran while some row stepped: two lanes, `dexdash.rollout.lanes`), env
+steps (the wall time while any row's `env.step` ran, over all sim threads), of which physics
+(`mj_step`, summed over the threads) and env Python (IK, clipping, observations:
+`env.step` less `mj_step`, summed), recording (each step's record, each episode's
+trajectory and its HDF5 write), rest of the loop (the wall time from the first policy call
+to the last step's end while neither the policy, an env step nor recording ran: resets,
+success checks, hooks), end (the last step to the process's exit: the stats,
+closing files). Medians over the repeats.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -44,10 +54,13 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test helpers (a server)
 
 import machine
 
 _T0_ENV = "DEXDASH_BENCH_LIMIT_T0"
+NAN = float("nan")
+SERVED = "@server"  # a config AGENT@server:B runs as a server job
 
 
 # -- the evaluation process (--child) ------------------------------------------------------
@@ -61,6 +74,8 @@ class _Timers:
         self.totals: dict[str, float] = {}
         self.first: dict[str, float] = {}  # the first call's start
         self.steps: list[tuple[float, float]] = []
+        # The intervals of the policy's calls (any thread) and of recording.
+        self.intervals: dict[str, list[tuple[float, float]]] = {"policy": [], "recording": []}
         self.lock = threading.Lock()
 
     def add(self, name: str, seconds: float) -> None:
@@ -77,7 +92,11 @@ class _Timers:
             try:
                 return inner(*args, **kwargs)
             finally:
-                timers.add(name, time.perf_counter() - t)
+                end = time.perf_counter()
+                timers.add(name, end - t)
+                if name in timers.intervals:
+                    with timers.lock:
+                        timers.intervals[name].append((t, end))
 
         setattr(owner, attr, timed)
 
@@ -112,14 +131,14 @@ def child(out: Path, eval_args: list[str]) -> int:
     import mujoco
 
     import dexdash.io.hdf5 as hdf5
-    import dexdash.rollout.episode as episode
+    import dexdash.rollout.control_step as control_step
     import dexdash.rollout.results as results
     from dexdash.cli import main
     from dexdash.sim.bimanual_env import BimanualEnv
 
     timers = _Timers()
     timers.wrap(mujoco, "mj_step", "physics")
-    timers.wrap(episode, "_ask", "policy")
+    timers.wrap(control_step, "ask_policy", "policy")
     timers.wrap(results.EpisodeRecorder, "record", "recording")
     timers.wrap(results.EpisodeRecorder, "finish", "recording")
     timers.wrap(hdf5.DatasetWriter, "write_episode", "recording")
@@ -134,6 +153,8 @@ def child(out: Path, eval_args: list[str]) -> int:
         "loop_s": last - first,
         "end_s": t_exit - last,
         "steps_wall_s": _union_s(timers.steps),
+        "busy_wall_s": _union_s(timers.steps + timers.intervals["policy"]),
+        "accounted_wall_s": _union_s([*timers.steps, *itertools.chain(*timers.intervals.values())]),
         "env_step_s": sum(b - a for a, b in timers.steps),
         **{f"{k}_s": v for k, v in timers.totals.items()},
     }
@@ -211,29 +232,81 @@ def _evaluate(agent: str, extra: list[str], batch: int, tmp: Path) -> dict[str, 
     return {"wall_s": wall, "bare_physics_s": physics, "control_steps": steps, **report}
 
 
+def _serve(agent: str, extra: list[str], batch: int, tmp: Path) -> dict[str, float]:
+    """The same episodes as a job of a server with one local worker (in this process; its
+    worker already started): the job's wall time (submission to its last episode) against
+    the bare physics of its episodes' files."""
+    import httpx
+
+    from dexdash.api import Settings
+    from dexdash.jobs.store import Store
+    from tests.helpers.server import start_server
+
+    if extra:
+        raise SystemExit("a server config runs the demo only (AGENT@server:B with AGENT demo)")
+    runs = Path(tempfile.mkdtemp(dir=tmp, prefix="runs-"))
+    settings = Settings(runs_dir=runs, workers=1, shutdown_grace_s=0.0, viser_port=0)
+    server = start_server(settings)
+    body = {"agent": agent, "env": "lift_box", "n_rollouts": ARGS.episodes, "seed": 0,
+            "batch_size": batch, **({"horizon": ARGS.horizon} if ARGS.horizon else {})}  # fmt: skip
+    try:
+        with httpx.Client(base_url=server.url, timeout=120) as client:
+            t0 = time.perf_counter()
+            response = client.post("/api/jobs", json=body)
+            if response.status_code >= 300:
+                raise SystemExit(f"POST /api/jobs {body}: {response.status_code} {response.text}")
+            job_id = response.json()["id"]
+            while (job := client.get(f"/api/jobs/{job_id}").json())["status"] not in (
+                "completed", "failed", "cancelled",
+            ):  # fmt: skip
+                time.sleep(0.02)  # 20 ms polls: well under 1% of the job
+            wall = time.perf_counter() - t0
+    finally:
+        server.stop()
+    if job["status"] != "completed":
+        raise SystemExit(f"job {job_id} {job['status']}: {job.get('error')}")
+    store = Store(settings.store_path)
+    files = [runs / job_id / row.artifacts["hdf5"] for row in store.episodes(job_id)]
+    store.close()
+    physics, steps = 0.0, 0
+    for path in files:
+        seconds, n = bare_physics_s(path)
+        physics, steps = physics + seconds, steps + n
+    return {"wall_s": wall, "bare_physics_s": physics, "control_steps": steps}
+
+
 ROWS: tuple[tuple[str, str, Callable[[dict[str, float]], float]], ...] = (
     ("eval wall", "s", lambda r: r["wall_s"]),
     ("bare physics, 1 thread", "s", lambda r: r["bare_physics_s"]),
     ("ratio eval / physics", "x", lambda r: r["wall_s"] / r["bare_physics_s"]),
-    ("start-up", "s", lambda r: r["startup_s"]),
-    ("policy", "s", lambda r: r.get("policy_s", 0.0)),
-    ("env steps (wall)", "s", lambda r: r["steps_wall_s"]),
-    ("  physics in eval (summed)", "s", lambda r: r.get("physics_s", 0.0)),
-    ("  env Python: IK, obs (summed)", "s", lambda r: r["env_step_s"] - r.get("physics_s", 0.0)),
-    ("recording", "s", lambda r: r.get("recording_s", 0.0)),
+    ("start-up", "s", lambda r: r.get("startup_s", NAN)),
+    ("policy", "s", lambda r: r.get("policy_s", NAN)),
+    (
+        "  of which beside env steps",
+        "s",
+        lambda r: r.get("policy_s", NAN) + r.get("steps_wall_s", NAN) - r.get("busy_wall_s", NAN),
+    ),
+    ("env steps (wall)", "s", lambda r: r.get("steps_wall_s", NAN)),
+    ("  physics in eval (summed)", "s", lambda r: r.get("physics_s", NAN)),
+    (
+        "  env Python: IK, obs (summed)",
+        "s",
+        lambda r: r.get("env_step_s", NAN) - r.get("physics_s", NAN),
+    ),
+    ("recording", "s", lambda r: r.get("recording_s", NAN)),
     (
         "rest of the loop",
         "s",
-        lambda r: (
-            r["loop_s"] - r.get("policy_s", 0.0) - r["steps_wall_s"] - r.get("recording_s", 0.0)
-        ),
+        lambda r: r.get("loop_s", NAN) - r.get("accounted_wall_s", NAN),
     ),
-    ("end", "s", lambda r: r["end_s"]),
+    ("end", "s", lambda r: r.get("end_s", NAN)),
     ("control steps", "", lambda r: r["control_steps"]),
 )
 
 
 def _cell(values: list[float], unit: str) -> str:
+    if any(math.isnan(v) for v in values):
+        return "-"  # not measured for this configuration (a server's job)
     med = statistics.median(values)
     if unit == "":
         return f"{med:.0f}"
@@ -249,7 +322,9 @@ def main(argv: list[str] | None = None) -> int:
         rest = argv[3:] if argv[2:3] == ["--"] else argv[2:]
         return child(Path(argv[1]), rest)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--configs", default="demo:1,demo:16,robomimic:16", help="AGENT:B,...")
+    parser.add_argument(
+        "--configs", default="demo:1,demo:16,robomimic:16", help="AGENT[@server]:B,..."
+    )
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--robomimic_horizon", type=int, default=40)
@@ -271,11 +346,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"command    python {' '.join(sys.argv)}")
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
-        agents = {name: _agent(name, tmp) for name in dict.fromkeys(n for n, _ in configs)}
+        agents = {
+            name: _agent(name.removesuffix(SERVED), tmp)
+            for name in dict.fromkeys(n for n, _ in configs)
+        }
         runs: dict[tuple[str, int], list[dict[str, float]]] = {c: [] for c in configs}
         for _ in range(ARGS.repeats):  # every configuration once per round: the same load
             for name, batch in configs:
-                runs[(name, batch)].append(_evaluate(*agents[name], batch, tmp))
+                run = _serve if name.endswith(SERVED) else _evaluate
+                runs[(name, batch)].append(run(*agents[name], batch, tmp))
     machine.section(
         f"{ARGS.episodes} episodes of lift_box, one worker, median (min-max) of "
         f"{ARGS.repeats}; load avg at the end {machine.load_average()}"

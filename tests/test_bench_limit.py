@@ -3,6 +3,7 @@ episodes it recorded (counts, not timings)."""
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import json
 import os
@@ -49,3 +50,12 @@ def test_child_times_an_evaluation_and_its_episodes_are_stepped_again(bench, tmp
     with h5py.File(dataset, "r") as f:
         assert steps == sum(len(f["data"][name]["actions"]) for name in f["data"]) == 10
     assert seconds > 0
+
+
+def test_a_server_config_times_a_job_and_steps_its_episode_files_again(bench, tmp_path):
+    bench.ARGS = argparse.Namespace(episodes=3, horizon=5)
+    report = bench._serve("demo", [], 2, tmp_path)
+    assert report["wall_s"] > 0 and report["bare_physics_s"] > 0
+    assert report["control_steps"] == 15  # 3 episodes of the demo, 5 steps each
+    with pytest.raises(SystemExit, match="demo only"):
+        bench._serve("model.pth", ["--horizon", "40"], 2, tmp_path)

@@ -11,6 +11,11 @@ its own generator, so a row acts the same whether it runs alone or in a batch.
 a new episode in one row while the others go on: batched evaluation refills a row the moment
 its episode ends.
 
+A policy with `concurrent_rows = True` (the diffusion and LeRobot policies) may be called
+for disjoint rows from two threads at once, one call running its network and the other not
+(`act_rows`, `restart_row`, `queued_actions`): batched evaluation then runs one group's
+forward beside another group's env steps (`dexdash.rollout.lanes`).
+
 Policies that need the simulator (the scripted expert) are `EnvBoundPolicy`: call
 `bind_policy(policy, env)` before the first episode; for every other policy it returns the
 policy itself.

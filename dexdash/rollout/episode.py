@@ -1,9 +1,10 @@
 """The episode loop: B >= 1 envs in lockstep, one policy call per control step for all.
 
 `run_rows(envs, policy, episodes, loop)` is the one place that steps an env for an
-episode; `run_episode` (one episode, a real robot's operator around it), `run_batch`,
-`dexdash collect` and every executor of a plan (`dexdash.rollout.planned.run_plan`) run
-through it. A single env is a batch of one.
+episode (each control step of its rows is `dexdash.rollout.control_step`'s); `run_episode`
+(one episode, a real robot's operator around it), `run_batch`, `dexdash collect` and every
+executor of a plan (`dexdash.rollout.planned.run_plan`) run through it. A single env is a
+batch of one.
 
 Each control step asks the policy once, `policy.act_batch` over every row (a diffusion
 policy denoises only the rows whose action queue is empty, in one forward), then steps each
@@ -19,8 +20,8 @@ row's next episode on the next step where the other rows run the network, so tha
 row stays in one phase and each forward serves the whole batch; the row waits at most
 `action_horizon - 1` steps; other policies start it at once.
 
-The plan's transforms (`dexdash.transforms`) are applied here and only here: after each
-reset, to the observation the policy is given and to the action the env is given.
+The plan's transforms (`dexdash.transforms`) are applied in that step and only there: after
+each reset, to the observation the policy is given and to the action the env is given.
 
 With `Loop.timing` (`dexdash.rollout.timing`) the policy's thinking costs simulated time:
 a row whose answer is on its way runs the rest of its chunk, then holds its last command;
@@ -28,36 +29,39 @@ each row asks on its own (`act_rows`). Latency 0 is a plain step, bit for bit.
 
 With `threads` (`dexdash.rollout.stepping`), the rows' env steps of a control step run on
 threads, then each row's step is recorded, hooked and rendered in row order on the calling
-thread: the results are the same bit for bit, whatever the count.
+thread: the results are the same bit for bit, whatever the count. With `lanes` 2
+(`dexdash.rollout.lanes`) two groups of rows run as two batches, one group's forward beside
+the other's steps, with the same episodes bit for bit.
 """
 
 from __future__ import annotations
 
-import time
-import traceback
-from collections.abc import Callable, Iterable, Iterator, Sequence
+import itertools
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dexdash.errors import PolicyError, SpecError
-from dexdash.policy.base import ChunkedPolicy, IndexedPolicy, RowRestartPolicy, RowSubsetPolicy
-from dexdash.rollout.results import (
-    LABEL_AUTO,
-    EpisodeRecorder,
-    EpisodeResult,
-    FrameSink,
-    episode_result,
-    server_times,
+from dexdash.errors import SpecError
+from dexdash.policy.base import ChunkedPolicy, IndexedPolicy, RowSubsetPolicy
+from dexdash.rollout.control_step import (
+    Asked,
+    Row,
+    apply_step,
+    asker,
+    begin_step,
+    end_watchers,
+    finish_row,
+    start_row,
 )
-from dexdash.rollout.stepping import Stepped, StepThreads, step_env
-from dexdash.rollout.timing import RowClock, timed_actions
+from dexdash.rollout.results import EpisodeResult, FrameSink
 
 if TYPE_CHECKING:
     from dexdash.env import Env
     from dexdash.policy.base import Policy
     from dexdash.rollout.hooks import EpisodeHook
+    from dexdash.rollout.stepping import StepThreads
     from dexdash.rollout.timing import TimingModel
     from dexdash.transforms import Transform
 
@@ -127,26 +131,6 @@ class BatchEpisode:
     done: Callable[[], None] = _nothing
 
 
-@dataclass(eq=False)
-class _Row:
-    env: Env
-    episode: BatchEpisode | None = None
-    obs: Any = None
-    recorder: EpisodeRecorder | None = None
-    hooks: Sequence[EpisodeHook] = ()
-    sinks: Sequence[FrameSink] = ()
-    step: int = 0
-    success_step: int | None = None
-    t_loop: float = 0.0
-    t_last: float = 0.0
-    deadline: float = 0.0
-    state: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    # The plan's transforms draw from it; seeded by each episode's seed when it starts.
-    rng: np.random.Generator = field(default_factory=np.random.default_rng)
-    clock: RowClock | None = None  # its timeline under the plan's timing model
-    transforms: tuple[Transform, ...] = ()  # the episode's own (`Transform.for_episode`)
-
-
 def run_rows(
     envs: Sequence[Env],
     policy: Policy,
@@ -154,16 +138,24 @@ def run_rows(
     loop: Loop,
     *,
     threads: StepThreads | None = None,
+    lanes: int = 1,
 ) -> Iterator[EpisodeResult]:
     """Run `episodes` (read lazily) over the rows of `envs` in lockstep; yield each result as
     its episode ends. `policy` is bound to `envs`; with more than one row it must be a
     `RowRestartPolicy`. An exception that is not a rollout exception (a cancel) ends the
-    whole batch: every running episode's `after_episode` hooks and `done` are told first."""
+    whole batch: every running episode's `after_episode` hooks and `done` are told first.
+
+    With `lanes` 2 (`dexdash.rollout.lanes`) the envs are two groups of half of them, each
+    a lockstep batch of its own, and one group's policy forward runs beside the other's
+    env steps; with fewer episodes than envs, one group runs them, as without lanes."""
     queue = iter(episodes)
     first = [e for _, e in zip(envs, queue, strict=False)]
     if not first:
         return
-    rows = [_Row(env) for env in envs[: len(first)]]
+    per_lane = len(envs) // lanes
+    if lanes > 1 and len(first) < len(envs):  # the lockstep batch of one lane, as lanes=1
+        queue, first, lanes = itertools.chain(first[per_lane:], queue), first[:per_lane], 1
+    rows = [Row(env) for env in envs[: len(first)]]
     if loop.timing is not None and len(rows) > 1 and not isinstance(policy, RowSubsetPolicy):
         raise SpecError(
             f"{type(policy).__name__} acts for every row at once (no act_rows); under a "
@@ -172,29 +164,93 @@ def run_rows(
     if len(rows) == 1 and isinstance(policy, IndexedPolicy):
         policy.seek_episode(first[0].index)  # a replay plays demo `index` in episode `index`
     policy.start_episode(len(rows), seeds=[e.seed for e in first])
-    act = policy.act_batch if len(rows) > 1 else _one_row(policy)
     try:
         for i, episode in enumerate(first):
-            _start(rows[i], i, episode, policy, loop, restart=False)
-        waiting: dict[int, BatchEpisode] = {}  # freed rows and the episode each starts next
-        while True:
-            if waiting and _in_phase(rows, policy, loop.timing):
-                for i, episode in waiting.items():
-                    _start(rows[i], i, episode, policy, loop, restart=True)
-                waiting.clear()
-            if not any(r.episode is not None for r in rows):  # asked once per step
-                if not waiting:
-                    break
-                continue
-            for i, result in _lockstep(rows, policy, act, loop, threads):
-                yield result
-                following = next(queue, None)
-                if following is not None:
-                    waiting[i] = following
+            start_row(rows[i], i, episode, policy, loop, restart=False)
+        if lanes == 1:
+            act = policy.act_batch if len(rows) > 1 else _one_row(policy)
+            group = Group(range(len(rows)), act)
+            while (yield from _advance(rows, group, policy, loop, threads, queue)) is not None:
+                pass
+        else:
+            from dexdash.rollout.lanes import run_lanes
+
+            groups = [Group(range(k * per_lane, (k + 1) * per_lane), None) for k in range(lanes)]
+            yield from run_lanes(rows, groups, policy, loop, threads, queue)
     finally:
         for row in rows:
             if row.episode is not None:  # the batch was cut short
-                _end_watchers(row)
+                end_watchers(row)
+
+
+@dataclass(eq=False)
+class Group:
+    """Rows `members` of a batch that step in lockstep: `act` asks the policy for all of them
+    (None: `policy.act_rows(members, ...)`), and the freed rows and the episode each starts
+    next; `pending` is the step whose policy call is on its way (`dexdash.rollout.lanes`)."""
+
+    members: range
+    act: Callable[[Sequence[Any]], Any] | None
+    waiting: dict[int, BatchEpisode] = field(default_factory=dict)
+    pending: Any = None
+
+
+def _advance(
+    rows: list[Row],
+    group: Group,
+    policy: Any,
+    loop: Loop,
+    threads: StepThreads | None,
+    queue: Iterator[BatchEpisode],
+    submit: Callable[[Callable[[], Asked]], Any] | None = None,
+) -> Generator[EpisodeResult, None, bool | None]:
+    """Step `group` until it ends (returns None) or, with `submit`, until a step whose
+    policy call runs the network: that call goes to `submit` (which returns a future) and
+    this returns True; the next call waits for it and goes on from that step."""
+    if group.pending is not None:
+        begun, future = group.pending
+        group.pending = None
+        done = apply_step(rows, group.members, policy, loop, threads, begun, future.result())
+        yield from _refill(group, queue, done)
+    while True:
+        if group.waiting and _in_phase(rows, group.members, policy, loop.timing):
+            for i, episode in group.waiting.items():
+                start_row(rows[i], i, episode, policy, loop, restart=True)
+            group.waiting.clear()
+        if not any(rows[i].episode is not None for i in group.members):  # asked once per step
+            if not group.waiting:
+                return None
+            continue
+        begun = begin_step(rows, group.members, loop)
+        if begun is None:  # stopped: every running row ends
+            stopped = [i for i in group.members if rows[i].episode is not None]
+            ends = ((i, finish_row(rows[i], error=None, stopped_early=True)) for i in stopped)
+            yield from _refill(group, queue, ends)
+            continue
+        ask = asker(rows, group.members, group.act, policy, loop, begun)
+        if submit is not None and _runs_network(policy, group.members):
+            group.pending = (begun, submit(ask))
+            return True
+        done = apply_step(rows, group.members, policy, loop, threads, begun, ask())
+        yield from _refill(group, queue, done)
+
+
+def _refill(
+    group: Group, queue: Iterator[BatchEpisode], ended: Iterator[tuple[int, EpisodeResult]]
+) -> Iterator[EpisodeResult]:
+    for i, result in ended:
+        yield result
+        following = next(queue, None)
+        if following is not None:
+            group.waiting[i] = following
+
+
+def _runs_network(policy: Any, members: range) -> bool:
+    """Whether asking the policy for `members` now runs its network (a chunked policy's
+    queues are not all empty: it does when one is)."""
+    if not isinstance(policy, ChunkedPolicy):
+        return True
+    return any(policy.queued_actions(i) == 0 for i in members)
 
 
 def _one_row(policy: Policy) -> Callable[[Sequence[Any]], Any]:
@@ -207,220 +263,12 @@ def _one_row(policy: Policy) -> Callable[[Sequence[Any]], Any]:
     return act
 
 
-def _in_phase(rows: list[_Row], policy: Any, timing: TimingModel | None) -> bool:
+def _in_phase(rows: list[Row], members: range, policy: Any, timing: TimingModel | None) -> bool:
     """Whether a freed row may start now: the policy runs its network on this step for the
     running rows anyway (or it has no action queue, or no row runs)."""
-    running = [i for i, r in enumerate(rows) if r.episode is not None]
+    running = [i for i in members if rows[i].episode is not None]
     if not running or not isinstance(policy, ChunkedPolicy):
         return True
     if timing is not None and timing.waits:  # the rows ask each in their own time anyway
         return True
     return any(policy.queued_actions(i) == 0 for i in running)
-
-
-def _start(
-    row: _Row, i: int, episode: BatchEpisode, policy: Any, loop: Loop, *, restart: bool
-) -> None:
-    """Reset row `i`'s env for `episode` and start it in the policy's row `i`."""
-    env = row.env
-    t_start = time.perf_counter()
-    env.seed(episode.seed)
-    row.obs = env.reset()
-    row.recorder = EpisodeRecorder(env.get_state(), record_obs=loop.record_obs, t_start=t_start)
-    if isinstance(policy, RowRestartPolicy):
-        policy.restart_row(i, index=episode.index, seed=episode.seed)
-    elif restart:  # one row: the next episode starts the policy again
-        policy.start_episode(1, seeds=[episode.seed])
-    server_times(policy, i)  # a server's times before this episode are not its
-    if loop.transforms:
-        row.rng = np.random.default_rng(episode.seed)
-        row.transforms = tuple(t.for_episode() for t in loop.transforms)
-        for transform in row.transforms:
-            transform.reset(env, row.rng)
-    if loop.timing is not None:
-        rng = np.random.default_rng([episode.seed, 33])  # apart from the transforms' draws
-        row.clock = RowClock(loop.timing, env.control_dt_s, rng, env.hold_action)
-    row.episode, row.step, row.success_step = episode, 0, None
-    row.hooks, row.sinks = tuple(episode.hooks(env)), tuple(episode.sinks(env))
-    for hook in row.hooks:
-        hook.after_reset(env)
-        hook.after_observation(env, 0, row.obs)
-    for sink in row.sinks:
-        sink.on_frame(env, 0)
-    row.t_loop = row.t_last = row.deadline = time.perf_counter()
-
-
-def _policy_input(row: _Row, loop: Loop) -> Any:
-    obs = row.obs
-    for transform in row.transforms:
-        obs = transform.observation(obs, row.rng)
-    return obs
-
-
-def _env_action(row: _Row, action: Any, loop: Loop) -> Any:
-    for transform in row.transforms:
-        action = transform.action(action, row.rng)
-    return action
-
-
-def _ask(
-    rows: list[_Row],
-    policy: Any,
-    act: Callable[[Sequence[Any]], Any],
-    loop: Loop,
-    active: list[int],
-    failed: dict[int, str] | None,
-    callers: Sequence[int] | None,
-) -> tuple[Any, dict[int, str] | None]:
-    """The policy's actions, one per row (None: a call of every row, as a plain step makes;
-    else only `callers` ask, every other row's action is left zero), and the rows that end
-    for the policy's fault (added to `failed`)."""
-    every = callers is None or (len(callers) == len(active) and len(rows) == len(active))
-    asking = rows if every else [rows[i] for i in callers or ()]
-    obs = [_policy_input(r, loop) for r in asking] if loop.transforms else [r.obs for r in asking]
-    actions: Any = None
-    try:
-        if every:
-            actions = act(obs)
-        else:
-            actions = np.zeros((len(rows), rows[active[0]].env.action_dimension))
-            actions[list(callers or ())] = policy.act_rows(callers, obs)
-    except PolicyError as exc:  # a policy server's fault: the rows it names end, the rest go on
-        failed = failed or {}
-        if exc.row_errors is not None:
-            failed.update(
-                {i: f"dexdash.errors.PolicyError: {m}\n" for i, m in exc.row_errors.items()}
-            )
-            if every or exc.actions is None:
-                actions = exc.actions
-            else:
-                actions[list(callers or ())] = exc.actions
-        else:
-            failed.update(dict.fromkeys(active, traceback.format_exc()))
-    except tuple(rows[active[0]].env.rollout_exceptions):
-        failed = dict.fromkeys(active, traceback.format_exc())
-    return actions, failed
-
-
-def _lockstep(
-    rows: list[_Row],
-    policy: Any,
-    act: Callable[[Sequence[Any]], Any],
-    loop: Loop,
-    threads: StepThreads | None,
-) -> Iterator[tuple[int, EpisodeResult]]:
-    """One control step of every running row; the rows whose episode ended, with results."""
-    perf_counter = time.perf_counter
-    active = [i for i, r in enumerate(rows) if r.episode is not None]
-    if loop.should_stop is not None and loop.should_stop():
-        for i in active:
-            yield i, _finish(rows[i], error=None, stopped_early=True)
-        return
-    failed: dict[int, str] | None = None  # rows that end before their step
-    for i in active:
-        row = rows[i]
-        try:
-            for hook in row.hooks:
-                hook.before_step(row.env, row.step)
-            row.state = np.asarray(row.env.get_state()["states"], dtype=np.float64)
-        except tuple(row.env.rollout_exceptions):
-            failed = failed or {}
-            failed[i] = traceback.format_exc()
-    transforms = loop.transforms
-    latency_s: float | None
-    if loop.timing is None:
-        t0 = perf_counter()
-        actions, failed = _ask(rows, policy, act, loop, active, failed, None)
-        latency_s = perf_counter() - t0
-    else:
-        clocks = [r.clock if r.episode is not None and i in active else None
-                  for i, r in enumerate(rows)]  # fmt: skip
-        executed, latency_s, failed = timed_actions(
-            clocks, policy, lambda callers: _ask(rows, policy, act, loop, active, failed, callers)
-        )
-        actions = [executed.get(i) for i in range(len(rows))]
-    if transforms and actions is not None:
-        actions = [_env_action(rows[i], actions[i], loop) if rows[i].episode else a
-                   for i, a in enumerate(actions)]  # fmt: skip
-    stepped: dict[int, Stepped] | None = None  # else stepped one by one, just before recording
-    if threads is not None:
-        stepping = [i for i in active if failed is None or i not in failed]
-        envs, row_actions = [rows[i].env for i in stepping], [actions[i] for i in stepping]
-        stepped = dict(zip(stepping, threads.step(envs, row_actions), strict=True))
-    for i in active:
-        row = rows[i]
-        if failed is not None and i in failed:
-            yield i, _finish(row, error=failed[i])
-            continue
-        env, recorder = row.env, row.recorder
-        assert recorder is not None
-        result = stepped[i] if stepped is not None else step_env(env, actions[i])
-        error = result.error
-        ended = False
-        try:
-            if result.returned is not None:
-                next_obs, reward, done, info = result.returned
-                recorder.record(
-                    row.state, actions[i], reward, row.obs, next_obs,
-                    latency_s=latency_s if row.clock is None or row.clock.asked else None,
-                    sim_s=result.sim_s, server_s=server_times(policy, i),
-                )  # fmt: skip
-                step = row.step
-                row.step += 1
-                for hook in row.hooks:
-                    hook.after_step(env, step, float(reward), info)
-                    hook.after_observation(env, row.step, next_obs)
-                if row.sinks and row.step % loop.video_skip == 0:
-                    for sink in row.sinks:
-                        sink.on_frame(env, row.step)
-                if loop.period_s is not None:
-                    _pace(row, loop.period_s)
-                row.t_last = perf_counter()
-                if row.success_step is None and env.is_success()["task"]:
-                    row.success_step = step
-                end = loop.end
-                ended = (end.on_done and bool(done)) or (
-                    row.success_step is not None and step >= row.success_step + end.hold_steps
-                )
-                if not ended:
-                    row.obs = next_obs
-        except tuple(env.rollout_exceptions):
-            error = traceback.format_exc()
-        if error is not None or ended or row.step >= loop.horizon:
-            yield i, _finish(row, error=error)
-
-
-def _pace(row: _Row, period_s: float) -> None:
-    """Sleep until the row's next step is due (`period_s` after the last one was)."""
-    row.deadline += period_s
-    delay_s = row.deadline - time.perf_counter()
-    if delay_s > 0:
-        time.sleep(delay_s)
-    else:
-        row.deadline = time.perf_counter()
-
-
-def _finish(row: _Row, *, error: str | None, stopped_early: bool = False) -> EpisodeResult:
-    episode, recorder = row.episode, row.recorder
-    assert episode is not None and recorder is not None
-    success = row.success_step is not None
-    run = recorder.finish(
-        row.obs, success=success, stopped_early=stopped_early, error=error,
-        t_end=time.perf_counter(), loop_s=row.t_last - row.t_loop,
-    )  # fmt: skip
-    _end_watchers(row)
-    return episode_result(
-        run, index=episode.index, seed=episode.seed, success=success, label_source=LABEL_AUTO,
-        timing=None if row.clock is None else row.clock.stats(),
-    )  # fmt: skip
-
-
-def _end_watchers(row: _Row) -> None:
-    episode = row.episode
-    row.episode = None
-    try:
-        for hook in row.hooks:
-            hook.after_episode(row.env)
-    finally:
-        if episode is not None:
-            episode.done()

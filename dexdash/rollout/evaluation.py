@@ -27,6 +27,7 @@ from dexdash.rollout.planned import (
     EPISODE_TORCH_THREADS,
     EpisodeOutcome,
     bind_to_envs,
+    plan_lanes,
     torch_threads,
 )
 from dexdash.rollout.results import EpisodeStats
@@ -61,6 +62,7 @@ class _Evaluation:
         self.live: LiveView | None = None  # set by a `render` run
         self.feed: EpisodeFeed | None = None  # this process's viewer feed (`render`)
         self.pool: EvalPool | None = None  # the workers of a `workers > 1` run
+        self._lanes = 1  # this process's batch lanes (`dexdash.rollout.lanes`)
         # The early-stopping rule, checked (a versus rule needs a server) before anything runs.
         self.monitor = (
             None if spec.early_stop is None else RunMonitor(spec.early_stop, spec.n_rollouts)
@@ -132,7 +134,12 @@ class _Evaluation:
         )
         plan = plan_run(spec, opened.info)
         policy = opened.policy(device=plan.device, dp_eval_steps=plan.dp_eval_steps)
-        envs, policy = bind_to_envs(plan, opened.info, policy, rows=self._rows(plan))
+        rows, share = self._rows(plan)
+        lanes = 1 if spec.hz is not None else plan_lanes(
+            plan, policy, rows=rows, episodes=share, sim_threads=self._sim_threads()
+        )  # fmt: skip
+        envs, policy = bind_to_envs(plan, opened.info, policy, rows=rows * lanes)
+        self._lanes = lanes
         env = envs[0]
         try:
             self._check_operator(plan)
@@ -152,11 +159,12 @@ class _Evaluation:
             for each in envs:
                 each.close()
 
-    def _rows(self, plan: RunPlan) -> int:
-        """The batch rows of each process: `plan.batch_size`, but no more than its share of
-        the episodes (an env per row is built whether or not it gets one)."""
+    def _rows(self, plan: RunPlan) -> tuple[int, int]:
+        """The batch rows of each process, `plan.batch_size` but no more than its share of
+        the episodes (an env per row is built whether or not it gets one), and that share."""
         n_processes = 1 if self.pool is None else self.pool.n_workers + 1
-        return max(1, min(plan.batch_size, -(-plan.n_rollouts // n_processes)))
+        share = -(-plan.n_rollouts // n_processes)
+        return max(1, min(plan.batch_size, share)), share
 
     def _check_operator(self, plan: RunPlan) -> None:
         """A real robot's run has an operator, who confirms a checkpoint of another env."""
@@ -307,7 +315,8 @@ class _Evaluation:
             keep_frames=outputs.keep_frames,
             writers=outputs.video_writers(),
         )
-        runner = LocalRunner(plan, context, loaded=(envs, policy))  # the envs are ours to close
+        # The envs are ours to close.
+        runner = LocalRunner(plan, context, loaded=(envs, policy, self._lanes))
         yield from runner.run(indices, operator=self.operator)
 
     def _sim_threads(self) -> int:

@@ -92,7 +92,7 @@ class LocalRunner:
         plan: RunPlan,
         context: RunContext,
         *,
-        loaded: tuple[list[Env], Policy] | None = None,
+        loaded: tuple[list[Env], Policy, int] | None = None,
     ) -> None:
         from dexdash.rollout.planned import load_plan_rows
 
@@ -100,7 +100,9 @@ class LocalRunner:
         self.context = context
         self.envs: list[Env]
         self.policy: Policy
-        self.envs, self.policy = loaded or load_plan_rows(plan, rows=plan.batch_size)
+        self.envs, self.policy, self.lanes = loaded or load_plan_rows(
+            plan, rows=plan.batch_size, sim_threads=context.sim_threads
+        )
         check = context.check_stop
         self._stop_check: tuple[EpisodeHook, ...] = () if check is None else (BeforeStep(check),)
 
@@ -135,6 +137,7 @@ class LocalRunner:
             video_dir=None if self.plan.video is None else context.video_dir(),
             keep_frames=context.keep_frames,
             sim_threads=context.sim_threads,
+            lanes=self.lanes,
         )
 
     def close(self) -> None:

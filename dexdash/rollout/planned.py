@@ -25,6 +25,7 @@ from dexdash.io.video import VideoSink, VideoWriter, episode_video_path
 from dexdash.policy.base import CheckpointInfo, IndexedPolicy, Policy, bind_policy
 from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
 from dexdash.rollout.hooks import EpisodeHook
+from dexdash.rollout.lanes import lanes_for
 from dexdash.rollout.operator import Operator
 from dexdash.rollout.plan import RunPlan
 from dexdash.rollout.results import EpisodeResult, FrameSink
@@ -42,6 +43,7 @@ __all__ = [
     "bind_to_envs",
     "load_plan",
     "load_plan_rows",
+    "plan_lanes",
     "run_plan",
     "torch_threads",
 ]
@@ -122,12 +124,16 @@ def bind_to_envs(
 def load_plan(plan: RunPlan, *, progress: bool = False) -> tuple[Env, Policy]:
     """Load the plan's agent and build its env, as a worker process does (torch, when the
     agent needs it, runs on `EPISODE_TORCH_THREADS` threads from here on)."""
-    envs, policy = load_plan_rows(plan, rows=1, progress=progress)
+    envs, policy, _ = load_plan_rows(plan, rows=1, progress=progress)
     return envs[0], policy
 
 
-def load_plan_rows(plan: RunPlan, *, rows: int, progress: bool = False) -> tuple[list[Env], Policy]:
-    """`load_plan` with `rows` envs (one per batch row of `run_plan`)."""
+def load_plan_rows(
+    plan: RunPlan, *, rows: int, progress: bool = False, sim_threads: int = 1
+) -> tuple[list[Env], Policy, int]:
+    """`load_plan` with `rows` envs (one per batch row of `run_plan`) times the lanes its
+    policy runs in (`plan_lanes`, with `sim_threads` for the batch's env steps), and that
+    lane count."""
     from dexdash.policy.agents.loader import open_agent
     from dexdash.policy.agents.remote import RemoteOptions
 
@@ -141,7 +147,21 @@ def load_plan_rows(plan: RunPlan, *, rows: int, progress: bool = False) -> tuple
     torch = sys.modules.get("torch")
     if torch is not None:  # oversubscribed cores make torch many times slower
         torch.set_num_threads(EPISODE_TORCH_THREADS)
-    return bind_to_envs(plan, opened.info, policy, rows=rows)
+    lanes = plan_lanes(plan, policy, rows=rows, episodes=plan.n_rollouts, sim_threads=sim_threads)
+    envs, bound = bind_to_envs(plan, opened.info, policy, rows=rows * lanes)
+    return envs, bound, lanes
+
+
+def plan_lanes(plan: RunPlan, policy: Policy, *, rows: int, episodes: int, sim_threads: int) -> int:
+    """The lanes a process runs `episodes` of the plan in, `rows` rows a lane
+    (`dexdash.rollout.lanes.lanes_for`): one for a real robot's and in the cases
+    `lanes_for` names."""
+    if plan.real:
+        return 1
+    return lanes_for(
+        policy, rows=rows, episodes=episodes, sim_threads=sim_threads, timing=plan.timing,
+        video=plan.video is not None,
+    )  # fmt: skip
 
 
 @dataclass(eq=False)
@@ -204,6 +224,7 @@ def run_plan(
     video_dir: str | os.PathLike[str] | None = None,
     keep_frames: bool = False,
     sim_threads: int = 1,
+    lanes: int = 1,
 ) -> Iterator[EpisodeOutcome]:
     """Episodes `indices` of `plan` (read lazily), each with seed `plan.episode_seed(index)`,
     over the rows of `envs` in lockstep (`dexdash.rollout.episode`; a row takes the next
@@ -214,7 +235,8 @@ def run_plan(
     are rendered. `hooks(env, index, row)` watch an episode (`row` is None with one env);
     with a video in the plan, each episode's file goes to `video_dir` when given and its
     frames are kept in the outcome with `keep_frames`. With several envs their env steps run
-    on `sim_threads` threads.
+    on `sim_threads` threads, in `lanes` groups (`dexdash.rollout.lanes`; the envs are
+    `lanes` times the batch's rows).
     """
     if len(envs) == 1 and envs[0].real:
         for index in indices:
@@ -248,7 +270,8 @@ def run_plan(
         timing=plan.timing,
     )
     with step_threads(envs, sim_threads) as threads:
-        for result in run_rows(envs, policy, (episode(i) for i in indices), loop, threads=threads):
+        episodes = (episode(i) for i in indices)
+        for result in run_rows(envs, policy, episodes, loop, threads=threads, lanes=lanes):
             video = videos.pop(result.stats.index, _EpisodeVideo())
             yield EpisodeOutcome(
                 result=result,

@@ -90,8 +90,8 @@ def test_an_eval_worker_runs_the_claimed_episodes_as_the_runner_does(rows):
 @pytest.mark.parametrize(("rows", "reported"), [(1, 0), (2, IN_BATCH)])
 def test_a_failing_episode_is_sent_back_once_and_ends_the_worker(rows, reported):
     plan = _plan(rows)
-    envs, _ = load_plan_rows(plan, rows=rows)
-    runner = LocalRunner(plan, RunContext(RUN_NAME), loaded=(envs, _BrokenPolicy()))
+    envs, _, _ = load_plan_rows(plan, rows=rows)
+    runner = LocalRunner(plan, RunContext(RUN_NAME), loaded=(envs, _BrokenPolicy(), 1))
     sent = _run_over_a_pipe(runner, plan, [0, 1, 2])
     ((kind, index, error),) = sent
     assert (kind, index) == ("failed", reported)

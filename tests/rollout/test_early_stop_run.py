@@ -42,7 +42,9 @@ def test_a_pool_stops_handing_out_episodes_and_keeps_those_that_ran():
     assert stats["Num_Success"] == n  # every episode that ran is in the stats
 
 
-def test_lockstep_batches_stop_refilling_their_rows():
+@pytest.mark.parametrize("sim_threads", ["1", "2"])
+def test_lockstep_batches_stop_refilling_their_rows(sim_threads, monkeypatch):
+    monkeypatch.setenv("DEXDASH_SIM_THREADS", sim_threads)  # "2": in two lanes of 4 rows
     result = dexdash.evaluate(
         "demo", n_rollouts=64, seed=3, batch_size=4, horizon=120,
         early_stop={"target": 0.2, "level": 0.1}, progress=False,
@@ -51,7 +53,11 @@ def test_lockstep_batches_stop_refilling_their_rows():
     assert early["stopped_early"] and early["decided"] in ("above", "below")
     n = result.stats["Num_Episode"]
     assert n < 64 and early["episodes_saved"] == 64 - n
-    assert early["decided_at"] <= n <= early["decided_at"] + 4  # at most the rows in flight
+    assert sorted(e.index for e in result.episodes)[: early["decided_at"]] == list(
+        range(early["decided_at"])
+    )
+    if sim_threads == "1":  # one batch of 4 rows: at most the rows in flight beyond
+        assert early["decided_at"] <= n <= early["decided_at"] + 4
 
 
 def test_without_a_rule_nothing_changes():

@@ -53,6 +53,10 @@ class LeRobotPolicy:
     """A LeRobot ACT or diffusion policy; rows are episodes run in lockstep
     (`dexdash.policy.base`)."""
 
+    # Calls for disjoint rows may run on two threads at once (`dexdash.rollout.lanes`): a
+    # row's history, queue, ensemble and generator are its own, and the model is only read.
+    concurrent_rows = True
+
     def __init__(
         self, policy_dir: LeRobotPolicyDir, *, device: str | torch.device | None = None
     ) -> None:

@@ -129,6 +129,10 @@ class DiffusionPolicy:
     draws from its own generator, so batched rows equal single runs up to float rounding.
     """
 
+    # Calls for disjoint rows may run on two threads at once (`dexdash.rollout.lanes`): a
+    # row's history, queue and generators are its own, and the network is only read.
+    concurrent_rows = True
+
     def __init__(
         self,
         nets: nn.ModuleDict,
