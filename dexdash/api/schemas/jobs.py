@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
-from dexdash.jobs.records import ROBOT_STATS_KEY
+from dexdash.api.schemas.mirror import mirrors
+from dexdash.jobs.feed import EpisodeChange, JobChange
+from dexdash.jobs.records import ROBOT_STATS_KEY, JobProgress
 from dexdash.options.option import UNSET, Option, Server, default_of, options_of
 from dexdash.spec import EvalSpec
 from dexdash.stats.early_stop import EarlyStop
@@ -153,20 +155,12 @@ class JobCreate(_JobOptions):
         return {"agent": agent, **body, "video": video}
 
 
+@mirrors(JobProgress, also=("finished",))
 class ProgressPublic(BaseModel):
     """A job's episode counts by status (`successes`: completed ones whose verdict is a
     success; `finished`: completed, failed and cancelled)."""
 
     model_config = ConfigDict(from_attributes=True)
-
-    n_episodes: int
-    queued: int
-    running: int
-    completed: int
-    failed: int
-    cancelled: int
-    successes: int
-    finished: int
 
 
 class JobPublic(BaseModel):
@@ -257,31 +251,23 @@ class EpisodePublic(BaseModel):
         return public.model_copy(update={"stats": stats})
 
 
+@mirrors(JobChange, types={"progress": ProgressPublic})
 class JobEventPublic(BaseModel):
     """The data of a `job` event of `GET /api/events`: a job's status and counts changed."""
 
     model_config = ConfigDict(from_attributes=True)
 
-    id: str
-    status: str
-    error: str | None
-    progress: ProgressPublic
 
-
+# An episode's verdict takes its label's place: the success that counts is what is published.
+@mirrors(
+    EpisodeChange,
+    names=("job_id", "index", "status", "attempts", "worker", "success", "verdict", "label_source"),
+)
 class EpisodeEventPublic(BaseModel):
     """The data of an `episode` event: an episode's state changed (a label correction
     included)."""
 
     model_config = ConfigDict(from_attributes=True)
-
-    job_id: str
-    index: int
-    status: str
-    attempts: int
-    worker: str | None
-    success: bool | None
-    verdict: bool | None
-    label_source: str | None
 
 
 class EpisodesPublic(BaseModel):
