@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import fcntl
+import functools
 import importlib.resources
 import sys
 from collections.abc import AsyncIterator, Iterator
@@ -60,25 +61,23 @@ def web_dir() -> Path:
 
 
 def _make_pool(settings: Settings, viewer_address: tuple[str, int] | None) -> WorkerPool:
-    if settings.backend == "ray":
-        return RayPool(
-            settings.store_path,
-            settings.runs_dir,
-            settings.workers,
+    """The backend's pool: its own settings, then those both backends take alike."""
+    backend = (
+        functools.partial(
+            RayPool,
             address=settings.ray_address,
             resources=parse_resources(settings.ray_resources),
-            grace_s=settings.shutdown_grace_s,
-            viewer_address=viewer_address,
-            min_free_mb=settings.min_free_mb,
         )
-    return LocalPool(
+        if settings.backend == "ray"
+        else functools.partial(LocalPool, device=settings.device)
+    )
+    return backend(
         settings.store_path,
         settings.runs_dir,
         settings.workers,
         grace_s=settings.shutdown_grace_s,
         viewer_address=viewer_address,
         min_free_mb=settings.min_free_mb,
-        device=settings.device,
     )
 
 
