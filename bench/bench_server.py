@@ -51,6 +51,7 @@ from machine import load_average as machine_load
 
 import dexdash
 from dexdash.api import Settings
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
 from tests.helpers.server import start_server
 
@@ -101,7 +102,7 @@ def store_jobs(store_path: Path, n: int) -> None:
     store_path.parent.mkdir(parents=True, exist_ok=True)
     with Store(store_path) as store:
         for _ in range(n):
-            job = store.create_job({"agent": "expert"}, n_episodes=4, seeds=[0, 1, 2, 3])
+            job = store.create_job(new_job({"agent": "expert"}, n_episodes=4, seeds=[0, 1, 2, 3]))
             store.cancel_job(job.id)
 
 

@@ -57,20 +57,17 @@ class PreparedJob:
     def seeds(self) -> tuple[int, ...]:
         return tuple(self.plan.episode_seed(i) for i in range(self.plan.n_rollouts))
 
-    def store_fields(self) -> dict[str, Any]:
-        """`Store.create_job`'s arguments besides the spec."""
-        seeds = self.seeds
-        return {
-            "n_episodes": len(seeds),
-            "seeds": seeds,
-            "priority": self.priority,
-            "workers": self.workers,
-            "real": self.plan.real,
-        }
-
     def new_job(self) -> NewJob:
-        """The job, checked for the store (a group's `create` takes it)."""
-        return new_job(self.spec, **self.store_fields())
+        """The job, checked for the store (`Store.create_job`, a group's `create`)."""
+        seeds = self.seeds
+        return new_job(
+            self.spec,
+            n_episodes=len(seeds),
+            seeds=seeds,
+            priority=self.priority,
+            workers=self.workers,
+            real=self.plan.real,
+        )
 
 
 def _check_robot(address: str) -> None:
@@ -240,4 +237,4 @@ async def submit_job(
     """Validate `body` as this server allows and store it as a queued job; downloads and
     the robot check run in `resolver`."""
     job = await resolve_job(store, body, settings=settings, resolver=resolver)
-    return await run_in_threadpool(store.create_job, job.spec, **job.store_fields())
+    return await run_in_threadpool(store.create_job, job.new_job())

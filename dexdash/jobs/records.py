@@ -347,8 +347,11 @@ def new_job(
     real: bool = False,
     workers: int | None = None,
 ) -> NewJob:
-    """Check a job's fields (`Store.create_job` says what they mean); ValueError names the
-    one at fault."""
+    """A job to store (`Store.create_job`, or a group's `create`), its fields checked: a
+    ValueError names the one at fault. Its `n_episodes` queued episodes run with `seeds`
+    (episode i with `seeds[i]`). Higher `priority` runs first. A `real` job holds the
+    robot: its episodes run one at a time, in order. `workers` caps how many episodes of
+    the job run at once (None: as many as the pool has; a real job runs one)."""
     from dexdash.sim.options import MAX_SEED
 
     spec_json = json_object_text("spec", spec)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from dexdash.jobs import rules
@@ -36,12 +36,12 @@ from dexdash.jobs.records import (
     EpisodeRow,
     JobProgress,
     JobRow,
+    NewJob,
     check_choice,
     check_int,
     check_text,
     episode_row,
     job_row,
-    new_job,
     verdicts_of,
 )
 from dexdash.jobs.robustness import RobustnessRuns
@@ -99,23 +99,9 @@ class Store(EpisodeWrites):
 
     # -- jobs
 
-    def create_job(
-        self,
-        spec: Mapping[str, Any],
-        *,
-        n_episodes: int,
-        seeds: Sequence[int],
-        priority: int = 0,
-        real: bool = False,
-        workers: int | None = None,
-    ) -> JobRow:
-        """Store a queued job and its `n_episodes` queued episodes (episode i runs with
-        `seeds[i]`) in one transaction. Higher `priority` runs first. A `real` job holds the
-        robot: its episodes run one at a time, in order. `workers` caps how many episodes of
-        the job run at once (None: as many as the pool has; a real job runs one)."""
-        job = new_job(
-            spec, n_episodes=n_episodes, seeds=seeds, priority=priority, real=real, workers=workers
-        )
+    def create_job(self, job: NewJob) -> JobRow:
+        """Store a queued job, checked by `new_job` (which says what its fields mean), and
+        its queued episodes in one transaction."""
         with self.write() as conn:
             return insert_job(conn, job, time.time())
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dexdash.contract import DEXDASH_ENV_TYPE
 from dexdash.jobs import EpisodeRow
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
 from dexdash.rollout.plan import RunPlan
 
@@ -20,7 +21,7 @@ def add_job(
         n_rollouts=n, batch_size=batch_size,
     )  # fmt: skip
     seeds = [plan.episode_seed(i) for i in range(n)]
-    return store.create_job(plan.to_json(), n_episodes=n, seeds=seeds).id
+    return store.create_job(new_job(plan.to_json(), n_episodes=n, seeds=seeds)).id
 
 
 def running_episode(store: Store, job_id: str) -> EpisodeRow | None:

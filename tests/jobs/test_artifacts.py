@@ -10,7 +10,7 @@ import numpy as np
 
 from dexdash.env import make_env
 from dexdash.jobs.artifacts import JobFiles, episode_artifact_names, label_attrs
-from dexdash.jobs.records import LabelChange
+from dexdash.jobs.records import LabelChange, new_job
 from dexdash.jobs.store import Store
 from dexdash.policy import bind_policy
 from dexdash.policy.agents.expert import ExpertAgent
@@ -23,7 +23,7 @@ def test_an_episode_file_carries_its_label_history_and_a_relabel_rewrites_it(tmp
     store = Store(tmp_path / "store.sqlite")
     plan = RunPlan(agent="expert", algo_name="expert", env_args=ENV_ARGS, horizon=30, seed=2,
                    n_rollouts=1)  # fmt: skip
-    job = store.create_job(plan.to_json(), n_episodes=1, seeds=[plan.episode_seed(0)])
+    job = store.create_job(new_job(plan.to_json(), n_episodes=1, seeds=[plan.episode_seed(0)]))
     env = make_env("lift_box")
     (outcome,) = run_plan([env], bind_policy(ExpertAgent(), env), plan, [0])
     files = JobFiles(tmp_path, job.id)

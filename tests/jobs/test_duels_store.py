@@ -69,7 +69,7 @@ def test_a_duel_at_a_robot_runs_one_episode_at_a_time_pair_by_pair(tmp_path: Pat
     with Store(tmp_path / "s.db") as store:
         duel = store.duels.create(_real_jobs(), ["ba", "ab"], real=True)
         a, b = duel.job_ids
-        other = store.create_job(SPEC, n_episodes=1, seeds=[9], real=True)
+        other = store.create_job(new_job(SPEC, n_episodes=1, seeds=[9], real=True))
         assert store.duels.blind().keys() == {a, b}
         assert duel.policy_of(b, 0) == 1 and duel.policy_of(a, 0) == 2
         assert duel.policy_of(a, 1) == 1

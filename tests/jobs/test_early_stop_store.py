@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from dexdash.jobs import SCHEMA_VERSION
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
 
 SPEC = {
@@ -29,7 +30,7 @@ def store(tmp_path: Path):
 
 def _job(store: Store, n: int = 30, **early_stop: object) -> str:
     spec = {**SPEC, "early_stop": {"level": 0.05, **early_stop}}
-    return store.create_job(spec, n_episodes=n, seeds=[1000 + i for i in range(n)]).id
+    return store.create_job(new_job(spec, n_episodes=n, seeds=[1000 + i for i in range(n)])).id
 
 
 def _run(store: Store, job_id: str, outcomes: list[bool], worker: str = "w") -> None:
@@ -92,7 +93,7 @@ def test_out_of_order_successes_do_not_decide_before_the_earlier_episodes(store:
 
 
 def test_a_versus_job_is_decided_on_its_discordant_pairs(store: Store):
-    other = store.create_job(SPEC, n_episodes=30, seeds=[1000 + i for i in range(30)]).id
+    other = store.create_job(new_job(SPEC, n_episodes=30, seeds=[1000 + i for i in range(30)])).id
     _run(store, other, [False] * 30)
     mine = _job(store, versus=other)
     _run(store, mine, [True] * 8)  # 8 discordant pairs won: M_8(1/2) >= 20
@@ -103,7 +104,7 @@ def test_a_versus_job_is_decided_on_its_discordant_pairs(store: Store):
 
 
 def test_a_versus_job_is_decided_by_the_other_jobs_episodes(store: Store):
-    other = store.create_job(SPEC, n_episodes=30, seeds=[1000 + i for i in range(30)]).id
+    other = store.create_job(new_job(SPEC, n_episodes=30, seeds=[1000 + i for i in range(30)])).id
     mine = _job(store, versus=other)
     _run(store, mine, [False] * 10)
     assert store.get_job(mine).decision is None  # no pairs yet
@@ -126,7 +127,7 @@ def test_a_label_correction_can_decide_but_never_undoes_a_decision(store: Store)
 
 
 def test_a_job_without_a_rule_is_untouched(store: Store):
-    job_id = store.create_job(SPEC, n_episodes=10, seeds=list(range(10))).id
+    job_id = store.create_job(new_job(SPEC, n_episodes=10, seeds=list(range(10)))).id
     _run(store, job_id, [True] * 10)
     assert store.early_stop(job_id) is None and store.get_job(job_id).decision is None
 
@@ -134,7 +135,7 @@ def test_a_job_without_a_rule_is_untouched(store: Store):
 def test_a_version_1_store_is_migrated_in_place_and_keeps_its_jobs(tmp_path: Path):
     path = tmp_path / "old.db"
     with Store(path) as s:
-        kept = s.create_job(SPEC, n_episodes=2, seeds=[1, 2]).id
+        kept = s.create_job(new_job(SPEC, n_episodes=2, seeds=[1, 2])).id
     conn = sqlite3.connect(path)  # back to version 1's schema
     conn.execute("ALTER TABLE jobs DROP COLUMN decision")
     conn.execute("DROP TABLE sweeps")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dexdash.jobs import Store
 from dexdash.jobs.feed import EpisodeChange, JobChange, PromptChange
+from dexdash.jobs.records import new_job
 
 # A job's spec is its plan: the expert on lift_box.
 EXPERT_PLAN = {
@@ -18,7 +19,7 @@ EXPERT_PLAN = {
 
 
 def _job(store: Store, n: int) -> str:
-    return store.create_job(EXPERT_PLAN, n_episodes=n, seeds=list(range(n))).id
+    return store.create_job(new_job(EXPERT_PLAN, n_episodes=n, seeds=list(range(n)))).id
 
 
 def _complete(store: Store, job_id: str, index: int, success: bool) -> None:

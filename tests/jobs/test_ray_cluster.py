@@ -18,6 +18,7 @@ import pytest
 
 from dexdash.jobs.ray_pool import RayPool
 from dexdash.jobs.ray_wire import file_digest
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
 from dexdash.rollout.plan import RunPlan, VideoPlan
 from dexdash.viz.channel import PoseFrame, PoseReceiver
@@ -80,7 +81,7 @@ def video_job(store: Store, n: int) -> str:
         n_rollouts=n, video=VideoPlan(("agentview",), 48, 48, 20.0), video_skip=5,
     )  # fmt: skip
     seeds = [plan.episode_seed(i) for i in range(n)]
-    return store.create_job(plan.to_json(), n_episodes=n, seeds=seeds).id
+    return store.create_job(new_job(plan.to_json(), n_episodes=n, seeds=seeds)).id
 
 
 def frames_of(receiver: PoseReceiver, job_id: str) -> list[PoseFrame]:

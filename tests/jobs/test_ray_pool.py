@@ -18,6 +18,7 @@ from dexdash.api import Settings, create_app
 from dexdash.errors import DexdashError
 from dexdash.jobs import EpisodeRow, PromptRow
 from dexdash.jobs.ray_pool import RAY_MISSING, RayPool, parse_resources
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
 from dexdash.jobs.supervisor import WorkerInfo
 from dexdash.rollout.plan import RunPlan
@@ -290,7 +291,7 @@ def _real_robot_job(store: Store, dataset, n: int) -> str:
         env_args={**ENV_ARGS, "env_kwargs": {"real": True}}, n_rollouts=n, real=True,
     )  # fmt: skip
     seeds = [plan.episode_seed(i) for i in range(n)]
-    return store.create_job(plan.to_json(), n_episodes=n, seeds=seeds, real=True).id
+    return store.create_job(new_job(plan.to_json(), n_episodes=n, seeds=seeds, real=True)).id
 
 
 def _pending(store: Store, job_id: str, kind: str, index: int | None) -> PromptRow:

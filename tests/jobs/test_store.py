@@ -28,6 +28,7 @@ from dexdash.jobs import (
     UnknownPromptError,
     stats_to_json,
 )
+from dexdash.jobs.records import new_job
 from dexdash.jobs.store import Store
 from tests.helpers.waiting import wait_for
 
@@ -55,7 +56,9 @@ def store(db: Path):
 
 
 def make_job(store: Store, n: int = 3, **kwargs) -> str:
-    return store.create_job(SPEC, n_episodes=n, seeds=list(range(100, 100 + n)), **kwargs).id
+    return store.create_job(
+        new_job(SPEC, n_episodes=n, seeds=list(range(100, 100 + n)), **kwargs)
+    ).id
 
 
 def finish(store: Store, episode: EpisodeRow, success: bool = True) -> EpisodeRow:
@@ -137,7 +140,7 @@ def test_a_closed_store_says_so(db: Path) -> None:
 
 
 def test_jobs_and_episodes_read_back(store: Store) -> None:
-    job = store.create_job(SPEC, n_episodes=3, seeds=[7, 8, 9], priority=2, workers=2)
+    job = store.create_job(new_job(SPEC, n_episodes=3, seeds=[7, 8, 9], priority=2, workers=2))
     assert job.id.isalnum() and job.id.islower() and job.id[0].isalpha()
     assert job.spec == SPEC and job.status == "queued" and not job.finished
     assert (job.priority, job.real, job.n_episodes, job.workers) == (2, False, 3, 2)
@@ -740,25 +743,29 @@ def test_bad_input_names_the_field_and_changes_nothing(store: Store) -> None:
     store.claim_next_episode("w1")
     prompt = store.prompts.open(job_id, "confirm")
     before = dump(store.path)
+
+    def create(spec: Any, **fields: Any) -> None:
+        store.create_job(new_job(spec, **fields))
+
     bad = [
-        (lambda: store.create_job(SPEC, n_episodes=-1, seeds=[]), "n_episodes must be an int >= 1"),
-        (lambda: store.create_job(SPEC, n_episodes=0, seeds=[]), "n_episodes must be an int >= 1"),
-        (lambda: store.create_job(SPEC, n_episodes=3, seeds=[1, 2]), "seeds has 2 entries"),
-        (lambda: store.create_job(SPEC, n_episodes=1, seeds=[-1]), r"seeds\[0\] must be an int"),
-        (lambda: store.create_job(SPEC, n_episodes=1, seeds="1"), "seeds must be a sequence"),
-        (lambda: store.create_job(SPEC, n_episodes=True, seeds=[1]), "n_episodes must be an int"),
-        (lambda: store.create_job([1], n_episodes=1, seeds=[1]), "spec must be a JSON object"),
+        (lambda: create(SPEC, n_episodes=-1, seeds=[]), "n_episodes must be an int >= 1"),
+        (lambda: create(SPEC, n_episodes=0, seeds=[]), "n_episodes must be an int >= 1"),
+        (lambda: create(SPEC, n_episodes=3, seeds=[1, 2]), "seeds has 2 entries"),
+        (lambda: create(SPEC, n_episodes=1, seeds=[-1]), r"seeds\[0\] must be an int"),
+        (lambda: create(SPEC, n_episodes=1, seeds="1"), "seeds must be a sequence"),
+        (lambda: create(SPEC, n_episodes=True, seeds=[1]), "n_episodes must be an int"),
+        (lambda: create([1], n_episodes=1, seeds=[1]), "spec must be a JSON object"),
         (
-            lambda: store.create_job({"x": float("nan")}, n_episodes=1, seeds=[1]),
+            lambda: create({"x": float("nan")}, n_episodes=1, seeds=[1]),
             "spec must be JSON-serialisable",
         ),
         (
-            lambda: store.create_job({"x": object()}, n_episodes=1, seeds=[1]),
+            lambda: create({"x": object()}, n_episodes=1, seeds=[1]),
             "spec must be JSON-serialisable",
         ),
-        (lambda: store.create_job(SPEC, n_episodes=1, seeds=[1], real=1), "real must be True"),
-        (lambda: store.create_job(SPEC, n_episodes=1, seeds=[1], priority=1.5), "priority"),
-        (lambda: store.create_job(SPEC, n_episodes=1, seeds=[1], workers=0), "workers"),
+        (lambda: create(SPEC, n_episodes=1, seeds=[1], real=1), "real must be True"),
+        (lambda: create(SPEC, n_episodes=1, seeds=[1], priority=1.5), "priority"),
+        (lambda: create(SPEC, n_episodes=1, seeds=[1], workers=0), "workers"),
         (lambda: store.set_job_status(job_id, "done"), "unknown job status 'done'; valid:"),
         (lambda: store.episodes(job_id, status="paused"), "unknown episode status 'paused'"),
         (lambda: store.claim_next_episode(""), "worker must be a non-empty string"),
