@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -38,13 +37,13 @@ from dexdash.contract import (
     SIDES,
     image_obs_key,
 )
-from dexdash.env import check_cameras, check_render_args
+from dexdash.env import check_render_args
 from dexdash.robot.address import parse_address
 from dexdash.robot.client import DEFAULT_CONNECT_TIMEOUT_S, AgentConnection
 from dexdash.robot.episode_timing import EpisodeTiming, TimingRecorder
 from dexdash.robot.errors import RobotConnectionError, RobotDriverError, RobotEStopped
 from dexdash.robot.safety import HAND_SLICES, POS_SLICES, QUAT_SLICES
-from dexdash.sim import hand, robot_visuals
+from dexdash.sim import robot_visuals
 from dexdash.sim.bimanual_env import check_action
 from dexdash.sim.options import SharedEnvOptions
 from dexdash.sim.tasks import make_task
@@ -77,56 +76,38 @@ class RealBimanualEnv:
     action_dimension: int = ACTION_DIM
     options = RealEnvOptions
 
-    def __init__(
-        self,
-        robot: str,
-        task: str = "lift_box",
-        *,
-        hand_convention: str = "dexcap",
-        objects: str = "train",
-        camera_names: Sequence[str] = (),
-        camera_height: int = 128,
-        camera_width: int = 128,
-        pointcloud: bool = False,
-        pointcloud_camera: str = "agentview",
-        pointcloud_points: int = 1024,
-        real: bool = True,
-        robot_visual: str = "meshes",
-        seed: int | None = None,
-        connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
-        step_timeout_s: float = DEFAULT_STEP_TIMEOUT_S,
-        reset_timeout_s: float = DEFAULT_RESET_TIMEOUT_S,
-    ) -> None:
+    def __init__(self, robot: str, task: str = "lift_box", **kwargs: Any) -> None:
+        """`kwargs`: the fields of `RealEnvOptions` besides `robot`, checked by it (a
+        pydantic ValidationError, a ValueError, names a bad one and what it takes)."""
         parse_address(robot)
-        if not real:
+        if not kwargs.get("real", True):
             raise ValueError(
                 f"robot={robot!r} drives a real robot, so real must be true; drop real=false "
                 "(or drop robot to run the simulator)"
             )
-        check_cameras(*camera_names, pointcloud_camera)
-        # Checked only: the robot's frames are its cameras', and its twin is the model the
-        # agent sends (the sim driver's, drawn with meshes).
-        robot_visuals.check_robot_visual(robot_visual)
+        # Of `robot_visual` only the name is checked: the robot's frames are its cameras',
+        # and its twin is the model the agent sends (the sim driver's, drawn with meshes).
+        options = RealEnvOptions(robot=robot, **kwargs)
         self.robot = robot
-        self.task = make_task(task, objects=objects)  # the set the operator puts out
-        self.objects = objects
-        self.hand_convention = hand.check_convention(hand_convention)
-        self.connect_timeout_s = float(connect_timeout_s)
-        self.step_timeout_s = float(step_timeout_s)
-        self.reset_timeout_s = float(reset_timeout_s)
+        self.task = make_task(task, objects=options.objects)  # the set the operator puts out
+        self.objects = options.objects
+        self.hand_convention = options.hand_convention
+        self.connect_timeout_s = options.connect_timeout_s
+        self.step_timeout_s = options.step_timeout_s
+        self.reset_timeout_s = options.reset_timeout_s
         self._obs_kwargs: dict[str, Any] = {
-            "camera_names": list(camera_names),
-            "camera_height": int(camera_height),
-            "camera_width": int(camera_width),
-            "pointcloud": bool(pointcloud),
-            "pointcloud_camera": pointcloud_camera,
-            "pointcloud_points": int(pointcloud_points),
+            "camera_names": list(options.camera_names),
+            "camera_height": options.camera_height,
+            "camera_width": options.camera_width,
+            "pointcloud": options.pointcloud,
+            "pointcloud_camera": options.pointcloud_camera,
+            "pointcloud_points": options.pointcloud_points,
         }
-        self._frame_keys = tuple(image_obs_key(c) for c in camera_names) + (
-            (OBS_POINTCLOUD,) if pointcloud else ()
+        self._frame_keys = tuple(image_obs_key(c) for c in options.camera_names) + (
+            (OBS_POINTCLOUD,) if options.pointcloud else ()
         )
         self._obs_ages_s: dict[str, float] = {}
-        self._next_seed = seed
+        self._next_seed = options.seed
         self._timing = TimingRecorder()
         self._n_steps = 0
         self._seq = 0
