@@ -73,12 +73,12 @@ class Settings(BaseSettings):
     # request handlers, in at most `resolve_threads` threads, for at most `resolve_timeout_s`.
     resolve_threads: int = Field(4, ge=1)
     resolve_timeout_s: float = Field(30.0, gt=0)
-    max_episodes_per_job: int = Field(10_000, ge=1)
-    # The largest job this server takes (`dexdash.api.limits`) and request body it reads
-    # (uploads have max_upload_bytes).
-    max_horizon: int = Field(100_000, ge=1)
-    max_camera_size: int = Field(1024, ge=2)
-    max_pointcloud_points: int = Field(65_536, ge=1)
+    # The largest job this server takes (`dexdash.api.limits`; its bounds by default) and
+    # request body it reads (uploads have max_upload_bytes).
+    max_episodes_per_job: int = Field(JobLimits.max_episodes, ge=1)
+    max_horizon: int = Field(JobLimits.max_horizon, ge=1)
+    max_camera_size: int = Field(JobLimits.max_camera_size, ge=2)
+    max_pointcloud_points: int = Field(JobLimits.max_pointcloud_points, ge=1)
     max_request_bytes: int = Field(1024 * 1024, ge=1024)
     # The torch device of the workers' policies: None ("auto": a GPU when there is one),
     # "cpu", "cuda" (worker k on GPU k modulo the GPUs there are) or "cuda:N".
