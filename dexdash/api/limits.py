@@ -19,45 +19,44 @@ __all__ = ["JobLimits"]
 
 @dataclass(frozen=True)
 class JobLimits:
-    """The largest job this server takes (see the module docstring)."""
+    """The largest job this server takes (see the module docstring): each bound is the
+    `Settings` field of its name."""
 
-    max_episodes: int = 10_000
+    max_episodes_per_job: int = 10_000
     max_horizon: int = 100_000
     max_camera_size: int = 1024
     max_pointcloud_points: int = 65_536
 
     def check_count(self, n_rollouts: int) -> None:
         """SpecError when `n_rollouts` is beyond the bound."""
-        self._check("--n_rollouts", n_rollouts, self.max_episodes, "max_episodes_per_job")
+        self._check("--n_rollouts", n_rollouts, "max_episodes_per_job")
 
-    @staticmethod
-    def _check(name: str, value: Any, bound: int, setting: str) -> None:
+    def _check(self, name: str, value: Any, bound_name: str) -> None:
+        bound = getattr(self, bound_name)
         if isinstance(value, int) and value > bound:
             raise SpecError(
                 f"{name} must be <= {bound} on this server; got {value} (the server's "
-                f"DEXDASH_{setting.upper()})"
+                f"DEXDASH_{bound_name.upper()})"
             )
 
     def check(self, plan: RunPlan) -> None:
         """SpecError naming the first field of `plan` beyond a bound."""
         kwargs: dict[str, Any] = plan.env_args.get("env_kwargs") or {}
-        checks: list[tuple[str, Any, int, str]] = [
-            ("--n_rollouts", plan.n_rollouts, self.max_episodes, "max_episodes_per_job"),
-            ("--horizon", plan.horizon, self.max_horizon, "max_horizon"),
-            ("env_kwargs.camera_height", kwargs.get("camera_height"), self.max_camera_size,
-             "max_camera_size"),
-            ("env_kwargs.camera_width", kwargs.get("camera_width"), self.max_camera_size,
-             "max_camera_size"),
-        ]  # fmt: skip
+        checks: list[tuple[str, Any, str]] = [
+            ("--n_rollouts", plan.n_rollouts, "max_episodes_per_job"),
+            ("--horizon", plan.horizon, "max_horizon"),
+            ("env_kwargs.camera_height", kwargs.get("camera_height"), "max_camera_size"),
+            ("env_kwargs.camera_width", kwargs.get("camera_width"), "max_camera_size"),
+        ]
         if kwargs.get("pointcloud"):
             checks.append(
                 ("env_kwargs.pointcloud_points", kwargs.get("pointcloud_points"),
-                 self.max_pointcloud_points, "max_pointcloud_points")
+                 "max_pointcloud_points")
             )  # fmt: skip
         if plan.video is not None:
             checks += [
-                ("--camera_height", plan.video.height, self.max_camera_size, "max_camera_size"),
-                ("--camera_width", plan.video.width, self.max_camera_size, "max_camera_size"),
+                ("--camera_height", plan.video.height, "max_camera_size"),
+                ("--camera_width", plan.video.width, "max_camera_size"),
             ]
-        for name, value, bound, setting in checks:
-            self._check(name, value, bound, setting)
+        for name, value, bound_name in checks:
+            self._check(name, value, bound_name)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ipaddress
 import os
+from dataclasses import fields
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -75,7 +76,7 @@ class Settings(BaseSettings):
     resolve_timeout_s: float = Field(30.0, gt=0)
     # The largest job this server takes (`dexdash.api.limits`; its bounds by default) and
     # request body it reads (uploads have max_upload_bytes).
-    max_episodes_per_job: int = Field(JobLimits.max_episodes, ge=1)
+    max_episodes_per_job: int = Field(JobLimits.max_episodes_per_job, ge=1)
     max_horizon: int = Field(JobLimits.max_horizon, ge=1)
     max_camera_size: int = Field(JobLimits.max_camera_size, ge=2)
     max_pointcloud_points: int = Field(JobLimits.max_pointcloud_points, ge=1)
@@ -155,12 +156,8 @@ class Settings(BaseSettings):
 
     @property
     def limits(self) -> JobLimits:
-        return JobLimits(
-            max_episodes=self.max_episodes_per_job,
-            max_horizon=self.max_horizon,
-            max_camera_size=self.max_camera_size,
-            max_pointcloud_points=self.max_pointcloud_points,
-        )
+        """The bounds of a job on this server: the settings `JobLimits` names."""
+        return JobLimits(**{bound.name: getattr(self, bound.name) for bound in fields(JobLimits)})
 
     @property
     def disk(self) -> DiskGuard:

@@ -145,7 +145,7 @@ def prepare_job(
             access.check_robot(spec.robot, flag="robot")
         if spec.env_kwargs.get("robot") is not None:
             access.check_robot(str(spec.env_kwargs["robot"]), flag="env_kwargs.robot")
-    if spec.n_rollouts > limits.max_episodes:  # before reading the agent: cheap to refuse
+    if spec.n_rollouts > limits.max_episodes_per_job:  # before reading the agent: cheap to refuse
         limits.check_count(spec.n_rollouts)
     try:
         info = read_agent_info(agent)

@@ -22,7 +22,7 @@ def test_a_demo_job_is_planned_without_importing_torch():
         "from dexdash.api.schemas import JobCreate; from dexdash.api.submit import prepare_job; "
         "from dexdash.api.limits import JobLimits; "
         "job = prepare_job(JobCreate(agent='demo', n_rollouts=3, seed=5, video=True, "
-        "camera_height=64, camera_width=64), limits=JobLimits(max_episodes=10)); "
+        "camera_height=64, camera_width=64), limits=JobLimits(max_episodes_per_job=10)); "
         "print(json.dumps({'torch': 'torch' in sys.modules, 'spec': job.spec, "
         "'seeds': list(job.seeds)}))"
     )
@@ -39,7 +39,7 @@ def test_a_demo_job_is_planned_without_importing_torch():
 
 def test_the_stored_spec_is_the_request_beside_the_plan():
     job = prepare_job(JobCreate(agent="expert", env="pick_place", n_rollouts=2, priority=4),
-                      limits=JobLimits(max_episodes=10))  # fmt: skip
+                      limits=JobLimits(max_episodes_per_job=10))  # fmt: skip
     assert job.spec["priority"] == 4 and job.spec["env"] == "pick_place"
     assert RunPlan.from_json(job.spec) == job.plan
     assert job.plan.agent == "expert" and job.plan.env_args["env_name"] == "pick_place"
