@@ -66,30 +66,12 @@ class Store(EpisodeWrites):
     once (see `dexdash.jobs.db.Database`).
     """
 
-    @functools.cached_property
-    def prompts(self) -> Prompts:
-        """The operator's prompts (`dexdash.jobs.prompts`)."""
-        return Prompts(self)
-
-    @functools.cached_property
-    def duels(self) -> Duels:
-        """Blind A/B duels of two agents (`dexdash.jobs.duels`)."""
-        return Duels(self)
-
-    @functools.cached_property
-    def robustness(self) -> RobustnessRuns:
-        """Robustness runs: a control and factor levels (`dexdash.jobs.robustness`)."""
-        return RobustnessRuns(self)
-
-    @functools.cached_property
-    def tracked(self) -> TrackedItems:
-        """What the server's trackers have logged, and what waits (`dexdash.jobs.tracked`)."""
-        return TrackedItems(self)
-
-    @functools.cached_property
-    def sweeps(self) -> Sweeps:
-        """Sweeps of several agents (`dexdash.jobs.sweeps`)."""
-        return Sweeps(self)
+    # Its tables beyond jobs and episodes, each bound to the store on first use.
+    prompts = functools.cached_property(Prompts)  # the operator's prompts
+    duels = functools.cached_property(Duels)  # blind A/B duels of two agents
+    robustness = functools.cached_property(RobustnessRuns)  # a control and factor levels
+    tracked = functools.cached_property(TrackedItems)  # what the trackers logged, what waits
+    sweeps = functools.cached_property(Sweeps)  # one spec over several agents
 
     def changes(self) -> ChangeFeed:
         """A feed of what changes from now on (read-only, on its own connection)."""
