@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from dexdash.jobs import rules
@@ -36,12 +36,12 @@ from dexdash.jobs.records import (
     EpisodeRow,
     JobProgress,
     JobRow,
+    NewJob,
     check_choice,
     check_int,
     check_text,
     episode_row,
     job_row,
-    new_job,
     verdicts_of,
 )
 from dexdash.jobs.robustness import RobustnessRuns
@@ -66,30 +66,12 @@ class Store(EpisodeWrites):
     once (see `dexdash.jobs.db.Database`).
     """
 
-    @functools.cached_property
-    def prompts(self) -> Prompts:
-        """The operator's prompts (`dexdash.jobs.prompts`)."""
-        return Prompts(self)
-
-    @functools.cached_property
-    def duels(self) -> Duels:
-        """Blind A/B duels of two agents (`dexdash.jobs.duels`)."""
-        return Duels(self)
-
-    @functools.cached_property
-    def robustness(self) -> RobustnessRuns:
-        """Robustness runs: a control and factor levels (`dexdash.jobs.robustness`)."""
-        return RobustnessRuns(self)
-
-    @functools.cached_property
-    def tracked(self) -> TrackedItems:
-        """What the server's trackers have logged, and what waits (`dexdash.jobs.tracked`)."""
-        return TrackedItems(self)
-
-    @functools.cached_property
-    def sweeps(self) -> Sweeps:
-        """Sweeps of several agents (`dexdash.jobs.sweeps`)."""
-        return Sweeps(self)
+    # Its tables beyond jobs and episodes, each bound to the store on first use.
+    prompts = functools.cached_property(Prompts)  # the operator's prompts
+    duels = functools.cached_property(Duels)  # blind A/B duels of two agents
+    robustness = functools.cached_property(RobustnessRuns)  # a control and factor levels
+    tracked = functools.cached_property(TrackedItems)  # what the trackers logged, what waits
+    sweeps = functools.cached_property(Sweeps)  # one spec over several agents
 
     def changes(self) -> ChangeFeed:
         """A feed of what changes from now on (read-only, on its own connection)."""
@@ -99,23 +81,9 @@ class Store(EpisodeWrites):
 
     # -- jobs
 
-    def create_job(
-        self,
-        spec: Mapping[str, Any],
-        *,
-        n_episodes: int,
-        seeds: Sequence[int],
-        priority: int = 0,
-        real: bool = False,
-        workers: int | None = None,
-    ) -> JobRow:
-        """Store a queued job and its `n_episodes` queued episodes (episode i runs with
-        `seeds[i]`) in one transaction. Higher `priority` runs first. A `real` job holds the
-        robot: its episodes run one at a time, in order. `workers` caps how many episodes of
-        the job run at once (None: as many as the pool has; a real job runs one)."""
-        job = new_job(
-            spec, n_episodes=n_episodes, seeds=seeds, priority=priority, real=real, workers=workers
-        )
+    def create_job(self, job: NewJob) -> JobRow:
+        """Store a queued job, checked by `new_job` (which says what its fields mean), and
+        its queued episodes in one transaction."""
         with self.write() as conn:
             return insert_job(conn, job, time.time())
 
