@@ -70,7 +70,8 @@ def _action(
         action[:3] += (0.0, -2.0, 1.5)  # right palm out of the workspace
         action[14:30] += 3.0  # the hands past their joint limits
         action[30:46] -= 3.0
-        action[3:7] = (0.0, 0.0, 0.0, 3.0)  # a quaternion of norm 3
+        action[3:6] = 0.0  # left palm at the world origin, below the table
+        action[6:10] = (0.0, 0.0, 0.0, 3.0)  # right quaternion of norm 3
     return action
 
 
