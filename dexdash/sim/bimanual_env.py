@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -15,7 +16,6 @@ from dexdash.contract import (
     ACTION_SLICES,
     CONTROL_DT_S,
     DEXDASH_ENV_TYPE,
-    HAND_DOF,
     LEFT_HAND_SLICE,
     LEFT_POS_SLICE,
     LEFT_QUAT_SLICE,
@@ -35,7 +35,7 @@ from dexdash.errors import ActionError, SimulationError
 from dexdash.perturbation import check_perturb
 from dexdash.sim import hand, robot, robot_visuals, workcell
 from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
-from dexdash.sim.ik import DifferentialIK
+from dexdash.sim.ik import DifferentialIK, StackedIK, as_slice, clip
 from dexdash.sim.options import SimEnvOptions
 from dexdash.sim.perturb import SceneChanges, add_distractors
 from dexdash.sim.tasks import make_task
@@ -48,6 +48,17 @@ WORKSPACE_HI_M = np.array([1.0, 0.8, workcell.TABLE_TOP_Z_M + 0.85])
 _POS_SLICES = {"right": RIGHT_POS_SLICE, "left": LEFT_POS_SLICE}
 _QUAT_SLICES = {"right": RIGHT_QUAT_SLICE, "left": LEFT_QUAT_SLICE}
 _HAND_SLICES = {"right": RIGHT_HAND_SLICE, "left": LEFT_HAND_SLICE}
+# The action's palm positions and hand targets of both sides, each one run of the layout.
+_BOTH_POS = slice(RIGHT_POS_SLICE.start, LEFT_POS_SLICE.stop)
+_BOTH_HANDS = slice(RIGHT_HAND_SLICE.start, LEFT_HAND_SLICE.stop)
+assert SIDES == ("right", "left") and RIGHT_POS_SLICE.stop == LEFT_POS_SLICE.start
+assert RIGHT_HAND_SLICE.stop == LEFT_HAND_SLICE.start
+_BOTH_WORKSPACE_LO_M = np.tile(WORKSPACE_LO_M, 2)
+_BOTH_WORKSPACE_HI_M = np.tile(WORKSPACE_HI_M, 2)
+# Where each side's palm pose lies in the eef_pos (6,) and eef_quat (8,) observations.
+_EEF_SLICES = tuple((slice(3 * k, 3 * k + 3), slice(4 * k, 4 * k + 4)) for k in range(2))
+_QUATS = (RIGHT_QUAT_SLICE, LEFT_QUAT_SLICE)
+_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 # Everything the next step depends on: time, qpos, qvel, act, the solver's warm start, the
 # mocap poses (task fixtures) and the held controls. Enough for bit-identical replay.
 STATE_SPEC = (
@@ -177,6 +188,15 @@ class BimanualEnv:
         self._hand_hi = {s: model.actuator_ctrlrange[self._hand_act[s], 1].copy() for s in SIDES}
         self._palm_site = {side: model.site(f"{side}_palm").id for side in SIDES}
         self._state_size = mujoco.mj_stateSize(model, STATE_SPEC)
+        # What a step reads and writes, looked up once: both sides' hand actuators, limits
+        # and joints in the action's order, each arm's actuators, views of `data`'s arrays.
+        self._hands_act = as_slice(np.concatenate([self._hand_act[s] for s in SIDES]))
+        self._hands_lo = np.concatenate([self._hand_lo[s] for s in SIDES])
+        self._hands_hi = np.concatenate([self._hand_hi[s] for s in SIDES])
+        self._hands_qpos_adr = np.concatenate([self._hand_qpos_adr[s] for s in SIDES])
+        self._arm_ctrl = {side: as_slice(self._arm_act[side]) for side in SIDES}
+        self._arms_ik = StackedIK([self._ik[side] for side in SIDES], [self.data] * len(SIDES))
+        self._ctrl, self._qpos = self.data.ctrl, self.data.qpos
 
     # -- robomimic env contract -----------------------------------------------------------
 
@@ -244,22 +264,22 @@ class BimanualEnv:
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
         """Hold `action` for one control step; returns (obs, reward, done, info)."""
-        act = check_action(action)
-        m, d = self.model, self.data
-        clipped_workspace = 0
-        clipped_hand = 0
-        for side in SIDES:
-            pos = act[_POS_SLICES[side]]
-            pos_c = np.clip(pos, WORKSPACE_LO_M, WORKSPACE_HI_M)
-            clipped_workspace += int(np.count_nonzero(pos_c != pos))
-            quat = act[_QUAT_SLICES[side]] / np.linalg.norm(act[_QUAT_SLICES[side]])
-            d.ctrl[self._arm_act[side]] = self._ik[side].solve(d, pos_c, quat)
-            q_hand = hand.to_sim(act[_HAND_SLICES[side]], self.hand_convention)
-            q_hand_c = np.clip(q_hand, self._hand_lo[side], self._hand_hi[side])
-            clipped_hand += int(np.count_nonzero(q_hand_c != q_hand))
-            d.ctrl[self._hand_act[side]] = q_hand_c
+        act, quat_norms = _checked_action(action)
+        m, d, ctrl = self.model, self.data, self._ctrl
+        # Both sides at once where each value is computed alone (clipping, the hands' units).
+        pos = act[_BOTH_POS]
+        pos_c = clip(pos, _BOTH_WORKSPACE_LO_M, _BOTH_WORKSPACE_HI_M)
+        clipped_workspace = int(np.count_nonzero(pos_c != pos))
+        quats = [act[sl] / norm for sl, norm in zip(_QUATS, quat_norms, strict=True)]
+        targets = self._arms_ik.solve(pos_c.reshape(2, 3), quats)
+        for side, target in zip(SIDES, targets, strict=True):
+            ctrl[self._arm_ctrl[side]] = target
+        q_hand = hand.to_sim(act[_BOTH_HANDS], self.hand_convention)
+        q_hand_c = clip(q_hand, self._hands_lo, self._hands_hi)
+        clipped_hand = int(np.count_nonzero(q_hand_c != q_hand))
+        ctrl[self._hands_act] = q_hand_c
         mujoco.mj_step(m, d, nstep=SUBSTEPS)
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.isfinite(d.qpos).all():
+        if d.warning[_BADQACC].number > 0 or not _all_finite(self._qpos):
             raise SimulationError(
                 f"physics diverged at control step {self._n_steps} (t = {d.time:.3f} s)"
             )
@@ -288,14 +308,10 @@ class BimanualEnv:
         d = self.data
         eef_pos = np.empty(6)
         eef_quat = np.empty(8)
-        eef_hand = np.empty(2 * HAND_DOF)
         for k, side in enumerate(SIDES):
-            pos, quat = self._ik[side].site_pose(d)
-            eef_pos[3 * k : 3 * k + 3] = pos
-            eef_quat[4 * k : 4 * k + 4] = quat
-            eef_hand[HAND_DOF * k : HAND_DOF * (k + 1)] = hand.from_sim(
-                d.qpos[self._hand_qpos_adr[side]], self.hand_convention
-            )
+            pos_sl, quat_sl = _EEF_SLICES[k]
+            self._ik[side].site_pose_into(d, eef_pos[pos_sl], eef_quat[quat_sl])
+        eef_hand = self._hand_values()
         obs = {OBS_EEF_POS: eef_pos, OBS_EEF_QUAT: eef_quat, OBS_EEF_HAND: eef_hand}
         obs.update(self.task.object_obs(d))
         for cam in self.camera_names:
@@ -362,15 +378,17 @@ class BimanualEnv:
 
     def hold_action(self) -> np.ndarray:
         """The action that holds the present palm poses and hand joint angles."""
-        obs_pos = np.empty(ACTION_DIM)
+        action = np.empty(ACTION_DIM)
         for side in SIDES:
-            pos, quat = self._ik[side].site_pose(self.data)
-            obs_pos[_POS_SLICES[side]] = pos
-            obs_pos[_QUAT_SLICES[side]] = quat
-            obs_pos[_HAND_SLICES[side]] = hand.from_sim(
-                self.data.qpos[self._hand_qpos_adr[side]], self.hand_convention
+            self._ik[side].site_pose_into(
+                self.data, action[_POS_SLICES[side]], action[_QUAT_SLICES[side]]
             )
-        return obs_pos
+        action[_BOTH_HANDS] = self._hand_values()
+        return action
+
+    def _hand_values(self) -> np.ndarray:
+        """Both hands' joint angles in `hand_convention`, right then left (a new array)."""
+        return hand.from_sim(self._qpos[self._hands_qpos_adr], self.hand_convention)
 
     @property
     def control_dt_s(self) -> float:
@@ -398,6 +416,11 @@ def _compiled(
 
 def check_action(action: Any) -> np.ndarray:
     """The action as a float64 (46,) array, or an ActionError that says what is wrong."""
+    return _checked_action(action)[0]
+
+
+def _checked_action(action: Any) -> tuple[np.ndarray, tuple[float, float]]:
+    """`check_action`'s array and the norms of its right and left quaternions."""
     try:
         act = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -408,15 +431,24 @@ def check_action(action: Any) -> np.ndarray:
         raise ActionError(
             f"action must have shape ({ACTION_DIM},) (the DexCap bimanual layout), got {act.shape}"
         )
-    if not np.isfinite(act).all():
+    if not _all_finite(act):
         bad = [
             f"{name} [{sl.start}:{sl.stop}]"
             for name, sl in ACTION_SLICES.items()
             if not np.isfinite(act[sl]).all()
         ]
         raise ActionError(f"action holds NaN or infinity in {', '.join(bad)}")
-    for name in ("right_quat", "left_quat"):
-        if np.linalg.norm(act[ACTION_SLICES[name]]) < 1e-8:
-            sl = ACTION_SLICES[name]
+    norms = []
+    for name, sl in (("right_quat", RIGHT_QUAT_SLICE), ("left_quat", LEFT_QUAT_SLICE)):
+        quat = act[sl]
+        norm = math.sqrt(quat.dot(quat))  # `np.linalg.norm(quat)`, bit for bit
+        if norm < 1e-8:
             raise ActionError(f"action {name} [{sl.start}:{sl.stop}] is a zero quaternion")
-    return act
+        norms.append(norm)
+    return act, (norms[0], norms[1])
+
+
+def _all_finite(x: np.ndarray) -> bool:
+    """`np.isfinite(x).all()`, in one BLAS call where it holds: a NaN or an infinity makes
+    the sum of squares non-finite (which it also is, rarely, for values past 1e154)."""
+    return math.isfinite(x.dot(x)) or bool(np.isfinite(x).all())
