@@ -45,19 +45,16 @@ from dexdash.sim.tasks import make_task
 WORKSPACE_LO_M = np.array([0.05, -0.8, workcell.TABLE_TOP_Z_M + 0.0])
 WORKSPACE_HI_M = np.array([1.0, 0.8, workcell.TABLE_TOP_Z_M + 0.85])
 
-_POS_SLICES = {"right": RIGHT_POS_SLICE, "left": LEFT_POS_SLICE}
-_QUAT_SLICES = {"right": RIGHT_QUAT_SLICE, "left": LEFT_QUAT_SLICE}
-_HAND_SLICES = {"right": RIGHT_HAND_SLICE, "left": LEFT_HAND_SLICE}
-# The action's palm positions and hand targets of both sides, each one run of the layout.
+# Both sides' palm positions, quaternions and hand targets: each one run of the action.
 _BOTH_POS = slice(RIGHT_POS_SLICE.start, LEFT_POS_SLICE.stop)
+_BOTH_QUATS = slice(RIGHT_QUAT_SLICE.start, LEFT_QUAT_SLICE.stop)
 _BOTH_HANDS = slice(RIGHT_HAND_SLICE.start, LEFT_HAND_SLICE.stop)
 assert SIDES == ("right", "left") and RIGHT_POS_SLICE.stop == LEFT_POS_SLICE.start
+assert RIGHT_QUAT_SLICE.stop == LEFT_QUAT_SLICE.start
 assert RIGHT_HAND_SLICE.stop == LEFT_HAND_SLICE.start
+_QUATS = (RIGHT_QUAT_SLICE, LEFT_QUAT_SLICE)
 _BOTH_WORKSPACE_LO_M = np.tile(WORKSPACE_LO_M, 2)
 _BOTH_WORKSPACE_HI_M = np.tile(WORKSPACE_HI_M, 2)
-# Where each side's palm pose lies in the eef_pos (6,) and eef_quat (8,) observations.
-_EEF_SLICES = tuple((slice(3 * k, 3 * k + 3), slice(4 * k, 4 * k + 4)) for k in range(2))
-_QUATS = (RIGHT_QUAT_SLICE, LEFT_QUAT_SLICE)
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 # Everything the next step depends on: time, qpos, qvel, act, the solver's warm start, the
 # mocap poses (task fixtures) and the held controls. Enough for bit-identical replay.
@@ -189,12 +186,12 @@ class BimanualEnv:
         self._palm_site = {side: model.site(f"{side}_palm").id for side in SIDES}
         self._state_size = mujoco.mj_stateSize(model, STATE_SPEC)
         # What a step reads and writes, looked up once: both sides' hand actuators, limits
-        # and joints in the action's order, each arm's actuators, views of `data`'s arrays.
+        # and joints in the action's order, both arms' actuators and IK, views of `data`'s arrays.
         self._hands_act = as_slice(np.concatenate([self._hand_act[s] for s in SIDES]))
         self._hands_lo = np.concatenate([self._hand_lo[s] for s in SIDES])
         self._hands_hi = np.concatenate([self._hand_hi[s] for s in SIDES])
         self._hands_qpos_adr = np.concatenate([self._hand_qpos_adr[s] for s in SIDES])
-        self._arm_ctrl = {side: as_slice(self._arm_act[side]) for side in SIDES}
+        self._arms_act = as_slice(np.concatenate([self._arm_act[s] for s in SIDES]))
         self._arms_ik = StackedIK([self._ik[side] for side in SIDES], [self.data] * len(SIDES))
         self._ctrl, self._qpos = self.data.ctrl, self.data.qpos
 
@@ -272,8 +269,7 @@ class BimanualEnv:
         clipped_workspace = int(np.count_nonzero(pos_c != pos))
         quats = [act[sl] / norm for sl, norm in zip(_QUATS, quat_norms, strict=True)]
         targets = self._arms_ik.solve(pos_c.reshape(2, 3), quats)
-        for side, target in zip(SIDES, targets, strict=True):
-            ctrl[self._arm_ctrl[side]] = target
+        ctrl[self._arms_act] = targets.reshape(-1)
         q_hand = hand.to_sim(act[_BOTH_HANDS], self.hand_convention)
         q_hand_c = clip(q_hand, self._hands_lo, self._hands_hi)
         clipped_hand = int(np.count_nonzero(q_hand_c != q_hand))
@@ -308,9 +304,7 @@ class BimanualEnv:
         d = self.data
         eef_pos = np.empty(6)
         eef_quat = np.empty(8)
-        for k, side in enumerate(SIDES):
-            pos_sl, quat_sl = _EEF_SLICES[k]
-            self._ik[side].site_pose_into(d, eef_pos[pos_sl], eef_quat[quat_sl])
+        self._arms_ik.site_poses_into(eef_pos.reshape(2, 3), eef_quat.reshape(2, 4))
         eef_hand = self._hand_values()
         obs = {OBS_EEF_POS: eef_pos, OBS_EEF_QUAT: eef_quat, OBS_EEF_HAND: eef_hand}
         obs.update(self.task.object_obs(d))
@@ -379,10 +373,8 @@ class BimanualEnv:
     def hold_action(self) -> np.ndarray:
         """The action that holds the present palm poses and hand joint angles."""
         action = np.empty(ACTION_DIM)
-        for side in SIDES:
-            self._ik[side].site_pose_into(
-                self.data, action[_POS_SLICES[side]], action[_QUAT_SLICES[side]]
-            )
+        poses = action[_BOTH_POS].reshape(2, 3), action[_BOTH_QUATS].reshape(2, 4)
+        self._arms_ik.site_poses_into(*poses)
         action[_BOTH_HANDS] = self._hand_values()
         return action
 

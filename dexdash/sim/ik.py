@@ -54,15 +54,8 @@ class DifferentialIK:
     def site_pose(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """The site's world position and wxyz quaternion (w >= 0) from `data`'s kinematics."""
         pos, quat = np.empty(3), np.empty(4)
-        self.site_pose_into(data, pos, quat)
+        _pose_into(data.site_xpos[self.site_id], data.site_xmat[self.site_id], pos, quat)
         return pos, quat
-
-    def site_pose_into(self, data: mujoco.MjData, pos: np.ndarray, quat: np.ndarray) -> None:
-        """`site_pose`, written into `pos` (3,) and `quat` (4,), contiguous float64 arrays."""
-        pos[:] = data.site_xpos[self.site_id]
-        mujoco.mju_mat2Quat(quat, data.site_xmat[self.site_id])
-        if quat[0] < 0:
-            np.negative(quat, out=quat)
 
     def solve(
         self, data: mujoco.MjData, target_pos: np.ndarray, target_quat: np.ndarray
@@ -155,6 +148,12 @@ class StackedIK:
         self._err_col, self._to_home_col = self._err[:, :, None], self._to_home[:, :, None]
         self._dq_col, self._null_dq_col = self._dq[:, :, None], self._null_dq[:, :, None]
 
+    def site_poses_into(self, pos: np.ndarray, quat: np.ndarray) -> None:
+        """Each arm's `DifferentialIK.site_pose`, into row k of `pos` (k, 3) and `quat`
+        (k, 4)."""
+        for k, stacked in enumerate(self._stacked):
+            _pose_into(stacked.site_xpos, stacked.site_xmat, pos[k], quat[k])
+
     def solve(
         self,
         target_pos: np.ndarray | Sequence[np.ndarray],
@@ -206,6 +205,14 @@ class StackedIK:
         # clip(q + dq, q_lo, q_hi)
         target = np.add(q, dq, out=self._target)
         return clip(target, self._q_lo, self._q_hi, out=target)
+
+
+def _pose_into(xpos: np.ndarray, xmat: np.ndarray, pos: np.ndarray, quat: np.ndarray) -> None:
+    """A frame's position and wxyz quaternion (w >= 0) into `pos` and `quat` (contiguous)."""
+    pos[:] = xpos
+    mujoco.mju_mat2Quat(quat, xmat)
+    if quat[0] < 0:
+        np.negative(quat, out=quat)
 
 
 def as_slice(indices: np.ndarray) -> slice | np.ndarray:
