@@ -5,6 +5,7 @@ episode per seed, its cameras."""
 from __future__ import annotations
 
 import mujoco
+import numpy as np
 import pytest
 
 from dexdash.env import make_env
@@ -79,3 +80,13 @@ def test_a_seed_gives_one_scene_and_one_expert_episode():
 
 def test_the_cameras_and_the_point_cloud_see_the_can():
     assert_cameras_see_the_object("handover")
+
+
+def test_can_contacts_are_those_of_the_contact_list(episode):
+    env, states = episode
+    for state in states[::10]:
+        task, data = at(env, state)
+        got = task.can_contacts(data)  # runs the collision pass on the restored state
+        pairs = np.column_stack([data.contact.geom1, data.contact.geom2])[: data.ncon]
+        touching = pairs[(pairs == task._can_geom).any(axis=1)]
+        assert got == frozenset(touching[touching != task._can_geom].tolist())

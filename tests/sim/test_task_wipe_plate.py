@@ -114,3 +114,32 @@ def test_the_seed_picks_the_scene():
     np.testing.assert_array_equal(scene(4), scene(4))
     assert not np.array_equal(scene(4), scene(5))
     assert scene(4)[-1] == 0.0
+
+
+def test_touching_reads_the_contacts_as_a_loop_over_them_does():
+    """`_touching` against the plain loop over `data.contact`, over an expert episode that
+    holds the plate up and wipes it."""
+
+    def loop(task: WipePlate, data: mujoco.MjData, geoms: np.ndarray) -> bool:
+        for c in data.contact[: data.ncon]:
+            pair = (int(c.geom1), int(c.geom2))
+            if task._plate_geom in pair and (pair[0] in geoms or pair[1] in geoms):
+                return True
+        return False
+
+    env = BimanualEnv("wipe_plate", seed=1)
+    task = env.task
+    assert isinstance(task, WipePlate)
+    expert = make_expert(env)
+    obs = env.reset()
+    expert.start_episode()
+    seen = set()
+    for step in range(HELD_STEP + 40):
+        obs, _, _, _ = env.step(expert(obs))
+        for name, geoms in (("held", task._left_geoms), ("wiped", task._sponge_geoms)):
+            touching = task._touching(env.data, geoms)
+            assert touching == loop(task, env.data, geoms), f"{name} at step {step}"
+            if touching:
+                seen.add(name)
+    assert seen == {"held", "wiped"}
+    env.close()

@@ -77,7 +77,7 @@ class Handover(Task):
         it was when it was recorded. The next step computes its contacts afresh.
         """
         mujoco.mj_collision(self._model, data)
-        pairs = np.column_stack([data.contact.geom1, data.contact.geom2])[: data.ncon]
+        pairs = data.contact.geom[: data.ncon]  # (ncon, 2): each contact's geoms
         touching = pairs[(pairs == self._can_geom).any(axis=1)]
         return frozenset(touching[touching != self._can_geom].tolist())
 

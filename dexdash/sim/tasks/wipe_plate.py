@@ -134,9 +134,8 @@ class WipePlate(Task):
         self._rack = int(model.body("rack").mocapid[0])
         # The left arm's and hand's geoms: what may hold the plate.
         left = [b for b in range(model.nbody) if model.body(b).name.startswith("left_")]
-        self._left_geoms = frozenset(
-            int(g) for g in np.flatnonzero(np.isin(model.geom_bodyid, left))
-        )
+        self._left_geoms = np.flatnonzero(np.isin(model.geom_bodyid, left))
+        self._sponge_geoms = np.array([self._sponge_geom])
 
     def sample(self, rng: np.random.Generator, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         x, y, yaw = self.plate_region.draw(rng)
@@ -155,16 +154,14 @@ class WipePlate(Task):
         """The fraction of the marked cells wiped so far."""
         return float(np.mean(data.userdata))
 
-    def _touching(self, data: mujoco.MjData, geoms: frozenset[int]) -> bool:
-        """Whether the plate touches one of `geoms`."""
-        for c in data.contact[: data.ncon]:
-            pair = (int(c.geom1), int(c.geom2))
-            if self._plate_geom in pair and (pair[0] in geoms or pair[1] in geoms):
-                return True
-        return False
+    def _touching(self, data: mujoco.MjData, geoms: np.ndarray) -> bool:
+        """Whether the plate touches one of `geoms` (ids, none of them the plate's)."""
+        pairs = data.contact.geom[: data.ncon]  # (ncon, 2): each contact's geoms
+        with_plate = (pairs == self._plate_geom).any(axis=1)
+        return bool((with_plate & np.isin(pairs, geoms).any(axis=1)).any())
 
     def after_step(self, data: mujoco.MjData) -> None:
-        if not self._touching(data, frozenset((self._sponge_geom,))):
+        if not self._touching(data, self._sponge_geoms):
             return
         rot = data.xmat[self._plate_body].reshape(3, 3)
         local = rot.T @ (data.xpos[self._sponge_body] - data.xpos[self._plate_body])
