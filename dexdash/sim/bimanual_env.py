@@ -186,7 +186,8 @@ class BimanualEnv:
         self._palm_site = {side: model.site(f"{side}_palm").id for side in SIDES}
         self._state_size = mujoco.mj_stateSize(model, STATE_SPEC)
         # What a step reads and writes, looked up once: both sides' hand actuators, limits
-        # and joints in the action's order, both arms' actuators and IK, views of `data`'s arrays.
+        # and joints in the action's order, both arms' actuators and their IK, solved as
+        # one stack, and views of `data`'s arrays.
         self._hands_act = as_slice(np.concatenate([self._hand_act[s] for s in SIDES]))
         self._hands_lo = np.concatenate([self._hand_lo[s] for s in SIDES])
         self._hands_hi = np.concatenate([self._hand_hi[s] for s in SIDES])
