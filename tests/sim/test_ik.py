@@ -118,3 +118,21 @@ def test_as_slice_makes_a_slice_of_a_run_only():
     assert as_slice(np.array([3, 4, 5])) == slice(3, 6)
     kept = np.array([8, 7, 9])
     assert as_slice(kept) is kept
+
+
+def test_arms_of_several_envs_stack_as_each_env_alone():
+    envs = [BimanualEnv("lift_box", seed=seed) for seed in (1, 2, 3)]
+    rng = np.random.default_rng(2)
+    targets = [_random_poses(env, rng) for env in envs]
+    alone = [
+        StackedIK([env._ik[side] for side in SIDES], [env.data] * 2)
+        .solve([p for p, _ in t], [q for _, q in t])
+        .copy()
+        for env, t in zip(envs, targets, strict=True)
+    ]
+    stacked = StackedIK(
+        [env._ik[side] for env in envs for side in SIDES],
+        [env.data for env in envs for _ in SIDES],
+    )
+    got = stacked.solve([p for t in targets for p, _ in t], [q for t in targets for _, q in t])
+    assert got.tobytes() == np.concatenate(alone).tobytes()
