@@ -195,6 +195,7 @@ class BimanualEnv:
         self._arms_act = as_slice(np.concatenate([self._arm_act[s] for s in SIDES]))
         self._arms_ik = StackedIK([self._ik[side] for side in SIDES], [self.data] * len(SIDES))
         self._ctrl, self._qpos = self.data.ctrl, self.data.qpos
+        self._warnings = self.data.warning.number  # each warning's count
 
     # -- robomimic env contract -----------------------------------------------------------
 
@@ -276,7 +277,7 @@ class BimanualEnv:
         clipped_hand = int(np.count_nonzero(q_hand_c != q_hand))
         ctrl[self._hands_act] = q_hand_c
         mujoco.mj_step(m, d, nstep=SUBSTEPS)
-        if d.warning[_BADQACC].number > 0 or not _all_finite(self._qpos):
+        if self._warnings[_BADQACC] > 0 or not np.isfinite(self._qpos).all():
             raise SimulationError(
                 f"physics diverged at control step {self._n_steps} (t = {d.time:.3f} s)"
             )
@@ -424,7 +425,7 @@ def _checked_action(action: Any) -> tuple[np.ndarray, tuple[float, float]]:
         raise ActionError(
             f"action must have shape ({ACTION_DIM},) (the DexCap bimanual layout), got {act.shape}"
         )
-    if not _all_finite(act):
+    if not np.isfinite(act).all():
         bad = [
             f"{name} [{sl.start}:{sl.stop}]"
             for name, sl in ACTION_SLICES.items()
@@ -439,9 +440,3 @@ def _checked_action(action: Any) -> tuple[np.ndarray, tuple[float, float]]:
             raise ActionError(f"action {name} [{sl.start}:{sl.stop}] is a zero quaternion")
         norms.append(norm)
     return act, (norms[0], norms[1])
-
-
-def _all_finite(x: np.ndarray) -> bool:
-    """`np.isfinite(x).all()`, in one BLAS call where it holds: a NaN or an infinity makes
-    the sum of squares non-finite (which it also is, rarely, for values past 1e154)."""
-    return math.isfinite(x.dot(x)) or bool(np.isfinite(x).all())

@@ -17,7 +17,7 @@ from dexdash.contract import (
     RIGHT_QUAT_SLICE,
 )
 from dexdash.env import make_env, make_env_from_args
-from dexdash.errors import ActionError, UnknownNameError
+from dexdash.errors import ActionError, SimulationError, UnknownNameError
 from dexdash.sim.rotations import mat_to_quat
 from dexdash.sim.tasks import make_expert, task_names
 from dexdash.sim.workcell import TABLE_TOP_Z_M
@@ -215,6 +215,21 @@ def test_bad_action_leaves_the_state_untouched(env):
     with pytest.raises(ActionError):
         env.step(np.full(ACTION_DIM, np.nan))
     np.testing.assert_array_equal(env.get_state()["states"], before)
+
+
+def test_huge_finite_action_is_clipped_not_refused(env):
+    action = env.hold_action()
+    action[0] = 1e200  # its square overflows: finite all the same
+    _, _, _, info = env.step(action)
+    assert info["clipped_workspace"] >= 1
+
+
+def test_diverged_physics_is_a_simulation_error():
+    env = make_env("lift_box", seed=0)
+    env.model.opt.gravity[2] = -1e12  # accelerations past MuJoCo's bound
+    with pytest.raises(SimulationError, match="physics diverged at control step 0"):
+        env.step(env.hold_action())
+    env.close()
 
 
 def test_unknown_task_lists_the_valid_ones():
