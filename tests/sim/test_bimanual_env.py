@@ -224,7 +224,8 @@ def test_huge_finite_action_is_clipped_not_refused(env):
     assert info["clipped_workspace"] >= 1
 
 
-def test_diverged_physics_is_a_simulation_error():
+def test_diverged_physics_is_a_simulation_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to MUJOCO_LOG.TXT here
     env = make_env("lift_box", seed=0)
     env.model.opt.gravity[2] = -1e12  # accelerations past MuJoCo's bound
     with pytest.raises(SimulationError, match="physics diverged at control step 0"):
