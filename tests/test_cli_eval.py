@@ -138,6 +138,62 @@ def test_eval_prints_the_averaged_stats_and_writes_files(capsys, tmp_path):
         assert sorted(f["data"]) == ["demo_0", "demo_1"]
 
 
+# What a simulated evaluation of a checkpoint has no use for: the server's stack, the
+# viewer, the video and table writers, diffusers (dexdash has its own sampler), trackers,
+# h5py (without --dataset_path) and the modules of the other commands.
+NOT_IMPORTED_BY_EVAL = (
+    "fastapi",
+    "starlette",
+    "uvicorn",
+    "httpx",
+    "requests",
+    "websockets",
+    "ray",
+    "viser",
+    "imageio",
+    "av",
+    "cv2",
+    "diffusers",
+    "scipy",
+    "pyarrow",
+    "pandas",
+    "matplotlib",
+    "huggingface_hub",
+    "wandb",
+    "mlflow",
+    "h5py",
+    "dexdash.api",
+    "dexdash.jobs",
+    "dexdash.viz",
+    "dexdash.serving",
+    "dexdash.report",
+    "dexdash.robot",
+    "dexdash.server_client",
+    "dexdash.policy.train",
+    "dexdash.cli.data_cmd",
+    "dexdash.cli.export_cmd",
+    "dexdash.cli.report_cmd",
+    "dexdash.cli.robot_cmd",
+    "dexdash.cli.serve_policy_cmd",
+)
+
+
+def test_an_eval_imports_only_what_its_run_needs():
+    from tests.helpers.fresh import printed_by_fresh_python
+
+    code = (
+        "import sys; from dexdash.cli import main; "
+        "code = main(['eval', '--agent', 'demo', '--n_rollouts', '1', '--horizon', '2', "
+        "'--seed', '0', '--no_progress']); "
+        f"print('exit', code, 'torch', 'torch' in sys.modules, 'also:', "
+        f"*(m for m in {NOT_IMPORTED_BY_EVAL!r} if m in sys.modules))"
+    )
+    printed = printed_by_fresh_python(code)
+    ran = printed[len(printed) - printed[::-1].index("exit") - 1 :]  # after the stats JSON
+    assert ran[:5] == ["exit", "0", "torch", "True", "also:"]
+    assert ran[5:] == []
+
+
 def test_early_stop_ends_the_run_once_decided(capsys):
     code, out, err = run_main(
         capsys, *SIM, "--n_rollouts", "30", "--seed", "1", "--early_stop", '{"target": 0.5}'

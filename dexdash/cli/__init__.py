@@ -13,16 +13,12 @@ A command's module adds its flags and runs it; a new command is a module and an 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
-from dexdash.cli.data_cmd import add_collect_arguments, add_train_arguments, run_collect, run_train
-from dexdash.cli.eval_cmd import add_eval_arguments, add_label_arguments, run_eval, run_label
-from dexdash.cli.export_cmd import add_export_arguments, run_export
-from dexdash.cli.report_cmd import add_report_arguments, run_report
-from dexdash.cli.robot_cmd import add_robot_agent_arguments, run_robot_agent
-from dexdash.cli.serve_policy_cmd import add_serve_policy_arguments, run_serve_policy
 from dexdash.errors import DexdashError
 
 __all__ = ["COMMANDS", "Command", "build_parser", "main"]
@@ -31,25 +27,24 @@ __all__ = ["COMMANDS", "Command", "build_parser", "main"]
 @dataclass(frozen=True)
 class Command:
     """A subcommand: its name, the line `dexdash --help` shows for it, the description its
-    own `--help` starts with, what adds its flags and what runs it (the exit code)."""
+    own `--help` starts with, and the module with its `add_<name>_arguments(parser)` and
+    `run_<name>(args)` (the exit code; `<name>` with `_` for `-`). The module is imported
+    when the command's flags are added, so a run imports its own command's module alone."""
 
     name: str
     help: str
     description: str
-    add_arguments: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
+    module: str
 
+    def _function(self, template: str) -> Callable[..., Any]:
+        module = importlib.import_module(self.module)
+        return getattr(module, template.format(self.name.replace("-", "_")))
 
-def _add_serve_arguments(parser: argparse.ArgumentParser) -> None:
-    from dexdash.api.serve import add_serve_arguments  # the server's modules load when used
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        self._function("add_{}_arguments")(parser)
 
-    add_serve_arguments(parser)
-
-
-def _run_serve(args: argparse.Namespace) -> int:
-    from dexdash.api.serve import run_serve
-
-    return run_serve(args)
+    def run(self, args: argparse.Namespace) -> int:
+        return self._function("run_{}")(args)
 
 
 COMMANDS = (
@@ -59,8 +54,7 @@ COMMANDS = (
         description="Roll out a trained agent and write robomimic's outputs (video, HDF5 "
         "rollouts, JSON stats). Takes run_trained_agent.py's flags, DexCap's additions "
         "and dexdash's own; the averaged stats print as JSON at the end.",
-        add_arguments=add_eval_arguments,
-        run=run_eval,
+        module="dexdash.cli.eval_cmd",
     ),
     Command(
         "report",
@@ -69,8 +63,7 @@ COMMANDS = (
         "poster frames; no request leaves it) with a run's settings, success rate and "
         "interval, the dashboard's plots and a row per episode: from the stats JSON of "
         "`dexdash eval --json_path`, or a server's job or sweep.",
-        add_arguments=add_report_arguments,
-        run=run_report,
+        module="dexdash.cli.report_cmd",
     ),
     Command(
         "label",
@@ -78,8 +71,7 @@ COMMANDS = (
         description="Answer the pending 'success? (y/n)' prompt of a real-robot job on a "
         "dexdash server, or with --episode correct the label of a finished episode (the "
         "server keeps every label with who gave it and when).",
-        add_arguments=add_label_arguments,
-        run=run_label,
+        module="dexdash.cli.eval_cmd",
     ),
     Command(
         "robot-agent",
@@ -87,8 +79,7 @@ COMMANDS = (
         description="Run beside the robot and own its hardware: serves `dexdash eval --robot "
         "HOST:PORT` and real-robot jobs, enforcing workspace, speed and hand limits, the "
         "control rate, action deadlines, the e-stop and the controller's heartbeat.",
-        add_arguments=add_robot_agent_arguments,
-        run=run_robot_agent,
+        module="dexdash.cli.robot_cmd",
     ),
     Command(
         "serve-policy",
@@ -97,22 +88,19 @@ COMMANDS = (
         "over openpi's websocket protocol: `dexdash eval --agent ws://HOST:PORT` and openpi "
         "clients evaluate it. Requests of many clients that arrive together are answered "
         "by one forward.",
-        add_arguments=add_serve_policy_arguments,
-        run=run_serve_policy,
+        module="dexdash.cli.serve_policy_cmd",
     ),
     Command(
         "collect",
         help="record scripted expert demos into a robomimic HDF5 file",
         description="Record scripted expert demos into a robomimic HDF5 file.",
-        add_arguments=add_collect_arguments,
-        run=run_collect,
+        module="dexdash.cli.data_cmd",
     ),
     Command(
         "train",
         help="train a policy on a robomimic HDF5 dataset",
         description="Train a policy on a robomimic HDF5 dataset and write checkpoints.",
-        add_arguments=add_train_arguments,
-        run=run_train,
+        module="dexdash.cli.data_cmd",
     ),
     Command(
         "export",
@@ -120,16 +108,14 @@ COMMANDS = (
         description="Export the demos of robomimic HDF5 files (collect's output, an eval's "
         "--dataset_path, a job's episode files) or of a job on a server as a LeRobotDataset "
         "(format v3.0), which LeRobot's own LeRobotDataset reads and trains on.",
-        add_arguments=add_export_arguments,
-        run=run_export,
+        module="dexdash.cli.export_cmd",
     ),
     Command(
         "serve",
         help="run the evaluation server (JSON API, worker pool)",
         description="Run the evaluation server: a JSON API over a queue of rollout jobs "
         "and a pool of worker processes.",
-        add_arguments=_add_serve_arguments,
-        run=_run_serve,
+        module="dexdash.api.serve",
     ),
 )
 

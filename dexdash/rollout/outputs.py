@@ -7,13 +7,15 @@ import json
 import traceback
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dexdash.io.durable import write_text_durably
-from dexdash.io.hdf5 import DatasetWriter
 from dexdash.io.video import VideoWriter
 from dexdash.rollout.planned import EpisodeOutcome
 from dexdash.spec import EvalSpec
+
+if TYPE_CHECKING:
+    from dexdash.io.hdf5 import DatasetWriter
 
 __all__ = ["EvalOutputs", "write_json", "write_traceback"]
 
@@ -53,6 +55,8 @@ class EvalOutputs:
         self._streamed_video = n_workers == 1 and batch_size == 1
         try:
             if spec.dataset_path is not None:
+                from dexdash.io.hdf5 import DatasetWriter  # h5py, for a run that writes one
+
                 # As run_trained_agent.py does, an existing rollout file is replaced.
                 self._dataset = DatasetWriter(spec.dataset_path, env_args=env_args, overwrite=True)
             if spec.video_path is not None:

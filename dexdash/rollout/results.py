@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from dexdash.contract import ACTION_DIM
-from dexdash.io.hdf5 import EpisodeData
+from dexdash.io.episode_data import EpisodeData
 
 if TYPE_CHECKING:
     from dexdash.env import Env, Observation

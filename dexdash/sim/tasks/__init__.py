@@ -73,7 +73,10 @@ def task_names() -> tuple[str, ...]:
 
 def task_type(name: str) -> type[Task]:
     """The task class called `name` (an UnknownNameError listing the tasks otherwise)."""
-    types = task_types()
+    return _task_type(name, task_types())
+
+
+def _task_type(name: str, types: Mapping[str, type[Task]]) -> type[Task]:
     if name not in types:
         raise UnknownNameError("task", name, types)
     return types[name]
@@ -81,8 +84,9 @@ def task_type(name: str) -> type[Task]:
 
 def make_task(name: str, *, objects: str = "train") -> Task:
     """A new task `name`, with its default parameters and the object set `objects`."""
-    check_objects(name, objects)
-    cls = task_type(name)
+    types = task_types()  # listed once: every env a batch builds makes its task here
+    _check_objects(name, objects, types)
+    cls = _task_type(name, types)
     if cls.object_sets:
         return cls(objects=objects)  # type: ignore[call-arg]
     return cls()
@@ -91,12 +95,16 @@ def make_task(name: str, *, objects: str = "train") -> Task:
 def check_objects(name: str, objects: str) -> None:
     """A ValueError unless task `name` has the object set `objects`: one of its
     `object_sets`, or `train` for a task without sets (the error names those with sets)."""
-    cls = task_type(name)
+    _check_objects(name, objects, task_types())
+
+
+def _check_objects(name: str, objects: str, types: Mapping[str, type[Task]]) -> None:
+    cls = _task_type(name, types)
     if cls.object_sets:
         if objects not in cls.object_sets:
             raise UnknownNameError(f"object set of task {name!r}", objects, cls.object_sets)
     elif objects != "train":
-        with_sets = [n for n, c in task_types().items() if c.object_sets]
+        with_sets = [n for n, c in types.items() if c.object_sets]
         raise ValueError(
             f"task {name!r} has one set of objects, so objects must be 'train'; got "
             f"{objects!r} (the tasks with object sets: {', '.join(with_sets) or 'none'})"
