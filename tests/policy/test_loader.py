@@ -217,3 +217,31 @@ def test_cached_name_separates_urls(tmp_path):
     a = cached_path("http://a.example/x/dp.pth", tmp_path)
     b = cached_path("http://b.example/x/dp.pth", tmp_path)
     assert a != b and a.name.endswith("-dp.pth") and b.name.endswith("-dp.pth")
+
+
+@pytest.mark.parametrize("demo", ["demo", "demo_vision"])
+def test_a_diffusion_policy_takes_its_weights_without_initialising_its_network(demo):
+    """Built on the meta device, its network holds what a network built on the CPU holds
+    once the checkpoint's weights are copied in (the same values, dtypes and strides), and
+    no random initialisation was drawn: torch's global generator is untouched."""
+    from dexdash.policy.agents.files import demo_checkpoint_path
+    from dexdash.policy.algos.diffusion_policy.config import checked_network
+    from dexdash.policy.algos.diffusion_policy.policy import build_nets
+    from dexdash.policy.checkpoint.file import load_checkpoint
+    from dexdash.policy.checkpoint.obs_spec import load_weights, obs_spec
+    from dexdash.policy.nn.obs_encoder import vision_encoder
+
+    ckpt = load_checkpoint(demo_checkpoint_path(demo))
+    torch.manual_seed(0)
+    drawn_before = torch.get_rng_state()
+    built = DiffusionPolicy.from_checkpoint(ckpt).nets.state_dict()
+    assert torch.equal(torch.get_rng_state(), drawn_before)
+    spec = obs_spec(ckpt)
+    net = checked_network(ckpt, obs_dim=spec.obs_dim)
+    on_cpu = build_nets(net.sizes, obs_dim=spec.obs_dim, encoder=vision_encoder(spec))
+    load_weights(ckpt, on_cpu, net.weights, net.weights_name)
+    copied = on_cpu.state_dict()
+    assert list(built) == list(copied)
+    for name, tensor in built.items():
+        assert tensor.device.type == "cpu" and tensor.dtype == copied[name].dtype, name
+        assert tensor.stride() == copied[name].stride() and torch.equal(tensor, copied[name])

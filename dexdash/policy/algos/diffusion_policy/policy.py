@@ -163,8 +163,9 @@ class DiffusionPolicy:
         config enables EMA, else the trained ones (what robomimic acts with)."""
         spec = obs_spec(ckpt)
         net = checked_network(ckpt, obs_dim=spec.obs_dim, dp_eval_steps=dp_eval_steps)
-        nets = build_nets(net.sizes, obs_dim=spec.obs_dim, encoder=vision_encoder(spec))
-        load_weights(ckpt, nets, net.weights, net.weights_name)
+        with torch.device("meta"):  # the checkpoint's weights replace any initialisation
+            nets = build_nets(net.sizes, obs_dim=spec.obs_dim, encoder=vision_encoder(spec))
+        load_weights(ckpt, nets, net.weights, net.weights_name, assign=True)
         return cls(nets, net.settings, spec, device=device)
 
     @property
