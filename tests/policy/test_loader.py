@@ -228,7 +228,8 @@ def test_a_diffusion_policy_takes_its_weights_without_initialising_its_network(d
     from dexdash.policy.algos.diffusion_policy.config import checked_network
     from dexdash.policy.algos.diffusion_policy.policy import build_nets
     from dexdash.policy.checkpoint.file import load_checkpoint
-    from dexdash.policy.checkpoint.obs_spec import load_weights, obs_spec
+    from dexdash.policy.checkpoint.obs_spec import obs_spec
+    from dexdash.policy.checkpoint.weights import load_weights
     from dexdash.policy.nn.obs_encoder import vision_encoder
 
     ckpt = load_checkpoint(demo_checkpoint_path(demo))

@@ -44,7 +44,8 @@ from dexdash.policy.algos.step_inputs import (
 )
 from dexdash.policy.base import Observation, check_batch, check_row, check_rows, check_seeds
 from dexdash.policy.checkpoint.file import Checkpoint
-from dexdash.policy.checkpoint.obs_spec import ObsSpec, load_weights, obs_spec
+from dexdash.policy.checkpoint.obs_spec import ObsSpec, obs_spec
+from dexdash.policy.checkpoint.weights import load_weights
 from dexdash.policy.device import resolve_device
 from dexdash.policy.nn.obs_encoder import vision_encoder
 
