@@ -14,8 +14,8 @@ from dexdash.sim.bimanual_env import BimanualEnv
 from dexdash.sim.options import SimEnvOptions
 
 
-@pytest.mark.parametrize("env_class", [BimanualEnv, RealBimanualEnv])
-def test_the_options_are_the_env_kwargs_with_their_defaults(env_class):
+def test_the_sim_options_are_the_env_kwargs_with_their_defaults():
+    env_class = BimanualEnv
     parameters = {
         name: p.default
         for name, p in inspect.signature(env_class).parameters.items()
@@ -26,6 +26,17 @@ def test_the_options_are_the_env_kwargs_with_their_defaults(env_class):
     for name, field in fields.items():
         if parameters[name] is not inspect.Parameter.empty:
             assert field.default == parameters[name], name
+
+
+def test_the_robot_env_takes_its_options_as_kwargs_and_checks_them_by_them():
+    parameters = inspect.signature(RealBimanualEnv).parameters
+    assert list(parameters) == ["robot", "task", "kwargs"]
+    assert parameters["kwargs"].kind is inspect.Parameter.VAR_KEYWORD
+    assert RealBimanualEnv.options is RealEnvOptions
+    with pytest.raises(ValidationError, match="bogus"):
+        RealBimanualEnv("127.0.0.1:1", bogus=1)
+    with pytest.raises(ValidationError, match="camera_width"):
+        RealBimanualEnv("127.0.0.1:1", camera_width=0)
 
 
 def test_the_robot_env_is_chosen_by_its_address():
