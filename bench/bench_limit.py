@@ -54,7 +54,6 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test helpers (a server)
 
 import machine
 
@@ -131,14 +130,20 @@ def child(out: Path, eval_args: list[str]) -> int:
     import mujoco
 
     import dexdash.io.hdf5 as hdf5
-    import dexdash.rollout.control_step as control_step
     import dexdash.rollout.results as results
     from dexdash.cli import main
     from dexdash.sim.bimanual_env import BimanualEnv
 
     timers = _Timers()
     timers.wrap(mujoco, "mj_step", "physics")
-    timers.wrap(control_step, "ask_policy", "policy")
+    try:
+        import dexdash.rollout.control_step as asking
+
+        timers.wrap(asking, "ask_policy", "policy")
+    except ImportError:  # a checkout before the control step had its own module
+        import dexdash.rollout.episode as asking
+
+        timers.wrap(asking, "_ask", "policy")
     timers.wrap(results.EpisodeRecorder, "record", "recording")
     timers.wrap(results.EpisodeRecorder, "finish", "recording")
     timers.wrap(hdf5.DatasetWriter, "write_episode", "recording")
@@ -240,6 +245,9 @@ def _serve(agent: str, extra: list[str], batch: int, tmp: Path) -> dict[str, flo
 
     from dexdash.api import Settings
     from dexdash.jobs.store import Store
+
+    # The test helpers' server; appended, so that the checkout's own dexdash is the one run.
+    sys.path.append(str(Path(__file__).resolve().parents[1]))
     from tests.helpers.server import start_server
 
     if extra:

@@ -6,7 +6,9 @@ observations. With two lanes, `run_rows` runs 2B envs as two groups of B rows, e
 lockstep batch of its own, and a policy-lane thread runs one group's forward while this
 thread steps the other group (its physics releases the GIL, and so does torch's forward).
 A chunked policy (a diffusion policy) runs its network once a chunk, so each forward
-overlaps the other group's steps of a whole chunk.
+overlaps the other group's steps of a whole chunk. Taken by default for a network on a
+GPU only: on the CPU the forward and the physics compete for the same cores
+(`lanes_for`; `$DEXDASH_LANES` chooses).
 
 Bit for bit the same episodes as one batch of B rows (`tests/rollout/test_lanes.py`):
 
@@ -27,6 +29,7 @@ queued actions here), so a policy takes part only when it says its rows are inde
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
@@ -40,9 +43,10 @@ if TYPE_CHECKING:
     from dexdash.rollout.stepping import StepThreads
     from dexdash.rollout.timing import TimingModel
 
-__all__ = ["LANES", "lanes_for", "run_lanes"]
+__all__ = ["LANES", "LANES_ENV", "lanes_for", "run_lanes"]
 
 LANES = 2  # a forward on the policy lane, the other group's steps on this one
+LANES_ENV = "DEXDASH_LANES"  # 2: lanes wherever they can be; 1: never
 
 
 def lanes_for(
@@ -55,14 +59,25 @@ def lanes_for(
     video: bool = False,
 ) -> int:
     """The lanes to run a batch of `rows` rows in (`run_rows(lanes=...)`; its envs are
-    `rows * lanes`): `LANES` when the policy's rows are independent (its
-    `concurrent_rows`: the diffusion and LeRobot policies) and its forward costs something
-    (not the expert's), the process has two cores or more for it (`sim_threads`), the run
-    has episodes for both groups (`episodes >= LANES * rows`), no timing model (each row
-    asks in its own time there) and no video (frames render on the stepping thread and
-    cost more than the forward); else 1."""
+    `rows * lanes`): `LANES` when they are wanted (`$DEXDASH_LANES`; by default for a
+    policy whose network runs on a GPU) and they can be: the policy's rows are independent
+    (its `concurrent_rows`: the diffusion and LeRobot policies), the process has two cores
+    or more for it (`sim_threads`), the run has episodes for both groups
+    (`episodes >= LANES * rows`), no timing model (each row asks in its own time there)
+    and no video (frames render on the stepping thread); else 1.
+
+    A network on the CPU is not given lanes by default: its forward then competes with
+    the physics for the same cores, and on the 2-core machine of BENCHMARKS.md that made a
+    batch of 16 slower, not faster ("Against the physics limit")."""
+    wanted = os.environ.get(LANES_ENV, "").strip()
+    if wanted not in ("", "1", str(LANES)):
+        raise SpecError(f"${LANES_ENV} must be 1 or {LANES}; got {wanted!r}")
+    device = getattr(policy, "device", None)
+    on_gpu = getattr(device, "type", "cpu") != "cpu"
     if (
-        not getattr(policy, "concurrent_rows", False)
+        wanted == "1"
+        or (not wanted and not on_gpu)
+        or not getattr(policy, "concurrent_rows", False)
         or sim_threads < LANES
         or rows < 1
         or episodes < LANES * rows

@@ -45,6 +45,7 @@ def test_a_pool_stops_handing_out_episodes_and_keeps_those_that_ran():
 @pytest.mark.parametrize("sim_threads", ["1", "2"])
 def test_lockstep_batches_stop_refilling_their_rows(sim_threads, monkeypatch):
     monkeypatch.setenv("DEXDASH_SIM_THREADS", sim_threads)  # "2": in two lanes of 4 rows
+    monkeypatch.setenv("DEXDASH_LANES", "2")
     result = dexdash.evaluate(
         "demo", n_rollouts=64, seed=3, batch_size=4, horizon=120,
         early_stop={"target": 0.2, "level": 0.1}, progress=False,

@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from dexdash.errors import SpecError
 from dexdash.policy.agents.expert import ExpertAgent
 from dexdash.policy.agents.loader import policy_from_checkpoint
 from dexdash.rollout.episode import BatchEpisode, Loop, run_rows
-from dexdash.rollout.lanes import LANES, lanes_for
+from dexdash.rollout.lanes import LANES, LANES_ENV, lanes_for
 from dexdash.rollout.stepping import step_threads
 from dexdash.rollout.timing import TimingModel
 from dexdash.sim import BimanualEnv
@@ -122,15 +124,24 @@ def test_a_cancel_in_one_group_ends_every_episode_and_waits_for_the_forward(demo
         env.close()
 
 
-def test_lanes_are_taken_only_where_they_are_the_same_and_pay(demo):
+def test_lanes_are_taken_where_wanted_and_the_same(demo, monkeypatch):
     base = {"rows": 16, "episodes": 64, "sim_threads": 2}
+    assert lanes_for(demo, **base) == 1  # a CPU network competes with the physics: not by default
+    gpu = SimpleNamespace(concurrent_rows=True, device=SimpleNamespace(type="cuda"))
+    assert lanes_for(gpu, **base) == LANES  # a GPU network's forward is beside the physics
+    monkeypatch.setenv(LANES_ENV, "2")
     assert lanes_for(demo, **base) == LANES
     assert lanes_for(demo, **{**base, "rows": 1, "episodes": 2}) == LANES
-    assert lanes_for(ExpertAgent(), **base) == 1  # its actions cost nothing
+    assert lanes_for(ExpertAgent(), **base) == 1  # its rows share the envs it reads
     assert lanes_for(demo, **{**base, "sim_threads": 1}) == 1  # one core: nothing beside
     assert lanes_for(demo, **{**base, "episodes": 31}) == 1  # not enough for two groups
     assert lanes_for(demo, **base, timing=TimingModel(latency_ms=10.0)) == 1
     assert lanes_for(demo, **base, video=True) == 1
+    monkeypatch.setenv(LANES_ENV, "1")
+    assert lanes_for(gpu, **base) == 1
+    monkeypatch.setenv(LANES_ENV, "3")
+    with pytest.raises(SpecError, match="DEXDASH_LANES must be 1 or 2"):
+        lanes_for(demo, **base)
 
 
 def test_a_policy_whose_rows_are_not_independent_is_refused_two_lanes():
@@ -142,7 +153,7 @@ def test_a_policy_whose_rows_are_not_independent_is_refused_two_lanes():
         env.close()
 
 
-def test_evaluate_takes_two_lanes_with_two_cores_and_gives_the_same_file(tmp_path, monkeypatch):
+def test_evaluate_in_two_lanes_when_asked_gives_the_same_file(tmp_path, monkeypatch):
     import dexdash
     from dexdash.rollout import evaluation
 
@@ -154,6 +165,7 @@ def test_evaluate_takes_two_lanes_with_two_cores_and_gives_the_same_file(tmp_pat
         return taken[-1]
 
     monkeypatch.setattr(evaluation, "plan_lanes", plan_lanes)
+    monkeypatch.setenv(LANES_ENV, "2")
     files = {}
     for threads in ("1", "2"):
         monkeypatch.setenv("DEXDASH_SIM_THREADS", threads)
