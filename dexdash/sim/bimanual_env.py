@@ -38,6 +38,7 @@ from dexdash.sim.constants import PHYSICS_DT_S, SUBSTEPS
 from dexdash.sim.ik import DifferentialIK, StackedIK, as_slice, clip
 from dexdash.sim.options import SimEnvOptions
 from dexdash.sim.perturb import SceneChanges, add_distractors
+from dexdash.sim.stability import instability
 from dexdash.sim.tasks import make_task
 
 # Where a commanded palm position may be, per axis, in the world frame (metres). The table
@@ -55,7 +56,6 @@ assert RIGHT_HAND_SLICE.stop == LEFT_HAND_SLICE.start
 _QUATS = (RIGHT_QUAT_SLICE, LEFT_QUAT_SLICE)
 _BOTH_WORKSPACE_LO_M = np.tile(WORKSPACE_LO_M, 2)
 _BOTH_WORKSPACE_HI_M = np.tile(WORKSPACE_HI_M, 2)
-_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 # Everything the next step depends on: time, qpos, qvel, act, the solver's warm start, the
 # mocap poses (task fixtures) and the held controls. Enough for bit-identical replay.
 STATE_SPEC = (
@@ -276,10 +276,12 @@ class BimanualEnv:
         q_hand_c = clip(q_hand, self._hands_lo, self._hands_hi)
         clipped_hand = int(np.count_nonzero(q_hand_c != q_hand))
         ctrl[self._hands_act] = q_hand_c
+        start_s = d.time  # a diverged step resets it
         mujoco.mj_step(m, d, nstep=SUBSTEPS)
-        if self._warnings[_BADQACC] > 0 or not np.isfinite(self._qpos).all():
+        if (unstable := instability(self._warnings, self._qpos)) is not None:
             raise SimulationError(
-                f"physics diverged at control step {self._n_steps} (t = {d.time:.3f} s)"
+                f"physics diverged at control step {self._n_steps} (from t = {start_s:.3f} s): "
+                f"{unstable}"
             )
         # Fresh kinematics for the observation and the next IK step (no collision pass).
         mujoco.mj_kinematics(m, d)

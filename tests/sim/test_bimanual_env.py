@@ -228,7 +228,26 @@ def test_diverged_physics_is_a_simulation_error(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to MUJOCO_LOG.TXT here
     env = make_env("lift_box", seed=0)
     env.model.opt.gravity[2] = -1e12  # accelerations past MuJoCo's bound
-    with pytest.raises(SimulationError, match="physics diverged at control step 0"):
+    with pytest.raises(
+        SimulationError, match=r"physics diverged at control step 0 .*accelerations \(qacc\)"
+    ):
+        env.step(env.hold_action())
+    env.close()
+
+
+@pytest.mark.parametrize("field", ["qpos", "qvel"])
+def test_a_step_that_mujoco_resets_is_a_simulation_error(tmp_path, monkeypatch, field):
+    """A huge position or velocity makes MuJoCo warn and reset the data to the model's
+    defaults in a substep: the step raises instead of going on from the reset state."""
+    monkeypatch.chdir(tmp_path)
+    env = make_env("lift_box", seed=0)
+    for _ in range(3):
+        env.step(env.hold_action())
+    getattr(env.data, field)[:] = 1e12
+    with pytest.raises(
+        SimulationError,
+        match=rf"physics diverged at control step 3 \(from t = 0\.150 s\): .*\({field}\)",
+    ):
         env.step(env.hold_action())
     env.close()
 
