@@ -267,27 +267,33 @@ class DiffusionPolicy:
         if generators is not None:
             step_generator = generators[0] if len(generators) == 1 else list(generators)
         denoise = self._denoiser(sample, self.scheduler.timesteps[0], obs_cond)
-        for t in self.scheduler.timesteps:
-            noise_pred = denoise(sample, t, obs_cond)
-            sample = self.scheduler.step(
-                model_output=noise_pred, timestep=t, sample=sample, generator=step_generator
-            )
+        with torch.jit.optimized_execution(False):  # this thread's executor: see `_denoiser`
+            for t in self.scheduler.timesteps:
+                noise_pred = denoise(sample, t, obs_cond)
+                sample = self.scheduler.step(
+                    model_output=noise_pred, timestep=t, sample=sample, generator=step_generator
+                )
         return sample.float().cpu().numpy()
 
     # Whether `sample_chunk` runs the UNet as a TorchScript trace on the CPU, and after how
-    # many chunks: tracing costs about as much CPU as ten chunks of 16 rows save at the
-    # demo's size, so a run of a few chunks runs the module itself and never pays for it.
+    # many chunks: the trace costs about 0.1 s of CPU, what two or three chunks of 16 rows
+    # save at the demo's size, so a run of one or two chunks runs the module itself.
     trace_unet = True
-    trace_after_chunks = 12
+    trace_after_chunks = 2
 
     def _denoiser(self, sample: torch.Tensor, timestep: torch.Tensor, cond: torch.Tensor) -> Any:
         """The UNet as `sample_chunk` calls it, `(sample, timestep, global_cond)`: on the
         CPU, once `trace_after_chunks` chunks ran, its TorchScript trace (the same aten
-        kernels, so the same results bit for bit, without the Python of every layer: about
-        1.5x less CPU per call at the demo's size); elsewhere the module itself (a GPU's
-        TorchScript executor may fuse kernels, which rounds differently; so may the CPU's
-        fuser when enabled), as for a module with forward hooks, which a trace would skip.
-        The trace shares the module's parameters and serves any batch size."""
+        calls without the Python of every layer and op: about 1.5x less CPU per call at the
+        demo's size); elsewhere the module itself, as for a module with forward hooks, which
+        a trace would skip.
+
+        The trace is of a function that calls the module, so that no script module is
+        built per submodule (a module's trace costs several times more), and it runs with
+        the executor's optimisations off (`sample_chunk`): no profiling runs, no fuser, so
+        the recorded aten calls run as they are and give the module's results bit for bit.
+        Its constants are the module's parameters themselves (in-place changes show) and it
+        serves any batch size."""
         unet = self.noise_pred_net
         if (
             not self.trace_unet
@@ -295,17 +301,28 @@ class DiffusionPolicy:
             or unet._forward_hooks
             or unet._forward_pre_hooks
             or self.device.type != "cpu"
-            or torch._C._jit_can_fuse_on_cpu()
             or torch.is_grad_enabled()
         ):
             return unet
         if self._traced is None or self._traced[0] is not unet:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                warnings.simplefilter("ignore", DeprecationWarning)  # torch 2.13 names jit
-                traced = torch.jit.trace(unet, (sample, timestep, cond), check_trace=False)
-            self._traced = (unet, traced)
+            self._traced = (unet, _trace(unet, (sample, timestep, cond)))
         return self._traced[1]
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_traced": None}  # a trace is remade, not pickled
+
+
+def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Any:
+    """The TorchScript trace of a function calling `module` on `example`. A graph may not
+    hold a constant that requires grad, so the parameters do not while it is recorded."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            warnings.simplefilter("ignore", DeprecationWarning)  # torch 2.13 names jit
+            return torch.jit.trace(lambda *args: module(*args), example, check_trace=False)
+    finally:
+        for p in params:
+            p.requires_grad_(True)
