@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import dexdash
 from dexdash.cli import main
@@ -22,6 +23,7 @@ from dexdash.errors import CheckpointError, PolicyError
 from dexdash.io.hdf5 import DatasetReader
 from dexdash.policy.agents.loader import open_agent, read_agent_info
 from dexdash.policy.checkpoint.obs_spec import env_kwargs_for_obs
+from tests.helpers.fresh import printed_by_fresh_python
 from tests.helpers.lerobot import FIXTURES, POLICIES, policy_dir, upsample
 
 CASES = ("act", "act_ensemble", "diffusion", "diffusion_ddim", "act_image", "diffusion_image")
@@ -205,3 +207,50 @@ def test_diffusion_with_an_encoder_per_camera_reads_its_weights(episodes, tmp_pa
         policy.start_episode(1, seeds=[SEED])
         actions.append(np.stack([policy(obs) for obs in steps]))
     np.testing.assert_array_equal(actions[0], actions[1])
+
+
+@pytest.mark.parametrize("case", ["diffusion", "diffusion_ddim"])
+def test_the_diffusion_samplers_step_as_the_diffusers_schedulers_lerobot_builds(case):
+    """LeRobot's DDPM and DDIM are today's diffusers schedulers, built from the config's
+    fields: dexdash's samplers take the same steps bit for bit, from the config alone."""
+    from diffusers import DDIMScheduler, DDPMScheduler
+
+    from dexdash.policy.lerobot.diffusion import _scheduler
+
+    cfg = json.loads((POLICIES / case / "config.json").read_text())
+    fields = ("num_train_timesteps", "beta_start", "beta_end", "beta_schedule",
+              "clip_sample", "clip_sample_range", "prediction_type")  # fmt: skip
+    kind = {"DDPM": DDPMScheduler, "DDIM": DDIMScheduler}[cfg["noise_scheduler_type"]]
+    theirs = kind(**{k: cfg[k] for k in fields})
+    theirs.set_timesteps(cfg["num_inference_steps"] or cfg["num_train_timesteps"])
+    ours = _scheduler(cfg)
+    assert torch.equal(ours.timesteps, theirs.timesteps)
+    g = torch.Generator().manual_seed(0)
+    a = b = torch.randn((3, 16, 46), generator=g)
+    for t in ours.timesteps:
+        output = torch.randn((3, 16, 46), generator=g)
+        seeds = [int(t) * 10 + k for k in range(3)]
+        a = ours.step(output, t, a, generator=[torch.Generator().manual_seed(s) for s in seeds])
+        b = theirs.step(
+            output, t, b, generator=[torch.Generator().manual_seed(s) for s in seeds]
+        ).prev_sample
+        assert torch.equal(a, b), f"step t={int(t)} differs"
+
+
+def test_a_lerobot_diffusion_policy_loads_without_diffusers(tmp_path):
+    folder = policy_dir("diffusion", tmp_path)
+    code = (
+        "import sys; import dexdash; "
+        f"policy, info = dexdash.policy_from_checkpoint({str(folder)!r}, device='cpu'); "
+        "print(info.algo_name, 'diffusers' in sys.modules)"
+    )
+    assert printed_by_fresh_python(code) == ["lerobot_diffusion", "False"]
+
+
+def test_an_unknown_noise_scheduler_is_refused_with_the_known_ones(tmp_path):
+    folder = _copy(tmp_path, "diffusion")
+    _edit(folder / "config.json", lambda c: c.update(noise_scheduler_type="DPMSolver"))
+    with pytest.raises(
+        CheckpointError, match="noise_scheduler_type 'DPMSolver' is not one of DDPM, DDIM"
+    ):
+        dexdash.policy_from_checkpoint(folder, device="cpu")

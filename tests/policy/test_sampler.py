@@ -35,6 +35,13 @@ def test_the_betas_are_diffusers_betas(schedule):
     )
 
 
+@pytest.mark.parametrize("schedule", ["linear", "scaled_linear"])
+def test_the_linear_betas_take_their_bounds_as_diffusers_does(schedule):
+    bounds = {"beta_start": 0.0003, "beta_end": 0.05}
+    theirs = DDPMScheduler(50, beta_schedule=schedule, **bounds).betas
+    torch.testing.assert_close(betas(schedule, 50, **bounds), theirs, rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
 @pytest.mark.parametrize("schedule", ["squaredcos_cap_v2", "linear"])
 @pytest.mark.parametrize("clip_sample", [True, False])

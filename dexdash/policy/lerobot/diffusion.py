@@ -1,4 +1,4 @@
-"""LeRobot's diffusion policy at inference, in plain torch (its scheduler is diffusers').
+"""LeRobot's diffusion policy at inference, in plain torch.
 
 The UNet's modules and parameter names are LeRobot's `DiffusionConditionalUnet1d`
 (`diffusion.unet.down_modules.0.0.conv1.block.0.weight`, ...), so a LeRobot
@@ -10,6 +10,10 @@ flattened (the images through one `RgbEncoder`, `rgb_encoder.*`, or one per came
 from Gaussian noise and runs the scheduler's steps, drawing its noise from the row's
 generator (or torch's global one), as LeRobot's `conditional_sample` does. The chunk's
 actions from the current step on are queued.
+
+LeRobot's schedulers are today's diffusers `DDPMScheduler` and `DDIMScheduler`; their steps
+are those of `dexdash.policy.algos.diffusion_policy.sampler` (DDPM's "diffusers" rule), bit
+for bit, without importing diffusers (about 2.5 s of CPU in every process that loads one).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from dexdash.io.lerobot_features import ENV_STATE, IMAGE_PREFIX, STATE
+from dexdash.policy.algos.diffusion_policy.sampler import DDIMSampler, DDPMSampler
 from dexdash.policy.lerobot.vision import RgbEncoder
 from dexdash.policy.nn.unet import Conv1dBlock, step_encoder
 
@@ -108,22 +113,29 @@ class _Unet(nn.Module):
         return self.final_conv(x).transpose(1, 2)
 
 
-def _scheduler(cfg: Mapping[str, Any]) -> Any:
-    from diffusers import DDIMScheduler, DDPMScheduler
-
-    kinds: dict[str, Any] = {"DDPM": DDPMScheduler, "DDIM": DDIMScheduler}
-    scheduler = kinds[cfg["noise_scheduler_type"]](
-        num_train_timesteps=cfg["num_train_timesteps"],
-        beta_start=cfg["beta_start"],
-        beta_end=cfg["beta_end"],
-        beta_schedule=cfg["beta_schedule"],
-        clip_sample=cfg["clip_sample"],
-        clip_sample_range=cfg["clip_sample_range"],
-        prediction_type=cfg["prediction_type"],
-    )
+def _scheduler(cfg: Mapping[str, Any]) -> DDPMSampler | DDIMSampler:
+    """The sampler of the config's `noise_scheduler_type`, built as LeRobot builds its
+    diffusers scheduler, its inference timesteps set."""
+    kind = cfg["noise_scheduler_type"]
+    common: dict[str, Any] = {
+        "num_train_timesteps": cfg["num_train_timesteps"],
+        "beta_start": cfg["beta_start"],
+        "beta_end": cfg["beta_end"],
+        "beta_schedule": cfg["beta_schedule"],
+        "clip_sample": cfg["clip_sample"],
+        "clip_sample_range": cfg["clip_sample_range"],
+        "prediction_type": cfg["prediction_type"],
+    }
+    sampler: DDPMSampler | DDIMSampler
+    if kind == "DDPM":
+        sampler = DDPMSampler(rule="diffusers", **common)
+    elif kind == "DDIM":
+        sampler = DDIMSampler(**common)
+    else:
+        raise ValueError(f"noise_scheduler_type {kind!r} is not one of DDPM, DDIM")
     steps = cfg.get("num_inference_steps") or cfg["num_train_timesteps"]
-    scheduler.set_timesteps(int(steps))
-    return scheduler
+    sampler.set_timesteps(int(steps))
+    return sampler
 
 
 class Diffusion(nn.Module):
@@ -192,5 +204,5 @@ class Diffusion(nn.Module):
         for t in self.scheduler.timesteps:
             timestep = torch.full((batch,), t, dtype=torch.long, device=cond.device)
             output = self.unet(sample, timestep, cond)
-            sample = self.scheduler.step(output, t, sample, generator=step_generator).prev_sample
+            sample = self.scheduler.step(output, t, sample, generator=step_generator)
         return sample

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from dexdash.contract import ACTION_DIM
-from dexdash.errors import PolicyError
+from dexdash.errors import CheckpointError, PolicyError
 from dexdash.io.lerobot_features import ACTION, ENV_STATE, IMAGE_PREFIX, FeatureMap
 from dexdash.policy.base import (
     Observation,
@@ -37,7 +37,7 @@ from dexdash.policy.base import (
 from dexdash.policy.device import resolve_device
 from dexdash.policy.lerobot.act import ACT, TemporalEnsembler
 from dexdash.policy.lerobot.diffusion import Diffusion
-from dexdash.policy.lerobot.files import WEIGHTS_NAME, LeRobotPolicyDir
+from dexdash.policy.lerobot.files import CONFIG_NAME, WEIGHTS_NAME, LeRobotPolicyDir
 from dexdash.policy.lerobot.normalize import Normalizer
 
 __all__ = ["NETWORKS", "LeRobotPolicy"]
@@ -66,7 +66,10 @@ class LeRobotPolicy:
         self.config = policy_dir.config
         self.device = resolve_device(device)
         network, prefix = NETWORKS[policy_dir.type]
-        self.model = network(self.config, inputs=policy_dir.input_shapes, action_dim=ACTION_DIM)
+        try:
+            self.model = network(self.config, inputs=policy_dir.input_shapes, action_dim=ACTION_DIM)
+        except ValueError as exc:  # a setting the network cannot be built with
+            raise CheckpointError(policy_dir.path / CONFIG_NAME, str(exc)) from None
         weights = load_file(str(policy_dir.path / WEIGHTS_NAME))
         state = {k[len(prefix) :]: v for k, v in weights.items() if k.startswith(prefix)}
         missing, unexpected = self.model.load_state_dict(state, strict=False)

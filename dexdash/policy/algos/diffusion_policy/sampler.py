@@ -47,15 +47,20 @@ _BETA_END = 0.02
 _MAX_BETA = 0.999
 
 
-def betas(schedule: str, num_train_timesteps: int) -> torch.Tensor:
-    """The noise schedule's betas (float32), as diffusers computes them."""
+def betas(
+    schedule: str,
+    num_train_timesteps: int,
+    *,
+    beta_start: float = _BETA_START,
+    beta_end: float = _BETA_END,
+) -> torch.Tensor:
+    """The noise schedule's betas (float32), as diffusers computes them (`beta_start` and
+    `beta_end` bound the linear schedules; the cosine one has no bounds)."""
     if schedule == "linear":
-        return torch.linspace(_BETA_START, _BETA_END, num_train_timesteps, dtype=torch.float32)
+        return torch.linspace(beta_start, beta_end, num_train_timesteps, dtype=torch.float32)
     if schedule == "scaled_linear":
         return (
-            torch.linspace(
-                _BETA_START**0.5, _BETA_END**0.5, num_train_timesteps, dtype=torch.float32
-            )
+            torch.linspace(beta_start**0.5, beta_end**0.5, num_train_timesteps, dtype=torch.float32)
             ** 2
         )
     if schedule == "squaredcos_cap_v2":  # the Glide cosine schedule
@@ -97,6 +102,8 @@ class _Sampler:
         prediction_type: str,
         steps_offset: int = 0,
         clip_sample_range: float = 1.0,
+        beta_start: float = _BETA_START,
+        beta_end: float = _BETA_END,
     ) -> None:
         if prediction_type not in PREDICTION_TYPES:
             raise ValueError(
@@ -107,7 +114,9 @@ class _Sampler:
         self.clip_sample_range = float(clip_sample_range)
         self.prediction_type = prediction_type
         self.steps_offset = int(steps_offset)
-        self.betas = betas(beta_schedule, self.num_train_timesteps)
+        self.betas = betas(
+            beta_schedule, self.num_train_timesteps, beta_start=beta_start, beta_end=beta_end
+        )
         self.alphas = 1.0 - self.betas
         self.alphas_cumprod = torch.cumprod(self.alphas, dim=0)
         # The cumulative alpha before the first step (DDIM may take the schedule's first).
