@@ -13,11 +13,12 @@ event whose data is the change as its Public model (`dexdash.api.schemas`), or a
 
 Each client has a bounded queue; a client that falls that far behind is disconnected (it
 reconnects and re-reads the state). The changes of the jobs of a duel that runs blind at a
-robot are not sent (`dexdash.api.blinding`). The stream sends a comment as a heartbeat every
-`heartbeat_s`, so proxies keep it open and a gone client is noticed. The feed stops
-following a job once the job and its episodes have ended, so the one later change, a label
-corrected over the API, is published by that route (`publish_threadsafe`, with the same
-payload builders: `job_event`, `episode_event`).
+robot are held back (`dexdash.api.blinding`): the latest of each job, episode and prompt is
+sent once the duel has ended, so a dashboard shows their final state. The stream sends a
+comment as a heartbeat every `heartbeat_s`, so proxies keep it open and a gone client is
+noticed. The feed stops following a job once the job and its episodes have ended, so the
+one later change, a label corrected over the API, is published by that route
+(`publish_threadsafe`, with the same payload builders: `job_event`, `episode_event`).
 """
 
 from __future__ import annotations
@@ -91,6 +92,8 @@ class EventHub:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # The latest change of each job, episode and prompt a blind duel hides, in order.
+        self._held: dict[tuple[Any, ...], Change] = {}
 
     async def start(self, *, follow: bool = True) -> None:
         """Read the store's present state (no events for it) and start watching; without
@@ -161,11 +164,21 @@ class EventHub:
 
     def _shown(self, changes: list[Change]) -> list[Change]:
         """`changes` but those of the jobs a blind duel hides while it runs
-        (`dexdash.api.blinding`)."""
-        if not changes:
+        (`dexdash.api.blinding`), which are held; and the held ones of the jobs it no longer
+        hides (each as it last was), before them."""
+        if not changes and not self._held:
             return changes
         blind = self.store.duels.blind()
-        return [c for c in changes if (c.id if isinstance(c, JobChange) else c.job_id) not in blind]
+        shown = [c for key, c in self._held.items() if _job_of(c) not in blind]
+        self._held = {key: c for key, c in self._held.items() if _job_of(c) in blind}
+        for change in changes:
+            if _job_of(change) in blind:
+                key = _key_of(change)
+                self._held.pop(key, None)  # kept in the order of the latest changes
+                self._held[key] = change
+            else:
+                shown.append(change)
+        return shown
 
     def _watch(self, feed: ChangeFeed) -> None:
         assert self._loop is not None
@@ -185,6 +198,19 @@ class EventHub:
                         return
         finally:
             feed.close()
+
+
+def _job_of(change: Change) -> str:
+    return change.id if isinstance(change, JobChange) else change.job_id
+
+
+def _key_of(change: Change) -> tuple[Any, ...]:
+    """What a later change of the same thing replaces: its job, episode or prompt."""
+    if isinstance(change, JobChange):
+        return ("job", change.id)
+    if isinstance(change, EpisodeChange):
+        return ("episode", change.job_id, change.index)
+    return ("prompt", change.id)
 
 
 async def sse_stream(hub: EventHub, *, heartbeat_s: float) -> AsyncIterator[str]:

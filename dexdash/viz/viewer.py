@@ -130,6 +130,8 @@ class Viewer:
         self._stopped = False
         self._threads: list[threading.Thread] = []
         self._rescanned_at_s = -float("inf")
+        # What `alias` last called the listed episodes, and a count of its changes.
+        self._names: tuple[int, tuple[str | None, ...]] = (0, ())
         self.frames_drawn = 0
         self._reported: set[str] = set()
 
@@ -343,11 +345,12 @@ class Viewer:
             views = list(self._views.values())
         if not views:
             return
+        running = self.live.running(now_s)
         if now_s - self._rescanned_at_s >= RESCAN_EVERY_S:
             self._rescanned_at_s = now_s
             self.recordings.rescan()
-        running = self.live.running(now_s)
-        version = (self.live.version, self.recordings.version)
+            self._rename(running)
+        version = (self.live.version, self.recordings.version, self._names[0])
         connected = self._require_server().get_clients()
         options: list[tuple[Target, str]] | None = None
         for view in views:
@@ -376,6 +379,17 @@ class Viewer:
                 self._report("view", f"dexdash viewer: drawing for a browser failed:\n{text}")
                 view.drawn = None
                 view.set_overlay(f"**Viewer error**\n\n```\n{text[-1500:]}\n```")
+
+    def _rename(self, running: list[LiveEpisode]) -> None:
+        """Count a change of what `alias` calls the listed episodes (a blind duel ended: its
+        episodes are named by their jobs again), so that every list is made anew."""
+        if self.alias is None:
+            return
+        refs = self.recordings.refs()[:MAX_LISTED_RECORDINGS]
+        keys = [e.key for e in running] + [r.key for r in refs]
+        names = tuple(self.alias(k.job_id, k.episode_index) for k in keys)
+        if names != self._names[1]:
+            self._names = (self._names[0] + 1, names)
 
     def _draw_view(self, view: ClientView, now_s: float, running: list[LiveEpisode]) -> None:
         if now_s - view.drawn_at_s < 0.75 / self.fps:

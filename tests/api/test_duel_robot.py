@@ -135,15 +135,26 @@ def test_a_duel_at_the_robot_stand_in_is_blind_until_it_ends(operator, client, s
         assert wrong.status_code == 409
         running = operator.get(f"/api/duels/{duel_id}").json()
         assert running["blind"] and running["status"] != "completed"
+        # The events sent before the last answer ends the duel (those after may name jobs).
+        sent_blind = list(events.events)
         _answer(operator, duel_id, action="preference", pair=pair, preference=["1", "tie"][pair])
 
     ended = _asked(operator, duel_id, "ended", None)
     assert ended["choices"] == []
-    before_end = list(operator.seen) + [(f"event {k}", json.dumps(d)) for k, d in events.events]
+    before_end = list(operator.seen) + [(f"event {k}", json.dumps(d)) for k, d in sent_blind]
     duel = operator.get(f"/api/duels/{duel_id}").json()
     assert duel["status"] == "completed" and not duel["blind"]
     assert duel["agents"] == AGENTS and duel["job_ids"] == job_ids
     assert client.get(f"/api/jobs/{job_ids[0]}").status_code == 200  # shown again
+
+    # The event stream held the jobs' changes back; it sends their final state now.
+    def completed(kind: str, **match: Any) -> list[dict]:
+        return [e for e in events.of(kind, **match) if e["status"] == "completed"]
+
+    for job_id in job_ids:
+        wait_for(lambda j=job_id: completed("job", id=j), 30, f"{job_id}'s final job event")
+        finals = wait_for(lambda j=job_id: completed("episode", job_id=j), 30, job_id)
+        assert {e["index"] for e in finals} == {0, 1}
 
     # Nothing the operator got before the end named an agent, a checkpoint or a job.
     # (The server's lists and events also hold other tests' jobs, which may name the same

@@ -233,8 +233,10 @@ def test_an_alias_names_an_episode_in_the_overlay_and_the_list(runs_dir):
     """A blind duel's episodes are named by the viewer's alias: neither the overlay nor
     the episode list shows their job."""
 
+    blind = {"jobSecret"}
+
     def alias(job_id: str, index: int) -> str | None:
-        return f"duel d1 · pair {index} · policy 2" if job_id == "jobSecret" else None
+        return f"duel d1 · pair {index} · policy 2" if job_id in blind else None
 
     with Viewer(port=0, runs_dir=runs_dir, alias=alias) as viewer:
         client = ViserTestClient(viewer.port)
@@ -247,6 +249,11 @@ def test_an_alias_names_an_episode_in_the_overlay_and_the_list(runs_dir):
                 client.wait_for(lambda c: len(c.options("Episode")) > 1)
                 assert not any("jobSecret" in o for o in client.options("Episode"))
                 assert "live · duel d1 · pair 3 · policy 2 · w0" in client.options("Episode")
+                blind.clear()  # the duel has ended: the list names the job again
+                client.wait_for(
+                    lambda c: "live · jobSecret · episode 3 · w0" in c.options("Episode")
+                )
+                assert not any("duel d1" in o for o in client.options("Episode"))
             driven.close()
         finally:
             client.close()
