@@ -3,19 +3,20 @@ recorded episodes, side by side in one run, and where the rest of its time goes.
 
 Run from the repository root:
 `MUJOCO_GL=egl python bench/bench_limit.py [--configs demo:1,demo:16,robomimic:16]
-[--episodes N] [--repeats R] [--robomimic_horizon T]`
+[--episodes N] [--repeats R] [--robomimic_horizon T] [--device D]`
 (`--episodes 4 --repeats 1 --configs demo:1,demo:16 --horizon 40` is a smoke run of under
 a minute).
 
 Each configuration `AGENT:B` runs, `--repeats` times, one `dexdash eval` process (`python
 -m dexdash eval`'s own `main`, with timers around a few functions: see `--child`) of N
-episodes (lift_box, seed 0, `--batch_size B --workers 1`, the rollouts written to an HDF5
-file), then, right after it in this process, the bare physics of the same episodes: each
-recorded state set (`mj_setState`) and stepped the env's substeps (`mj_step`), on one
-thread. The ratio is the evaluation's wall time (process start to exit) over that physics
-time. Agents: `demo` (the bundled diffusion policy; its episodes end on success) and
-`robomimic` (a randomly initialised diffusion policy of robomimic's default size, DDIM 10,
-built as `bench/bench_batch.py` builds it; its episodes run `--robomimic_horizon` steps).
+episodes (lift_box, seed 0, `--batch_size B --workers 1`, `--device D` when given, the
+rollouts written to an HDF5 file), then, right after it in this process, the bare physics
+of the same episodes: each recorded state set (`mj_setState`) and stepped the env's
+substeps (`mj_step`), on one thread. The ratio is the evaluation's wall time (process
+start to exit) over that physics time. Agents: `demo` (the bundled diffusion policy; its
+episodes end on success) and `robomimic` (a randomly initialised diffusion policy of
+robomimic's default size, DDIM 10, built as `bench/bench_batch.py` builds it; its episodes
+run `--robomimic_horizon` steps).
 
 A configuration `AGENT@server:B` (the demo only) runs the same episodes as one job of a
 server with one local worker, started in this process before the job is submitted: its
@@ -224,6 +225,7 @@ def _evaluate(agent: str, extra: list[str], batch: int, tmp: Path) -> dict[str, 
         "--env", "lift_box", "--batch_size", str(batch), "--workers", "1",
         "--dataset_path", str(dataset), "--no_progress", *extra,
         *(["--horizon", str(ARGS.horizon)] if ARGS.horizon else []),
+        *(["--device", ARGS.device] if ARGS.device else []),
     ]  # fmt: skip
     command = [sys.executable, __file__, "--child", str(timings), "--", *eval_args]
     env = dict(os.environ, **{_T0_ENV: repr(time.time())})
@@ -252,6 +254,8 @@ def _serve(agent: str, extra: list[str], batch: int, tmp: Path) -> dict[str, flo
 
     if extra:
         raise SystemExit("a server config runs the demo only (AGENT@server:B with AGENT demo)")
+    if ARGS.device:
+        raise SystemExit("a server config runs the policy on the server's device: no --device")
     runs = Path(tempfile.mkdtemp(dir=tmp, prefix="runs-"))
     settings = Settings(runs_dir=runs, workers=1, shutdown_grace_s=0.0, viser_port=0)
     server = start_server(settings)
@@ -337,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--robomimic_horizon", type=int, default=40)
     parser.add_argument("--horizon", type=int, default=None, help="every agent's (smoke runs)")
+    parser.add_argument("--device", default=None, help="the policy's (eval's --device)")
     ARGS = parser.parse_args(argv)
     configs = []
     for item in ARGS.configs.split(","):

@@ -53,7 +53,7 @@ def test_child_times_an_evaluation_and_its_episodes_are_stepped_again(bench, tmp
 
 
 def test_a_server_config_times_a_job_and_steps_its_episode_files_again(bench, tmp_path):
-    bench.ARGS = argparse.Namespace(episodes=3, horizon=5)
+    bench.ARGS = argparse.Namespace(episodes=3, horizon=5, device=None)
     report = bench._serve("demo", [], 2, tmp_path)
     assert report["wall_s"] > 0 and report["bare_physics_s"] > 0
     assert report["control_steps"] == 15  # 3 episodes of the demo, 5 steps each
