@@ -230,6 +230,33 @@ def test_zero_std_is_guarded_and_stats_are_applied(dp_path):
     )
 
 
+def test_two_threads_that_reach_the_trace_at_once_share_one(dp_path):
+    """Two lanes may ask for their first traced chunk together: one trace is made (its
+    parameters' requires_grad is off only meanwhile), and both get the module's chunks."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    traced, _ = load_agent(dp_path, device="cpu")
+    traced.trace_after_chunks = 0
+    eager, _ = load_agent(dp_path, device="cpu")
+    eager.trace_unet = False
+    rng = np.random.default_rng(1)
+    hists = [rng.standard_normal((2, TO, OBS_DIM)).astype(np.float32) for _ in range(2)]
+    seeds = [[0, 1], [2, 3]]
+
+    def chunk(k: int) -> np.ndarray:
+        return traced.sample_chunk(hists[k], generators=seeded_generators(seeds[k]))
+
+    for _ in range(3):
+        traced._traced = None
+        with ThreadPoolExecutor(2) as pool:
+            chunks = list(pool.map(chunk, range(2)))
+        for k in range(2):
+            expected = eager.sample_chunk(hists[k], generators=seeded_generators(seeds[k]))
+            assert np.array_equal(chunks[k], expected)
+        assert traced._traced is not None
+        assert all(p.requires_grad for p in traced.noise_pred_net.parameters())
+
+
 def test_the_traced_unet_samples_the_same_chunks_bit_for_bit(dp_path):
     """`sample_chunk` on the CPU runs the UNet's TorchScript trace: the same chunks as the
     module itself, bit for bit, at every batch size and past the executor's first runs."""

@@ -11,6 +11,7 @@ exactly `Ta` of them, are queued and executed before the next inference.
 
 from __future__ import annotations
 
+import threading
 import warnings
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -305,11 +306,17 @@ class DiffusionPolicy:
         ):
             return unet
         if self._traced is None or self._traced[0] is not unet:
-            self._traced = (unet, _trace(unet, (sample, timestep, cond)))
+            with _TRACING:  # two lanes may get here at once: one traces, both use it
+                if self._traced is None or self._traced[0] is not unet:
+                    self._traced = (unet, _trace(unet, (sample, timestep, cond)))
         return self._traced[1]
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_traced": None}  # a trace is remade, not pickled
+
+
+# Held while a trace is recorded: its parameters' requires_grad is off meanwhile.
+_TRACING = threading.Lock()
 
 
 def _trace(module: nn.Module, example: tuple[torch.Tensor, ...]) -> Any:
